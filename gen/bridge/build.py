@@ -1,0 +1,176 @@
+"""Build (once per environment) and run the C++ bridge that exports Pinocchio's algorithms as CasADi.
+
+The executable is cached under the user's cache directory, keyed by the versions of pin
+and casadi, the compiler and the bridge's own source and flags: a new environment or a
+new compiler rebuilds, everything else reuses it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from dataclasses import dataclass
+from importlib import metadata, resources
+from pathlib import Path
+
+from ..errors import BridgeError
+
+# From pinocchio's CMake config: without them boost/variant fails with
+# "wrong number of template arguments (25 ...)".
+DEFINES = (
+    "BOOST_MPL_LIMIT_LIST_SIZE=30",
+    "BOOST_MPL_LIMIT_VECTOR_SIZE=30",
+    "BOOST_MPL_CFG_NO_PREPROCESSED_HEADERS",
+    "BOOST_FUSION_INVOKE_MAX_ARITY=12",
+)
+# -O1: the SX-templated translation unit needs ~2 min and ~4 GB; -O2 buys nothing here
+# (the bridge runs once per robot, in milliseconds).
+CXXFLAGS = ("-std=c++17", "-O1", "-w")
+MIN_MEMORY_GB = 4.5
+
+
+@dataclass(frozen=True)
+class Toolchain:
+    cxx: str
+    include_dirs: tuple[Path, ...]
+    lib_dirs: tuple[Path, ...]
+    libs: tuple[str, ...]
+
+
+def _dist_path(dist: str, rel: str) -> Path:
+    try:
+        return Path(str(metadata.distribution(dist).locate_file(rel)))
+    except metadata.PackageNotFoundError:
+        raise BridgeError(f"the pip package {dist!r} is not installed; `pip install tankctl` installs it") from None
+
+
+def toolchain() -> Toolchain:
+    cxx = os.environ.get("CXX") or shutil.which("g++") or shutil.which("c++")
+    if not cxx or not shutil.which(cxx):
+        raise BridgeError(
+            "no C++ compiler found (looked for $CXX, g++, c++); install one, e.g. "
+            "`apt-get install g++` (Debian/Ubuntu)"
+        )
+    prefix = _dist_path("pin", "cmeel.prefix")
+    casadi_dir = _dist_path("casadi", "casadi")
+    includes = (prefix / "include", prefix / "include" / "eigen3", casadi_dir / "include")
+    needed = {
+        "pinocchio/autodiff/casadi.hpp": ("pin", includes[0]),
+        "Eigen/Core": ("cmeel-eigen", includes[1]),
+        "casadi/casadi.hpp": ("casadi", includes[2]),
+        "boost/serialization/access.hpp": ("cmeel-boost", includes[0]),
+    }
+    for header, (package, folder) in needed.items():
+        if not (folder / header).is_file():
+            raise BridgeError(
+                f"header {header} not found under {folder}; reinstall the pip package "
+                f"{package!r} (`pip install --force-reinstall {package}`)"
+            )
+    return Toolchain(cxx, includes, (prefix / "lib", casadi_dir), ("casadi", "boost_serialization"))
+
+
+def _compiler_version(cxx: str) -> str:
+    out = subprocess.run([cxx, "--version"], capture_output=True, text=True, check=False)
+    return out.stdout.splitlines()[0] if out.stdout else cxx
+
+
+def bridge_source() -> Path:
+    return Path(str(resources.files("tankctl") / "bridge" / "bridge.cpp"))
+
+
+def cache_root() -> Path:
+    env = os.environ.get("TANKCTL_CACHE_DIR")
+    if env:
+        return Path(env)
+    import platformdirs
+
+    return Path(platformdirs.user_cache_dir("tankctl"))
+
+
+def bridge_key(tc: Toolchain) -> str:
+    h = hashlib.sha256()
+    for part in (
+        metadata.version("pin"),
+        metadata.version("casadi"),
+        _compiler_version(tc.cxx),
+        bridge_source().read_text(),
+        " ".join(CXXFLAGS + DEFINES),
+        sys.platform,
+    ):
+        h.update(part.encode() + b"\0")
+    return h.hexdigest()[:16]
+
+
+def bridge_path(tc: Toolchain | None = None) -> Path:
+    tc = tc or toolchain()
+    return cache_root() / "bridge" / bridge_key(tc) / "tankctl_bridge"
+
+
+def _available_memory_gb() -> float | None:
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemAvailable:"):
+                return int(line.split()[1]) / 1024**2
+    except OSError:
+        pass
+    return None
+
+
+def _progress(stop: threading.Event, label: str, stream) -> None:
+    start = time.monotonic()
+    while not stop.wait(5.0):
+        stream.write(f"  {label}: {time.monotonic() - start:5.0f} s elapsed\n")
+        stream.flush()
+
+
+def build_bridge(force: bool = False, stream=sys.stderr) -> Path:
+    """Compile the bridge if the cache has no build for this environment; return its path."""
+    tc = toolchain()
+    exe = bridge_path(tc)
+    if exe.is_file() and not force:
+        return exe
+    mem = _available_memory_gb()
+    if mem is not None and mem < MIN_MEMORY_GB:
+        raise BridgeError(
+            f"building the bridge needs about {MIN_MEMORY_GB} GB of free memory; "
+            f"{mem:.1f} GB is available. Close other programs and run `tankctl build-bridge` again"
+        )
+    exe.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(dir=exe.parent)) / "tankctl_bridge"
+    cmd = [tc.cxx, *CXXFLAGS, *(f"-D{d}" for d in DEFINES)]
+    cmd += [f"-I{p}" for p in tc.include_dirs]
+    cmd += [str(bridge_source()), "-o", str(tmp)]
+    cmd += [f"-L{p}" for p in tc.lib_dirs] + [f"-l{lib}" for lib in tc.libs]
+    cmd += [f"-Wl,-rpath,{p}" for p in tc.lib_dirs]
+    stream.write(
+        "tankctl: building the Pinocchio/CasADi bridge (once per environment; "
+        f"about 2-3 min and {MIN_MEMORY_GB:.0f} GB)\n"
+    )
+    stream.flush()
+    stop = threading.Event()
+    ticker = threading.Thread(target=_progress, args=(stop, "compiling bridge.cpp", stream), daemon=True)
+    ticker.start()
+    start = time.monotonic()
+    try:
+        proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    finally:
+        stop.set()
+        ticker.join()
+    if proc.returncode != 0:
+        shutil.rmtree(tmp.parent, ignore_errors=True)
+        tail = "\n".join(proc.stderr.splitlines()[-30:])
+        hint = ""
+        if proc.returncode < 0 or "Killed" in proc.stderr or "virtual memory" in proc.stderr:
+            hint = f"\n(the compiler was killed: probably out of memory; it needs about {MIN_MEMORY_GB} GB)"
+        raise BridgeError(f"compiling the bridge failed (exit {proc.returncode}):\n$ {' '.join(cmd)}\n{tail}{hint}")
+    os.replace(tmp, exe)
+    shutil.rmtree(tmp.parent, ignore_errors=True)
+    stream.write(f"tankctl: bridge built in {time.monotonic() - start:.0f} s -> {exe}\n")
+    stream.flush()
+    return exe

@@ -1,0 +1,335 @@
+"""Read, validate and parse a task spec. Every error names the field, the value and what is valid."""
+
+from __future__ import annotations
+
+import math
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import jsonschema
+import numpy as np
+import pinocchio as pin
+import yaml
+
+from ..errors import SpecError, TankctlError, UnknownNameError
+from ..robots import ExtraFrame, Robot, load_robot
+from .model import (
+    METHODS,
+    ExtraFrameSpec,
+    RobotSpec,
+    Scenario,
+    SetpointStep,
+    Spec,
+    Tank,
+    Task,
+)
+from .schema import SCHEMA
+
+DEFAULT_SPEC = "panda_paper"
+_AXIS = {"x": 0, "y": 1, "z": 2}
+
+
+def shipped_specs() -> dict[str, Path]:
+    folder = resources.files("tankctl") / "data" / "specs"
+    return {Path(str(p)).stem: Path(str(p)) for p in folder.iterdir() if str(p).endswith(".yaml")}
+
+
+def resolve_spec_path(spec: str | Path | None) -> Path:
+    """A shipped spec name (`panda_paper`) or a path to a YAML file."""
+    if spec is None:
+        spec = DEFAULT_SPEC
+    shipped = shipped_specs()
+    if str(spec) in shipped:
+        return shipped[str(spec)]
+    path = Path(spec)
+    if path.is_file():
+        return path
+    raise UnknownNameError("spec", str(spec), list(shipped) + ["<path to a .yaml file>"])
+
+
+def load_spec(spec: str | Path | None = None) -> Spec:
+    path = resolve_spec_path(spec)
+    text = path.read_text()
+    try:
+        raw = yaml.safe_load(text)
+    except yaml.MarkedYAMLError as exc:
+        mark = exc.problem_mark or exc.context_mark
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        raise TankctlError(f"{path}: malformed YAML{where}: {exc.problem or exc}") from None
+    except yaml.YAMLError as exc:
+        raise TankctlError(f"{path}: malformed YAML: {exc}") from None
+    return parse_spec(raw, source=str(path))
+
+
+# ------------------------------------------------------------------ helpers
+
+
+def _field(path: Any) -> str:
+    out = ""
+    for part in path:
+        out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))
+    return out or "<spec>"
+
+
+def _schema_check(raw: Any) -> None:
+    validator = jsonschema.Draft202012Validator(SCHEMA)
+    errors = sorted(validator.iter_errors(raw), key=lambda e: (len(e.absolute_path), e.path))
+    if not errors:
+        return
+    err = errors[0]
+    # For anyOf mismatches the deepest sub-error usually says most.
+    if err.context:
+        err = max(err.context, key=lambda e: len(e.absolute_path))
+    schema = err.schema if isinstance(err.schema, dict) else {}
+    if err.validator == "additionalProperties":
+        allowed = sorted(err.schema.get("properties", {}))
+        raise SpecError(_field(err.absolute_path), err.instance if not isinstance(err.instance, dict) else sorted(err.instance),
+                        f"only the keys {allowed} ({err.message})")
+    if err.validator == "required":
+        raise SpecError(_field(err.absolute_path), "<missing>", err.message)
+    expected = schema.get("description") or err.message
+    if err.validator == "enum":
+        expected = " | ".join(map(str, err.validator_value))
+    elif err.validator in ("type", "minItems", "maxItems", "pattern"):
+        expected = f"{err.message}" + (f" ({schema['description']})" if "description" in schema else "")
+    raise SpecError(_field(err.absolute_path), err.instance, expected)
+
+
+def _gain_matrix(value: Any, m: int, field: str) -> np.ndarray:
+    arr = np.asarray(value, dtype=float)
+    if arr.ndim == 0:
+        mat = float(arr) * np.eye(m)
+    elif arr.ndim == 1:
+        if arr.shape[0] != m:
+            raise SpecError(field, value, f"a scalar, {m} per-axis values or a {m}x{m} matrix")
+        mat = np.diag(arr)
+    elif arr.shape == (m, m):
+        mat = arr
+    else:
+        raise SpecError(field, value, f"a scalar, {m} per-axis values or a {m}x{m} matrix")
+    if not np.all(np.isfinite(mat)):
+        raise SpecError(field, value, "finite numbers")
+    if not np.allclose(mat, mat.T, rtol=0, atol=1e-12 * max(1.0, np.abs(mat).max())):
+        raise SpecError(field, value, "a symmetric matrix")
+    if np.linalg.eigvalsh(mat).min() <= 0:
+        raise SpecError(field, value, "a symmetric positive definite gain (all eigenvalues > 0)")
+    return mat
+
+
+def _rotation_about(axis: str, angle_deg: float) -> np.ndarray:
+    a = math.radians(angle_deg)
+    c, s = math.cos(a), math.sin(a)
+    i = _AXIS[axis]
+    j, k = (i + 1) % 3, (i + 2) % 3
+    R = np.eye(3)
+    R[j, j], R[j, k], R[k, j], R[k, k] = c, -s, s, c
+    return R
+
+
+def _position_axes(value: Any, field: str) -> np.ndarray:
+    if value is None:
+        return np.eye(3)
+    if isinstance(value, dict):
+        R = np.eye(3)
+        if "rotation" in value:
+            R = _rotation_about(value["rotation"]["axis"], float(value["rotation"]["angle_deg"]))
+        select = value.get("select", ["x", "y", "z"])
+        if len(set(select)) != len(select):
+            raise SpecError(f"{field}.select", select, "distinct axes among x, y, z")
+        # Coordinates in the rotated frame are R^T p: the rows are R's columns.
+        return np.array([R[:, _AXIS[a]] for a in select])
+    rows = np.asarray(value, dtype=float)
+    norms = np.linalg.norm(rows, axis=1)
+    if np.any(np.abs(norms - 1.0) > 1e-6):
+        raise SpecError(field, value, "unit row vectors in the base frame")
+    rows = rows / norms[:, None]
+    if np.linalg.matrix_rank(rows, tol=1e-6) < rows.shape[0]:
+        raise SpecError(field, value, "linearly independent rows")
+    return rows
+
+
+def _positive(value: Any, field: str, what: str = "a number > 0") -> float:
+    if value is None or not math.isfinite(float(value)) or float(value) <= 0:
+        raise SpecError(field, value, what)
+    return float(value)
+
+
+def _parse_task(raw: dict, k: int, robot: Robot, method: str) -> Task:
+    f = f"tasks[{k}]"
+    kind = raw["type"]
+    frame = joint = axes = None
+    if kind in ("position", "orientation"):
+        if "frame" not in raw:
+            raise SpecError(f"{f}.frame", "<missing>", f"a frame name for a {kind} task")
+        frame = raw["frame"]
+        robot.frame_id(frame, f"{f}.frame")
+        for bad in ("joint",) + (("axes",) if kind == "orientation" else ()):
+            if bad in raw:
+                raise SpecError(f"{f}.{bad}", raw[bad], f"no '{bad}' key in a {kind} task")
+        m = 3
+        if kind == "position":
+            axes = _position_axes(raw.get("axes"), f"{f}.axes")
+            m = axes.shape[0]
+    else:
+        if "joint" not in raw:
+            raise SpecError(f"{f}.joint", "<missing>", "a joint name for a joint task")
+        for bad in ("frame", "axes"):
+            if bad in raw:
+                raise SpecError(f"{f}.{bad}", raw[bad], f"no '{bad}' key in a joint task")
+        joint = raw["joint"]
+        robot.joint_index_v(joint, f"{f}.joint")
+        m = 1
+    K = _gain_matrix(raw["K"], m, f"{f}.K")
+    D = _gain_matrix(raw["D"], m, f"{f}.D")
+    if kind == "orientation" and not np.allclose(K, K[0, 0] * np.eye(3), rtol=1e-12, atol=0):
+        raise SpecError(f"{f}.K", raw["K"], "an isotropic orientation stiffness k*I (anisotropic orientation stiffness is not supported)")
+    saturation = raw.get("saturation")
+    if saturation is not None:
+        saturation = _positive(saturation, f"{f}.saturation", "a saturation bound > 0 [N or Nm]")
+        if kind != "orientation" and not np.allclose(K, np.diag(np.diag(K)), rtol=0, atol=0):
+            raise SpecError(f"{f}.K", raw["K"], "a diagonal stiffness when saturation is set (elementwise saturation is a gradient only for diagonal K)")
+    K_P = raw.get("K_P")
+    if K_P is not None and (not math.isfinite(float(K_P)) or float(K_P) < 0):
+        raise SpecError(f"{f}.K_P", K_P, "a drift gain >= 0 [1/s]")
+    if method == "previous" and k > 0 and K_P is None:
+        raise SpecError(f"{f}.K_P", "<missing>", "a drift gain >= 0 [1/s] for every task below the top one with method 'previous'")
+    beta = float(raw.get("beta", 0.0))
+    if not (0.0 <= beta <= 1.0):
+        raise SpecError(f"{f}.beta", raw.get("beta"), "a damping refill coefficient in [0, 1]")
+    return Task(raw["name"], kind, frame, joint, axes, K, D, saturation,
+                None if K_P is None else float(K_P), beta)
+
+
+def _parse_tank(raw: dict | None, method: str) -> Tank | None:
+    if method == "classical":
+        return None
+    if raw is None:
+        raise SpecError("tank", "<missing>", f"a tank section (E0, E_min, E_max, delta_alpha) for method {method!r}")
+    E_min = _positive(raw["E_min"], "tank.E_min", "a lower tank limit > 0 [J]")
+    E0 = float(raw["E0"])
+    if not math.isfinite(E0) or E0 < E_min:
+        raise SpecError("tank.E0", raw["E0"], f"an initial energy >= E_min = {E_min} [J]")
+    E_max = float(raw["E_max"])
+    if not math.isfinite(E_max) or E_max <= E_min:
+        raise SpecError("tank.E_max", raw["E_max"], f"an overflow level > E_min = {E_min} [J]")
+    delta = float(raw["delta_alpha"])
+    if not math.isfinite(delta) or delta < 0:
+        raise SpecError("tank.delta_alpha", raw["delta_alpha"], "a valve width >= 0 [J]")
+    return Tank(E0, E_min, E_max, delta)
+
+
+def task_jacobians_numeric(robot: Robot, tasks: tuple[Task, ...], q: np.ndarray) -> list[np.ndarray]:
+    """Task Jacobians at q with Pinocchio's numeric algorithms (for validation only)."""
+    model = robot.model
+    data = model.createData()
+    pin.computeJointJacobians(model, data, q)
+    pin.updateFramePlacements(model, data)
+    out = []
+    for t in tasks:
+        if t.type == "joint":
+            J = np.zeros((1, model.nv))
+            J[0, robot.joint_index_v(t.joint)] = 1.0
+        else:
+            J6 = pin.getFrameJacobian(model, data, model.getFrameId(t.frame), pin.LOCAL_WORLD_ALIGNED)
+            J = t.axes @ J6[:3] if t.type == "position" else J6[3:]
+        out.append(J)
+    return out
+
+
+def _check_hierarchy(robot: Robot, tasks: tuple[Task, ...], q0: np.ndarray) -> None:
+    n = robot.nv
+    dims = [t.dim for t in tasks]
+    if sum(dims) != n:
+        listed = ", ".join(f"{t.name}={t.dim}" for t in tasks)
+        raise SpecError("tasks", listed, f"task dimensions summing to the robot's n = {n} (they sum to {sum(dims)})")
+    Js = task_jacobians_numeric(robot, tasks, q0)
+    for k in range(1, len(tasks) + 1):
+        stacked = np.vstack(Js[:k])
+        s = np.linalg.svd(stacked, compute_uv=False)
+        if s[-1] < 1e-6 * max(1.0, s[0]):
+            names = ", ".join(t.name for t in tasks[:k])
+            raise SpecError("tasks", names, f"tasks whose stacked Jacobian is non-singular at q0; "
+                            f"[{names}] has smallest singular value {s[-1]:.3g} at q0")
+
+
+def _parse_scenario(raw: dict | None, tasks: tuple[Task, ...], n: int) -> Scenario:
+    raw = raw or {}
+    index = {t.name: k for k, t in enumerate(tasks)}
+    dq0 = np.asarray(raw.get("dq0", [0.0] * n), dtype=float)
+    if dq0.shape != (n,) or not np.all(np.isfinite(dq0)):
+        raise SpecError("scenario.dq0", raw.get("dq0"), f"{n} finite joint velocities [rad/s]")
+    duration = _positive(raw.get("duration", 5.0), "scenario.duration", "a duration > 0 [s]")
+
+    def task_of(name: str, field: str) -> int:
+        if name not in index:
+            raise UnknownNameError("task", name, index, field)
+        return index[name]
+
+    initial = {}
+    for name, value in (raw.get("initial") or {}).items():
+        k = task_of(name, f"scenario.initial.{name}")
+        arr = np.asarray(value, dtype=float)
+        if arr.shape != (tasks[k].xd_size,):
+            raise SpecError(f"scenario.initial.{name}", value, f"{tasks[k].xd_size} values")
+        initial[k] = arr
+    steps = []
+    for j, st in enumerate(raw.get("steps") or []):
+        f = f"scenario.steps[{j}]"
+        k = task_of(st["task"], f"{f}.task")
+        if ("offset" in st) == ("value" in st):
+            raise SpecError(f, st, "exactly one of 'offset' and 'value'")
+        t = tasks[k]
+        size = 3 if (t.type == "orientation" and "offset" in st) else t.xd_size
+        arr = np.asarray(st.get("offset", st.get("value")), dtype=float)
+        if arr.shape != (size,):
+            raise SpecError(f"{f}.{'offset' if 'offset' in st else 'value'}", arr.tolist(), f"{size} values")
+        if float(st["t"]) < 0:
+            raise SpecError(f"{f}.t", st["t"], "a time >= 0 [s]")
+        steps.append(SetpointStep(float(st["t"]), k, arr if "offset" in st else None, arr if "value" in st else None))
+    steps.sort(key=lambda s: s.t_s)
+    return Scenario(dq0, duration, tuple(steps), initial)
+
+
+_robot_cache: dict[str, Robot] = {}
+
+
+def robot_for(spec_robot: RobotSpec) -> Robot:
+    """The Robot a spec describes (cached per process: models are immutable here)."""
+    key = repr(spec_robot)
+    if key not in _robot_cache:
+        frames = [ExtraFrame(f.name, f.parent, f.translation_m, f.rpy_rad) for f in spec_robot.frames]
+        _robot_cache[key] = load_robot(spec_robot.name, spec_robot.lock, frames)
+    return _robot_cache[key]
+
+
+def parse_spec(raw: Any, source: str = "<spec>") -> Spec:
+    if not isinstance(raw, dict):
+        raise SpecError("<spec>", raw, "a YAML mapping with the keys name, robot, method, sample_time, tasks, q0")
+    _schema_check(raw)
+    method = raw["method"]
+    if method not in METHODS:  # also enforced by the schema
+        raise SpecError("method", method, " | ".join(METHODS))
+    r = raw["robot"]
+    lock = r.get("lock", [])
+    lock = {name: 0.0 for name in lock} if isinstance(lock, list) else {k: float(v) for k, v in lock.items()}
+    frames = tuple(
+        ExtraFrameSpec(f["name"], f["parent"], tuple(map(float, f.get("translation", (0, 0, 0)))),
+                       tuple(math.radians(a) for a in f.get("rpy_deg", (0, 0, 0))))
+        for f in r.get("frames", [])
+    )
+    robot_spec = RobotSpec(r["name"], lock, frames)
+    robot = robot_for(robot_spec)
+    sample_time = _positive(raw["sample_time"], "sample_time", "a sample time > 0 [s]")
+    tank = _parse_tank(raw.get("tank"), method)
+    names = [t["name"] for t in raw["tasks"]]
+    for k, name in enumerate(names):
+        if names.index(name) != k:
+            raise SpecError(f"tasks[{k}].name", name, "a task name not used by an earlier task")
+    tasks = tuple(_parse_task(t, k, robot, method) for k, t in enumerate(raw["tasks"]))
+    q0 = np.asarray(raw["q0"], dtype=float)
+    if q0.shape != (robot.nv,):
+        raise SpecError("q0", raw["q0"], f"{robot.nv} joint values for joints {robot.joint_names}")
+    _check_hierarchy(robot, tasks, q0)
+    scenario = _parse_scenario(raw.get("scenario"), tasks, robot.nv)
+    return Spec(raw["name"], robot_spec, method, sample_time, tank, tasks, q0, scenario, raw)

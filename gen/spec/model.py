@@ -1,0 +1,192 @@
+"""The parsed task spec: plain frozen dataclasses, and the vector layouts of the C API.
+
+Both the symbolic generator and the independent numeric reference consume these; the
+layouts are the contract between the generated C, its header and every caller.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+METHODS = ("classical", "previous", "proposed")
+TASK_TYPES = ("position", "orientation", "joint")
+
+
+@dataclass(frozen=True)
+class ExtraFrameSpec:
+    name: str
+    parent: str
+    translation_m: tuple[float, float, float]
+    rpy_rad: tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class RobotSpec:
+    name: str  # example-robot-data / shipped name, or a file path
+    lock: dict[str, float]  # joint name -> locked angle [rad] (or position [m])
+    frames: tuple[ExtraFrameSpec, ...]
+
+
+@dataclass(frozen=True, eq=False)
+class Task:
+    """One level of the hierarchy (index 0 is the highest priority)."""
+
+    name: str
+    type: str  # "position" | "orientation" | "joint"
+    frame: str | None  # position, orientation
+    joint: str | None  # joint
+    axes: np.ndarray | None  # position: (m, 3) unit rows in the base (world) frame
+    K: np.ndarray  # (m, m) SPD stiffness [N/m, Nm/rad]; orientation: k I
+    D: np.ndarray  # (m, m) SPD damping [Ns/m, Nms/rad]
+    saturation: float | None  # bound on the elastic force [N or Nm]; None = unsaturated
+    K_P: float | None  # previous method drift gain [1/s]
+    beta: float  # damping refill coefficient in [0, 1]
+
+    @property
+    def dim(self) -> int:
+        """m_i: the number of task coordinates (and rows of J_i)."""
+        return self.K.shape[0]
+
+    @property
+    def xd_size(self) -> int:
+        """Entries of this task in the desired-value vector (orientation: R_d row-major)."""
+        return 9 if self.type == "orientation" else self.dim
+
+    @property
+    def err_size(self) -> int:
+        """Entries of this task's error in diag (orientation: the angle only)."""
+        return 1 if self.type == "orientation" else self.dim
+
+
+@dataclass(frozen=True)
+class Tank:
+    E0: float  # initial tank energy [J]
+    E_min: float  # lower limit [J] (the paper's underline E_t), > 0
+    E_max: float  # overflow level [J] (the paper's bar E_t)
+    delta_alpha: float  # width of the valve's smoothing layer (15) [J], >= 0
+
+
+@dataclass(frozen=True)
+class SetpointStep:
+    t_s: float  # time of the step [s]
+    task: int  # index of the task
+    offset: np.ndarray | None  # added to the initial set-point (orientation: rotation vector, world frame [rad])
+    value: np.ndarray | None  # absolute set-point (orientation: R_d row-major)
+
+
+@dataclass(frozen=True)
+class Scenario:
+    dq0: np.ndarray  # initial joint velocity [rad/s]
+    duration_s: float
+    steps: tuple[SetpointStep, ...]
+    initial: dict[int, np.ndarray] = field(default_factory=dict)  # task -> set-point at t=0
+
+
+@dataclass(frozen=True, eq=False)
+class Spec:
+    name: str
+    robot: RobotSpec
+    method: str
+    sample_time_s: float
+    tank: Tank | None  # None for the classical method
+    tasks: tuple[Task, ...]
+    q0: np.ndarray  # [rad]
+    scenario: Scenario
+    raw: dict  # the validated YAML content; its canonical JSON is what the hash covers
+
+    @property
+    def sha256(self) -> str:
+        """Hash of the canonical spec content (not of the file's formatting or comments)."""
+        import hashlib
+        import json
+
+        canonical = json.dumps(self.raw, sort_keys=True, separators=(",", ":"))
+        return hashlib.sha256(canonical.encode()).hexdigest()
+
+    @property
+    def n(self) -> int:
+        return int(self.q0.shape[0])
+
+    def with_method(self, method: str) -> "Spec":
+        """The same robot, tasks and scenario under another method (for comparisons)."""
+        from .load import parse_spec  # local: load imports this module
+
+        return parse_spec({**self.raw, "method": method}, source=f"{self.name} ({method})")
+
+
+# ---------------------------------------------------------------- vector layouts
+
+
+@dataclass(frozen=True)
+class Slot:
+    name: str
+    offset: int
+    size: int
+    unit: str
+    doc: str
+
+
+def _pack(slots: list[tuple[str, int, str, str]]) -> tuple[Slot, ...]:
+    out, k = [], 0
+    for name, size, unit, doc in slots:
+        out.append(Slot(name, k, size, unit, doc))
+        k += size
+    return tuple(out)
+
+
+def _task_unit(task: Task) -> str:
+    return {"position": "m", "joint": "rad (or m, prismatic)", "orientation": "1"}[task.type]
+
+
+def xd_layout(spec: Spec) -> tuple[Slot, ...]:
+    """Desired values: per task, position in task coordinates, joint value, or R_d."""
+    slots = []
+    for t in spec.tasks:
+        if t.type == "orientation":
+            slots.append((f"{t.name}", 9, "1", f"R_d of {t.frame}, world <- desired, row-major"))
+        elif t.type == "position":
+            slots.append((f"{t.name}", t.dim, "m", f"position of {t.frame} along the task axes"))
+        else:
+            slots.append((f"{t.name}", 1, "rad", f"angle of joint {t.joint}"))
+    return _pack(slots)
+
+
+def state_layout(spec: Spec) -> tuple[Slot, ...]:
+    """Controller state. state[0] is the tank energy [J] (0 and unused for classical)."""
+    slots = [("tank_energy", 1, "J", "tank energy E_t" if spec.method != "classical" else "unused (0)")]
+    if spec.method == "previous":
+        for t in spec.tasks[1:]:
+            if t.type == "orientation":
+                slots.append((f"{t.name}_hat", 9, "1", f"R_hat of task {t.name}, row-major"))
+            else:
+                slots.append((f"{t.name}_hat", t.dim, _task_unit(t), f"x_hat of task {t.name}"))
+    return _pack(slots)
+
+
+DIAG_HEAD = (
+    ("storage", 1, "J", "storage function S (26) at this sample"),
+    ("kinetic", 1, "J", "1/2 dq^T M dq"),
+    ("potential", 1, "J", "sum of the task potentials V_i"),
+    ("tank_energy", 1, "J", "tank energy E_t at this sample (0 for classical)"),
+    ("alpha", 1, "1", "valve alpha used this step (previous: 1 active, 0 not)"),
+    ("gamma", 1, "1", "overflow valve gamma used this step"),
+    ("tank_power", 1, "W", "dE_t/dt used for this step's tank update"),
+)
+
+
+def diag_layout(spec: Spec) -> tuple[Slot, ...]:
+    slots = list(DIAG_HEAD)
+    for t in spec.tasks:
+        slots.append((f"V_{t.name}", 1, "J", f"potential of task {t.name}"))
+    for t in spec.tasks:
+        if t.type == "orientation":
+            slots.append((f"err_{t.name}", 1, "rad", f"rotation angle between R and R_d of {t.name}"))
+        else:
+            slots.append((f"err_{t.name}", t.dim, _task_unit(t), f"x - x_d of task {t.name}"))
+    return _pack(slots)
+
+
+def layout_size(slots: tuple[Slot, ...]) -> int:
+    return sum(s.size for s in slots)

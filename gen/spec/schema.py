@@ -1,0 +1,143 @@
+"""JSON Schema of the task spec (YAML). The spec reference in the docs is generated from it."""
+
+from __future__ import annotations
+
+_number = {"type": "number"}
+_vec3 = {"type": "array", "items": _number, "minItems": 3, "maxItems": 3}
+_gain = {
+    "description": "scalar (times identity), per-axis list (diagonal), or full m x m matrix",
+    "anyOf": [
+        {"type": "number"},
+        {"type": "array", "items": {"type": "number"}, "minItems": 1},
+        {"type": "array", "items": {"type": "array", "items": {"type": "number"}}, "minItems": 1},
+    ],
+}
+_axis_name = {"enum": ["x", "y", "z"]}
+
+SCHEMA: dict = {
+    "$schema": "https://json-schema.org/draft/2020-12/schema",
+    "title": "tankctl task spec",
+    "type": "object",
+    "additionalProperties": False,
+    "required": ["name", "robot", "method", "sample_time", "tasks", "q0"],
+    "properties": {
+        "name": {
+            "type": "string",
+            "pattern": "^[a-z][a-z0-9_]*$",
+            "description": "controller name: C identifier prefix of every exported symbol",
+        },
+        "robot": {
+            "type": "object",
+            "additionalProperties": False,
+            "required": ["name"],
+            "properties": {
+                "name": {"type": "string", "description": "robot name (panda, ur5, double_pendulum, ...) or path to a .urdf/.xml file"},
+                "lock": {
+                    "description": "joints fixed out of the model: list of names (at 0) or {name: value [rad or m]}",
+                    "anyOf": [
+                        {"type": "array", "items": {"type": "string"}},
+                        {"type": "object", "additionalProperties": {"type": "number"}},
+                    ],
+                },
+                "frames": {
+                    "type": "array",
+                    "description": "extra named frames at an offset from a parent frame (e.g. a TCP)",
+                    "items": {
+                        "type": "object",
+                        "additionalProperties": False,
+                        "required": ["name", "parent"],
+                        "properties": {
+                            "name": {"type": "string"},
+                            "parent": {"type": "string"},
+                            "translation": {**_vec3, "description": "offset in the parent frame [m]"},
+                            "rpy_deg": {**_vec3, "description": "roll, pitch, yaw relative to the parent [deg]"},
+                        },
+                    },
+                },
+            },
+        },
+        "method": {"enum": ["classical", "previous", "proposed"], "description": "control law"},
+        "sample_time": {"type": "number", "description": "controller sample time [s]"},
+        "q0": {"type": "array", "items": _number, "description": "initial joint configuration [rad]"},
+        "tank": {
+            "type": "object",
+            "additionalProperties": False,
+            "required": ["E0", "E_min", "E_max", "delta_alpha"],
+            "description": "energy tank (required for previous and proposed)",
+            "properties": {
+                "E0": {**_number, "description": "initial tank energy [J]"},
+                "E_min": {**_number, "description": "lower tank limit [J], > 0"},
+                "E_max": {**_number, "description": "overflow level [J], > E_min"},
+                "delta_alpha": {**_number, "description": "valve smoothing width (15) [J], >= 0"},
+            },
+        },
+        "tasks": {
+            "type": "array",
+            "minItems": 1,
+            "description": "ordered tasks, highest priority first; dimensions sum to n",
+            "items": {
+                "type": "object",
+                "additionalProperties": False,
+                "required": ["name", "type", "K", "D"],
+                "properties": {
+                    "name": {"type": "string", "pattern": "^[A-Za-z][A-Za-z0-9_]*$"},
+                    "type": {"enum": ["position", "orientation", "joint"]},
+                    "frame": {"type": "string", "description": "frame of a position or orientation task"},
+                    "joint": {"type": "string", "description": "joint of a joint task"},
+                    "axes": {
+                        "description": "position task axes: {rotation, select} or explicit unit rows in the base frame",
+                        "anyOf": [
+                            {
+                                "type": "object",
+                                "additionalProperties": False,
+                                "properties": {
+                                    "rotation": {
+                                        "type": "object",
+                                        "additionalProperties": False,
+                                        "required": ["axis", "angle_deg"],
+                                        "properties": {"axis": _axis_name, "angle_deg": _number},
+                                        "description": "rotation of the base frame about one of its axes",
+                                    },
+                                    "select": {"type": "array", "items": _axis_name, "minItems": 1, "maxItems": 3},
+                                },
+                            },
+                            {"type": "array", "items": _vec3, "minItems": 1, "maxItems": 3},
+                        ],
+                    },
+                    "K": {**_gain, "description": "stiffness [N/m, Nm/rad]; " + _gain["description"]},
+                    "D": {**_gain, "description": "damping [Ns/m, Nms/rad]; " + _gain["description"]},
+                    "saturation": {**_number, "description": "bound on the elastic force, per element (norm for orientation) [N or Nm]"},
+                    "K_P": {**_number, "description": "previous method drift gain [1/s]"},
+                    "beta": {**_number, "description": "damping refill coefficient in [0, 1] (default 0)"},
+                },
+            },
+        },
+        "scenario": {
+            "type": "object",
+            "additionalProperties": False,
+            "properties": {
+                "dq0": {"type": "array", "items": _number, "description": "initial joint velocity [rad/s] (default 0)"},
+                "duration": {**_number, "description": "simulated time [s]"},
+                "initial": {
+                    "type": "object",
+                    "description": "task -> set-point at t=0 (default: the task value at q0)",
+                    "additionalProperties": {"type": "array", "items": _number},
+                },
+                "steps": {
+                    "type": "array",
+                    "items": {
+                        "type": "object",
+                        "additionalProperties": False,
+                        "required": ["t", "task"],
+                        "properties": {
+                            "t": {**_number, "description": "time of the step [s]"},
+                            "task": {"type": "string"},
+                            "offset": {"type": "array", "items": _number, "description": "relative to the initial set-point (orientation: rotation vector [rad])"},
+                            "value": {"type": "array", "items": _number, "description": "absolute set-point (orientation: R_d row-major)"},
+                        },
+                    },
+                },
+            },
+        },
+    },
+}
