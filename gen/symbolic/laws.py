@@ -1,0 +1,172 @@
+"""The three control laws as CasADi SX Functions: step(q, dq, xd, dt, state) -> (tau, state+, diag).
+
+Exactly the step of tools/docs/control-step.md. Gains and tank parameters are constants
+of the generated code; q, dq, xd, dt and the state are inputs.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import casadi as ca
+
+from ..bridge.primitives import Primitives, robot_primitives
+from ..robots import Robot
+from ..spec.model import Spec, Task, diag_layout, layout_size, state_layout, xd_layout
+from .hierarchy import hierarchy
+from .linalg import so3_exp, vex
+from .tasks import desired_slice, elastic, task_kinematics
+
+
+@dataclass
+class LawFunctions:
+    step: ca.Function  # (q, dq, xd, dt, state) -> (tau, state_next, diag)
+    init: ca.Function  # (q0) -> state0
+    gravity: ca.Function  # (q) -> g, the fallback torque
+
+
+def _valve(E: ca.SX, E_min: float, delta: float) -> ca.SX:
+    """alpha(E_t) of (15)."""
+    if delta == 0:
+        return ca.if_else(E <= E_min, 0.0, 1.0)
+    smooth = 0.5 * (1.0 - ca.cos(math.pi * (E - E_min) / delta))
+    return ca.if_else(E <= E_min, 0.0, ca.if_else(E < E_min + delta, smooth, 1.0))
+
+
+def _flat(task: Task, x: ca.SX) -> ca.SX:
+    """A task value as the flat vector stored in xd/state (orientation: row-major R)."""
+    return ca.reshape(x.T, 9, 1) if task.type == "orientation" else x
+
+
+def _qf(D, a: ca.SX, b: ca.SX | None = None) -> ca.SX:
+    b = a if b is None else b
+    return ca.dot(a, ca.DM(D) @ b)
+
+
+def build_law(spec: Spec, robot: Robot, prim: Primitives | None = None, prefix: str = "") -> LawFunctions:
+    """The law's CasADi Functions, named `{prefix}step`, `{prefix}init`, `{prefix}gravity`."""
+    n = robot.nv
+    tasks = spec.tasks
+    prim = prim or robot_primitives(robot, sorted({t.frame for t in tasks if t.frame}))
+    nxd, ns, nd = (layout_size(f(spec)) for f in (xd_layout, state_layout, diag_layout))
+    q, dq = ca.SX.sym("q", n), ca.SX.sym("dq", n)
+    xd, dt, state = ca.SX.sym("xd", nxd), ca.SX.sym("dt"), ca.SX.sym("state", ns)
+
+    M, C, g = prim.M(q), prim.C(q, dq), prim.g(q)
+    kin = [task_kinematics(t, robot, prim, q, dq) for t in tasks]
+    Js = [k.J for k in kin]
+    H = hierarchy(M, C, Js, q, dq)
+    xdot = [J @ dq for J in Js]
+    offs = [s.offset for s in xd_layout(spec)]
+    yd = [desired_slice(t, xd, o) for t, o in zip(tasks, offs)]
+
+    # The spring point and its rate: x itself, or the previous method's x_hat (i >= 2).
+    E = state[0]
+    alpha = ca.SX(1.0)
+    gamma = ca.SX(0.0)
+    power = ca.SX(0.0)
+    state_next = ca.SX(state)
+    # Springs at the true task values: the errors reported, and the forces of the
+    # classical and proposed laws (the previous law re-evaluates them at x_hat).
+    FKs, Vs, errs = (list(c) for c in zip(*(elastic(t, k.x, yd[i]) for i, (t, k) in enumerate(zip(tasks, kin)))))
+
+    if spec.method == "previous":
+        taus, Vs, state_next, alpha, gamma, power = _previous(spec, kin, xdot, H, yd, state, dt)
+    else:
+        Fs = [FKs[i] - ca.DM(t.D) @ xdot[i] for i, t in enumerate(tasks)]
+        if spec.method == "classical":
+            taus = [H.N[i] @ (Js[i].T @ Fs[i]) for i in range(len(tasks))]
+        else:
+            tank = spec.tank
+            alpha0 = _valve(E, tank.E_min, tank.delta_alpha)
+            P_D = sum(t.beta * _qf(t.D, xdot[i]) for i, t in enumerate(tasks) if t.beta > 0) or ca.SX(0.0)
+            P_w = sum(ca.dot(xdot[i] - H.kappa[i], Fs[i]) for i in range(1, len(tasks))) if len(tasks) > 1 else ca.SX(0.0)
+            # Discrete-time guard: limit the valve so this step cannot overdraw the tank.
+            overdraw = ca.logic_and(P_w < 0, E + dt * (P_D + alpha0 * P_w) < tank.E_min)
+            denom = ca.if_else(P_w < 0, -dt * P_w, 1.0)
+            alpha_lim = ca.fmin(ca.fmax((E - tank.E_min + dt * P_D) / denom, 0.0), alpha0)
+            alpha = ca.if_else(overdraw, alpha_lim, alpha0)
+            power_raw = P_D + alpha * P_w
+            gamma = ca.if_else(ca.logic_and(E >= tank.E_max, power_raw > 0), 0.0, 1.0)
+            power = gamma * power_raw
+            E_next = E + dt * power
+            E_next = ca.if_else(E >= tank.E_min, ca.fmax(E_next, tank.E_min), E_next)
+            state_next = ca.vertcat(E_next)
+            taus = [Js[i].T @ Fs[i] + alpha * ((H.N[i] - ca.SX.eye(n)) @ (Js[i].T @ Fs[i])) for i in range(len(tasks))]
+
+    tau = g + H.tau_mu
+    for ti in taus:
+        tau += ti
+    potential = sum(Vs)
+    tank_energy = ca.SX(0.0) if spec.method == "classical" else E
+    S = H.kinetic + potential + tank_energy
+    diag = ca.vertcat(S, H.kinetic, potential, tank_energy, alpha, gamma, power, *Vs, *errs)
+    assert diag.shape[0] == nd and state_next.shape[0] == ns
+
+    step = ca.Function(
+        f"{prefix}step", [q, dq, xd, dt, state], [tau, state_next, diag],
+        ["q", "dq", "xd", "dt", "state"], ["tau", "state_next", "diag"], {"cse": True},
+    )
+    # init: E0, and x_hat_i = x_i(q0) for the previous method.
+    q0 = ca.SX.sym("q0", n)
+    kin0 = [task_kinematics(t, robot, prim, q0, ca.SX.zeros(n)) for t in tasks]
+    E0 = 0.0 if spec.tank is None or spec.method == "classical" else spec.tank.E0
+    parts = [ca.SX(E0)]
+    if spec.method == "previous":
+        parts += [_flat(t, k.x) for t, k in zip(tasks[1:], kin0[1:])]
+    init = ca.Function(f"{prefix}init", [q0], [ca.vertcat(*parts)], ["q0"], ["state0"], {"cse": True})
+    gravity = ca.Function(f"{prefix}gravity", [q], [g], ["q"], ["g"], {"cse": True})
+    return LawFunctions(step, init, gravity)
+
+
+def _previous(spec: Spec, kin, xdot, H, yd, state, dt):
+    """The paper's ref. [11]: x_hat_i for i >= 2, one global tank paying exactly the activity."""
+    tasks, tank = spec.tasks, spec.tank
+    E = state[0]
+    layout = state_layout(spec)
+    t1 = tasks[0]
+    FK1, V1, _ = elastic(t1, kin[0].x, yd[0])
+    F1 = FK1 - ca.DM(t1.D) @ xdot[0]
+    taus = [kin[0].J.T @ F1]
+    Vs = [V1]
+    act, inact = [], []  # per task i >= 2: (rate, F, y_hat, V)
+    P_act, P_inact = ca.SX(0.0), ca.SX(0.0)
+    for i in range(1, len(tasks)):
+        t, k = tasks[i], kin[i]
+        slot = layout[i]
+        raw = state[slot.offset : slot.offset + slot.size]
+        if t.type == "orientation":
+            y_hat = ca.reshape(raw, 3, 3).T
+            drift = vex(0.5 * (k.x @ y_hat.T - y_hat @ k.x.T))
+        else:
+            y_hat = raw
+            drift = k.x - y_hat
+        FK, V, _ = elastic(t, y_hat, yd[i])
+        Vs.append(V)
+        rate_a = xdot[i] + t.K_P * drift
+        rate_i = H.kappa[i]
+        F_a = FK - ca.DM(t.D) @ rate_a
+        F_i = FK - ca.DM(t.D) @ rate_i
+        P_act += ca.dot(rate_a - H.kappa[i], F_a) + t.beta * _qf(t.D, rate_a)
+        P_inact += t.beta * _qf(t.D, rate_i)
+        act.append((rate_a, F_a, y_hat))
+        inact.append((rate_i, F_i, y_hat))
+    active = ca.logic_and(E >= tank.E_min, E + dt * P_act >= tank.E_min)
+    power_raw = ca.if_else(active, P_act, P_inact)
+    gamma = ca.if_else(ca.logic_and(E >= tank.E_max, power_raw > 0), 0.0, 1.0)
+    power = gamma * power_raw
+    next_parts = [E + dt * power]
+    for j, i in enumerate(range(1, len(tasks))):
+        t, k = tasks[i], kin[i]
+        rate = ca.if_else(active, act[j][0], inact[j][0])
+        F = ca.if_else(active, act[j][1], inact[j][1])
+        taus.append(H.N[i] @ (k.J.T @ F))
+        y_hat = act[j][2]
+        if t.type == "orientation":
+            nxt = so3_exp(rate * dt) @ y_hat
+        else:
+            nxt = y_hat + dt * rate
+        next_parts.append(_flat(t, nxt))
+    alpha = ca.if_else(active, 1.0, 0.0)
+    return taus, Vs, ca.vertcat(*next_parts), alpha, gamma, power

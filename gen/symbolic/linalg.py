@@ -1,0 +1,76 @@
+"""Small dense linear algebra on CasADi SX, written out so that every step is plain arithmetic.
+
+CasADi's own `solve` on SX expands a symbolic QR; a Cholesky factor written here is
+cheaper, and keeps `jtimes` (forward AD) through it simple.
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+
+
+def cholesky(A: ca.SX) -> ca.SX:
+    """Lower-triangular L with A = L L^T, for a symmetric positive definite SX matrix."""
+    n = A.shape[0]
+    L = ca.SX.zeros(n, n)
+    for j in range(n):
+        s = A[j, j]
+        for k in range(j):
+            s -= L[j, k] * L[j, k]
+        L[j, j] = ca.sqrt(s)
+        for i in range(j + 1, n):
+            s = A[i, j]
+            for k in range(j):
+                s -= L[i, k] * L[j, k]
+            L[i, j] = s / L[j, j]
+    return L
+
+
+def chol_solve(L: ca.SX, B: ca.SX) -> ca.SX:
+    """Solve (L L^T) X = B by forward and back substitution."""
+    n = L.shape[0]
+    cols = B.shape[1]
+    Y = ca.SX.zeros(n, cols)
+    for c in range(cols):
+        for i in range(n):
+            s = B[i, c]
+            for k in range(i):
+                s -= L[i, k] * Y[k, c]
+            Y[i, c] = s / L[i, i]
+    X = ca.SX.zeros(n, cols)
+    for c in range(cols):
+        for i in reversed(range(n)):
+            s = Y[i, c]
+            for k in range(i + 1, n):
+                s -= L[k, i] * X[k, c]
+            X[i, c] = s / L[i, i]
+    return X
+
+
+def spd_inverse(A: ca.SX) -> ca.SX:
+    """Inverse of a small SPD matrix (the m_i x m_i task inertias), symmetrised."""
+    X = chol_solve(cholesky(A), ca.SX.eye(A.shape[0]))
+    return 0.5 * (X + X.T)
+
+
+def vex(S: ca.SX) -> ca.SX:
+    """w with S = [w]x for the skew part of a 3x3 matrix S (assumed skew)."""
+    return ca.vertcat(S[2, 1], S[0, 2], S[1, 0])
+
+
+def skew(w: ca.SX) -> ca.SX:
+    return ca.vertcat(
+        ca.horzcat(0, -w[2], w[1]),
+        ca.horzcat(w[2], 0, -w[0]),
+        ca.horzcat(-w[1], w[0], 0),
+    )
+
+
+def so3_exp(phi: ca.SX) -> ca.SX:
+    """Rodrigues: exp([phi]x) = I + a [phi]x + b [phi]x^2, a = sin t / t, b = 2 sin^2(t/2) / t^2."""
+    theta = ca.sqrt(ca.dot(phi, phi))
+    safe = ca.if_else(theta > 0, theta, 1.0)
+    a = ca.if_else(theta > 0, ca.sin(theta) / safe, 1.0)
+    b = ca.if_else(theta > 0, 2.0 * ca.sin(0.5 * theta) ** 2 / (safe * safe), 0.5)
+    W = skew(phi)
+    return ca.SX.eye(3) + a * W + b * (W @ W)

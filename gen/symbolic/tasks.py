@@ -1,0 +1,92 @@
+"""Task coordinates, Jacobians, elastic forces and potentials on CasADi SX.
+
+Conventions (tools/docs/control-step.md): position x = A p (A's rows are the task axes
+in the world frame), joint x = q_j, orientation R (world <- frame); Jacobians are
+LOCAL_WORLD_ALIGNED. Every elastic force satisfies dV/dt = -F_K^T dy/dt exactly.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from ..bridge.primitives import Primitives
+from ..robots import Robot
+from ..spec.model import Task
+from .linalg import vex
+
+
+@dataclass
+class TaskKinematics:
+    task: Task
+    x: ca.SX  # position/joint: [m] column; orientation: R (3x3)
+    J: ca.SX  # [m x n]
+
+
+def task_kinematics(task: Task, robot: Robot, prim: Primitives, q: ca.SX, dq: ca.SX) -> TaskKinematics:
+    n = robot.nv
+    if task.type == "joint":
+        J = ca.SX.zeros(1, n)
+        J[0, robot.joint_index_v(task.joint)] = 1.0
+        return TaskKinematics(task, q[robot.joint_index_v(task.joint)], J)
+    p, R, J6, _dJ6 = prim.frames[task.frame].function(q, dq)
+    if task.type == "position":
+        A = ca.DM(task.axes)
+        return TaskKinematics(task, A @ p, A @ J6[0:3, :])
+    return TaskKinematics(task, R, J6[3:6, :])
+
+
+def _diag(K: np.ndarray) -> list[float]:
+    return [float(K[j, j]) for j in range(K.shape[0])]
+
+
+def elastic(task: Task, y: ca.SX, yd: ca.SX) -> tuple[ca.SX, ca.SX, ca.SX]:
+    """(F_K, V, err) at spring point y with set-point yd (orientation: 3x3 rotations).
+
+    err is y - yd for position/joint and the rotation angle for orientation.
+    """
+    if task.type == "orientation":
+        return _orientation(task, y, yd)
+    e = y - yd
+    if task.saturation is None:
+        K = ca.DM(task.K)
+        return -(K @ e), 0.5 * ca.dot(e, K @ e), e
+    bound = task.saturation
+    F, V = [], 0
+    for j, k in enumerate(_diag(task.K)):
+        ke = k * e[j]
+        F.append(-ca.fmin(ca.fmax(ke, -bound), bound))
+        V += ca.if_else(ca.fabs(ke) <= bound, 0.5 * k * e[j] ** 2, bound * ca.fabs(e[j]) - bound**2 / (2 * k))
+    return ca.vertcat(*F), V, e
+
+
+def _orientation(task: Task, R: ca.SX, Rd: ca.SX) -> tuple[ca.SX, ca.SX, ca.SX]:
+    k = float(task.K[0, 0])
+    Re = R @ Rd.T
+    u = vex(0.5 * (Re - Re.T))
+    c = 0.5 * (Re[0, 0] + Re[1, 1] + Re[2, 2] - 1.0)
+    s = ca.sqrt(ca.dot(u, u))
+    theta = ca.atan2(s, c)
+    bound = task.saturation
+    if bound is None or k <= bound:
+        return -k * u, k * (1.0 - c), theta
+    # Norm-clipped spring: the gradient of V(theta) = int_0^theta min(k sin t, bound) dt.
+    safe = ca.if_else(s > 0, s, 1.0)
+    scale = ca.if_else(k * s > bound, bound / (k * safe), 1.0)
+    th_star = math.asin(bound / k)
+    c_star = math.cos(th_star)
+    V_low = k * (1.0 - c)
+    V_mid = k * (1.0 - c_star) + bound * (theta - th_star)
+    V_high = k * (1.0 - c_star) + bound * (math.pi - 2 * th_star) + k * (-c_star - c)
+    V = ca.if_else(theta <= th_star, V_low, ca.if_else(theta <= math.pi - th_star, V_mid, V_high))
+    return -k * scale * u, V, theta
+
+
+def desired_slice(task: Task, xd: ca.SX, offset: int) -> ca.SX:
+    """The task's set-point from the xd vector (orientation: R_d from 9 row-major values)."""
+    if task.type == "orientation":
+        return ca.reshape(xd[offset : offset + 9], 3, 3).T  # row-major
+    return xd[offset : offset + task.dim]

@@ -1,0 +1,88 @@
+"""Load a compiled controller (ctypes) behind an API that mirrors its C API.
+
+Only the shared library and its spec-independent C ABI are needed: no CasADi at run time.
+"""
+
+from __future__ import annotations
+
+import ctypes
+from pathlib import Path
+
+import numpy as np
+
+from tankctl.errors import ControllerStatusError, TankctlError
+
+_dptr = ctypes.POINTER(ctypes.c_double)
+
+
+def _ptr(a: np.ndarray):
+    return a.ctypes.data_as(_dptr)
+
+
+class CompiledController:
+    """`NAME_init` / `NAME_step` of a generated controller.
+
+    Sizes come from the layouts the generator wrote into the header; pass them (or a
+    Spec via `from_spec`) so the Python side never guesses.
+    """
+
+    def __init__(self, library: Path, name: str, nq: int, nxd: int, nstate: int, ndiag: int):
+        self.library, self.name = Path(library), name
+        self.nq, self.nxd, self.nstate, self.ndiag = nq, nxd, nstate, ndiag
+        try:
+            # RTLD_LOCAL: two controllers in one process keep their symbols apart.
+            self._lib = ctypes.CDLL(str(self.library), mode=ctypes.RTLD_LOCAL)
+            self._init = getattr(self._lib, f"{name}_init")
+            self._step = getattr(self._lib, f"{name}_step")
+            self._status = getattr(self._lib, f"{name}_status_string")
+        except (OSError, AttributeError) as exc:
+            raise TankctlError(f"cannot load controller {name!r} from {self.library}: {exc}") from None
+        self._init.argtypes = [_dptr, _dptr]
+        self._init.restype = ctypes.c_int
+        self._step.argtypes = [_dptr, _dptr, _dptr, ctypes.c_double, _dptr, _dptr, _dptr]
+        self._step.restype = ctypes.c_int
+        self._status.argtypes = [ctypes.c_int]
+        self._status.restype = ctypes.c_char_p
+        self._tau = np.zeros(nq)
+        self._diag = np.zeros(ndiag)
+
+    @classmethod
+    def from_spec(cls, library: Path, spec) -> "CompiledController":
+        from tankctl.spec.model import diag_layout, layout_size, state_layout, xd_layout
+
+        return cls(library, spec.name, spec.n, *(layout_size(f(spec)) for f in (xd_layout, state_layout, diag_layout)))
+
+    def status_string(self, status: int) -> str:
+        return self._status(int(status)).decode()
+
+    def _vec(self, x, n: int, what: str) -> np.ndarray:
+        a = np.ascontiguousarray(x, dtype=np.float64)
+        if a.shape != (n,):
+            raise TankctlError(f"{what} must have shape ({n},), got {a.shape}")
+        return a
+
+    def init(self, q0) -> np.ndarray:
+        q0 = self._vec(q0, self.nq, "q0")
+        state = np.zeros(self.nstate)
+        status = self._init(_ptr(q0), _ptr(state))
+        if status:
+            raise ControllerStatusError(status, self.status_string(status))
+        return state
+
+    def step_raw(self, q, dq, xd, dt: float, state: np.ndarray, tau: np.ndarray, diag: np.ndarray | None) -> int:
+        """The C call itself: state updated in place, tau and diag written; returns the status."""
+        return self._step(_ptr(q), _ptr(dq), _ptr(xd), float(dt), _ptr(state), _ptr(tau),
+                          _ptr(diag) if diag is not None else None)
+
+    def step(self, q, dq, xd, dt: float, state) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(tau, next_state, diag); the given state is not modified. Raises on a non-zero status."""
+        q, dq = self._vec(q, self.nq, "q"), self._vec(dq, self.nq, "dq")
+        xd = self._vec(xd, self.nxd, "xd")
+        nxt = self._vec(state, self.nstate, "state").copy()
+        tau, diag = np.zeros(self.nq), np.zeros(self.ndiag)
+        status = self.step_raw(q, dq, xd, dt, nxt, tau, diag)
+        if status:
+            err = ControllerStatusError(status, self.status_string(status))
+            err.fallback_tau = tau
+            raise err
+        return tau, nxt, diag

@@ -1,0 +1,149 @@
+"""NumericController: the numeric reference of one control step, on the C API's vectors.
+
+Layouts (xd, state, diag) are those of tankctl.spec.model; the law is selected by
+spec.method. Shares no code with the symbolic path: only the robot model (Pinocchio,
+double) and the parsed spec. Units: q [rad], dq [rad/s], dt [s], tau [Nm], energies [J].
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+from tankctl.robots import Robot
+from tankctl.spec.load import robot_for
+from tankctl.spec.model import Spec, diag_layout, layout_size, state_layout, xd_layout
+
+from . import laws
+from . import tasks as tk
+from .hierarchy import Hierarchy, hierarchy
+from .kinematics import Kinematics, Snapshot
+
+
+@dataclass(frozen=True)
+class StepDetails:
+    """One step with every intermediate quantity, for tests and debugging."""
+
+    tau: np.ndarray
+    next_state: np.ndarray
+    diag: np.ndarray
+    sample: laws.Sample
+    law: laws.LawResult
+
+    @property
+    def snap(self) -> Snapshot:
+        return self.sample.snap
+
+    @property
+    def hier(self) -> Hierarchy:
+        return self.sample.hier
+
+
+def _vector(name: str, value, size: int) -> np.ndarray:
+    arr = np.asarray(value, dtype=float).reshape(-1)
+    if arr.shape != (size,):
+        raise ValueError(f"{name}: expected {size} values, got shape {np.shape(value)}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name}: expected finite values, got {arr.tolist()}")
+    return arr
+
+
+class NumericController:
+    """The numeric reference implementation of spec.method (classical, previous, proposed)."""
+
+    def __init__(self, spec: Spec, robot: Robot | None = None):
+        self.spec = spec
+        self.robot = robot if robot is not None else robot_for(spec.robot)
+        self.tasks = spec.tasks
+        self.method = spec.method
+        self.kin = Kinematics(self.robot, spec.tasks)
+        self.xd_slots = xd_layout(spec)
+        self.state_slots = state_layout(spec)
+        self.diag_slots = diag_layout(spec)
+        self.nq = self.robot.nv
+        self.nxd = layout_size(self.xd_slots)
+        self.nstate = layout_size(self.state_slots)
+        self.ndiag = layout_size(self.diag_slots)
+
+    # ------------------------------------------------------------ vectors <-> values
+
+    def _split(self, vec: np.ndarray, slots, tasks) -> tuple:
+        return tuple(tk.from_flat(t, vec[s.offset:s.offset + s.size]) for t, s in zip(tasks, slots))
+
+    def _xhat(self, state: np.ndarray) -> tuple:
+        """x_hat_i (tasks 2..r) from a previous-method state vector."""
+        return self._split(state, self.state_slots[1:], self.tasks[1:])
+
+    def desired_at_q(self, q) -> np.ndarray:
+        """xd equal to the current task values x_i(q) (orientation: R_d = R(q), row-major)."""
+        x = self.kin.values(_vector("q", q, self.nq))
+        return np.concatenate([tk.to_flat(t, v) for t, v in zip(self.tasks, x)])
+
+    def init(self, q0) -> np.ndarray:
+        """Initial state: E = E0 (0 for classical); previous: x_hat_i = x_i(q0)."""
+        q0 = _vector("q0", q0, self.nq)
+        E0 = 0.0 if self.method == "classical" else self.spec.tank.E0
+        parts = [np.array([E0])]
+        if self.method == "previous":
+            x = self.kin.values(q0)
+            parts += [tk.to_flat(t, v) for t, v in zip(self.tasks[1:], x[1:])]
+        state = np.concatenate(parts)
+        assert state.shape == (self.nstate,)
+        return state
+
+    # ------------------------------------------------------------ the step
+
+    def parts(self, q, dq, basis: Sequence[tuple[np.ndarray, np.ndarray]] | None = None
+              ) -> tuple[Snapshot, Hierarchy]:
+        """Robot snapshot and hierarchy at (q, dq); `basis` as in hierarchy.hierarchy."""
+        q = _vector("q", q, self.nq)
+        dq = _vector("dq", dq, self.nq)
+        snap = self.kin.evaluate(q, dq)
+        return snap, hierarchy(snap.M, snap.C, snap.J, snap.dJ, dq, basis)
+
+    def details(self, q, dq, xd, dt, state, method: str | None = None) -> StepDetails:
+        """One step with all intermediates; `method` overrides spec.method (same layouts)."""
+        method = method or self.method
+        dq = _vector("dq", dq, self.nq)
+        xd = _vector("xd", xd, self.nxd)
+        state = _vector("state", state, self.nstate)
+        dt = float(dt)
+        if not dt > 0.0:
+            raise ValueError(f"dt: expected a sample time > 0 [s], got {dt}")
+        snap, hier = self.parts(q, dq)
+        sample = laws.Sample(self.tasks, snap, hier, self._split(xd, self.xd_slots, self.tasks), dq, dt)
+        E = float(state[0])
+        next_state = state.copy()
+        if method == "classical":
+            law = laws.classical(sample)
+            E_diag = 0.0
+        elif method == "proposed":
+            law = laws.proposed(sample, self.spec.tank, E)
+            next_state[0], E_diag = law.E_next, E
+        elif method == "previous":
+            if self.method != "previous":
+                raise ValueError("the previous law needs a spec with method 'previous' (its state layout)")
+            law = laws.previous(sample, self.spec.tank, E, self._xhat(state))
+            next_state[0], E_diag = law.E_next, E
+            for slot, t, xh in zip(self.state_slots[1:], self.tasks[1:], law.xhat_next):
+                next_state[slot.offset:slot.offset + slot.size] = tk.to_flat(t, xh)
+        else:
+            raise ValueError(f"method: {method!r} is not one of classical, previous, proposed")
+        diag = self._diag(sample, law, E_diag)
+        return StepDetails(law.tau, next_state, diag, sample, law)
+
+    def step(self, q, dq, xd, dt, state) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """tau [Nm], next state, diag for one control step of spec.method."""
+        d = self.details(q, dq, xd, dt, state)
+        return d.tau, d.next_state, d.diag
+
+    def _diag(self, s: laws.Sample, law: laws.LawResult, E: float) -> np.ndarray:
+        kinetic = 0.5 * float(s.dq @ s.snap.M @ s.dq)
+        potential = float(sum(law.V))
+        head = [kinetic + potential + E, kinetic, potential, E, law.alpha, law.gamma, law.tank_power]
+        errs = [tk.error(t, x, xd) for t, x, xd in zip(self.tasks, s.snap.x, s.xd)]
+        diag = np.concatenate([np.array(head), np.array(law.V), *errs])
+        assert diag.shape == (self.ndiag,)
+        return diag

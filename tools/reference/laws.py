@@ -1,0 +1,143 @@
+"""The three control laws for one sample, exactly as tools/docs/control-step.md fixes them.
+
+Each law takes a `Sample` (robot snapshot, hierarchy, desired values, dq, dt) and returns
+a `LawResult`; packing into the C API's vectors is done by controller.py.
+Units: tau [Nm], E [J], P [W], dt [s].
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from tankctl.spec.model import Tank, Task
+
+from . import tasks as tk
+from .hierarchy import Hierarchy
+from .kinematics import Snapshot
+
+
+@dataclass(frozen=True)
+class Sample:
+    tasks: tuple[Task, ...]
+    snap: Snapshot
+    hier: Hierarchy
+    xd: tuple  # per task: desired value (vector or R_d)
+    dq: np.ndarray
+    dt: float
+
+    @property
+    def xdot(self) -> list[np.ndarray]:
+        """x_i rates J_i dq (orientation: world angular velocity)."""
+        return [J @ self.dq for J in self.snap.J]
+
+    def base_torque(self) -> np.ndarray:
+        """g + tau_mu."""
+        return self.snap.g + self.hier.tau_mu
+
+
+@dataclass(frozen=True)
+class LawResult:
+    tau: np.ndarray  # (n,) [Nm]
+    E_next: float  # tank energy after the step [J] (0 for classical)
+    xhat_next: tuple  # previous: x_hat_i^+ for i >= 2; () otherwise
+    F: tuple[np.ndarray, ...]  # task forces F_i used
+    V: tuple[float, ...]  # task potentials entering S (previous: V_i(x_hat_i) for i >= 2)
+    alpha: float
+    gamma: float
+    tank_power: float  # gamma P [W]
+    P: float  # the tank power before the overflow valve [W]
+
+
+def valve(E: float, tank: Tank) -> float:
+    """alpha(E) per (15); delta_alpha = 0 gives a step at E_min (0 at E = E_min)."""
+    if E <= tank.E_min:
+        return 0.0
+    if E < tank.E_min + tank.delta_alpha:
+        return 0.5 * (1.0 - math.cos(math.pi * (E - tank.E_min) / tank.delta_alpha))
+    return 1.0
+
+
+def _overflow(E: float, P: float, tank: Tank) -> float:
+    """gamma per (17)."""
+    return 0.0 if (E >= tank.E_max and P > 0.0) else 1.0
+
+
+def _springs(s: Sample) -> tuple[list[np.ndarray], list[float], list[np.ndarray]]:
+    """F_K(x_i), V(x_i) and the full force F_i = F_K - D_i xdot_i at the true x_i."""
+    FK, V, F = [], [], []
+    for t, x, xd, xdot in zip(s.tasks, s.snap.x, s.xd, s.xdot):
+        fk, v = tk.elastic(t, x, xd)
+        FK.append(fk)
+        V.append(v)
+        F.append(fk - t.D @ xdot)
+    return FK, V, F
+
+
+def classical(s: Sample) -> LawResult:
+    """tau = g + tau_mu + sum N_i J_i^T F_i."""
+    _, V, F = _springs(s)
+    tau = s.base_torque() + sum(s.hier.projected(i, J, f) for i, (J, f) in enumerate(zip(s.snap.J, F)))
+    return LawResult(tau, 0.0, (), tuple(F), tuple(V), 1.0, 0.0, 0.0, 0.0)
+
+
+def proposed(s: Sample, tank: Tank, E: float) -> LawResult:
+    """(14)-(17) with the discrete-time guard on the valve."""
+    _, V, F = _springs(s)
+    xdot, h, dt = s.xdot, s.hier, s.dt
+    alpha0 = valve(E, tank)
+    P_D = sum(t.beta * float(xd_ @ t.D @ xd_) for t, xd_ in zip(s.tasks, xdot))
+    P_w = sum(float(w @ f) for w, f in zip(h.w, F))
+    alpha = alpha0
+    if P_w < 0.0 and E + dt * (P_D + alpha0 * P_w) < tank.E_min:
+        alpha = min(max((E - tank.E_min + dt * P_D) / (-dt * P_w), 0.0), alpha0)
+    P = P_D + alpha * P_w
+    gamma = _overflow(E, P, tank)
+    tau = s.base_torque()
+    for i, (J, f) in enumerate(zip(s.snap.J, F)):
+        JtF = J.T @ f
+        tau = tau + JtF + alpha * (h.projected(i, J, f) - JtF)
+    E_next = E + dt * gamma * P
+    if E >= tank.E_min:
+        E_next = max(E_next, tank.E_min)
+    return LawResult(tau, E_next, (), tuple(F), tuple(V), alpha, gamma, gamma * P, P)
+
+
+def previous(s: Sample, tank: Tank, E: float, xhat: tuple) -> LawResult:
+    """The paper's ref. [11]: x_hat_i (i >= 2) with drift compensation, one global tank.
+
+    `xhat` holds x_hat_i for tasks 2..r (vector or R_hat).
+    """
+    tasks, h, dt, xdot = s.tasks, s.hier, s.dt, s.xdot
+    t1 = tasks[0]
+    fk1, V1 = tk.elastic(t1, s.snap.x[0], s.xd[0])
+    F1 = fk1 - t1.D @ xdot[0]
+    FK, V, rate_act, F_act = [], [], [], []
+    P_act = 0.0
+    for i in range(1, len(tasks)):
+        t = tasks[i]
+        fk, v = tk.elastic(t, xhat[i - 1], s.xd[i])
+        rate = xdot[i] + t.K_P * tk.drift(t, s.snap.x[i], xhat[i - 1])
+        f = fk - t.D @ rate
+        P_act += float((rate - h.kappa[i]) @ f) + t.beta * float(rate @ t.D @ rate)
+        FK.append(fk)
+        V.append(v)
+        rate_act.append(rate)
+        F_act.append(f)
+    active = E >= tank.E_min and E + dt * P_act >= tank.E_min
+    if active:
+        rates, F, P = rate_act, F_act, P_act
+    else:
+        rates = [h.kappa[i] for i in range(1, len(tasks))]
+        F = [fk - t.D @ r for fk, t, r in zip(FK, tasks[1:], rates)]
+        P = sum(t.beta * float(r @ t.D @ r) for t, r in zip(tasks[1:], rates))
+    gamma = _overflow(E, P, tank)
+    tau = s.base_torque() + s.snap.J[0].T @ F1
+    for i in range(1, len(tasks)):
+        tau = tau + h.projected(i, s.snap.J[i], F[i - 1])
+    xhat_next = tuple(tk.integrate(t, xh, r, dt) for t, xh, r in zip(tasks[1:], xhat, rates))
+    E_next = E + dt * gamma * P
+    return LawResult(tau, E_next, xhat_next, (F1, *F), (V1, *V), 1.0 if active else 0.0,
+                     gamma, gamma * P, P)
