@@ -35,16 +35,17 @@ class CompiledController:
             self._init = getattr(self._lib, f"{name}_init")
             self._step = getattr(self._lib, f"{name}_step")
             self._status = getattr(self._lib, f"{name}_status_string")
+            self._task_values = getattr(self._lib, f"{name}_task_values")
         except (OSError, AttributeError) as exc:
             raise TankctlError(f"cannot load controller {name!r} from {self.library}: {exc}") from None
         self._init.argtypes = [_dptr, _dptr]
         self._init.restype = ctypes.c_int
         self._step.argtypes = [_dptr, _dptr, _dptr, ctypes.c_double, _dptr, _dptr, _dptr]
         self._step.restype = ctypes.c_int
+        self._task_values.argtypes = [_dptr, _dptr]
+        self._task_values.restype = ctypes.c_int
         self._status.argtypes = [ctypes.c_int]
         self._status.restype = ctypes.c_char_p
-        self._tau = np.zeros(nq)
-        self._diag = np.zeros(ndiag)
 
     @classmethod
     def from_spec(cls, library: Path, spec) -> "CompiledController":
@@ -68,6 +69,15 @@ class CompiledController:
         if status:
             raise ControllerStatusError(status, self.status_string(status))
         return state
+
+    def task_values(self, q) -> np.ndarray:
+        """x(q) in the xd layout: the set-point that holds the current pose."""
+        q = self._vec(q, self.nq, "q")
+        xd = np.zeros(self.nxd)
+        status = self._task_values(_ptr(q), _ptr(xd))
+        if status:
+            raise ControllerStatusError(status, self.status_string(status))
+        return xd
 
     def step_raw(self, q, dq, xd, dt: float, state: np.ndarray, tau: np.ndarray, diag: np.ndarray | None) -> int:
         """The C call itself: state updated in place, tau and diag written; returns the status."""

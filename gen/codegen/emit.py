@@ -115,6 +115,11 @@ int {p}_init(const double *q0, double *state);
 int {p}_step(const double *q, const double *dq, const double *xd, double dt,
              double *state, double *tau, double *diag);
 
+/* The current task values at q, in the xd layout (orientation: R(q) row-major):
+ * set xd to this at start-up to hold the current pose. Returns {P}_OK,
+ * {P}_ERR_NULL or {P}_ERR_NONFINITE_INPUT. */
+int {p}_task_values(const double *q, double *xd);
+
 /* A static string describing a status code. */
 const char *{p}_status_string(int status);
 
@@ -185,6 +190,19 @@ int {p}_init(const double *q0, double *state) {{
   return {p}_all_finite(state, {P}_NSTATE) ? {P}_OK : {P}_ERR_NONFINITE_OUTPUT;
 }}
 
+int {p}_task_values(const double *q, double *xd) {{
+  const casadi_real *arg[1];
+  casadi_real *res[1];
+  casadi_int iw[{iw(law.task_values)}];
+  casadi_real w[{w(law.task_values)}];
+  if (q == 0 || xd == 0) return {P}_ERR_NULL;
+  if (!{p}_all_finite(q, {P}_NQ)) return {P}_ERR_NONFINITE_INPUT;
+  arg[0] = q;
+  res[0] = xd;
+  {p}_kernel_task_values(arg, res, iw, w, 0);
+  return {P}_OK;
+}}
+
 int {p}_step(const double *q, const double *dq, const double *xd, double dt,
              double *state, double *tau, double *diag) {{
   const casadi_real *arg[5];
@@ -236,7 +254,7 @@ const char *{p}_status_string(int status) {{
 def generate_c(spec: Spec, law: LawFunctions, n_q: int) -> GeneratedC:
     p = spec.name
     cg = ca.CodeGenerator(f"{p}.c", {"with_header": False, "with_export": False, "include_math": True})
-    for fn in (law.step, law.init, law.gravity):
+    for fn in (law.step, law.init, law.gravity, law.task_values):
         if not fn.name().startswith(f"{p}_kernel_"):
             raise ValueError(f"build the law with prefix='{p}_kernel_' (got {fn.name()!r})")
         cg.add(fn)

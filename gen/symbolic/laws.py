@@ -24,6 +24,7 @@ class LawFunctions:
     step: ca.Function  # (q, dq, xd, dt, state) -> (tau, state_next, diag)
     init: ca.Function  # (q0) -> state0
     gravity: ca.Function  # (q) -> g, the fallback torque
+    task_values: ca.Function  # (q) -> x(q) in the xd layout (to hold the current pose)
 
 
 def _valve(E: ca.SX, E_min: float, delta: float) -> ca.SX:
@@ -80,8 +81,8 @@ def build_law(spec: Spec, robot: Robot, prim: Primitives | None = None, prefix: 
         else:
             tank = spec.tank
             alpha0 = _valve(E, tank.E_min, tank.delta_alpha)
-            P_D = sum(t.beta * _qf(t.D, xdot[i]) for i, t in enumerate(tasks) if t.beta > 0) or ca.SX(0.0)
-            P_w = sum(ca.dot(xdot[i] - H.kappa[i], Fs[i]) for i in range(1, len(tasks))) if len(tasks) > 1 else ca.SX(0.0)
+            P_D = sum((t.beta * _qf(t.D, xdot[i]) for i, t in enumerate(tasks) if t.beta > 0), ca.SX(0.0))
+            P_w = sum((ca.dot(xdot[i] - H.kappa[i], Fs[i]) for i in range(1, len(tasks))), ca.SX(0.0))
             # Discrete-time guard: limit the valve so this step cannot overdraw the tank.
             overdraw = ca.logic_and(P_w < 0, E + dt * (P_D + alpha0 * P_w) < tank.E_min)
             denom = ca.if_else(P_w < 0, -dt * P_w, 1.0)
@@ -117,7 +118,11 @@ def build_law(spec: Spec, robot: Robot, prim: Primitives | None = None, prefix: 
         parts += [_flat(t, k.x) for t, k in zip(tasks[1:], kin0[1:])]
     init = ca.Function(f"{prefix}init", [q0], [ca.vertcat(*parts)], ["q0"], ["state0"], {"cse": True})
     gravity = ca.Function(f"{prefix}gravity", [q], [g], ["q"], ["g"], {"cse": True})
-    return LawFunctions(step, init, gravity)
+    task_values = ca.Function(
+        f"{prefix}task_values", [q0], [ca.vertcat(*(_flat(t, k.x) for t, k in zip(tasks, kin0)))],
+        ["q"], ["x"], {"cse": True},
+    )
+    return LawFunctions(step, init, gravity, task_values)
 
 
 def _previous(spec: Spec, kin, xdot, H, yd, state, dt):
@@ -156,7 +161,9 @@ def _previous(spec: Spec, kin, xdot, H, yd, state, dt):
     power_raw = ca.if_else(active, P_act, P_inact)
     gamma = ca.if_else(ca.logic_and(E >= tank.E_max, power_raw > 0), 0.0, 1.0)
     power = gamma * power_raw
-    next_parts = [E + dt * power]
+    E_next = E + dt * power
+    # Rounding only: the guard already keeps E_next >= E_min.
+    next_parts = [ca.if_else(E >= tank.E_min, ca.fmax(E_next, tank.E_min), E_next)]
     for j, i in enumerate(range(1, len(tasks))):
         t, k = tasks[i], kin[i]
         rate = ca.if_else(active, act[j][0], inact[j][0])

@@ -69,12 +69,19 @@ class NumericController:
 
     # ------------------------------------------------------------ vectors <-> values
 
-    def _split(self, vec: np.ndarray, slots, tasks) -> tuple:
+    @staticmethod
+    def _split(vec: np.ndarray, slots, tasks) -> tuple:
         return tuple(tk.from_flat(t, vec[s.offset:s.offset + s.size]) for t, s in zip(tasks, slots))
 
-    def _xhat(self, state: np.ndarray) -> tuple:
-        """x_hat_i (tasks 2..r) from a previous-method state vector."""
-        return self._split(state, self.state_slots[1:], self.tasks[1:])
+    def unpack_xd(self, xd) -> tuple:
+        """Per task desired value from an xd vector (orientation: R_d as 3x3)."""
+        return self._split(_vector("xd", xd, self.nxd), self.xd_slots, self.tasks)
+
+    def unpack_xhat(self, state) -> tuple:
+        """x_hat_i (tasks 2..r; orientation: R_hat as 3x3) from a previous-method state."""
+        if self.method != "previous":
+            raise ValueError(f"method {self.method!r} has no x_hat states")
+        return self._split(_vector("state", state, self.nstate), self.state_slots[1:], self.tasks[1:])
 
     def desired_at_q(self, q) -> np.ndarray:
         """xd equal to the current task values x_i(q) (orientation: R_d = R(q), row-major)."""
@@ -113,7 +120,7 @@ class NumericController:
         if not dt > 0.0:
             raise ValueError(f"dt: expected a sample time > 0 [s], got {dt}")
         snap, hier = self.parts(q, dq)
-        sample = laws.Sample(self.tasks, snap, hier, self._split(xd, self.xd_slots, self.tasks), dq, dt)
+        sample = laws.Sample(self.tasks, snap, hier, self.unpack_xd(xd), dq, dt)
         E = float(state[0])
         next_state = state.copy()
         if method == "classical":
@@ -125,7 +132,7 @@ class NumericController:
         elif method == "previous":
             if self.method != "previous":
                 raise ValueError("the previous law needs a spec with method 'previous' (its state layout)")
-            law = laws.previous(sample, self.spec.tank, E, self._xhat(state))
+            law = laws.previous(sample, self.spec.tank, E, self.unpack_xhat(state))
             next_state[0], E_diag = law.E_next, E
             for slot, t, xh in zip(self.state_slots[1:], self.tasks[1:], law.xhat_next):
                 next_state[slot.offset:slot.offset + slot.size] = tk.to_flat(t, xh)

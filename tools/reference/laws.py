@@ -139,5 +139,7 @@ def previous(s: Sample, tank: Tank, E: float, xhat: tuple) -> LawResult:
         tau = tau + h.projected(i, s.snap.J[i], F[i - 1])
     xhat_next = tuple(tk.integrate(t, xh, r, dt) for t, xh, r in zip(tasks[1:], xhat, rates))
     E_next = E + dt * gamma * P
+    if E >= tank.E_min:  # rounding only: the guard already keeps E_next >= E_min
+        E_next = max(E_next, tank.E_min)
     return LawResult(tau, E_next, xhat_next, (F1, *F), (V1, *V), 1.0 if active else 0.0,
                      gamma, gamma * P, P)

@@ -1,0 +1,131 @@
+"""`tankctl`: generate, compile, simulate and benchmark passive hierarchical controllers."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from . import __version__
+from .errors import TankctlError
+
+EPILOG = """examples:
+  tankctl demo                              the paper's Panda study, both backends
+  tankctl generate                          C for the built-in default spec (panda_paper)
+  tankctl generate my_robot.yaml -o out/    C for your spec
+  tankctl simulate double_pendulum_paper --method all --backend both
+  tankctl example-spec > my_robot.yaml      a commented spec to start from
+"""
+
+
+def _spec_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "spec", nargs="?", default=None,
+        help="a shipped spec name (panda_paper, double_pendulum_paper) or a YAML file; default: panda_paper",
+    )
+
+
+def cmd_build_bridge(args) -> int:
+    from .bridge.build import build_bridge
+
+    path = build_bridge(force=args.force)
+    print(f"bridge: {path}")
+    return 0
+
+
+def cmd_generate(args) -> int:
+    from .pipeline import generate
+    from .spec.load import load_spec
+
+    spec = load_spec(args.spec)
+    if args.method:
+        spec = spec.with_method(args.method)
+    out = Path(args.output) if args.output else Path("generated") / spec.name
+    res = generate(spec, out, compile=not args.no_compile)
+    for f in res.files + ((res.library,) if res.library else ()):
+        print(f"wrote {f}")
+    print(f"method: {spec.method}, n = {spec.n}, tasks: {', '.join(t.name for t in spec.tasks)}")
+    print(f"instructions: {res.instructions}")
+    print(f"build time: symbolic {res.symbolic_s:.2f} s, C emission {res.codegen_s:.2f} s, compile {res.compile_s:.2f} s")
+    return 0
+
+
+def cmd_simulate(args) -> int:
+    from tankctl.tools.simulate import main_simulate
+
+    return main_simulate(args.spec, args.method, args.backend, args.duration, Path(args.out))
+
+
+def cmd_demo(args) -> int:
+    from tankctl.tools.simulate import main_demo
+
+    return main_demo(Path(args.out))
+
+
+def cmd_example_spec(args) -> int:
+    from .spec.load import resolve_spec_path
+
+    sys.stdout.write(resolve_spec_path("panda_paper").read_text())
+    return 0
+
+
+def parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(
+        prog="tankctl",
+        description="Generate passive, strictly prioritised multi-task compliance controllers "
+        "(energy tanks) as embeddable C, and check them against an independent numeric reference.",
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    ap.add_argument("--version", action="version", version=f"tankctl {__version__}")
+    sub = ap.add_subparsers(dest="command", metavar="COMMAND", required=True)
+
+    p = sub.add_parser("build-bridge", help="compile the Pinocchio/CasADi bridge now (once per environment)",
+                       description="Compile the C++ bridge that exports Pinocchio's algorithms as CasADi "
+                       "functions. It is cached under the user cache directory; other commands build it on first use.")
+    p.add_argument("--force", action="store_true", help="rebuild even if a cached build exists")
+    p.set_defaults(func=cmd_build_bridge)
+
+    p = sub.add_parser("generate", help="write and compile the C controller for a spec",
+                       description="Build the control law symbolically, write NAME.c and NAME.h, and compile libNAME.so.")
+    _spec_arg(p)
+    p.add_argument("-o", "--output", metavar="DIR", help="output folder (default: generated/NAME)")
+    p.add_argument("--method", choices=("classical", "previous", "proposed"), help="override the spec's method")
+    p.add_argument("--no-compile", action="store_true", help="write the C files only")
+    p.set_defaults(func=cmd_generate)
+
+    p = sub.add_parser("simulate", help="closed-loop MuJoCo runs of a spec's scenario",
+                       description="Run the spec's scenario in MuJoCo (1 ms, RK4, zero-order hold) and write "
+                       "logs, figures and a results table.")
+    _spec_arg(p)
+    p.add_argument("--method", default="all", help="classical | previous | proposed | all (default: all)")
+    p.add_argument("--backend", default="generated", help="generated | numeric | both (default: generated)")
+    p.add_argument("--duration", type=float, default=None, metavar="SECONDS", help="override the scenario duration")
+    p.add_argument("--out", default="out", metavar="DIR", help="output folder (default: out)")
+    p.set_defaults(func=cmd_simulate)
+
+    p = sub.add_parser("demo", help="the main job: the paper's Panda study (IV-B) with both backends",
+                       description="Generate the Panda controller, run IV-B for all three methods with the "
+                       "generated and the numeric backends, write figures and the table, print the agreement.")
+    p.add_argument("--out", default="out/demo", metavar="DIR", help="output folder (default: out/demo)")
+    p.set_defaults(func=cmd_demo)
+
+    p = sub.add_parser("example-spec", help="print a commented example spec to start from")
+    p.set_defaults(func=cmd_example_spec)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except TankctlError as exc:
+        print(f"tankctl: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("tankctl: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,30 @@
+"""Shared fixtures. The bridge is built once per environment (first test run: ~2-3 min)."""
+
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+import pytest
+
+
+def pytest_addoption(parser):
+    parser.addoption(
+        "--update-generated", action="store_true", default=False,
+        help="rewrite generated/NAME/ from the current generator instead of failing on a diff",
+    )
+
+
+@pytest.fixture(scope="session")
+def bridge():
+    from tankctl.bridge.build import build_bridge
+
+    return build_bridge(stream=sys.stderr)
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(20261213)
+
+
+PANDA_LOCK = ["panda_finger_joint1", "panda_finger_joint2"]

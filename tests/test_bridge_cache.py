@@ -1,0 +1,37 @@
+"""The bridge is built once per environment: a second process reuses the cached build."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+from tankctl.bridge.build import bridge_path
+
+
+def test_second_process_uses_cache_without_rebuilding(bridge):
+    before = os.stat(bridge).st_mtime_ns
+    code = (
+        "from tankctl.robots import load_robot\n"
+        "from tankctl.bridge.primitives import robot_primitives\n"
+        "r = load_robot('panda', ['panda_finger_joint1', 'panda_finger_joint2'])\n"
+        "p = robot_primitives(r, ['panda_hand_tcp'])\n"
+        "print(p.M.n_instructions() > 0, p.n)\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, env=os.environ)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.split() == ["True", "7"]
+    assert "building the Pinocchio/CasADi bridge" not in proc.stderr
+    assert os.stat(bridge).st_mtime_ns == before
+    assert bridge_path() == bridge
+
+
+def test_cache_key_changes_with_versions(monkeypatch, bridge):
+    """The key covers pin's and casadi's versions: another version means another build."""
+    from importlib import metadata
+
+    from tankctl.bridge import build
+
+    real = metadata.version
+    monkeypatch.setattr(build.metadata, "version", lambda d: "0.0.0-other" if d == "casadi" else real(d))
+    assert build.bridge_path() != bridge

@@ -1,0 +1,196 @@
+"""Closed-loop simulation of a spec's scenario in MuJoCo, and the run log.
+
+One controller call per `mj_step` (zero-order hold of tau over the four RK4 stages), at
+`spec.sample_time_s`, from `spec.q0` and `scenario.dq0`, with xd(t) from
+`tankctl.tools.scenario`. Sample k (t_k = k dt) logs what the controller saw and did:
+q_k, dq_k, xd_k, tau_k, diag_k (at this sample, layout `diag_layout`) and the status.
+
+Backends: "generated" (the compiled C, `tankctl.pipeline.compiled_controller`) and
+"numeric" (`tankctl.tools.reference.NumericController`); anything else with the same
+`init(q0)` / `step(q, dq, xd, dt, state)` API can be passed as `controller=`.
+On a ControllerStatusError the step's fallback torque (if the error carries one, else
+zeros) is applied, the state is kept, diag is NaN and the status is logged.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from tankctl.errors import ControllerStatusError, TankctlError
+from tankctl.spec.load import robot_for
+from tankctl.spec.model import Slot, Spec, diag_layout, xd_layout
+
+from .scenario import Schedule, schedule
+
+BACKENDS = ("generated", "numeric")
+
+
+def make_controller(spec: Spec, backend: str):
+    """The controller of `spec` (its method) from `backend` ("generated" or "numeric")."""
+    if backend == "generated":
+        from tankctl.pipeline import compiled_controller
+
+        return compiled_controller(spec)
+    if backend == "numeric":
+        try:
+            from tankctl.tools.reference import NumericController
+        except ImportError as exc:
+            raise TankctlError(f"the numeric backend is not available ({exc})") from None
+        return NumericController(spec)
+    raise TankctlError(f"unknown backend {backend!r}; valid backends are: {', '.join(BACKENDS)}")
+
+
+def _columns(slots: tuple[Slot, ...]) -> list[tuple[str, str]]:
+    """(column name, unit) per entry of a layout; multi-entry slots get name[j]."""
+    out = []
+    for s in slots:
+        out += [(s.name, s.unit)] if s.size == 1 else [(f"{s.name}[{j}]", s.unit) for j in range(s.size)]
+    return out
+
+
+@dataclass
+class Run:
+    """A simulated scenario. Arrays have one row per control sample k = 0..N-1."""
+
+    spec: Spec
+    backend: str
+    t: np.ndarray  # (N,) [s]
+    q: np.ndarray  # (N, n) [rad]
+    dq: np.ndarray  # (N, n) [rad/s]
+    xd: np.ndarray  # (N, nxd) desired values (layout xd_layout)
+    tau: np.ndarray  # (N, n) [Nm]
+    diag: np.ndarray  # (N, ndiag) (layout diag_layout)
+    status: np.ndarray  # (N,) int, 0 = ok
+    wall_s: float = 0.0  # wall-clock seconds of the loop
+    setpoint_times: tuple[float, ...] = field(default=())
+
+    @property
+    def method(self) -> str:
+        return self.spec.method
+
+    @property
+    def diag_slots(self) -> tuple[Slot, ...]:
+        return diag_layout(self.spec)
+
+    @property
+    def diag_columns(self) -> list[str]:
+        return [c for c, _ in _columns(self.diag_slots)]
+
+    def col(self, name: str) -> np.ndarray:
+        """The diag slot `name` (e.g. "storage", "err_x1"): (N,) or (N, size)."""
+        for s in self.diag_slots:
+            if s.name == name:
+                block = self.diag[:, s.offset:s.offset + s.size]
+                return block[:, 0] if s.size == 1 else block
+        raise TankctlError(f"unknown diag slot {name!r}; valid slots are: {', '.join(s.name for s in self.diag_slots)}")
+
+    def task_error(self, k: int) -> np.ndarray:
+        """(N,) error magnitude of task k: |x - x_d| [m, rad] (orientation: angle [rad])."""
+        e = self.col(f"err_{self.spec.tasks[k].name}")
+        return np.abs(e) if e.ndim == 1 else np.linalg.norm(e, axis=1)
+
+    @property
+    def ok(self) -> bool:
+        return bool(np.all(self.status == 0))
+
+
+def run(spec: Spec, backend: str = "generated", duration: float | None = None, progress: bool = True,
+        controller=None) -> Run:
+    """Simulate spec's scenario for `duration` [s] (default scenario.duration_s)."""
+    import mujoco
+
+    from .mjmodel import mujoco_model
+
+    ctrl = controller if controller is not None else make_controller(spec, backend)
+    robot = robot_for(spec.robot)
+    m = mujoco_model(robot.model, name=spec.name)
+    dt = spec.sample_time_s
+    m.opt.timestep = dt
+    d = mujoco.MjData(m)
+    d.qpos[:] = spec.q0
+    d.qvel[:] = spec.scenario.dq0
+    xd_of: Schedule = schedule(spec)
+    T = spec.scenario.duration_s if duration is None else float(duration)
+    N = int(round(T / dt))
+    n, nxd, ndiag = spec.n, ctrl.nxd, ctrl.ndiag
+    t, q, dq = np.arange(N) * dt, np.empty((N, n)), np.empty((N, n))
+    xd, tau, diag = np.empty((N, nxd)), np.empty((N, n)), np.empty((N, ndiag))
+    status = np.zeros(N, dtype=int)
+    state = ctrl.init(spec.q0)
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=N, desc=f"{spec.name} {spec.method} ({backend})", unit="step", leave=False,
+                   mininterval=0.5)
+    wall0 = time.perf_counter()
+    for k in range(N):
+        q[k], dq[k] = d.qpos, d.qvel
+        xd[k] = xd_of(t[k])
+        try:
+            tau[k], state, diag[k] = ctrl.step(q[k], dq[k], xd[k], dt, state)
+        except ControllerStatusError as exc:
+            status[k] = exc.status
+            tau[k] = getattr(exc, "fallback_tau", np.zeros(n))
+            diag[k] = np.nan
+        d.qfrc_applied[:] = tau[k]
+        mujoco.mj_step(m, d)
+        if not np.all(np.isfinite(d.qpos)):
+            raise TankctlError(f"the simulation of {spec.name} ({spec.method}, {backend}) diverged at t = {t[k]:.3f} s")
+        if bar is not None and k % 100 == 99:
+            bar.update(100)
+    if bar is not None:
+        bar.update(N - bar.n)
+        bar.close()
+    return Run(spec, backend, t, q, dq, xd, tau, diag, status, time.perf_counter() - wall0,
+               xd_of.change_times)
+
+
+# ------------------------------------------------------------------------ the log
+
+
+def log_columns(spec: Spec) -> list[tuple[str, str]]:
+    """(name, unit) of every CSV column, in order."""
+    joints = robot_for(spec.robot).joint_names
+    cols = [("t", "s")]
+    cols += [(f"q_{j}", "rad") for j in joints]
+    cols += [(f"dq_{j}", "rad/s") for j in joints]
+    cols += [(f"tau_{j}", "Nm") for j in joints]
+    cols += [(f"xd_{c}", u) for c, u in _columns(xd_layout(spec))]
+    cols += _columns(diag_layout(spec))
+    cols += [("status", "1")]
+    return cols
+
+
+def log_stem(r: Run) -> str:
+    return f"{r.spec.name}_{r.method}_{r.backend}"
+
+
+def write_log(r: Run, out_dir: Path) -> tuple[Path, Path]:
+    """Write `<spec>_<method>_<backend>.csv` (commented header with columns and units)
+    and a `.npz` with the same arrays; return both paths."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    stem = out_dir / log_stem(r)
+    cols = log_columns(r.spec)
+    table = np.column_stack([r.t, r.q, r.dq, r.tau, r.xd, r.diag, r.status])
+    header = [
+        f"tankctl closed-loop run: spec {r.spec.name} (sha256 {r.spec.sha256[:16]}), method {r.method}, "
+        f"backend {r.backend}",
+        f"MuJoCo RK4, dt = {r.spec.sample_time_s} s, zero-order hold; one row per control sample; "
+        f"diag columns follow diag_layout (storage = S at this sample)",
+        "columns (unit): " + ", ".join(f"{c} ({u})" for c, u in cols),
+    ]
+    csv = stem.with_suffix(".csv")
+    with csv.open("w") as fh:
+        fh.write("".join(f"# {line}\n" for line in header))
+        fh.write(",".join(c for c, _ in cols) + "\n")
+        np.savetxt(fh, table, delimiter=",", fmt="%.17g")
+    npz = stem.with_suffix(".npz")
+    np.savez_compressed(npz, t=r.t, q=r.q, dq=r.dq, tau=r.tau, xd=r.xd, diag=r.diag, status=r.status,
+                        diag_columns=np.array(r.diag_columns), wall_s=r.wall_s)
+    return csv, npz
