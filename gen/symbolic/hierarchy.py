@@ -1,14 +1,22 @@
-"""The strict hierarchy on SX: recursive projectors and the decoupling torque tau_mu.
+"""The strict hierarchy on SX as a block LDL^T factorisation, with tau_mu in closed form.
 
-Basis (control-law.md §2): P_1 = I, A_i = J_i P_i M^-1 J_i^T, Jbar_i = A_i^-1 J_i P_i,
-Z_i = J_i P_i M^-1, P_{i+1} = P_i - M^-1 P_i^T J_i^T Jbar_i, N_i = P_i^T. With this
-basis the block-diagonal inertia has blocks Z_i M Z_i^T = A_i, so Jbar_i^T A_i = N_i J_i^T
-and
+With the stacked task Jacobian J (n x n, invertible since sum m_i = n), B = J M^-1 and
 
-    tau_mu = sum_i N_i J_i^T [Jbar_i M^-1 C r_i - (dJbar_i/dt) r_i],  r_i = dq - Z_i^T Jbar_i dq
+    X = J M^-1 J^T = L D L^T      (L unit block-lower, D = blkdiag(D_i), blocks m_i)
 
-needs only one directional derivative of Jbar_i per task (forward AD along dq), never the
-full dJbar/dt.
+the recursive null-space construction is block Gaussian elimination of X: with the
+basis Jbar = D^-1 L^-1 J one gets
+
+    sum_i N_i J_i^T F_i = J^T L^-T F,      kappa = L^-1 xdot,      Lambda = D.
+
+Substituting dM/dt = C + C^T into mu = Lambda (Jbar M^-1 C - dJbar/dt) Jbar^-1 gives
+mu = Y - blkdiag(Y + Y^T) - strictlower(Y + Y^T) with Y = L^-1 (B C - dJ/dt) B^T L^-T,
+so the part of mu that tau_mu uses needs no time derivative of L, D or M at all:
+
+    mu - blkdiag(mu) = U - U^T,  U = strictly-upper blocks of Y,
+    tau_mu = J^T L^-T D^-1 (U - U^T) D^-1 kappa.
+
+Only m_i x m_i inverses, one Cholesky of M, and n x n products.
 """
 
 from __future__ import annotations
@@ -22,31 +30,87 @@ from .linalg import chol_solve, cholesky, spd_inverse
 
 @dataclass
 class Hierarchy:
-    N: list[ca.SX]  # N_i [n x n]
+    blocks: list[slice]  # rows of each task in the stacked vectors
     kappa: list[ca.SX]  # kappa_i = J_i N_i^T dq  [m_i]
     tau_mu: ca.SX  # [n]
     kinetic: ca.SX  # 1/2 dq^T M dq [J]
+    _L: ca.SX  # unit block-lower factor of J M^-1 J^T
+    _J: ca.SX  # stacked task Jacobian
+
+    def projected(self, F: list[ca.SX]) -> ca.SX:
+        """sum_i N_i J_i^T F_i for per-task forces F_i: J^T L^-T F."""
+        return self._J.T @ _unit_lower_solve_T(self._L, ca.vertcat(*F), self.blocks)
 
 
-def hierarchy(M: ca.SX, C: ca.SX, Js: list[ca.SX], q: ca.SX, dq: ca.SX) -> Hierarchy:
-    n = M.shape[0]
-    L = cholesky(M)
-    Minv = chol_solve(L, ca.SX.eye(n))
-    Minv = 0.5 * (Minv + Minv.T)
-    P = ca.SX.eye(n)
-    w = ca.SX.sym("w", n)  # stand-in for r_i while differentiating Jbar_i(q) w along dq
-    Ns, kappas = [], []
-    tau_mu = ca.SX.zeros(n)
+def _unit_lower_solve(L: ca.SX, b: ca.SX, blocks: list[slice]) -> ca.SX:
+    """L^-1 b for unit block-lower L (forward substitution by blocks)."""
+    out = []
+    for i, bi in enumerate(blocks):
+        acc = b[bi, :]
+        for k in range(i):
+            acc = acc - L[bi, blocks[k]] @ out[k]
+        out.append(acc)
+    return ca.vertcat(*out)
+
+
+def _unit_lower_solve_T(L: ca.SX, b: ca.SX, blocks: list[slice]) -> ca.SX:
+    """L^-T b (back substitution by blocks)."""
+    r = len(blocks)
+    out: list = [None] * r
+    for i in reversed(range(r)):
+        acc = b[blocks[i], :]
+        for k in range(i + 1, r):
+            acc = acc - L[blocks[k], blocks[i]].T @ out[k]
+        out[i] = acc
+    return ca.vertcat(*out)
+
+
+def block_ldlt(X: ca.SX, blocks: list[slice]) -> tuple[ca.SX, list[ca.SX], list[ca.SX]]:
+    """X = L D L^T: L unit block-lower, D_i (and D_i^-1) per block."""
+    n = X.shape[0]
+    L = ca.SX.eye(n)
+    D, Dinv = [], []
+    for i, bi in enumerate(blocks):
+        Di = X[bi, bi]
+        for k in range(i):
+            Di = Di - L[bi, blocks[k]] @ D[k] @ L[bi, blocks[k]].T
+        Di = 0.5 * (Di + Di.T)
+        D.append(Di)
+        Dinv.append(spd_inverse(Di))
+        for j in range(i + 1, len(blocks)):
+            bj = blocks[j]
+            Xji = X[bj, bi]
+            for k in range(i):
+                Xji = Xji - L[bj, blocks[k]] @ D[k] @ L[bi, blocks[k]].T
+            L[bj, bi] = Xji @ Dinv[i]
+    return L, D, Dinv
+
+
+def hierarchy(M: ca.SX, C: ca.SX, Js: list[ca.SX], dJs: list[ca.SX], dq: ca.SX) -> Hierarchy:
+    """Projectors and tau_mu for tasks with Jacobians Js and their time derivatives dJs."""
+    blocks, k = [], 0
     for J in Js:
-        JP = J @ P
-        Z = JP @ Minv
-        Jbar = spd_inverse(Z @ J.T) @ JP
-        v = Jbar @ dq
-        r = dq - Z.T @ v
-        dJbar_r = ca.substitute(ca.jtimes(Jbar @ w, q, dq), w, r)
-        N = P.T
-        tau_mu += N @ (J.T @ (Jbar @ (Minv @ (C @ r)) - dJbar_r))
-        Ns.append(N)
-        kappas.append(JP @ dq)
-        P = P - Minv @ (P.T @ (J.T @ Jbar))
-    return Hierarchy(Ns, kappas, tau_mu, 0.5 * ca.dot(dq, M @ dq))
+        blocks.append(slice(k, k + J.shape[0]))
+        k += J.shape[0]
+    J, dJ = ca.vertcat(*Js), ca.vertcat(*dJs)
+    LM = cholesky(M)
+    B = chol_solve(LM, J.T).T  # J M^-1
+    X = B @ J.T
+    L, _, Dinv = block_ldlt(0.5 * (X + X.T), blocks)
+    xdot = J @ dq
+    kappa = _unit_lower_solve(L, xdot, blocks)
+    W = (B @ C - dJ) @ B.T
+    Y = _unit_lower_solve(L, _unit_lower_solve(L, W, blocks).T, blocks).T  # L^-1 W L^-T
+    # (U - U^T) D^-1 kappa with U the strictly upper blocks of Y.
+    Dk = [Dinv[i] @ kappa[b] for i, b in enumerate(blocks)]
+    y = []
+    for i, bi in enumerate(blocks):
+        acc = ca.SX.zeros(bi.stop - bi.start)
+        for j, bj in enumerate(blocks):
+            if j > i:
+                acc += Y[bi, bj] @ Dk[j]
+            elif j < i:
+                acc -= Y[bj, bi].T @ Dk[j]
+        y.append(Dinv[i] @ acc)
+    tau_mu = J.T @ _unit_lower_solve_T(L, ca.vertcat(*y), blocks)
+    return Hierarchy(blocks, [kappa[b] for b in blocks], tau_mu, 0.5 * ca.dot(dq, M @ dq), L, J)

@@ -57,7 +57,7 @@ def build_law(spec: Spec, robot: Robot, prim: Primitives | None = None, prefix: 
     M, C, g = prim.M(q), prim.C(q, dq), prim.g(q)
     kin = [task_kinematics(t, robot, prim, q, dq) for t in tasks]
     Js = [k.J for k in kin]
-    H = hierarchy(M, C, Js, q, dq)
+    H = hierarchy(M, C, Js, [k.dJ for k in kin], dq)
     xdot = [J @ dq for J in Js]
     offs = [s.offset for s in xd_layout(spec)]
     yd = [desired_slice(t, xd, o) for t, o in zip(tasks, offs)]
@@ -73,11 +73,11 @@ def build_law(spec: Spec, robot: Robot, prim: Primitives | None = None, prefix: 
     FKs, Vs, errs = (list(c) for c in zip(*(elastic(t, k.x, yd[i]) for i, (t, k) in enumerate(zip(tasks, kin)))))
 
     if spec.method == "previous":
-        taus, Vs, state_next, alpha, gamma, power = _previous(spec, kin, xdot, H, yd, state, dt)
+        tau_tasks, Vs, state_next, alpha, gamma, power = _previous(spec, kin, xdot, H, yd, state, dt)
     else:
         Fs = [FKs[i] - ca.DM(t.D) @ xdot[i] for i, t in enumerate(tasks)]
         if spec.method == "classical":
-            taus = [H.N[i] @ (Js[i].T @ Fs[i]) for i in range(len(tasks))]
+            tau_tasks = H.projected(Fs)
         else:
             tank = spec.tank
             alpha0 = _valve(E, tank.E_min, tank.delta_alpha)
@@ -94,11 +94,11 @@ def build_law(spec: Spec, robot: Robot, prim: Primitives | None = None, prefix: 
             E_next = E + dt * power
             E_next = ca.if_else(E >= tank.E_min, ca.fmax(E_next, tank.E_min), E_next)
             state_next = ca.vertcat(E_next)
-            taus = [Js[i].T @ Fs[i] + alpha * ((H.N[i] - ca.SX.eye(n)) @ (Js[i].T @ Fs[i])) for i in range(len(tasks))]
+            # sum_i J_i^T F_i + alpha (N_i - I) J_i^T F_i
+            direct = sum((Js[i].T @ Fs[i] for i in range(len(tasks))), ca.SX.zeros(n))
+            tau_tasks = direct + alpha * (H.projected(Fs) - direct)
 
-    tau = g + H.tau_mu
-    for ti in taus:
-        tau += ti
+    tau = g + H.tau_mu + tau_tasks
     potential = sum(Vs)
     tank_energy = ca.SX(0.0) if spec.method == "classical" else E
     S = H.kinetic + potential + tank_energy
@@ -133,7 +133,7 @@ def _previous(spec: Spec, kin, xdot, H, yd, state, dt):
     t1 = tasks[0]
     FK1, V1, _ = elastic(t1, kin[0].x, yd[0])
     F1 = FK1 - ca.DM(t1.D) @ xdot[0]
-    taus = [kin[0].J.T @ F1]
+    Fs = [F1]
     Vs = [V1]
     act, inact = [], []  # per task i >= 2: (rate, F, y_hat, V)
     P_act, P_inact = ca.SX(0.0), ca.SX(0.0)
@@ -168,7 +168,7 @@ def _previous(spec: Spec, kin, xdot, H, yd, state, dt):
         t, k = tasks[i], kin[i]
         rate = ca.if_else(active, act[j][0], inact[j][0])
         F = ca.if_else(active, act[j][1], inact[j][1])
-        taus.append(H.N[i] @ (k.J.T @ F))
+        Fs.append(F)
         y_hat = act[j][2]
         if t.type == "orientation":
             nxt = so3_exp(rate * dt) @ y_hat
@@ -176,4 +176,4 @@ def _previous(spec: Spec, kin, xdot, H, yd, state, dt):
             nxt = y_hat + dt * rate
         next_parts.append(_flat(t, nxt))
     alpha = ca.if_else(active, 1.0, 0.0)
-    return taus, Vs, ca.vertcat(*next_parts), alpha, gamma, power
+    return H.projected(Fs), Vs, ca.vertcat(*next_parts), alpha, gamma, power

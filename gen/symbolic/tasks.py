@@ -24,6 +24,7 @@ class TaskKinematics:
     task: Task
     x: ca.SX  # position/joint: [m] column; orientation: R (3x3)
     J: ca.SX  # [m x n]
+    dJ: ca.SX  # dJ/dt along dq [m x n]
 
 
 def task_kinematics(task: Task, robot: Robot, prim: Primitives, q: ca.SX, dq: ca.SX) -> TaskKinematics:
@@ -31,12 +32,12 @@ def task_kinematics(task: Task, robot: Robot, prim: Primitives, q: ca.SX, dq: ca
     if task.type == "joint":
         J = ca.SX.zeros(1, n)
         J[0, robot.joint_index_v(task.joint)] = 1.0
-        return TaskKinematics(task, q[robot.joint_index_v(task.joint)], J)
-    p, R, J6, _dJ6 = prim.frames[task.frame].function(q, dq)
+        return TaskKinematics(task, q[robot.joint_index_v(task.joint)], J, ca.SX.zeros(1, n))
+    p, R, J6, dJ6 = prim.frames[task.frame].function(q, dq)
     if task.type == "position":
         A = ca.DM(task.axes)
-        return TaskKinematics(task, A @ p, A @ J6[0:3, :])
-    return TaskKinematics(task, R, J6[3:6, :])
+        return TaskKinematics(task, A @ p, A @ J6[0:3, :], A @ dJ6[0:3, :])
+    return TaskKinematics(task, R, J6[3:6, :], dJ6[3:6, :])
 
 
 def _diag(K: np.ndarray) -> list[float]:

@@ -9,7 +9,7 @@ robot:
   name: double_pendulum
 method: proposed
 sample_time: 0.001
-q0: [-0.7853981633974483, 1.5707963267948966]
+q0: [-1.0471975511965976, 2.0943951023931953]
 tank: {E0: 15.0, E_min: 1.0, E_max: 30.0, delta_alpha: 0.003}
 tasks:
   - name: x1            # tip along the horizontal (world x) axis
@@ -28,4 +28,5 @@ tasks:
 scenario:
   duration: 5.0
   steps:
-    - {t: 0.0, task: x2, offset: [0.5]}
+    - {t: 0.0, task: x1, offset: [-0.8]}
+    - {t: 0.0, task: x2, offset: [0.3]}
