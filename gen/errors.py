@@ -14,7 +14,10 @@ class SpecError(TankctlError):
 
     def __init__(self, field: str, value: object, valid: str):
         self.field, self.value, self.valid = field, value, valid
-        super().__init__(f"{field}: {value!r} is not valid; expected {valid}")
+        if value == "<missing>":
+            super().__init__(f"{field}: missing; expected {valid}")
+        else:
+            super().__init__(f"{field}: {value!r} is not valid; expected {valid}")
 
 
 class UnknownNameError(TankctlError):

@@ -78,22 +78,22 @@ def _schema_check(raw: Any) -> None:
     if not errors:
         return
     err = errors[0]
-    # For anyOf mismatches the deepest sub-error usually says most.
-    if err.context:
-        err = max(err.context, key=lambda e: len(e.absolute_path))
+    field = _field(err.absolute_path)
     schema = err.schema if isinstance(err.schema, dict) else {}
     if err.validator == "additionalProperties":
-        allowed = sorted(err.schema.get("properties", {}))
-        raise SpecError(_field(err.absolute_path), err.instance if not isinstance(err.instance, dict) else sorted(err.instance),
-                        f"only the keys {allowed} ({err.message})")
+        allowed = sorted(schema.get("properties", {}))
+        unknown = sorted(set(err.instance) - set(allowed))
+        raise SpecError(_field(list(err.absolute_path) + [unknown[0]]), err.instance[unknown[0]],
+                        f"no such key here; valid keys are {', '.join(allowed)}")
     if err.validator == "required":
-        raise SpecError(_field(err.absolute_path), "<missing>", err.message)
-    expected = schema.get("description") or err.message
+        missing = err.message.split("'")[1] if "'" in err.message else err.message
+        where = _field(list(err.absolute_path) + [missing])
+        raise SpecError(where, "<missing>", schema.get("properties", {}).get(missing, {}).get("description", "a value"))
     if err.validator == "enum":
-        expected = " | ".join(map(str, err.validator_value))
-    elif err.validator in ("type", "minItems", "maxItems", "pattern"):
-        expected = f"{err.message}" + (f" ({schema['description']})" if "description" in schema else "")
-    raise SpecError(_field(err.absolute_path), err.instance, expected)
+        raise SpecError(field, err.instance, " | ".join(map(str, err.validator_value)))
+    if "description" in schema:  # anyOf alternatives, types, sizes: say what the field is
+        raise SpecError(field, err.instance, f"{schema['description']} ({err.message})" if not err.context else schema["description"])
+    raise SpecError(field, err.instance, err.message)
 
 
 def _gain_matrix(value: Any, m: int, field: str) -> np.ndarray:
