@@ -26,6 +26,8 @@ class CompiledController:
     Spec via `from_spec`) so the Python side never guesses.
     """
 
+    WARN_SINGULAR = 6  # a warning: outputs valid (see the generated header)
+
     def __init__(self, library: Path, name: str, nq: int, nxd: int, nstate: int, ndiag: int):
         self.library, self.name = Path(library), name
         self.nq, self.nxd, self.nstate, self.ndiag = nq, nxd, nstate, ndiag
@@ -42,6 +44,7 @@ class CompiledController:
         self._init.restype = ctypes.c_int
         self._step.argtypes = [_dptr, _dptr, _dptr, ctypes.c_double, _dptr, _dptr, _dptr]
         self._step.restype = ctypes.c_int
+        self.last_status = 0
         self._task_values.argtypes = [_dptr, _dptr]
         self._task_values.restype = ctypes.c_int
         self._status.argtypes = [ctypes.c_int]
@@ -85,13 +88,15 @@ class CompiledController:
                           _ptr(diag) if diag is not None else None)
 
     def step(self, q, dq, xd, dt: float, state) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(tau, next_state, diag); the given state is not modified. Raises on a non-zero status."""
+        """(tau, next_state, diag); the given state is not modified. Raises on an error status;
+        the warning WARN_SINGULAR is left in `last_status` (diag has conditioning and sigma)."""
         q, dq = self._vec(q, self.nq, "q"), self._vec(dq, self.nq, "dq")
         xd = self._vec(xd, self.nxd, "xd")
         nxt = self._vec(state, self.nstate, "state").copy()
         tau, diag = np.zeros(self.nq), np.zeros(self.ndiag)
         status = self.step_raw(q, dq, xd, dt, nxt, tau, diag)
-        if status:
+        self.last_status = status
+        if status and status != self.WARN_SINGULAR:
             err = ControllerStatusError(status, self.status_string(status))
             err.fallback_tau = tau
             raise err

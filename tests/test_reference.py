@@ -18,6 +18,8 @@ import dataclasses
 import math
 
 import numpy as np
+
+from tankctl.spec.model import DIAG_HEAD
 import pytest
 
 from tankctl.errors import TankctlError
@@ -443,10 +445,11 @@ def test_at_rest_on_target(name, method):
     assert _rel(tau, g) < 1e-12
     assert np.abs(nxt - state).max() < 1e-15
     nV = len(c.tasks)
-    assert np.abs(diag[7:]).max() < 1e-7  # V_i and errors (acos-free angle: ~1e-8 noise at most)
+    nhead = len(DIAG_HEAD)
+    assert np.abs(diag[nhead:]).max() < 1e-7  # V_i and errors (acos-free angle: ~1e-8 noise at most)
     E = 0.0 if method == "classical" else c.spec.tank.E0
     assert diag[3] == E and abs(diag[0] - (diag[1] + diag[2] + diag[3])) < 1e-15
-    assert abs(diag[2] - diag[7:7 + nV].sum()) < 1e-15
+    assert abs(diag[2] - diag[nhead:nhead + nV].sum()) < 1e-15
 
 
 @pytest.mark.parametrize("method", ["classical", "previous", "proposed"])

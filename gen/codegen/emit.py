@@ -25,7 +25,8 @@ STATUS = (
     ("ERR_NONFINITE_INPUT", "q, dq, xd or state contains NaN or Inf"),
     ("ERR_BAD_DT", "dt is not a finite number > 0"),
     ("ERR_BAD_STATE", "the tank energy state[0] is below E_min (or negative)"),
-    ("ERR_NONFINITE_OUTPUT", "the control law produced NaN or Inf (singular configuration?)"),
+    ("ERR_NONFINITE_OUTPUT", "the control law produced NaN or Inf"),
+    ("WARN_SINGULAR", "warning: near-singular task hierarchy, hierarchy (partly) ceded; tau and state are valid"),
 )
 
 
@@ -93,7 +94,9 @@ extern "C" {{
 #define {P}_METHOD "{spec.method}"
 #define {P}_SPEC_SHA256 "{spec.sha256}"
 
-/* Status codes returned by {p}_init and {p}_step. */
+/* Status codes returned by {p}_init and {p}_step. Codes 1-5 are errors (fallback
+ * torque, state untouched); {P}_WARN_SINGULAR is a warning: tau and state were written
+ * and are valid (see diag conditioning / hierarchy_valve). */
 {status}
 
 {_layout_doc(P, "XD", xd)}
@@ -108,8 +111,11 @@ int {p}_init(const double *q0, double *state);
 
 /* One control step. Reads q, dq, xd, dt and state; writes tau[{P}_NQ], updates state in
  * place and, if diag is not NULL, writes diag[{P}_NDIAG].
- * On a non-zero status the state is left unchanged, diag (if given) is zeroed, and tau
- * holds the fallback torque: gravity compensation g(q) when q is finite, else zeros.
+ * On an error status (1-5) the state is left unchanged, diag (if given) is zeroed, and
+ * tau holds the fallback torque: gravity compensation g(q) when q is finite, else zeros.
+ * Near a singular hierarchy (diag conditioning rho < 2 eps, eps = {spec.singular_threshold:g})
+ * the hierarchy is ceded smoothly towards the passive, bounded g + sum J_i^T F_i and the
+ * step returns {P}_WARN_SINGULAR with valid outputs.
  * (Gravity compensation alone is passive: it injects no energy, so the robot coasts
  * and any damping in the stack or the environment brings it to rest.) */
 int {p}_step(const double *q, const double *dq, const double *xd, double dt,
@@ -235,7 +241,7 @@ int {p}_step(const double *q, const double *dq, const double *xd, double dt,
   for (i = 0; i < {P}_NSTATE; ++i) state[i] = state_new[i];
   if (diag != 0)
     for (i = 0; i < {P}_NDIAG; ++i) diag[i] = diag_new[i];
-  return {P}_OK;
+  return diag_new[{P}_DIAG_HIERARCHY_VALVE] < 1.0 ? {P}_WARN_SINGULAR : {P}_OK;
 fail:
   if (diag != 0)
     for (i = 0; i < {P}_NDIAG; ++i) diag[i] = 0.0;

@@ -27,6 +27,7 @@ from .model import (
 from .schema import SCHEMA
 
 DEFAULT_SPEC = "panda_paper"
+DEFAULT_SINGULAR_THRESHOLD = 1e-3
 _AXIS = {"x": 0, "y": 1, "z": 2}
 
 
@@ -332,4 +333,7 @@ def parse_spec(raw: Any, source: str = "<spec>") -> Spec:
         raise SpecError("q0", raw["q0"], f"{robot.nv} joint values for joints {robot.joint_names}")
     _check_hierarchy(robot, tasks, q0)
     scenario = _parse_scenario(raw.get("scenario"), tasks, robot.nv)
-    return Spec(raw["name"], robot_spec, method, sample_time, tank, tasks, q0, scenario, raw)
+    eps = float(raw.get("singular_threshold", DEFAULT_SINGULAR_THRESHOLD))
+    if not (0.0 < eps < 0.5):
+        raise SpecError("singular_threshold", raw.get("singular_threshold"), "a number in (0, 0.5)")
+    return Spec(raw["name"], robot_spec, method, sample_time, tank, tasks, q0, scenario, eps, raw)

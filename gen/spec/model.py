@@ -94,6 +94,7 @@ class Spec:
     tasks: tuple[Task, ...]
     q0: np.ndarray  # [rad]
     scenario: Scenario
+    singular_threshold: float  # epsilon of the singularity valve (tools/docs/control-step.md)
     raw: dict  # the validated YAML content; its canonical JSON is what the hash covers
 
     @property
@@ -173,6 +174,8 @@ DIAG_HEAD = (
     ("alpha", 1, "1", "valve alpha used this step (previous: 1 active, 0 not)"),
     ("gamma", 1, "1", "overflow valve gamma used this step"),
     ("tank_power", 1, "W", "dE_t/dt used for this step's tank update"),
+    ("conditioning", 1, "1", "rho: smallest pivot of J M^-1 J^T relative to its diagonal (1 decoupled, 0 singular)"),
+    ("hierarchy_valve", 1, "1", "sigma: 1 full hierarchy, < 1 ceded near a singularity (rho < 2 eps)"),
 )
 
 

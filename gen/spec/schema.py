@@ -58,6 +58,11 @@ SCHEMA: dict = {
         },
         "method": {"enum": ["classical", "previous", "proposed"], "description": "control law"},
         "sample_time": {"type": "number", "description": "controller sample time [s]"},
+        "singular_threshold": {
+            "type": "number",
+            "description": "epsilon in (0, 0.5) of the singularity valve: below rho = 2 eps the hierarchy "
+            "is ceded smoothly, at rho <= eps fully (default 1e-3)",
+        },
         "q0": {"type": "array", "items": _number, "description": "initial joint configuration [rad]"},
         "tank": {
             "type": "object",

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import casadi as ca
 
-from .linalg import chol_solve, cholesky, spd_inverse
+from .linalg import chol_solve, cholesky
 
 
 @dataclass
@@ -34,6 +34,7 @@ class Hierarchy:
     kappa: list[ca.SX]  # kappa_i = J_i N_i^T dq  [m_i]
     tau_mu: ca.SX  # [n]
     kinetic: ca.SX  # 1/2 dq^T M dq [J]
+    conditioning: ca.SX  # rho = min_j pivot_j / X_jj of X = J M^-1 J^T, in task order
     _L: ca.SX  # unit block-lower factor of J M^-1 J^T
     _J: ca.SX  # stacked task Jacobian
 
@@ -65,25 +66,37 @@ def _unit_lower_solve_T(L: ca.SX, b: ca.SX, blocks: list[slice]) -> ca.SX:
     return ca.vertcat(*out)
 
 
-def block_ldlt(X: ca.SX, blocks: list[slice]) -> tuple[ca.SX, list[ca.SX], list[ca.SX]]:
-    """X = L D L^T: L unit block-lower, D_i (and D_i^-1) per block."""
+def block_ldlt(X: ca.SX, blocks: list[slice]) -> tuple[ca.SX, list[ca.SX], list[ca.SX], ca.SX]:
+    """X = L D L^T: L unit block-lower, D_i^-1 per block, and rho = min_j pivot_j / X_jj.
+
+    The pivots are those of the Cholesky factor of each D_i, i.e. of the scalar LDL^T of
+    X in task order: the fraction of row j's mobility left after the rows above it.
+    """
     n = X.shape[0]
     L = ca.SX.eye(n)
-    D, Dinv = [], []
+    D, Dinv, ratios = [], [], []
     for i, bi in enumerate(blocks):
         Di = X[bi, bi]
         for k in range(i):
             Di = Di - L[bi, blocks[k]] @ D[k] @ L[bi, blocks[k]].T
         Di = 0.5 * (Di + Di.T)
+        piv: list = []
+        Li = cholesky(Di, piv)
         D.append(Di)
-        Dinv.append(spd_inverse(Di))
+        Dinv.append(chol_solve(Li, ca.SX.eye(Di.shape[0])))
+        for j, p in enumerate(piv):
+            row = bi.start + j
+            ratios.append(p / ca.fmax(X[row, row], 1e-300))
         for j in range(i + 1, len(blocks)):
             bj = blocks[j]
             Xji = X[bj, bi]
             for k in range(i):
                 Xji = Xji - L[bj, blocks[k]] @ D[k] @ L[bi, blocks[k]].T
             L[bj, bi] = Xji @ Dinv[i]
-    return L, D, Dinv
+    rho = ratios[0]
+    for r in ratios[1:]:
+        rho = ca.fmin(rho, r)
+    return L, D, Dinv, rho
 
 
 def hierarchy(M: ca.SX, C: ca.SX, Js: list[ca.SX], dJs: list[ca.SX], dq: ca.SX) -> Hierarchy:
@@ -96,7 +109,7 @@ def hierarchy(M: ca.SX, C: ca.SX, Js: list[ca.SX], dJs: list[ca.SX], dq: ca.SX) 
     LM = cholesky(M)
     B = chol_solve(LM, J.T).T  # J M^-1
     X = B @ J.T
-    L, _, Dinv = block_ldlt(0.5 * (X + X.T), blocks)
+    L, _, Dinv, rho = block_ldlt(0.5 * (X + X.T), blocks)
     xdot = J @ dq
     kappa = _unit_lower_solve(L, xdot, blocks)
     W = (B @ C - dJ) @ B.T
@@ -113,4 +126,4 @@ def hierarchy(M: ca.SX, C: ca.SX, Js: list[ca.SX], dJs: list[ca.SX], dq: ca.SX) 
                 acc -= Y[bj, bi].T @ Dk[j]
         y.append(Dinv[i] @ acc)
     tau_mu = J.T @ _unit_lower_solve_T(L, ca.vertcat(*y), blocks)
-    return Hierarchy(blocks, [kappa[b] for b in blocks], tau_mu, 0.5 * ca.dot(dq, M @ dq), L, J)
+    return Hierarchy(blocks, [kappa[b] for b in blocks], tau_mu, 0.5 * ca.dot(dq, M @ dq), rho, L, J)

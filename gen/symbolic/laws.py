@@ -35,6 +35,12 @@ def _valve(E: ca.SX, E_min: float, delta: float) -> ca.SX:
     return ca.if_else(E <= E_min, 0.0, ca.if_else(E < E_min + delta, smooth, 1.0))
 
 
+def _sigma(rho: ca.SX, eps: float) -> ca.SX:
+    """Singularity valve: 0 for rho <= eps, 1 for rho >= 2 eps, a cosine blend between (NaN -> 0)."""
+    smooth = 0.5 * (1.0 - ca.cos(math.pi * (rho - eps) / eps))
+    return ca.if_else(rho >= 2 * eps, 1.0, ca.if_else(rho > eps, smooth, 0.0))
+
+
 def _flat(task: Task, x: ca.SX) -> ca.SX:
     """A task value as the flat vector stored in xd/state (orientation: row-major R)."""
     return ca.reshape(x.T, 9, 1) if task.type == "orientation" else x
@@ -62,47 +68,50 @@ def build_law(spec: Spec, robot: Robot, prim: Primitives | None = None, prefix: 
     offs = [s.offset for s in xd_layout(spec)]
     yd = [desired_slice(t, xd, o) for t, o in zip(tasks, offs)]
 
-    # The spring point and its rate: x itself, or the previous method's x_hat (i >= 2).
     E = state[0]
-    alpha = ca.SX(1.0)
-    gamma = ca.SX(0.0)
-    power = ca.SX(0.0)
+    alpha, gamma, power = ca.SX(1.0), ca.SX(0.0), ca.SX(0.0)
     state_next = ca.SX(state)
     # Springs at the true task values: the errors reported, and the forces of the
     # classical and proposed laws (the previous law re-evaluates them at x_hat).
     FKs, Vs, errs = (list(c) for c in zip(*(elastic(t, k.x, yd[i]) for i, (t, k) in enumerate(zip(tasks, kin)))))
+    Fs = [FKs[i] - ca.DM(t.D) @ xdot[i] for i, t in enumerate(tasks)]
+    # Near a singular hierarchy (rho < 2 eps) the hierarchy is ceded smoothly: sigma -> 0
+    # leaves the passive, bounded g + sum J_i^T F_i. Every branch that may be NaN at a
+    # singularity sits behind an if_else (a C ternary), never behind a product.
+    sigma = _sigma(H.conditioning, spec.singular_threshold)
+    hier_ok = sigma > 0
+    direct = sum((Js[i].T @ Fs[i] for i in range(len(tasks))), ca.SX.zeros(n))  # sum J_i^T F_i
 
     if spec.method == "previous":
-        tau_tasks, Vs, state_next, alpha, gamma, power = _previous(spec, kin, xdot, H, yd, state, dt)
+        tau_prev, Vs, state_prev, alpha, gamma, power = _previous(spec, kin, xdot, H, yd, state, dt)
+        tau = ca.if_else(hier_ok, g + H.tau_mu + tau_prev, g + direct)
+        state_next = ca.if_else(hier_ok, state_prev, state)
+        alpha, gamma, power = (ca.if_else(hier_ok, a, b) for a, b in ((alpha, 0.0), (gamma, 1.0), (power, 0.0)))
+    elif spec.method == "classical":
+        tau = ca.if_else(hier_ok, g + sigma * (H.tau_mu + H.projected(Fs)) + (1 - sigma) * direct, g + direct)
     else:
-        Fs = [FKs[i] - ca.DM(t.D) @ xdot[i] for i, t in enumerate(tasks)]
-        if spec.method == "classical":
-            tau_tasks = H.projected(Fs)
-        else:
-            tank = spec.tank
-            alpha0 = _valve(E, tank.E_min, tank.delta_alpha)
-            P_D = sum((t.beta * _qf(t.D, xdot[i]) for i, t in enumerate(tasks) if t.beta > 0), ca.SX(0.0))
-            P_w = sum((ca.dot(xdot[i] - H.kappa[i], Fs[i]) for i in range(1, len(tasks))), ca.SX(0.0))
-            # Discrete-time guard: limit the valve so this step cannot overdraw the tank.
-            overdraw = ca.logic_and(P_w < 0, E + dt * (P_D + alpha0 * P_w) < tank.E_min)
-            denom = ca.if_else(P_w < 0, -dt * P_w, 1.0)
-            alpha_lim = ca.fmin(ca.fmax((E - tank.E_min + dt * P_D) / denom, 0.0), alpha0)
-            alpha = ca.if_else(overdraw, alpha_lim, alpha0)
-            power_raw = P_D + alpha * P_w
-            gamma = ca.if_else(ca.logic_and(E >= tank.E_max, power_raw > 0), 0.0, 1.0)
-            power = gamma * power_raw
-            E_next = E + dt * power
-            E_next = ca.if_else(E >= tank.E_min, ca.fmax(E_next, tank.E_min), E_next)
-            state_next = ca.vertcat(E_next)
-            # sum_i J_i^T F_i + alpha (N_i - I) J_i^T F_i
-            direct = sum((Js[i].T @ Fs[i] for i in range(len(tasks))), ca.SX.zeros(n))
-            tau_tasks = direct + alpha * (H.projected(Fs) - direct)
+        tank = spec.tank
+        alpha0 = sigma * _valve(E, tank.E_min, tank.delta_alpha)
+        P_D = sum((t.beta * _qf(t.D, xdot[i]) for i, t in enumerate(tasks) if t.beta > 0), ca.SX(0.0))
+        P_w = sum((ca.dot(xdot[i] - H.kappa[i], Fs[i]) for i in range(1, len(tasks))), ca.SX(0.0))
+        # Discrete-time guard: limit the valve so this step cannot overdraw the tank.
+        overdraw = ca.logic_and(P_w < 0, E + dt * (P_D + alpha0 * P_w) < tank.E_min)
+        denom = ca.if_else(P_w < 0, -dt * P_w, 1.0)
+        alpha_lim = ca.fmin(ca.fmax((E - tank.E_min + dt * P_D) / denom, 0.0), alpha0)
+        alpha = ca.if_else(hier_ok, ca.if_else(overdraw, alpha_lim, alpha0), 0.0)
+        power_raw = ca.if_else(hier_ok, P_D + alpha * P_w, P_D)
+        gamma = ca.if_else(ca.logic_and(E >= tank.E_max, power_raw > 0), 0.0, 1.0)
+        power = gamma * power_raw
+        E_next = E + dt * power
+        state_next = ca.vertcat(ca.if_else(E >= tank.E_min, ca.fmax(E_next, tank.E_min), E_next))
+        # sum_i J_i^T F_i + alpha (N_i - I) J_i^T F_i
+        tau = ca.if_else(hier_ok, g + sigma * H.tau_mu + direct + alpha * (H.projected(Fs) - direct), g + direct)
 
-    tau = g + H.tau_mu + tau_tasks
     potential = sum(Vs)
     tank_energy = ca.SX(0.0) if spec.method == "classical" else E
     S = H.kinetic + potential + tank_energy
-    diag = ca.vertcat(S, H.kinetic, potential, tank_energy, alpha, gamma, power, *Vs, *errs)
+    rho = ca.fmax(H.conditioning, 0.0)  # NaN (exactly singular) -> 0
+    diag = ca.vertcat(S, H.kinetic, potential, tank_energy, alpha, gamma, power, rho, sigma, *Vs, *errs)
     assert diag.shape[0] == nd and state_next.shape[0] == ns
 
     step = ca.Function(

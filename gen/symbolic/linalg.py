@@ -9,14 +9,20 @@ from __future__ import annotations
 import casadi as ca
 
 
-def cholesky(A: ca.SX) -> ca.SX:
-    """Lower-triangular L with A = L L^T, for a symmetric positive definite SX matrix."""
+def cholesky(A: ca.SX, pivots: list | None = None) -> ca.SX:
+    """Lower-triangular L with A = L L^T, for a symmetric positive definite SX matrix.
+
+    If `pivots` is a list, the values under each square root (L_jj^2, negative when A
+    is not positive definite) are appended to it.
+    """
     n = A.shape[0]
     L = ca.SX.zeros(n, n)
     for j in range(n):
         s = A[j, j]
         for k in range(j):
             s -= L[j, k] * L[j, k]
+        if pivots is not None:
+            pivots.append(s)
         L[j, j] = ca.sqrt(s)
         for i in range(j + 1, n):
             s = A[i, j]
@@ -45,12 +51,6 @@ def chol_solve(L: ca.SX, B: ca.SX) -> ca.SX:
                 s -= L[k, i] * X[k, c]
             X[i, c] = s / L[i, i]
     return X
-
-
-def spd_inverse(A: ca.SX) -> ca.SX:
-    """Inverse of a small SPD matrix (the m_i x m_i task inertias), symmetrised."""
-    X = chol_solve(cholesky(A), ca.SX.eye(A.shape[0]))
-    return 0.5 * (X + X.T)
 
 
 def vex(S: ca.SX) -> ca.SX:

@@ -26,17 +26,20 @@ extern "C" {
 #define DOUBLE_PENDULUM_PAPER_NQ 2         /* joints (q, dq, tau) */
 #define DOUBLE_PENDULUM_PAPER_NXD 2        /* desired-value vector xd */
 #define DOUBLE_PENDULUM_PAPER_NSTATE 1     /* controller state */
-#define DOUBLE_PENDULUM_PAPER_NDIAG 11      /* diagnostics */
+#define DOUBLE_PENDULUM_PAPER_NDIAG 13      /* diagnostics */
 #define DOUBLE_PENDULUM_PAPER_METHOD "proposed"
 #define DOUBLE_PENDULUM_PAPER_SPEC_SHA256 "5b8cb27842a2246c9be6904be6293dda541c4a662005ff07e9bb5280928b8e84"
 
-/* Status codes returned by double_pendulum_paper_init and double_pendulum_paper_step. */
+/* Status codes returned by double_pendulum_paper_init and double_pendulum_paper_step. Codes 1-5 are errors (fallback
+ * torque, state untouched); DOUBLE_PENDULUM_PAPER_WARN_SINGULAR is a warning: tau and state were written
+ * and are valid (see diag conditioning / hierarchy_valve). */
 #define DOUBLE_PENDULUM_PAPER_OK 0  /* ok */
 #define DOUBLE_PENDULUM_PAPER_ERR_NULL 1  /* a required pointer argument is NULL */
 #define DOUBLE_PENDULUM_PAPER_ERR_NONFINITE_INPUT 2  /* q, dq, xd or state contains NaN or Inf */
 #define DOUBLE_PENDULUM_PAPER_ERR_BAD_DT 3  /* dt is not a finite number > 0 */
 #define DOUBLE_PENDULUM_PAPER_ERR_BAD_STATE 4  /* the tank energy state[0] is below E_min (or negative) */
-#define DOUBLE_PENDULUM_PAPER_ERR_NONFINITE_OUTPUT 5  /* the control law produced NaN or Inf (singular configuration?) */
+#define DOUBLE_PENDULUM_PAPER_ERR_NONFINITE_OUTPUT 5  /* the control law produced NaN or Inf */
+#define DOUBLE_PENDULUM_PAPER_WARN_SINGULAR 6  /* warning: near-singular task hierarchy, hierarchy (partly) ceded; tau and state are valid */
 
 /* XD layout (offset, size, unit): */
 #define DOUBLE_PENDULUM_PAPER_XD_X1 0  /* [1] m: position of tip along the task axes */
@@ -53,10 +56,12 @@ extern "C" {
 #define DOUBLE_PENDULUM_PAPER_DIAG_ALPHA 4  /* [1] 1: valve alpha used this step (previous: 1 active, 0 not) */
 #define DOUBLE_PENDULUM_PAPER_DIAG_GAMMA 5  /* [1] 1: overflow valve gamma used this step */
 #define DOUBLE_PENDULUM_PAPER_DIAG_TANK_POWER 6  /* [1] W: dE_t/dt used for this step's tank update */
-#define DOUBLE_PENDULUM_PAPER_DIAG_V_X1 7  /* [1] J: potential of task x1 */
-#define DOUBLE_PENDULUM_PAPER_DIAG_V_X2 8  /* [1] J: potential of task x2 */
-#define DOUBLE_PENDULUM_PAPER_DIAG_ERR_X1 9  /* [1] m: x - x_d of task x1 */
-#define DOUBLE_PENDULUM_PAPER_DIAG_ERR_X2 10  /* [1] m: x - x_d of task x2 */
+#define DOUBLE_PENDULUM_PAPER_DIAG_CONDITIONING 7  /* [1] 1: rho: smallest pivot of J M^-1 J^T relative to its diagonal (1 decoupled, 0 singular) */
+#define DOUBLE_PENDULUM_PAPER_DIAG_HIERARCHY_VALVE 8  /* [1] 1: sigma: 1 full hierarchy, < 1 ceded near a singularity (rho < 2 eps) */
+#define DOUBLE_PENDULUM_PAPER_DIAG_V_X1 9  /* [1] J: potential of task x1 */
+#define DOUBLE_PENDULUM_PAPER_DIAG_V_X2 10  /* [1] J: potential of task x2 */
+#define DOUBLE_PENDULUM_PAPER_DIAG_ERR_X1 11  /* [1] m: x - x_d of task x1 */
+#define DOUBLE_PENDULUM_PAPER_DIAG_ERR_X2 12  /* [1] m: x - x_d of task x2 */
 
 /* Initialise the controller state at configuration q0 (tank at E0; previous method:
  * x_hat = x(q0)). Returns DOUBLE_PENDULUM_PAPER_OK, DOUBLE_PENDULUM_PAPER_ERR_NULL or DOUBLE_PENDULUM_PAPER_ERR_NONFINITE_INPUT. */
@@ -64,8 +69,11 @@ int double_pendulum_paper_init(const double *q0, double *state);
 
 /* One control step. Reads q, dq, xd, dt and state; writes tau[DOUBLE_PENDULUM_PAPER_NQ], updates state in
  * place and, if diag is not NULL, writes diag[DOUBLE_PENDULUM_PAPER_NDIAG].
- * On a non-zero status the state is left unchanged, diag (if given) is zeroed, and tau
- * holds the fallback torque: gravity compensation g(q) when q is finite, else zeros.
+ * On an error status (1-5) the state is left unchanged, diag (if given) is zeroed, and
+ * tau holds the fallback torque: gravity compensation g(q) when q is finite, else zeros.
+ * Near a singular hierarchy (diag conditioning rho < 2 eps, eps = 0.001)
+ * the hierarchy is ceded smoothly towards the passive, bounded g + sum J_i^T F_i and the
+ * step returns DOUBLE_PENDULUM_PAPER_WARN_SINGULAR with valid outputs.
  * (Gravity compensation alone is passive: it injects no energy, so the robot coasts
  * and any damping in the stack or the environment brings it to rest.) */
 int double_pendulum_paper_step(const double *q, const double *dq, const double *xd, double dt,

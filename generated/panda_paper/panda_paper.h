@@ -28,17 +28,20 @@ extern "C" {
 #define PANDA_PAPER_NQ 7         /* joints (q, dq, tau) */
 #define PANDA_PAPER_NXD 13        /* desired-value vector xd */
 #define PANDA_PAPER_NSTATE 1     /* controller state */
-#define PANDA_PAPER_NDIAG 16      /* diagnostics */
+#define PANDA_PAPER_NDIAG 18      /* diagnostics */
 #define PANDA_PAPER_METHOD "proposed"
 #define PANDA_PAPER_SPEC_SHA256 "96a21e00d75871ca2d40b6c1deb71b6ad1f444bca68554dbf5ac7eb0c113eaf6"
 
-/* Status codes returned by panda_paper_init and panda_paper_step. */
+/* Status codes returned by panda_paper_init and panda_paper_step. Codes 1-5 are errors (fallback
+ * torque, state untouched); PANDA_PAPER_WARN_SINGULAR is a warning: tau and state were written
+ * and are valid (see diag conditioning / hierarchy_valve). */
 #define PANDA_PAPER_OK 0  /* ok */
 #define PANDA_PAPER_ERR_NULL 1  /* a required pointer argument is NULL */
 #define PANDA_PAPER_ERR_NONFINITE_INPUT 2  /* q, dq, xd or state contains NaN or Inf */
 #define PANDA_PAPER_ERR_BAD_DT 3  /* dt is not a finite number > 0 */
 #define PANDA_PAPER_ERR_BAD_STATE 4  /* the tank energy state[0] is below E_min (or negative) */
-#define PANDA_PAPER_ERR_NONFINITE_OUTPUT 5  /* the control law produced NaN or Inf (singular configuration?) */
+#define PANDA_PAPER_ERR_NONFINITE_OUTPUT 5  /* the control law produced NaN or Inf */
+#define PANDA_PAPER_WARN_SINGULAR 6  /* warning: near-singular task hierarchy, hierarchy (partly) ceded; tau and state are valid */
 
 /* XD layout (offset, size, unit): */
 #define PANDA_PAPER_XD_X1 0  /* [2] m: position of panda_hand_tcp along the task axes */
@@ -57,14 +60,16 @@ extern "C" {
 #define PANDA_PAPER_DIAG_ALPHA 4  /* [1] 1: valve alpha used this step (previous: 1 active, 0 not) */
 #define PANDA_PAPER_DIAG_GAMMA 5  /* [1] 1: overflow valve gamma used this step */
 #define PANDA_PAPER_DIAG_TANK_POWER 6  /* [1] W: dE_t/dt used for this step's tank update */
-#define PANDA_PAPER_DIAG_V_X1 7  /* [1] J: potential of task x1 */
-#define PANDA_PAPER_DIAG_V_X2 8  /* [1] J: potential of task x2 */
-#define PANDA_PAPER_DIAG_V_X3 9  /* [1] J: potential of task x3 */
-#define PANDA_PAPER_DIAG_V_X4 10  /* [1] J: potential of task x4 */
-#define PANDA_PAPER_DIAG_ERR_X1 11  /* [2] m: x - x_d of task x1 */
-#define PANDA_PAPER_DIAG_ERR_X2 13  /* [1] m: x - x_d of task x2 */
-#define PANDA_PAPER_DIAG_ERR_X3 14  /* [1] rad: rotation angle between R and R_d of x3 */
-#define PANDA_PAPER_DIAG_ERR_X4 15  /* [1] rad (or m, prismatic): x - x_d of task x4 */
+#define PANDA_PAPER_DIAG_CONDITIONING 7  /* [1] 1: rho: smallest pivot of J M^-1 J^T relative to its diagonal (1 decoupled, 0 singular) */
+#define PANDA_PAPER_DIAG_HIERARCHY_VALVE 8  /* [1] 1: sigma: 1 full hierarchy, < 1 ceded near a singularity (rho < 2 eps) */
+#define PANDA_PAPER_DIAG_V_X1 9  /* [1] J: potential of task x1 */
+#define PANDA_PAPER_DIAG_V_X2 10  /* [1] J: potential of task x2 */
+#define PANDA_PAPER_DIAG_V_X3 11  /* [1] J: potential of task x3 */
+#define PANDA_PAPER_DIAG_V_X4 12  /* [1] J: potential of task x4 */
+#define PANDA_PAPER_DIAG_ERR_X1 13  /* [2] m: x - x_d of task x1 */
+#define PANDA_PAPER_DIAG_ERR_X2 15  /* [1] m: x - x_d of task x2 */
+#define PANDA_PAPER_DIAG_ERR_X3 16  /* [1] rad: rotation angle between R and R_d of x3 */
+#define PANDA_PAPER_DIAG_ERR_X4 17  /* [1] rad (or m, prismatic): x - x_d of task x4 */
 
 /* Initialise the controller state at configuration q0 (tank at E0; previous method:
  * x_hat = x(q0)). Returns PANDA_PAPER_OK, PANDA_PAPER_ERR_NULL or PANDA_PAPER_ERR_NONFINITE_INPUT. */
@@ -72,8 +77,11 @@ int panda_paper_init(const double *q0, double *state);
 
 /* One control step. Reads q, dq, xd, dt and state; writes tau[PANDA_PAPER_NQ], updates state in
  * place and, if diag is not NULL, writes diag[PANDA_PAPER_NDIAG].
- * On a non-zero status the state is left unchanged, diag (if given) is zeroed, and tau
- * holds the fallback torque: gravity compensation g(q) when q is finite, else zeros.
+ * On an error status (1-5) the state is left unchanged, diag (if given) is zeroed, and
+ * tau holds the fallback torque: gravity compensation g(q) when q is finite, else zeros.
+ * Near a singular hierarchy (diag conditioning rho < 2 eps, eps = 0.001)
+ * the hierarchy is ceded smoothly towards the passive, bounded g + sum J_i^T F_i and the
+ * step returns PANDA_PAPER_WARN_SINGULAR with valid outputs.
  * (Gravity compensation alone is passive: it injects no energy, so the robot coasts
  * and any damping in the stack or the environment brings it to rest.) */
 int panda_paper_step(const double *q, const double *dq, const double *xd, double dt,

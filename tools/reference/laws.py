@@ -23,10 +23,11 @@ from .kinematics import Snapshot
 class Sample:
     tasks: tuple[Task, ...]
     snap: Snapshot
-    hier: Hierarchy
+    hier: Hierarchy | None  # None when the hierarchy is fully ceded (sigma = 0)
     xd: tuple  # per task: desired value (vector or R_d)
     dq: np.ndarray
     dt: float
+    sigma: float = 1.0  # singularity valve (singular.py)
 
     @property
     def xdot(self) -> list[np.ndarray]:
@@ -34,8 +35,12 @@ class Sample:
         return [J @ self.dq for J in self.snap.J]
 
     def base_torque(self) -> np.ndarray:
-        """g + tau_mu."""
-        return self.snap.g + self.hier.tau_mu
+        """g + sigma tau_mu (tau_mu does no work: scaling it keeps passivity)."""
+        return self.snap.g + self.sigma * self.hier.tau_mu
+
+    def direct(self, F) -> np.ndarray:
+        """sum J_i^T F_i: the passive, non-hierarchical task torque."""
+        return sum(J.T @ f for J, f in zip(self.snap.J, F))
 
 
 @dataclass(frozen=True)
@@ -77,9 +82,12 @@ def _springs(s: Sample) -> tuple[list[np.ndarray], list[float], list[np.ndarray]
 
 
 def classical(s: Sample) -> LawResult:
-    """tau = g + tau_mu + sum N_i J_i^T F_i."""
+    """tau = g + tau_mu + sum N_i J_i^T F_i (blended towards g + sum J_i^T F_i by sigma)."""
     _, V, F = _springs(s)
-    tau = s.base_torque() + sum(s.hier.projected(i, J, f) for i, (J, f) in enumerate(zip(s.snap.J, F)))
+    if s.sigma == 0.0:
+        return LawResult(s.snap.g + s.direct(F), 0.0, (), tuple(F), tuple(V), 1.0, 0.0, 0.0, 0.0)
+    projected = sum(s.hier.projected(i, J, f) for i, (J, f) in enumerate(zip(s.snap.J, F)))
+    tau = s.base_torque() + s.sigma * projected + (1.0 - s.sigma) * s.direct(F)
     return LawResult(tau, 0.0, (), tuple(F), tuple(V), 1.0, 0.0, 0.0, 0.0)
 
 
@@ -87,18 +95,21 @@ def proposed(s: Sample, tank: Tank, E: float) -> LawResult:
     """(14)-(17) with the discrete-time guard on the valve."""
     _, V, F = _springs(s)
     xdot, h, dt = s.xdot, s.hier, s.dt
-    alpha0 = valve(E, tank)
     P_D = sum(t.beta * float(xd_ @ t.D @ xd_) for t, xd_ in zip(s.tasks, xdot))
-    P_w = sum(float(w @ f) for w, f in zip(h.w, F))
-    alpha = alpha0
-    if P_w < 0.0 and E + dt * (P_D + alpha0 * P_w) < tank.E_min:
-        alpha = min(max((E - tank.E_min + dt * P_D) / (-dt * P_w), 0.0), alpha0)
-    P = P_D + alpha * P_w
+    if s.sigma == 0.0:  # hierarchy fully ceded near a singularity: alpha = 0
+        alpha, P, tau = 0.0, P_D, s.snap.g + s.direct(F)
+    else:
+        alpha0 = s.sigma * valve(E, tank)
+        P_w = sum(float(w @ f) for w, f in zip(h.w, F))
+        alpha = alpha0
+        if P_w < 0.0 and E + dt * (P_D + alpha0 * P_w) < tank.E_min:
+            alpha = min(max((E - tank.E_min + dt * P_D) / (-dt * P_w), 0.0), alpha0)
+        P = P_D + alpha * P_w
+        tau = s.base_torque()
+        for i, (J, f) in enumerate(zip(s.snap.J, F)):
+            JtF = J.T @ f
+            tau = tau + JtF + alpha * (h.projected(i, J, f) - JtF)
     gamma = _overflow(E, P, tank)
-    tau = s.base_torque()
-    for i, (J, f) in enumerate(zip(s.snap.J, F)):
-        JtF = J.T @ f
-        tau = tau + JtF + alpha * (h.projected(i, J, f) - JtF)
     E_next = E + dt * gamma * P
     if E >= tank.E_min:
         E_next = max(E_next, tank.E_min)
@@ -111,6 +122,11 @@ def previous(s: Sample, tank: Tank, E: float, xhat: tuple) -> LawResult:
     `xhat` holds x_hat_i for tasks 2..r (vector or R_hat).
     """
     tasks, h, dt, xdot = s.tasks, s.hier, s.dt, s.xdot
+    if s.sigma == 0.0:  # fully ceded: passive g + sum J_i^T F_i(x_i), state held
+        _, V_true, F_true = _springs(s)
+        V_hat = [tk.elastic(t, xh, xd)[1] for t, xh, xd in zip(tasks[1:], xhat, s.xd[1:])]
+        return LawResult(s.snap.g + s.direct(F_true), E, tuple(xhat), tuple(F_true),
+                         (V_true[0], *V_hat), 0.0, 1.0, 0.0, 0.0)
     t1 = tasks[0]
     fk1, V1 = tk.elastic(t1, s.snap.x[0], s.xd[0])
     F1 = fk1 - t1.D @ xdot[0]
@@ -134,7 +150,7 @@ def previous(s: Sample, tank: Tank, E: float, xhat: tuple) -> LawResult:
         F = [fk - t.D @ r for fk, t, r in zip(FK, tasks[1:], rates)]
         P = sum(t.beta * float(r @ t.D @ r) for t, r in zip(tasks[1:], rates))
     gamma = _overflow(E, P, tank)
-    tau = s.base_torque() + s.snap.J[0].T @ F1
+    tau = s.snap.g + h.tau_mu + s.snap.J[0].T @ F1  # sigma < 1 does not blend this law
     for i in range(1, len(tasks)):
         tau = tau + h.projected(i, s.snap.J[i], F[i - 1])
     xhat_next = tuple(tk.integrate(t, xh, r, dt) for t, xh, r in zip(tasks[1:], xhat, rates))

@@ -1,0 +1,36 @@
+"""Conditioning of the hierarchy and the singularity valve (tools/docs/control-step.md).
+
+rho = min_j d_j / X_jj over the pivots d_j of the scalar LDL^T of X = J M^-1 J^T in task
+order: the fraction of task row j's mobility left once the rows above it are served.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+def conditioning(M: np.ndarray, Js) -> float:
+    """rho in [0, 1] (negative or NaN pivots give 0)."""
+    J = np.vstack(Js)
+    X = J @ np.linalg.solve(M, J.T)
+    X = 0.5 * (X + X.T)
+    n = X.shape[0]
+    L, d = np.eye(n), np.zeros(n)
+    for j in range(n):
+        d[j] = X[j, j] - np.sum(L[j, :j] ** 2 * d[:j])
+        for i in range(j + 1, n):
+            L[i, j] = (X[i, j] - np.sum(L[i, :j] * L[j, :j] * d[:j])) / d[j] if d[j] != 0 else math.nan
+    ratios = d / np.maximum(np.diag(X), 1e-300)
+    rho = float(np.min(ratios))
+    return rho if rho > 0 else 0.0  # NaN compares False: 0
+
+
+def valve(rho: float, eps: float) -> float:
+    """sigma: 0 for rho <= eps, 1 for rho >= 2 eps, a cosine blend between."""
+    if rho >= 2 * eps:
+        return 1.0
+    if rho > eps:
+        return 0.5 * (1.0 - math.cos(math.pi * (rho - eps) / eps))
+    return 0.0
