@@ -25,7 +25,7 @@ def test_committed_generated_code_is_current(name, bridge, request):
     spec = load_spec(name)
     gen, _, _ = generate_sources(spec)
     folder = REPO / "generated" / name
-    fresh = {f"{name}.c": gen.c_source, f"{name}.h": gen.header}
+    fresh = gen.files()
     if request.config.getoption("--update-generated"):
         folder.mkdir(parents=True, exist_ok=True)
         for fname, text in fresh.items():
