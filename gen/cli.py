@@ -69,6 +69,13 @@ def cmd_example_spec(args) -> int:
     return 0
 
 
+def cmd_spec_reference(args) -> int:
+    from .spec.reference import render_markdown
+
+    sys.stdout.write(render_markdown())
+    return 0
+
+
 def parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
         prog="tankctl",
@@ -110,8 +117,13 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="out/demo", metavar="DIR", help="output folder (default: out/demo)")
     p.set_defaults(func=cmd_demo)
 
-    p = sub.add_parser("example-spec", help="print a commented example spec to start from")
+    p = sub.add_parser("example-spec", help="print a commented example spec to start from",
+                       description="Print the commented panda_paper spec (the paper's experiment) as a template.")
     p.set_defaults(func=cmd_example_spec)
+
+    p = sub.add_parser("spec-reference", help="print the spec reference (markdown, from the schema)",
+                       description="Print every spec field with its type, units and default, generated from the JSON Schema.")
+    p.set_defaults(func=cmd_spec_reference)
     return ap
 
 

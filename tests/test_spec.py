@@ -108,3 +108,26 @@ def test_paper_specs_parse_with_the_papers_numbers():
     pend = load_spec("double_pendulum_paper")
     assert [float(t.K[0, 0]) for t in pend.tasks] == [750, 200]
     assert (pend.tank.E0, pend.tank.E_min, pend.tank.delta_alpha) == (15.0, 1.0, 0.003)
+
+
+def test_spec_reference_matches_the_schema(request):
+    """tools/docs/spec-reference.md is generated from the schema (update: --update-generated)."""
+    from pathlib import Path
+
+    from tankctl.spec.reference import render_markdown
+    from tankctl.spec.schema import SCHEMA
+
+    doc = Path(__file__).resolve().parents[1] / "tools" / "docs" / "spec-reference.md"
+    if request.config.getoption("--update-generated"):
+        doc.write_text(render_markdown())
+    assert doc.read_text() == render_markdown(), "run `tankctl spec-reference > tools/docs/spec-reference.md`"
+    text = doc.read_text()
+
+    def keys(node, path=""):
+        for k, child in node.get("properties", {}).items():
+            yield f"{path}.{k}" if path else k
+            sub = child.get("items") if child.get("type") == "array" and isinstance(child.get("items"), dict) else child
+            yield from keys(sub, (f"{path}.{k}" if path else k) + ("[]" if sub is not child else ""))
+
+    for key in keys(SCHEMA):
+        assert f"`{key}`" in text, key

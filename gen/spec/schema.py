@@ -28,6 +28,7 @@ SCHEMA: dict = {
         },
         "robot": {
             "type": "object",
+            "description": "the robot model",
             "additionalProperties": False,
             "required": ["name"],
             "properties": {
@@ -47,8 +48,8 @@ SCHEMA: dict = {
                         "additionalProperties": False,
                         "required": ["name", "parent"],
                         "properties": {
-                            "name": {"type": "string"},
-                            "parent": {"type": "string"},
+                            "name": {"type": "string", "description": "name of the new frame"},
+                            "parent": {"type": "string", "description": "existing frame it is attached to"},
                             "translation": {**_vec3, "description": "offset in the parent frame [m]"},
                             "rpy_deg": {**_vec3, "description": "roll, pitch, yaw relative to the parent [deg]"},
                         },
@@ -85,12 +86,14 @@ SCHEMA: dict = {
                 "additionalProperties": False,
                 "required": ["name", "type", "K", "D"],
                 "properties": {
-                    "name": {"type": "string", "pattern": "^[A-Za-z][A-Za-z0-9_]*$"},
-                    "type": {"enum": ["position", "orientation", "joint"]},
+                    "name": {"type": "string", "pattern": "^[A-Za-z][A-Za-z0-9_]*$", "description": "task name (an identifier; names the C layout macros)"},
+                    "type": {"enum": ["position", "orientation", "joint"], "description": "task type"},
                     "frame": {"type": "string", "description": "frame of a position or orientation task"},
                     "joint": {"type": "string", "description": "joint of a joint task"},
                     "axes": {
-                        "description": "position task axes: {rotation, select} or explicit unit rows in the base frame",
+                        "description": "position task axes (default x, y, z of the base frame): "
+                        "{rotation: {axis: x|y|z, angle_deg: a}, select: [x, y, ...]} selects axes of the base frame "
+                        "rotated by a about axis, or a list of explicit unit rows in the base frame",
                         "anyOf": [
                             {
                                 "type": "object",
@@ -119,6 +122,7 @@ SCHEMA: dict = {
         },
         "scenario": {
             "type": "object",
+            "description": "the simulated scenario (tankctl simulate)",
             "additionalProperties": False,
             "properties": {
                 "dq0": {"type": "array", "items": _number, "description": "initial joint velocity [rad/s] (default 0)"},
@@ -130,13 +134,14 @@ SCHEMA: dict = {
                 },
                 "steps": {
                     "type": "array",
+                    "description": "set-point steps, each applied from time t on",
                     "items": {
                         "type": "object",
                         "additionalProperties": False,
                         "required": ["t", "task"],
                         "properties": {
                             "t": {**_number, "description": "time of the step [s]"},
-                            "task": {"type": "string"},
+                            "task": {"type": "string", "description": "name of the task whose set-point steps"},
                             "offset": {"type": "array", "items": _number, "description": "relative to the initial set-point (orientation: rotation vector [rad])"},
                             "value": {"type": "array", "items": _number, "description": "absolute set-point (orientation: R_d row-major)"},
                         },
