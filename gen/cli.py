@@ -14,6 +14,7 @@ EPILOG = """examples:
   tankctl generate                          C for the built-in default spec (panda_paper)
   tankctl generate my_robot.yaml -o out/    C for your spec
   tankctl simulate double_pendulum_paper --method all --backend both
+  tankctl bench --json bench.json           step and build times, C vs Python vs C++ peer
   tankctl example-spec > my_robot.yaml      a commented spec to start from
 """
 
@@ -60,6 +61,12 @@ def cmd_demo(args) -> int:
     from tankctl.tools.simulate import main_demo
 
     return main_demo(Path(args.out))
+
+
+def cmd_bench(args) -> int:
+    from tankctl.tools.bench import main_bench
+
+    return main_bench(args.spec, args.method, Path(args.json) if args.json else None, args.calls, not args.no_peer)
 
 
 def cmd_example_spec(args) -> int:
@@ -116,6 +123,17 @@ def parser() -> argparse.ArgumentParser:
                        "generated and the numeric backends, write figures and the table, print the agreement.")
     p.add_argument("--out", default="out/demo", metavar="DIR", help="output folder (default: out/demo)")
     p.set_defaults(func=cmd_demo)
+
+    p = sub.add_parser("bench", help="benchmark: step time (C, Python, numeric, C++ peer) and build time",
+                       description="Measure NAME_step in a C loop (median, p99), through the Python runtime, the "
+                       "numeric reference, a hand-written Pinocchio/Eigen C++ peer, and the spec -> library build. "
+                       "Prints a table; --json writes the figures.")
+    _spec_arg(p)
+    p.add_argument("--method", choices=("classical", "previous", "proposed"), help="override the spec's method")
+    p.add_argument("--json", metavar="FILE", help="also write the results as JSON")
+    p.add_argument("--calls", type=int, default=100_000, help="timed calls per measurement (default 100000)")
+    p.add_argument("--no-peer", action="store_true", help="skip the C++ peer (it needs a one-time C++ build)")
+    p.set_defaults(func=cmd_bench)
 
     p = sub.add_parser("example-spec", help="print a commented example spec to start from",
                        description="Print the commented panda_paper spec (the paper's experiment) as a template.")

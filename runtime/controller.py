@@ -42,7 +42,9 @@ class CompiledController:
             raise TankctlError(f"cannot load controller {name!r} from {self.library}: {exc}") from None
         self._init.argtypes = [_dptr, _dptr]
         self._init.restype = ctypes.c_int
-        self._step.argtypes = [_dptr, _dptr, _dptr, ctypes.c_double, _dptr, _dptr, _dptr]
+        # void* arguments: passing an array's address (an int) is the cheapest ctypes path.
+        vp = ctypes.c_void_p
+        self._step.argtypes = [vp, vp, vp, ctypes.c_double, vp, vp, vp]
         self._step.restype = ctypes.c_int
         self.last_status = 0
         self._task_values.argtypes = [_dptr, _dptr]
@@ -83,9 +85,16 @@ class CompiledController:
         return xd
 
     def step_raw(self, q, dq, xd, dt: float, state: np.ndarray, tau: np.ndarray, diag: np.ndarray | None) -> int:
-        """The C call itself: state updated in place, tau and diag written; returns the status."""
-        return self._step(_ptr(q), _ptr(dq), _ptr(xd), float(dt), _ptr(state), _ptr(tau),
-                          _ptr(diag) if diag is not None else None)
+        """The C call itself: state updated in place, tau and diag written; returns the status.
+
+        Arrays must be C-contiguous float64 of the right sizes (not checked: this is the
+        fast path; `step` checks)."""
+        return self._step(q.ctypes.data, dq.ctypes.data, xd.ctypes.data, dt, state.ctypes.data,
+                          tau.ctypes.data, None if diag is None else diag.ctypes.data)
+
+    def buffers(self, state: np.ndarray | None = None) -> "StepBuffers":
+        """Preallocated arrays bound to this controller: the fastest loop from Python."""
+        return StepBuffers(self, state)
 
     def step(self, q, dq, xd, dt: float, state) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(tau, next_state, diag); the given state is not modified. Raises on an error status;
@@ -101,3 +110,24 @@ class CompiledController:
             err.fallback_tau = tau
             raise err
         return tau, nxt, diag
+
+
+class StepBuffers:
+    """q, dq, xd, state, tau, diag arrays with their addresses resolved once.
+
+    Write the inputs in place (`buf.q[:] = ...`), call `buf.step(dt)`, read `buf.tau`.
+    """
+
+    def __init__(self, ctrl: CompiledController, state: np.ndarray | None = None):
+        self.ctrl = ctrl
+        self.q, self.dq = np.zeros(ctrl.nq), np.zeros(ctrl.nq)
+        self.xd = np.zeros(ctrl.nxd)
+        self.state = np.zeros(ctrl.nstate) if state is None else np.array(state, dtype=np.float64)
+        self.tau, self.diag = np.zeros(ctrl.nq), np.zeros(ctrl.ndiag)
+        self._args = [a.ctypes.data for a in (self.q, self.dq, self.xd)]
+        self._out = [a.ctypes.data for a in (self.state, self.tau, self.diag)]
+        self._fn = ctrl._step
+
+    def step(self, dt: float) -> int:
+        a, o = self._args, self._out
+        return self._fn(a[0], a[1], a[2], dt, o[0], o[1], o[2])
