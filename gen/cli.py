@@ -52,13 +52,13 @@ def cmd_generate(args) -> int:
 
 
 def cmd_simulate(args) -> int:
-    from tankctl.tools.simulate import main_simulate
+    from tankctl.tools.studies import main_simulate
 
     return main_simulate(args.spec, args.method, args.backend, args.duration, Path(args.out))
 
 
 def cmd_demo(args) -> int:
-    from tankctl.tools.simulate import main_demo
+    from tankctl.tools.studies import main_demo
 
     return main_demo(Path(args.out))
 
@@ -66,7 +66,8 @@ def cmd_demo(args) -> int:
 def cmd_bench(args) -> int:
     from tankctl.tools.bench import main_bench
 
-    return main_bench(args.spec, args.method, Path(args.json) if args.json else None, args.calls, not args.no_peer)
+    return main_bench(args.spec, args.method, Path(args.json) if args.json else None, args.calls, not args.no_peer,
+                      scale=args.scale)
 
 
 def cmd_example_spec(args) -> int:
@@ -133,6 +134,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--json", metavar="FILE", help="also write the results as JSON")
     p.add_argument("--calls", type=int, default=100_000, help="timed calls per measurement (default 100000)")
     p.add_argument("--no-peer", action="store_true", help="skip the C++ peer (it needs a one-time C++ build)")
+    p.add_argument("--scale", action="store_true",
+                   help="instead: step and build times over robots of 2-15 DoF and 3-7 tasks")
     p.set_defaults(func=cmd_bench)
 
     p = sub.add_parser("example-spec", help="print a commented example spec to start from",

@@ -222,8 +222,20 @@ def table(r: dict) -> str:
     return "\n".join([head] + [f"  {a:<{w}}  {b}" for a, b in rows])
 
 
-def main_bench(spec_arg: str | None, method: str | None, json_path: Path | None, calls: int, with_peer: bool) -> int:
+def main_bench(spec_arg: str | None, method: str | None, json_path: Path | None, calls: int, with_peer: bool,
+               scale: bool = False) -> int:
     from tankctl.spec.load import load_spec
+
+    if scale:
+        from .bench_scale import run_scale, scale_table
+
+        rows = run_scale(calls, progress=lambda m: print(m, file=sys.stderr))
+        print(scale_table(rows))
+        if json_path:
+            json_path.parent.mkdir(parents=True, exist_ok=True)
+            json_path.write_text(json.dumps({"scale": rows, "machine": machine()}, indent=2) + "\n")
+            print(f"wrote {json_path}")
+        return 0
 
     spec = load_spec(spec_arg)
     if method:

@@ -8,13 +8,16 @@ q_k, dq_k, xd_k, tau_k, diag_k (at this sample, layout `diag_layout`) and the st
 Backends: "generated" (the compiled C, `tankctl.pipeline.compiled_controller`) and
 "numeric" (`tankctl.tools.reference.NumericController`); anything else with the same
 `init(q0)` / `step(q, dq, xd, dt, state)` API can be passed as `controller=`.
-On a ControllerStatusError the step's fallback torque (if the error carries one, else
-zeros) is applied, the state is kept, diag is NaN and the status is logged.
+Status per sample: the controller's return code (0 ok; the generated controller's
+warning WARN_SINGULAR, outputs valid, comes from `last_status`). On a ControllerStatusError
+the step's fallback torque (if the error carries one, else zeros) is applied, the state is
+kept, diag is NaN, the status is logged and the sample is marked `failed`.
 """
 
 from __future__ import annotations
 
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -22,7 +25,7 @@ import numpy as np
 
 from tankctl.errors import ControllerStatusError, TankctlError
 from tankctl.spec.load import robot_for
-from tankctl.spec.model import Slot, Spec, diag_layout, xd_layout
+from tankctl.spec.model import Slot, Spec, diag_layout, state_layout, xd_layout
 
 from .scenario import Schedule, schedule
 
@@ -64,7 +67,9 @@ class Run:
     xd: np.ndarray  # (N, nxd) desired values (layout xd_layout)
     tau: np.ndarray  # (N, n) [Nm]
     diag: np.ndarray  # (N, ndiag) (layout diag_layout)
-    status: np.ndarray  # (N,) int, 0 = ok
+    status: np.ndarray  # (N,) int controller status, 0 = ok (warnings are non-zero too)
+    failed: np.ndarray  # (N,) bool: the step raised; its fallback torque was applied
+    state: np.ndarray  # (N, nstate) controller state given to step k (layout state_layout)
     wall_s: float = 0.0  # wall-clock seconds of the loop
     setpoint_times: tuple[float, ...] = field(default=())
 
@@ -95,12 +100,30 @@ class Run:
 
     @property
     def ok(self) -> bool:
-        return bool(np.all(self.status == 0))
+        """No step failed (warnings such as WARN_SINGULAR do not count)."""
+        return not bool(self.failed.any())
+
+
+@contextmanager
+def _mujoco_warnings():
+    """Collect MuJoCo's warnings (instead of printing them and writing MUJOCO_LOG.TXT)."""
+    import mujoco
+
+    messages: list[str] = []
+    previous = mujoco.get_mju_user_warning()
+    mujoco.set_mju_user_warning(messages.append)
+    try:
+        yield messages
+    finally:
+        mujoco.set_mju_user_warning(previous)
 
 
 def run(spec: Spec, backend: str = "generated", duration: float | None = None, progress: bool = True,
         controller=None) -> Run:
-    """Simulate spec's scenario for `duration` [s] (default scenario.duration_s)."""
+    """Simulate spec's scenario for `duration` [s] (default scenario.duration_s).
+
+    Raises TankctlError if MuJoCo reports an unstable state (it would silently reset it).
+    """
     import mujoco
 
     from .mjmodel import mujoco_model
@@ -118,35 +141,40 @@ def run(spec: Spec, backend: str = "generated", duration: float | None = None, p
     N = int(round(T / dt))
     n, nxd, ndiag = spec.n, ctrl.nxd, ctrl.ndiag
     t, q, dq = np.arange(N) * dt, np.empty((N, n)), np.empty((N, n))
-    xd, tau, diag = np.empty((N, nxd)), np.empty((N, n)), np.empty((N, ndiag))
-    status = np.zeros(N, dtype=int)
+    xd = np.array([xd_of(tk) for tk in t]).reshape(N, nxd)
+    tau, diag, states = np.empty((N, n)), np.empty((N, ndiag)), np.empty((N, ctrl.nstate))
+    status, failed = np.zeros(N, dtype=int), np.zeros(N, dtype=bool)
     state = ctrl.init(spec.q0)
+    what = f"{spec.name} {spec.method} ({backend})"
     bar = None
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=N, desc=f"{spec.name} {spec.method} ({backend})", unit="step", leave=False,
-                   mininterval=0.5)
+        bar = tqdm(total=N, desc=what, unit="step", leave=False, mininterval=0.5)
     wall0 = time.perf_counter()
-    for k in range(N):
-        q[k], dq[k] = d.qpos, d.qvel
-        xd[k] = xd_of(t[k])
-        try:
-            tau[k], state, diag[k] = ctrl.step(q[k], dq[k], xd[k], dt, state)
-        except ControllerStatusError as exc:
-            status[k] = exc.status
-            tau[k] = getattr(exc, "fallback_tau", np.zeros(n))
-            diag[k] = np.nan
-        d.qfrc_applied[:] = tau[k]
-        mujoco.mj_step(m, d)
-        if not np.all(np.isfinite(d.qpos)):
-            raise TankctlError(f"the simulation of {spec.name} ({spec.method}, {backend}) diverged at t = {t[k]:.3f} s")
-        if bar is not None and k % 100 == 99:
-            bar.update(100)
+    with _mujoco_warnings() as warnings:
+        for k in range(N):
+            q[k], dq[k], states[k] = d.qpos, d.qvel, state
+            try:
+                tau[k], state, diag[k] = ctrl.step(q[k], dq[k], xd[k], dt, state)
+                status[k] = getattr(ctrl, "last_status", 0)
+            except ControllerStatusError as exc:
+                status[k], failed[k] = exc.status, True
+                tau[k] = getattr(exc, "fallback_tau", np.zeros(n))
+                diag[k] = np.nan
+            d.qfrc_applied[:] = tau[k]
+            mujoco.mj_step(m, d)
+            if warnings or not np.all(np.isfinite(d.qpos)):
+                if bar is not None:
+                    bar.close()
+                raise TankctlError(f"the simulation of {what} became unstable at t = {t[k]:.4f} s "
+                                   f"with dt = {dt} s: {' '.join(warnings) or 'non-finite q'}")
+            if bar is not None and k % 100 == 99:
+                bar.update(100)
     if bar is not None:
         bar.update(N - bar.n)
         bar.close()
-    return Run(spec, backend, t, q, dq, xd, tau, diag, status, time.perf_counter() - wall0,
+    return Run(spec, backend, t, q, dq, xd, tau, diag, status, failed, states, time.perf_counter() - wall0,
                xd_of.change_times)
 
 
@@ -162,7 +190,8 @@ def log_columns(spec: Spec) -> list[tuple[str, str]]:
     cols += [(f"tau_{j}", "Nm") for j in joints]
     cols += [(f"xd_{c}", u) for c, u in _columns(xd_layout(spec))]
     cols += _columns(diag_layout(spec))
-    cols += [("status", "1")]
+    cols += [(f"state_{c}", u) for c, u in _columns(state_layout(spec))]
+    cols += [("status", "1"), ("failed", "1")]
     return cols
 
 
@@ -177,7 +206,7 @@ def write_log(r: Run, out_dir: Path) -> tuple[Path, Path]:
     out_dir.mkdir(parents=True, exist_ok=True)
     stem = out_dir / log_stem(r)
     cols = log_columns(r.spec)
-    table = np.column_stack([r.t, r.q, r.dq, r.tau, r.xd, r.diag, r.status])
+    table = np.column_stack([r.t, r.q, r.dq, r.tau, r.xd, r.diag, r.state, r.status, r.failed])
     header = [
         f"tankctl closed-loop run: spec {r.spec.name} (sha256 {r.spec.sha256[:16]}), method {r.method}, "
         f"backend {r.backend}",
@@ -191,6 +220,7 @@ def write_log(r: Run, out_dir: Path) -> tuple[Path, Path]:
         fh.write(",".join(c for c, _ in cols) + "\n")
         np.savetxt(fh, table, delimiter=",", fmt="%.17g")
     npz = stem.with_suffix(".npz")
-    np.savez_compressed(npz, t=r.t, q=r.q, dq=r.dq, tau=r.tau, xd=r.xd, diag=r.diag, status=r.status,
-                        diag_columns=np.array(r.diag_columns), wall_s=r.wall_s)
+    np.savez_compressed(npz, t=r.t, q=r.q, dq=r.dq, tau=r.tau, xd=r.xd, diag=r.diag, state=r.state,
+                        status=r.status, failed=r.failed, columns=np.array([c for c, _ in cols]),
+                        units=np.array([u for _, u in cols]), wall_s=r.wall_s)
     return csv, npz
