@@ -149,6 +149,11 @@ def parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    # Offscreen rendering (demo pictures) needs the GL backend chosen before MuJoCo loads;
+    # EGL works on CPU-only machines with Mesa.
+    import os
+
+    os.environ.setdefault("MUJOCO_GL", "egl")
     args = parser().parse_args(argv)
     try:
         return args.func(args)

@@ -12,8 +12,8 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from tankctl.errors import UnknownNameError
-from tankctl.spec.load import load_spec
+from tankctl.errors import TankctlError, UnknownNameError
+from tankctl.spec.load import load_spec, robot_for
 from tankctl.spec.model import METHODS
 
 from .metrics import max_q_difference, results_markdown, summarize
@@ -97,5 +97,23 @@ def main_simulate(spec_name_or_path: str | None, method: str, backend: str, dura
 
 
 def main_demo(out_dir: Path) -> int:
-    """The Panda study of the paper (IV-B): all three methods, both backends."""
-    return main_simulate("panda_paper", "all", "both", None, Path(out_dir))
+    """The Panda study of the paper (IV-B): all three methods, both backends, and a picture."""
+    code = main_simulate("panda_paper", "all", "both", None, Path(out_dir))
+    try:
+        path = render_study("panda_paper", Path(out_dir) / "panda_filmstrip.png")
+        print(f"rendered {path}")
+    except TankctlError as exc:
+        print(f"no picture: {exc}")
+    return code
+
+
+def render_study(spec_name: str, path: Path) -> Path:
+    """A filmstrip of the three methods' runs (generated backend), rendered offscreen."""
+    from .mjmodel import mjcf_from_model
+    from .render import filmstrip
+
+    spec = load_spec(spec_name)
+    runs = {m: run(spec.with_method(m), "generated", None, False) for m in METHODS}
+    mjcf = mjcf_from_model(robot_for(spec.robot).model, sites=sorted({t.frame for t in spec.tasks if t.frame}))
+    times = [0.0, 2.1, 2.3, 2.6, spec.scenario.duration_s]
+    return filmstrip(runs, times, mjcf, path)

@@ -1,0 +1,92 @@
+"""Offscreen pictures of a closed-loop run (MuJoCo's renderer on EGL, CPU-only Mesa works).
+
+The robot is drawn with the MJCF's visual capsules, plus a floor and lights added here;
+the dynamics model is untouched (visual elements have no mass and no contacts).
+"""
+
+from __future__ import annotations
+
+import os
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import numpy as np
+
+from tankctl.errors import TankctlError
+
+
+def _scene_xml(mjcf: str) -> str:
+    root = ET.fromstring(mjcf)
+    visual = ET.SubElement(root, "visual")
+    ET.SubElement(visual, "headlight", ambient="0.35 0.35 0.35", diffuse="0.5 0.5 0.5")
+    ET.SubElement(visual, "global", offwidth="1280", offheight="960")
+    assets = ET.SubElement(root, "asset")
+    ET.SubElement(assets, "texture", name="grid", type="2d", builtin="checker", width="512", height="512",
+                  rgb1="0.92 0.92 0.92", rgb2="0.82 0.82 0.85")
+    ET.SubElement(assets, "material", name="grid", texture="grid", texrepeat="8 8")
+    ET.SubElement(assets, "texture", type="skybox", builtin="gradient", rgb1="1 1 1", rgb2="0.78 0.84 0.92",
+                  width="256", height="256")
+    world = root.find("worldbody")
+    ET.SubElement(world, "light", pos="1 -1 2.5", dir="-0.4 0.4 -1", diffuse="0.6 0.6 0.6")
+    ET.SubElement(world, "geom", type="plane", size="2 2 0.01", material="grid", contype="0", conaffinity="0")
+    return ET.tostring(root, encoding="unicode")
+
+
+def _renderer(mjcf: str, width: int, height: int):
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    import mujoco
+
+    model = mujoco.MjModel.from_xml_string(_scene_xml(mjcf))
+    try:
+        renderer = mujoco.Renderer(model, height, width)
+    except Exception as exc:  # no GL context: say what would make it work
+        raise TankctlError(
+            f"offscreen rendering is unavailable ({type(exc).__name__}: {exc}); it needs EGL "
+            "(Debian: libegl-mesa0 libgl1-mesa-dri) or OSMesa with MUJOCO_GL=osmesa"
+        ) from None
+    return mujoco, model, renderer
+
+
+def render_frames(mjcf: str, qs: np.ndarray, width: int = 480, height: int = 400,
+                  lookat=(0.3, 0.0, 0.4), distance: float = 1.45, azimuth: float = 100.0,
+                  elevation: float = -12.0) -> list[np.ndarray]:
+    """RGB images (height x width x 3, uint8) of the robot at each configuration in qs."""
+    mujoco, model, renderer = _renderer(mjcf, width, height)
+    data = mujoco.MjData(model)
+    cam = mujoco.MjvCamera()
+    cam.lookat[:] = lookat
+    cam.distance, cam.azimuth, cam.elevation = distance, azimuth, elevation
+    frames = []
+    for q in qs:
+        data.qpos[:] = q
+        mujoco.mj_forward(model, data)
+        renderer.update_scene(data, camera=cam)
+        frames.append(renderer.render().copy())
+    renderer.close()
+    return frames
+
+
+def filmstrip(runs: dict, times_s, mjcf: str, path: Path) -> Path:
+    """One row per run (label -> Run), one column per time: a PNG with captions."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(len(runs), len(times_s), figsize=(2.6 * len(times_s), 2.4 * len(runs)), squeeze=False)
+    for r, (label, run) in enumerate(runs.items()):
+        ks = [int(np.argmin(np.abs(run.t - t))) for t in times_s]
+        for c, img in enumerate(render_frames(mjcf, run.q[ks])):
+            ax = axes[r][c]
+            ax.imshow(img)
+            ax.set_xticks([])
+            ax.set_yticks([])
+            if r == 0:
+                ax.set_title(f"t = {times_s[c]:.2f} s", fontsize=10)
+            if c == 0:
+                ax.set_ylabel(label, fontsize=10)
+    fig.suptitle("Panda, paper study IV-B in MuJoCo (set-points step at t = 2 s)", fontsize=11)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
