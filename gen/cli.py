@@ -71,9 +71,9 @@ def cmd_bench(args) -> int:
 
 
 def cmd_example_spec(args) -> int:
-    from .spec.load import resolve_spec_path
+    from importlib import resources
 
-    sys.stdout.write(resolve_spec_path("panda_paper").read_text())
+    sys.stdout.write((resources.files("tankctl") / "data" / "example_spec.yaml").read_text())
     return 0
 
 
@@ -139,7 +139,7 @@ def parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_bench)
 
     p = sub.add_parser("example-spec", help="print a commented example spec to start from",
-                       description="Print the commented panda_paper spec (the paper's experiment) as a template.")
+                       description="Print a spec with every field commented (the paper's Panda experiment) to start from.")
     p.set_defaults(func=cmd_example_spec)
 
     p = sub.add_parser("spec-reference", help="print the spec reference (markdown, from the schema)",

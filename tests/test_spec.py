@@ -131,3 +131,25 @@ def test_spec_reference_matches_the_schema(request):
 
     for key in keys(SCHEMA):
         assert f"`{key}`" in text, key
+
+
+def test_example_spec_parses_and_matches_the_paper_spec(tmp_path):
+    """`tankctl example-spec` prints a valid spec: the paper's Panda tasks under another name."""
+    proc = subprocess.run([sys.executable, "-m", "tankctl.cli", "example-spec"], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0 and proc.stdout.count("#") > 30
+    path = tmp_path / "mine.yaml"
+    path.write_text(proc.stdout)
+    mine, paper = load_spec(path), load_spec("panda_paper")
+    assert mine.name == "my_robot" and [t.dim for t in mine.tasks] == [t.dim for t in paper.tasks]
+
+
+def test_every_subcommand_has_help():
+    from tankctl.cli import parser
+
+    ap = parser()
+    sub = next(a for a in ap._actions if a.__class__.__name__ == "_SubParsersAction")
+    for name, p in sub.choices.items():
+        assert p.description, f"tankctl {name} has no description"
+        for action in p._actions:
+            if action.dest != "help":
+                assert action.help, f"tankctl {name} {action.dest} has no help"

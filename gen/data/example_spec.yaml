@@ -1,0 +1,74 @@
+# A tankctl task spec: a commented template (the paper's Panda experiment, IV-B).
+# Field reference: tools/docs/spec-reference.md (`tankctl spec-reference`).
+# Units are SI throughout: m, rad, s, N, Nm, J.
+
+# Controller name: the prefix of every C symbol (my_robot_step, MY_ROBOT_NQ, ...).
+name: my_robot
+
+robot:
+  # A shipped or example-robot-data name (panda, ur5, double_pendulum, xarm7, ...)
+  # or a path to a .urdf / MJCF .xml file.
+  name: panda
+  # Joints to remove from the model, fixed at 0 (or {joint: value} to fix elsewhere).
+  lock: [panda_finger_joint1, panda_finger_joint2]
+  # Extra frames, e.g. a tool centre point 10 cm beyond the flange:
+  # frames:
+  #   - {name: tool, parent: panda_link8, translation: [0, 0, 0.1], rpy_deg: [0, 0, 0]}
+
+# classical (no tank, not passive) | previous (the paper's ref. [11]) | proposed
+method: proposed
+sample_time: 0.001          # [s]; NAME_step also takes dt per call
+q0: [0.0, 0.0, 0.0, -1.5707963267948966, 0.0, 1.5707963267948966, 0.7853981633974483]
+
+# The energy tank (previous and proposed): start with E0, never below E_min, no
+# refill above E_max; the valve fades the projections out over delta_alpha above E_min.
+tank: {E0: 1.8, E_min: 1.0, E_max: 10.0, delta_alpha: 0.05}
+
+# Tasks, highest priority first. Their dimensions must sum to the robot's DoF (7 here)
+# and their stacked Jacobian must be non-singular at q0.
+tasks:
+  - name: x1
+    type: position             # a frame's position along chosen axes
+    frame: panda_hand_tcp
+    # The base frame rotated 45 deg about y, keep its x and y axes (2 coordinates).
+    # Or explicit unit rows in the base frame: axes: [[1, 0, 0], [0, 1, 0]]
+    axes: {rotation: {axis: y, angle_deg: 45}, select: [x, y]}
+    K: 300                     # [N/m]: scalar, per axis [kx, ky], or a full matrix
+    D: 34.64                   # [Ns/m]
+    saturation: 15             # [N] per element of the spring force (optional)
+    K_P: 3                     # [1/s] drift gain, used by method: previous
+    beta: 0                    # share of damping energy refilling the tank, in [0, 1]
+  - name: x2
+    type: position
+    frame: panda_hand_tcp
+    axes: {select: [z]}
+    K: 100
+    D: 20
+    saturation: 15
+    K_P: 3
+  - name: x3
+    type: orientation          # the frame's rotation; K must be isotropic (k I)
+    frame: panda_hand_tcp
+    K: 100                     # [Nm/rad]
+    D: 10                      # [Nms/rad]
+    saturation: 10             # [Nm] on the norm of the spring torque
+    K_P: 3
+  - name: x4
+    type: joint                # one joint angle
+    joint: panda_joint1
+    K: 100
+    D: 5
+    saturation: 10
+    K_P: 3
+
+# Near-singular hierarchies are ceded smoothly below rho = 2 eps (optional, default 1e-3).
+# singular_threshold: 0.001
+
+# What `tankctl simulate` runs (the C controller itself takes xd at every call).
+scenario:
+  duration: 8.0                # [s]
+  # dq0: [0, 0, 0, 0, 0, 0, 0] # [rad/s]
+  # Set-points start at the task values at q0; each step applies from time t on.
+  steps:
+    - {t: 2.0, task: x1, offset: [-0.10, 0.0]}   # [m] along the task axes
+    - {t: 2.0, task: x2, offset: [0.05]}
