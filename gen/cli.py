@@ -14,6 +14,7 @@ EPILOG = """examples:
   tankctl generate                          C for the built-in default spec (panda_paper)
   tankctl generate my_robot.yaml -o out/    C for your spec
   tankctl simulate double_pendulum_paper --method all --backend both
+  tankctl simulate --interaction            wall, spring and push: the energy audit
   tankctl bench --json bench.json           step and build times, C vs Python vs C++ peer
   tankctl example-spec > my_robot.yaml      a commented spec to start from
 """
@@ -52,6 +53,10 @@ def cmd_generate(args) -> int:
 
 
 def cmd_simulate(args) -> int:
+    if args.interaction:
+        from tankctl.tools.interaction import main_interaction
+
+        return main_interaction(Path(args.out), spec_name=args.spec or "panda_paper")
     from tankctl.tools.studies import main_simulate
 
     return main_simulate(args.spec, args.method, args.backend, args.duration, Path(args.out))
@@ -117,6 +122,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--backend", default="generated", help="generated | numeric | both (default: generated)")
     p.add_argument("--duration", type=float, default=None, metavar="SECONDS", help="override the scenario duration")
     p.add_argument("--out", default="out", metavar="DIR", help="output folder (default: out)")
+    p.add_argument("--interaction", action="store_true",
+                   help="instead: the end effector meets a wall, a spring-damper and a push; energy audit per law")
     p.set_defaults(func=cmd_simulate)
 
     p = sub.add_parser("demo", help="the main job: the paper's Panda study (IV-B) with both backends",

@@ -19,7 +19,8 @@ def pytest_addoption(parser):
 def bridge():
     from tankctl.bridge.build import build_bridge
 
-    return build_bridge(stream=sys.stderr)
+    # sys.__stderr__: the one-time build (2-3 min) shows its progress through pytest capture.
+    return build_bridge(stream=sys.__stderr__)
 
 
 @pytest.fixture

@@ -75,7 +75,7 @@ def toolchain() -> Toolchain:
     return Toolchain(cxx, includes, (prefix / "lib", casadi_dir), ("casadi", "boost_serialization"))
 
 
-def _compiler_version(cxx: str) -> str:
+def compiler_version(cxx: str) -> str:
     out = subprocess.run([cxx, "--version"], capture_output=True, text=True, check=False)
     return out.stdout.splitlines()[0] if out.stdout else cxx
 
@@ -93,18 +93,16 @@ def cache_root() -> Path:
     return Path(platformdirs.user_cache_dir("tankctl"))
 
 
-def bridge_key(tc: Toolchain) -> str:
+def cache_key(*parts: str) -> str:
+    """Hash of the pin and casadi versions, the platform and `parts` (compiler, source, flags)."""
     h = hashlib.sha256()
-    for part in (
-        metadata.version("pin"),
-        metadata.version("casadi"),
-        _compiler_version(tc.cxx),
-        bridge_source().read_text(),
-        " ".join(CXXFLAGS + DEFINES),
-        sys.platform,
-    ):
+    for part in (metadata.version("pin"), metadata.version("casadi"), sys.platform, *parts):
         h.update(part.encode() + b"\0")
     return h.hexdigest()[:16]
+
+
+def bridge_key(tc: Toolchain) -> str:
+    return cache_key(compiler_version(tc.cxx), bridge_source().read_text(), " ".join(CXXFLAGS + DEFINES))
 
 
 def bridge_path(tc: Toolchain | None = None) -> Path:
@@ -129,32 +127,23 @@ def _progress(stop: threading.Event, label: str, stream) -> None:
         stream.flush()
 
 
-def build_bridge(force: bool = False, stream=sys.stderr) -> Path:
-    """Compile the bridge if the cache has no build for this environment; return its path."""
-    tc = toolchain()
-    exe = bridge_path(tc)
-    if exe.is_file() and not force:
-        return exe
+def compile_cached(cmd_for, exe: Path, label: str, announce: str, stream=sys.stderr) -> float:
+    """Run the compiler command `cmd_for(tmp_output)` with progress output every 5 s, then
+    move the result to `exe` atomically. Returns the seconds it took; raises BridgeError
+    with the command and the compiler's last lines on failure."""
     mem = _available_memory_gb()
     if mem is not None and mem < MIN_MEMORY_GB:
         raise BridgeError(
-            f"building the bridge needs about {MIN_MEMORY_GB} GB of free memory; "
-            f"{mem:.1f} GB is available. Close other programs and run `tankctl build-bridge` again"
+            f"building {label} needs about {MIN_MEMORY_GB} GB of free memory; "
+            f"{mem:.1f} GB is available. Close other programs and try again"
         )
     exe.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(dir=exe.parent)) / "tankctl_bridge"
-    cmd = [tc.cxx, *CXXFLAGS, *(f"-D{d}" for d in DEFINES)]
-    cmd += [f"-I{p}" for p in tc.include_dirs]
-    cmd += [str(bridge_source()), "-o", str(tmp)]
-    cmd += [f"-L{p}" for p in tc.lib_dirs] + [f"-l{lib}" for lib in tc.libs]
-    cmd += [f"-Wl,-rpath,{p}" for p in tc.lib_dirs]
-    stream.write(
-        "tankctl: building the Pinocchio/CasADi bridge (once per environment; "
-        f"about 2-3 min and {MIN_MEMORY_GB:.0f} GB)\n"
-    )
+    tmp = Path(tempfile.mkdtemp(dir=exe.parent)) / exe.name
+    cmd = cmd_for(tmp)
+    stream.write(f"tankctl: {announce}\n")
     stream.flush()
     stop = threading.Event()
-    ticker = threading.Thread(target=_progress, args=(stop, "compiling bridge.cpp", stream), daemon=True)
+    ticker = threading.Thread(target=_progress, args=(stop, f"compiling {label}", stream), daemon=True)
     ticker.start()
     start = time.monotonic()
     try:
@@ -162,15 +151,35 @@ def build_bridge(force: bool = False, stream=sys.stderr) -> Path:
     finally:
         stop.set()
         ticker.join()
+    seconds = time.monotonic() - start
     if proc.returncode != 0:
         shutil.rmtree(tmp.parent, ignore_errors=True)
         tail = "\n".join(proc.stderr.splitlines()[-30:])
         hint = ""
         if proc.returncode < 0 or "Killed" in proc.stderr or "virtual memory" in proc.stderr:
             hint = f"\n(the compiler was killed: probably out of memory; it needs about {MIN_MEMORY_GB} GB)"
-        raise BridgeError(f"compiling the bridge failed (exit {proc.returncode}):\n$ {' '.join(cmd)}\n{tail}{hint}")
+        raise BridgeError(f"compiling {label} failed (exit {proc.returncode}):\n$ {' '.join(map(str, cmd))}\n{tail}{hint}")
     os.replace(tmp, exe)
     shutil.rmtree(tmp.parent, ignore_errors=True)
-    stream.write(f"tankctl: bridge built in {time.monotonic() - start:.0f} s -> {exe}\n")
+    stream.write(f"tankctl: {label} built in {seconds:.0f} s -> {exe}\n")
     stream.flush()
+    return seconds
+
+
+def build_bridge(force: bool = False, stream=sys.stderr) -> Path:
+    """Compile the bridge if the cache has no build for this environment; return its path."""
+    tc = toolchain()
+    exe = bridge_path(tc)
+    if exe.is_file() and not force:
+        return exe
+
+    def cmd_for(out: Path) -> list[str]:
+        cmd = [tc.cxx, *CXXFLAGS, *(f"-D{d}" for d in DEFINES)]
+        cmd += [f"-I{p}" for p in tc.include_dirs]
+        cmd += [str(bridge_source()), "-o", str(out)]
+        cmd += [f"-L{p}" for p in tc.lib_dirs] + [f"-l{lib}" for lib in tc.libs]
+        return cmd + [f"-Wl,-rpath,{p}" for p in tc.lib_dirs]
+
+    compile_cached(cmd_for, exe, "the bridge", "building the Pinocchio/CasADi bridge (once per environment; "
+                   f"about 2-3 min and {MIN_MEMORY_GB:.0f} GB)", stream)
     return exe

@@ -1,0 +1,220 @@
+"""Passivity in contact: the Panda study (IV-B) against a wall, a spring-damper and force
+pulses (tankctl.tools.interaction), audited with the exact work of the environment; and the
+tank floor E_t >= E_min in every run, including the paper studies.
+
+margin(t) = S(t) - S(0) - W_ext(t), S the controller's own storage (diag), the set-point
+jumps of S removed, W_ext = sum tau_ext,k^T (q_{k+1} - q_k) (exact: tau_ext is held over each
+RK4 step). A passive law never lets margin rise (from t = 0: max_margin; from any t:
+max_rise); the residue it shows is discretisation, tested below by halving dt.
+
+Every number in the comments was measured with the generated backend on this machine (the
+numeric backend gives the same runs: max |q_gen - q_num| <= 4e-15 rad, margins within 3e-13 J).
+None was tuned to make a test pass.
+
+Cost: 9 runs at 1 ms (~0.5-0.9 s each), 4 at 0.5 ms (~1 s each), the 4 tank runs of the
+paper studies (~0.3 s each); ~20 s in all.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from tankctl.spec.load import load_spec, robot_for
+from tankctl.tools import interaction as it
+from tankctl.tools.simulate import run
+
+SCENES = ("wall", "spring", "pulse")
+PASSIVE = ("previous", "proposed")
+
+# Allowed rise of margin for the passive laws at dt = 1 ms [J] (it.PASSIVE_TOL_J). Measured,
+# largest over the three scenes, of max_margin / max_rise:
+#   previous: 3.08e-6 / 2.28e-5 J. max_margin is the one step after the set-point step
+#     (3.08e-6 in every scene, 7.70e-7 at dt/2, 1.93e-7 at dt/4: x4.0, O(dt^2) per step);
+#     max_rise is an accumulation of ~2e-7 J steps over ~20 ms while the law is inactive and
+#     q passes a velocity reversal (little damping): pulse 2.28e-5, 7.99e-6, 2.81e-6 J at dt,
+#     dt/2, dt/4 (x2.85 per halving); wall 8.8e-6, 7.7e-7 J.
+#   proposed: 6.28e-9 / 6.28e-9 J, the first step of the pulse at t = 1 s from rest (the held
+#     torque does not see the acceleration: O(dt^4), 3.9e-10 at dt/2, 2.5e-11 at dt/4); in the
+#     other scenes max_margin = 0 and max_rise <= 2.1e-10 J (spring, shrinking x2.4 per halving).
+# Tolerances: previous 5e-5 J (2.2x), proposed 2e-8 J (3.2x); the classical law's violations
+# below are >= 760x / 1.9e6x larger.
+PASSIVE_TOL_J = it.PASSIVE_TOL_J
+# The classical law's max_margin must exceed these [J]. Measured (dt-independent to 1.2 %:
+# dt/2 and dt/4 give 0.438/0.436, 0.0371/0.0366, 0.995/0.992 J): wall 0.443 J at t = 2.12 s,
+# spring 0.0381 J at 2.07 s (both: the IV-B step, as in free space where it is 0.537 J: the
+# wall and the spring take part of it away), pulse 1.00 J at 1.21 s (the push at t = 1 s;
+# the one at 4 s makes it rise by 1.26 J again). Thresholds: about half of each.
+CLASSICAL_MIN_J = {"wall": 0.2, "spring": 0.015, "pulse": 0.5}
+
+
+@pytest.fixture(scope="module")
+def runs():
+    """get(scene, method, dt=None) -> InteractionRun of panda_paper, cached for the module."""
+    base, cache = load_spec("panda_paper"), {}
+    scenes = it.scenes(base)
+
+    def get(scene, method, dt=None):
+        key = (scene, method, dt)
+        if key not in cache:
+            cache[key] = it.simulate(base.with_method(method), scenes[scene], dt=dt)
+        return cache[key]
+
+    return get
+
+
+# ----------------------------------------------------------------- the scenes themselves
+
+
+def test_site_jacobian_is_the_controllers():
+    """tau_ext uses MuJoCo's site Jacobian; the controller uses Pinocchio's LOCAL_WORLD_ALIGNED
+    one of the same frame. Measured max difference 4.4e-16 (q0) and 5.6e-16 (random q)."""
+    import mujoco
+
+    from tankctl.tools.mjmodel import mujoco_model, site_ids
+
+    spec = load_spec("panda_paper")
+    robot = robot_for(spec.robot)
+    m = mujoco_model(robot.model, sites=(it.SITE,))
+    d, sid = mujoco.MjData(m), site_ids(m, (it.SITE,))[0]
+    data = robot.model.createData()
+    for q in (spec.q0, spec.q0 + np.random.default_rng(0).uniform(-0.5, 0.5, spec.n)):
+        d.qpos[:] = q
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_comPos(m, d)
+        jacp, jacr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
+        mujoco.mj_jacSite(m, d, jacp, jacr, sid)
+        pin.computeJointJacobians(robot.model, data, q)
+        pin.updateFramePlacements(robot.model, data)
+        J = pin.getFrameJacobian(robot.model, data, robot.frame_id(it.SITE), pin.LOCAL_WORLD_ALIGNED)
+        assert np.abs(jacp - J[:3]).max() < 1e-12 and np.abs(jacr - J[3:]).max() < 1e-12
+        assert np.abs(d.site_xpos[sid] - data.oMf[robot.frame_id(it.SITE)].translation).max() < 1e-12
+
+
+def test_controller_kinetic_energy_is_the_plants(runs):
+    """The audit uses the controller's S; its kinetic part must be the simulated robot's
+    1/2 dq^T M dq (MuJoCo's M). Measured relative difference <= 3.9e-15 (wall, proposed)."""
+    import mujoco
+
+    from tankctl.tools.mjmodel import mujoco_model
+
+    ir = runs("wall", "proposed")
+    r = ir.run
+    m = mujoco_model(robot_for(r.spec.robot).model)
+    d, Mdq = mujoco.MjData(m), np.zeros(m.nv)
+    kin, worst = r.col("kinetic"), 0.0
+    for k in range(0, len(r.t), 97):
+        d.qpos[:], d.qvel[:] = r.q[k], r.dq[k]
+        mujoco.mj_forward(m, d)
+        mujoco.mj_mulM(m, d, Mdq, r.dq[k])
+        T = 0.5 * r.dq[k] @ Mdq
+        worst = max(worst, abs(kin[k] - T) / max(T, 1e-3))
+    assert worst < 1e-10
+
+
+def test_the_environment_is_passive(runs):
+    """-W_ext(t) >= stored energy of the environment(t): the spring and the wall only give back
+    what they stored. In discrete time, up to their own zero-order hold: measured min of
+    -W_ext - E_env = -4.1e-9 J (spring, every law), -1.03e-4 J (wall k_w = 1e4 N/m, classical;
+    -7.8e-5 previous, -4.2e-5 proposed). These are the environment's, not the controllers':
+    the audit charges the robot with the exact work tau_ext^T dq whatever the wall does."""
+    for method in ("classical", *PASSIVE):
+        ir = runs("spring", method)
+        s = ir.scene.elements[0]
+        E_env = 0.5 * s.k * np.sum((ir.p - s.anchor) ** 2, axis=1)
+        assert (-it.external_work(ir) - E_env).min() > -1e-8
+        ir = runs("wall", method)
+        w = ir.scene.elements[0]
+        pen = np.maximum(0.0, -(ir.p - w.point) @ w.normal)
+        assert pen.max() > 1e-3  # the step does drive the TCP into the wall (measured 3.6-4.4 mm)
+        assert (-it.external_work(ir) - 0.5 * w.k * pen**2).min() > -3e-4
+        assert (ir.wrench[:, :3] @ w.normal).min() >= 0.0  # pushes only
+
+
+def test_pulse_work_is_force_times_displacement(runs):
+    """Over each pulse, W_ext = F . (p(t1) - p(t0)) up to the curvature of p(q) (measured relative
+    difference <= 8.6e-4); the velocity-sampled sum dt sum dq_k^T tau_ext,k would be off by
+    1.2e-3..2.7e-3 relative (~3e-3 J, 60x the previous law's tolerance): why the audit uses
+    tau_ext^T (q_{k+1} - q_k)."""
+    ir = runs("pulse", "proposed")
+    W, dt = it.external_work(ir), ir.run.spec.sample_time_s
+    for pulse in ir.scene.elements:
+        k0, k1 = int(round(pulse.t0 / dt)), int(round((pulse.t0 + pulse.duration) / dt))
+        assert np.all(np.linalg.norm(ir.wrench[k0:k1, :3] - pulse.force, axis=1) == 0.0)
+        assert np.all(ir.wrench[k1:k1 + 1, :3] == 0.0) and np.all(ir.wrench[k0 - 1, :3] == 0.0)
+        Fdp = float(pulse.force @ (ir.p[k1] - ir.p[k0]))
+        assert abs(W[k1] - W[k0] - Fdp) < 2e-3 * abs(Fdp)
+
+
+# ----------------------------------------------------------------- the audit
+
+
+@pytest.mark.parametrize("scene", SCENES)
+@pytest.mark.parametrize("method", PASSIVE)
+def test_passive_laws_pass_the_audit(runs, scene, method):
+    a = it.audit(runs(scene, method))
+    tol = PASSIVE_TOL_J[method]
+    assert a.min_sigma == 1.0  # the paper's law throughout, not the near-singular fallback
+    assert a.max_margin <= tol, f"S(t) - S(0) - W_ext(t) reached {a.max_margin:.3g} J at t = {a.t_max_margin} s"
+    assert a.max_rise <= tol, f"the margin rose by {a.max_rise:.3g} J over an interval"
+
+
+def test_audit_residue_is_discretisation(runs):
+    """Halving dt shrinks the passive laws' residue (measured: previous max_rise x2.85 (pulse),
+    max_margin x4.0 (wall); proposed max_margin x16 (pulse)); the classical violation is the
+    law's (max_margin -0.5 % pulse, -1.1 % wall)."""
+    def ratio(scene, method, what):
+        coarse, fine = (getattr(it.audit(runs(scene, method, dt)), what) for dt in (None, 5e-4))
+        return coarse / max(fine, 1e-300)
+
+    assert ratio("pulse", "previous", "max_rise") > 2.0
+    assert ratio("wall", "previous", "max_margin") > 3.0
+    assert ratio("pulse", "proposed", "max_margin") > 4.0
+    assert abs(ratio("pulse", "classical", "max_margin") - 1.0) < 0.05
+
+
+@pytest.mark.parametrize("scene", SCENES)
+def test_classical_law_generates_energy(runs, scene):
+    a = it.audit(runs(scene, "classical"))
+    assert a.min_sigma == 1.0  # a violation of the law itself, far from singularities (rho >= 0.066)
+    assert a.max_margin > CLASSICAL_MIN_J[scene], f"max margin {a.max_margin:.3g} J"
+
+
+# ----------------------------------------------------------------- the tank floor
+
+# The laws clamp E+ = max(E+, E_min) whenever E >= E_min (tools/docs/control-step.md), and E0 >=
+# E_min: E_t >= E_min holds exactly, no tolerance.
+
+
+def _tank_values(r, tank_end=None):
+    """E_t at every sample (diag and the state given to the step), and after the last step."""
+    return np.concatenate([r.col("tank_energy"), r.state[:, 0]] + ([[tank_end]] if tank_end is not None else []))
+
+
+@pytest.mark.parametrize("scene", SCENES)
+@pytest.mark.parametrize("method", PASSIVE)
+def test_tank_never_below_E_min_in_contact(runs, scene, method):
+    ir = runs(scene, method)
+    E = _tank_values(ir.run, ir.tank_end)
+    assert E.min() >= ir.run.spec.tank.E_min, f"E_t - E_min = {E.min() - ir.run.spec.tank.E_min:.3g} J"
+
+
+@pytest.mark.parametrize("method", PASSIVE)
+def test_tank_floor_is_reached_in_contact(runs, method):
+    """Not vacuous: against the wall the tank goes down to E_min + 9.0e-6 J (previous) and
+    E_min + 3.6e-3 J (proposed, held off E_min by the valve's smoothing layer delta_alpha)."""
+    ir = runs("wall", method)
+    assert _tank_values(ir.run, ir.tank_end).min() - ir.run.spec.tank.E_min < 0.01
+
+
+@pytest.mark.parametrize("study", ("double_pendulum_paper", "panda_paper"))
+@pytest.mark.parametrize("method", PASSIVE)
+def test_tank_never_below_E_min_in_the_paper_studies(study, method):
+    """Measured min E_t - E_min: pendulum 4.7e-3 J (previous), exactly 0 (proposed: 9952 of
+    its 10000 logged values sit at E_min, held there by the guard and the clamp); Panda
+    1.5e-4 J (previous), 8.2e-3 J (proposed)."""
+    r = run(load_spec(study).with_method(method), progress=False)
+    assert r.ok
+    E = _tank_values(r)
+    assert E.min() >= r.spec.tank.E_min, f"E_t - E_min = {E.min() - r.spec.tank.E_min:.3g} J"

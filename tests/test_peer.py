@@ -1,0 +1,126 @@
+"""The benchmark's C++ peer (tools/peer) against the generated controller, step by step.
+
+The peer is the same law written by hand on Pinocchio's numeric algorithms; the benchmark
+compares the two, so they must compute the same step. 200 seeded random samples per spec
+and method (tests/test_equivalence.py's sampling: valve band, E_min, saturated springs,
+long steps for the guard). Tolerance 1e-9 relative to the largest entry of each vector.
+Also checked: the peer never allocates on the heap inside the step (it counts and reports).
+The peer is compiled once per environment (~1.5-2 min, ~4 GB peak; cached like the bridge).
+"""
+
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+import pytest
+
+from tankctl.pipeline import compiled_controller
+from tankctl.spec.load import load_spec
+from tankctl.tools.peer import build_peer, run_peer_bench, run_peer_check
+from tankctl.tools.reference import NumericController
+from tests.test_equivalence import SPECS, random_inputs
+
+N_SAMPLES = 200
+RTOL = 1e-9
+# Inside the singularity valve's blend (eps < rho < 2 eps) J M^-1 J^T is ill-conditioned
+# and rounding is amplified: generated, numeric reference and peer all differ there by up
+# to ~2e-8 (measured; tests/test_singular.py allows 1e-8 between generated and numeric).
+RTOL_BLEND = 1e-7
+METHODS = ["classical", "previous", "proposed"]
+
+
+@pytest.fixture(scope="session")
+def peer():
+    return build_peer(stream=sys.stderr)
+
+
+def _rel(a, b):
+    return np.abs(a - b).max() / max(np.abs(b).max(), 1e-12)
+
+
+@pytest.mark.parametrize("method", METHODS)
+@pytest.mark.parametrize("spec_key", list(SPECS))
+def test_peer_equals_generated(spec_key, method, bridge, peer):
+    spec = load_spec(SPECS[spec_key]).with_method(method)
+    gen, num = compiled_controller(spec), NumericController(spec)
+    rng = np.random.default_rng([7, list(SPECS).index(spec_key), METHODS.index(method)])
+    samples = [random_inputs(spec, gen, num, rng) for _ in range(N_SAMPLES)]
+    out = run_peer_check(spec, samples, with_diag=True)
+    worst = {"tau": 0.0, "state": 0.0, "diag": 0.0}
+    for s, (tau_p, st_p, d_p) in zip(samples, out):
+        tau_g, st_g, d_g = gen.step(*s)
+        worst["tau"] = max(worst["tau"], _rel(tau_p, tau_g))
+        worst["state"] = max(worst["state"], _rel(st_p, st_g))
+        worst["diag"] = max(worst["diag"], _rel(d_p, d_g))
+    assert max(worst.values()) < RTOL, f"{spec_key}/{method}: worst relative errors {worst}"
+
+
+def _rho(num, q):
+    from tankctl.tools.reference import singular
+
+    snap = num.kin.evaluate(q, np.zeros_like(q))
+    return singular.conditioning(snap.M, snap.J)
+
+
+def _near_singular(spec, num, q, target):
+    """q with its elbow (Panda q4, pendulum q2) moved so that rho = target (bisection)."""
+    j = 1 if spec.n == 2 else 3
+    lo, hi = 0.0, 0.5
+    q = q.copy()
+    q[j] = hi
+    if _rho(num, q) < target:
+        return None
+    for _ in range(60):
+        q[j] = 0.5 * (lo + hi)
+        lo, hi = (q[j], hi) if _rho(num, q) < target else (lo, q[j])
+    return q
+
+
+@pytest.mark.parametrize("method", METHODS)
+@pytest.mark.parametrize("spec_key", ["panda_paper", "double_pendulum_paper"])
+def test_peer_near_singular_cedes_like_generated(spec_key, method, bridge, peer):
+    """Singular (sigma = 0) and in the valve's blend (0 < sigma < 1): same step as generated."""
+    spec = load_spec(SPECS[spec_key]).with_method(method)
+    gen, num = compiled_controller(spec), NumericController(spec)
+    eps = spec.singular_threshold
+    rng = np.random.default_rng([11, METHODS.index(method)])
+    samples = []
+    while len(samples) < 60:
+        q, dq, xd, dt, state = random_inputs(spec, gen, num, rng)
+        target = [0.0, 0.5 * eps, 1.3 * eps, 1.7 * eps][len(samples) % 4]
+        q = _near_singular(spec, num, q, target) if target else q.copy()
+        if q is None:
+            continue
+        if not target:
+            q[1 if spec.n == 2 else 3] = 0.0  # exactly straight
+        samples.append((q, dq, xd, dt, state))
+    out = run_peer_check(spec, samples, with_diag=True)
+    sigmas = []
+    for s, (tau_p, st_p, d_p) in zip(samples, out):
+        tau_g, st_g, d_g = gen.step(*s)
+        sigmas.append(d_g[8])
+        err = max(_rel(tau_p, tau_g), _rel(st_p, st_g), _rel(d_p, d_g))
+        assert err < (RTOL_BLEND if 0 < d_g[8] < 1 else RTOL), (err, d_p[7:9], d_g[7:9])
+    assert sum(0 < x < 1 for x in sigmas) >= 20 and sum(x == 0 for x in sigmas) >= 20, sigmas
+
+
+def test_peer_dynamic_size_fallback(bridge, peer, monkeypatch):
+    """The dynamic-size Eigen path (robots with n not in {2, 6, 7}) computes the same step."""
+    monkeypatch.setenv("TANKCTL_PEER_DYNAMIC", "1")
+    spec = load_spec(SPECS["ur5_mixed"])
+    gen, num = compiled_controller(spec), NumericController(spec)
+    rng = np.random.default_rng(5)
+    samples = [random_inputs(spec, gen, num, rng) for _ in range(50)]
+    for s, (tau_p, st_p, d_p) in zip(samples, run_peer_check(spec, samples, with_diag=True)):
+        tau_g, st_g, d_g = gen.step(*s)
+        assert max(_rel(tau_p, tau_g), _rel(st_p, st_g), _rel(d_p, d_g)) < RTOL
+
+
+def test_peer_bench_reports_times(peer):
+    spec = load_spec("double_pendulum_paper")
+    rng = np.random.default_rng(3)
+    num = NumericController(spec)
+    samples = [random_inputs(spec, num, num, rng) for _ in range(20)]
+    res = run_peer_bench(spec, samples, calls=2000)
+    assert 0 < res["median_us"] <= res["p99_us"]

@@ -1,0 +1,1251 @@
+// tankctl peer: the same control step as the generated controller, hand-written in C++ on
+// Pinocchio's numeric (double) algorithms and Eigen. It is the comparison point of the
+// performance benchmark, so it is written to be fast: fixed-size Eigen objects for the
+// usual robot sizes (n = 2, 6, 7; any other n uses preallocated dynamic ones), everything
+// allocated once at setup, one Cholesky factor of M, and a closed form of the
+// decoupling term tau_mu that needs no explicit projector, J_bar or dJ_bar/dt.
+//
+//   peer check MODEL CONFIG SAMPLES OUT     one step per sample: tau, state_next, diag
+//   peer bench MODEL CONFIG SAMPLES CALLS   median / p99 of single-step wall times
+//
+// MODEL: pinocchio::Model text serialization (Python: model.saveToString()).
+// CONFIG: the task config written by tools/peer/build.py (peer_config).
+// SAMPLES: the sample count, then per sample q[n] dq[n] xd[nxd] dt state[nstate]
+//   (the format of tools/c/bench_step.c). OUT: one line per sample,
+//   tau[n] state_next[nstate] diag[ndiag], then a line "allocations K" (heap allocations
+//   seen inside the step calls; must be 0).
+// Bench timing follows tools/c/bench_step.c: the state is reset from the sample before
+// each call, each call is timed alone with CLOCK_MONOTONIC, warm-up = calls/10 + 1.
+//
+// ---------------------------------------------------------------------------------------
+// The maths (tools/docs/control-step.md fixes the law; this is an exact rewriting of it).
+// Stack the task Jacobians into the square J (n x n, sum m_i = n) and their time variations
+// into dJ. With Phi = J M^-1 J^T and its Cholesky factor R (Phi = R R^T), write the block
+// LDL^T of Phi over the task blocks as Phi = L D L^T: L = R Delta^-1, D = Delta Delta^T,
+// Delta = the block diagonal of R. The basis J_bar_i = J_i N_i^T (the null-space
+// projected Jacobian) is exactly J_bar = L^-1 J, with Lambda = D^-1 (Gram-Schmidt of the
+// task rows in the M^-1 metric). Then, exactly:
+//   kappa = Delta R^-1 xdot                       (xdot = J dq; w = xdot - kappa)
+//   sum_i N_i J_i^T F_i = J_bar^T F = J^T R^-T Delta^T F
+//   dJ_bar/dt = L^-1 (dJ - dL J_bar), and with dPhi = H + H^T,
+//     H = (dJ - J M^-1 C) M^-1 J^T (from dM/dt = C + C^T),
+//   L^-1 dL follows from the strictly block-lower part of L^-1 dPhi L^-T. Substituting
+//   into mu = Lambda (J_bar M^-1 C - dJ_bar/dt) J_bar^-1 gives, with Ht = R^-1 H R^-T
+//   and E = the strictly block-upper part of Ht,
+//     mu - blkdiag(mu) = Delta^-T (E^T - E) Delta^-1    (skew, as it must be)
+//     tau_mu = J_bar^T (mu - blkdiag mu) v = J^T R^-T (E^T - E) R^-1 xdot.
+// So one step is: Pinocchio (crba in the WORLD convention for M and, from its Ag, g;
+// computeCoriolisMatrix for C and, on the way, the world joint Jacobians and their time
+// variation; getFrameJacobian / getFrameJacobianTimeVariation in LOCAL_WORLD_ALIGNED per
+// distinct task frame), the Cholesky factors of M and Phi with their triangular inverses,
+// five n x n products and vectors. dJ_bar/dt is never formed: its contribution is all in
+// E. The Cholesky pivots of Phi are the scalar LDL^T pivots that define the conditioning
+// rho of the singularity valve (control-step.md, "Near singularities"). Checked against
+// the generated controller (tests/test_peer.py) and so against the numpy reference,
+// which propagates dJ_bar/dt explicitly: ~1e-14 relative.
+// ---------------------------------------------------------------------------------------
+
+#include <pinocchio/multibody.hpp>
+#include <pinocchio/algorithm/crba.hpp>
+#include <pinocchio/algorithm/rnea.hpp>
+#include <pinocchio/algorithm/jacobian.hpp>
+#include <pinocchio/algorithm/frames.hpp>
+#include <pinocchio/algorithm/kinematics.hpp>
+#include <pinocchio/serialization.hpp>
+
+#include <Eigen/Cholesky>
+#include <Eigen/Dense>
+
+#include <algorithm>
+#include <cmath>
+#include <cstdio>
+#include <cstdlib>
+#include <cstring>
+#include <ctime>
+#include <fstream>
+#include <iostream>
+#include <memory>
+#include <new>
+#include <sstream>
+#include <stdexcept>
+#include <string>
+#include <vector>
+
+// ------------------------------------------------------------------ allocation counter
+// Linked with -Wl,--wrap=malloc,--wrap=calloc,--wrap=realloc (Eigen's heap path from this
+// translation unit) and a replaced operator new (every C++ allocation in the process).
+// Counting is on only inside step calls; it costs nothing unless something allocates.
+static bool g_count_allocs = false;
+static long g_allocs = 0;
+extern "C" {
+void * __real_malloc(size_t);
+void * __real_calloc(size_t, size_t);
+void * __real_realloc(void *, size_t);
+void * __wrap_malloc(size_t n)
+{
+  if (g_count_allocs)
+    ++g_allocs;
+  return __real_malloc(n);
+}
+void * __wrap_calloc(size_t a, size_t b)
+{
+  if (g_count_allocs)
+    ++g_allocs;
+  return __real_calloc(a, b);
+}
+void * __wrap_realloc(void * p, size_t n)
+{
+  if (g_count_allocs)
+    ++g_allocs;
+  return __real_realloc(p, n);
+}
+}
+void * operator new(std::size_t n)
+{
+  if (g_count_allocs)
+    ++g_allocs;
+  void * p = std::malloc(n ? n : 1);
+  if (!p)
+    throw std::bad_alloc();
+  return p;
+}
+void * operator new[](std::size_t n)
+{
+  return ::operator new(n);
+}
+void * operator new(std::size_t n, std::align_val_t al)
+{
+  if (g_count_allocs)
+    ++g_allocs;
+  const std::size_t a = static_cast<std::size_t>(al);
+  void * p = std::aligned_alloc(a, (n + a - 1) / a * a);
+  if (!p)
+    throw std::bad_alloc();
+  return p;
+}
+void * operator new[](std::size_t n, std::align_val_t al)
+{
+  return ::operator new(n, al);
+}
+void operator delete(void * p, std::align_val_t) noexcept
+{
+  std::free(p);
+}
+void operator delete[](void * p, std::align_val_t) noexcept
+{
+  std::free(p);
+}
+void operator delete(void * p, std::size_t, std::align_val_t) noexcept
+{
+  std::free(p);
+}
+void operator delete[](void * p, std::size_t, std::align_val_t) noexcept
+{
+  std::free(p);
+}
+void operator delete(void * p) noexcept
+{
+  std::free(p);
+}
+void operator delete[](void * p) noexcept
+{
+  std::free(p);
+}
+void operator delete(void * p, std::size_t) noexcept
+{
+  std::free(p);
+}
+void operator delete[](void * p, std::size_t) noexcept
+{
+  std::free(p);
+}
+
+namespace
+{
+  using pinocchio::Data;
+  using pinocchio::Model;
+
+  enum Method
+  {
+    CLASSICAL,
+    PREVIOUS,
+    PROPOSED
+  };
+  enum TaskType
+  {
+    POSITION,
+    ORIENTATION,
+    JOINT
+  };
+
+  typedef Eigen::Matrix3d Mat3;
+  typedef Eigen::Vector3d Vec3;
+  typedef Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor, 3, 3> SmallMat;
+
+  // ---------------------------------------------------------------- configuration
+
+  struct TaskConfig
+  {
+    TaskType type = POSITION;
+    int frame = -1;  // Pinocchio frame id (position, orientation)
+    int joint_v = -1;  // index in q / v (joint)
+    int m = 0;  // task dimension
+    SmallMat A;  // position: (m, 3) axes rows in the world frame
+    SmallMat K, D;  // (m, m)
+    bool saturated = false;
+    double Fbar = 0.0;
+    double beta = 0.0;
+    double kp = 0.0;  // previous method drift gain [1/s]
+    bool has_kp = false;
+    // derived layout offsets
+    int row = 0;  // first row in the stacked J
+    int xd_off = 0, xd_size = 0;
+    int state_off = -1, state_size = 0;  // previous: x_hat slot
+    int slot = -1;  // index of the frame slot (unique frames)
+    // orientation saturation constants
+    double th_s = 0.0, cos_th_s = 1.0;
+  };
+
+  struct Config
+  {
+    Method method = PROPOSED;
+    int nv = 0;
+    double E0 = 0, E_min = 0, E_max = 0, delta_alpha = 0;
+    bool has_tank = false;
+    double eps = 1e-3;  // singular_threshold of the singularity valve
+    std::vector<TaskConfig> tasks;
+    std::vector<int> frames;  // unique frame ids of the tasks (TaskConfig::slot indexes it)
+    int nxd = 0, nstate = 0, ndiag = 0;
+  };
+
+  class Tokens
+  {
+  public:
+    explicit Tokens(const std::string & text)
+    {
+      std::istringstream in(text);
+      std::string line;
+      while (std::getline(in, line))
+      {
+        const std::size_t hash = line.find('#');
+        if (hash != std::string::npos)
+          line.resize(hash);
+        std::istringstream ls(line);
+        std::string tok;
+        while (ls >> tok)
+          toks_.push_back(tok);
+      }
+    }
+    bool done() const
+    {
+      return pos_ >= toks_.size();
+    }
+    std::string next(const char * what)
+    {
+      if (done())
+        throw std::runtime_error(std::string("config: unexpected end, expected ") + what);
+      return toks_[pos_++];
+    }
+    double number(const char * what)
+    {
+      const std::string t = next(what);
+      char * end = nullptr;
+      const double v = std::strtod(t.c_str(), &end);
+      if (end == t.c_str() || *end != '\0')
+        throw std::runtime_error(std::string("config: expected a number for ") + what + ", got '" + t + "'");
+      return v;
+    }
+    int integer(const char * what)
+    {
+      const double v = number(what);
+      if (v != std::floor(v))
+        throw std::runtime_error(std::string("config: expected an integer for ") + what);
+      return static_cast<int>(v);
+    }
+
+  private:
+    std::vector<std::string> toks_;
+    std::size_t pos_ = 0;
+  };
+
+  std::string read_file(const std::string & path)
+  {
+    std::ifstream in(path.c_str(), std::ios::binary);
+    if (!in)
+      throw std::runtime_error("cannot read " + path);
+    std::ostringstream ss;
+    ss << in.rdbuf();
+    return ss.str();
+  }
+
+  void read_matrix(Tokens & tk, SmallMat & out, int rows, int cols, const char * what)
+  {
+    out.resize(rows, cols);
+    for (int i = 0; i < rows; ++i)
+      for (int j = 0; j < cols; ++j)
+        out(i, j) = tk.number(what);
+  }
+
+  // Config format (whitespace separated, '#' comments):
+  //   tankctl-peer-config 1
+  //   method proposed|classical|previous
+  //   nv N
+  //   tank E0 E_min E_max delta_alpha          (proposed, previous)
+  //   singular_threshold EPS                   (default 1e-3)
+  //   tasks R
+  //   task position|orientation|joint          then keys, in any order after dim:
+  //     dim m | frame ID | joint_v IDX | axes (m*3) | K (m*m) | D (m*m)
+  //     saturation F|none | beta B | kp KP|none
+  //   end
+  Config parse_config(const std::string & text, const Model & model)
+  {
+    Tokens tk(text);
+    Config cfg;
+    if (tk.next("header") != "tankctl-peer-config" || tk.integer("version") != 1)
+      throw std::runtime_error("config: expected header 'tankctl-peer-config 1'");
+    int ntasks = -1;
+    while (!tk.done())
+    {
+      const std::string key = tk.next("key");
+      if (key == "method")
+      {
+        const std::string m = tk.next("method");
+        if (m == "classical")
+          cfg.method = CLASSICAL;
+        else if (m == "previous")
+          cfg.method = PREVIOUS;
+        else if (m == "proposed")
+          cfg.method = PROPOSED;
+        else
+          throw std::runtime_error("config: unknown method " + m);
+      }
+      else if (key == "nv")
+        cfg.nv = tk.integer("nv");
+      else if (key == "tank")
+      {
+        cfg.E0 = tk.number("E0");
+        cfg.E_min = tk.number("E_min");
+        cfg.E_max = tk.number("E_max");
+        cfg.delta_alpha = tk.number("delta_alpha");
+        cfg.has_tank = true;
+      }
+      else if (key == "tasks")
+        ntasks = tk.integer("tasks");
+      else if (key == "singular_threshold")
+      {
+        cfg.eps = tk.number("singular_threshold");
+        if (!(cfg.eps > 0.0 && cfg.eps < 0.5))
+          throw std::runtime_error("config: singular_threshold must be in (0, 0.5)");
+      }
+      else if (key == "task")
+      {
+        TaskConfig t;
+        const std::string type = tk.next("task type");
+        if (type == "position")
+          t.type = POSITION;
+        else if (type == "orientation")
+          t.type = ORIENTATION;
+        else if (type == "joint")
+          t.type = JOINT;
+        else
+          throw std::runtime_error("config: unknown task type " + type);
+        bool hasK = false, hasD = false;
+        for (;;)
+        {
+          const std::string k = tk.next("task key or 'end'");
+          if (k == "end")
+            break;
+          if (k == "dim")
+            t.m = tk.integer("dim");
+          else if (k == "frame")
+            t.frame = tk.integer("frame");
+          else if (k == "joint_v")
+            t.joint_v = tk.integer("joint_v");
+          else if (k == "saturation")
+          {
+            const std::string s = tk.next("saturation");
+            if (s == "none")
+              t.saturated = false;
+            else
+            {
+              t.saturated = true;
+              t.Fbar = std::strtod(s.c_str(), nullptr);
+              if (!(t.Fbar > 0))
+                throw std::runtime_error("config: saturation must be > 0 or none");
+            }
+          }
+          else if (k == "beta")
+            t.beta = tk.number("beta");
+          else if (k == "kp")
+          {
+            const std::string s = tk.next("kp");
+            t.has_kp = s != "none";
+            t.kp = t.has_kp ? std::strtod(s.c_str(), nullptr) : 0.0;
+          }
+          else if (t.m <= 0)
+            throw std::runtime_error("config: 'dim' must come before " + k);
+          else if (k == "axes")
+            read_matrix(tk, t.A, t.m, 3, "axes");
+          else if (k == "K")
+          {
+            read_matrix(tk, t.K, t.m, t.m, "K");
+            hasK = true;
+          }
+          else if (k == "D")
+          {
+            read_matrix(tk, t.D, t.m, t.m, "D");
+            hasD = true;
+          }
+          else
+            throw std::runtime_error("config: unknown task key " + k);
+        }
+        if (!hasK || !hasD)
+          throw std::runtime_error("config: a task needs K and D");
+        if (t.type == POSITION && (t.A.rows() != t.m || t.m < 1 || t.m > 3))
+          throw std::runtime_error("config: a position task needs dim 1..3 and axes");
+        if (t.type == ORIENTATION && t.m != 3)
+          throw std::runtime_error("config: an orientation task has dim 3");
+        if (t.type == JOINT && t.m != 1)
+          throw std::runtime_error("config: a joint task has dim 1");
+        if (t.type != JOINT && (t.frame < 0 || t.frame >= static_cast<int>(model.nframes)))
+          throw std::runtime_error("config: frame id out of range");
+        if (t.type == JOINT && (t.joint_v < 0 || t.joint_v >= model.nv))
+          throw std::runtime_error("config: joint_v out of range");
+        cfg.tasks.push_back(t);
+      }
+      else
+        throw std::runtime_error("config: unknown key " + key);
+    }
+    if (ntasks != static_cast<int>(cfg.tasks.size()))
+      throw std::runtime_error("config: 'tasks' count does not match the task blocks");
+    if (cfg.nv != model.nv)
+      throw std::runtime_error("config: nv does not match the model");
+    if (cfg.method != CLASSICAL && !cfg.has_tank)
+      throw std::runtime_error("config: this method needs a tank line");
+
+    // layouts (gen/spec/model.py)
+    int row = 0, xd = 0, st = 1;
+    for (std::size_t i = 0; i < cfg.tasks.size(); ++i)
+    {
+      TaskConfig & t = cfg.tasks[i];
+      t.row = row;
+      row += t.m;
+      t.xd_off = xd;
+      t.xd_size = t.type == ORIENTATION ? 9 : t.m;
+      xd += t.xd_size;
+      if (cfg.method == PREVIOUS && i > 0)
+      {
+        if (!t.has_kp)
+          throw std::runtime_error("config: the previous method needs kp for tasks 2..r");
+        t.state_off = st;
+        t.state_size = t.type == ORIENTATION ? 9 : t.m;
+        st += t.state_size;
+      }
+      if (t.type != JOINT)
+      {
+        auto it = std::find(cfg.frames.begin(), cfg.frames.end(), t.frame);
+        t.slot = static_cast<int>(it - cfg.frames.begin());
+        if (it == cfg.frames.end())
+          cfg.frames.push_back(t.frame);
+      }
+      if (t.type == ORIENTATION && t.saturated)
+      {
+        const double k = t.K(0, 0);
+        if (k > t.Fbar)
+        {
+          t.th_s = std::asin(t.Fbar / k);
+          t.cos_th_s = std::cos(t.th_s);
+        }
+      }
+    }
+    if (row != model.nv)
+      throw std::runtime_error("config: task dimensions must sum to nv");
+    cfg.nxd = xd;
+    cfg.nstate = st;
+    cfg.ndiag = 9 + static_cast<int>(cfg.tasks.size());
+    for (const TaskConfig & t : cfg.tasks)
+      cfg.ndiag += t.type == ORIENTATION ? 1 : t.m;
+    return cfg;
+  }
+
+  // ---------------------------------------------------------------- small helpers
+
+  inline Vec3 vex_of(const Mat3 & S)
+  {
+    return Vec3(
+      0.5 * (S(2, 1) - S(1, 2)), 0.5 * (S(0, 2) - S(2, 0)), 0.5 * (S(1, 0) - S(0, 1)));
+  }
+
+  inline Mat3 row_major3(const double * p)
+  {
+    Mat3 R;
+    R << p[0], p[1], p[2], p[3], p[4], p[5], p[6], p[7], p[8];
+    return R;
+  }
+
+  inline void store_row_major3(const Mat3 & R, double * p)
+  {
+    for (int i = 0; i < 3; ++i)
+      for (int j = 0; j < 3; ++j)
+        p[3 * i + j] = R(i, j);
+  }
+
+  inline Mat3 skew3(const Vec3 & w)
+  {
+    Mat3 S;
+    S << 0.0, -w[2], w[1], w[2], 0.0, -w[0], -w[1], w[0], 0.0;
+    return S;
+  }
+
+  inline Mat3 so3_exp(const Vec3 & phi)
+  {
+    const double theta = phi.norm();
+    double a = 1.0, b = 0.5;
+    if (theta != 0.0)
+    {
+      const double s = std::sin(0.5 * theta);
+      a = std::sin(theta) / theta;
+      b = 2.0 * s * s / (theta * theta);
+    }
+    const Mat3 P = skew3(phi);
+    return Mat3::Identity() + a * P + b * (P * P);
+  }
+
+  // Orientation spring at R_y against R_d: F_K (world torque) and V; also the angle.
+  inline double orientation_spring(
+    const TaskConfig & t, const Mat3 & Ry, const Mat3 & Rd, double * FK, double * theta_out)
+  {
+    const Mat3 Re = Ry * Rd.transpose();
+    const Vec3 u = vex_of(Re);
+    const double c = 0.5 * (Re.trace() - 1.0);
+    const double nu = u.norm();
+    const double theta = std::atan2(nu, c);
+    const double k = t.K(0, 0);
+    if (theta_out)
+      *theta_out = theta;
+    double scale = 1.0;
+    if (t.saturated)
+      scale = nu == 0.0 ? 0.0 : std::min(1.0, t.Fbar / (k * nu));
+    for (int j = 0; j < 3; ++j)
+      FK[j] = -k * u[j] * scale;
+    if (!t.saturated || k <= t.Fbar || theta <= t.th_s)
+      return k * (1.0 - c);
+    const double base = k * (1.0 - t.cos_th_s);
+    if (theta <= M_PI - t.th_s)
+      return base + t.Fbar * (theta - t.th_s);
+    return base + t.Fbar * (M_PI - 2.0 * t.th_s) + k * (-t.cos_th_s - c);
+  }
+
+  // Linear (position / joint) spring at error e (m values): F_K and V.
+  inline double linear_spring(const TaskConfig & t, const double * e, double * FK)
+  {
+    const int m = t.m;
+    double V = 0.0;
+    if (!t.saturated)
+    {
+      for (int i = 0; i < m; ++i)
+      {
+        double f = 0.0;
+        for (int j = 0; j < m; ++j)
+          f += t.K(i, j) * e[j];
+        FK[i] = -f;
+        V += 0.5 * e[i] * f;
+      }
+      return V;
+    }
+    for (int j = 0; j < m; ++j)
+    {
+      const double k = t.K(j, j), ke = k * e[j];
+      FK[j] = -std::min(std::max(ke, -t.Fbar), t.Fbar);
+      V += std::abs(ke) <= t.Fbar ? 0.5 * ke * e[j] : t.Fbar * std::abs(e[j]) - t.Fbar * t.Fbar / (2.0 * k);
+    }
+    return V;
+  }
+
+  inline double quad_form(const SmallMat & D, const double * x, int m)
+  {
+    double s = 0.0;
+    for (int i = 0; i < m; ++i)
+      for (int j = 0; j < m; ++j)
+        s += x[i] * D(i, j) * x[j];
+    return s;
+  }
+
+  // ---------------------------------------------------------------- the controller
+
+  struct StepIO
+  {
+    virtual ~StepIO()
+    {
+    }
+    virtual void step(
+      const double * q,
+      const double * dq,
+      const double * xd,
+      double dt,
+      const double * state,
+      double * tau,
+      double * state_next,
+      double * diag) = 0;
+    // the Pinocchio part of a step alone (M, C, g, frame Jacobians), for the breakdown
+    virtual void robot_only(const double * q, const double * dq) = 0;
+  };
+
+  template<int N>
+  struct Peer : StepIO
+  {
+    typedef Eigen::Matrix<double, N, N> MatN;
+    typedef Eigen::Matrix<double, N, 1> VecN;
+
+    const Model & model;
+    Data data;
+    const Config & cfg;
+    const int n;
+    // per unique frame, LOCAL_WORLD_ALIGNED, preallocated; Pinocchio writes the columns of
+    // the frame's support and leaves the others at zero
+    std::vector<Data::Matrix6x> J6, dJ6;
+    Eigen::VectorXd qv, vv;  // Pinocchio inputs
+    MatN M, C, J, dJ, LM, Li, B, G, Phi, R, Ri, T1, H, Ht;
+    VecN g, dqv, xdot, a, b, kappa, F, z, tmp, xhat_rate, Mdq;
+    double rho = 1.0, sigma = 1.0;  // conditioning of the hierarchy and singularity valve
+    std::vector<int> blk_end;  // per row: one past the last row of its task block
+    // per task scratch (x values, rates)
+    std::vector<Vec3> xval;  // position / joint value (first m entries)
+    std::vector<Mat3> Rval;  // orientation value
+    std::vector<double> V;
+
+    Peer(const Model & model_, const Config & cfg_)
+    : model(model_)
+    , data(model_)
+    , cfg(cfg_)
+    , n(model_.nv)
+    {
+      J6.assign(cfg.frames.size(), Data::Matrix6x::Zero(6, n));
+      dJ6.assign(cfg.frames.size(), Data::Matrix6x::Zero(6, n));
+      qv = Eigen::VectorXd::Zero(n);
+      vv = Eigen::VectorXd::Zero(n);
+      MatN * mats[] = {&M, &C, &J, &dJ, &LM, &Li, &B, &G, &Phi, &R, &Ri, &T1, &H, &Ht};
+      for (MatN * p : mats)
+        p->setZero(n, n);
+      VecN * vecs[] = {&g, &dqv, &xdot, &a, &b, &kappa, &F, &z, &tmp, &xhat_rate, &Mdq};
+      for (VecN * p : vecs)
+        p->setZero(n);
+      blk_end.assign(n, 0);
+      for (const TaskConfig & t : cfg.tasks)
+        for (int k = t.row; k < t.row + t.m; ++k)
+          blk_end[k] = t.row + t.m;
+      // joint task rows are constant: e_j^T, with zero time variation
+      for (const TaskConfig & t : cfg.tasks)
+        if (t.type == JOINT)
+          J(t.row, t.joint_v) = 1.0;
+      xval.assign(cfg.tasks.size(), Vec3::Zero());
+      Rval.assign(cfg.tasks.size(), Mat3::Identity());
+      V.assign(cfg.tasks.size(), 0.0);
+    }
+
+    // M (symmetric), C, g, frame placements, J and dJ (stacked task rows), task values.
+    void robot_terms(const double * q, const double * dq)
+    {
+      for (int i = 0; i < n; ++i)
+      {
+        qv[i] = q[i];
+        vv[i] = dq[i];
+        dqv[i] = dq[i];
+      }
+      // CRBA in the WORLD convention: M (upper triangle) and, as a direct outcome, the
+      // centroidal momentum matrix Ag, whose linear rows give g = -Ag_lin^T a_gravity
+      // (what computeAllTerms does for data.g) without a separate gravity pass.
+      pinocchio::crba(model, data, qv, pinocchio::Convention::WORLD);
+      M = data.M;
+      M.template triangularView<Eigen::StrictlyLower>() = M.transpose();
+      g.noalias() = -data.Ag.template topRows<3>().transpose() * model.gravity.linear();
+      // computeCoriolisMatrix: C, and on the way oMi, ov and the world joint Jacobians
+      // with their time variation (the same as computeJointJacobiansTimeVariation); it
+      // overwrites data.Ag, hence after reading g.
+      pinocchio::computeCoriolisMatrix(model, data, qv, vv);
+      C = data.C;
+      for (std::size_t s = 0; s < cfg.frames.size(); ++s)
+      {
+        // both also update data.oMf[frame]
+        pinocchio::getFrameJacobian(
+          model, data, cfg.frames[s], pinocchio::LOCAL_WORLD_ALIGNED, J6[s]);
+        pinocchio::getFrameJacobianTimeVariation(
+          model, data, cfg.frames[s], pinocchio::LOCAL_WORLD_ALIGNED, dJ6[s]);
+      }
+      for (std::size_t i = 0; i < cfg.tasks.size(); ++i)
+      {
+        const TaskConfig & t = cfg.tasks[i];
+        if (t.type == POSITION)
+        {
+          const auto & oMf = data.oMf[t.frame];
+          xval[i].head(t.m).noalias() = t.A * oMf.translation();
+          J.middleRows(t.row, t.m).noalias() = t.A * J6[t.slot].template topRows<3>();
+          dJ.middleRows(t.row, t.m).noalias() = t.A * dJ6[t.slot].template topRows<3>();
+        }
+        else if (t.type == ORIENTATION)
+        {
+          Rval[i] = data.oMf[t.frame].rotation();
+          J.middleRows(t.row, 3) = J6[t.slot].template bottomRows<3>();
+          dJ.middleRows(t.row, 3) = dJ6[t.slot].template bottomRows<3>();
+        }
+        else
+          xval[i][0] = q[t.joint_v];
+      }
+    }
+
+    // Conditioning and hierarchy. Phi = J M^-1 J^T = R R^T; rho = min_j R_jj^2 / Phi_jj
+    // (the scalar LDL^T pivots relative to the diagonal; a failed Cholesky means a pivot
+    // <= 0: rho = 0). If sigma > 0: a = R^-1 xdot, kappa = Delta a and b = (E^T - E) a,
+    // so that tau_mu = J^T R^-T b.
+    int dim() const
+    {
+      return N == Eigen::Dynamic ? n : N;
+    }
+
+    // Cholesky A = L L^T (lower, in place of L's lower triangle). Returns the smallest
+    // pivot ratio d_j / A_jj (the scalar LDL^T pivots d_j = L_jj^2), or 0 if a pivot is
+    // <= 0 or NaN (then L is unusable).
+    double cholesky(const MatN & A, MatN & L) const
+    {
+      const int nn = dim();
+      double ratio = 1.0;
+      for (int j = 0; j < nn; ++j)
+      {
+        double d = A(j, j);
+        for (int k = 0; k < j; ++k)
+          d -= L(j, k) * L(j, k);
+        if (!(d > 0.0))
+          return 0.0;
+        ratio = std::min(ratio, d / std::max(A(j, j), 1e-300));
+        const double s = std::sqrt(d), inv = 1.0 / s;
+        L(j, j) = s;
+        for (int i = j + 1; i < nn; ++i)
+        {
+          double v = A(i, j);
+          for (int k = 0; k < j; ++k)
+            v -= L(i, k) * L(j, k);
+          L(i, j) = v * inv;
+        }
+      }
+      return ratio;
+    }
+
+    // X = L^-1 for lower-triangular L (X lower, zero above the diagonal).
+    void lower_inverse(const MatN & L, MatN & X) const
+    {
+      const int nn = dim();
+      X.setZero();
+      for (int j = 0; j < nn; ++j)
+      {
+        X(j, j) = 1.0 / L(j, j);
+        for (int i = j + 1; i < nn; ++i)
+        {
+          double s = 0.0;
+          for (int k = j; k < i; ++k)
+            s += L(i, k) * X(k, j);
+          X(i, j) = -s / L(i, i);
+        }
+      }
+    }
+
+    // Triangular factors are inverted explicitly (n^3/6 each): for n <= 7 fixed-size
+    // products beat Eigen's triangular solves with matrix right-hand sides (measured
+    // 0.87 vs 1.09 us for this function on the Panda).
+    void hierarchy()
+    {
+      xdot.noalias() = J * dqv;
+      cholesky(M, LM);  // M is SPD
+      lower_inverse(LM, Li);
+      B.noalias() = Li * J.transpose();  // L_M^-1 J^T
+      Phi.noalias() = B.transpose() * B;  // J M^-1 J^T
+      rho = cholesky(Phi, R);
+      const double eps = cfg.eps;
+      sigma = rho >= 2 * eps ? 1.0 : rho > eps ? 0.5 * (1.0 - std::cos(M_PI * (rho - eps) / eps)) : 0.0;
+      if (sigma == 0.0)
+        return;
+      lower_inverse(R, Ri);
+      G.noalias() = Li.transpose() * B;  // M^-1 J^T
+      T1.noalias() = G.transpose() * C;  // J M^-1 C
+      T1 = dJ - T1;
+      H.noalias() = T1 * G;  // (dJ - J M^-1 C) M^-1 J^T
+      T1.noalias() = Ri * H;
+      Ht.noalias() = T1 * Ri.transpose();  // R^-1 H R^-T
+      a.noalias() = Ri * xdot;
+      for (const TaskConfig & t : cfg.tasks)  // kappa = Delta a (block diagonal of R)
+        for (int k = t.row; k < t.row + t.m; ++k)
+        {
+          double s = 0.0;
+          for (int l = t.row; l <= k; ++l)
+            s += R(k, l) * a[l];
+          kappa[k] = s;
+        }
+      b.setZero();
+      for (int k = 0; k < n; ++k)  // strictly block-upper entries (k, l)
+        for (int l = blk_end[k]; l < n; ++l)
+        {
+          const double h = Ht(k, l);
+          b[k] -= h * a[l];
+          b[l] += h * a[k];
+        }
+    }
+
+    // z = R^-T (sb b + s Delta^T F) + (1 - s) F, so that tau = g + J^T z is
+    //   g + sb tau_mu + sum_i [J_i^T F_i + s (N_i - I) J_i^T F_i].
+    void set_z(double sb, double s)
+    {
+      for (const TaskConfig & t : cfg.tasks)
+        for (int l = t.row; l < t.row + t.m; ++l)
+        {
+          double acc = 0.0;
+          for (int k = l; k < t.row + t.m; ++k)
+            acc += R(k, l) * F[k];
+          tmp[l] = sb * b[l] + s * acc;
+        }
+      z.noalias() = Ri.transpose() * tmp;
+      if (s != 1.0)
+        z += (1.0 - s) * F;
+    }
+
+    double kinetic()
+    {
+      Mdq.noalias() = M * dqv;  // into preallocated storage (a temporary allocates for dynamic n)
+      return 0.5 * dqv.dot(Mdq);
+    }
+
+    // Elastic force and potential of task i at spring point y (x values or x_hat), into
+    // FK[0..m) and V[i]; *err_out (if given) receives the error entries of y.
+    void spring(std::size_t i, const double * yvec, const Mat3 * yR, const double * xd, double * FK,
+                double ** err_out)
+    {
+      const TaskConfig & t = cfg.tasks[i];
+      if (t.type == ORIENTATION)
+      {
+        double theta;
+        V[i] = orientation_spring(t, *yR, row_major3(xd + t.xd_off), FK, &theta);
+        if (err_out)
+          *(*err_out)++ = theta;
+      }
+      else
+      {
+        double e[3];
+        for (int j = 0; j < t.m; ++j)
+          e[j] = yvec[j] - xd[t.xd_off + j];
+        V[i] = linear_spring(t, e, FK);
+        if (err_out)
+          for (int j = 0; j < t.m; ++j)
+            *(*err_out)++ = e[j];
+      }
+    }
+
+    // F_K and V at the true x; F = F_K - D xdot; errors to diag. Returns sum V.
+    double springs_at_x(const double * xd, double * err_out)
+    {
+      double Vsum = 0.0;
+      for (std::size_t i = 0; i < cfg.tasks.size(); ++i)
+      {
+        const TaskConfig & t = cfg.tasks[i];
+        double FK[3];
+        spring(i, xval[i].data(), &Rval[i], xd, FK, &err_out);
+        for (int j = 0; j < t.m; ++j)
+        {
+          double d = 0.0;
+          for (int l = 0; l < t.m; ++l)
+            d += t.D(j, l) * xdot[t.row + l];
+          F[t.row + j] = FK[j] - d;
+        }
+        Vsum += V[i];
+      }
+      return Vsum;
+    }
+
+    double valve(double E) const
+    {
+      if (E <= cfg.E_min)
+        return 0.0;
+      if (E < cfg.E_min + cfg.delta_alpha)
+        return 0.5 * (1.0 - std::cos(M_PI * (E - cfg.E_min) / cfg.delta_alpha));
+      return 1.0;
+    }
+
+    void finish_tau(double * tau)
+    {
+      tmp.noalias() = J.transpose() * z;
+      for (int i = 0; i < n; ++i)
+        tau[i] = g[i] + tmp[i];
+    }
+
+    void head(double * diag, double T, double Vsum, double E, double alpha, double gamma,
+              double power) const
+    {
+      diag[0] = T + Vsum + E;
+      diag[1] = T;
+      diag[2] = Vsum;
+      diag[3] = E;
+      diag[4] = alpha;
+      diag[5] = gamma;
+      diag[6] = power;
+      diag[7] = rho;
+      diag[8] = sigma;
+    }
+
+    void robot_only(const double * q, const double * dq) override
+    {
+      robot_terms(q, dq);
+    }
+
+    void step(
+      const double * q,
+      const double * dq,
+      const double * xd,
+      double dt,
+      const double * state,
+      double * tau,
+      double * state_next,
+      double * diag) override
+    {
+      robot_terms(q, dq);
+      hierarchy();
+      for (int k = 0; k < cfg.nstate; ++k)
+        state_next[k] = state[k];
+      const int r = static_cast<int>(cfg.tasks.size());
+      double * err = diag + 9 + r;
+      const double T = kinetic();
+      if (cfg.method == CLASSICAL)
+      {
+        const double Vsum = springs_at_x(xd, err);
+        if (sigma == 0.0)
+          z = F;
+        else
+          set_z(sigma, sigma);
+        finish_tau(tau);
+        head(diag, T, Vsum, 0.0, 1.0, 0.0, 0.0);
+      }
+      else if (cfg.method == PROPOSED)
+      {
+        const double E = state[0];
+        const double Vsum = springs_at_x(xd, err);
+        double P_D = 0.0;
+        for (const TaskConfig & t : cfg.tasks)
+          if (t.beta != 0.0)
+            P_D += t.beta * quad_form(t.D, xdot.data() + t.row, t.m);
+        double alpha = 0.0, P = P_D;
+        if (sigma == 0.0)
+          z = F;  // hierarchy fully ceded: g + sum J_i^T F_i
+        else
+        {
+          const double alpha0 = sigma * valve(E);
+          double P_w = 0.0;  // w_1 = 0
+          for (int k = cfg.tasks[0].m; k < n; ++k)
+            P_w += (xdot[k] - kappa[k]) * F[k];
+          alpha = alpha0;
+          if (P_w < 0.0 && E + dt * (P_D + alpha0 * P_w) < cfg.E_min)
+            alpha = std::min(std::max((E - cfg.E_min + dt * P_D) / (-dt * P_w), 0.0), alpha0);
+          P = P_D + alpha * P_w;
+          set_z(sigma, alpha);
+        }
+        finish_tau(tau);
+        const double gamma = (E >= cfg.E_max && P > 0.0) ? 0.0 : 1.0;
+        double E_next = E + dt * gamma * P;
+        if (E >= cfg.E_min)
+          E_next = std::max(E_next, cfg.E_min);
+        state_next[0] = E_next;
+        head(diag, T, Vsum, E, alpha, gamma, gamma * P);
+      }
+      else
+        step_previous(xd, dt, state, tau, state_next, diag, T, err);
+      for (int i = 0; i < r; ++i)
+        diag[9 + i] = V[i];
+    }
+
+    void step_previous(
+      const double * xd,
+      double dt,
+      const double * state,
+      double * tau,
+      double * state_next,
+      double * diag,
+      double T,
+      double * err)
+    {
+      const double E = state[0];
+      const int r = static_cast<int>(cfg.tasks.size());
+      VecN & rate = xhat_rate;
+      double FKall[3 * 16];  // F_K per task (r <= 16 checked at setup)
+      Mat3 Rh[16];
+      if (sigma == 0.0)
+      {
+        // fully ceded: g + sum J_i^T F_i(x_i) with the true x_i, state held; the V slots
+        // hold V_1(x_1) and V_i(x_hat_i)
+        springs_at_x(xd, err);
+        for (int i = 1; i < r; ++i)
+        {
+          const TaskConfig & t = cfg.tasks[i];
+          const double * xh = state + t.state_off;
+          if (t.type == ORIENTATION)
+            Rh[i] = row_major3(xh);
+          spring(i, xh, &Rh[i], xd, FKall, nullptr);
+        }
+        double Vsum = 0.0;
+        for (int i = 0; i < r; ++i)
+          Vsum += V[i];
+        z = F;
+        finish_tau(tau);
+        head(diag, T, Vsum, E, 0.0, 1.0, 0.0);
+        return;
+      }
+      double P_act = 0.0;
+      for (int i = 0; i < r; ++i)
+      {
+        const TaskConfig & t = cfg.tasks[i];
+        double * FK = FKall + 3 * i;
+        if (i == 0)
+        {
+          spring(0, xval[0].data(), &Rval[0], xd, FK, &err);
+          for (int j = 0; j < t.m; ++j)
+            rate[t.row + j] = xdot[t.row + j];
+        }
+        else
+        {
+          // diag error of the true x_i
+          if (t.type == ORIENTATION)
+          {
+            const Mat3 Re = Rval[i] * row_major3(xd + t.xd_off).transpose();
+            *err++ = std::atan2(vex_of(Re).norm(), 0.5 * (Re.trace() - 1.0));
+          }
+          else
+            for (int j = 0; j < t.m; ++j)
+              *err++ = xval[i][j] - xd[t.xd_off + j];
+          const double * xh = state + t.state_off;
+          if (t.type == ORIENTATION)
+          {
+            Rh[i] = row_major3(xh);
+            spring(i, xh, &Rh[i], xd, FK, nullptr);
+            const Vec3 drift = vex_of(Rval[i] * Rh[i].transpose());
+            for (int j = 0; j < 3; ++j)
+              rate[t.row + j] = xdot[t.row + j] + t.kp * drift[j];
+          }
+          else
+          {
+            spring(i, xh, nullptr, xd, FK, nullptr);
+            for (int j = 0; j < t.m; ++j)
+              rate[t.row + j] = xdot[t.row + j] + t.kp * (xval[i][j] - xh[j]);
+          }
+        }
+        for (int j = 0; j < t.m; ++j)
+        {
+          double d = 0.0;
+          for (int l = 0; l < t.m; ++l)
+            d += t.D(j, l) * rate[t.row + l];
+          F[t.row + j] = FK[j] - d;
+        }
+        if (i > 0)
+        {
+          for (int k = t.row; k < t.row + t.m; ++k)
+            P_act += (rate[k] - kappa[k]) * F[k];
+          if (t.beta != 0.0)
+            P_act += t.beta * quad_form(t.D, rate.data() + t.row, t.m);
+        }
+      }
+      const bool active = E >= cfg.E_min && E + dt * P_act >= cfg.E_min;
+      double P = P_act;
+      if (!active)
+      {
+        P = 0.0;
+        for (int i = 1; i < r; ++i)
+        {
+          const TaskConfig & t = cfg.tasks[i];
+          const double * FK = FKall + 3 * i;
+          for (int j = 0; j < t.m; ++j)
+          {
+            rate[t.row + j] = kappa[t.row + j];
+            double d = 0.0;
+            for (int l = 0; l < t.m; ++l)
+              d += t.D(j, l) * kappa[t.row + l];
+            F[t.row + j] = FK[j] - d;
+          }
+          if (t.beta != 0.0)
+            P += t.beta * quad_form(t.D, kappa.data() + t.row, t.m);
+        }
+      }
+      const double gamma = (E >= cfg.E_max && P > 0.0) ? 0.0 : 1.0;
+      for (int i = 1; i < r; ++i)  // x_hat integration
+      {
+        const TaskConfig & t = cfg.tasks[i];
+        const double * xh = state + t.state_off;
+        double * out = state_next + t.state_off;
+        if (t.type == ORIENTATION)
+        {
+          const Vec3 phi = dt * rate.segment(t.row, 3);
+          store_row_major3(so3_exp(phi) * Rh[i], out);
+        }
+        else
+          for (int j = 0; j < t.m; ++j)
+            out[j] = xh[j] + dt * rate[t.row + j];
+      }
+      set_z(1.0, 1.0);  // g + tau_mu + J_1^T F_1 + sum_{i>=2} N_i J_i^T F_i (no blend)
+      finish_tau(tau);
+      double E_next = E + dt * gamma * P;
+      if (E >= cfg.E_min)
+        E_next = std::max(E_next, cfg.E_min);
+      state_next[0] = E_next;
+      double Vsum = 0.0;
+      for (int i = 0; i < r; ++i)
+        Vsum += V[i];
+      head(diag, T, Vsum, E, active ? 1.0 : 0.0, gamma, gamma * P);
+    }
+  };
+
+  std::unique_ptr<StepIO> make_peer(const Model & model, const Config & cfg)
+  {
+    if (cfg.tasks.size() > 16)
+      throw std::runtime_error("at most 16 tasks");
+    const char * dyn = std::getenv("TANKCTL_PEER_DYNAMIC");  // tests: force the fallback
+    if (dyn && *dyn && std::strcmp(dyn, "0") != 0)
+      return std::unique_ptr<StepIO>(new Peer<Eigen::Dynamic>(model, cfg));
+    switch (model.nv)
+    {
+    case 2:
+      return std::unique_ptr<StepIO>(new Peer<2>(model, cfg));
+    case 6:
+      return std::unique_ptr<StepIO>(new Peer<6>(model, cfg));
+    case 7:
+      return std::unique_ptr<StepIO>(new Peer<7>(model, cfg));
+    default:
+      return std::unique_ptr<StepIO>(new Peer<Eigen::Dynamic>(model, cfg));
+    }
+  }
+
+  // ---------------------------------------------------------------- samples, timing
+
+  struct Samples
+  {
+    long count = 0;
+    int stride = 0;
+    std::vector<double> data;
+  };
+
+  Samples read_samples(const std::string & path, const Config & cfg)
+  {
+    std::ifstream in(path.c_str());
+    if (!in)
+      throw std::runtime_error("cannot read " + path);
+    Samples s;
+    if (!(in >> s.count) || s.count <= 0)
+      throw std::runtime_error("samples: expected a positive count first");
+    s.stride = 2 * cfg.nv + cfg.nxd + 1 + cfg.nstate;
+    s.data.resize(static_cast<std::size_t>(s.count) * s.stride);
+    for (double & v : s.data)
+      if (!(in >> v))
+        throw std::runtime_error("samples: fewer numbers than count * (2 nv + nxd + 1 + nstate)");
+    return s;
+  }
+
+  inline double now_ns()
+  {
+    timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return ts.tv_sec * 1e9 + ts.tv_nsec;
+  }
+} // namespace
+
+int main(int argc, char ** argv)
+{
+  if (argc != 6 || (std::strcmp(argv[1], "check") != 0 && std::strcmp(argv[1], "bench") != 0))
+  {
+    std::cerr << "usage: " << argv[0] << " check MODEL CONFIG SAMPLES OUT\n"
+              << "       " << argv[0] << " bench MODEL CONFIG SAMPLES CALLS\n";
+    return 2;
+  }
+  try
+  {
+    Model model;
+    model.loadFromString(read_file(argv[2]));
+    if (model.nq != model.nv)
+      throw std::runtime_error("model has nq != nv: unsupported");
+    const Config cfg = parse_config(read_file(argv[3]), model);
+    const Samples smp = read_samples(argv[4], cfg);
+    std::unique_ptr<StepIO> peer = make_peer(model, cfg);
+    const int n = cfg.nv, nxd = cfg.nxd, ns = cfg.nstate;
+    std::vector<double> tau(n), state(ns), state_next(ns), diag(cfg.ndiag);
+
+    if (std::strcmp(argv[1], "check") == 0)
+    {
+      std::FILE * out = std::fopen(argv[5], "w");
+      if (!out)
+        throw std::runtime_error(std::string("cannot write ") + argv[5]);
+      long allocs = 0;
+      for (long k = 0; k < smp.count; ++k)
+      {
+        const double * s = smp.data.data() + k * smp.stride;
+        g_allocs = 0;
+        g_count_allocs = true;
+        peer->step(s, s + n, s + 2 * n, s[2 * n + nxd], s + 2 * n + nxd + 1, tau.data(),
+                   state_next.data(), diag.data());
+        g_count_allocs = false;
+        allocs += g_allocs;
+        for (double v : tau)
+          std::fprintf(out, "%.17g ", v);
+        for (double v : state_next)
+          std::fprintf(out, "%.17g ", v);
+        for (double v : diag)
+          std::fprintf(out, "%.17g ", v);
+        std::fprintf(out, "\n");
+      }
+      std::fprintf(out, "allocations %ld\n", allocs);
+      std::fclose(out);
+      return 0;
+    }
+
+    const long calls = std::atol(argv[5]);
+    if (calls <= 0)
+      throw std::runtime_error("CALLS must be > 0");
+    const long warm = calls / 10 + 1;
+    std::vector<double> times(calls);
+    double timer = 0.0, sink = 0.0, t0, t1;
+    for (int k = 0; k < 1000; ++k)
+    {
+      t0 = now_ns();
+      t1 = now_ns();
+      timer += t1 - t0;
+    }
+    g_allocs = 0;
+    g_count_allocs = true;
+    for (long k = -warm; k < calls; ++k)
+    {
+      const double * s = smp.data.data() + (((k % smp.count) + smp.count) % smp.count) * smp.stride;
+      std::memcpy(state.data(), s + 2 * n + nxd + 1, sizeof(double) * ns);
+      t0 = now_ns();
+      peer->step(s, s + n, s + 2 * n, s[2 * n + nxd], state.data(), tau.data(),
+                 state_next.data(), diag.data());
+      t1 = now_ns();
+      sink += tau[0];
+      if (k >= 0)
+        times[k] = (t1 - t0) * 1e-3;
+    }
+    g_count_allocs = false;
+    std::sort(times.begin(), times.end());
+    const double median = times[calls / 2], p99 = times[static_cast<long>(calls * 0.99)],
+                 tmin = times[0];
+    // breakdown: the Pinocchio calls alone, same samples, same timing
+    for (long k = -warm; k < calls; ++k)
+    {
+      const double * s = smp.data.data() + (((k % smp.count) + smp.count) % smp.count) * smp.stride;
+      t0 = now_ns();
+      peer->robot_only(s, s + n);
+      t1 = now_ns();
+      if (k >= 0)
+        times[k] = (t1 - t0) * 1e-3;
+    }
+    std::sort(times.begin(), times.end());
+    std::printf(
+      "calls %ld\nmedian_us %.4f\np99_us %.4f\nmin_us %.4f\ntimer_overhead_us %.4f\n"
+      "pinocchio_median_us %.4f\nallocations %ld\nsink %g\n",
+      calls, median, p99, tmin, timer / 1000 * 1e-3, times[calls / 2], g_allocs, sink);
+    return 0;
+  }
+  catch (const std::exception & e)
+  {
+    std::cerr << "tankctl peer: " << e.what() << "\n";
+    return 1;
+  }
+}
