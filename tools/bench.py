@@ -100,30 +100,43 @@ def python_runtime(ctrl, samples, calls: int) -> dict:
 
 
 def build_timings(spec: Spec) -> dict:
-    """(e), (f), (g): a fresh spec -> library build in a child process, timed and measured."""
-    code = (
+    """(e), (f), (g): a fresh spec -> library build, timed and measured.
+
+    Two child processes, so that each peak-memory figure is its own: the generator
+    (parse, bridge, symbolic law, C emission) reports its ru_maxrss; the compile runs
+    under a bare Python launcher (a few MB) whose RUSAGE_CHILDREN is the compiler's peak.
+    """
+    generator = (
         "import json, resource, sys, time\n"
         "from pathlib import Path\n"
         "from tankctl.spec.load import parse_spec\n"
         "from tankctl.pipeline import generate\n"
-        "raw = json.loads(sys.argv[1])\n"
-        "t0 = time.monotonic(); spec = parse_spec(raw); t_spec = time.monotonic() - t0\n"
-        "res = generate(spec, Path(sys.argv[2]), compile=True, stream=open('/dev/null', 'w'))\n"
+        "t0 = time.monotonic(); spec = parse_spec(json.loads(sys.argv[1])); t_spec = time.monotonic() - t0\n"
+        "res = generate(spec, Path(sys.argv[2]), compile=False, stream=open('/dev/null', 'w'))\n"
         "print(json.dumps({'spec_s': t_spec, 'symbolic_s': res.symbolic_s, 'codegen_s': res.codegen_s,\n"
-        "  'compile_s': res.compile_s, 'instructions': res.instructions,\n"
-        "  'c_bytes': res.files[0].stat().st_size,\n"
-        "  'peak_rss_python_mb': resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,\n"
-        "  'peak_rss_compiler_mb': resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024}))\n"
+        "  'instructions': res.instructions, 'c_file': str(res.files[0]), 'c_bytes': res.files[0].stat().st_size,\n"
+        "  'peak_rss_python_mb': resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))\n"
+    )
+    launcher = (
+        "import resource, subprocess, sys, time\n"
+        "t0 = time.monotonic(); rc = subprocess.run(sys.argv[1:]).returncode; t = time.monotonic() - t0\n"
+        "print(rc, t, resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024)\n"
     )
     with tempfile.TemporaryDirectory(prefix="tankctl-bench-build-") as tmp:
         t0 = time.monotonic()
-        proc = subprocess.run([sys.executable, "-c", code, json.dumps(spec.raw), tmp], capture_output=True, text=True)
+        proc = subprocess.run([sys.executable, "-c", generator, json.dumps(spec.raw), tmp], capture_output=True, text=True)
+        if proc.returncode:
+            raise TankctlError(f"the timed build failed:\n{proc.stderr[-2000:]}")
+        out = json.loads(proc.stdout.strip().splitlines()[-1])
+        c_file = Path(out.pop("c_file"))
+        cmd = [c_compiler(), *CFLAGS, "-shared", str(c_file), "-o", str(c_file.with_suffix(".so")), "-lm"]
+        comp = subprocess.run([sys.executable, "-S", "-c", launcher, *cmd], capture_output=True, text=True)
+        rc, seconds, rss = comp.stdout.split()
+        if int(rc):
+            raise TankctlError(f"compiling the generated C failed:\n$ {' '.join(cmd)}\n{comp.stderr[-2000:]}")
         wall = time.monotonic() - t0
-    if proc.returncode:
-        raise TankctlError(f"the timed build failed:\n{proc.stderr[-2000:]}")
-    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    out.update(compile_s=float(seconds), peak_rss_compiler_mb=float(rss), total_s=wall)
     out["build_s"] = out["spec_s"] + out["symbolic_s"] + out["codegen_s"]
-    out["total_s"] = wall
     return out
 
 
