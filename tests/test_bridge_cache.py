@@ -35,3 +35,37 @@ def test_cache_key_changes_with_versions(monkeypatch, bridge):
     real = metadata.version
     monkeypatch.setattr(build.metadata, "version", lambda d: "0.0.0-other" if d == "casadi" else real(d))
     assert build.bridge_path() != bridge
+
+
+def test_missing_compiler_says_what_to_install(monkeypatch):
+    import pytest
+
+    from tankctl.bridge import build
+    from tankctl.errors import BridgeError
+
+    monkeypatch.setenv("CXX", "/nonexistent/g++")
+    with pytest.raises(BridgeError, match=r"no C\+\+ compiler found .*apt-get install g\+\+"):
+        build.toolchain()
+
+
+def test_missing_headers_say_which_package(monkeypatch, tmp_path):
+    import pytest
+
+    from tankctl.bridge import build
+    from tankctl.errors import BridgeError
+
+    monkeypatch.setattr(build, "_dist_path", lambda dist, rel: tmp_path / dist / rel)
+    with pytest.raises(BridgeError, match=r"header pinocchio/autodiff/casadi.hpp not found .*reinstall the pip package 'pin'"):
+        build.toolchain()
+
+
+def test_low_memory_refuses_to_start_the_build(monkeypatch, tmp_path):
+    import pytest
+
+    from tankctl.bridge import build
+    from tankctl.errors import BridgeError
+
+    monkeypatch.setenv("TANKCTL_CACHE_DIR", str(tmp_path))
+    monkeypatch.setattr(build, "_available_memory_gb", lambda: 1.2)
+    with pytest.raises(BridgeError, match=r"needs about 4.5 GB of free memory; 1.2 GB is available"):
+        build.build_bridge()

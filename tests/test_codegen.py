@@ -118,3 +118,28 @@ def test_two_controllers_and_interleaved_states_do_not_interfere(bridge, rng):
             pend.step(q_p, np.array([0.5, -0.5]), xd_p, 1e-3, s_p)
     for k in range(2):
         assert np.array_equal(taus[k], alone[k][0]) and np.array_equal(s[k], alone[k][1])
+
+
+@pytest.mark.parametrize("name", PAPER_SPECS)
+def test_exported_symbols_prefixed_no_heap_no_mutable_statics(name, bridge):
+    """Every global symbol of the library starts with NAME_; the C calls no allocator and
+    has no writable static or global data (so the step is reentrant)."""
+    import re
+    import shutil
+
+    spec = load_spec(name)
+    lib = compiled_controller(spec).library
+    nm = shutil.which("nm")
+    assert nm, "binutils' nm is needed for this test"
+    out = subprocess.run([nm, "-D", "--defined-only", str(lib)], capture_output=True, text=True, check=True).stdout
+    symbols = [line.split()[-1] for line in out.splitlines() if len(line.split()) == 3]
+    assert symbols and all(s.startswith(f"{name}_") for s in symbols), [s for s in symbols if not s.startswith(name)]
+    data = subprocess.run([nm, "--defined-only", str(lib)], capture_output=True, text=True, check=True).stdout
+    writable = [line for line in data.splitlines() if line.split()[1:2] and line.split()[1] in ("D", "d", "B", "b")
+                and not line.split()[-1].startswith(("__", "_DYNAMIC", "_GLOBAL_OFFSET_TABLE_", "completed.", "_edata", "_end"))]
+    assert writable == [], f"writable data in the library: {writable}"
+    source = (REPO / "generated" / name / f"{name}.c").read_text()
+    assert not re.search(r"\b(malloc|calloc|realloc|free|alloca)\s*\(", source)
+    headers = (REPO / "generated" / name / f"{name}.h").read_text()
+    macros = re.findall(r"#define\s+(\w+)", headers)
+    assert all(m.startswith(name.upper() + "_") for m in macros), macros
