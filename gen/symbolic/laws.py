@@ -46,13 +46,14 @@ def _flat(task: Task, x: ca.SX) -> ca.SX:
     return ca.reshape(x.T, 9, 1) if task.type == "orientation" else x
 
 
-def _qf(D, a: ca.SX, b: ca.SX | None = None) -> ca.SX:
-    b = a if b is None else b
-    return ca.dot(a, ca.DM(D) @ b)
+def _qf(D, a: ca.SX) -> ca.SX:
+    """a^T D a."""
+    return ca.dot(a, ca.DM(D) @ a)
 
 
 def build_law(spec: Spec, robot: Robot, prim: Primitives | None = None, prefix: str = "") -> LawFunctions:
-    """The law's CasADi Functions, named `{prefix}step`, `{prefix}init`, `{prefix}gravity`."""
+    """The law's CasADi Functions, named `{prefix}step`, `{prefix}init`, `{prefix}gravity`,
+    `{prefix}task_values`."""
     n = robot.nv
     tasks = spec.tasks
     prim = prim or robot_primitives(robot, sorted({t.frame for t in tasks if t.frame}))
@@ -83,7 +84,7 @@ def build_law(spec: Spec, robot: Robot, prim: Primitives | None = None, prefix: 
     direct = sum((Js[i].T @ Fs[i] for i in range(len(tasks))), ca.SX.zeros(n))  # sum J_i^T F_i
 
     if spec.method == "previous":
-        tau_prev, Vs, state_prev, alpha, gamma, power = _previous(spec, kin, xdot, H, yd, state, dt)
+        tau_prev, Vs, state_prev, alpha, gamma, power = _previous(spec, kin, xdot, H, yd, state, dt, Fs[0], Vs[0])
         tau = ca.if_else(hier_ok, g + H.tau_mu + tau_prev, g + direct)
         state_next = ca.if_else(hier_ok, state_prev, state)
         alpha, gamma, power = (ca.if_else(hier_ok, a, b) for a, b in ((alpha, 0.0), (gamma, 1.0), (power, 0.0)))
@@ -134,22 +135,20 @@ def build_law(spec: Spec, robot: Robot, prim: Primitives | None = None, prefix: 
     return LawFunctions(step, init, gravity, task_values)
 
 
-def _previous(spec: Spec, kin, xdot, H, yd, state, dt):
-    """The paper's ref. [11]: x_hat_i for i >= 2, one global tank paying exactly the activity."""
+def _previous(spec: Spec, kin, xdot, H, yd, state, dt, F1, V1):
+    """The paper's ref. [11]: x_hat_i for i >= 2, one global tank paying exactly the activity.
+
+    Task 1 uses x_1 itself (its force F1 and potential V1 come in); every lower task
+    springs from x_hat_i, whose rate is the active or the inactive one for all at once.
+    """
     tasks, tank = spec.tasks, spec.tank
     E = state[0]
     layout = state_layout(spec)
-    t1 = tasks[0]
-    FK1, V1, _ = elastic(t1, kin[0].x, yd[0])
-    F1 = FK1 - ca.DM(t1.D) @ xdot[0]
-    Fs = [F1]
-    Vs = [V1]
-    act, inact = [], []  # per task i >= 2: (rate, F, y_hat, V)
+    Vs, y_hats, rates_a, rates_i, F_a, F_i = [V1], [], [], [], [], []
     P_act, P_inact = ca.SX(0.0), ca.SX(0.0)
     for i in range(1, len(tasks)):
         t, k = tasks[i], kin[i]
-        slot = layout[i]
-        raw = state[slot.offset : slot.offset + slot.size]
+        raw = state[layout[i].offset : layout[i].offset + layout[i].size]
         if t.type == "orientation":
             y_hat = ca.reshape(raw, 3, 3).T
             drift = vex(0.5 * (k.x @ y_hat.T - y_hat @ k.x.T))
@@ -157,15 +156,17 @@ def _previous(spec: Spec, kin, xdot, H, yd, state, dt):
             y_hat = raw
             drift = k.x - y_hat
         FK, V, _ = elastic(t, y_hat, yd[i])
+        ra, ri = xdot[i] + t.K_P * drift, H.kappa[i]
+        fa, fi = FK - ca.DM(t.D) @ ra, FK - ca.DM(t.D) @ ri
+        P_act += ca.dot(ra - H.kappa[i], fa) + t.beta * _qf(t.D, ra)
+        P_inact += t.beta * _qf(t.D, ri)
         Vs.append(V)
-        rate_a = xdot[i] + t.K_P * drift
-        rate_i = H.kappa[i]
-        F_a = FK - ca.DM(t.D) @ rate_a
-        F_i = FK - ca.DM(t.D) @ rate_i
-        P_act += ca.dot(rate_a - H.kappa[i], F_a) + t.beta * _qf(t.D, rate_a)
-        P_inact += t.beta * _qf(t.D, rate_i)
-        act.append((rate_a, F_a, y_hat))
-        inact.append((rate_i, F_i, y_hat))
+        y_hats.append(y_hat)
+        rates_a.append(ra)
+        rates_i.append(ri)
+        F_a.append(fa)
+        F_i.append(fi)
+    # The guard: a step that would overdraw the tank is taken inactive.
     active = ca.logic_and(E >= tank.E_min, E + dt * P_act >= tank.E_min)
     power_raw = ca.if_else(active, P_act, P_inact)
     gamma = ca.if_else(ca.logic_and(E >= tank.E_max, power_raw > 0), 0.0, 1.0)
@@ -173,16 +174,11 @@ def _previous(spec: Spec, kin, xdot, H, yd, state, dt):
     E_next = E + dt * power
     # Rounding only: the guard already keeps E_next >= E_min.
     next_parts = [ca.if_else(E >= tank.E_min, ca.fmax(E_next, tank.E_min), E_next)]
-    for j, i in enumerate(range(1, len(tasks))):
-        t, k = tasks[i], kin[i]
-        rate = ca.if_else(active, act[j][0], inact[j][0])
-        F = ca.if_else(active, act[j][1], inact[j][1])
-        Fs.append(F)
-        y_hat = act[j][2]
-        if t.type == "orientation":
-            nxt = so3_exp(rate * dt) @ y_hat
-        else:
-            nxt = y_hat + dt * rate
+    Fs = [F1]
+    for j, t in enumerate(tasks[1:]):
+        rate = ca.if_else(active, rates_a[j], rates_i[j])
+        Fs.append(ca.if_else(active, F_a[j], F_i[j]))
+        nxt = so3_exp(rate * dt) @ y_hats[j] if t.type == "orientation" else y_hats[j] + dt * rate
         next_parts.append(_flat(t, nxt))
     alpha = ca.if_else(active, 1.0, 0.0)
     return H.projected(Fs), Vs, ca.vertcat(*next_parts), alpha, gamma, power
