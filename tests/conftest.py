@@ -15,12 +15,17 @@ def pytest_addoption(parser):
     )
 
 
+def uncaptured(request):
+    """A context in which output reaches the terminal: one-time builds show their progress."""
+    return request.config.pluginmanager.getplugin("capturemanager").global_and_fixture_disabled()
+
+
 @pytest.fixture(scope="session")
-def bridge():
+def bridge(request):
     from tankctl.bridge.build import build_bridge
 
-    # sys.__stderr__: the one-time build (2-3 min) shows its progress through pytest capture.
-    return build_bridge(stream=sys.__stderr__)
+    with uncaptured(request):
+        return build_bridge(stream=sys.stderr)
 
 
 @pytest.fixture

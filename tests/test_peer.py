@@ -18,6 +18,8 @@ import pytest
 from tankctl.pipeline import compiled_controller
 from tankctl.spec.load import load_spec
 from tankctl.tools.peer import build_peer, run_peer_bench, run_peer_check
+
+from .conftest import uncaptured
 from tankctl.tools.reference import NumericController
 from tests.test_equivalence import SPECS, random_inputs
 
@@ -31,8 +33,9 @@ METHODS = ["classical", "previous", "proposed"]
 
 
 @pytest.fixture(scope="session")
-def peer():
-    return build_peer(stream=sys.stderr)
+def peer(request):
+    with uncaptured(request):
+        return build_peer(stream=sys.stderr)
 
 
 def _rel(a, b):
