@@ -12,11 +12,6 @@ import numpy as np
 
 from tankctl.errors import ControllerStatusError, TankctlError
 
-_dptr = ctypes.POINTER(ctypes.c_double)
-
-
-def _ptr(a: np.ndarray):
-    return a.ctypes.data_as(_dptr)
 
 
 class CompiledController:
@@ -40,15 +35,14 @@ class CompiledController:
             self._task_values = getattr(self._lib, f"{name}_task_values")
         except (OSError, AttributeError) as exc:
             raise TankctlError(f"cannot load controller {name!r} from {self.library}: {exc}") from None
-        self._init.argtypes = [_dptr, _dptr]
-        self._init.restype = ctypes.c_int
         # void* arguments: passing an array's address (an int) is the cheapest ctypes path.
         vp = ctypes.c_void_p
+        self.last_status = 0
+        for fn in (self._init, self._task_values):
+            fn.argtypes = [vp, vp]
+            fn.restype = ctypes.c_int
         self._step.argtypes = [vp, vp, vp, ctypes.c_double, vp, vp, vp]
         self._step.restype = ctypes.c_int
-        self.last_status = 0
-        self._task_values.argtypes = [_dptr, _dptr]
-        self._task_values.restype = ctypes.c_int
         self._status.argtypes = [ctypes.c_int]
         self._status.restype = ctypes.c_char_p
 
@@ -67,22 +61,22 @@ class CompiledController:
             raise TankctlError(f"{what} must have shape ({n},), got {a.shape}")
         return a
 
-    def init(self, q0) -> np.ndarray:
-        q0 = self._vec(q0, self.nq, "q0")
-        state = np.zeros(self.nstate)
-        status = self._init(_ptr(q0), _ptr(state))
+    def _q_to_vector(self, fn, q, size: int, what: str) -> np.ndarray:
+        """Call a generated `int f(const double *q, double *out)`; raise on a non-zero status."""
+        q = self._vec(q, self.nq, what)
+        out = np.zeros(size)
+        status = fn(q.ctypes.data, out.ctypes.data)
         if status:
             raise ControllerStatusError(status, self.status_string(status))
-        return state
+        return out
+
+    def init(self, q0) -> np.ndarray:
+        """NAME_init: the initial state at q0."""
+        return self._q_to_vector(self._init, q0, self.nstate, "q0")
 
     def task_values(self, q) -> np.ndarray:
         """x(q) in the xd layout: the set-point that holds the current pose."""
-        q = self._vec(q, self.nq, "q")
-        xd = np.zeros(self.nxd)
-        status = self._task_values(_ptr(q), _ptr(xd))
-        if status:
-            raise ControllerStatusError(status, self.status_string(status))
-        return xd
+        return self._q_to_vector(self._task_values, q, self.nxd, "q")
 
     def step_raw(self, q, dq, xd, dt: float, state: np.ndarray, tau: np.ndarray, diag: np.ndarray | None) -> int:
         """The C call itself: state updated in place, tau and diag written; returns the status.
