@@ -19,6 +19,10 @@ import pinocchio as pin
 
 from .errors import SpecError, TankctlError, UnknownNameError
 
+# Reflected motor inertia: None (the file's), one value for all joints, per joint in q
+# order, or per joint name.
+Armature = float | Sequence[float] | Mapping[str, float] | None
+
 # Robots shipped with tankctl; they take precedence over example-robot-data names.
 SHIPPED_URDFS = {"double_pendulum": "double_pendulum.urdf"}
 
@@ -166,16 +170,47 @@ def _add_frames(model: pin.Model, frames: Sequence[ExtraFrame], field_name: str)
         )
 
 
+def _set_armature(model: pin.Model, armature: Armature, field_name: str) -> None:
+    """Reflected motor inertia [kg m^2 (rad), kg (prismatic)] on the diagonal of M.
+
+    Pinocchio's CRBA adds `model.armature` to M, so the bridge (which serialises the
+    model), the numeric reference and the MuJoCo writer all see it. None keeps the file's
+    own values (a URDF has none; Pinocchio's MJCF parser reads `armature`).
+    """
+    if armature is None:
+        return
+    names = [model.names[j] for j in range(1, model.njoints)]
+    if isinstance(armature, Mapping):
+        values = np.array(model.armature, dtype=float)
+        for name, value in armature.items():
+            if name not in names:
+                raise UnknownNameError("joint", name, names, field_name)
+            values[model.joints[model.getJointId(name)].idx_v] = value
+    elif isinstance(armature, (int, float)):
+        values = np.full(model.nv, float(armature))
+    else:
+        values = np.asarray(armature, dtype=float)
+        if values.shape != (model.nv,):
+            raise SpecError(field_name, list(armature), f"a number or {model.nv} values, one per joint {names}")
+    bad = [k for k, a in enumerate(values) if not (math.isfinite(a) and a >= 0.0)]
+    if bad:
+        raise SpecError(f"{field_name}", float(values[bad[0]]), f"armature >= 0 [kg m^2] for joint {names[bad[0]]!r}")
+    model.armature = values
+
+
 def load_robot(
     robot: str,
     locked_joints: Mapping[str, float] | Sequence[str] = (),
     frames: Sequence[ExtraFrame] = (),
     field_name: str = "robot",
+    armature: Armature = None,
 ) -> Robot:
     """Load a robot by name (`panda`, `ur5`, `double_pendulum`, ...) or by file path.
 
     `locked_joints` maps joint names to the angle (rad) they are fixed at, or lists names
     to fix at their neutral value. `frames` adds named frames at an offset from a parent.
+    `armature` (scalar, one value per remaining joint, or {joint: value}) replaces the
+    model's reflected motor inertias [kg m^2].
     """
     names = robot_names()
     if robot in names:
@@ -191,6 +226,7 @@ def load_robot(
         locked_joints = {name_: 0.0 for name_ in locked_joints}
     model = _lock(model, locked_joints, f"{field_name}.lock")
     _add_frames(model, frames, f"{field_name}.frames")
+    _set_armature(model, armature, f"{field_name}.armature")
     if model.nq != model.nv:
         raise TankctlError(
             f"robot {robot!r} has nq={model.nq} != nv={model.nv} (continuous, spherical or "

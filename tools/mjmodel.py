@@ -15,8 +15,8 @@
   `inertiafromgeom="false"`, so they never change the dynamics.
 
 Options follow the comparison rules of design/toolchain.md: timestep 1e-3 s, RK4,
-gravity from `model.gravity`, contacts disabled, no joint limits, damping, armature and
-frictionloss 0, no actuators (apply joint torques/forces through `MjData.qfrc_applied`,
+gravity from `model.gravity`, contacts disabled, no joint limits, damping and
+frictionloss 0, armature = `model.armature` (which Pinocchio's CRBA adds to M), no actuators (apply joint torques/forces through `MjData.qfrc_applied`,
 which MuJoCo never clamps). Numbers are written with 17 significant digits.
 """
 
@@ -42,6 +42,12 @@ def _pose(placement: pin.SE3) -> str:
     """`pos` (m) and `quat` (w x y z) attributes of a placement."""
     x, y, z, w = pin.Quaternion(placement.rotation).coeffs()
     return f'pos="{_num(placement.translation)}" quat="{_num((w, x, y, z))}"'
+
+
+def _armature(model: pin.Model, j: int) -> str:
+    """The joint's reflected motor inertia, the same that Pinocchio's CRBA adds to M."""
+    a = float(model.armature[model.joints[j].idx_v])
+    return f' armature="{a:.17g}"' if a != 0.0 else ""
 
 
 def _joint_kind(model: pin.Model, j: int) -> tuple[str, np.ndarray]:
@@ -146,7 +152,7 @@ def mjcf_from_model(model: pin.Model, sites: Sequence[str] = (), name: str = "ro
         lines = [
             f"{indent}<body name={quoteattr(bname)} {_pose(model.jointPlacements[j])}>",
             f"{indent}  {_inertial(model, j)}",
-            f'{indent}  <joint name={quoteattr(model.names[j])} type="{kind}" pos="0 0 0" axis="{_num(axis)}"/>',
+            f'{indent}  <joint name={quoteattr(model.names[j])} type="{kind}" pos="0 0 0" axis="{_num(axis)}"{_armature(model, j)}/>',
         ]
         lines += [f"{indent}  {g}" for g in _capsules(ends or site_ends[j])]
         lines += [f"{indent}  {s}" for s in site_lines[j]]

@@ -28,6 +28,9 @@ from .schema import SCHEMA
 
 DEFAULT_SPEC = "panda_paper"
 DEFAULT_SINGULAR_THRESHOLD = 1e-3
+# A sampled damper (explicit, zero-order hold) is stable for dt*d/m < 2; the default
+# keeps each task's ratio 10 % inside (tools/docs/control-step.md, "Sampled damping").
+DEFAULT_DAMPING_LIMIT = 1.8
 _AXIS = {"x": 0, "y": 1, "z": 2}
 
 
@@ -300,7 +303,10 @@ def robot_for(spec_robot: RobotSpec) -> Robot:
     key = repr(spec_robot)
     if key not in _robot_cache:
         frames = [ExtraFrame(f.name, f.parent, f.translation_m, f.rpy_rad) for f in spec_robot.frames]
-        _robot_cache[key] = load_robot(spec_robot.name, spec_robot.lock, frames)
+        arm = spec_robot.armature
+        if isinstance(arm, tuple) and arm and isinstance(arm[0], tuple):
+            arm = dict(arm)
+        _robot_cache[key] = load_robot(spec_robot.name, spec_robot.lock, frames, armature=arm)
     return _robot_cache[key]
 
 
@@ -319,7 +325,14 @@ def parse_spec(raw: Any, source: str = "<spec>") -> Spec:
                        tuple(math.radians(a) for a in f.get("rpy_deg", (0, 0, 0))))
         for f in r.get("frames", [])
     )
-    robot_spec = RobotSpec(r["name"], lock, frames)
+    arm = r.get("armature")
+    if isinstance(arm, dict):
+        arm = tuple(sorted((k, float(v)) for k, v in arm.items()))
+    elif isinstance(arm, list):
+        arm = tuple(float(a) for a in arm)
+    elif arm is not None:
+        arm = float(arm)
+    robot_spec = RobotSpec(r["name"], lock, frames, arm)
     robot = robot_for(robot_spec)
     sample_time = _positive(raw["sample_time"], "sample_time", "a sample time > 0 [s]")
     tank = _parse_tank(raw.get("tank"), method)
@@ -336,4 +349,9 @@ def parse_spec(raw: Any, source: str = "<spec>") -> Spec:
     eps = float(raw.get("singular_threshold", DEFAULT_SINGULAR_THRESHOLD))
     if not (0.0 < eps < 0.5):
         raise SpecError("singular_threshold", raw.get("singular_threshold"), "a number in (0, 0.5)")
-    return Spec(raw["name"], robot_spec, method, sample_time, tank, tasks, q0, scenario, eps, raw)
+    damping_limit = raw.get("damping_limit", DEFAULT_DAMPING_LIMIT)
+    if damping_limit is not None:
+        damping_limit = float(damping_limit)
+        if not (0.0 < damping_limit < 2.0):
+            raise SpecError("damping_limit", raw["damping_limit"], "a number in (0, 2), or null to turn the limit off")
+    return Spec(raw["name"], robot_spec, method, sample_time, tank, tasks, q0, scenario, eps, damping_limit, raw)

@@ -27,6 +27,9 @@ class RobotSpec:
     name: str  # example-robot-data / shipped name, or a file path
     lock: dict[str, float]  # joint name -> locked angle [rad] (or position [m])
     frames: tuple[ExtraFrameSpec, ...]
+    # Reflected motor inertia [kg m^2]: None (the robot file's), a scalar, a per-joint
+    # tuple, or sorted (joint, value) pairs.
+    armature: float | tuple | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -95,6 +98,7 @@ class Spec:
     q0: np.ndarray  # [rad]
     scenario: Scenario
     singular_threshold: float  # epsilon of the singularity valve (tools/docs/control-step.md)
+    damping_limit: float | None  # bound on each task's sampled damper ratio dt*|X_ii D_i| (None: off)
     raw: dict  # the validated YAML content; its canonical JSON is what the hash covers
 
     @property
@@ -183,6 +187,9 @@ def diag_layout(spec: Spec) -> tuple[Slot, ...]:
     slots = list(DIAG_HEAD)
     for t in spec.tasks:
         slots.append((f"V_{t.name}", 1, "J", f"potential of task {t.name}"))
+    for t in spec.tasks:
+        slots.append((f"damping_scale_{t.name}", 1, "1",
+                      f"factor on D of task {t.name} this step (1: as specified; < 1: limited for the sampled loop)"))
     for t in spec.tasks:
         if t.type == "orientation":
             slots.append((f"err_{t.name}", 1, "rad", f"rotation angle between R and R_d of {t.name}"))

@@ -40,6 +40,16 @@ SCHEMA: dict = {
                         {"type": "object", "additionalProperties": {"type": "number"}},
                     ],
                 },
+                "armature": {
+                    "description": "reflected motor inertia added to M's diagonal [kg m^2, kg for prismatic]: "
+                    "one number for all joints, a list in q order, or {joint: value}; default: the robot file's "
+                    "(0 for URDF, `armature` of an MJCF). Real arms' drives make light wrists 10-40x heavier",
+                    "anyOf": [
+                        {"type": "number"},
+                        {"type": "array", "items": _number},
+                        {"type": "object", "additionalProperties": _number},
+                    ],
+                },
                 "frames": {
                     "type": "array",
                     "description": "extra named frames at an offset from a parent frame (e.g. a TCP)",
@@ -63,6 +73,12 @@ SCHEMA: dict = {
             "type": "number",
             "description": "epsilon in (0, 0.5) of the singularity valve: below rho = 2 eps the hierarchy "
             "is ceded smoothly, at rho <= eps fully (default 1e-3)",
+        },
+        "damping_limit": {
+            "anyOf": [{"type": "number"}, {"type": "null"}],
+            "description": "bound in (0, 2) on each task's sampled damper ratio dt |X_ii D_i| (X_ii = J_i M^-1 J_i^T): "
+            "above it the step scales that task's D down, which keeps the 1 kHz loop stable on light wrists and "
+            "never adds energy; null turns it off (default 1.8)",
         },
         "q0": {"type": "array", "items": _number, "description": "initial joint configuration [rad]"},
         "tank": {

@@ -35,6 +35,7 @@ class Hierarchy:
     tau_mu: ca.SX  # [n]
     kinetic: ca.SX  # 1/2 dq^T M dq [J]
     conditioning: ca.SX  # rho = min_j pivot_j / X_jj of X = J M^-1 J^T, in task order
+    mobility: list[ca.SX]  # X_ii = J_i M^-1 J_i^T, the inverse task inertia of each task alone
     _L: ca.SX  # unit block-lower factor of J M^-1 J^T
     _J: ca.SX  # stacked task Jacobian
 
@@ -109,7 +110,8 @@ def hierarchy(M: ca.SX, C: ca.SX, Js: list[ca.SX], dJs: list[ca.SX], dq: ca.SX) 
     LM = cholesky(M)
     B = chol_solve(LM, J.T).T  # J M^-1
     X = B @ J.T
-    L, _, Dinv, rho = block_ldlt(0.5 * (X + X.T), blocks)
+    X = 0.5 * (X + X.T)
+    L, _, Dinv, rho = block_ldlt(X, blocks)
     xdot = J @ dq
     kappa = _unit_lower_solve(L, xdot, blocks)
     W = (B @ C - dJ) @ B.T
@@ -126,4 +128,5 @@ def hierarchy(M: ca.SX, C: ca.SX, Js: list[ca.SX], dJs: list[ca.SX], dq: ca.SX) 
                 acc -= Y[bj, bi].T @ Dk[j]
         y.append(Dinv[i] @ acc)
     tau_mu = J.T @ _unit_lower_solve_T(L, ca.vertcat(*y), blocks)
-    return Hierarchy(blocks, [kappa[b] for b in blocks], tau_mu, 0.5 * ca.dot(dq, M @ dq), rho, L, J)
+    return Hierarchy(blocks, [kappa[b] for b in blocks], tau_mu, 0.5 * ca.dot(dq, M @ dq), rho,
+                     [X[b, b] for b in blocks], L, J)

@@ -14,6 +14,7 @@ import casadi as ca
 from ..bridge.primitives import Primitives, robot_primitives
 from ..robots import Robot
 from ..spec.model import Spec, Task, diag_layout, layout_size, state_layout, xd_layout
+from .damping import limited_damping
 from .hierarchy import hierarchy
 from .linalg import so3_exp, vex
 from .tasks import desired_slice, elastic, task_kinematics
@@ -46,9 +47,9 @@ def _flat(task: Task, x: ca.SX) -> ca.SX:
     return ca.reshape(x.T, 9, 1) if task.type == "orientation" else x
 
 
-def _qf(D, a: ca.SX) -> ca.SX:
+def _qf(D: ca.SX, a: ca.SX) -> ca.SX:
     """a^T D a."""
-    return ca.dot(a, ca.DM(D) @ a)
+    return ca.dot(a, D @ a)
 
 
 def build_law(spec: Spec, robot: Robot, prim: Primitives | None = None, prefix: str = "") -> LawFunctions:
@@ -75,7 +76,9 @@ def build_law(spec: Spec, robot: Robot, prim: Primitives | None = None, prefix: 
     # Springs at the true task values: the errors reported, and the forces of the
     # classical and proposed laws (the previous law re-evaluates them at x_hat).
     FKs, Vs, errs = (list(c) for c in zip(*(elastic(t, k.x, yd[i]) for i, (t, k) in enumerate(zip(tasks, kin)))))
-    Fs = [FKs[i] - ca.DM(t.D) @ xdot[i] for i, t in enumerate(tasks)]
+    # The damping in use: D_i, limited where the sampled damper would not be stable at dt.
+    Ds, dscales = limited_damping(tasks, H.mobility, dt, spec.damping_limit)
+    Fs = [FKs[i] - Ds[i] @ xdot[i] for i in range(len(tasks))]
     # Near a singular hierarchy (rho < 2 eps) the hierarchy is ceded smoothly: sigma -> 0
     # leaves the passive, bounded g + sum J_i^T F_i. Every branch that may be NaN at a
     # singularity sits behind an if_else (a C ternary), never behind a product.
@@ -84,7 +87,7 @@ def build_law(spec: Spec, robot: Robot, prim: Primitives | None = None, prefix: 
     direct = sum((Js[i].T @ Fs[i] for i in range(len(tasks))), ca.SX.zeros(n))  # sum J_i^T F_i
 
     if spec.method == "previous":
-        tau_prev, Vs, state_prev, alpha, gamma, power = _previous(spec, kin, xdot, H, yd, state, dt, Fs[0], Vs[0])
+        tau_prev, Vs, state_prev, alpha, gamma, power = _previous(spec, kin, xdot, H, yd, state, dt, Fs[0], Vs[0], Ds)
         tau = ca.if_else(hier_ok, g + H.tau_mu + tau_prev, g + direct)
         state_next = ca.if_else(hier_ok, state_prev, state)
         alpha, gamma, power = (ca.if_else(hier_ok, a, b) for a, b in ((alpha, 0.0), (gamma, 1.0), (power, 0.0)))
@@ -93,7 +96,7 @@ def build_law(spec: Spec, robot: Robot, prim: Primitives | None = None, prefix: 
     else:
         tank = spec.tank
         alpha0 = sigma * _valve(E, tank.E_min, tank.delta_alpha)
-        P_D = sum((t.beta * _qf(t.D, xdot[i]) for i, t in enumerate(tasks) if t.beta > 0), ca.SX(0.0))
+        P_D = sum((t.beta * _qf(Ds[i], xdot[i]) for i, t in enumerate(tasks) if t.beta > 0), ca.SX(0.0))
         P_w = sum((ca.dot(xdot[i] - H.kappa[i], Fs[i]) for i in range(1, len(tasks))), ca.SX(0.0))
         # Discrete-time guard: limit the valve so this step cannot overdraw the tank.
         overdraw = ca.logic_and(P_w < 0, E + dt * (P_D + alpha0 * P_w) < tank.E_min)
@@ -112,7 +115,7 @@ def build_law(spec: Spec, robot: Robot, prim: Primitives | None = None, prefix: 
     tank_energy = ca.SX(0.0) if spec.method == "classical" else E
     S = H.kinetic + potential + tank_energy
     rho = ca.fmax(H.conditioning, 0.0)  # NaN (exactly singular) -> 0
-    diag = ca.vertcat(S, H.kinetic, potential, tank_energy, alpha, gamma, power, rho, sigma, *Vs, *errs)
+    diag = ca.vertcat(S, H.kinetic, potential, tank_energy, alpha, gamma, power, rho, sigma, *Vs, *dscales, *errs)
     assert diag.shape[0] == nd and state_next.shape[0] == ns
 
     step = ca.Function(
@@ -135,7 +138,7 @@ def build_law(spec: Spec, robot: Robot, prim: Primitives | None = None, prefix: 
     return LawFunctions(step, init, gravity, task_values)
 
 
-def _previous(spec: Spec, kin, xdot, H, yd, state, dt, F1, V1):
+def _previous(spec: Spec, kin, xdot, H, yd, state, dt, F1, V1, Ds):
     """The paper's ref. [11]: x_hat_i for i >= 2, one global tank paying exactly the activity.
 
     Task 1 uses x_1 itself (its force F1 and potential V1 come in); every lower task
@@ -157,9 +160,9 @@ def _previous(spec: Spec, kin, xdot, H, yd, state, dt, F1, V1):
             drift = k.x - y_hat
         FK, V, _ = elastic(t, y_hat, yd[i])
         ra, ri = xdot[i] + t.K_P * drift, H.kappa[i]
-        fa, fi = FK - ca.DM(t.D) @ ra, FK - ca.DM(t.D) @ ri
-        P_act += ca.dot(ra - H.kappa[i], fa) + t.beta * _qf(t.D, ra)
-        P_inact += t.beta * _qf(t.D, ri)
+        fa, fi = FK - Ds[i] @ ra, FK - Ds[i] @ ri
+        P_act += ca.dot(ra - H.kappa[i], fa) + t.beta * _qf(Ds[i], ra)
+        P_inact += t.beta * _qf(Ds[i], ri)
         Vs.append(V)
         y_hats.append(y_hat)
         rates_a.append(ra)

@@ -67,6 +67,7 @@ def peer_config(spec: Spec) -> str:
         t = spec.tank
         lines.append(f"tank {_nums([t.E0, t.E_min, t.E_max, t.delta_alpha])}")
     lines.append(f"singular_threshold {float(spec.singular_threshold)!r}")
+    lines.append("damping_limit none" if spec.damping_limit is None else f"damping_limit {float(spec.damping_limit)!r}")
     lines.append(f"tasks {len(spec.tasks)}")
     for task in spec.tasks:
         lines.append(f"task {task.type}  # {task.name}")

@@ -213,6 +213,8 @@ namespace
     double E0 = 0, E_min = 0, E_max = 0, delta_alpha = 0;
     bool has_tank = false;
     double eps = 1e-3;  // singular_threshold of the singularity valve
+    bool has_damping_limit = false;
+    double damping_limit = 0.0;  // bound on dt |X_ii D_i|_F (the sampled-damping limit)
     std::vector<TaskConfig> tasks;
     std::vector<int> frames;  // unique frame ids of the tasks (TaskConfig::slot indexes it)
     int nxd = 0, nstate = 0, ndiag = 0;
@@ -292,6 +294,7 @@ namespace
   //   nv N
   //   tank E0 E_min E_max delta_alpha          (proposed, previous)
   //   singular_threshold EPS                   (default 1e-3)
+  //   damping_limit C|none                     (default none)
   //   tasks R
   //   task position|orientation|joint          then keys, in any order after dim:
   //     dim m | frame ID | joint_v IDX | axes (m*3) | K (m*m) | D (m*m)
@@ -331,6 +334,17 @@ namespace
       }
       else if (key == "tasks")
         ntasks = tk.integer("tasks");
+      else if (key == "damping_limit")
+      {
+        const std::string v = tk.next("damping_limit");
+        cfg.has_damping_limit = v != "none";
+        if (cfg.has_damping_limit)
+        {
+          cfg.damping_limit = std::stod(v);
+          if (!(cfg.damping_limit > 0.0 && cfg.damping_limit < 2.0))
+            throw std::runtime_error("config: damping_limit must be in (0, 2) or none");
+        }
+      }
       else if (key == "singular_threshold")
       {
         cfg.eps = tk.number("singular_threshold");
@@ -462,7 +476,7 @@ namespace
       throw std::runtime_error("config: task dimensions must sum to nv");
     cfg.nxd = xd;
     cfg.nstate = st;
-    cfg.ndiag = 9 + static_cast<int>(cfg.tasks.size());
+    cfg.ndiag = 9 + 2 * static_cast<int>(cfg.tasks.size());  // head, V_i, damping scales
     for (const TaskConfig & t : cfg.tasks)
       cfg.ndiag += t.type == ORIENTATION ? 1 : t.m;
     return cfg;
@@ -613,6 +627,8 @@ namespace
     std::vector<Vec3> xval;  // position / joint value (first m entries)
     std::vector<Mat3> Rval;  // orientation value
     std::vector<double> V;
+    std::vector<SmallMat> Dused;  // per task: the damping in use this step (D_i or scaled)
+    std::vector<double> dscale;  // per task: its factor on D_i
 
     Peer(const Model & model_, const Config & cfg_)
     : model(model_)
@@ -641,6 +657,42 @@ namespace
       xval.assign(cfg.tasks.size(), Vec3::Zero());
       Rval.assign(cfg.tasks.size(), Mat3::Identity());
       V.assign(cfg.tasks.size(), 0.0);
+      dscale.assign(cfg.tasks.size(), 1.0);
+      for (const TaskConfig & t : cfg.tasks)
+        Dused.push_back(t.D);
+    }
+
+    // The sampled-damping limit: r_i = dt sqrt(tr((X_ii D_i)^2)), X_ii the diagonal block
+    // of Phi = J M^-1 J^T; above the limit D_i is scaled by limit / r_i.
+    void limit_damping(double dt)
+    {
+      for (std::size_t i = 0; i < cfg.tasks.size(); ++i)
+      {
+        const TaskConfig & t = cfg.tasks[i];
+        double f = 1.0;
+        if (cfg.has_damping_limit)
+        {
+          double A[3][3], tr = 0.0;
+          for (int j = 0; j < t.m; ++j)
+            for (int l = 0; l < t.m; ++l)
+            {
+              double s = 0.0;
+              for (int k = 0; k < t.m; ++k)
+                s += Phi(t.row + j, t.row + k) * t.D(k, l);
+              A[j][l] = s;
+            }
+          for (int j = 0; j < t.m; ++j)
+            for (int l = 0; l < t.m; ++l)
+              tr += A[j][l] * A[l][j];
+          const double ratio = dt * std::sqrt(tr);
+          if (ratio > cfg.damping_limit)
+            f = cfg.damping_limit / ratio;
+        }
+        dscale[i] = f;
+        for (int j = 0; j < t.m; ++j)
+          for (int l = 0; l < t.m; ++l)
+            Dused[i](j, l) = f * t.D(j, l);
+      }
     }
 
     // M (symmetric), C, g, frame placements, J and dJ (stacked task rows), task values.
@@ -850,7 +902,7 @@ namespace
         {
           double d = 0.0;
           for (int l = 0; l < t.m; ++l)
-            d += t.D(j, l) * xdot[t.row + l];
+            d += Dused[i](j, l) * xdot[t.row + l];
           F[t.row + j] = FK[j] - d;
         }
         Vsum += V[i];
@@ -905,10 +957,11 @@ namespace
     {
       robot_terms(q, dq);
       hierarchy();
+      limit_damping(dt);
       for (int k = 0; k < cfg.nstate; ++k)
         state_next[k] = state[k];
       const int r = static_cast<int>(cfg.tasks.size());
-      double * err = diag + 9 + r;
+      double * err = diag + 9 + 2 * r;
       const double T = kinetic();
       if (cfg.method == CLASSICAL)
       {
@@ -925,9 +978,12 @@ namespace
         const double E = state[0];
         const double Vsum = springs_at_x(xd, err);
         double P_D = 0.0;
-        for (const TaskConfig & t : cfg.tasks)
+        for (std::size_t i = 0; i < cfg.tasks.size(); ++i)
+        {
+          const TaskConfig & t = cfg.tasks[i];
           if (t.beta != 0.0)
-            P_D += t.beta * quad_form(t.D, xdot.data() + t.row, t.m);
+            P_D += t.beta * quad_form(Dused[i], xdot.data() + t.row, t.m);
+        }
         double alpha = 0.0, P = P_D;
         if (sigma == 0.0)
           z = F;  // hierarchy fully ceded: g + sum J_i^T F_i
@@ -954,7 +1010,10 @@ namespace
       else
         step_previous(xd, dt, state, tau, state_next, diag, T, err);
       for (int i = 0; i < r; ++i)
+      {
         diag[9 + i] = V[i];
+        diag[9 + r + i] = dscale[i];
+      }
     }
 
     void step_previous(
@@ -1035,7 +1094,7 @@ namespace
         {
           double d = 0.0;
           for (int l = 0; l < t.m; ++l)
-            d += t.D(j, l) * rate[t.row + l];
+            d += Dused[i](j, l) * rate[t.row + l];
           F[t.row + j] = FK[j] - d;
         }
         if (i > 0)
@@ -1043,7 +1102,7 @@ namespace
           for (int k = t.row; k < t.row + t.m; ++k)
             P_act += (rate[k] - kappa[k]) * F[k];
           if (t.beta != 0.0)
-            P_act += t.beta * quad_form(t.D, rate.data() + t.row, t.m);
+            P_act += t.beta * quad_form(Dused[i], rate.data() + t.row, t.m);
         }
       }
       const bool active = E >= cfg.E_min && E + dt * P_act >= cfg.E_min;
@@ -1060,11 +1119,11 @@ namespace
             rate[t.row + j] = kappa[t.row + j];
             double d = 0.0;
             for (int l = 0; l < t.m; ++l)
-              d += t.D(j, l) * kappa[t.row + l];
+              d += Dused[i](j, l) * kappa[t.row + l];
             F[t.row + j] = FK[j] - d;
           }
           if (t.beta != 0.0)
-            P += t.beta * quad_form(t.D, kappa.data() + t.row, t.m);
+            P += t.beta * quad_form(Dused[i], kappa.data() + t.row, t.m);
         }
       }
       const double gamma = (E >= cfg.E_max && P > 0.0) ? 0.0 : 1.0;

@@ -16,7 +16,7 @@ from tankctl.robots import Robot
 from tankctl.spec.load import robot_for
 from tankctl.spec.model import Spec, diag_layout, layout_size, state_layout, xd_layout
 
-from . import laws, singular
+from . import damping, laws, singular
 from . import tasks as tk
 from .hierarchy import Hierarchy, hierarchy
 from .kinematics import Kinematics, Snapshot
@@ -124,7 +124,8 @@ class NumericController:
         rho = singular.conditioning(snap.M, snap.J)
         sigma = singular.valve(rho, self.spec.singular_threshold)
         hier = hierarchy(snap.M, snap.C, snap.J, snap.dJ, dq) if sigma > 0 else None
-        sample = laws.Sample(self.tasks, snap, hier, self.unpack_xd(xd), dq, dt, sigma)
+        scales = damping.damping_scales(self.tasks, snap.J, snap.M, dt, self.spec.damping_limit)
+        sample = laws.Sample(damping.with_damping(self.tasks, scales), snap, hier, self.unpack_xd(xd), dq, dt, sigma)
         E = float(state[0])
         next_state = state.copy()
         if method == "classical":
@@ -142,7 +143,7 @@ class NumericController:
                 next_state[slot.offset:slot.offset + slot.size] = tk.to_flat(t, xh)
         else:
             raise ValueError(f"method: {method!r} is not one of classical, previous, proposed")
-        diag = self._diag(sample, law, E_diag, rho)
+        diag = self._diag(sample, law, E_diag, rho, scales)
         return StepDetails(law.tau, next_state, diag, sample, law)
 
     def step(self, q, dq, xd, dt, state) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -150,12 +151,12 @@ class NumericController:
         d = self.details(q, dq, xd, dt, state)
         return d.tau, d.next_state, d.diag
 
-    def _diag(self, s: laws.Sample, law: laws.LawResult, E: float, rho: float) -> np.ndarray:
+    def _diag(self, s: laws.Sample, law: laws.LawResult, E: float, rho: float, scales) -> np.ndarray:
         kinetic = 0.5 * float(s.dq @ s.snap.M @ s.dq)
         potential = float(sum(law.V))
         head = [kinetic + potential + E, kinetic, potential, E, law.alpha, law.gamma, law.tank_power,
                 rho, s.sigma]
         errs = [tk.error(t, x, xd) for t, x, xd in zip(self.tasks, s.snap.x, s.xd)]
-        diag = np.concatenate([np.array(head), np.array(law.V), *errs])
+        diag = np.concatenate([np.array(head), np.array(law.V), np.array(scales), *errs])
         assert diag.shape == (self.ndiag,)
         return diag
