@@ -49,7 +49,38 @@ def cmd_generate(args) -> int:
     print(f"method: {spec.method}, n = {spec.n}, tasks: {', '.join(t.name for t in spec.tasks)}")
     print(f"instructions: {res.instructions}")
     print(f"build time: symbolic {res.symbolic_s:.2f} s, C emission {res.codegen_s:.2f} s, compile {res.compile_s:.2f} s")
+    if res.library:
+        from tankctl.runtime.controller import CompiledController
+        from tankctl.tools.stability import quick_warning
+
+        line = quick_warning(spec, CompiledController.from_spec(res.library, spec))
+        if line:
+            print(f"tankctl: {line}", file=sys.stderr)
     return 0
+
+
+def cmd_check(args) -> int:
+    import json
+
+    from .spec.load import load_spec
+    from tankctl.tools.stability import check
+
+    spec = load_spec(args.spec)
+    if args.method:
+        spec = spec.with_method(args.method)
+    if args.sample_time is not None:
+        if not args.sample_time > 0:
+            raise TankctlError(f"--sample-time: {args.sample_time!r} is not valid; expected a sample time > 0 [s]")
+        from .spec.load import parse_spec
+
+        spec = parse_spec({**spec.raw, "sample_time": args.sample_time}, source=spec.name)
+    report = check(spec, backend=args.backend, along_scenario=not args.q0_only)
+    print(report.summary())
+    print(f"check time: {report.wall_s:.1f} s")
+    if args.json:
+        Path(args.json).write_text(json.dumps(report.to_json(), indent=2) + "\n")
+        print(f"wrote {args.json}")
+    return 0 if report.stable else 3
 
 
 def cmd_simulate(args) -> int:
@@ -113,6 +144,20 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--method", choices=("classical", "previous", "proposed"), help="override the spec's method")
     p.add_argument("--no-compile", action="store_true", help="write the C files only")
     p.set_defaults(func=cmd_generate)
+
+    p = sub.add_parser("check", help="discrete-time stability of the sampled loop (exit 3 if unstable)",
+                       description="Linearise the sampled closed loop (the control step, a zero-order hold, the "
+                       "model's own dynamics in MuJoCo) at holds at q0 and along the scenario, per tank mode. Prints "
+                       "the spectral radius, the dominant mode (task, joints), the largest stable sample time and "
+                       "per task the D and K scales that stay stable. Exit 0 stable, 3 unstable, 2 bad input.")
+    _spec_arg(p)
+    p.add_argument("--method", choices=("classical", "previous", "proposed"), help="override the spec's method")
+    p.add_argument("--sample-time", type=float, default=None, metavar="SECONDS", help="override the spec's sample time")
+    p.add_argument("--backend", choices=("generated", "numeric"), default="generated",
+                   help="controller in the loop (default: generated; gain scales always use the numeric reference)")
+    p.add_argument("--q0-only", action="store_true", help="linearise at q0 only, not along the scenario")
+    p.add_argument("--json", metavar="FILE", help="also write the report as JSON")
+    p.set_defaults(func=cmd_check)
 
     p = sub.add_parser("simulate", help="closed-loop MuJoCo runs of a spec's scenario",
                        description="Run the spec's scenario in MuJoCo (1 ms, RK4, zero-order hold) and write "

@@ -118,11 +118,29 @@ def _mujoco_warnings():
         mujoco.set_mju_user_warning(previous)
 
 
+class SimulationDiverged(TankctlError):
+    """The closed loop blew up; `run` holds the samples up to the divergence."""
+
+    def __init__(self, message: str, partial: "Run"):
+        super().__init__(message)
+        self.run = partial
+
+
+def _divergence_message(what: str, spec: Spec, t_s: float, dq: np.ndarray, warnings: list[str]) -> str:
+    """One line: which run, when, the fastest joint (last finite sample) and where to look."""
+    joints = robot_for(spec.robot).joint_names
+    j = int(np.argmax(np.abs(dq)))
+    return (f"{what} diverged at t = {t_s:.4f} s (dt = {spec.sample_time_s:g} s): joint {joints[j]} at "
+            f"{dq[j]:.3g} rad/s before MuJoCo gave up ({'; '.join(w.strip() for w in warnings) or 'non-finite q'}); "
+            "the sampled loop is likely unstable: `tankctl check` on this spec says why")
+
+
 def run(spec: Spec, backend: str = "generated", duration: float | None = None, progress: bool = True,
         controller=None) -> Run:
     """Simulate spec's scenario for `duration` [s] (default scenario.duration_s).
 
-    Raises TankctlError if MuJoCo reports an unstable state (it would silently reset it).
+    Raises SimulationDiverged (with the run up to that sample) if MuJoCo reports an
+    unstable state (it would silently reset it).
     """
     import mujoco
 
@@ -167,8 +185,11 @@ def run(spec: Spec, backend: str = "generated", duration: float | None = None, p
             if warnings or not np.all(np.isfinite(d.qpos)):
                 if bar is not None:
                     bar.close()
-                raise TankctlError(f"the simulation of {what} became unstable at t = {t[k]:.4f} s "
-                                   f"with dt = {dt} s: {' '.join(warnings) or 'non-finite q'}")
+                keep = slice(0, k + 1)
+                partial = Run(spec, backend, t[keep], q[keep], dq[keep], xd[keep], tau[keep], diag[keep],
+                              status[keep], failed[keep], states[keep], time.perf_counter() - wall0,
+                              xd_of.change_times)
+                raise SimulationDiverged(_divergence_message(what, spec, t[k], dq[k], warnings), partial)
             if bar is not None and k % 100 == 99:
                 bar.update(100)
     if bar is not None:

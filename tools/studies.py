@@ -17,7 +17,7 @@ from tankctl.spec.load import load_spec, robot_for
 from tankctl.spec.model import METHODS
 
 from .metrics import max_q_difference, results_markdown, summarize
-from .simulate import BACKENDS, Run, run, write_log
+from .simulate import BACKENDS, Run, SimulationDiverged, run, write_log
 
 METHOD_CHOICES = (*METHODS, "all")
 BACKEND_CHOICES = (*BACKENDS, "both")
@@ -35,14 +35,25 @@ def _backends(backend: str) -> tuple[str, ...]:
     return BACKENDS if backend == "both" else (backend,)
 
 
-def run_study(spec_name_or_path, methods, backends, duration=None, progress=True) -> dict[tuple[str, str], Run]:
-    """{(method, backend): Run} for the spec's scenario."""
+def run_study(spec_name_or_path, methods, backends, duration=None, progress=True,
+              diverged: dict | None = None, stream=sys.stderr) -> dict[tuple[str, str], Run]:
+    """{(method, backend): Run} for the spec's scenario.
+
+    A run that diverges is reported in one line on `stream`; its partial run goes into
+    `diverged` (if given, else the error propagates) and the other runs go on.
+    """
     base = load_spec(spec_name_or_path)
     runs = {}
     for m in methods:
         spec = base if base.method == m else base.with_method(m)
         for b in backends:
-            runs[(m, b)] = run(spec, b, duration=duration, progress=progress)
+            try:
+                runs[(m, b)] = run(spec, b, duration=duration, progress=progress)
+            except SimulationDiverged as exc:
+                if diverged is None:
+                    raise
+                stream.write(f"tankctl: {exc}\n")
+                diverged[(m, b)] = exc.run
     return runs
 
 
@@ -88,12 +99,31 @@ def main_simulate(spec_name_or_path: str | None, method: str, backend: str, dura
                   out_dir: Path) -> int:
     """Simulate, log, plot and tabulate; the exit code is 1 if any controller step failed."""
     methods, backends = _methods(method), _backends(backend)
-    runs = run_study(spec_name_or_path, methods, backends, duration)
-    report(runs, Path(out_dir))
+    _stability_warnings(spec_name_or_path, methods)
+    diverged: dict = {}
+    runs = run_study(spec_name_or_path, methods, backends, duration, diverged=diverged)
+    for r in diverged.values():  # the log up to the divergence, for a post-mortem
+        csv, _ = write_log(r, Path(out_dir))
+        sys.stderr.write(f"tankctl: wrote the log up to the divergence: {csv}\n")
+    if runs:
+        report(runs, Path(out_dir))
     failed = {k: int(r.failed.sum()) for k, r in runs.items() if not r.ok}
     for (m, b), n in failed.items():
         sys.stderr.write(f"tankctl: {m} ({b}): {n} controller steps failed (error status, fallback torque)\n")
-    return 1 if failed else 0
+    return 1 if failed or diverged else 0
+
+
+def _stability_warnings(spec_name_or_path, methods) -> None:
+    """One line per method whose sampled loop is unstable at the hold (tankctl check)."""
+    from .reference import NumericController
+    from .stability import quick_warning
+
+    base = load_spec(spec_name_or_path)
+    for m in methods:
+        spec = base if base.method == m else base.with_method(m)
+        line = quick_warning(spec, NumericController(spec), backend="numeric")
+        if line:
+            sys.stderr.write(f"tankctl: {line}\n")
 
 
 def main_demo(out_dir: Path) -> int:
