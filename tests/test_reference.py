@@ -446,7 +446,9 @@ def test_at_rest_on_target(name, method):
     assert np.abs(nxt - state).max() < 1e-15
     nV = len(c.tasks)
     nhead = len(DIAG_HEAD)
-    assert np.abs(diag[nhead:]).max() < 1e-7  # V_i and errors (acos-free angle: ~1e-8 noise at most)
+    assert np.abs(diag[nhead:nhead + nV]).max() < 1e-7  # V_i (acos-free angle: ~1e-8 noise at most)
+    assert np.all(diag[nhead + nV:nhead + 2 * nV] == 1.0)  # damping scales: the limit does not act
+    assert np.abs(diag[nhead + 2 * nV:]).max() < 1e-7  # errors
     E = 0.0 if method == "classical" else c.spec.tank.E0
     assert diag[3] == E and abs(diag[0] - (diag[1] + diag[2] + diag[3])) < 1e-15
     assert abs(diag[2] - diag[nhead:nhead + nV].sum()) < 1e-15

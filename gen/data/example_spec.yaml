@@ -14,6 +14,9 @@ robot:
   # Extra frames, e.g. a tool centre point 10 cm beyond the flange:
   # frames:
   #   - {name: tool, parent: panda_link8, translation: [0, 0, 0.1], rpy_deg: [0, 0, 0]}
+  # Reflected motor inertia [kg m^2] added to M: a number, one per joint, or {joint: value}.
+  # URDFs have none; real drives make light wrists 10-40x heavier. Default: the file's.
+  # armature: [0.2, 0.2, 0.2, 0.2, 0.07, 0.07, 0.07]
 
 # classical (no tank, not passive) | previous (the paper's ref. [11]) | proposed
 method: proposed
@@ -63,6 +66,8 @@ tasks:
 
 # Near-singular hierarchies are ceded smoothly below rho = 2 eps (optional, default 1e-3).
 # singular_threshold: 0.001
+# damping_limit: 1.8          # bound on dt |X_ii D_i| per task (a sampled damper needs < 2);
+#                             # null turns it off. `tankctl check` tells whether the loop is stable.
 
 # What `tankctl simulate` runs (the C controller itself takes xd at every call).
 scenario:

@@ -26,7 +26,7 @@ extern "C" {
 #define DOUBLE_PENDULUM_PAPER_NQ 2         /* joints (q, dq, tau) */
 #define DOUBLE_PENDULUM_PAPER_NXD 2        /* desired-value vector xd */
 #define DOUBLE_PENDULUM_PAPER_NSTATE 1     /* controller state */
-#define DOUBLE_PENDULUM_PAPER_NDIAG 13      /* diagnostics */
+#define DOUBLE_PENDULUM_PAPER_NDIAG 15      /* diagnostics */
 #define DOUBLE_PENDULUM_PAPER_METHOD "proposed"
 #define DOUBLE_PENDULUM_PAPER_SPEC_SHA256 "5b8cb27842a2246c9be6904be6293dda541c4a662005ff07e9bb5280928b8e84"
 
@@ -60,8 +60,10 @@ extern "C" {
 #define DOUBLE_PENDULUM_PAPER_DIAG_HIERARCHY_VALVE 8  /* [1] 1: sigma: 1 full hierarchy, < 1 ceded near a singularity (rho < 2 eps) */
 #define DOUBLE_PENDULUM_PAPER_DIAG_V_X1 9  /* [1] J: potential of task x1 */
 #define DOUBLE_PENDULUM_PAPER_DIAG_V_X2 10  /* [1] J: potential of task x2 */
-#define DOUBLE_PENDULUM_PAPER_DIAG_ERR_X1 11  /* [1] m: x - x_d of task x1 */
-#define DOUBLE_PENDULUM_PAPER_DIAG_ERR_X2 12  /* [1] m: x - x_d of task x2 */
+#define DOUBLE_PENDULUM_PAPER_DIAG_DAMPING_SCALE_X1 11  /* [1] 1: factor on D of task x1 this step (1: as specified; < 1: limited for the sampled loop) */
+#define DOUBLE_PENDULUM_PAPER_DIAG_DAMPING_SCALE_X2 12  /* [1] 1: factor on D of task x2 this step (1: as specified; < 1: limited for the sampled loop) */
+#define DOUBLE_PENDULUM_PAPER_DIAG_ERR_X1 13  /* [1] m: x - x_d of task x1 */
+#define DOUBLE_PENDULUM_PAPER_DIAG_ERR_X2 14  /* [1] m: x - x_d of task x2 */
 
 /* Initialise the controller state at configuration q0 (tank at E0; previous method:
  * x_hat = x(q0)). Returns DOUBLE_PENDULUM_PAPER_OK, DOUBLE_PENDULUM_PAPER_ERR_NULL or DOUBLE_PENDULUM_PAPER_ERR_NONFINITE_INPUT. */

@@ -28,7 +28,7 @@ extern "C" {
 #define PANDA_PAPER_NQ 7         /* joints (q, dq, tau) */
 #define PANDA_PAPER_NXD 13        /* desired-value vector xd */
 #define PANDA_PAPER_NSTATE 1     /* controller state */
-#define PANDA_PAPER_NDIAG 18      /* diagnostics */
+#define PANDA_PAPER_NDIAG 22      /* diagnostics */
 #define PANDA_PAPER_METHOD "proposed"
 #define PANDA_PAPER_SPEC_SHA256 "96a21e00d75871ca2d40b6c1deb71b6ad1f444bca68554dbf5ac7eb0c113eaf6"
 
@@ -66,10 +66,14 @@ extern "C" {
 #define PANDA_PAPER_DIAG_V_X2 10  /* [1] J: potential of task x2 */
 #define PANDA_PAPER_DIAG_V_X3 11  /* [1] J: potential of task x3 */
 #define PANDA_PAPER_DIAG_V_X4 12  /* [1] J: potential of task x4 */
-#define PANDA_PAPER_DIAG_ERR_X1 13  /* [2] m: x - x_d of task x1 */
-#define PANDA_PAPER_DIAG_ERR_X2 15  /* [1] m: x - x_d of task x2 */
-#define PANDA_PAPER_DIAG_ERR_X3 16  /* [1] rad: rotation angle between R and R_d of x3 */
-#define PANDA_PAPER_DIAG_ERR_X4 17  /* [1] rad (or m, prismatic): x - x_d of task x4 */
+#define PANDA_PAPER_DIAG_DAMPING_SCALE_X1 13  /* [1] 1: factor on D of task x1 this step (1: as specified; < 1: limited for the sampled loop) */
+#define PANDA_PAPER_DIAG_DAMPING_SCALE_X2 14  /* [1] 1: factor on D of task x2 this step (1: as specified; < 1: limited for the sampled loop) */
+#define PANDA_PAPER_DIAG_DAMPING_SCALE_X3 15  /* [1] 1: factor on D of task x3 this step (1: as specified; < 1: limited for the sampled loop) */
+#define PANDA_PAPER_DIAG_DAMPING_SCALE_X4 16  /* [1] 1: factor on D of task x4 this step (1: as specified; < 1: limited for the sampled loop) */
+#define PANDA_PAPER_DIAG_ERR_X1 17  /* [2] m: x - x_d of task x1 */
+#define PANDA_PAPER_DIAG_ERR_X2 19  /* [1] m: x - x_d of task x2 */
+#define PANDA_PAPER_DIAG_ERR_X3 20  /* [1] rad: rotation angle between R and R_d of x3 */
+#define PANDA_PAPER_DIAG_ERR_X4 21  /* [1] rad (or m, prismatic): x - x_d of task x4 */
 
 /* Initialise the controller state at configuration q0 (tank at E0; previous method:
  * x_hat = x(q0)). Returns PANDA_PAPER_OK, PANDA_PAPER_ERR_NULL or PANDA_PAPER_ERR_NONFINITE_INPUT. */
