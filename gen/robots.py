@@ -41,21 +41,79 @@ def _erd_robots_dir() -> Path:
     )
 
 
-@functools.cache
-def robot_names() -> dict[str, Path]:
-    """Every loadable robot name and its URDF: the shipped ones, then example-robot-data's.
+# example-robot-data files that look like URDFs but hold no link (ur3.urdf in 6.0.0 is an
+# empty <robot>): not robots, so they get no name.
+_URDF_LINK = "<link"
 
-    An example-robot-data URDF `<stem>.urdf` is named `<stem>` without a `_robot` suffix
-    (`ur5_robot.urdf` -> `ur5`); the first file of a name wins.
+
+def _erd_short_name(urdf: Path) -> str:
+    """`ur5_robot.urdf` -> `ur5`, `anymal-kinova.urdf` -> `anymal_kinova`, `TwoDofs.urdf` -> `twodofs`."""
+    stem = urdf.stem.lower().replace("-", "_").replace(".", "_")
+    return stem.removesuffix("_robot")
+
+
+@dataclass(frozen=True)
+class RobotEntry:
+    """One loadable robot: the name to use, the name that always works, and its file."""
+
+    name: str  # short name if unique, else the qualified one
+    qualified: str  # `<package folder>/<short name>` for example-robot-data, the name if shipped
+    path: Path
+    origin: str  # "tankctl" or "example-robot-data"
+
+
+@functools.cache
+def robot_catalog() -> tuple[RobotEntry, ...]:
+    """Every loadable robot: tankctl's own, then every URDF example-robot-data ships.
+
+    Names: an example-robot-data URDF is named by its file stem, lower case, `-` and `.`
+    as `_`, without a `_robot` suffix (`ur_description/urdf/ur5_robot.urdf` -> `ur5`,
+    `kinova_description/robots/kinova.urdf` -> `kinova`), wherever it lies in its package.
+    Every one is also named `<package folder>/<short name>` (`ur_description/ur5`). A short
+    name two files share (`anymal`, in anymal_b_simple_description and
+    anymal_c_simple_description) or that a shipped robot uses (`double_pendulum`) is not a
+    name: those files go by their qualified name only.
     """
-    names: dict[str, Path] = {}
     data = resources.files("tankctl") / "data" / "robots"
-    for name, filename in SHIPPED_URDFS.items():
-        names[name] = Path(str(data / filename))
-    for urdf in sorted(_erd_robots_dir().glob("*_description/urdf/*.urdf")):
-        stem = urdf.stem.removesuffix("_robot")
-        names.setdefault(stem, urdf)
-    return names
+    shipped = [RobotEntry(n, n, Path(str(data / f)), "tankctl") for n, f in SHIPPED_URDFS.items()]
+    root = _erd_robots_dir()
+    found: list[tuple[str, str, Path]] = []
+    for urdf in sorted(root.rglob("*.urdf")):
+        if _URDF_LINK not in urdf.read_text(errors="replace"):
+            continue
+        short = _erd_short_name(urdf)
+        package = urdf.relative_to(root).parts[0]
+        found.append((short, f"{package}/{short}", urdf))
+    taken = {e.name for e in shipped}
+    counts: dict[str, int] = {}
+    for short, _, _ in found:
+        counts[short] = counts.get(short, 0) + 1
+    erd = [
+        RobotEntry(short if counts[short] == 1 and short not in taken else qualified, qualified, urdf,
+                   "example-robot-data")
+        for short, qualified, urdf in found
+    ]
+    return tuple(shipped + erd)
+
+
+def robot_names() -> dict[str, Path]:
+    """Every loadable robot name (short where unique, else qualified) and its file."""
+    return {e.name: e.path for e in robot_catalog()}
+
+
+def _find_robot(robot: str, field_name: str) -> tuple[str, Path] | None:
+    """(name, path) of a catalogued robot by its name or qualified name; None if not one."""
+    catalog = robot_catalog()
+    for e in catalog:
+        if robot in (e.name, e.qualified):
+            return e.name, e.path
+    shared = [e.qualified for e in catalog if e.qualified.rsplit("/", 1)[-1] == robot]
+    if shared:
+        raise TankctlError(
+            f"{field_name}.name: robot name {robot!r} is ambiguous: several example-robot-data "
+            f"files use it; name one of {', '.join(shared)}"
+        )
+    return None
 
 
 @dataclass(frozen=True)
@@ -95,9 +153,7 @@ class Robot:
         return [f.name for f in self.model.frames]
 
     def frame_id(self, name: str, field_name: str | None = None) -> int:
-        if not self.model.existFrame(name):
-            raise UnknownNameError("frame", name, set(self.frame_names), field_name)
-        return self.model.getFrameId(name)
+        return frame_id(self.model, name, field_name)
 
     def joint_index_v(self, name: str, field_name: str | None = None) -> int:
         """Index of joint `name` in q and v."""
@@ -107,6 +163,90 @@ class Robot:
 
     def neutral(self) -> np.ndarray:
         return pin.neutral(self.model)
+
+
+# Which frame a name means when Pinocchio holds it more than once (a URDF link and a joint
+# of the same name): a frame the user added, else the link. URDF names links and joints
+# uniquely, so at most one of each of these types exists for a name.
+FRAME_NAME_PREFERENCE = (pin.FrameType.OP_FRAME, pin.FrameType.BODY)
+
+
+def frame_id(model: pin.Model, name: str, field_name: str | None = None) -> int:
+    """Index of the frame `name`; a name held twice resolves by FRAME_NAME_PREFERENCE."""
+    matches = [i for i, f in enumerate(model.frames) if f.name == name]
+    if not matches:
+        raise UnknownNameError("frame", name, {f.name for f in model.frames}, field_name)
+    if len(matches) == 1:
+        return matches[0]
+    for kind in FRAME_NAME_PREFERENCE:
+        of_kind = [i for i in matches if model.frames[i].type == kind]
+        if len(of_kind) == 1:
+            return of_kind[0]
+    where = f"{field_name}: " if field_name else ""
+    listed = "; ".join(
+        f"{model.frames[i].type.name} frame on joint {model.names[model.frames[i].parentJoint]!r}"
+        for i in matches
+    )
+    raise TankctlError(
+        f"{where}frame name {name!r} is held by {len(matches)} frames ({listed}) and none is the one "
+        "operational or body frame it would resolve to; rename one of them in the robot file"
+    )
+
+
+# Pinocchio's continuous (unbounded revolute) joints and their bounded twins about the same
+# axis: the unbounded ones use (cos, sin) coordinates (nq = 2, nv = 1).
+_UNBOUNDED_AS_REVOLUTE = {
+    "JointModelRUBX": lambda jm: pin.JointModelRX(),
+    "JointModelRUBY": lambda jm: pin.JointModelRY(),
+    "JointModelRUBZ": lambda jm: pin.JointModelRZ(),
+    "JointModelRevoluteUnboundedUnaligned": lambda jm: pin.JointModelRevoluteUnaligned(
+        *np.asarray(jm.extract().axis, dtype=float)
+    ),
+}
+
+
+def unbounded_joints(model: pin.Model) -> list[str]:
+    """Names of the continuous (unbounded revolute) joints of `model`."""
+    return [model.names[j] for j in range(1, model.njoints)
+            if model.joints[j].shortname() in _UNBOUNDED_AS_REVOLUTE]
+
+
+def unbounded_as_revolute(model: pin.Model) -> pin.Model:
+    """`model` with every continuous joint replaced by a revolute joint about the same axis.
+
+    The angle coordinate theta of the new joint and the (cos theta, sin theta) of the old
+    one describe the same motion with the same velocity, so M, C, g and every frame's
+    placement and Jacobian are the same functions of theta: the controller then takes
+    angles, as robot drivers report them, and nq == nv. Position limits become +-inf;
+    placements, inertias, velocity/effort/friction limits, damping, armature and all
+    frames are copied. Returns `model` itself when it has no continuous joint.
+    """
+    if not unbounded_joints(model):
+        return model
+    out = pin.Model()
+    out.name, out.gravity = model.name, model.gravity
+    for j in range(1, model.njoints):
+        jm = model.joints[j]
+        make = _UNBOUNDED_AS_REVOLUTE.get(jm.shortname())
+        q, nq, v, nv = jm.idx_q, jm.nq, jm.idx_v, jm.nv
+        if make is None:
+            new, lo, hi = jm, model.lowerPositionLimit[q:q + nq], model.upperPositionLimit[q:q + nq]
+            margin = model.positionLimitMargin[q:q + nq]
+        else:
+            new, lo, hi, margin = make(jm), np.array([-np.inf]), np.array([np.inf]), np.zeros(1)
+        tv = slice(v, v + nv)
+        jid = out.addJoint(
+            model.parents[j], new, model.jointPlacements[j], model.names[j],
+            model.lowerEffortLimit[tv], model.upperEffortLimit[tv],
+            model.lowerVelocityLimit[tv], model.upperVelocityLimit[tv], lo, hi, margin,
+            model.lowerDryFrictionLimit[tv], model.upperDryFrictionLimit[tv], model.damping[tv],
+        )
+        out.inertias[jid] = model.inertias[j]
+    # Same joint order, so v-indexed vectors carry over as they are.
+    out.armature, out.rotorInertia, out.rotorGearRatio = model.armature, model.rotorInertia, model.rotorGearRatio
+    for frame in list(model.frames)[1:]:  # frame 0 is the universe, already in `out`
+        out.addFrame(pin.Frame(frame), False)  # inertias were copied with the joints
+    return out
 
 
 def _load_file(path: Path) -> pin.Model:
@@ -137,7 +277,10 @@ def _lock(model: pin.Model, locked: Mapping[str, float], field_name: str) -> pin
         jid = model.getJointId(name)
         joint = model.joints[jid]
         if joint.nq != 1:
-            raise SpecError(f"{field_name}.{name}", value, "a 1-DoF joint to lock")
+            raise TankctlError(
+                f"{field_name}.{name}: joint {name!r} is a {joint.shortname()} joint with "
+                f"{joint.nq} position coordinates; only 1-DoF joints can be locked"
+            )
         q_lock[joint.idx_q] = float(value)
         ids.append(jid)
     return pin.buildReducedModel(model, ids, q_lock)
@@ -148,11 +291,7 @@ def _add_frames(model: pin.Model, frames: Sequence[ExtraFrame], field_name: str)
         where = f"{field_name}[{k}]"
         if model.existFrame(extra.name):
             raise SpecError(f"{where}.name", extra.name, "a frame name not already in the model")
-        if not model.existFrame(extra.parent):
-            raise UnknownNameError(
-                "frame", extra.parent, [f.name for f in model.frames], f"{where}.parent"
-            )
-        parent_id = model.getFrameId(extra.parent)
+        parent_id = frame_id(model, extra.parent, f"{where}.parent")
         parent = model.frames[parent_id]
         offset = pin.SE3(pin.rpy.rpyToMatrix(*extra.rpy_rad), np.array(extra.translation_m))
         model.addFrame(
@@ -177,23 +316,23 @@ def load_robot(
     `locked_joints` maps joint names to the angle (rad) they are fixed at, or lists names
     to fix at their neutral value. `frames` adds named frames at an offset from a parent.
     """
-    names = robot_names()
-    if robot in names:
-        path, name = names[robot], robot
+    found = _find_robot(robot, field_name)
+    if found is not None:
+        name, path = found
     elif robot.lower().endswith((".urdf", ".xml", ".mjcf")):
         path, name = Path(robot), Path(robot).stem
     else:
         raise UnknownNameError(
-            "robot", robot, list(names) + ["<path to a .urdf, .xml or .mjcf file>"], f"{field_name}.name"
+            "robot", robot, list(robot_names()) + ["<path to a .urdf, .xml or .mjcf file>"], f"{field_name}.name"
         )
-    model = _load_file(path)
+    model = unbounded_as_revolute(_load_file(path))
     if not isinstance(locked_joints, Mapping):
         locked_joints = {name_: 0.0 for name_ in locked_joints}
     model = _lock(model, locked_joints, f"{field_name}.lock")
     _add_frames(model, frames, f"{field_name}.frames")
     if model.nq != model.nv:
         raise TankctlError(
-            f"robot {robot!r} has nq={model.nq} != nv={model.nv} (continuous, spherical or "
+            f"robot {robot!r} has nq={model.nq} != nv={model.nv} (spherical, planar or "
             "free joints); tankctl supports fixed-base robots with 1-DoF joints only"
         )
     for j in range(1, model.njoints):
