@@ -16,6 +16,7 @@ EPILOG = """examples:
   tankctl simulate double_pendulum_paper --method all --backend both
   tankctl simulate --interaction            wall, spring and push: the energy audit
   tankctl bench --json bench.json           step and build times, C vs Python vs C++ peer
+  tankctl robot kinova                      joints, limits and frames of a robot, by spec name
   tankctl example-spec > my_robot.yaml      a commented spec to start from
 """
 
@@ -73,6 +74,12 @@ def cmd_bench(args) -> int:
 
     return main_bench(args.spec, args.method, Path(args.json) if args.json else None, args.calls, not args.no_peer,
                       scale=args.scale)
+
+
+def cmd_robot(args) -> int:
+    from .robot_info import main_robot
+
+    return main_robot(args.robot, args.json)
 
 
 def cmd_example_spec(args) -> int:
@@ -144,6 +151,15 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--scale", action="store_true",
                    help="instead: step and build times over robots of 2-15 DoF and 3-7 tasks")
     p.set_defaults(func=cmd_bench)
+
+    p = sub.add_parser("robot", help="list the loadable robots, or one robot's joints, frames and mass",
+                       description="Without NAME: every robot name a spec's robot.name accepts, its DoF and "
+                       "file. With NAME (or a .urdf/.xml/.mjcf path): the DoF, each joint (type, position, "
+                       "velocity and effort limits, armature), each frame (type, parent) and the mass, "
+                       "named as a spec uses them.")
+    p.add_argument("robot", nargs="?", default=None, metavar="NAME|PATH", help="a robot name or file; omit to list all")
+    p.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    p.set_defaults(func=cmd_robot)
 
     p = sub.add_parser("example-spec", help="print a commented example spec to start from",
                        description="Print a spec with every field commented (the paper's Panda experiment) to start from.")

@@ -29,6 +29,7 @@ import numpy as np
 import pinocchio as pin
 
 from ..errors import TankctlError
+from ..robots import frame_id
 
 VISUAL_RADIUS_M = 0.02
 _AXES = {"X": (1.0, 0.0, 0.0), "Y": (0.0, 1.0, 0.0), "Z": (0.0, 0.0, 1.0)}
@@ -128,9 +129,7 @@ def mjcf_from_model(model: pin.Model, sites: Sequence[str] = (), name: str = "ro
     site_lines: dict[int, list[str]] = {j: [] for j in range(model.njoints)}
     site_ends: dict[int, list[np.ndarray]] = {j: [] for j in range(model.njoints)}
     for site in sites:
-        if not model.existFrame(site):
-            raise TankctlError(f"frame {site!r} requested as a MuJoCo site is not in the model")
-        frame = model.frames[model.getFrameId(site)]
+        frame = model.frames[frame_id(model, site, "MuJoCo site")]
         site_lines[frame.parentJoint].append(
             f'<site name={quoteattr(site)} {_pose(frame.placement)} size="{VISUAL_RADIUS_M}"/>'
         )

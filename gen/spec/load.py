@@ -232,7 +232,7 @@ def task_jacobians_numeric(robot: Robot, tasks: tuple[Task, ...], q: np.ndarray)
             J = np.zeros((1, model.nv))
             J[0, robot.joint_index_v(t.joint)] = 1.0
         else:
-            J6 = pin.getFrameJacobian(model, data, model.getFrameId(t.frame), pin.LOCAL_WORLD_ALIGNED)
+            J6 = pin.getFrameJacobian(model, data, robot.frame_id(t.frame), pin.LOCAL_WORLD_ALIGNED)
             J = t.axes @ J6[:3] if t.type == "position" else J6[3:]
         out.append(J)
     return out
