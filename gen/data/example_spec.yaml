@@ -6,7 +6,8 @@
 name: my_robot
 
 robot:
-  # A shipped or example-robot-data name (panda, ur5, double_pendulum, xarm7, ...)
+  # A shipped or example-robot-data name (panda, ur5, double_pendulum, xarm7, ...;
+  # `tankctl robot` lists them, `tankctl robot NAME` its joints and frames)
   # or a path to a .urdf / MJCF .xml file.
   name: panda
   # Joints to remove from the model, fixed at 0 (or {joint: value} to fix elsewhere).
