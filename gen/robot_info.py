@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
-from .robots import FRAME_NAME_PREFERENCE, Robot, _erd_robots_dir, frame_id, load_robot, robot_catalog
+from .robots import FRAME_NAME_PREFERENCE, Robot, frame_id, load_robot, robot_catalog
 
 UNITS = {
     "revolute, continuous": "position rad, velocity rad/s, effort Nm, armature kg m^2",
@@ -90,13 +90,8 @@ def describe(robot: Robot) -> dict[str, Any]:
 
 def catalog() -> list[dict[str, Any]]:
     """Every loadable robot: name, qualified name, origin, file (relative for packages), DoF."""
-    root = _erd_robots_dir()
-    out = []
-    for e in robot_catalog():
-        rel = e.path.relative_to(root) if e.origin == "example-robot-data" else e.path.name
-        out.append({"name": e.name, "qualified_name": e.qualified, "origin": e.origin,
-                    "file": str(rel), "dof": load_robot(e.name).nv})
-    return out
+    return [{"name": e.name, "qualified_name": e.qualified, "origin": e.origin, "file": e.file,
+             "dof": load_robot(e.name).nv} for e in robot_catalog()]
 
 
 def _limit(x: float | None) -> str:

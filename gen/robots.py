@@ -60,6 +60,7 @@ class RobotEntry:
     qualified: str  # `<package folder>/<short name>` for example-robot-data, the name if shipped
     path: Path
     origin: str  # "tankctl" or "example-robot-data"
+    file: str  # the path within its origin (`kinova_description/robots/kinova.urdf`)
 
 
 @functools.cache
@@ -75,7 +76,7 @@ def robot_catalog() -> tuple[RobotEntry, ...]:
     name: those files go by their qualified name only.
     """
     data = resources.files("tankctl") / "data" / "robots"
-    shipped = [RobotEntry(n, n, Path(str(data / f)), "tankctl") for n, f in SHIPPED_URDFS.items()]
+    shipped = [RobotEntry(n, n, Path(str(data / f)), "tankctl", f) for n, f in SHIPPED_URDFS.items()]
     root = _erd_robots_dir()
     found: list[tuple[str, str, Path]] = []
     for urdf in sorted(root.rglob("*.urdf")):
@@ -90,7 +91,7 @@ def robot_catalog() -> tuple[RobotEntry, ...]:
         counts[short] = counts.get(short, 0) + 1
     erd = [
         RobotEntry(short if counts[short] == 1 and short not in taken else qualified, qualified, urdf,
-                   "example-robot-data")
+                   "example-robot-data", str(urdf.relative_to(root)))
         for short, qualified, urdf in found
     ]
     return tuple(shipped + erd)

@@ -28,6 +28,9 @@ ROBOTS = {
         lambda: load_robot("xarm7", frames=[ExtraFrame("tcp", "link7", (0.01, -0.02, 0.15), (0.3, -0.2, 0.1))]),
         ["tcp"],
     ),
+    # Continuous joints (as revolute angles) and a frame name Pinocchio holds twice.
+    "kinova": (lambda: load_robot("kinova"), ["j2s6s200_end_effector"]),
+    "z1": (lambda: load_robot("z1", ["jointGripper"]), ["gripperStator"]),
 }
 
 
@@ -64,7 +67,7 @@ def test_primitives_match_pinocchio(robot_and_prims, rng):
         pin.updateFramePlacements(model, data)
         pin.computeJointJacobiansTimeVariation(model, data, q, v)
         for name in frames:
-            fid = model.getFrameId(name)
+            fid = robot.frame_id(name)
             p, R, J, dJ = (x.full() for x in prim.frames[name].function(q, v))
             errs += [
                 np.abs(p.ravel() - data.oMf[fid].translation).max(),

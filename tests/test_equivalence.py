@@ -22,6 +22,7 @@ SPECS = {
     "panda_paper": "panda_paper",
     "double_pendulum_paper": "double_pendulum_paper",
     "ur5_mixed": str(Path(__file__).parent / "specs" / "ur5_mixed.yaml"),
+    "kinova_continuous": str(Path(__file__).parent / "specs" / "kinova_continuous.yaml"),
 }
 N_SAMPLES = 200
 RTOL = 1e-9

@@ -250,6 +250,13 @@ def test_robot_output_for_z1_marks_the_duplicate_frame(capsys):
     assert spec.n == 6
 
 
+def test_robot_command_takes_a_file_path(capsys):
+    path = robot_names()["xarm7"]
+    info = _json_of(capsys, str(path))
+    assert info["name"] == "xarm7" and info["dof"] == 7 and info["source"] == str(path)
+    assert [j["name"] for j in info["joints"]] == load_robot("xarm7").joint_names
+
+
 def test_robot_command_bad_name_is_one_line_exit_2(capsys):
     assert main(["robot", "no_such_robot"]) == 2
     err = capsys.readouterr().err
