@@ -194,14 +194,22 @@ def frame_id(model: pin.Model, name: str, field_name: str | None = None) -> int:
     )
 
 
+def _unaligned_axis(model: pin.Model, j: int) -> np.ndarray:
+    """Axis of a skew continuous joint: its motion subspace's angular part (the Python
+    binding of JointModelRevoluteUnboundedUnaligned does not expose `axis`)."""
+    data = model.createData()
+    pin.forwardKinematics(model, data, pin.neutral(model))
+    return np.asarray(data.joints[j].S, dtype=float).ravel()[3:]
+
+
 # Pinocchio's continuous (unbounded revolute) joints and their bounded twins about the same
 # axis: the unbounded ones use (cos, sin) coordinates (nq = 2, nv = 1).
 _UNBOUNDED_AS_REVOLUTE = {
-    "JointModelRUBX": lambda jm: pin.JointModelRX(),
-    "JointModelRUBY": lambda jm: pin.JointModelRY(),
-    "JointModelRUBZ": lambda jm: pin.JointModelRZ(),
-    "JointModelRevoluteUnboundedUnaligned": lambda jm: pin.JointModelRevoluteUnaligned(
-        *np.asarray(jm.extract().axis, dtype=float)
+    "JointModelRUBX": lambda model, j: pin.JointModelRX(),
+    "JointModelRUBY": lambda model, j: pin.JointModelRY(),
+    "JointModelRUBZ": lambda model, j: pin.JointModelRZ(),
+    "JointModelRevoluteUnboundedUnaligned": lambda model, j: pin.JointModelRevoluteUnaligned(
+        *_unaligned_axis(model, j)
     ),
 }
 
@@ -234,7 +242,7 @@ def unbounded_as_revolute(model: pin.Model) -> pin.Model:
             new, lo, hi = jm, model.lowerPositionLimit[q:q + nq], model.upperPositionLimit[q:q + nq]
             margin = model.positionLimitMargin[q:q + nq]
         else:
-            new, lo, hi, margin = make(jm), np.array([-np.inf]), np.array([np.inf]), np.zeros(1)
+            new, lo, hi, margin = make(model, j), np.array([-np.inf]), np.array([np.inf]), np.zeros(1)
         tv = slice(v, v + nv)
         jid = out.addJoint(
             model.parents[j], new, model.jointPlacements[j], model.names[j],

@@ -34,8 +34,18 @@ ARMS = [
     "tiago_no_hand", "tiago_pro", "twodofs", "ur3", "ur3_gripper", "ur3_joint_limited", "ur5",
     "ur5_gripper", "ur5_joint_limited", "ur10", "ur10_joint_limited", "xarm7", "z1",
 ]
-# Robots with continuous joints, for the equivalence check (one of each unbounded joint kind).
-CONTINUOUS = ["kinova", "double_pendulum_continuous", "pr2", "tiago_no_hand"]
+# Robots with continuous joints, for the equivalence check: RUBZ, RUBX, RUBX among 30 joints,
+# RUBZ wheels; "unaligned" is a URDF written below (a continuous joint about a skew axis).
+CONTINUOUS = ["kinova", "double_pendulum_continuous", "pr2", "tiago_no_hand", "unaligned"]
+_LINK = ('<link name="{0}"><inertial><origin xyz="0.1 0.05 0.3" rpy="0.2 0.1 0"/><mass value="1.5"/>'
+         '<inertia ixx="0.02" iyy="0.03" izz="0.01" ixy="0.001" ixz="0" iyz="0.002"/></inertial></link>')
+UNALIGNED_URDF = (
+    '<robot name="unaligned"><link name="base"/>' + _LINK.format("l1") + _LINK.format("l2")
+    + '<joint name="spin" type="continuous"><parent link="base"/><child link="l1"/>'
+    '<origin xyz="0 0 0.2"/><axis xyz="0.3 0.5 0.8"/><limit effort="5" velocity="2"/></joint>'
+    '<joint name="elbow" type="revolute"><parent link="l1"/><child link="l2"/><origin xyz="0.4 0 0"/>'
+    '<axis xyz="0 1 0"/><limit lower="-2" upper="2" effort="5" velocity="2"/></joint></robot>'
+)
 
 
 def _urdf_joints(path) -> dict[str, str]:
@@ -95,8 +105,12 @@ def _original_q(original: pin.Model, theta: np.ndarray) -> np.ndarray:
 
 
 @pytest.mark.parametrize("name", CONTINUOUS)
-def test_continuous_joints_as_angles_have_the_same_dynamics(name, rng):
-    original = pin.buildModelFromUrdf(str(robot_names()[name]))
+def test_continuous_joints_as_angles_have_the_same_dynamics(name, rng, tmp_path):
+    if name == "unaligned":
+        (tmp_path / "unaligned.urdf").write_text(UNALIGNED_URDF)
+        name = str(tmp_path / "unaligned.urdf")
+    path = robot_names().get(name, name)
+    original = pin.buildModelFromUrdf(str(path))
     assert original.nq > original.nv and unbounded_joints(original)
     model = load_robot(name).model
     assert model.nq == model.nv == original.nv
