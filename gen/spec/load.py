@@ -217,7 +217,10 @@ def _parse_tank(raw: dict | None, method: str) -> Tank | None:
     delta = float(raw["delta_alpha"])
     if not math.isfinite(delta) or delta < 0:
         raise SpecError("tank.delta_alpha", raw["delta_alpha"], "a valve width >= 0 [J]")
-    return Tank(E0, E_min, E_max, delta)
+    settle = raw.get("settle", False)
+    if not isinstance(settle, bool):
+        raise SpecError("tank.settle", settle, "true or false")
+    return Tank(E0, E_min, E_max, delta, settle)
 
 
 def task_jacobians_numeric(robot: Robot, tasks: tuple[Task, ...], q: np.ndarray) -> list[np.ndarray]:

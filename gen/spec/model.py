@@ -66,6 +66,7 @@ class Tank:
     E_min: float  # lower limit [J] (the paper's underline E_t), > 0
     E_max: float  # overflow level [J] (the paper's bar E_t)
     delta_alpha: float  # width of the valve's smoothing layer (15) [J], >= 0
+    settle: bool = False  # settle each sample's exact work through the tank (control-step.md)
 
 
 @dataclass(frozen=True)
@@ -163,7 +164,31 @@ def state_layout(spec: Spec) -> tuple[Slot, ...]:
                 slots.append((f"{t.name}_hat", 9, "1", f"R_hat of task {t.name}, row-major"))
             else:
                 slots.append((f"{t.name}_hat", t.dim, _task_unit(t), f"x_hat of task {t.name}"))
+    if settles(spec):
+        slots += _settle_state(spec)
     return _pack(slots)
+
+
+def settles(spec: Spec) -> bool:
+    """Whether the step settles each sample's exact work through the tank."""
+    return spec.method != "classical" and spec.tank is not None and spec.tank.settle
+
+
+def _settle_state(spec: Spec) -> list[tuple[str, int, str, str]]:
+    """What a settling step keeps from the previous call (control-step.md, 'Settled samples')."""
+    return [
+        ("settle_ready", 1, "1", "1 if the previous call's sample can be settled, else 0"),
+        ("settle_base", 1, "J", "tau_k^T q_k - U(q_k) + V(x_k; xd_k) - dissipation - booked tank change of call k"),
+        ("tau_prev", spec.n, "Nm", "torque of the previous call, held over the sample"),
+        ("xd_prev", layout_size(xd_layout(spec)), "as xd", "xd of the previous call (xd layout)"),
+    ]
+
+
+SETTLE_DIAG = (
+    ("settled", 1, "J", "energy taken from the tank this call for the previous sample (< 0: refunded)"),
+    ("unsettled", 1, "J", "part of it the tank could not pay above E_min (S rose by it beyond W_ext - dissipation)"),
+    ("dissipation", 1, "J", "Delta of the previous sample: the damping dissipation the law meant (not refilled)"),
+)
 
 
 DIAG_HEAD = (
@@ -188,6 +213,8 @@ def diag_layout(spec: Spec) -> tuple[Slot, ...]:
             slots.append((f"err_{t.name}", 1, "rad", f"rotation angle between R and R_d of {t.name}"))
         else:
             slots.append((f"err_{t.name}", t.dim, _task_unit(t), f"x - x_d of task {t.name}"))
+    if settles(spec):
+        slots += SETTLE_DIAG
     return _pack(slots)
 
 

@@ -75,6 +75,8 @@ SCHEMA: dict = {
                 "E_min": {**_number, "description": "lower tank limit [J], > 0"},
                 "E_max": {**_number, "description": "overflow level [J], > E_min"},
                 "delta_alpha": {**_number, "description": "valve smoothing width (15) [J], >= 0"},
+                "settle": {"type": "boolean", "description": "settle each sample's exact work through the tank "
+                           "(tools/docs/control-step.md, 'Settled samples'; default false)"},
             },
         },
         "tasks": {

@@ -13,7 +13,8 @@ import casadi as ca
 
 from ..bridge.primitives import Primitives, robot_primitives
 from ..robots import Robot
-from ..spec.model import Spec, Task, diag_layout, layout_size, state_layout, xd_layout
+from ..spec.model import Spec, Task, diag_layout, layout_size, settles, state_layout, xd_layout
+from . import settle as st
 from .hierarchy import hierarchy
 from .linalg import so3_exp, vex
 from .tasks import desired_slice, elastic, task_kinematics
@@ -56,7 +57,8 @@ def build_law(spec: Spec, robot: Robot, prim: Primitives | None = None, prefix: 
     `{prefix}task_values`."""
     n = robot.nv
     tasks = spec.tasks
-    prim = prim or robot_primitives(robot, sorted({t.frame for t in tasks if t.frame}))
+    extra = st.gravity_frames(robot) if settles(spec) else []
+    prim = prim or robot_primitives(robot, sorted({t.frame for t in tasks if t.frame} | set(extra)))
     nxd, ns, nd = (layout_size(f(spec)) for f in (xd_layout, state_layout, diag_layout))
     q, dq = ca.SX.sym("q", n), ca.SX.sym("dq", n)
     xd, dt, state = ca.SX.sym("xd", nxd), ca.SX.sym("dt"), ca.SX.sym("state", ns)
@@ -69,7 +71,10 @@ def build_law(spec: Spec, robot: Robot, prim: Primitives | None = None, prefix: 
     offs = [s.offset for s in xd_layout(spec)]
     yd = [desired_slice(t, xd, o) for t, o in zip(tasks, offs)]
 
-    E = state[0]
+    settler = st.Settler(spec, robot, prim, q, [k.x for k in kin], state) if settles(spec) else None
+    paid = settler.settle() if settler else None
+    state_in = settler.law_state(paid.E) if settler else state  # the law starts from the settled E
+    E = state_in[0]
     alpha, gamma, power = ca.SX(1.0), ca.SX(0.0), ca.SX(0.0)
     state_next = ca.SX(state)
     # Springs at the true task values: the errors reported, and the forces of the
@@ -84,9 +89,11 @@ def build_law(spec: Spec, robot: Robot, prim: Primitives | None = None, prefix: 
     direct = sum((Js[i].T @ Fs[i] for i in range(len(tasks))), ca.SX.zeros(n))  # sum J_i^T F_i
 
     if spec.method == "previous":
-        tau_prev, Vs, state_prev, alpha, gamma, power = _previous(spec, kin, xdot, H, yd, state, dt, Fs[0], Vs[0])
+        tau_prev, Vs, state_prev, alpha, gamma, power, kept, hats = _previous(
+            spec, kin, xdot, H, yd, state_in, dt, Fs[0], Vs[0])
         tau = ca.if_else(hier_ok, g + H.tau_mu + tau_prev, g + direct)
-        state_next = ca.if_else(hier_ok, state_prev, state)
+        state_next = ca.if_else(hier_ok, state_prev, state_in)
+        ready, hat_change = ca.if_else(hier_ok, 1.0, 0.0), st.hat_change(spec, *zip(*hats), yd) if hats else 0.0
         alpha, gamma, power = (ca.if_else(hier_ok, a, b) for a, b in ((alpha, 0.0), (gamma, 1.0), (power, 0.0)))
     elif spec.method == "classical":
         tau = ca.if_else(hier_ok, g + sigma * (H.tau_mu + H.projected(Fs)) + (1 - sigma) * direct, g + direct)
@@ -103,6 +110,8 @@ def build_law(spec: Spec, robot: Robot, prim: Primitives | None = None, prefix: 
         power_raw = ca.if_else(hier_ok, P_D + alpha * P_w, P_D)
         gamma = ca.if_else(ca.logic_and(E >= tank.E_max, power_raw > 0), 0.0, 1.0)
         power = gamma * power_raw
+        kept = sum(((1 - t.beta) * _qf(t.D, xdot[i]) for i, t in enumerate(tasks)), (1 - gamma) * power_raw)
+        ready, hat_change = ca.SX(1.0), ca.SX(0.0)
         E_next = E + dt * power
         state_next = ca.vertcat(ca.if_else(E >= tank.E_min, ca.fmax(E_next, tank.E_min), E_next))
         # sum_i J_i^T F_i + alpha (N_i - I) J_i^T F_i
@@ -113,6 +122,9 @@ def build_law(spec: Spec, robot: Robot, prim: Primitives | None = None, prefix: 
     S = H.kinetic + potential + tank_energy
     rho = ca.fmax(H.conditioning, 0.0)  # NaN (exactly singular) -> 0
     diag = ca.vertcat(S, H.kinetic, potential, tank_energy, alpha, gamma, power, rho, sigma, *Vs, *errs)
+    if settler:  # keep what the next call needs to settle this sample
+        state_next = ca.vertcat(state_next, settler.record(tau, xd, state_next[0] - E, dt * kept, hat_change, ready))
+        diag = ca.vertcat(diag, paid.settled, paid.unsettled, dt * kept)
     assert diag.shape[0] == nd and state_next.shape[0] == ns
 
     step = ca.Function(
@@ -126,6 +138,8 @@ def build_law(spec: Spec, robot: Robot, prim: Primitives | None = None, prefix: 
     parts = [ca.SX(E0)]
     if spec.method == "previous":
         parts += [_flat(t, k.x) for t, k in zip(tasks[1:], kin0[1:])]
+    if settles(spec):  # nothing to settle before the first call
+        parts.append(ca.SX.zeros(ns - sum(p.shape[0] for p in parts)))
     init = ca.Function(f"{prefix}init", [q0], [ca.vertcat(*parts)], ["q0"], ["state0"], {"cse": True})
     gravity = ca.Function(f"{prefix}gravity", [q], [g], ["q"], ["g"], {"cse": True})
     task_values = ca.Function(
@@ -144,7 +158,7 @@ def _previous(spec: Spec, kin, xdot, H, yd, state, dt, F1, V1):
     tasks, tank = spec.tasks, spec.tank
     E = state[0]
     layout = state_layout(spec)
-    Vs, y_hats, rates_a, rates_i, F_a, F_i = [V1], [], [], [], [], []
+    Vs, y_hats, rates_a, rates_i, F_a, F_i, hats = [V1], [], [], [], [], [], []
     P_act, P_inact = ca.SX(0.0), ca.SX(0.0)
     for i in range(1, len(tasks)):
         t, k = tasks[i], kin[i]
@@ -175,10 +189,13 @@ def _previous(spec: Spec, kin, xdot, H, yd, state, dt, F1, V1):
     # Rounding only: the guard already keeps E_next >= E_min.
     next_parts = [ca.if_else(E >= tank.E_min, ca.fmax(E_next, tank.E_min), E_next)]
     Fs = [F1]
+    kept = _qf(tasks[0].D, xdot[0]) + (1 - gamma) * power_raw  # the dissipation meant (settled samples)
     for j, t in enumerate(tasks[1:]):
         rate = ca.if_else(active, rates_a[j], rates_i[j])
+        kept += (1 - t.beta) * _qf(t.D, rate)
         Fs.append(ca.if_else(active, F_a[j], F_i[j]))
         nxt = so3_exp(rate * dt) @ y_hats[j] if t.type == "orientation" else y_hats[j] + dt * rate
         next_parts.append(_flat(t, nxt))
+        hats.append((y_hats[j], nxt))
     alpha = ca.if_else(active, 1.0, 0.0)
-    return H.projected(Fs), Vs, ca.vertcat(*next_parts), alpha, gamma, power
+    return H.projected(Fs), Vs, ca.vertcat(*next_parts), alpha, gamma, power, kept, hats

@@ -14,9 +14,9 @@ import numpy as np
 
 from tankctl.robots import Robot
 from tankctl.spec.load import robot_for
-from tankctl.spec.model import Spec, diag_layout, layout_size, state_layout, xd_layout
+from tankctl.spec.model import Spec, diag_layout, layout_size, settles, state_layout, xd_layout
 
-from . import laws, singular
+from . import laws, settle, singular
 from . import tasks as tk
 from .hierarchy import Hierarchy, hierarchy
 from .kinematics import Kinematics, Snapshot
@@ -66,6 +66,8 @@ class NumericController:
         self.nxd = layout_size(self.xd_slots)
         self.nstate = layout_size(self.state_slots)
         self.ndiag = layout_size(self.diag_slots)
+        self.settler = settle.Settler(spec, self.robot.model) if settles(spec) else None
+        self._slot = {sl.name: sl for sl in self.state_slots}
 
     # ------------------------------------------------------------ vectors <-> values
 
@@ -96,6 +98,8 @@ class NumericController:
         if self.method == "previous":
             x = self.kin.values(q0)
             parts += [tk.to_flat(t, v) for t, v in zip(self.tasks[1:], x[1:])]
+        if self.settler is not None:  # nothing to settle before the first call
+            parts.append(np.zeros(2 + self.nq + self.nxd))
         state = np.concatenate(parts)
         assert state.shape == (self.nstate,)
         return state
@@ -127,6 +131,12 @@ class NumericController:
         sample = laws.Sample(self.tasks, snap, hier, self.unpack_xd(xd), dq, dt, sigma)
         E = float(state[0])
         next_state = state.copy()
+        settling = self.settler is not None and method == self.method
+        if settling:  # settle the previous sample first: the law starts from the settled E
+            paid = self.settler.settle(E, state[self._at("settle_ready")], state[self._at("settle_base")],
+                                       self._part(state, "tau_prev"), self.unpack_xd(self._part(state, "xd_prev")),
+                                       q, snap.x)
+            E = paid.E
         if method == "classical":
             law = laws.classical(sample)
             E_diag = 0.0
@@ -143,7 +153,29 @@ class NumericController:
         else:
             raise ValueError(f"method: {method!r} is not one of classical, previous, proposed")
         diag = self._diag(sample, law, E_diag, rho)
+        if settling:
+            self._record(next_state, sample, law, E, q, xd, state)
+            diag[-3:] = paid.settled, paid.unsettled, dt * law.dissipation
         return StepDetails(law.tau, next_state, diag, sample, law)
+
+    def _at(self, name: str) -> int:
+        return self._slot[name].offset
+
+    def _part(self, vec: np.ndarray, name: str) -> np.ndarray:
+        sl = self._slot[name]
+        return vec[sl.offset:sl.offset + sl.size]
+
+    def _record(self, next_state, s: laws.Sample, law: laws.LawResult, E: float, q, xd, state) -> None:
+        """What the next call needs to settle this sample (state slots settle_*, tau_prev, xd_prev)."""
+        ceded_previous = self.method == "previous" and s.sigma == 0.0  # state held: not settled
+        hats = 0.0
+        if self.method == "previous" and not ceded_previous:
+            hats = settle.hat_change(self.spec, self.unpack_xhat(state), law.xhat_next, s.xd)
+        base = self.settler.base(law.tau, q, s.snap.x, s.xd, law.E_next - E, s.dt * law.dissipation, hats)
+        next_state[self._at("settle_ready")] = 0.0 if ceded_previous else 1.0
+        next_state[self._at("settle_base")] = base
+        self._part(next_state, "tau_prev")[:] = law.tau
+        self._part(next_state, "xd_prev")[:] = xd
 
     def step(self, q, dq, xd, dt, state) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """tau [Nm], next state, diag for one control step of spec.method."""
@@ -156,6 +188,7 @@ class NumericController:
         head = [kinetic + potential + E, kinetic, potential, E, law.alpha, law.gamma, law.tank_power,
                 rho, s.sigma]
         errs = [tk.error(t, x, xd) for t, x, xd in zip(self.tasks, s.snap.x, s.xd)]
-        diag = np.concatenate([np.array(head), np.array(law.V), *errs])
+        tail = [np.zeros(3)] if self.settler is not None else []  # settled, unsettled, dissipation
+        diag = np.concatenate([np.array(head), np.array(law.V), *errs, *tail])
         assert diag.shape == (self.ndiag,)
         return diag

@@ -54,6 +54,7 @@ class LawResult:
     gamma: float
     tank_power: float  # gamma P [W]
     P: float  # the tank power before the overflow valve [W]
+    dissipation: float = 0.0  # the damping power the law means to dissipate (not refilled) [W]
 
 
 def valve(E: float, tank: Tank) -> float:
@@ -113,7 +114,8 @@ def proposed(s: Sample, tank: Tank, E: float) -> LawResult:
     E_next = E + dt * gamma * P
     if E >= tank.E_min:
         E_next = max(E_next, tank.E_min)
-    return LawResult(tau, E_next, (), tuple(F), tuple(V), alpha, gamma, gamma * P, P)
+    kept = sum((1.0 - t.beta) * float(v @ t.D @ v) for t, v in zip(s.tasks, xdot)) + (1.0 - gamma) * P
+    return LawResult(tau, E_next, (), tuple(F), tuple(V), alpha, gamma, gamma * P, P, kept)
 
 
 def previous(s: Sample, tank: Tank, E: float, xhat: tuple) -> LawResult:
@@ -157,5 +159,7 @@ def previous(s: Sample, tank: Tank, E: float, xhat: tuple) -> LawResult:
     E_next = E + dt * gamma * P
     if E >= tank.E_min:  # rounding only: the guard already keeps E_next >= E_min
         E_next = max(E_next, tank.E_min)
+    kept = float(xdot[0] @ t1.D @ xdot[0]) + (1.0 - gamma) * P
+    kept += sum((1.0 - t.beta) * float(r @ t.D @ r) for t, r in zip(tasks[1:], rates))
     return LawResult(tau, E_next, xhat_next, (F1, *F), (V1, *V), 1.0 if active else 0.0,
-                     gamma, gamma * P, P)
+                     gamma, gamma * P, P, kept)

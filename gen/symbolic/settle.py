@@ -1,0 +1,111 @@
+"""Settled samples (tools/docs/control-step.md): the tank pays what the held torque really did.
+
+At call k+1 the sample [t_k, t_k+1] is over: the held torque did tau_k^T (q_k+1 - q_k) on
+the robot and gravity -(U(q_k+1) - U(q_k)). Against what call k booked (its potentials,
+tank change and intended dissipation, folded into `settle_base`), the difference is taken
+from the tank, never below E_min; what it cannot pay is reported as unsettled.
+
+U(q) = -sum_j m_j g0^T (p_j + R_j c_j) over the joints' bodies, from the bridge's frame
+kinematics of each joint's own frame (Pinocchio's JOINT frames) and the model's inertias:
+no potential-energy primitive is needed in the bridge.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+import pinocchio as pin
+
+from ..bridge.primitives import Primitives, robot_primitives
+from ..errors import TankctlError
+from ..robots import Robot
+from ..spec.model import Spec, layout_size, state_layout, xd_layout
+from .tasks import desired_slice, elastic
+
+
+def gravity_frames(robot: Robot) -> list[str]:
+    """Names of the JOINT frames of joints 1..njoints-1 (placement = the joint's frame)."""
+    model, names = robot.model, []
+    for j in range(1, model.njoints):
+        fid = model.getFrameId(model.names[j], pin.FrameType.JOINT)
+        if fid >= model.nframes or model.frames[fid].parentJoint != j:
+            raise TankctlError(f"robot {robot.name!r}: joint {model.names[j]!r} has no JOINT frame of its own")
+        if model.getFrameId(model.names[j]) != fid:  # the bridge is given names
+            raise TankctlError(f"robot {robot.name!r}: frame name {model.names[j]!r} is not unique")
+        names.append(model.names[j])
+    return names
+
+
+def potential_energy(robot: Robot, prim: Primitives, q: ca.SX) -> ca.SX:
+    """U(q) [J]: gravitational potential energy of the robot's bodies (fixed base)."""
+    model = robot.model
+    frames = gravity_frames(robot)
+    if any(f not in prim.frames for f in frames):
+        prim = robot_primitives(robot, frames)
+    g0 = ca.DM(np.asarray(model.gravity.linear))
+    U = ca.SX(0.0)
+    for j, f in enumerate(frames, start=1):
+        inertia = model.inertias[j]
+        if inertia.mass == 0.0:
+            continue
+        p, R, _, _ = prim.frames[f].function(q, ca.SX.zeros(robot.nv))
+        U -= inertia.mass * ca.dot(g0, p + R @ ca.DM(np.asarray(inertia.lever)))
+    return U
+
+
+@dataclass
+class Settlement:
+    E: ca.SX  # tank energy the law starts from [J]
+    settled: ca.SX  # taken from the tank for the previous sample (< 0: refunded) [J]
+    unsettled: ca.SX  # the part the tank could not pay above E_min [J]
+
+
+class Settler:
+    """The settle_* state slots: read at the start of the step, written at its end."""
+
+    def __init__(self, spec: Spec, robot: Robot, prim: Primitives, q: ca.SX, x: list, state: ca.SX):
+        self.spec, self.q, self.x = spec, q, x
+        self.U = potential_energy(robot, prim, q)
+        self.slot = {s.name: s for s in state_layout(spec)}
+        self.law_size = self.slot["settle_ready"].offset  # the law's own slots come first
+        self.offs = [s.offset for s in xd_layout(spec)]
+        self.nxd = layout_size(xd_layout(spec))
+        self.true_x_tasks = 1 if spec.method == "previous" else len(spec.tasks)
+        self.state = state
+
+    def _part(self, name: str) -> ca.SX:
+        s = self.slot[name]
+        return self.state[s.offset : s.offset + s.size]
+
+    def springs(self, xd: ca.SX) -> ca.SX:
+        """Sum of V_i(x_i(q); xd_i) over the tasks whose spring is at the true x_i [J]."""
+        tasks = self.spec.tasks[: self.true_x_tasks]
+        return sum((elastic(t, self.x[i], desired_slice(t, xd, self.offs[i]))[1] for i, t in enumerate(tasks)),
+                   ca.SX(0.0))
+
+    def settle(self) -> Settlement:
+        """r = tau_k^T q - U(q) + V(x; xd_k) - settle_base, paid by the tank down to E_min."""
+        E, tank = self.state[0], self.spec.tank
+        r = ca.dot(self._part("tau_prev"), self.q) - self.U + self.springs(self._part("xd_prev")) \
+            - self._part("settle_base")
+        r = ca.if_else(self._part("settle_ready") == 1.0, r, 0.0)
+        paid = ca.if_else(r <= 0.0, r, ca.fmin(r, ca.fmax(E - tank.E_min, 0.0)))
+        return Settlement(E - paid, paid, r - paid)
+
+    def law_state(self, E: ca.SX) -> ca.SX:
+        """The law's state slots with the settled tank energy."""
+        return ca.vertcat(E, self.state[1 : self.law_size])
+
+    def record(self, tau: ca.SX, xd: ca.SX, booked: ca.SX, dissipation: ca.SX, hat_change: ca.SX,
+               ready: ca.SX) -> ca.SX:
+        """settle_ready, settle_base, tau_prev, xd_prev for the next call."""
+        base = ca.dot(tau, self.q) - self.U + self.springs(xd) - hat_change - booked - dissipation
+        return ca.vertcat(ready, base, tau, xd)
+
+
+def hat_change(spec: Spec, xhat: list, xhat_next: list, yd: list) -> ca.SX:
+    """Previous law: sum_{i>=2} V_i(x_hat_i+; xd_i) - V_i(x_hat_i; xd_i) [J], exact at this call."""
+    return sum((elastic(t, xn, d)[1] - elastic(t, xh, d)[1]
+                for t, xh, xn, d in zip(spec.tasks[1:], xhat, xhat_next, yd[1:])), ca.SX(0.0))

@@ -1,0 +1,69 @@
+"""Settled samples (tools/docs/control-step.md): the tank pays what the held torque really did.
+
+At call k+1 the sample [t_k, t_k+1] is over and its exact energy balance is measurable:
+the held torque did tau_k^T (q_k+1 - q_k) on the robot, gravity -(U(q_k+1) - U(q_k)). The
+difference from what call k booked is taken from (or refunded to) the tank. Numeric side:
+Pinocchio's computePotentialEnergy; nothing here is shared with tankctl.symbolic.
+Units: energies [J], tau [Nm], q [rad].
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+
+from tankctl.spec.model import Spec, Tank
+
+from . import tasks as tk
+
+
+@dataclass(frozen=True)
+class Settlement:
+    E: float  # tank energy the law starts this call from [J]
+    settled: float  # taken from the tank for the previous sample (< 0: refunded) [J]
+    unsettled: float  # what the tank could not pay above E_min [J]
+
+
+class Settler:
+    """Settlement at the start of a call and the record for the next one (state slots settle_*)."""
+
+    def __init__(self, spec: Spec, model: pin.Model):
+        self.spec, self.tank = spec, spec.tank
+        self.model, self.data = model, model.createData()
+        self.true_x_tasks = 1 if spec.method == "previous" else len(spec.tasks)  # springs at x_i(q)
+
+    def potential(self, q: np.ndarray) -> float:
+        """U(q): the robot's gravitational potential energy [J]."""
+        return float(pin.computePotentialEnergy(self.model, self.data, q))
+
+    def spring_energy(self, x: tuple, xd: tuple) -> float:
+        """Sum of V_i(x_i; xd_i) over the tasks whose spring is at the true x_i [J]."""
+        return sum(tk.elastic(t, xi, di)[1] for t, xi, di in list(zip(self.spec.tasks, x, xd))[: self.true_x_tasks])
+
+    def settle(self, E_booked: float, ready: float, base: float, tau_prev: np.ndarray, xd_prev: tuple,
+               q: np.ndarray, x: tuple) -> Settlement:
+        """Settle the previous sample: r = tau_k^T q - U(q) + V(x; xd_k) - base_k."""
+        if ready != 1.0:
+            return Settlement(E_booked, 0.0, 0.0)
+        r = float(tau_prev @ q) - self.potential(q) + self.spring_energy(x, xd_prev) - base
+        return pay(r, E_booked, self.tank)
+
+    def base(self, tau: np.ndarray, q: np.ndarray, x: tuple, xd: tuple, booked: float, dissipation: float,
+             hat_change: float) -> float:
+        """settle_base of this call: tau^T q - U(q) + V(x; xd) - dV_hat - booked - dissipation."""
+        return (float(tau @ q) - self.potential(q) + self.spring_energy(x, xd) - hat_change - booked
+                - dissipation)
+
+
+def pay(r: float, E: float, tank: Tank) -> Settlement:
+    """The tank pays r (refunds -r) but never goes below E_min; the rest is unsettled."""
+    paid = r if r <= 0.0 else min(r, max(E - tank.E_min, 0.0))
+    return Settlement(E - paid, paid, r - paid)
+
+
+def hat_change(spec: Spec, xhat: tuple, xhat_next: tuple, xd: tuple) -> float:
+    """Previous law: sum_{i>=2} V_i(x_hat_i+; xd_i) - V_i(x_hat_i; xd_i), exact at this call [J]."""
+    return sum(tk.elastic(t, xn, d)[1] - tk.elastic(t, xh, d)[1]
+               for t, xh, xn, d in zip(spec.tasks[1:], xhat, xhat_next, xd[1:]))
