@@ -119,8 +119,11 @@ def _mujoco_warnings():
 
 
 def run(spec: Spec, backend: str = "generated", duration: float | None = None, progress: bool = True,
-        controller=None) -> Run:
+        controller=None, substeps: int = 1) -> Run:
     """Simulate spec's scenario for `duration` [s] (default scenario.duration_s).
+
+    `substeps` RK4 steps of the plant per control sample (tau held over all of them): the
+    controller is unchanged, only the plant's integration error shrinks.
 
     Raises TankctlError if MuJoCo reports an unstable state (it would silently reset it).
     """
@@ -132,7 +135,9 @@ def run(spec: Spec, backend: str = "generated", duration: float | None = None, p
     robot = robot_for(spec.robot)
     m = mujoco_model(robot.model, name=spec.name)
     dt = spec.sample_time_s
-    m.opt.timestep = dt
+    if not (isinstance(substeps, int) and substeps >= 1):
+        raise TankctlError(f"substeps: expected an integer >= 1, got {substeps!r}")
+    m.opt.timestep = dt / substeps
     d = mujoco.MjData(m)
     d.qpos[:] = spec.q0
     d.qvel[:] = spec.scenario.dq0
@@ -163,7 +168,8 @@ def run(spec: Spec, backend: str = "generated", duration: float | None = None, p
                 tau[k] = getattr(exc, "fallback_tau", np.zeros(n))
                 diag[k] = np.nan
             d.qfrc_applied[:] = tau[k]
-            mujoco.mj_step(m, d)
+            for _ in range(substeps):
+                mujoco.mj_step(m, d)
             if warnings or not np.all(np.isfinite(d.qpos)):
                 if bar is not None:
                     bar.close()
