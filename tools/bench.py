@@ -148,8 +148,20 @@ def numeric_reference(spec: Spec, samples, calls: int) -> dict:
 
 
 def peer(spec: Spec, samples, calls: int, gen_ctrl) -> dict:
-    """(d): the hand-written C++ controller, checked equal to the generated one first."""
+    """(d): the hand-written C++ controller, checked equal to the generated one first.
+
+    The peer implements the laws without settled samples (tank.settle): for a settling spec
+    it is checked and timed on the same spec with settle off ("peer_settle": false)."""
+    from tankctl.spec.model import settles
     from tankctl.tools.peer import run_peer_bench, run_peer_check
+
+    if settles(spec):
+        from tankctl.pipeline import compiled_controller
+        from tankctl.spec.load import parse_spec
+
+        spec = parse_spec({**spec.raw, "tank": {**spec.raw["tank"], "settle": False}}, source=f"{spec.name} (settle off)")
+        gen_ctrl = compiled_controller(spec)
+        samples = sample_inputs(spec, gen_ctrl)
 
     checked = run_peer_check(spec, samples)
     worst = 0.0
@@ -159,7 +171,7 @@ def peer(spec: Spec, samples, calls: int, gen_ctrl) -> dict:
                     np.abs(st_p - st_g).max() / max(np.abs(st_g).max(), 1e-12))
     if worst > 1e-9:
         raise TankctlError(f"the C++ peer differs from the generated controller by {worst:.3g} (relative) > 1e-9")
-    return {**run_peer_bench(spec, samples, calls), "max_rel_diff": worst}
+    return {**run_peer_bench(spec, samples, calls), "max_rel_diff": worst, "settle": settles(spec)}
 
 
 def machine() -> dict:
@@ -208,6 +220,7 @@ def run_bench(spec: Spec, calls: int = 100_000, with_peer: bool = True, progress
         "peer_cpp_step_median_us": peer_res["median_us"] if peer_res else None,
         "peer_cpp_step_p99_us": peer_res["p99_us"] if peer_res else None,
         "peer_max_rel_diff": peer_res["max_rel_diff"] if peer_res else None,
+        "peer_settle": peer_res["settle"] if peer_res else None,
         "build_s": build["build_s"], "compile_s": build["compile_s"], "spec_to_library_s": build["total_s"],
         "symbolic_s": build["symbolic_s"], "codegen_s": build["codegen_s"],
         "instructions": build["instructions"], "c_bytes": build["c_bytes"],
