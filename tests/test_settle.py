@@ -33,7 +33,7 @@ from tankctl.tools.simulate import run
 
 SPECS = Path(__file__).parent / "specs"
 STUDIES = {"panda_paper": "panda_paper", "double_pendulum_paper": "double_pendulum_paper",
-           "panda_large_step": str(SPECS / "panda_large_step.yaml")}
+           "panda_large_step": str(Path(__file__).parents[1] / "tools" / "examples" / "panda_large_step.yaml")}
 METHODS = ("previous", "proposed")
 # Rounding of the balance: S and the terms of eps are sums of O(10-100 J) numbers
 # (tau^T q, U), so a double loses ~1e-14 J per term; 1e-11 J is ~100x that (measured: <= 4e-13 J).
