@@ -26,6 +26,7 @@ import pytest
 from tankctl.errors import SpecError
 from tankctl.pipeline import compiled_controller
 from tankctl.spec.load import load_spec, parse_spec, robot_for
+from tankctl.spec.model import state_layout
 from tankctl.tools import interaction as it
 from tankctl.tools.metrics import setpoint_change_samples, storage_increments
 from tankctl.tools.reference import NumericController
@@ -150,3 +151,31 @@ def test_settle_must_be_a_boolean():
     raw = load_spec("panda_paper").raw
     with pytest.raises(SpecError, match="tank.settle"):
         parse_spec({**raw, "tank": {**raw["tank"], "settle": "yes"}})
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_first_call_settles_nothing_and_empty_tank_reports(method, bridge):
+    """After init nothing is settled; with the tank at E_min a positive settlement is
+    reported as unsettled (E stays at E_min) and a negative one is refunded."""
+    spec = settled(load_spec("panda_paper").with_method(method))
+    gen, num = controller("panda_paper", method, True), NumericController(spec)
+    slots = {s.name: s.offset for s in state_layout(spec)}
+    q, dq = spec.q0.copy(), np.zeros(spec.n)
+    xd = num.desired_at_q(spec.q0 + 0.05)
+    _, state, diag = gen.step(q, dq, xd, 1e-3, gen.init(q))
+    assert diag[-3] == 0.0 and diag[-2] == 0.0 and state[slots["settle_ready"]] == 1.0
+    rng, seen = np.random.default_rng(3), set()
+    for _ in range(40):
+        st = state.copy()
+        st[0] = spec.tank.E_min
+        q1 = q + rng.normal(0.0, 1e-3, spec.n)
+        _, st1, d = gen.step(q1, dq, xd, 1e-3, st)
+        settled_J, unsettled_J = d[-3], d[-2]
+        E_used = d[3]  # diag tank_energy: the settled E of this call
+        if unsettled_J > 0.0:
+            assert settled_J == 0.0 and E_used == spec.tank.E_min
+            seen.add("unsettled")
+        elif settled_J < 0.0:
+            assert E_used == pytest.approx(spec.tank.E_min - settled_J, abs=1e-15)
+            seen.add("refund")
+    assert seen == {"unsettled", "refund"}

@@ -22,7 +22,9 @@ q0: [0.0, 0.0, 0.0, -1.5707963267948966, 0.0, 1.5707963267948966, 0.785398163397
 
 # The energy tank (previous and proposed): start with E0, never below E_min, no
 # refill above E_max; the valve fades the projections out over delta_alpha above E_min.
-tank: {E0: 1.8, E_min: 1.0, E_max: 10.0, delta_alpha: 0.05}
+# settle: true makes each call pay, through the tank, the exact work the torque held over
+# the previous sample did (passive per sample, not only as dt -> 0; control-step.md).
+tank: {E0: 1.8, E_min: 1.0, E_max: 10.0, delta_alpha: 0.05, settle: false}
 
 # Tasks, highest priority first. Their dimensions must sum to the robot's DoF (7 here)
 # and their stacked Jacobian must be non-singular at q0.
