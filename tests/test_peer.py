@@ -127,3 +127,26 @@ def test_peer_bench_reports_times(peer):
     samples = [random_inputs(spec, num, num, rng) for _ in range(20)]
     res = run_peer_bench(spec, samples, calls=2000)
     assert 0 < res["median_us"] <= res["p99_us"]
+
+
+@pytest.mark.parametrize("method", ["previous", "proposed"])
+@pytest.mark.parametrize("spec_key", list(SPECS))
+def test_peer_equals_generated_settled(spec_key, method, bridge, peer):
+    """tank.settle on: states that hold a real previous call (a generated step at a nearby
+    q), tanks above, at and just over E_min, so the settlement is paid, refunded and cut."""
+    from tankctl.spec.load import parse_spec
+
+    raw = load_spec(SPECS[spec_key]).with_method(method).raw
+    spec = parse_spec({**raw, "tank": {**raw["tank"], "settle": True}}, source=f"{spec_key} settled")
+    gen, num = compiled_controller(spec), NumericController(spec)
+    rng = np.random.default_rng([11, list(SPECS).index(spec_key), METHODS.index(method)])
+    samples = []
+    for _ in range(60):
+        q, dq, xd, dt, state = random_inputs(spec, gen, num, rng)
+        _, state, _ = gen.step(q - dt * dq + rng.normal(0.0, 1e-3, spec.n), dq, xd, dt, state)
+        state[0] = rng.choice([state[0], spec.tank.E_min, spec.tank.E_min + 1e-6])
+        samples.append((q, dq, xd, dt, state))
+    worst = 0.0
+    for s, outs in zip(samples, run_peer_check(spec, samples, with_diag=True)):
+        worst = max(worst, *(_rel(a, b) for a, b in zip(outs, gen.step(*s))))
+    assert worst < RTOL, f"{spec_key}/{method}: worst relative error {worst:.3g}"

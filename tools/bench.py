@@ -25,7 +25,7 @@ import numpy as np
 
 from tankctl.errors import TankctlError
 from tankctl.runtime.compile import CFLAGS, c_compiler
-from tankctl.spec.model import Spec
+from tankctl.spec.model import Spec, settles
 
 N_SAMPLES = 256
 
@@ -39,6 +39,8 @@ def sample_inputs(spec: Spec, ctrl, n: int = N_SAMPLES, seed: int = 0) -> list[t
         dq = rng.normal(0.0, 0.5, spec.n)
         xd = ctrl.task_values(spec.q0 + rng.uniform(-0.2, 0.2, spec.n))
         state = ctrl.init(spec.q0)
+        if settles(spec):  # hold a previous call, so that the timed step settles it
+            state = ctrl.step(q - 1e-3 * dq, dq, xd, 1e-3, state)[1]
         if spec.tank is not None and spec.method != "classical":
             state[0] = rng.uniform(spec.tank.E_min, spec.tank.E0 + spec.tank.delta_alpha)
         out.append((q, dq, xd, 1e-3, state))
@@ -148,20 +150,8 @@ def numeric_reference(spec: Spec, samples, calls: int) -> dict:
 
 
 def peer(spec: Spec, samples, calls: int, gen_ctrl) -> dict:
-    """(d): the hand-written C++ controller, checked equal to the generated one first.
-
-    The peer implements the laws without settled samples (tank.settle): for a settling spec
-    it is checked and timed on the same spec with settle off ("peer_settle": false)."""
-    from tankctl.spec.model import settles
+    """(d): the hand-written C++ controller, checked equal to the generated one first."""
     from tankctl.tools.peer import run_peer_bench, run_peer_check
-
-    if settles(spec):
-        from tankctl.pipeline import compiled_controller
-        from tankctl.spec.load import parse_spec
-
-        spec = parse_spec({**spec.raw, "tank": {**spec.raw["tank"], "settle": False}}, source=f"{spec.name} (settle off)")
-        gen_ctrl = compiled_controller(spec)
-        samples = sample_inputs(spec, gen_ctrl)
 
     checked = run_peer_check(spec, samples)
     worst = 0.0
@@ -171,7 +161,7 @@ def peer(spec: Spec, samples, calls: int, gen_ctrl) -> dict:
                     np.abs(st_p - st_g).max() / max(np.abs(st_g).max(), 1e-12))
     if worst > 1e-9:
         raise TankctlError(f"the C++ peer differs from the generated controller by {worst:.3g} (relative) > 1e-9")
-    return {**run_peer_bench(spec, samples, calls), "max_rel_diff": worst, "settle": settles(spec)}
+    return {**run_peer_bench(spec, samples, calls), "max_rel_diff": worst}
 
 
 def machine() -> dict:
@@ -220,7 +210,6 @@ def run_bench(spec: Spec, calls: int = 100_000, with_peer: bool = True, progress
         "peer_cpp_step_median_us": peer_res["median_us"] if peer_res else None,
         "peer_cpp_step_p99_us": peer_res["p99_us"] if peer_res else None,
         "peer_max_rel_diff": peer_res["max_rel_diff"] if peer_res else None,
-        "peer_settle": peer_res["settle"] if peer_res else None,
         "build_s": build["build_s"], "compile_s": build["compile_s"], "spec_to_library_s": build["total_s"],
         "symbolic_s": build["symbolic_s"], "codegen_s": build["codegen_s"],
         "instructions": build["instructions"], "c_bytes": build["c_bytes"],

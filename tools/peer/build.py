@@ -21,7 +21,7 @@ import numpy as np
 from tankctl.bridge.build import DEFINES, compiler_version, cache_key, cache_root, compile_cached, toolchain
 from tankctl.errors import TankctlError
 from tankctl.spec.load import robot_for
-from tankctl.spec.model import Spec, diag_layout, layout_size, state_layout, xd_layout
+from tankctl.spec.model import Spec, diag_layout, layout_size, settles, state_layout, xd_layout
 
 CXXFLAGS = ("-std=c++17", "-O2", "-DNDEBUG", "-w")
 # Heap allocations inside the step are counted (and must be 0): malloc & co. of this
@@ -67,6 +67,8 @@ def peer_config(spec: Spec) -> str:
         t = spec.tank
         lines.append(f"tank {_nums([t.E0, t.E_min, t.E_max, t.delta_alpha])}")
     lines.append(f"singular_threshold {float(spec.singular_threshold)!r}")
+    if settles(spec):
+        lines.append("settle 1")
     lines.append(f"tasks {len(spec.tasks)}")
     for task in spec.tasks:
         lines.append(f"task {task.type}  # {task.name}")

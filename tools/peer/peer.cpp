@@ -212,6 +212,8 @@ namespace
     int nv = 0;
     double E0 = 0, E_min = 0, E_max = 0, delta_alpha = 0;
     bool has_tank = false;
+    bool settle = false;  // settled samples (control-step.md): state/diag tails below
+    int settle_off = -1;  // state offset of settle_ready, settle_base, tau_prev, xd_prev
     double eps = 1e-3;  // singular_threshold of the singularity valve
     std::vector<TaskConfig> tasks;
     std::vector<int> frames;  // unique frame ids of the tasks (TaskConfig::slot indexes it)
@@ -292,6 +294,7 @@ namespace
   //   nv N
   //   tank E0 E_min E_max delta_alpha          (proposed, previous)
   //   singular_threshold EPS                   (default 1e-3)
+  //   settle 0|1                               (default 0; proposed, previous)
   //   tasks R
   //   task position|orientation|joint          then keys, in any order after dim:
   //     dim m | frame ID | joint_v IDX | axes (m*3) | K (m*m) | D (m*m)
@@ -331,6 +334,8 @@ namespace
       }
       else if (key == "tasks")
         ntasks = tk.integer("tasks");
+      else if (key == "settle")
+        cfg.settle = tk.integer("settle") != 0;
       else if (key == "singular_threshold")
       {
         cfg.eps = tk.number("singular_threshold");
@@ -460,11 +465,19 @@ namespace
     }
     if (row != model.nv)
       throw std::runtime_error("config: task dimensions must sum to nv");
+    if (cfg.settle && cfg.method == CLASSICAL)
+      throw std::runtime_error("config: settle needs a tank (proposed, previous)");
     cfg.nxd = xd;
     cfg.nstate = st;
     cfg.ndiag = 9 + static_cast<int>(cfg.tasks.size());
     for (const TaskConfig & t : cfg.tasks)
       cfg.ndiag += t.type == ORIENTATION ? 1 : t.m;
+    if (cfg.settle)
+    {
+      cfg.settle_off = st;
+      cfg.nstate += 2 + model.nv + xd;
+      cfg.ndiag += 3;
+    }
     return cfg;
   }
 
@@ -613,6 +626,8 @@ namespace
     std::vector<Vec3> xval;  // position / joint value (first m entries)
     std::vector<Mat3> Rval;  // orientation value
     std::vector<double> V;
+    std::vector<double> state_in;  // the state with the settled tank energy
+    double law_P = 0.0, law_gamma = 1.0;  // this call's tank power before gamma, and gamma
 
     Peer(const Model & model_, const Config & cfg_)
     : model(model_)
@@ -641,6 +656,7 @@ namespace
       xval.assign(cfg.tasks.size(), Vec3::Zero());
       Rval.assign(cfg.tasks.size(), Mat3::Identity());
       V.assign(cfg.tasks.size(), 0.0);
+      state_in.assign(cfg.nstate, 0.0);
     }
 
     // M (symmetric), C, g, frame placements, J and dJ (stacked task rows), task values.
@@ -905,6 +921,13 @@ namespace
     {
       robot_terms(q, dq);
       hierarchy();
+      double settled = 0.0, unsettled = 0.0, U = 0.0;
+      if (cfg.settle)
+      {
+        U = potential_energy();
+        settle_previous(q, state, U, &settled, &unsettled);
+        state = state_in.data();
+      }
       for (int k = 0; k < cfg.nstate; ++k)
         state_next[k] = state[k];
       const int r = static_cast<int>(cfg.tasks.size());
@@ -949,12 +972,107 @@ namespace
         if (E >= cfg.E_min)
           E_next = std::max(E_next, cfg.E_min);
         state_next[0] = E_next;
+        law_P = P;
+        law_gamma = gamma;
         head(diag, T, Vsum, E, alpha, gamma, gamma * P);
       }
       else
         step_previous(xd, dt, state, tau, state_next, diag, T, err);
       for (int i = 0; i < r; ++i)
         diag[9 + i] = V[i];
+      if (cfg.settle)
+        record(q, xd, dt, state, tau, state_next, diag, U, settled, unsettled);
+    }
+
+    // U(q) = -sum_j m_j g0^T c_j (world COM of body j) from data.oMi (computeCoriolisMatrix).
+    double potential_energy() const
+    {
+      double U = 0.0;
+      for (std::size_t j = 1; j < static_cast<std::size_t>(model.njoints); ++j)
+        U -= model.inertias[j].mass() * model.gravity.linear().dot(data.oMi[j].act(model.inertias[j].lever()));
+      return U;
+    }
+
+    // Sum of V_i(x_i; xd_i) over the tasks with springs at the true x_i (previous: task 1).
+    // Uses spring(), which writes V[i]: called before the law's springs overwrite it.
+    double springs_true(const double * xd)
+    {
+      const std::size_t r = cfg.method == PREVIOUS ? 1 : cfg.tasks.size();
+      double Vs = 0.0, FK[3];
+      for (std::size_t i = 0; i < r; ++i)
+      {
+        spring(i, xval[i].data(), &Rval[i], xd, FK, nullptr);
+        Vs += V[i];
+      }
+      return Vs;
+    }
+
+    // r = tau_k^T q - U(q) + V(x; xd_k) - settle_base, paid by the tank down to E_min.
+    void settle_previous(const double * q, const double * state, double U, double * settled,
+                         double * unsettled)
+    {
+      const int o = cfg.settle_off;
+      for (int k = 0; k < cfg.nstate; ++k)
+        state_in[k] = state[k];
+      if (state[o] != 1.0)
+        return;
+      double r = -U + springs_true(state + o + 2 + n) - state[o + 1];
+      for (int i = 0; i < n; ++i)
+        r += state[o + 2 + i] * q[i];
+      const double E = state[0];
+      const double paid = r <= 0.0 ? r : std::min(r, std::max(E - cfg.E_min, 0.0));
+      state_in[0] = E - paid;
+      *settled = paid;
+      *unsettled = r - paid;
+    }
+
+    // settle_* slots for the next call and the three diag entries.
+    void record(const double * q, const double * xd, double dt, const double * state, const double * tau,
+                double * state_next, double * diag, double U, double settled, double unsettled)
+    {
+      const int o = cfg.settle_off, r = static_cast<int>(cfg.tasks.size());
+      // the dissipation the law means over this sample, and the exact change of V(x_hat)
+      double kept = (1.0 - law_gamma) * law_P, hats = 0.0, Vx = 0.0;
+      const bool ready = !(cfg.method == PREVIOUS && sigma == 0.0);
+      if (cfg.method == PROPOSED)
+        for (const TaskConfig & t : cfg.tasks)
+          kept += (1.0 - t.beta) * quad_form(t.D, xdot.data() + t.row, t.m);
+      else if (ready)
+      {
+        kept += quad_form(cfg.tasks[0].D, xdot.data(), cfg.tasks[0].m);
+        for (int i = 1; i < r; ++i)
+        {
+          const TaskConfig & t = cfg.tasks[i];
+          kept += (1.0 - t.beta) * quad_form(t.D, xhat_rate.data() + t.row, t.m);
+        }
+      }
+      for (int i = 0; i < (cfg.method == PREVIOUS ? 1 : r); ++i)
+        Vx += V[i];
+      if (cfg.method == PREVIOUS && ready)
+      {
+        double FK[3];
+        for (int i = 1; i < r; ++i)
+        {
+          const TaskConfig & t = cfg.tasks[i];
+          const double V_now = V[i];
+          const Mat3 Rn = t.type == ORIENTATION ? row_major3(state_next + t.state_off) : Mat3::Identity();
+          spring(i, state_next + t.state_off, &Rn, xd, FK, nullptr);
+          hats += V[i] - V_now;
+          V[i] = V_now;
+        }
+      }
+      double base = -U + Vx - hats - (state_next[0] - state[0]) - dt * kept;
+      for (int i = 0; i < n; ++i)
+        base += tau[i] * q[i];
+      state_next[o] = ready ? 1.0 : 0.0;
+      state_next[o + 1] = base;
+      for (int i = 0; i < n; ++i)
+        state_next[o + 2 + i] = tau[i];
+      for (int k = 0; k < cfg.nxd; ++k)
+        state_next[o + 2 + n + k] = xd[k];
+      diag[cfg.ndiag - 3] = settled;
+      diag[cfg.ndiag - 2] = unsettled;
+      diag[cfg.ndiag - 1] = dt * kept;
     }
 
     void step_previous(
@@ -990,6 +1108,8 @@ namespace
           Vsum += V[i];
         z = F;
         finish_tau(tau);
+        law_P = 0.0;
+        law_gamma = 1.0;
         head(diag, T, Vsum, E, 0.0, 1.0, 0.0);
         return;
       }
@@ -1088,6 +1208,8 @@ namespace
       if (E >= cfg.E_min)
         E_next = std::max(E_next, cfg.E_min);
       state_next[0] = E_next;
+      law_P = P;
+      law_gamma = gamma;
       double Vsum = 0.0;
       for (int i = 0; i < r; ++i)
         Vsum += V[i];
