@@ -11,7 +11,7 @@ The identity is algebra on the controller's side; only eps_k is left, so the tol
 every passivity check is max_k |eps_k| of that run plus a rounding floor, and eps shrinks as
 (plant step)^4 with RK4 substeps (test below).
 
-Cost: ~26 runs of 1-8 s simulated time with the generated backend, ~40 s in all.
+Cost: ~30 runs of 1-8 s simulated time with the generated backend, ~15-20 s in all.
 """
 
 from __future__ import annotations
