@@ -24,6 +24,7 @@ from .model import (
     Tank,
     Task,
 )
+from .limits import parse_limits
 from .schema import SCHEMA
 
 DEFAULT_SPEC = "panda_paper"
@@ -357,4 +358,6 @@ def parse_spec(raw: Any, source: str = "<spec>") -> Spec:
         damping_limit = float(damping_limit)
         if not (0.0 < damping_limit < 2.0):
             raise SpecError("damping_limit", raw["damping_limit"], "a number in (0, 2), or null to turn the limit off")
-    return Spec(raw["name"], robot_spec, method, sample_time, tank, tasks, q0, scenario, eps, damping_limit, raw)
+    limits = parse_limits(raw.get("limits"), robot, q0)
+    return Spec(raw["name"], robot_spec, method, sample_time, tank, tasks, q0, scenario, eps, damping_limit, raw,
+                limits)

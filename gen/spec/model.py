@@ -72,6 +72,28 @@ class Tank:
     settle: bool = False  # settle each sample's exact work through the tank (control-step.md)
 
 
+@dataclass(frozen=True, eq=False)
+class Barrier:
+    """Joint-limit barrier (control-step.md, "Limits"): per joint, limits and gains; a joint
+    with both limits infinite (continuous) has none."""
+
+    lower: np.ndarray  # (n,) [rad or m]; -inf: no lower limit
+    upper: np.ndarray  # (n,) [rad or m]; +inf: no upper limit
+    margin: np.ndarray  # (n,) width of the layer inside each limit where it acts [rad or m], > 0
+    stiffness: np.ndarray  # (n,) [Nm/rad or N/m], >= 0
+    damping: np.ndarray  # (n,) inside the layer [Nms/rad or Ns/m], >= 0
+
+
+@dataclass(frozen=True, eq=False)
+class Limits:
+    """Limits the step enforces itself (spec key `limits`); None: that limit is off."""
+
+    torque: np.ndarray | None  # (n,) bound on |tau_j| (the whole commanded torque) [Nm]
+    torque_rate: np.ndarray | None  # (n,) bound on |tau_j(k) - tau_j(k-1)| / dt [Nm/s]
+    barrier: Barrier | None
+    preset: str | None = None  # the preset the values came from (documentation only)
+
+
 @dataclass(frozen=True)
 class SetpointStep:
     t_s: float  # time of the step [s]
@@ -101,6 +123,7 @@ class Spec:
     singular_threshold: float  # epsilon of the singularity valve (tools/docs/control-step.md)
     damping_limit: float | None  # bound on each task's sampled damper ratio dt*|X_ii D_i| (None: off)
     raw: dict  # the validated YAML content; its canonical JSON is what the hash covers
+    limits: Limits | None = None  # joint-limit barrier, torque and torque-rate limits (None: off)
 
     @property
     def sha256(self) -> str:
@@ -170,6 +193,8 @@ def state_layout(spec: Spec) -> tuple[Slot, ...]:
                 slots.append((f"{t.name}_hat", t.dim, _task_unit(t), f"x_hat of task {t.name}"))
     if settles(spec):
         slots += _settle_state(spec)
+    if spec.limits is not None and spec.limits.torque_rate is not None:
+        slots.append(("tau_command", spec.n, "Nm", "torque commanded by the previous call (the rate limit's reference)"))
     return _pack(slots)
 
 
@@ -192,6 +217,16 @@ SETTLE_DIAG = (
     ("settled", 1, "J", "energy taken from the tank this call for the previous sample (< 0: refunded)"),
     ("unsettled", 1, "J", "part of it the tank could not pay above E_min (S rose by it beyond W_ext - dissipation)"),
     ("dissipation", 1, "J", "Delta of the previous sample: the damping dissipation the law meant (not refilled)"),
+)
+
+
+LIMITS_DIAG = (
+    ("V_barrier", 1, "J", "joint-limit barrier potential (part of S)"),
+    ("barrier_joints", 1, "1", "number of joints inside their barrier layer this step"),
+    ("saturated", 1, "1", "number of joints whose torque the bound |tau| <= tau_max clipped this step"),
+    ("rate_limited", 1, "1", "number of joints whose torque the rate bound clipped this step"),
+    ("clip_energy", 1, "J", "dt dq^T (tau - tau_law): the clipping's work this sample as booked (drawn from the tank)"),
+    ("unaccounted", 1, "J", "part of clip_energy the tank could not pay above E_min (S may rise by it)"),
 )
 
 
@@ -222,6 +257,8 @@ def diag_layout(spec: Spec) -> tuple[Slot, ...]:
             slots.append((f"err_{t.name}", t.dim, _task_unit(t), f"x - x_d of task {t.name}"))
     if settles(spec):
         slots += SETTLE_DIAG
+    if spec.limits is not None:
+        slots += LIMITS_DIAG
     return _pack(slots)
 
 

@@ -81,6 +81,38 @@ SCHEMA: dict = {
             "never adds energy; null turns it off (default 1.8)",
         },
         "q0": {"type": "array", "items": _number, "description": "initial joint configuration [rad]"},
+        "limits": {
+            "type": "object",
+            "additionalProperties": False,
+            "description": "limits the step enforces itself (tools/docs/control-step.md, 'Limits'); per-joint values: "
+            "a number, a list in q order or {joint: value}; default none",
+            "properties": {
+                "preset": {"enum": ["franka"], "description": "start from a robot's documented values (franka: "
+                           "torque 87/12 Nm, torque_rate 1000 Nm/s, barrier margin 0.1 rad); keys given here override it"},
+                "torque": {"description": "bound on |tau_j| per joint, the whole commanded torque [Nm]",
+                           "anyOf": [_number, {"type": "array", "items": _number}, {"type": "object", "additionalProperties": _number}]},
+                "torque_rate": {"description": "bound on |tau_j(k) - tau_j(k-1)| / dt per joint [Nm/s]",
+                                "anyOf": [_number, {"type": "array", "items": _number}, {"type": "object", "additionalProperties": _number}]},
+                "barrier": {
+                    "type": "object",
+                    "additionalProperties": False,
+                    "description": "passive joint-limit barrier: V = 1/2 k (margin - d)^2 within margin of a limit "
+                    "(d: distance to it), damping there; outside the task hierarchy",
+                    "properties": {
+                        "margin": {"description": "width of the layer inside each limit [rad or m], > 0",
+                                   "anyOf": [_number, {"type": "array", "items": _number}, {"type": "object", "additionalProperties": _number}]},
+                        "stiffness": {"description": "k [Nm/rad or N/m], >= 0 (force at the limit: k * margin)",
+                                      "anyOf": [_number, {"type": "array", "items": _number}, {"type": "object", "additionalProperties": _number}]},
+                        "damping": {"description": "damping inside the layer [Nms/rad or Ns/m], >= 0",
+                                    "anyOf": [_number, {"type": "array", "items": _number}, {"type": "object", "additionalProperties": _number}]},
+                        "lower": {"description": "lower joint limits (default: the robot model's)",
+                                  "anyOf": [{"type": "array", "items": _number}, {"type": "object", "additionalProperties": _number}]},
+                        "upper": {"description": "upper joint limits (default: the robot model's)",
+                                  "anyOf": [{"type": "array", "items": _number}, {"type": "object", "additionalProperties": _number}]},
+                    },
+                },
+            },
+        },
         "tank": {
             "type": "object",
             "additionalProperties": False,

@@ -14,6 +14,7 @@ import casadi as ca
 from ..bridge.primitives import Primitives, robot_primitives
 from ..robots import Robot
 from ..spec.model import Spec, Task, diag_layout, layout_size, settles, state_layout, xd_layout
+from . import limits as lm
 from . import settle as st
 from .damping import limited_damping
 from .hierarchy import hierarchy
@@ -72,12 +73,16 @@ def build_law(spec: Spec, robot: Robot, prim: Primitives | None = None, prefix: 
     offs = [s.offset for s in xd_layout(spec)]
     yd = [desired_slice(t, xd, o) for t, o in zip(tasks, offs)]
 
-    settler = st.Settler(spec, robot, prim, q, [k.x for k in kin], state) if settles(spec) else None
+    bar = lm.barrier(spec, M, q, dq, dt) if spec.limits is not None and spec.limits.barrier is not None else None
+    settler = st.Settler(spec, robot, prim, q, [k.x for k in kin], state,
+                         bar.V if bar else None) if settles(spec) else None
     paid = settler.settle() if settler else None
-    state_in = settler.law_state(paid.E) if settler else state  # the law starts from the settled E
+    law_slots = [s for s in state_layout(spec) if s.name == "tank_energy" or s.name.endswith("_hat")]
+    # the law's own slots (settled E first); settle and limit slots follow them
+    state_in = settler.law_state(paid.E) if settler else state[: sum(s.size for s in law_slots)]
     E = state_in[0]
     alpha, gamma, power = ca.SX(1.0), ca.SX(0.0), ca.SX(0.0)
-    state_next = ca.SX(state)
+    state_next = ca.SX(state[:1])  # classical: state[0] unused and copied
     # Springs at the true task values: the errors reported, and the forces of the
     # classical and proposed laws (the previous law re-evaluates them at x_hat).
     FKs, Vs, errs = (list(c) for c in zip(*(elastic(t, k.x, yd[i]) for i, (t, k) in enumerate(zip(tasks, kin)))))
@@ -123,12 +128,24 @@ def build_law(spec: Spec, robot: Robot, prim: Primitives | None = None, prefix: 
     potential = sum(Vs)
     tank_energy = ca.SX(0.0) if spec.method == "classical" else E
     S = H.kinetic + potential + tank_energy
+    limited = _limit(spec, bar, dq, dt, tau, state, state_next) if spec.limits is not None else None
+    if limited:  # the command the robot gets, and the tank's account of the clipping
+        tau, state_next, lim_diag, lim_kept, lim_unacc, tau_command = limited
+        S = S + lim_diag[0]
+        if spec.method != "classical":
+            kept = kept + lim_kept
     rho = ca.fmax(H.conditioning, 0.0)  # NaN (exactly singular) -> 0
     diag = ca.vertcat(S, H.kinetic, potential, tank_energy, alpha, gamma, power, rho, sigma, *Vs, *dscales, *errs)
-    if settler:  # keep what the next call needs to settle this sample
-        state_next = ca.vertcat(state_next, settler.record(tau, xd, state_next[0] - E, dt * kept, hat_change, ready))
+    if settler:  # keep what the next call needs to settle this sample (the commanded torque)
+        unacc = lim_unacc if limited else 0.0
+        state_next = ca.vertcat(state_next, settler.record(tau, xd, state_next[0] - E, dt * kept, hat_change,
+                                                          ready, unacc))
         diag = ca.vertcat(diag, paid.settled, paid.unsettled, dt * kept)
-    assert diag.shape[0] == nd and state_next.shape[0] == ns
+    if limited:
+        diag = ca.vertcat(diag, lim_diag)
+        if tau_command is not None:
+            state_next = ca.vertcat(state_next, tau_command)
+    assert diag.shape[0] == nd and state_next.shape[0] == ns, (diag.shape, nd, state_next.shape, ns)
 
     step = ca.Function(
         f"{prefix}step", [q, dq, xd, dt, state], [tau, state_next, diag],
@@ -142,7 +159,9 @@ def build_law(spec: Spec, robot: Robot, prim: Primitives | None = None, prefix: 
     if spec.method == "previous":
         parts += [_flat(t, k.x) for t, k in zip(tasks[1:], kin0[1:])]
     if settles(spec):  # nothing to settle before the first call
-        parts.append(ca.SX.zeros(ns - sum(p.shape[0] for p in parts)))
+        parts.append(ca.SX.zeros(2 + n + nxd))
+    if spec.limits is not None and spec.limits.torque_rate is not None:  # at rest at q0: holding gravity
+        parts.append(lm.initial_command(spec, prim.g(q0)))
     init = ca.Function(f"{prefix}init", [q0], [ca.vertcat(*parts)], ["q0"], ["state0"], {"cse": True})
     gravity = ca.Function(f"{prefix}gravity", [q], [g], ["q"], ["g"], {"cse": True})
     task_values = ca.Function(
@@ -150,6 +169,29 @@ def build_law(spec: Spec, robot: Robot, prim: Primitives | None = None, prefix: 
         ["q"], ["x"], {"cse": True},
     )
     return LawFunctions(step, init, gravity, task_values)
+
+
+def _limit(spec: Spec, bar, dq, dt, tau_law, state, state_next):
+    """Barrier on top of the law, then the torque and rate limits; the tank pays the clipping.
+
+    Returns the commanded torque, the law's next state with the tank paid, the limits' diag,
+    the dissipation they add to the law's intent [W], the unaccounted energy [J] and the
+    torque to keep for the rate limit (None without it).
+    """
+    n = dq.shape[0]
+    V_b, P_b, active = ca.SX(0.0), ca.SX(0.0), ca.SX(0.0)
+    if bar is not None:
+        tau_law, V_b, P_b, active = tau_law + bar.tau, bar.V, bar.dissipation, bar.active
+    slot = {s.name: s for s in state_layout(spec)}.get("tau_command")
+    tau_last = state[slot.offset : slot.offset + n] if slot else None
+    cmd = lm.command(spec, tau_law, tau_last, dt)
+    tank = spec.method != "classical"
+    acc = lm.account(spec, state_next[0] if tank else None, dq, cmd.tau, tau_law, dt)
+    if tank:
+        rest = [state_next[k] for k in range(1, state_next.shape[0])]
+        state_next = ca.vertcat(acc.E, *rest)
+    diag = ca.vertcat(V_b, active, cmd.saturated, cmd.rate_limited, acc.energy, acc.unaccounted)
+    return cmd.tau, state_next, diag, P_b + acc.discarded / dt, acc.unaccounted, cmd.tau if slot else None
 
 
 def _previous(spec: Spec, kin, xdot, H, yd, state, dt, F1, V1, Ds):

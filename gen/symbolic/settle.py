@@ -65,8 +65,10 @@ class Settlement:
 class Settler:
     """The settle_* state slots: read at the start of the step, written at its end."""
 
-    def __init__(self, spec: Spec, robot: Robot, prim: Primitives, q: ca.SX, x: list, state: ca.SX):
+    def __init__(self, spec: Spec, robot: Robot, prim: Primitives, q: ca.SX, x: list, state: ca.SX,
+                 barrier_V: ca.SX | None = None):
         self.spec, self.q, self.x = spec, q, x
+        self.barrier_V = barrier_V if barrier_V is not None else ca.SX(0.0)  # V_barrier(q) [J]
         self.U = potential_energy(robot, prim, q)
         self.slot = {s.name: s for s in state_layout(spec)}
         self.law_size = self.slot["settle_ready"].offset  # the law's own slots come first
@@ -80,10 +82,11 @@ class Settler:
         return self.state[s.offset : s.offset + s.size]
 
     def springs(self, xd: ca.SX) -> ca.SX:
-        """Sum of V_i(x_i(q); xd_i) over the tasks whose spring is at the true x_i [J]."""
+        """Sum of V_i(x_i(q); xd_i) over the tasks whose spring is at the true x_i, and the
+        joint-limit barrier's V(q) [J]."""
         tasks = self.spec.tasks[: self.true_x_tasks]
         return sum((elastic(t, self.x[i], desired_slice(t, xd, self.offs[i]))[1] for i, t in enumerate(tasks)),
-                   ca.SX(0.0))
+                   self.barrier_V)
 
     def settle(self) -> Settlement:
         """r = tau_k^T q - U(q) + V(x; xd_k) - settle_base, paid by the tank down to E_min."""
@@ -99,9 +102,10 @@ class Settler:
         return ca.vertcat(E, self.state[1 : self.law_size])
 
     def record(self, tau: ca.SX, xd: ca.SX, booked: ca.SX, dissipation: ca.SX, hat_change: ca.SX,
-               ready: ca.SX) -> ca.SX:
-        """settle_ready, settle_base, tau_prev, xd_prev for the next call."""
-        base = ca.dot(tau, self.q) - self.U + self.springs(xd) - hat_change - booked - dissipation
+               ready: ca.SX, unaccounted=0.0) -> ca.SX:
+        """settle_ready, settle_base, tau_prev, xd_prev for the next call; tau is the commanded
+        torque (after the limits), `unaccounted` what this call already reported [J]."""
+        base = ca.dot(tau, self.q) - self.U + self.springs(xd) - hat_change - booked - dissipation + unaccounted
         return ca.vertcat(ready, base, tau, xd)
 
 

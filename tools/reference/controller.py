@@ -16,7 +16,7 @@ from tankctl.robots import Robot
 from tankctl.spec.load import robot_for
 from tankctl.spec.model import Spec, diag_layout, layout_size, settles, state_layout, xd_layout
 
-from . import damping, laws, settle, singular
+from . import damping, laws, limits, settle, singular
 from . import tasks as tk
 from .hierarchy import Hierarchy, hierarchy
 from .kinematics import Kinematics, Snapshot
@@ -26,11 +26,12 @@ from .kinematics import Kinematics, Snapshot
 class StepDetails:
     """One step with every intermediate quantity, for tests and debugging."""
 
-    tau: np.ndarray
+    tau: np.ndarray  # the commanded torque (after the limits)
     next_state: np.ndarray
     diag: np.ndarray
     sample: laws.Sample
     law: laws.LawResult
+    tau_law: np.ndarray | None = None  # law + barrier, before the torque and rate limits
 
     @property
     def snap(self) -> Snapshot:
@@ -66,8 +67,11 @@ class NumericController:
         self.nxd = layout_size(self.xd_slots)
         self.nstate = layout_size(self.state_slots)
         self.ndiag = layout_size(self.diag_slots)
-        self.settler = settle.Settler(spec, self.robot.model) if settles(spec) else None
+        self.limits = spec.limits
+        bar_V = (lambda q: limits.barrier_potential(self.limits, q)) if self.limits and self.limits.barrier else None
+        self.settler = settle.Settler(spec, self.robot.model, bar_V) if settles(spec) else None
         self._slot = {sl.name: sl for sl in self.state_slots}
+        self._dslot = {sl.name: sl.offset for sl in self.diag_slots}
 
     # ------------------------------------------------------------ vectors <-> values
 
@@ -100,6 +104,8 @@ class NumericController:
             parts += [tk.to_flat(t, v) for t, v in zip(self.tasks[1:], x[1:])]
         if self.settler is not None:  # nothing to settle before the first call
             parts.append(np.zeros(2 + self.nq + self.nxd))
+        if self.limits is not None and self.limits.torque_rate is not None:  # at rest at q0, holding gravity
+            parts.append(limits.initial_command(self.limits, self.kin.evaluate(q0, np.zeros(self.nq)).g))
         state = np.concatenate(parts)
         assert state.shape == (self.nstate,)
         return state
@@ -154,10 +160,37 @@ class NumericController:
         else:
             raise ValueError(f"method: {method!r} is not one of classical, previous, proposed")
         diag = self._diag(sample, law, E_diag, rho, scales)
+        tau, tau_law, kept, unaccounted = law.tau, None, dt * law.dissipation, 0.0
+        if self.limits is not None:  # barrier on top of the law, then the command limits
+            tau, tau_law, extra, unaccounted, tail = self._limit(q, dq, dt, snap.M, law.tau, state, next_state,
+                                                                 method != "classical")
+            kept += extra
+            diag[0] += tail[0]  # S gains V_barrier
+            diag[-len(tail):] = tail
         if settling:
-            self._record(next_state, sample, law, E, q, xd, state)
-            diag[-3:] = paid.settled, paid.unsettled, dt * law.dissipation
-        return StepDetails(law.tau, next_state, diag, sample, law)
+            self._record(next_state, sample, law, tau, kept, unaccounted, E, q, xd, state)
+            at = self._dslot["settled"]
+            diag[at:at + 3] = paid.settled, paid.unsettled, kept
+        return StepDetails(tau, next_state, diag, sample, law, tau_law)
+
+    def _limit(self, q, dq, dt, M, tau, state, next_state, tank: bool):
+        """Barrier, torque and rate limits; the tank pays the clipping's work (next_state[0]).
+        Returns tau, tau_law, the energy they dissipate this sample [J], the unaccounted
+        energy [J] and the limits' diag entries."""
+        lim, V_b, P_b, active = self.limits, 0.0, 0.0, 0
+        tau_law = tau
+        if lim.barrier is not None:
+            b = limits.barrier(lim, q, dq, M, dt, self.spec.damping_limit)
+            tau_law, V_b, P_b, active = tau + b.tau, b.V, b.dissipation, b.active
+        last = self._part(state, "tau_command") if lim.torque_rate is not None else None
+        cmd = limits.command(lim, tau_law, last, dt)
+        acc = limits.account(self.spec.tank if tank else None, float(next_state[0]), dq, cmd.tau, tau_law, dt)
+        if tank:
+            next_state[0] = acc.E
+        if last is not None:
+            self._part(next_state, "tau_command")[:] = cmd.tau
+        tail = (V_b, active, cmd.saturated, cmd.rate_limited, acc.energy, acc.unaccounted)
+        return cmd.tau, tau_law, dt * P_b + acc.discarded, acc.unaccounted, tail
 
     def _at(self, name: str) -> int:
         return self._slot[name].offset
@@ -166,16 +199,17 @@ class NumericController:
         sl = self._slot[name]
         return vec[sl.offset:sl.offset + sl.size]
 
-    def _record(self, next_state, s: laws.Sample, law: laws.LawResult, E: float, q, xd, state) -> None:
+    def _record(self, next_state, s: laws.Sample, law: laws.LawResult, tau, kept: float, unaccounted: float,
+                E: float, q, xd, state) -> None:
         """What the next call needs to settle this sample (state slots settle_*, tau_prev, xd_prev)."""
         ceded_previous = self.method == "previous" and s.sigma == 0.0  # state held: not settled
         hats = 0.0
         if self.method == "previous" and not ceded_previous:
             hats = settle.hat_change(self.spec, self.unpack_xhat(state), law.xhat_next, s.xd)
-        base = self.settler.base(law.tau, q, s.snap.x, s.xd, law.E_next - E, s.dt * law.dissipation, hats)
+        base = self.settler.base(tau, q, s.snap.x, s.xd, next_state[0] - E, kept, hats, unaccounted)
         next_state[self._at("settle_ready")] = 0.0 if ceded_previous else 1.0
         next_state[self._at("settle_base")] = base
-        self._part(next_state, "tau_prev")[:] = law.tau
+        self._part(next_state, "tau_prev")[:] = tau  # the commanded torque: its work is what is settled
         self._part(next_state, "xd_prev")[:] = xd
 
     def step(self, q, dq, xd, dt, state) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -190,6 +224,8 @@ class NumericController:
                 rho, s.sigma]
         errs = [tk.error(t, x, xd) for t, x, xd in zip(self.tasks, s.snap.x, s.xd)]
         tail = [np.zeros(3)] if self.settler is not None else []  # settled, unsettled, dissipation
+        if self.limits is not None:
+            tail.append(np.zeros(6))  # the limits' entries, filled by details()
         diag = np.concatenate([np.array(head), np.array(law.V), np.array(scales), *errs, *tail])
         assert diag.shape == (self.ndiag,)
         return diag

@@ -29,8 +29,9 @@ class Settlement:
 class Settler:
     """Settlement at the start of a call and the record for the next one (state slots settle_*)."""
 
-    def __init__(self, spec: Spec, model: pin.Model):
+    def __init__(self, spec: Spec, model: pin.Model, barrier_potential=None):
         self.spec, self.tank = spec, spec.tank
+        self.barrier_potential = barrier_potential or (lambda q: 0.0)  # V_barrier(q) [J]
         self.model, self.data = model, model.createData()
         self.true_x_tasks = 1 if spec.method == "previous" else len(spec.tasks)  # springs at x_i(q)
 
@@ -47,14 +48,15 @@ class Settler:
         """Settle the previous sample: r = tau_k^T q - U(q) + V(x; xd_k) - base_k."""
         if ready != 1.0:
             return Settlement(E_booked, 0.0, 0.0)
-        r = float(tau_prev @ q) - self.potential(q) + self.spring_energy(x, xd_prev) - base
+        r = float(tau_prev @ q) - self.potential(q) + self.spring_energy(x, xd_prev) + self.barrier_potential(q) - base
         return pay(r, E_booked, self.tank)
 
     def base(self, tau: np.ndarray, q: np.ndarray, x: tuple, xd: tuple, booked: float, dissipation: float,
-             hat_change: float) -> float:
-        """settle_base of this call: tau^T q - U(q) + V(x; xd) - dV_hat - booked - dissipation."""
-        return (float(tau @ q) - self.potential(q) + self.spring_energy(x, xd) - hat_change - booked
-                - dissipation)
+             hat_change: float, unaccounted: float = 0.0) -> float:
+        """settle_base of this call: tau^T q - U(q) + V(x; xd) + V_barrier(q) - dV_hat - booked
+        - dissipation + unaccounted (tau: the commanded torque; unaccounted: reported already)."""
+        return (float(tau @ q) - self.potential(q) + self.spring_energy(x, xd) + self.barrier_potential(q)
+                - hat_change - booked - dissipation + unaccounted)
 
 
 def pay(r: float, E: float, tank: Tank) -> Settlement:
