@@ -1,0 +1,193 @@
+"""Limits inside the step (spec `limits`, tools/docs/control-step.md, "Limits"): the
+joint-limit barrier, torque saturation and the torque-rate limit, with the tank paying the
+clipping's work.
+
+- generated C = numeric reference with every limit acting (random inputs, 1e-9 relative,
+  as tests/test_equivalence.py; measured ~1e-13);
+- the rate limit holds |tau_k - tau_k-1| <= rate dt up to one rounding of the clip (the
+  difference of two doubles of ~50 Nm: 1e-12 Nm);
+- in MuJoCo on the Panda, a push that saturates the wrist keeps
+  S - W_ext - (reported unaccounted energy) from rising: exactly (rounding) with settled
+  samples, up to the O(dt^2) error of the explicit estimate without (shrinks 4x per halving);
+- a hold near a joint limit and a push into it: the joint stays inside its limit (the run
+  without the barrier passes it) and S stays passive;
+- with `limits` absent, layouts and steps are those of the paper (the committed C of the
+  paper specs is diffed by tests/test_codegen.py).
+
+Cost: ~14 closed-loop runs of 2-8 s simulated time, ~40 s in all.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from tankctl.errors import SpecError
+from tankctl.pipeline import compiled_controller
+from tankctl.spec.load import load_spec, parse_spec, robot_for
+from tankctl.spec.model import diag_layout, settles, state_layout
+from tankctl.tools import interaction as it
+from tankctl.tools.reference import NumericController
+from tankctl.tools.simulate import run
+
+RTOL = 1e-9
+# Limits that all act on random inputs near q0: low wrist bounds, a slow rate and a wide
+# barrier layer on a narrowed joint 1 range (q0_1 = 0 sits 0.1 rad inside the layer).
+ACTING = {"preset": "franka", "torque": [87, 87, 87, 87, 2, 2, 2], "torque_rate": 300,
+          "barrier": {"margin": 0.3, "lower": [-0.2, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973]}}
+# A wrist bound that the 20 N pulses of the interaction scene cross (joint 6 needs up to
+# 7.2 Nm during them, <= 3.0 Nm otherwise) and Franka's rate limit.
+WRIST = {"torque": [87, 87, 87, 87, 12, 4, 12], "torque_rate": 1000}
+
+
+def with_limits(base, limits, method=None, settle=None, **raw):
+    new = {**base.raw, **raw, "limits": limits}
+    if method:
+        new["method"] = method
+    if settle is not None:
+        new["tank"] = {**base.raw["tank"], "settle": settle}
+    return parse_spec(new, source=f"{base.name} (limits)")
+
+
+@lru_cache(maxsize=None)
+def paper():
+    return load_spec("panda_paper")
+
+
+@pytest.mark.parametrize("method,settle", [("classical", False), ("previous", False), ("previous", True),
+                                           ("proposed", False), ("proposed", True)])
+def test_generated_equals_numeric_with_limits_acting(method, settle, bridge):
+    spec = with_limits(paper(), ACTING, method, settle if method != "classical" else None)
+    gen, num = compiled_controller(spec), NumericController(spec)
+    rng = np.random.default_rng(15)
+    d = {s.name: s.offset for s in diag_layout(spec)}
+    acted = {"saturated": 0, "rate_limited": 0, "barrier_joints": 0}
+    worst = 0.0
+    for _ in range(100):
+        q = spec.q0 + rng.uniform(-0.4, 0.4, spec.n)
+        dq = rng.normal(0.0, 1.0, spec.n)
+        xd = num.desired_at_q(spec.q0 + rng.uniform(-0.3, 0.3, spec.n))
+        state = gen.init(spec.q0)
+        state[0] = rng.choice([spec.tank.E_min, spec.tank.E_min + 0.01, 5.0, spec.tank.E_max]) \
+            if method != "classical" else 0.0
+        state[state_layout(spec)[-1].offset:] += rng.normal(0.0, 3.0, spec.n)  # a previous command
+        a = gen.step(q, dq, xd, 1e-3, state)
+        b = num.step(q, dq, xd, 1e-3, state)
+        for x, y in zip(a, b):
+            worst = max(worst, np.abs(x - y).max() / max(np.abs(y).max(), 1e-12))
+        for k in acted:
+            acted[k] += int(b[2][d[k]] > 0)
+    assert worst <= RTOL, f"generated vs numeric: {worst:.3g} relative"
+    assert all(v > 10 for v in acted.values()), f"the limits must act in the test: {acted}"
+
+
+@lru_cache(maxsize=None)
+def franka_run(settle: bool):
+    spec = with_limits(paper(), {"preset": "franka"}, settle=settle)
+    return run(spec, "generated", progress=False, controller=compiled_controller(spec))
+
+
+@pytest.mark.parametrize("settle", [False, True])
+def test_rate_limit_holds_exactly(settle):
+    r = franka_run(settle)
+    bound = 1000.0 * r.spec.sample_time_s
+    step = np.abs(np.diff(r.tau, axis=0))
+    assert step.max() <= bound + 1e-12, f"|dtau| reached {step.max()!r} Nm > {bound} Nm"
+    assert (r.col("rate_limited") > 0).sum() > 5  # it acts at the IV-B set-point step
+    assert np.all(np.abs(r.tau) <= np.array([87, 87, 87, 87, 12, 12, 12]))
+
+
+def test_options_off_leave_the_paper_layouts_and_steps():
+    base = paper()
+    assert base.limits is None
+    assert [s.name for s in state_layout(base)] == ["tank_energy"]
+    assert not any(s.name in ("V_barrier", "unaccounted") for s in diag_layout(base))
+    with pytest.raises(SpecError, match="limits.preset"):
+        with_limits(base, {"preset": "kuka"})
+    with pytest.raises(SpecError, match="limits.torque"):
+        with_limits(base, {"torque": [1, 2]})
+    with pytest.raises(SpecError, match="limits.barrier.margin"):
+        with_limits(base, {"barrier": {"margin": 2.0}})
+
+
+def unaccounted_margin(ir) -> np.ndarray:
+    """S(t) - S(0) - W_ext(t) - (what the step reported it did not account for), set-point jumps removed."""
+    r = ir.run
+    # unaccounted of call k: over sample k (in S at k+1); unsettled of call k+1: over sample k too.
+    reported = np.concatenate([[0.0], np.cumsum(r.col("unaccounted"))[:-1]])
+    if settles(r.spec):
+        reported = reported + np.cumsum(r.col("unsettled"))
+    return it.margin(ir) - reported
+
+
+@lru_cache(maxsize=None)
+def pulse(method: str, settle: bool, dt: float | None = None):
+    spec = with_limits(paper(), WRIST, method, settle)
+    return it.simulate(spec, it.scenes(spec)["pulse"], controller=compiled_controller(spec), dt=dt)
+
+
+@pytest.mark.parametrize("method", ["previous", "proposed"])
+def test_saturating_push_is_accounted_exactly_with_settled_samples(method):
+    ir = pulse(method, True)
+    r = ir.run
+    assert (r.col("saturated") > 0).sum() > 20 or (r.col("rate_limited") > 0).sum() > 20
+    mg = unaccounted_margin(ir)
+    # Rounding of S over 8000 samples of O(10 J) sums (measured: 3e-14 J).
+    assert it.max_rise(mg) <= 1e-10, f"S - W_ext - unaccounted rose by {it.max_rise(mg):.3g} J"
+
+
+def test_saturating_push_estimate_is_second_order():
+    """Without settling the clipping's work is booked as dt dq^T (tau - tau_law): the margin's
+    rise is that estimate's O(dt^2) error (proposed law, wrist saturated by the pulses)."""
+    coarse, fine = pulse("proposed", False), pulse("proposed", False, 5e-4)
+    assert (coarse.run.col("saturated") > 0).sum() > 20
+    rise = [it.max_rise(unaccounted_margin(ir)) for ir in (coarse, fine)]
+    assert rise[0] < 1e-3  # measured 1.6e-4 J: 1e-3 J is ~6x
+    assert rise[0] / rise[1] > 3.0, f"rise {rise} does not shrink as dt^2"
+
+
+def barrier_scene(spec):
+    """A 60 N push at the TCP for 0.5 s from t = 0.5 s, along the direction joint 1 turns it."""
+    robot = robot_for(spec.robot)
+    data = robot.model.createData()
+    pin.framesForwardKinematics(robot.model, data, spec.q0)
+    p = np.asarray(data.oMf[robot.frame_id(it.SITE)].translation)
+    tangent = np.cross([0.0, 0.0, 1.0], p)
+    return it.Scene("push", "push along joint 1", (it.Pulse(60.0 * tangent / np.linalg.norm(tangent),
+                                                             np.zeros(3), 0.5, 0.5),))
+
+
+@lru_cache(maxsize=None)
+def near_limit(barrier: bool, settle: bool):
+    """Joint 1 held at 2.85 rad (upper limit 2.8973 rad, inside the 0.1 rad layer), pushed at
+    t = 0.5 s, then its set-point stepped past the limit (3.3 rad) at t = 1.5 s."""
+    q0 = list(paper().q0)
+    q0[0] = 2.85
+    scenario = {"duration": 3.0, "steps": [{"t": 1.5, "task": "x4", "value": [3.3]}]}
+    limits = {"preset": "franka"} if barrier else WRIST
+    spec = with_limits(paper(), limits, settle=settle, q0=q0, scenario=scenario)
+    return it.simulate(spec, barrier_scene(spec), controller=compiled_controller(spec))
+
+
+@pytest.mark.parametrize("settle", [False, True])
+def test_barrier_keeps_the_joint_inside_its_limit(settle):
+    upper = 2.8973
+    ir = near_limit(True, settle)
+    r = ir.run
+    assert (r.col("barrier_joints") > 0).all()  # the hold is inside the layer
+    q1 = r.q[:, 0].max()
+    # At rest against the saturated joint spring (10 Nm) the barrier (500 Nm/rad) takes
+    # 0.02 rad of its 0.1 rad layer; the push adds its kinetic energy.
+    assert q1 < upper, f"joint 1 reached {q1:.4f} rad, its limit is {upper}"
+    assert upper - r.q[-1, 0] > 0.1 - 10.0 / 500.0 - 2e-3  # rest: p = tau_load / k (2e-3: settling)
+    mg = unaccounted_margin(ir)
+    # Settled: rounding. Explicit: the O(dt^2) error of the held barrier spring and of the
+    # clipping estimate while the rate limit ramps the first commands up against the barrier
+    # (measured 1.15e-3 J at t = 33 ms; 3.2e-4 J at dt/2, 8.3e-5 J at dt/4): 3e-3 J.
+    tol = 1e-10 if settle else 3e-3
+    assert it.max_rise(mg) <= tol, f"S - W_ext - unaccounted rose by {it.max_rise(mg):.3g} J"
+    # Without the barrier the same run passes the limit: the test can fail.
+    assert near_limit(False, settle).run.q[:, 0].max() > upper + 0.1
