@@ -150,3 +150,36 @@ def test_peer_equals_generated_settled(spec_key, method, bridge, peer):
     for s, outs in zip(samples, run_peer_check(spec, samples, with_diag=True)):
         worst = max(worst, *(_rel(a, b) for a, b in zip(outs, gen.step(*s))))
     assert worst < RTOL, f"{spec_key}/{method}: worst relative error {worst:.3g}"
+
+
+@pytest.mark.parametrize("method,settle", [("classical", False), ("previous", True), ("proposed", False),
+                                           ("proposed", True)])
+def test_peer_equals_generated_with_limits_acting(method, settle, bridge, peer):
+    """limits (barrier, torque and rate clips) all acting, as in tests/test_limits.py; the
+    previous command and a settled previous call are random or real, tanks at and above E_min."""
+    from tests.test_limits import ACTING, paper, with_limits
+
+    spec = with_limits(paper(), ACTING, method, settle if method != "classical" else None)
+    gen = compiled_controller(spec)
+    num = NumericController(spec)
+    rng = np.random.default_rng([15, METHODS.index(method), int(settle)])
+    samples = []
+    for _ in range(N_SAMPLES):
+        q = spec.q0 + rng.uniform(-0.4, 0.4, spec.n)
+        dq = rng.normal(0.0, 1.0, spec.n)
+        xd = num.desired_at_q(spec.q0 + rng.uniform(-0.3, 0.3, spec.n))
+        state = gen.init(spec.q0)
+        if settle:  # a real previous call at a nearby q
+            _, state, _ = gen.step(q - 1e-3 * dq, dq, xd, 1e-3, state)
+        state[-spec.n:] += rng.normal(0.0, 3.0, spec.n)  # tau_command: a previous command
+        if method != "classical":
+            state[0] = rng.choice([spec.tank.E_min, spec.tank.E_min + 0.01, 5.0, spec.tank.E_max])
+        samples.append((q, dq, xd, 1e-3, state))
+    out = run_peer_check(spec, samples, with_diag=True)
+    worst = {"tau": 0.0, "state": 0.0, "diag": 0.0}
+    for s, (tau_p, st_p, d_p) in zip(samples, out):
+        tau_g, st_g, d_g = gen.step(*s)
+        worst["tau"] = max(worst["tau"], _rel(tau_p, tau_g))
+        worst["state"] = max(worst["state"], _rel(st_p, st_g))
+        worst["diag"] = max(worst["diag"], _rel(d_p, d_g))
+    assert max(worst.values()) < RTOL, f"limits/{method}: worst relative errors {worst}"

@@ -70,6 +70,16 @@ def peer_config(spec: Spec) -> str:
     lines.append("damping_limit none" if spec.damping_limit is None else f"damping_limit {float(spec.damping_limit)!r}")
     if settles(spec):
         lines.append("settle 1")
+    lim = spec.limits
+    if lim is not None:  # control-step.md, "Limits"
+        if lim.torque is not None:
+            lines.append(f"torque_limit {_nums(lim.torque)}")
+        if lim.torque_rate is not None:
+            lines.append(f"torque_rate {_nums(lim.torque_rate)}")
+        if lim.barrier is not None:
+            b = lim.barrier
+            lines.append(f"barrier {_nums(b.lower)} {_nums(b.upper)} {_nums(b.margin)} {_nums(b.stiffness)} "
+                         f"{_nums(b.damping)}")
     lines.append(f"tasks {len(spec.tasks)}")
     for task in spec.tasks:
         lines.append(f"task {task.type}  # {task.name}")

@@ -217,6 +217,12 @@ namespace
     double eps = 1e-3;  // singular_threshold of the singularity valve
     bool has_damping_limit = false;
     double damping_limit = 0.0;  // bound on dt |X_ii D_i|_F (the sampled-damping limit)
+    // limits (control-step.md, "Limits"): empty vectors = that limit off
+    std::vector<double> torque_max, torque_rate;  // [Nm], [Nm/s] per joint
+    std::vector<double> bar_lo, bar_hi, bar_margin, bar_k, bar_d;  // barrier per joint
+    bool limits = false;
+    int tau_command_off = -1;  // state offset of tau_command (rate limit)
+    int settle_diag = -1, limits_diag = -1;  // diag offsets of the settle and limits entries
     std::vector<TaskConfig> tasks;
     std::vector<int> frames;  // unique frame ids of the tasks (TaskConfig::slot indexes it)
     int nxd = 0, nstate = 0, ndiag = 0;
@@ -298,6 +304,9 @@ namespace
   //   singular_threshold EPS                   (default 1e-3)
   //   damping_limit C|none                     (default none)
   //   settle 0|1                               (default 0; proposed, previous)
+  //   torque_limit (nv values)                 (optional: |tau| bound [Nm])
+  //   torque_rate (nv values)                  (optional: |dtau|/dt bound [Nm/s])
+  //   barrier lower(nv) upper(nv) margin(nv) stiffness(nv) damping(nv)  (optional; inf: none)
   //   tasks R
   //   task position|orientation|joint          then keys, in any order after dim:
   //     dim m | frame ID | joint_v IDX | axes (m*3) | K (m*m) | D (m*m)
@@ -350,6 +359,25 @@ namespace
       }
       else if (key == "settle")
         cfg.settle = tk.integer("settle") != 0;
+      else if (key == "torque_limit" || key == "torque_rate" || key == "barrier")
+      {
+        if (cfg.nv <= 0)
+          throw std::runtime_error("config: 'nv' must come before " + key);
+        std::vector<std::vector<double> *> dst;
+        if (key == "torque_limit")
+          dst = {&cfg.torque_max};
+        else if (key == "torque_rate")
+          dst = {&cfg.torque_rate};
+        else
+          dst = {&cfg.bar_lo, &cfg.bar_hi, &cfg.bar_margin, &cfg.bar_k, &cfg.bar_d};
+        for (std::vector<double> * v : dst)
+        {
+          v->resize(cfg.nv);
+          for (int j = 0; j < cfg.nv; ++j)
+            (*v)[j] = tk.number(key.c_str());
+        }
+        cfg.limits = true;
+      }
       else if (key == "singular_threshold")
       {
         cfg.eps = tk.number("singular_threshold");
@@ -490,7 +518,18 @@ namespace
     {
       cfg.settle_off = st;
       cfg.nstate += 2 + model.nv + xd;
+      cfg.settle_diag = cfg.ndiag;
       cfg.ndiag += 3;
+    }
+    if (!cfg.torque_rate.empty())
+    {
+      cfg.tau_command_off = cfg.nstate;
+      cfg.nstate += model.nv;
+    }
+    if (cfg.limits)
+    {
+      cfg.limits_diag = cfg.ndiag;
+      cfg.ndiag += 6;
     }
     return cfg;
   }
@@ -644,6 +683,9 @@ namespace
     std::vector<double> dscale;  // per task: its factor on D_i
     std::vector<double> state_in;  // the state with the settled tank energy
     double law_P = 0.0, law_gamma = 1.0;  // this call's tank power before gamma, and gamma
+    VecN tau_law;  // law + barrier, before the torque and rate limits
+    double Vb = 0.0;  // barrier potential at this q [J]
+    double lim_kept = 0.0, lim_unacc = 0.0;  // the limits' dissipation and unaccounted energy [J]
 
     Peer(const Model & model_, const Config & cfg_)
     : model(model_)
@@ -658,7 +700,7 @@ namespace
       MatN * mats[] = {&M, &C, &J, &dJ, &LM, &Li, &B, &G, &Phi, &R, &Ri, &T1, &H, &Ht};
       for (MatN * p : mats)
         p->setZero(n, n);
-      VecN * vecs[] = {&g, &dqv, &xdot, &a, &b, &kappa, &F, &z, &tmp, &xhat_rate, &Mdq};
+      VecN * vecs[] = {&g, &dqv, &xdot, &a, &b, &kappa, &F, &z, &tmp, &xhat_rate, &Mdq, &tau_law};
       for (VecN * p : vecs)
         p->setZero(n);
       blk_end.assign(n, 0);
@@ -675,6 +717,7 @@ namespace
       dscale.assign(cfg.tasks.size(), 1.0);
       for (const TaskConfig & t : cfg.tasks)
         Dused.push_back(t.D);
+      state_in.assign(cfg.nstate, 0.0);  // sized here: the step must not allocate
     }
 
     // The sampled-damping limit: r_i = dt sqrt(tr((X_ii D_i)^2)), X_ii the diagonal block
@@ -974,6 +1017,7 @@ namespace
       robot_terms(q, dq);
       hierarchy();
       limit_damping(dt);
+      Vb = cfg.bar_k.empty() ? 0.0 : barrier_potential(q);
       double settled = 0.0, unsettled = 0.0, U = 0.0;
       if (cfg.settle)
       {
@@ -1039,8 +1083,122 @@ namespace
         diag[9 + i] = V[i];
         diag[9 + r + i] = dscale[i];
       }
+      lim_kept = lim_unacc = 0.0;
+      if (cfg.limits)
+        apply_limits(q, dq, dt, state, tau, state_next, diag);
       if (cfg.settle)
         record(q, xd, dt, state, tau, state_next, diag, U, settled, unsettled);
+    }
+
+    // A joint with a barrier: a finite limit and a stiffness or damping.
+    bool has_barrier(int j) const
+    {
+      return (std::isfinite(cfg.bar_lo[j]) || std::isfinite(cfg.bar_hi[j])) && (cfg.bar_k[j] > 0.0 || cfg.bar_d[j] > 0.0);
+    }
+
+    // Penetrations of the layers inside the lower and upper limit of joint j [rad].
+    void penetrations(int j, double qj, double * p_lo, double * p_hi) const
+    {
+      *p_lo = std::isfinite(cfg.bar_lo[j]) ? std::max(0.0, cfg.bar_margin[j] - (qj - cfg.bar_lo[j])) : 0.0;
+      *p_hi = std::isfinite(cfg.bar_hi[j]) ? std::max(0.0, cfg.bar_margin[j] - (cfg.bar_hi[j] - qj)) : 0.0;
+    }
+
+    double barrier_potential(const double * q) const
+    {
+      double V_b = 0.0, p_lo, p_hi;
+      for (int j = 0; j < n; ++j)
+        if (has_barrier(j))
+        {
+          penetrations(j, q[j], &p_lo, &p_hi);
+          V_b += 0.5 * cfg.bar_k[j] * (p_lo * p_lo + p_hi * p_hi);
+        }
+      return V_b;
+    }
+
+    // Barrier on top of the law's tau, then |tau| and rate clips; the tank pays the
+    // clipping's booked work dt dq^T (tau - tau_law) (state_next[0]); the six diag entries.
+    void apply_limits(const double * q, const double * dq, double dt, const double * state, double * tau,
+                      double * state_next, double * diag)
+    {
+      double P_b = 0.0, active = 0.0, sat = 0.0, rated = 0.0;
+      for (int j = 0; j < n; ++j)
+        tau_law[j] = tau[j];
+      if (!cfg.bar_k.empty())
+        for (int j = 0; j < n; ++j)
+        {
+          if (!has_barrier(j))
+            continue;
+          double p_lo, p_hi;
+          penetrations(j, q[j], &p_lo, &p_hi);
+          const bool inside = p_lo > 0.0 || p_hi > 0.0;
+          double d = cfg.bar_d[j];
+          if (cfg.has_damping_limit && d > 0.0)
+          {
+            double minv = 0.0;  // (M^-1)_jj = sum_i (L_M^-1)_ij^2
+            for (int i = j; i < n; ++i)
+              minv += Li(i, j) * Li(i, j);
+            const double ratio = dt * d * minv;
+            if (ratio > cfg.damping_limit)
+              d = cfg.damping_limit / ratio * d;
+          }
+          const double damp = inside ? d : 0.0;
+          tau_law[j] += cfg.bar_k[j] * (p_lo - p_hi) - damp * dq[j];
+          P_b += damp * dq[j] * dq[j];
+          active += inside ? 1.0 : 0.0;
+        }
+      double w = 0.0;
+      for (int j = 0; j < n; ++j)
+      {
+        double t = tau_law[j];
+        if (!cfg.torque_max.empty())
+        {
+          const double c = std::min(std::max(t, -cfg.torque_max[j]), cfg.torque_max[j]);
+          sat += c != t ? 1.0 : 0.0;
+          t = c;
+        }
+        if (!cfg.torque_rate.empty())
+        {
+          const double step = dt * cfg.torque_rate[j], last = state[cfg.tau_command_off + j];
+          const double l = std::min(std::max(t, last - step), last + step);
+          rated += l != t ? 1.0 : 0.0;
+          t = l;
+          if (!cfg.torque_max.empty())
+            t = std::min(std::max(t, -cfg.torque_max[j]), cfg.torque_max[j]);
+          state_next[cfg.tau_command_off + j] = t;
+        }
+        tau[j] = t;
+      }
+      for (int j = 0; j < n; ++j)
+        w += dq[j] * (tau[j] - tau_law[j]);
+      w *= dt;
+      double unacc = 0.0, discarded = 0.0;
+      if (cfg.method == CLASSICAL)
+      {
+        unacc = std::max(w, 0.0);
+        discarded = std::max(-w, 0.0);
+      }
+      else if (w > 0.0)
+      {
+        const double paid = std::min(w, std::max(state_next[0] - cfg.E_min, 0.0));
+        state_next[0] -= paid;
+        unacc = w - paid;
+      }
+      else
+      {
+        const double stored = std::min(-w, std::max(cfg.E_max - state_next[0], 0.0));
+        state_next[0] += stored;
+        discarded = -w - stored;
+      }
+      lim_kept = dt * P_b + discarded;
+      lim_unacc = unacc;
+      diag[0] += Vb;
+      double * o = diag + cfg.limits_diag;
+      o[0] = Vb;
+      o[1] = active;
+      o[2] = sat;
+      o[3] = rated;
+      o[4] = w;
+      o[5] = unacc;
     }
 
     // U(q) = -sum_j m_j g0^T c_j (world COM of body j) from data.oMi (computeCoriolisMatrix).
@@ -1075,7 +1233,7 @@ namespace
         state_in[k] = state[k];
       if (state[o] != 1.0)
         return;
-      double r = -U + springs_true(state + o + 2 + n) - state[o + 1];
+      double r = -U + springs_true(state + o + 2 + n) + Vb - state[o + 1];
       for (int i = 0; i < n; ++i)
         r += state[o + 2 + i] * q[i];
       const double E = state[0];
@@ -1123,7 +1281,7 @@ namespace
           V[i] = V_now;
         }
       }
-      double base = -U + Vx - hats - (state_next[0] - state[0]) - dt * kept;
+      double base = -U + Vx + Vb - hats - (state_next[0] - state[0]) - dt * kept - lim_kept + lim_unacc;
       for (int i = 0; i < n; ++i)
         base += tau[i] * q[i];
       state_next[o] = ready ? 1.0 : 0.0;
@@ -1132,9 +1290,9 @@ namespace
         state_next[o + 2 + i] = tau[i];
       for (int k = 0; k < cfg.nxd; ++k)
         state_next[o + 2 + n + k] = xd[k];
-      diag[cfg.ndiag - 3] = settled;
-      diag[cfg.ndiag - 2] = unsettled;
-      diag[cfg.ndiag - 1] = dt * kept;
+      diag[cfg.settle_diag] = settled;
+      diag[cfg.settle_diag + 1] = unsettled;
+      diag[cfg.settle_diag + 2] = dt * kept + lim_kept;
     }
 
     void step_previous(

@@ -43,7 +43,7 @@ def barrier(lim: Limits, q: np.ndarray, dq: np.ndarray, M: np.ndarray, dt: float
             damping_limit: float | None) -> BarrierResult:
     b = lim.barrier
     p_lo, p_hi = _penetrations(lim, q)
-    inside = (p_lo > 0) | (p_hi > 0)
+    inside = ((p_lo > 0) | (p_hi > 0)) & ((b.stiffness > 0) | (b.damping > 0))  # joints with a barrier
     d = b.damping.copy()
     if damping_limit is not None:  # a sampled damper on the joint's own mobility
         ratio = dt * d * np.diag(np.linalg.inv(M))
