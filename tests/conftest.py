@@ -2,7 +2,12 @@
 
 from __future__ import annotations
 
+import os
 import sys
+
+# Offscreen rendering (tests of renders, videos and the viewer still): MuJoCo picks its GL
+# backend when first imported, so choose EGL (CPU-only Mesa works) before any test imports it.
+os.environ.setdefault("MUJOCO_GL", "egl")
 
 import numpy as np
 import pytest

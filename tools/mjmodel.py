@@ -12,7 +12,9 @@
   placement (frames on the universe joint go on `<worldbody>`);
 * visual-only capsules (radius `VISUAL_RADIUS_M`) from each body origin to its children's
   origins (or to its sites for leaf bodies): group 1, no collisions, mass 0, and
-  `inertiafromgeom="false"`, so they never change the dynamics.
+  `inertiafromgeom="false"`, so they never change the dynamics;
+* optionally (`visuals=`, tankctl.tools.visuals) the robot's own meshes in place of the
+  capsules, under the same visual-only defaults.
 
 Options follow the comparison rules of design/toolchain.md: timestep 1e-3 s, RK4,
 gravity from `model.gravity`, contacts disabled, no joint limits, damping, armature and
@@ -101,8 +103,9 @@ def _capsules(ends: list[np.ndarray]) -> list[str]:
     return geoms or [f'<geom type="sphere" size="{VISUAL_RADIUS_M}"/>']
 
 
-def mjcf_from_model(model: pin.Model, sites: Sequence[str] = (), name: str = "robot") -> str:
-    """MJCF text of `model` (see the module docstring) with a `<site>` per frame in `sites`.
+def mjcf_from_model(model: pin.Model, sites: Sequence[str] = (), name: str = "robot", visuals=None) -> str:
+    """MJCF text of `model` (see the module docstring) with a `<site>` per frame in `sites`;
+    `visuals` (a tankctl.tools.visuals.Visuals) replaces the capsules of the bodies it covers.
 
     Raises TankctlError for unknown frames, unsupported joint types, massless moving
     bodies, or a joint order that MuJoCo's depth-first numbering would change.
@@ -148,13 +151,18 @@ def mjcf_from_model(model: pin.Model, sites: Sequence[str] = (), name: str = "ro
             f"{indent}  {_inertial(model, j)}",
             f'{indent}  <joint name={quoteattr(model.names[j])} type="{kind}" pos="0 0 0" axis="{_num(axis)}"/>',
         ]
-        lines += [f"{indent}  {g}" for g in _capsules(ends or site_ends[j])]
+        mine = visuals.geoms.get(j, []) if visuals is not None else []
+        if not mine or j in visuals.capsule_joints:
+            lines += [f"{indent}  {g}" for g in _capsules(ends or site_ends[j])]
+        lines += [f"{indent}  {g}" for g in mine]
         lines += [f"{indent}  {s}" for s in site_lines[j]]
         for c in children[j]:
             lines += body(c, indent + "  ")
         return lines + [f"{indent}</body>"]
 
     world = [f"    {s}" for s in site_lines[0]]
+    world += [f"    {g}" for g in (visuals.geoms.get(0, []) if visuals is not None else [])]
+    assets = ["  <asset>", *(f"    {a}" for a in visuals.assets), "  </asset>"] if visuals and visuals.assets else []
     for c in children[0]:
         world += body(c, "    ")
     return "\n".join(
@@ -168,6 +176,7 @@ def mjcf_from_model(model: pin.Model, sites: Sequence[str] = (), name: str = "ro
             '    <joint damping="0" armature="0" frictionloss="0" stiffness="0"/>',
             '    <geom contype="0" conaffinity="0" group="1" mass="0" rgba="0.6 0.6 0.7 1"/>',
             "  </default>",
+            *assets,
             "  <worldbody>",
             *world,
             "  </worldbody>",
@@ -177,11 +186,11 @@ def mjcf_from_model(model: pin.Model, sites: Sequence[str] = (), name: str = "ro
     )
 
 
-def mujoco_model(model: pin.Model, sites: Sequence[str] = (), name: str = "robot"):
-    """Compiled `mujoco.MjModel` of `mjcf_from_model(model, sites, name)`."""
+def mujoco_model(model: pin.Model, sites: Sequence[str] = (), name: str = "robot", visuals=None):
+    """Compiled `mujoco.MjModel` of `mjcf_from_model(model, sites, name, visuals)`."""
     import mujoco
 
-    xml = mjcf_from_model(model, sites, name)
+    xml = mjcf_from_model(model, sites, name, visuals)
     try:
         return mujoco.MjModel.from_xml_string(xml)
     except ValueError as exc:  # MuJoCo's compiler errors

@@ -1,6 +1,7 @@
 """Offscreen pictures of a closed-loop run (MuJoCo's renderer on EGL, CPU-only Mesa works).
 
-The robot is drawn with the MJCF's visual capsules, plus a floor and lights added here;
+The robot is drawn with the MJCF's visual geoms (its own meshes with tankctl.tools.visuals,
+else capsules), plus a floor and lights added here;
 the dynamics model is untouched (visual elements have no mass and no contacts).
 """
 

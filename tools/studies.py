@@ -109,11 +109,11 @@ def main_demo(out_dir: Path) -> int:
 
 def render_study(spec_name: str, path: Path) -> Path:
     """A filmstrip of the three methods' runs (generated backend), rendered offscreen."""
-    from .mjmodel import mjcf_from_model
     from .render import filmstrip
+    from .visuals import robot_mjcf
 
     spec = load_spec(spec_name)
     runs = {m: run(spec.with_method(m), "generated", None, False) for m in METHODS}
-    mjcf = mjcf_from_model(robot_for(spec.robot).model, sites=sorted({t.frame for t in spec.tasks if t.frame}))
+    mjcf = robot_mjcf(robot_for(spec.robot), sorted({t.frame for t in spec.tasks if t.frame}), spec.name, sys.stdout)
     times = [0.0, 2.1, 2.3, 2.6, spec.scenario.duration_s]
     return filmstrip(runs, times, mjcf, path)
