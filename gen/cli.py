@@ -15,6 +15,7 @@ EPILOG = """examples:
   tankctl generate my_robot.yaml -o out/    C for your spec
   tankctl simulate double_pendulum_paper --method all --backend both
   tankctl simulate --interaction            wall, spring and push: the energy audit
+  tankctl simulate --method proposed --video  an MP4 of the run with the tank overlay
   tankctl bench --json bench.json           step and build times, C vs Python vs C++ peer
   tankctl example-spec > my_robot.yaml      a commented spec to start from
 """
@@ -59,13 +60,14 @@ def cmd_simulate(args) -> int:
         return main_interaction(Path(args.out), spec_name=args.spec or "panda_paper")
     from tankctl.tools.studies import main_simulate
 
-    return main_simulate(args.spec, args.method, args.backend, args.duration, Path(args.out))
+    return main_simulate(args.spec, args.method, args.backend, args.duration, Path(args.out), args.video,
+                         args.fps, args.video_speed)
 
 
 def cmd_demo(args) -> int:
     from tankctl.tools.studies import main_demo
 
-    return main_demo(Path(args.out))
+    return main_demo(Path(args.out), video=not args.no_video)
 
 
 def cmd_bench(args) -> int:
@@ -122,6 +124,11 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--backend", default="generated", help="generated | numeric | both (default: generated)")
     p.add_argument("--duration", type=float, default=None, metavar="SECONDS", help="override the scenario duration")
     p.add_argument("--out", default="out", metavar="DIR", help="output folder (default: out)")
+    p.add_argument("--video", action="store_true",
+                   help="also write SPEC_video.mp4: the methods side by side with E_t, alpha and the task errors")
+    p.add_argument("--fps", type=float, default=25.0, help="video frames per second (default 25)")
+    p.add_argument("--video-speed", type=float, default=1.0, metavar="X",
+                   help="simulated seconds per video second (default 1: real time; 0.25: 4x slower)")
     p.add_argument("--interaction", action="store_true",
                    help="instead: the end effector meets a wall, a spring-damper and a push; energy audit per law")
     p.set_defaults(func=cmd_simulate)
@@ -130,6 +137,7 @@ def parser() -> argparse.ArgumentParser:
                        description="Generate the Panda controller, run IV-B for all three methods with the "
                        "generated and the numeric backends, write figures and the table, print the agreement.")
     p.add_argument("--out", default="out/demo", metavar="DIR", help="output folder (default: out/demo)")
+    p.add_argument("--no-video", action="store_true", help="skip the video (rendering takes ~1 min on a CPU)")
     p.set_defaults(func=cmd_demo)
 
     p = sub.add_parser("bench", help="benchmark: step time (C, Python, numeric, C++ peer) and build time",

@@ -24,12 +24,12 @@ def _scene_xml(mjcf: str) -> str:
     assets = ET.SubElement(root, "asset")
     ET.SubElement(assets, "texture", name="grid", type="2d", builtin="checker", width="512", height="512",
                   rgb1="0.92 0.92 0.92", rgb2="0.82 0.82 0.85")
-    ET.SubElement(assets, "material", name="grid", texture="grid", texrepeat="8 8")
+    ET.SubElement(assets, "material", name="grid", texture="grid", texrepeat="20 20")
     ET.SubElement(assets, "texture", type="skybox", builtin="gradient", rgb1="1 1 1", rgb2="0.78 0.84 0.92",
                   width="256", height="256")
     world = root.find("worldbody")
     ET.SubElement(world, "light", pos="1 -1 2.5", dir="-0.4 0.4 -1", diffuse="0.6 0.6 0.6")
-    ET.SubElement(world, "geom", type="plane", size="2 2 0.01", material="grid", contype="0", conaffinity="0")
+    ET.SubElement(world, "geom", name="tk_floor", type="plane", size="5 5 0.01", material="grid", contype="0", conaffinity="0")
     return ET.tostring(root, encoding="unicode")
 
 
@@ -48,22 +48,55 @@ def _renderer(mjcf: str, width: int, height: int):
     return mujoco, model, renderer
 
 
+class Offscreen:
+    """One offscreen renderer of an MJCF scene: `image(q)` draws the robot at configuration q.
+
+    The camera looks at `lookat` [m, world] from `distance` [m]; with lookat=None it frames
+    the robot's bodies at the first configuration drawn (any robot, not only the Panda).
+    """
+
+    def __init__(self, mjcf: str, width: int = 480, height: int = 400, lookat=None, distance: float | None = None,
+                 azimuth: float = 100.0, elevation: float = -12.0, shadows: bool = True):
+        self.mujoco, self.model, self.renderer = _renderer(mjcf, width, height)
+        # Shadows read well but cost ~4x per frame on CPU Mesa (0.29 vs 0.08 s at 480 x 360).
+        self.renderer.scene.flags[self.mujoco.mjtRndFlag.mjRND_SHADOW] = shadows
+        self.data = self.mujoco.MjData(self.model)
+        self.cam = self.mujoco.MjvCamera()
+        self.cam.azimuth, self.cam.elevation = azimuth, elevation
+        self._lookat, self._distance = lookat, distance
+        self._framed = False
+
+    def _frame(self) -> None:
+        pts = np.vstack([self.data.xpos, self.data.site_xpos])  # body origins (and the base), sites
+        lo, hi = pts.min(axis=0), pts.max(axis=0)
+        centre, radius = 0.5 * (lo + hi), 0.5 * float(np.linalg.norm(hi - lo))
+        self.cam.lookat[:] = centre if self._lookat is None else self._lookat
+        self.cam.distance = self._distance if self._distance is not None else max(0.6, 2.4 * radius + 0.4)
+        if lo[2] < -0.01:  # a hanging robot (below its base): no floor
+            floor = self.mujoco.mj_name2id(self.model, self.mujoco.mjtObj.mjOBJ_GEOM, "tk_floor")
+            self.model.geom_rgba[floor, 3], self.model.geom_matid[floor] = 0.0, -1
+        self._framed = True
+
+    def image(self, q) -> np.ndarray:
+        """RGB image (height x width x 3, uint8) of the robot at q."""
+        self.data.qpos[:] = q
+        self.mujoco.mj_forward(self.model, self.data)
+        if not self._framed:
+            self._frame()
+        self.renderer.update_scene(self.data, camera=self.cam)
+        return self.renderer.render().copy()
+
+    def close(self) -> None:
+        self.renderer.close()
+
+
 def render_frames(mjcf: str, qs: np.ndarray, width: int = 480, height: int = 400,
                   lookat=(0.3, 0.0, 0.4), distance: float = 1.45, azimuth: float = 100.0,
                   elevation: float = -12.0) -> list[np.ndarray]:
     """RGB images (height x width x 3, uint8) of the robot at each configuration in qs."""
-    mujoco, model, renderer = _renderer(mjcf, width, height)
-    data = mujoco.MjData(model)
-    cam = mujoco.MjvCamera()
-    cam.lookat[:] = lookat
-    cam.distance, cam.azimuth, cam.elevation = distance, azimuth, elevation
-    frames = []
-    for q in qs:
-        data.qpos[:] = q
-        mujoco.mj_forward(model, data)
-        renderer.update_scene(data, camera=cam)
-        frames.append(renderer.render().copy())
-    renderer.close()
+    view = Offscreen(mjcf, width, height, lookat, distance, azimuth, elevation)
+    frames = [view.image(q) for q in qs]
+    view.close()
     return frames
 
 

@@ -64,11 +64,7 @@ def report(runs: dict[tuple[str, str], Run], out_dir: Path, stream=sys.stdout) -
     files: list[Path] = []
     for r in runs.values():
         files += write_log(r, out_dir)
-    by_method: dict[str, Run] = {}
-    for (m, b), r in runs.items():  # figures from the generated runs where there are both
-        if m not in by_method or b == "generated":
-            by_method[m] = r
-    files += study_figures(by_method, out_dir)
+    files += study_figures(_by_method(runs), out_dir)  # the generated runs where there are both
     spec = next(iter(runs.values())).spec
     agree = agreement(runs)
     text = results_markdown(spec, [summarize(r) for r in runs.values()], agree or None)
@@ -84,36 +80,78 @@ def report(runs: dict[tuple[str, str], Run], out_dir: Path, stream=sys.stdout) -
     return text, files
 
 
+def _by_method(runs: dict[tuple[str, str], Run]) -> dict[str, Run]:
+    """One run per method: the generated backend's where there are both."""
+    out: dict[str, Run] = {}
+    for (m, b), r in runs.items():
+        if m not in out or b == "generated":
+            out[m] = r
+    return out
+
+
+def write_video(runs: dict[tuple[str, str], Run], out_dir: Path, fps: float = 25.0, speed: float = 1.0,
+                stream=sys.stdout) -> Path:
+    """`<spec>_video.mp4` in out_dir: the methods side by side with the tank overlay
+    (tankctl.tools.video); prints which geometry the robot got and the video's figures."""
+    from .video import video_of_runs
+    from .visuals import robot_mjcf
+
+    by_method = _by_method(runs)
+    spec = next(iter(by_method.values())).spec
+    mjcf = robot_mjcf(robot_for(spec.robot), sorted({t.frame for t in spec.tasks if t.frame}), spec.name, stream)
+    res = video_of_runs(by_method, mjcf, Path(out_dir) / f"{spec.name}_video", fps=fps, speed=speed)
+    stream.write(res.summary() + ("" if res.path.suffix == ".mp4" else " (PyAV not installed: "
+                                  "pip install 'tankctl[video]' for MP4)") + "\n")
+    stream.flush()
+    return res.path
+
+
 def main_simulate(spec_name_or_path: str | None, method: str, backend: str, duration: float | None,
-                  out_dir: Path) -> int:
-    """Simulate, log, plot and tabulate; the exit code is 1 if any controller step failed."""
+                  out_dir: Path, video: bool = False, fps: float = 25.0, speed: float = 1.0) -> int:
+    """Simulate, log, plot and tabulate (and with `video`, write the video); the exit
+    code is 1 if any controller step failed."""
+    return _simulate(spec_name_or_path, method, backend, duration, Path(out_dir), video, fps, speed)[0]
+
+
+def _simulate(spec_name_or_path, method, backend, duration, out_dir: Path, video: bool, fps: float = 25.0,
+              speed: float = 1.0) -> tuple[int, dict]:
+    from .video import frame_times
+
     methods, backends = _methods(method), _backends(backend)
+    if video:
+        frame_times(1.0, fps, speed)  # bad fps/speed: fail before the runs
     runs = run_study(spec_name_or_path, methods, backends, duration)
-    report(runs, Path(out_dir))
+    report(runs, out_dir)
+    if video:
+        write_video(runs, out_dir, fps, speed)
     failed = {k: int(r.failed.sum()) for k, r in runs.items() if not r.ok}
     for (m, b), n in failed.items():
         sys.stderr.write(f"tankctl: {m} ({b}): {n} controller steps failed (error status, fallback torque)\n")
-    return 1 if failed else 0
+    return (1 if failed else 0), runs
 
 
-def main_demo(out_dir: Path) -> int:
-    """The Panda study of the paper (IV-B): all three methods, both backends, and a picture."""
-    code = main_simulate("panda_paper", "all", "both", None, Path(out_dir))
+def main_demo(out_dir: Path, video: bool = True) -> int:
+    """The Panda study of the paper (IV-B): all three methods, both backends, a filmstrip
+    and (unless video=False) the side-by-side video."""
+    out_dir = Path(out_dir)
+    code, runs = _simulate("panda_paper", "all", "both", None, out_dir, False)
     try:
-        path = render_study("panda_paper", Path(out_dir) / "panda_filmstrip.png")
+        path = render_study(runs, out_dir / "panda_filmstrip.png")
         print(f"rendered {path}")
+        if video:
+            write_video(runs, out_dir)
     except TankctlError as exc:
         print(f"no picture: {exc}")
     return code
 
 
-def render_study(spec_name: str, path: Path) -> Path:
-    """A filmstrip of the three methods' runs (generated backend), rendered offscreen."""
+def render_study(runs: dict[tuple[str, str], Run], path: Path) -> Path:
+    """A filmstrip of the methods' runs (generated backend where there are both), rendered offscreen."""
     from .render import filmstrip
     from .visuals import robot_mjcf
 
-    spec = load_spec(spec_name)
-    runs = {m: run(spec.with_method(m), "generated", None, False) for m in METHODS}
+    by_method = _by_method(runs)
+    spec = next(iter(by_method.values())).spec
     mjcf = robot_mjcf(robot_for(spec.robot), sorted({t.frame for t in spec.tasks if t.frame}), spec.name, sys.stdout)
     times = [0.0, 2.1, 2.3, 2.6, spec.scenario.duration_s]
-    return filmstrip(runs, times, mjcf, path)
+    return filmstrip(by_method, times, mjcf, path)

@@ -1,0 +1,65 @@
+"""Videos of runs (tankctl.tools.video): an MP4 that decodes to the expected frame count
+and size, a GIF fallback, the overlay cursor moving with time, and clear errors."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import av
+import numpy as np
+import pytest
+from PIL import Image
+
+from tankctl.errors import TankctlError
+from tankctl.spec.load import load_spec, robot_for
+from tankctl.tools.simulate import run
+from tankctl.tools.video import HEADER_H, PANEL_H, frame_times, video_of_runs
+from tankctl.tools.visuals import robot_mjcf
+
+DURATION_S, FPS = 0.4, 10.0  # short runs: 0.4 s of the double pendulum study, 5 frames
+
+
+@pytest.fixture(scope="module")
+def runs():
+    spec = load_spec("double_pendulum_paper")
+    return {m: run(spec.with_method(m), "numeric", DURATION_S, False) for m in ("classical", "proposed")}
+
+
+@pytest.fixture(scope="module")
+def mjcf(runs):
+    spec = next(iter(runs.values())).spec
+    return robot_mjcf(robot_for(spec.robot), ["tip"])
+
+
+def test_frame_times():
+    assert np.allclose(frame_times(1.0, 10.0, 1.0), np.arange(11) / 10)
+    assert np.allclose(frame_times(1.0, 10.0, 0.5), np.arange(21) / 20)  # slowed 2x: twice the frames
+    with pytest.raises(TankctlError, match="fps"):
+        frame_times(1.0, 0.0, 1.0)
+
+
+def test_mp4_decodes_to_expected_frames(runs, mjcf, tmp_path):
+    width, height = 320, 240
+    res = video_of_runs(runs, mjcf, tmp_path / "dp", fps=FPS, width=width, height=height)
+    expected = len(frame_times(float(runs["classical"].t[-1]), FPS, 1.0))
+    assert res.path == tmp_path / "dp.mp4" and res.frames == expected == 4  # t = 0, 0.1, 0.2, 0.3 (last sample 0.399 s)
+    with av.open(str(res.path)) as container:
+        frames = [f.to_ndarray(format="rgb24") for f in container.decode(video=0)]
+    assert len(frames) == expected
+    assert frames[0].shape == (HEADER_H + height + PANEL_H, 2 * width, 3)
+    assert res.bytes == res.path.stat().st_size > 1000
+    # The cursor (red, drawn per frame) moves: consecutive frames differ in the panel.
+    panel = slice(HEADER_H + height, None)
+    assert np.abs(frames[-1][panel].astype(int) - frames[0][panel].astype(int)).max() > 100
+
+
+def test_gif_fallback(runs, mjcf, tmp_path):
+    res = video_of_runs({"proposed": runs["proposed"]}, mjcf, tmp_path / "dp", fps=FPS, speed=0.5,
+                        width=160, height=120, encoder="gif")
+    with Image.open(res.path) as gif:
+        assert res.path.suffix == ".gif" and gif.n_frames == res.frames == 8  # slowed 2x
+
+
+def test_unknown_encoder(runs, mjcf, tmp_path):
+    with pytest.raises(TankctlError, match="valid encoders are: mp4, gif"):
+        video_of_runs(runs, mjcf, Path(tmp_path / "x"), encoder="webm")
