@@ -16,6 +16,7 @@ EPILOG = """examples:
   tankctl simulate double_pendulum_paper --method all --backend both
   tankctl simulate --interaction            wall, spring and push: the energy audit
   tankctl simulate --method proposed --video  an MP4 of the run with the tank overlay
+  tankctl view --method proposed            push the arm with the mouse, watch the tank
   tankctl bench --json bench.json           step and build times, C vs Python vs C++ peer
   tankctl example-spec > my_robot.yaml      a commented spec to start from
 """
@@ -68,6 +69,29 @@ def cmd_demo(args) -> int:
     from tankctl.tools.studies import main_demo
 
     return main_demo(Path(args.out), video=not args.no_video)
+
+
+def cmd_view(args) -> int:
+    from .spec.load import load_spec
+
+    spec = load_spec(args.spec)
+    if args.method:
+        spec = spec.with_method(args.method)
+    if args.still:
+        from tankctl.tools.viewer import still
+
+        path, audit = still(spec, Path(args.still), backend=args.backend)
+        print(f"rendered {path}: {spec.method}, TCP pushed 20 N down for 0.3 s; W_ext = {audit.W_ext:.4g} J, "
+              f"max rise of the energy margin {audit.max_rise:.3g} J")
+        return 0
+    # the interactive viewer needs GLFW, not the offscreen EGL default of main()
+    if "mujoco" not in sys.modules:
+        import os
+
+        os.environ["MUJOCO_GL"] = "glfw"
+    from tankctl.tools.viewer import view
+
+    return view(spec, args.backend)
 
 
 def cmd_bench(args) -> int:
@@ -139,6 +163,18 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="out/demo", metavar="DIR", help="output folder (default: out/demo)")
     p.add_argument("--no-video", action="store_true", help="skip the video (rendering takes ~1 min on a CPU)")
     p.set_defaults(func=cmd_demo)
+
+    p = sub.add_parser("view", help="live MuJoCo viewer with the controller in the loop: push the arm, watch the tank",
+                       description="Open MuJoCo's interactive viewer on the spec's robot with the generated "
+                       "controller at the spec's sample time in real time. Double-click a link and Ctrl + right-drag "
+                       "to push it; the top-left panel shows E_t, alpha, S and the task errors. Keys: N next set-point, "
+                       "L next law, Home reset. Needs a display; --still renders the scene offscreen instead.")
+    _spec_arg(p)
+    p.add_argument("--method", choices=("classical", "previous", "proposed"), help="override the spec's method")
+    p.add_argument("--backend", default="generated", choices=("generated", "numeric"),
+                   help="controller in the loop (default: generated)")
+    p.add_argument("--still", metavar="PNG", help="instead: push the TCP headless for 0.3 s and render the scene")
+    p.set_defaults(func=cmd_view)
 
     p = sub.add_parser("bench", help="benchmark: step time (C, Python, numeric, C++ peer) and build time",
                        description="Measure NAME_step in a C loop (median, p99), through the Python runtime, the "

@@ -77,13 +77,16 @@ class Offscreen:
             self.model.geom_rgba[floor, 3], self.model.geom_matid[floor] = 0.0, -1
         self._framed = True
 
-    def image(self, q) -> np.ndarray:
-        """RGB image (height x width x 3, uint8) of the robot at q."""
+    def image(self, q, decorate=None) -> np.ndarray:
+        """RGB image (height x width x 3, uint8) of the robot at q; `decorate(scene)` may add
+        geoms (arrows, markers) to the MjvScene before it is drawn."""
         self.data.qpos[:] = q
         self.mujoco.mj_forward(self.model, self.data)
         if not self._framed:
             self._frame()
         self.renderer.update_scene(self.data, camera=self.cam)
+        if decorate is not None:
+            decorate(self.renderer.scene)
         return self.renderer.render().copy()
 
     def close(self) -> None:
