@@ -85,3 +85,16 @@ def test_view_without_display_is_one_line(monkeypatch, capsys):
     assert main(["view"]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("tankctl: error: no display") and "\n" not in err
+
+
+def test_still_renders_the_pushed_scene(tmp_path):
+    """`tankctl view --still`: a PNG of the viewer scene (640 x 480 render + 300 px readout)
+    after the headless push, whose audit holds."""
+    from PIL import Image
+
+    path, audit = still(load_spec("panda_paper"), tmp_path / "view.png")
+    with Image.open(path) as img:
+        assert img.size == (940, 480)
+        rgb = np.asarray(img.convert("RGB")).astype(int)
+    assert np.sum((rgb[..., 0] > 180) & (rgb[..., 1] < 80) & (rgb[..., 2] < 80)) > 50  # the red push arrow
+    assert audit.max_rise <= it.PASSIVE_TOL_J["proposed"] and audit.W_ext > 0.5

@@ -268,14 +268,15 @@ def still(spec: Spec, path, push_n=(0.0, 0.0, -20.0), push_s: float = 0.3, backe
     sid = mj.mj_name2id(loop.model, mj.mjtObj.mjOBJ_SITE, loop.sites[0])
     force = np.asarray(push_n, dtype=float)
 
-    def arrow(scene):  # the push, 2 cm per N, ending at the TCP
+    def arrow(scene):  # the push, 2 cm per N, from the TCP along the force
         if scene.ngeom >= scene.maxgeom or not np.any(force):
             return
         g = scene.geoms[scene.ngeom]
         mj.mjv_initGeom(g, mj.mjtGeom.mjGEOM_ARROW, np.zeros(3), np.zeros(3), np.zeros(9),
                         np.array([0.9, 0.15, 0.1, 1.0], dtype=np.float32))
         tip = d.site_xpos[sid].copy()
-        mj.mjv_connector(g, mj.mjtGeom.mjGEOM_ARROW, 0.012, tip - 0.01 * force, tip)
+        mj.mjv_connector(g, mj.mjtGeom.mjGEOM_ARROW, 0.012, tip, tip + 0.02 * force)
+        g.category = mj.mjtCatBit.mjCAT_DECOR  # an uncategorised geom is not drawn
         scene.ngeom += 1
 
     view = Offscreen(loop.mjcf, width, height)
