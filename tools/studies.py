@@ -92,14 +92,17 @@ def _by_method(runs: dict[tuple[str, str], Run]) -> dict[str, Run]:
 def write_video(runs: dict[tuple[str, str], Run], out_dir: Path, fps: float = 25.0, speed: float = 1.0,
                 stream=sys.stdout) -> Path:
     """`<spec>_video.mp4` in out_dir: the methods side by side with the tank overlay
-    (tankctl.tools.video); prints which geometry the robot got and the video's figures."""
+    (tankctl.tools.video), and `<spec>_video.png`, its frame 0.2 s after the first set-point
+    change (else mid-run); prints which geometry the robot got and the video's figures."""
     from .video import video_of_runs
     from .visuals import robot_mjcf
 
     by_method = _by_method(runs)
     spec = next(iter(by_method.values())).spec
     mjcf = robot_mjcf(robot_for(spec.robot), sorted({t.frame for t in spec.tasks if t.frame}), spec.name, stream)
-    res = video_of_runs(by_method, mjcf, Path(out_dir) / f"{spec.name}_video", fps=fps, speed=speed)
+    first = next(iter(by_method.values()))
+    poster = first.setpoint_times[0] + 0.2 if first.setpoint_times else 0.5 * float(first.t[-1])
+    res = video_of_runs(by_method, mjcf, Path(out_dir) / f"{spec.name}_video", fps=fps, speed=speed, poster_s=poster)
     stream.write(res.summary() + ("" if res.path.suffix == ".mp4" else " (PyAV not installed: "
                                   "pip install 'tankctl[video]' for MP4)") + "\n")
     stream.flush()

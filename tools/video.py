@@ -121,15 +121,21 @@ class _Panel:
         return img
 
 
+def font(size: int):
+    """Pillow's bundled scalable font at `size` px (its bitmap font before Pillow 10.1)."""
+    from PIL import ImageFont
+
+    try:
+        return ImageFont.load_default(size=size)
+    except TypeError:
+        return ImageFont.load_default()
+
+
 def _header(text: str, width: int) -> np.ndarray:
-    from PIL import Image, ImageDraw, ImageFont
+    from PIL import Image, ImageDraw
 
     img = Image.new("RGB", (width, HEADER_H), (255, 255, 255))
-    try:
-        font = ImageFont.load_default(size=13)
-    except TypeError:  # Pillow < 10.1: bitmap font only
-        font = ImageFont.load_default()
-    ImageDraw.Draw(img).multiline_text((6, 4), text, fill=(20, 20, 20), font=font, spacing=3)
+    ImageDraw.Draw(img).multiline_text((6, 4), text, fill=(20, 20, 20), font=font(13), spacing=3)
     return np.asarray(img)
 
 
@@ -179,10 +185,12 @@ class _Writer:
 
 
 def video_of_runs(runs: dict, mjcf: str, path: Path, fps: float = 25.0, speed: float = 1.0, width: int = 480,
-                  height: int = 360, encoder: str = "mp4", shadows: bool = False) -> VideoResult:
+                  height: int = 360, encoder: str = "mp4", shadows: bool = False, progress: bool = True,
+                  poster_s: float | None = None) -> VideoResult:
     """Write the video of the module docstring (MP4, or GIF with encoder="gif" or without
     PyAV) and return what was written and how long it took. Shadows are off by default: they
-    make each CPU-rendered frame ~4x slower."""
+    make each CPU-rendered frame ~4x slower. With `poster_s`, the frame nearest that simulated
+    time [s] is also saved as a PNG beside the video (`<name>.png`)."""
     from .plots import LABELS
     from .render import Offscreen
 
@@ -194,9 +202,15 @@ def video_of_runs(runs: dict, mjcf: str, path: Path, fps: float = 25.0, speed: f
     panels = {lab: _Panel(r, width, f"{r.spec.name}: {LABELS.get(lab, lab)}") for lab, r in runs.items()}
     view = Offscreen(mjcf, width, height, shadows=shadows)
     writer = _Writer(Path(path), fps, (width * len(runs), HEADER_H + height + PANEL_H), encoder)
+    poster_i = None if poster_s is None else int(np.argmin(np.abs(times - poster_s)))
     render_s = encode_s = 0.0
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(times), desc=f"video {writer.path.name}", unit="frame", leave=False, mininterval=0.5)
     try:
-        for t in times:
+        for i, t in enumerate(times):
             columns = []
             for lab, r in runs.items():
                 k = min(int(round(t / r.spec.sample_time_s)), len(r.t) - 1)
@@ -208,8 +222,16 @@ def video_of_runs(runs: dict, mjcf: str, path: Path, fps: float = 25.0, speed: f
                 encode_s += time.perf_counter() - w1
             w1 = time.perf_counter()
             writer.add(np.hstack(columns))
+            if i == poster_i:
+                from PIL import Image
+
+                Image.fromarray(np.hstack(columns)).save(Path(path).with_suffix(".png"))
             encode_s += time.perf_counter() - w1
+            if bar is not None:
+                bar.update(1)
     finally:
+        if bar is not None:
+            bar.close()
         w1 = time.perf_counter()
         writer.close()
         view.close()

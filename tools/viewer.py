@@ -255,9 +255,10 @@ def still(spec: Spec, path, push_n=(0.0, 0.0, -20.0), push_s: float = 0.3, backe
     Returns (path, the loop's audit)."""
     from pathlib import Path
 
-    from PIL import Image, ImageDraw, ImageFont
+    from PIL import Image, ImageDraw
 
     from .render import Offscreen
+    from .video import font
 
     loop = LiveLoop(spec, backend)
     steps = int(round(push_s / loop.dt))
@@ -285,15 +286,11 @@ def still(spec: Spec, path, push_n=(0.0, 0.0, -20.0), push_s: float = 0.3, backe
     view.close()
     labels, values = loop.hud()
     panel = Image.new("RGB", (300, height), (250, 250, 250))
-    draw = ImageDraw.Draw(panel)
-    try:
-        font = ImageFont.load_default(size=14)
-    except TypeError:  # Pillow < 10.1
-        font = ImageFont.load_default()
-    draw.text((12, 12), f"tankctl view {spec.name}", fill=(0, 0, 0), font=font)
-    draw.multiline_text((12, 44), labels, fill=(60, 60, 60), font=font, spacing=6)
+    draw, f14 = ImageDraw.Draw(panel), font(14)
+    draw.text((12, 12), f"tankctl view {spec.name}", fill=(0, 0, 0), font=f14)
+    draw.multiline_text((12, 44), labels, fill=(60, 60, 60), font=f14, spacing=6)
     draw.multiline_text((170, 44), values.replace("N set-point, L law, Home reset", "N, L, Home"),
-                        fill=(0, 0, 0), font=font, spacing=6)
+                        fill=(0, 0, 0), font=f14, spacing=6)
     out = Image.new("RGB", (width + panel.width, height))
     out.paste(Image.fromarray(img), (0, 0))
     out.paste(panel, (width, 0))

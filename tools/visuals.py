@@ -25,8 +25,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
-import numpy as np
 import pinocchio as pin
+
+from .mjmodel import _num, _pose  # one number format and pose convention for the whole MJCF
 
 READABLE_MESHES = (".stl", ".obj")
 KINDS = ("visual", "collision", "capsules")
@@ -37,15 +38,6 @@ MATERIALS = (
     ("tk_light", "0.86 0.87 0.89 1", "0.5", "0.4"),
     ("tk_dark", "0.30 0.32 0.36 1", "0.4", "0.5"),
 )
-
-
-def _num(values) -> str:
-    return " ".join(f"{float(x):.17g}" for x in np.ravel(values))
-
-
-def _pose(placement: pin.SE3) -> str:
-    x, y, z, w = pin.Quaternion(placement.rotation).coeffs()
-    return f'pos="{_num(placement.translation)}" quat="{_num((w, x, y, z))}"'
 
 
 @dataclass
