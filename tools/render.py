@@ -16,7 +16,8 @@ import numpy as np
 from tankctl.errors import TankctlError
 
 
-def _scene_xml(mjcf: str) -> str:
+def scene_xml(mjcf: str) -> str:
+    """`mjcf` with the floor, lights and sky of every tankctl picture (visual only)."""
     root = ET.fromstring(mjcf)
     visual = ET.SubElement(root, "visual")
     ET.SubElement(visual, "headlight", ambient="0.35 0.35 0.35", diffuse="0.5 0.5 0.5")
@@ -37,7 +38,7 @@ def _renderer(mjcf: str, width: int, height: int):
     os.environ.setdefault("MUJOCO_GL", "egl")
     import mujoco
 
-    model = mujoco.MjModel.from_xml_string(_scene_xml(mjcf))
+    model = mujoco.MjModel.from_xml_string(scene_xml(mjcf))
     try:
         renderer = mujoco.Renderer(model, height, width)
     except Exception as exc:  # no GL context: say what would make it work
@@ -46,6 +47,19 @@ def _renderer(mjcf: str, width: int, height: int):
             "(Debian: libegl-mesa0 libgl1-mesa-dri) or OSMesa with MUJOCO_GL=osmesa"
         ) from None
     return mujoco, model, renderer
+
+
+def frame_camera(mujoco, model, data, cam, lookat=None, distance: float | None = None) -> None:
+    """Point the free camera `cam` at the robot's bodies and sites in `data` (after
+    kinematics), far enough to see them all; hide the floor for a robot hanging below its base."""
+    pts = np.vstack([data.xpos, data.site_xpos])  # body origins (and the base), sites
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    centre, radius = 0.5 * (lo + hi), 0.5 * float(np.linalg.norm(hi - lo))
+    cam.lookat[:] = centre if lookat is None else lookat
+    cam.distance = distance if distance is not None else max(0.6, 2.4 * radius + 0.4)
+    floor = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "tk_floor")
+    if lo[2] < -0.01 and floor >= 0:
+        model.geom_rgba[floor, 3], model.geom_matid[floor] = 0.0, -1
 
 
 class Offscreen:
@@ -67,14 +81,7 @@ class Offscreen:
         self._framed = False
 
     def _frame(self) -> None:
-        pts = np.vstack([self.data.xpos, self.data.site_xpos])  # body origins (and the base), sites
-        lo, hi = pts.min(axis=0), pts.max(axis=0)
-        centre, radius = 0.5 * (lo + hi), 0.5 * float(np.linalg.norm(hi - lo))
-        self.cam.lookat[:] = centre if self._lookat is None else self._lookat
-        self.cam.distance = self._distance if self._distance is not None else max(0.6, 2.4 * radius + 0.4)
-        if lo[2] < -0.01:  # a hanging robot (below its base): no floor
-            floor = self.mujoco.mj_name2id(self.model, self.mujoco.mjtObj.mjOBJ_GEOM, "tk_floor")
-            self.model.geom_rgba[floor, 3], self.model.geom_matid[floor] = 0.0, -1
+        frame_camera(self.mujoco, self.model, self.data, self.cam, self._lookat, self._distance)
         self._framed = True
 
     def image(self, q, decorate=None) -> np.ndarray:

@@ -14,7 +14,8 @@ next one (cyclically) and records the jump of S it causes, as the interaction au
 `set_method()` switches the law (its controller is built on first use) and, like `reset()`,
 starts a new log: the storage functions of two laws are not comparable.
 
-`view(spec, method)` opens MuJoCo's passive viewer on the loop in real time: drag the arm
+`view(spec, method)` opens MuJoCo's passive viewer on the loop in real time (while a frame
+draws in under 50 ms; slower, never faster, when drawing is slower): drag the arm
 (double-click a link, Ctrl + right/left drag), read E_t, alpha, S and the task errors in the
 top-left panel; keys: N next set-point, L next law, Home reset.
 """
@@ -44,6 +45,7 @@ class LiveLoop:
         import mujoco
 
         from .mjmodel import mjcf_from_model
+        from .render import scene_xml
         from .visuals import robot_visuals
 
         self.mujoco, self.base, self.backend = mujoco, spec, backend
@@ -51,7 +53,8 @@ class LiveLoop:
         self.sites = sorted({t.frame for t in spec.tasks if t.frame})
         visuals = robot_visuals(robot.model, robot.source) if meshes else None
         self.mjcf = mjcf_from_model(robot.model, self.sites, spec.name, visuals)
-        self.model = mujoco.MjModel.from_xml_string(self.mjcf)
+        # with the pictures' floor, lights and sky: visual only, the dynamics are unchanged
+        self.model = mujoco.MjModel.from_xml_string(scene_xml(self.mjcf))
         self.model.opt.timestep = spec.sample_time_s
         self.data = mujoco.MjData(self.model)
         self.setpoints = schedule(spec).xd
@@ -203,7 +206,14 @@ def view(spec: Spec, backend: str = "generated") -> int:
 
     loop = LiveLoop(spec, backend)
     keys = []
-    handle = mujoco.viewer.launch_passive(loop.model, loop.data, key_callback=keys.append)
+    # side panels off (Tab / Shift+Tab bring them back): the readout sits top left
+    handle = mujoco.viewer.launch_passive(loop.model, loop.data, key_callback=keys.append, show_left_ui=False,
+                                          show_right_ui=False)
+    from .render import frame_camera
+
+    with handle.lock():
+        handle.cam.azimuth, handle.cam.elevation = 100.0, -12.0
+        frame_camera(mujoco, loop.model, loop.data, handle.cam)
     print(f"tankctl view: {spec.name}, law {loop.spec.method}; drag with Ctrl + right mouse after a double-click "
           "on a link; N next set-point, L next law, Home reset; close the window to quit")
     wall0, sim0 = time.perf_counter(), loop.data.time
@@ -226,7 +236,8 @@ def view(spec: Spec, backend: str = "generated") -> int:
                     loop.data.xfrc_applied[:] = 0.0
                     mujoco.mjv_applyPerturbForce(loop.model, loop.data, handle.perturb)
                     loop.step(loop.data.xfrc_applied.copy())
-                handle.set_texts((None, mujoco.mjtGridPos.mjGRID_TOPLEFT, *loop.hud()))
+                hud = loop.hud()
+            handle.set_texts((None, mujoco.mjtGridPos.mjGRID_TOPLEFT, *hud))  # it takes the lock itself
             handle.sync()
             time.sleep(max(0.0, (loop.data.time - sim0) - (time.perf_counter() - wall0)))
     return 0
