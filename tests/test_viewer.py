@@ -11,7 +11,7 @@ import pytest
 from tankctl.cli import main
 from tankctl.spec.load import load_spec
 from tankctl.tools import interaction as it
-from tankctl.tools.viewer import LiveLoop, still, tcp_push
+from tankctl.tools.viewer import KEY_NEXT_LAW, KEY_NEXT_SETPOINT, KEY_RESET, LiveLoop, still, tcp_push
 
 PUSH_N, T0, T1 = 20.0, 0.2, 0.5  # 20 N down at the TCP for 0.3 s from t = 0.2 s
 STEPS = 700  # 0.7 s at 1 ms: the push and 0.2 s after it
@@ -66,17 +66,25 @@ def test_same_run_as_the_interaction_pulse_scene(pushed):
     assert np.abs(np.array(pushed["proposed"].log["tau_ext"]) - ir.tau_ext).max() < 1e-9
 
 
-def test_setpoint_key_records_the_jump_and_law_switch_restarts_the_log():
+def test_keys_step_the_setpoint_switch_the_law_and_reset():
+    """N: the next set-point, and the jump of S it causes is logged; L: the next law, with
+    a new log; Home: back to q0 and the first set-point; other keys: ignored."""
     loop = LiveLoop(load_spec("panda_paper"))
     for _ in range(5):
         loop.step()
-    assert loop.next_setpoint() == 1
-    loop.step()
-    assert loop.log["s_jump"][-1] > 0.0  # the new set-point is away from the arm: S jumps up
-    assert loop.next_method() == "classical" and not loop.log["t"]
+    assert not loop.key(ord("Q"))
+    assert loop.key(KEY_NEXT_SETPOINT) and loop.setpoint == 1
+    for _ in range(50):
+        loop.step()
+    assert loop.log["s_jump"][5] > 0.0  # the new set-point is away from the arm: S jumps up
+    assert loop.audit().max_rise <= it.PASSIVE_TOL_J["proposed"]  # the jump is removed from the margin
+    assert loop.key(KEY_NEXT_LAW) and loop.spec.method == "classical" and not loop.log["t"]
+    moved = loop.data.qpos.copy()
+    assert np.abs(moved - loop.spec.q0).max() > 1e-4  # the step moved the arm
     loop.step()
     labels, values = (s.splitlines() for s in loop.hud())
     assert labels[0] == "law" and values[0] == "classical" and len(labels) == len(values)
+    assert loop.key(KEY_RESET) and loop.setpoint == 0 and np.array_equal(loop.data.qpos, loop.spec.q0)
 
 
 def test_view_without_display_is_one_line(monkeypatch, capsys):

@@ -100,6 +100,15 @@ class LiveLoop:
         self.setpoint = (self.setpoint + 1) % len(self.setpoints)
         return self.setpoint
 
+    def key(self, code: int) -> bool:
+        """Act on a viewer key (GLFW code): N next set-point, L next law, Home reset; True if
+        it was one of them."""
+        actions = {KEY_NEXT_SETPOINT: self.next_setpoint, KEY_NEXT_LAW: self.next_method, KEY_RESET: self.reset}
+        if code not in actions:
+            return False
+        actions[code]()
+        return True
+
     def _new_log(self) -> None:
         self.t0 = float(self.data.time)
         self.log: dict[str, list] = {k: [] for k in ("t", "q", "dq", "xd", "tau", "diag", "state", "status",
@@ -221,13 +230,8 @@ def view(spec: Spec, backend: str = "generated") -> int:
         while handle.is_running():
             with handle.lock():
                 for key in keys:
-                    if key == KEY_NEXT_SETPOINT:
-                        loop.next_setpoint()
-                    elif key == KEY_NEXT_LAW:
-                        loop.next_method()
-                    elif key == KEY_RESET:
-                        loop.reset()
-                    wall0, sim0 = time.perf_counter(), loop.data.time
+                    if loop.key(key):
+                        wall0, sim0 = time.perf_counter(), loop.data.time
                 keys.clear()
                 # catch up with the wall clock (at most 50 ms of steps per frame)
                 for _ in range(int(0.05 / loop.dt)):
