@@ -89,3 +89,14 @@ def test_mesh_render_differs_from_capsules():
     capsules = render_frames(mjcf_from_model(robot.model), qs)[0].astype(int)
     changed = np.mean(np.abs(meshes - capsules).max(axis=2) > 30)
     assert changed > 0.03, changed
+
+
+def test_missing_meshes_fall_back_to_capsules_and_say_why(tmp_path):
+    """A URDF whose mesh files are gone: capsules, and the one-line summary says why."""
+    robot = load_robot("ur5")
+    urdf = tmp_path / "ur5.urdf"
+    urdf.write_text(open(robot.source).read().replace("package://", "package://missing/"))
+    vis = robot_visuals(robot.model, urdf)
+    assert not vis.geoms
+    line = vis.summary("ur5")
+    assert line.startswith("ur5: geometry per link: none (capsules) (") and "unreadable" in line and "\n" not in line

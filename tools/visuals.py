@@ -48,6 +48,7 @@ class Visuals:
     geoms: dict[int, list[str]] = field(default_factory=dict)
     kinds: dict[str, list[str]] = field(default_factory=lambda: {k: [] for k in KINDS})  # kind -> links
     capsule_joints: set[int] = field(default_factory=set)  # bodies that keep mjmodel's capsules
+    problems: list[str] = field(default_factory=list)  # why Pinocchio read no geometry of a kind
 
     @property
     def n_mesh_geoms(self) -> int:
@@ -56,7 +57,8 @@ class Visuals:
     def summary(self, name: str) -> str:
         """One line: which links got which geometry."""
         parts = [f"{len(v)} {k}" for k, v in self.kinds.items() if v]
-        return f"{name}: geometry per link: {', '.join(parts) or 'none (capsules)'}"
+        why = f" ({'; '.join(self.problems)})" if self.problems else ""
+        return f"{name}: geometry per link: {', '.join(parts) or 'none (capsules)'}{why}"
 
 
 def _shape(obj) -> tuple[str, str] | None:
@@ -83,11 +85,12 @@ def _by_link(geom_model, model: pin.Model) -> dict[str, list]:
     return out
 
 
-def _geometry(model: pin.Model, urdf: Path, kind) -> dict[str, list]:
+def _geometry(model: pin.Model, urdf: Path, kind, problems: list[str]) -> dict[str, list]:
     dirs = [str(p) for p in urdf.resolve().parents][:6]  # package:// roots near the URDF
     try:
         return _by_link(pin.buildGeomFromUrdf(model, str(urdf), kind, package_dirs=dirs), model)
-    except (RuntimeError, ValueError):  # meshes Pinocchio cannot find or parse: no geometry
+    except (RuntimeError, ValueError) as exc:  # meshes Pinocchio cannot find or parse: none of this kind
+        problems.append(f"{str(kind).rsplit('.', 1)[-1].lower()} geometry unreadable: {str(exc).splitlines()[0][:120]}")
         return {}
 
 
@@ -98,8 +101,8 @@ def robot_visuals(model: pin.Model, source: str | Path) -> Visuals:
     source = Path(source)
     if source.suffix.lower() != ".urdf" or not source.is_file():
         return vis
-    candidates = {"visual": _geometry(model, source, pin.GeometryType.VISUAL),
-                  "collision": _geometry(model, source, pin.GeometryType.COLLISION)}
+    candidates = {"visual": _geometry(model, source, pin.GeometryType.VISUAL, vis.problems),
+                  "collision": _geometry(model, source, pin.GeometryType.COLLISION, vis.problems)}
     meshes: dict[tuple[str, str], str] = {}  # (file, scale) -> asset name
     for link in dict.fromkeys([*candidates["visual"], *candidates["collision"]]):
         for kind in ("visual", "collision"):
