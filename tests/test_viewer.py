@@ -106,3 +106,14 @@ def test_still_renders_the_pushed_scene(tmp_path):
         rgb = np.asarray(img.convert("RGB")).astype(int)
     assert np.sum((rgb[..., 0] > 180) & (rgb[..., 1] < 80) & (rgb[..., 2] < 80)) > 50  # the red push arrow
     assert audit.max_rise <= it.PASSIVE_TOL_J["proposed"] and audit.W_ext > 0.5
+
+
+def test_live_figure_traces(pushed):
+    """The viewer's figure data: the last 4 s (here the whole 0.7 s run), at most 400 points,
+    E_t - E_min from 0.8 J (E0 = 1.8 J, E_min = 1 J) down to what the push left."""
+    loop = pushed["proposed"]
+    tr = loop.traces(window_s=4.0, points=400)
+    assert len(tr["t"]) == 400 and tr["t"][0] == 0.0 and tr["t"][-1] == pytest.approx((STEPS - 1) * loop.dt)
+    assert tr["tank"][0] == pytest.approx(0.8) and tr["tank"].min() >= 0.0 and tr["tank"][-1] < 0.1
+    assert np.all((0.0 <= tr["alpha"]) & (tr["alpha"] <= 1.0))
+    assert len(loop.traces(window_s=0.1)["t"]) == 100  # 0.1 s at 1 ms

@@ -17,7 +17,8 @@ starts a new log: the storage functions of two laws are not comparable.
 `view(spec, method)` opens MuJoCo's passive viewer on the loop in real time (while a frame
 draws in under 50 ms; slower, never faster, when drawing is slower): drag the arm
 (double-click a link, Ctrl + right/left drag), read E_t, alpha, S and the task errors in the
-top-left panel; keys: N next set-point, L next law, Home reset.
+top-left panel and the last 4 s of E_t - E_min and alpha in the figure bottom right;
+keys: N next set-point, L next law, Home reset.
 """
 
 from __future__ import annotations
@@ -175,6 +176,20 @@ class LiveLoop:
 
         return audit(self.interaction_run())
 
+    def traces(self, window_s: float = 4.0, points: int = 400) -> dict[str, np.ndarray]:
+        """The last `window_s` [s] of t [s], E_t - E_min [J] (0 without a tank) and alpha,
+        thinned to at most `points` samples: the viewer's live figure."""
+        n = len(self.log["t"])
+        if n == 0:
+            return {"t": np.zeros(0), "tank": np.zeros(0), "alpha": np.zeros(0)}
+        first = max(0, n - int(round(window_s / self.dt)))
+        idx = np.unique(np.linspace(first, n - 1, min(points, n - first)).round().astype(int))
+        diag = np.array([self.log["diag"][k] for k in idx])
+        slots = {s.name: s.offset for s in diag_layout(self.spec)}
+        e_min = self.spec.tank.E_min if self.spec.tank is not None else 0.0
+        tank = diag[:, slots["tank_energy"]] - e_min if self.spec.tank is not None else np.zeros(len(idx))
+        return {"t": np.array([self.log["t"][k] for k in idx]), "tank": tank, "alpha": diag[:, slots["alpha"]]}
+
     def hud(self) -> tuple[str, str]:
         """(labels, values) of the live readout: law, t, E_t, alpha, S, task errors, push."""
         if not self.log["diag"]:
@@ -225,6 +240,11 @@ def view(spec: Spec, backend: str = "generated") -> int:
         frame_camera(mujoco, loop.model, loop.data, handle.cam)
     print(f"tankctl view: {spec.name}, law {loop.spec.method}; drag with Ctrl + right mouse after a double-click "
           "on a link; N next set-point, L next law, Home reset; close the window to quit")
+    figure = mujoco.MjvFigure()
+    figure.title, figure.xlabel = "E_t - E_min [J] and alpha", "t [s]"
+    figure.flg_extend = 1
+    for line, (name, rgb) in enumerate((("E_t - E_min", (0.2, 0.8, 0.3)), ("alpha", (0.3, 0.5, 1.0)))):
+        figure.linename[line], figure.linergb[line] = name, rgb
     wall0, sim0 = time.perf_counter(), loop.data.time
     with handle:
         while handle.is_running():
@@ -240,11 +260,25 @@ def view(spec: Spec, backend: str = "generated") -> int:
                     loop.data.xfrc_applied[:] = 0.0
                     mujoco.mjv_applyPerturbForce(loop.model, loop.data, handle.perturb)
                     loop.step(loop.data.xfrc_applied.copy())
-                hud = loop.hud()
-            handle.set_texts((None, mujoco.mjtGridPos.mjGRID_TOPLEFT, *hud))  # it takes the lock itself
+                hud, traces = loop.hud(), loop.traces()
+            # these take the viewer's lock themselves
+            handle.set_texts((None, mujoco.mjtGridPos.mjGRID_TOPLEFT, *hud))
+            viewport = handle.viewport
+            if viewport is not None:
+                _fill_figure(figure, traces)
+                w, h = viewport.width // 3, viewport.height // 4
+                handle.set_figures((mujoco.MjrRect(viewport.width - w, 0, w, h), figure))
             handle.sync()
             time.sleep(max(0.0, (loop.data.time - sim0) - (time.perf_counter() - wall0)))
     return 0
+
+
+def _fill_figure(figure, traces: dict[str, np.ndarray]) -> None:
+    for line, key in enumerate(("tank", "alpha")):
+        n = len(traces["t"])
+        figure.linepnt[line] = n
+        figure.linedata[line, 0:2 * n:2] = traces["t"]
+        figure.linedata[line, 1:2 * n:2] = traces[key]
 
 
 def tcp_push(loop: LiveLoop, force_n, site: str | None = None) -> np.ndarray:
