@@ -139,7 +139,7 @@ def simulate(spec: Spec, scene: Scene, backend: str = "generated", controller=No
     import mujoco
 
     from .mjmodel import mujoco_model, site_ids
-    from .simulate import _mujoco_warnings
+    from .simulate import mujoco_warnings
 
     ctrl = controller if controller is not None else make_controller(spec, backend)
     m = mujoco_model(robot_for(spec.robot).model, sites=(SITE,), name=spec.name)
@@ -157,7 +157,7 @@ def simulate(spec: Spec, scene: Scene, backend: str = "generated", controller=No
     jacp, jacr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
     state = ctrl.init(spec.q0)
     what, wall0 = f"{spec.name} {spec.method} in scene {scene.name}", time.perf_counter()
-    with _mujoco_warnings() as warnings:
+    with mujoco_warnings() as warnings:
         for k in range(N):
             q[k], dq[k], states[k] = d.qpos, d.qvel, state
             try:

@@ -72,6 +72,7 @@ class Run:
     state: np.ndarray  # (N, nstate) controller state given to step k (layout state_layout)
     wall_s: float = 0.0  # wall-clock seconds of the loop
     setpoint_times: tuple[float, ...] = field(default=())
+    plant: object = None  # tankctl.tools.plant.loop.PlantLog on a plant that is not the model, else None
 
     @property
     def method(self) -> str:
@@ -104,8 +105,18 @@ class Run:
         return not bool(self.failed.any())
 
 
+def control_step(ctrl, q: np.ndarray, dq: np.ndarray, xd: np.ndarray, dt: float, state: np.ndarray):
+    """One controller call: (tau, state, diag, status, failed); on a ControllerStatusError the
+    error's fallback torque (else zeros), the state kept and a NaN diag."""
+    try:
+        tau, state, diag = ctrl.step(q, dq, xd, dt, state)
+        return tau, state, diag, getattr(ctrl, "last_status", 0), False
+    except ControllerStatusError as exc:
+        return getattr(exc, "fallback_tau", np.zeros(len(q))), state, np.nan, exc.status, True
+
+
 @contextmanager
-def _mujoco_warnings():
+def mujoco_warnings():
     """Collect MuJoCo's warnings (instead of printing them and writing MUJOCO_LOG.TXT)."""
     import mujoco
 
@@ -119,15 +130,21 @@ def _mujoco_warnings():
 
 
 def run(spec: Spec, backend: str = "generated", duration: float | None = None, progress: bool = True,
-        controller=None) -> Run:
+        controller=None, plant=None) -> Run:
     """Simulate spec's scenario for `duration` [s] (default scenario.duration_s).
 
+    `plant`: a tankctl.tools.plant.Plant that differs from the model (tankctl.tools.plant.loop
+    runs it); None or an exact plant: the controller's own model, as below.
     Raises TankctlError if MuJoCo reports an unstable state (it would silently reset it).
     """
     import mujoco
 
     from .mjmodel import mujoco_model
 
+    if plant is not None and not plant.exact:
+        from .plant.loop import run_on_plant
+
+        return run_on_plant(spec, plant, backend, duration, progress, controller)
     ctrl = controller if controller is not None else make_controller(spec, backend)
     robot = robot_for(spec.robot)
     m = mujoco_model(robot.model, name=spec.name)
@@ -152,16 +169,10 @@ def run(spec: Spec, backend: str = "generated", duration: float | None = None, p
 
         bar = tqdm(total=N, desc=what, unit="step", leave=False, mininterval=0.5)
     wall0 = time.perf_counter()
-    with _mujoco_warnings() as warnings:
+    with mujoco_warnings() as warnings:
         for k in range(N):
             q[k], dq[k], states[k] = d.qpos, d.qvel, state
-            try:
-                tau[k], state, diag[k] = ctrl.step(q[k], dq[k], xd[k], dt, state)
-                status[k] = getattr(ctrl, "last_status", 0)
-            except ControllerStatusError as exc:
-                status[k], failed[k] = exc.status, True
-                tau[k] = getattr(exc, "fallback_tau", np.zeros(n))
-                diag[k] = np.nan
+            tau[k], state, diag[k], status[k], failed[k] = control_step(ctrl, q[k], dq[k], xd[k], dt, state)
             d.qfrc_applied[:] = tau[k]
             mujoco.mj_step(m, d)
             if warnings or not np.all(np.isfinite(d.qpos)):

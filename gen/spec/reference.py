@@ -23,6 +23,8 @@ A spec is a YAML mapping. Units: SI (m, rad, s, N, Nm, J). Required keys are mar
 def _type(node: dict) -> str:
     if "enum" in node:
         return " \\| ".join(f"`{v}`" for v in node["enum"])
+    if "const" in node:
+        return f"`{node['const']}`"
     if "anyOf" in node:
         return " or ".join(_type(n) for n in node["anyOf"])
     t = node.get("type", "")

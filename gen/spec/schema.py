@@ -14,6 +14,69 @@ _gain = {
 }
 _axis_name = {"enum": ["x", "y", "z"]}
 
+_per_joint = {
+    "description": "scalar (every joint) or one value per joint, in the order of q",
+    "anyOf": [{"type": "number"}, {"type": "array", "items": {"type": "number"}, "minItems": 1}],
+}
+
+# The simulated plant (tankctl.tools.plant): what differs from the controller's model.
+# Read only by the simulation; the controller and its generated C do not depend on it.
+PLANT_SCHEMA: dict = {
+    "type": "object",
+    "description": "the simulated plant, where it differs from the controller's model (default: the model itself)",
+    "additionalProperties": False,
+    "properties": {
+        "mjcf": {"type": "string", "description": "an independently written MJCF of the same robot as the plant "
+                 "(joints matched by name; its actuators disabled), instead of the model's own MuJoCo model"},
+        "friction": {
+            "type": "object",
+            "description": "joint friction",
+            "additionalProperties": False,
+            "properties": {
+                "coulomb": {**_per_joint, "description": "Coulomb friction torque [Nm] (MuJoCo frictionloss); " + _per_joint["description"]},
+                "viscous": {**_per_joint, "description": "viscous friction [Nms/rad]; " + _per_joint["description"]},
+            },
+        },
+        "armature": {**_per_joint, "description": "motor (reflected rotor) inertia added to the plant only [kg m^2]; " + _per_joint["description"]},
+        "damping": {**_per_joint, "description": "joint damping [Nms/rad] (adds to friction.viscous); " + _per_joint["description"]},
+        "joint_limits": {
+            "description": "joint position limits as MuJoCo limit constraints: true = the URDF's, or {lower, upper} per joint [rad]",
+            "anyOf": [
+                {"type": "boolean"},
+                {"type": "object", "additionalProperties": False, "required": ["lower", "upper"],
+                 "properties": {"lower": {"type": "array", "items": _number}, "upper": {"type": "array", "items": _number}}},
+            ],
+        },
+        "torque_limit": {
+            "description": "bound on the torque that reaches the plant [Nm]: 'urdf' (the URDF's effort limits), or " + _per_joint["description"],
+            "anyOf": [{"const": "urdf"}, *_per_joint["anyOf"]],
+        },
+        "torque_rate_limit": {**_number, "description": "bound on the change of the applied torque [Nm/s] (libfranka: 1000)"},
+        "noise": {
+            "type": "object",
+            "description": "Gaussian measurement noise (seeded by plant.seed)",
+            "additionalProperties": False,
+            "properties": {
+                "q": {**_per_joint, "description": "standard deviation on q [rad]; " + _per_joint["description"]},
+                "dq": {**_per_joint, "description": "standard deviation on dq [rad/s]; " + _per_joint["description"]},
+            },
+        },
+        "quantisation": {
+            "type": "object",
+            "description": "measurement resolution (after the noise): round to multiples of the step",
+            "additionalProperties": False,
+            "properties": {
+                "q": {**_per_joint, "description": "step of q [rad]; " + _per_joint["description"]},
+                "dq": {**_per_joint, "description": "step of dq [rad/s]; " + _per_joint["description"]},
+            },
+        },
+        "delay": {"type": "integer", "description": "whole samples between the measurement and the torque it produces (>= 0, default 0)"},
+        "perturbation": {**_number, "description": "each link's mass, centre of mass and principal second moments scaled by "
+                         "seeded random factors in [1 - p/100, 1 + p/100] [%] (physically consistent inertias)"},
+        "seed": {"type": "integer", "description": "seed of the perturbation and the noise (default 0)"},
+    },
+}
+
 SCHEMA: dict = {
     "$schema": "https://json-schema.org/draft/2020-12/schema",
     "title": "tankctl task spec",
@@ -120,6 +183,7 @@ SCHEMA: dict = {
                 },
             },
         },
+        "plant": PLANT_SCHEMA,
         "scenario": {
             "type": "object",
             "description": "the simulated scenario (tankctl simulate)",
