@@ -59,7 +59,45 @@ def cmd_simulate(args) -> int:
         return main_interaction(Path(args.out), spec_name=args.spec or "panda_paper")
     from tankctl.tools.studies import main_simulate
 
-    return main_simulate(args.spec, args.method, args.backend, args.duration, Path(args.out))
+    return main_simulate(args.spec, args.method, args.backend, args.duration, Path(args.out), _plant_overrides(args))
+
+
+def _plant_overrides(args) -> dict:
+    """The `plant:` keys that the simulate/sweep flags set (None: keep the spec's)."""
+    friction = {k: v for k, v in (("coulomb", args.coulomb), ("viscous", args.viscous)) if v is not None}
+    noise = {k: v for k, v in (("q", args.noise_q), ("dq", args.noise_dq)) if v is not None}
+    limit = args.torque_limit
+    if limit is not None and limit != "urdf":
+        try:
+            limit = float(limit)
+        except ValueError:
+            raise TankctlError(f"--torque-limit: {limit!r} is not valid; expected 'urdf' or a limit [Nm]") from None
+    out = {"mjcf": args.plant_mjcf, "perturbation": getattr(args, "perturb_one", None), "seed": args.plant_seed,
+           "delay": args.delay, "torque_limit": limit, "torque_rate_limit": args.torque_rate_limit,
+           "armature": args.armature, "friction": friction or None, "noise": noise or None,
+           "joint_limits": True if args.joint_limits else None}
+    if args.exact_plant:
+        out["exact"] = True
+    return {k: v for k, v in out.items() if v is not None}
+
+
+def _plant_args(p: argparse.ArgumentParser, perturb: bool = True) -> None:
+    g = p.add_argument_group("plant (override the spec's plant: section; see tankctl spec-reference)")
+    g.add_argument("--plant-mjcf", metavar="PATH", help="an independently written MJCF of the robot as the plant")
+    if perturb:
+        g.add_argument("--perturb", dest="perturb_one", type=float, metavar="PERCENT",
+                       help="scale each link's mass, CoM and inertia by seeded factors within +-PERCENT %%")
+    g.add_argument("--plant-seed", type=int, metavar="N", help="seed of the perturbation and the noise")
+    g.add_argument("--coulomb", type=float, metavar="NM", help="Coulomb friction on every joint [Nm]")
+    g.add_argument("--viscous", type=float, metavar="NMS", help="viscous friction on every joint [Nms/rad]")
+    g.add_argument("--armature", type=float, metavar="KGM2", help="plant-only armature on every joint [kg m^2]")
+    g.add_argument("--joint-limits", action="store_true", help="the URDF's joint limits as MuJoCo limit constraints")
+    g.add_argument("--torque-limit", metavar="urdf|NM", help="clip the applied torque: the URDF's effort or a value [Nm]")
+    g.add_argument("--torque-rate-limit", type=float, metavar="NM_S", help="clip the torque rate [Nm/s] (libfranka: 1000)")
+    g.add_argument("--noise-q", type=float, metavar="RAD", help="std of the noise on q [rad]")
+    g.add_argument("--noise-dq", type=float, metavar="RAD_S", help="std of the noise on dq [rad/s]")
+    g.add_argument("--delay", type=int, metavar="SAMPLES", help="samples between measurement and torque")
+    g.add_argument("--exact-plant", action="store_true", help="ignore the spec's plant: section (the model itself)")
 
 
 def cmd_demo(args) -> int:
@@ -124,6 +162,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="out", metavar="DIR", help="output folder (default: out)")
     p.add_argument("--interaction", action="store_true",
                    help="instead: the end effector meets a wall, a spring-damper and a push; energy audit per law")
+    _plant_args(p)
     p.set_defaults(func=cmd_simulate)
 
     p = sub.add_parser("demo", help="the main job: the paper's Panda study (IV-B) with both backends",

@@ -218,11 +218,18 @@ def write_log(r: Run, out_dir: Path) -> tuple[Path, Path]:
     stem = out_dir / log_stem(r)
     cols = log_columns(r.spec)
     table = np.column_stack([r.t, r.q, r.dq, r.tau, r.xd, r.diag, r.state, r.status, r.failed])
+    if r.plant is not None:  # q, dq are then the measurement; the plant's own columns follow
+        from .plant.accounting import log_columns as plant_columns
+
+        extra, extra_table = plant_columns(r)
+        cols, table = cols + extra, np.column_stack([table, extra_table])
     header = [
         f"tankctl closed-loop run: spec {r.spec.name} (sha256 {r.spec.sha256[:16]}), method {r.method}, "
         f"backend {r.backend}",
         f"MuJoCo RK4, dt = {r.spec.sample_time_s} s, zero-order hold; one row per control sample; "
         f"diag columns follow diag_layout (storage = S at this sample)",
+        *([] if r.plant is None else [f"plant: {r.plant.source}; q, dq = the controller's measurement; "
+                                      "W_* = work into the robot up to this sample"]),
         "columns (unit): " + ", ".join(f"{c} ({u})" for c, u in cols),
     ]
     csv = stem.with_suffix(".csv")
@@ -231,7 +238,8 @@ def write_log(r: Run, out_dir: Path) -> tuple[Path, Path]:
         fh.write(",".join(c for c, _ in cols) + "\n")
         np.savetxt(fh, table, delimiter=",", fmt="%.17g")
     npz = stem.with_suffix(".npz")
+    extra = {} if r.plant is None else {"plant": table[:, len(log_columns(r.spec)):]}
     np.savez_compressed(npz, t=r.t, q=r.q, dq=r.dq, tau=r.tau, xd=r.xd, diag=r.diag, state=r.state,
                         status=r.status, failed=r.failed, columns=np.array([c for c, _ in cols]),
-                        units=np.array([u for _, u in cols]), wall_s=r.wall_s)
+                        units=np.array([u for _, u in cols]), wall_s=r.wall_s, **extra)
     return csv, npz

@@ -35,14 +35,22 @@ def _backends(backend: str) -> tuple[str, ...]:
     return BACKENDS if backend == "both" else (backend,)
 
 
-def run_study(spec_name_or_path, methods, backends, duration=None, progress=True) -> dict[tuple[str, str], Run]:
-    """{(method, backend): Run} for the spec's scenario."""
+def run_study(spec_name_or_path, methods, backends, duration=None, progress=True,
+              plant_overrides: dict | None = None) -> dict[tuple[str, str], Run]:
+    """{(method, backend): Run} for the spec's scenario, on the spec's plant section with
+    `plant_overrides` (tankctl.tools.plant.config) on top; `{"exact": True}` ignores the section."""
+    from .plant.config import plant_of
+
     base = load_spec(spec_name_or_path)
+    overrides = dict(plant_overrides or {})
+    exact = overrides.pop("exact", False)
+    base_dir = Path(spec_name_or_path).parent if spec_name_or_path and Path(spec_name_or_path).is_file() else None
+    plant = None if exact else plant_of(base, overrides, base_dir)  # checked before any run
     runs = {}
     for m in methods:
         spec = base if base.method == m else base.with_method(m)
         for b in backends:
-            runs[(m, b)] = run(spec, b, duration=duration, progress=progress)
+            runs[(m, b)] = run(spec, b, duration=duration, progress=progress, plant=plant)
     return runs
 
 
@@ -72,6 +80,13 @@ def report(runs: dict[tuple[str, str], Run], out_dir: Path, stream=sys.stdout) -
     spec = next(iter(runs.values())).spec
     agree = agreement(runs)
     text = results_markdown(spec, [summarize(r) for r in runs.values()], agree or None)
+    on_plant = [r for r in runs.values() if r.plant is not None]
+    if on_plant:
+        from .plant.accounting import plant_markdown, summarize_plant
+        from .plant.figures import plant_figures
+
+        text += plant_markdown([summarize_plant(r) for r in on_plant])
+        files += plant_figures({m: r for m, r in by_method.items() if r.plant is not None}, out_dir)
     (out_dir / "results.md").write_text(text)
     files.append(out_dir / "results.md")
     stream.write(text)
@@ -85,10 +100,10 @@ def report(runs: dict[tuple[str, str], Run], out_dir: Path, stream=sys.stdout) -
 
 
 def main_simulate(spec_name_or_path: str | None, method: str, backend: str, duration: float | None,
-                  out_dir: Path) -> int:
+                  out_dir: Path, plant_overrides: dict | None = None) -> int:
     """Simulate, log, plot and tabulate; the exit code is 1 if any controller step failed."""
     methods, backends = _methods(method), _backends(backend)
-    runs = run_study(spec_name_or_path, methods, backends, duration)
+    runs = run_study(spec_name_or_path, methods, backends, duration, plant_overrides=plant_overrides)
     report(runs, Path(out_dir))
     failed = {k: int(r.failed.sum()) for k, r in runs.items() if not r.ok}
     for (m, b), n in failed.items():

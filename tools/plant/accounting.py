@@ -116,3 +116,20 @@ def plant_markdown(summaries: list[PlantSummary]) -> str:
 
 __all__ = ["FLOWS", "PlantSummary", "balance_residual", "flows", "net_max_rise", "net_storage",
            "plant_markdown", "summarize_plant", "totals"]
+
+
+def log_columns(r: Run) -> tuple[list[tuple[str, str]], np.ndarray]:
+    """The plant's extra log columns (name, unit) and their (N, .) table."""
+    from tankctl.spec.load import robot_for
+
+    joints = robot_for(r.spec.robot).joint_names
+    log = r.plant
+    cols = [(f"plant_q_{j}", "rad") for j in joints] + [(f"plant_dq_{j}", "rad/s") for j in joints]
+    cols += [(f"tau_applied_{j}", "Nm") for j in joints]
+    cols += [(f"W_{name}", "J") for name in FLOWS] + [("E_plant", "J"), ("S_net_of_flows", "J")]
+    cols += [("torque_clipped", "1"), ("rate_clipped", "1"), ("limit_active", "1")]
+    fl = flows(r)
+    table = np.column_stack([log.q_plant, log.dq_plant, log.tau_applied, *[fl[k] for k in FLOWS],
+                             log.energy[:-1], net_storage(r), log.torque_clipped, log.rate_clipped,
+                             log.limit_active])
+    return cols, table
