@@ -15,6 +15,7 @@ EPILOG = """examples:
   tankctl generate my_robot.yaml -o out/    C for your spec
   tankctl simulate double_pendulum_paper --method all --backend both
   tankctl simulate --interaction            wall, spring and push: the energy audit
+  tankctl sweep --plants 50 --perturb 10    50 perturbed plants x 3 laws, in parallel
   tankctl bench --json bench.json           step and build times, C vs Python vs C++ peer
   tankctl example-spec > my_robot.yaml      a commented spec to start from
 """
@@ -100,6 +101,13 @@ def _plant_args(p: argparse.ArgumentParser, perturb: bool = True) -> None:
     g.add_argument("--exact-plant", action="store_true", help="ignore the spec's plant: section (the model itself)")
 
 
+def cmd_sweep(args) -> int:
+    from tankctl.tools.sweep.main import main_sweep
+
+    return main_sweep(args.spec, args.plants, args.perturb, args.method, args.seed, Path(args.out),
+                      args.workers, args.scheduler, args.duration, _plant_overrides(args))
+
+
 def cmd_demo(args) -> int:
     from tankctl.tools.studies import main_demo
 
@@ -164,6 +172,23 @@ def parser() -> argparse.ArgumentParser:
                    help="instead: the end effector meets a wall, a spring-damper and a push; energy audit per law")
     _plant_args(p)
     p.set_defaults(func=cmd_simulate)
+
+    p = sub.add_parser("sweep", help="Monte-Carlo: the scenario on N seeded perturbed plants, per method",
+                       description="Run the spec's scenario on N plants whose link inertias are perturbed by seeded "
+                       "factors within +-P %% (plus the spec's plant section), in a process pool or on a Dask cluster; "
+                       "tabulate per method (fraction stable, final errors, rise of S net of the accounted flows, "
+                       "minimum tank energy, clipping) and write sweep.md, sweep.json and sweep.png.")
+    _spec_arg(p)
+    p.add_argument("--plants", type=int, default=50, metavar="N", help="number of perturbed plants (default 50)")
+    p.add_argument("--perturb", type=float, default=10.0, metavar="PERCENT", help="inertia perturbation (default 10)")
+    p.add_argument("--method", default="all", help="classical | previous | proposed | all (default: all)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the plants (default 0)")
+    p.add_argument("--workers", type=int, default=None, help="processes of the local pool (default: CPU count)")
+    p.add_argument("--scheduler", metavar="ADDRESS", help="run on a Dask cluster, e.g. tcp://host:8786")
+    p.add_argument("--duration", type=float, default=None, metavar="SECONDS", help="override the scenario duration")
+    p.add_argument("--out", default="out/sweep", metavar="DIR", help="output folder (default: out/sweep)")
+    _plant_args(p, perturb=False)
+    p.set_defaults(func=cmd_sweep)
 
     p = sub.add_parser("demo", help="the main job: the paper's Panda study (IV-B) with both backends",
                        description="Generate the Panda controller, run IV-B for all three methods with the "

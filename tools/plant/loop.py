@@ -40,6 +40,14 @@ WORKS = ("applied", "coulomb", "damping", "limit", "other")
 UNSTABLE_DQ = 1e3  # |dq| above this [rad/s] is a diverged plant, not a robot
 
 
+class PlantDivergedError(TankctlError):
+    """The plant's state became non-finite or |dq| > UNSTABLE_DQ at t_s."""
+
+    def __init__(self, message: str, t_s: float):
+        self.t_s = t_s
+        super().__init__(message)
+
+
 @dataclass
 class PlantLog:
     """Per sample k = 0..N-1 (works: of the step from t_k to t_k+1) [SI]."""
@@ -219,8 +227,9 @@ def run_on_plant(spec: Spec, plant: Plant, backend: str = "generated", duration:
                 energy[k + 1] = stepper.energy()
                 dq_now = stepper.dq
                 if warnings or not np.all(np.isfinite(dq_now)) or np.abs(dq_now).max() > UNSTABLE_DQ:
-                    raise TankctlError(f"the simulation of {what} became unstable at t = {t[k]:.4f} s with "
-                                       f"dt = {dt} s: {' '.join(warnings) or f'|dq| = {np.abs(dq_now).max():.3g} rad/s'}")
+                    raise PlantDivergedError(
+                        f"the simulation of {what} became unstable at t = {t[k]:.4f} s with dt = {dt} s: "
+                        f"{' '.join(warnings) or f'|dq| = {np.abs(dq_now).max():.3g} rad/s'}", float(t[k]))
                 if bar is not None and k % 100 == 99:
                     bar.update(100)
     finally:
