@@ -1,0 +1,218 @@
+"""Closed loop on a plant that is not the model (tankctl.tools.plant): each feature does
+what it says, the energy accounting closes, the exact model is unchanged.
+
+Runs are short (0.3-2.3 s of the Panda (IV-B) or the double pendulum (IV-A), generated
+controller, ~2000 steps/s on a loaded 2-core machine), so the whole module takes ~1 min.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from tankctl.cli import main
+from tankctl.errors import SpecError, TankctlError
+from tankctl.spec.load import load_spec, parse_spec, robot_for
+from tankctl.tools.mjmodel import mjcf_from_model
+from tankctl.tools.plant import accounting as ac
+from tankctl.tools.plant.config import plant_of
+from tankctl.tools.plant.loop import run_on_plant
+from tankctl.tools.plant.perturb import perturbed_model
+from tankctl.tools.simulate import make_controller, run
+
+# The plant's own energy balance closes up to the RK4 error, relative to the energy that
+# flowed (sum over steps of |work| of every force). Measured over 2.3 s of the Panda:
+# exact model 9e-13, armature 2e-13, Coulomb friction 8e-11, clipped torques (the arm
+# sags, 142 J flow) 4e-9, joint limits (a stiff soft constraint) 6e-8. Bounds ~16-25x
+# the largest measured value of each kind.
+BALANCE_REL = 1e-7
+BALANCE_LIMIT_REL = 1e-6
+
+
+def _balance(r) -> float:
+    """max |plant energy balance residual| / energy that flowed."""
+    flowed = sum(np.abs(w).sum() for w in r.plant.work.values())
+    return float(np.abs(ac.balance_residual(r)).max() / flowed)
+
+
+@pytest.fixture(scope="module")
+def panda():
+    return load_spec("panda_paper")
+
+
+@pytest.fixture(scope="module")
+def pendulum():
+    return load_spec("double_pendulum_paper")
+
+
+@pytest.fixture(scope="module")
+def ctrl(panda):
+    return make_controller(panda, "generated")
+
+
+def _run(spec, ctrl=None, duration=2.3, **plant):
+    return run(spec, "generated", duration=duration, progress=False, controller=ctrl, plant=plant_of(spec, plant))
+
+
+def test_exact_plant_is_the_model_bit_for_bit(panda, ctrl):
+    """The plant loop's own RK4 on an exact plant equals simulate's mj_step, bit for bit."""
+    exact = plant_of(panda)
+    assert exact.exact
+    ref = run(panda, "generated", duration=2.3, progress=False, controller=ctrl)
+    on_plant = run_on_plant(panda, exact, "generated", 2.3, progress=False, controller=ctrl)
+    assert np.array_equal(ref.q, on_plant.q) and np.array_equal(ref.tau, on_plant.tau)
+    assert np.array_equal(ref.diag, on_plant.diag)
+    assert _balance(on_plant) < BALANCE_REL
+    assert run(panda, "generated", duration=0.1, progress=False, controller=ctrl, plant=exact).plant is None
+
+
+def test_torque_limit_clips_and_books_the_difference(panda, ctrl):
+    r = _run(panda, ctrl, torque_limit=20.0)  # joint 2 holds ~29 Nm of gravity at q0
+    log = r.plant
+    assert np.abs(log.tau_applied).max() <= 20.0
+    expect = np.any(np.abs(log.tau_cmd) > 20.0, axis=1)
+    assert log.torque_clipped.sum() == expect.sum() > 1000
+    assert np.array_equal(log.tau_applied, np.clip(log.tau_cmd, -20.0, 20.0))
+    dq = np.diff(np.vstack([log.q_plant, log.q_plant[-1:]]), axis=0)
+    clip_work = np.sum((log.tau_applied - log.tau_cmd) * dq, axis=1)
+    assert np.allclose(log.work_clip[:-1], clip_work[:-1], rtol=0, atol=1e-15)
+    assert _balance(r) < BALANCE_REL
+
+
+def test_torque_rate_limit(panda, ctrl):
+    rate = 1000.0  # Nm/s, libfranka's: the set-point step at t = 2 s jumps tau by ~10 Nm
+    r = _run(panda, ctrl, torque_rate_limit=rate)
+    step = np.abs(np.diff(r.plant.tau_applied, axis=0)).max()
+    assert step <= rate * panda.sample_time_s * (1 + 1e-12)
+    assert np.abs(np.diff(r.plant.tau_cmd, axis=0)).max() > 5 * rate * panda.sample_time_s
+    assert r.plant.rate_clipped.sum() >= 5  # measured 10-24 samples after the step
+    assert not r.plant.torque_clipped.any()
+    assert _balance(r) < BALANCE_REL
+
+
+@pytest.mark.parametrize("delay", [1, 3])
+def test_delay_shifts_the_measurement_by_whole_samples(pendulum, delay):
+    r = _run(pendulum, duration=0.3, delay=delay)
+    assert np.array_equal(r.q[delay:], r.plant.q_plant[:-delay])
+    assert np.array_equal(r.q[:delay], np.repeat(r.plant.q_plant[:1], delay, axis=0))
+    undelayed = _run(pendulum, duration=0.3)
+    assert np.abs(r.plant.q_plant - undelayed.q).max() > 1e-3  # the response changes
+
+
+def test_friction_dissipates_exactly_the_logged_energy(panda, ctrl):
+    c, b = 0.5, 0.1  # Nm, Nms/rad on every joint
+    r = _run(panda, ctrl, friction={"coulomb": c, "viscous": b})
+    log, w = r.plant, ac.totals(r)
+    assert w["coulomb"] < -0.1 and w["damping"] < -0.01
+    # Viscous work from the samples (trapezoid of -b |dq|^2) agrees to the quadrature error.
+    power = -b * np.sum(log.dq_plant ** 2, axis=1)
+    trap = 0.5 * (power[1:] + power[:-1]).sum() * panda.sample_time_s
+    assert abs(log.work["damping"][:-1].sum() - trap) < 1e-3 * abs(trap)
+    # Coulomb: |tau_f| <= c, so its power is bounded by c |dq|_1.
+    assert abs(w["coulomb"]) <= c * np.abs(log.dq_plant).sum() * panda.sample_time_s * 1.01
+    # Everything the plant lost is in the log.
+    assert _balance(r) < BALANCE_REL
+    # The passive law's S net of the flows does not rise (exact model + friction).
+    assert ac.net_max_rise(r) < 1e-5
+
+
+def test_joint_limits_act_and_are_booked(panda, ctrl):
+    q0 = panda.q0
+    lower, upper = q0 - 2.0, q0 + 2.0
+    upper[3] = q0[3] + 0.002  # the step at t = 2 s moves joint 4 up by 3 mrad
+    r = _run(panda, ctrl, joint_limits={"lower": lower.tolist(), "upper": upper.tolist()})
+    log = r.plant
+    assert log.limit_active.sum() > 10
+    assert log.q_plant[:, 3].max() < upper[3] + 2e-3  # soft constraint: small penetration
+    assert ac.totals(r)["limit"] != 0.0
+    assert _balance(r) < BALANCE_LIMIT_REL
+
+
+def test_noise_is_seeded_and_quantisation_rounds(pendulum):
+    sigma, step = 1e-3, 1e-4
+    a = _run(pendulum, duration=0.3, noise={"q": sigma}, seed=4)
+    b = _run(pendulum, duration=0.3, noise={"q": sigma}, seed=4)
+    c = _run(pendulum, duration=0.3, noise={"q": sigma}, seed=5)
+    assert np.array_equal(a.q, b.q) and not np.array_equal(a.q, c.q)
+    err = (a.q - a.plant.q_plant).ravel()
+    assert abs(err.std() / sigma - 1) < 0.1  # 600 samples: std within ~6 % (3 sigma)
+    qz = _run(pendulum, duration=0.3, quantisation={"q": step, "dq": step})
+    assert np.allclose(qz.q / step, np.round(qz.q / step), rtol=0, atol=1e-6)
+    assert np.abs(qz.q - qz.plant.q_plant).max() <= step / 2 * (1 + 1e-9)
+
+
+def test_perturbation_is_consistent_and_seeded(panda):
+    model = robot_for(panda.robot).model
+    p = 10.0
+    a, b, c = (perturbed_model(model, p, s) for s in (1, 1, 2))
+    assert all(np.array_equal(a.inertias[j].matrix(), b.inertias[j].matrix()) for j in range(1, model.njoints))
+    assert any(not np.array_equal(a.inertias[j].matrix(), c.inertias[j].matrix()) for j in range(1, model.njoints))
+    for j in range(1, model.njoints):
+        m0, m1 = model.inertias[j].mass, a.inertias[j].mass
+        assert abs(m1 / m0 - 1) <= p / 100 + 1e-12
+        k = np.linalg.eigvalsh(np.asarray(a.inertias[j].inertia))
+        assert k.min() > 0 and k[0] + k[1] >= k[2] * (1 - 1e-12)  # triangle inequality
+        ratio = np.asarray(a.inertias[j].lever) / np.where(model.inertias[j].lever == 0, 1, model.inertias[j].lever)
+        assert np.all(np.abs(ratio[np.asarray(model.inertias[j].lever) != 0] - 1) <= p / 100 + 1e-12)
+    same = perturbed_model(model, 0.0, 3)
+    assert all(np.allclose(same.inertias[j].matrix(), model.inertias[j].matrix(), rtol=1e-14, atol=1e-15)
+               for j in range(1, model.njoints))
+
+
+def test_external_mjcf_of_the_same_robot(panda, ctrl, tmp_path):
+    """A second MJCF (written with perturbed inertias) as the plant equals the perturbed plant."""
+    plant = plant_of(panda, {"perturbation": 10.0, "seed": 7})
+    xml = mjcf_from_model(perturbed_model(robot_for(panda.robot).model, 10.0, plant.seeds[0]))
+    path = tmp_path / "panda_perturbed.xml"
+    path.write_text(xml)
+    ext = run(panda, "generated", duration=2.3, progress=False, controller=ctrl, plant=plant_of(panda, {"mjcf": str(path)}))
+    ref = run(panda, "generated", duration=2.3, progress=False, controller=ctrl, plant=plant)
+    assert ext.plant.source == str(path)
+    assert np.array_equal(ext.q, ref.q)
+    assert np.abs(ext.q - run(panda, "generated", duration=2.3, progress=False, controller=ctrl).q).max() > 1e-4
+    # Joints matched by name, not by order: a file with the joints renamed fails clearly.
+    bad = tmp_path / "renamed.xml"
+    bad.write_text(xml.replace('"panda_joint3"', '"joint3"'))
+    with pytest.raises(TankctlError, match=r"no joint named 'panda_joint3'.*'joint3'"):
+        run(panda, "generated", duration=0.01, progress=False, controller=ctrl, plant=plant_of(panda, {"mjcf": str(bad)}))
+
+
+def test_external_mjcf_actuators_are_disabled(panda, ctrl, tmp_path):
+    """Motors in the file (here a stiff position servo) must not act on the plant."""
+    xml = mjcf_from_model(robot_for(panda.robot).model)
+    servo = "".join(f'<position joint="panda_joint{j}" kp="5000"/>' for j in range(1, 8))
+    path = tmp_path / "servo.xml"
+    path.write_text(xml.replace("</mujoco>", f"<actuator>{servo}</actuator>\n</mujoco>"))
+    ext = run(panda, "generated", duration=2.3, progress=False, controller=ctrl, plant=plant_of(panda, {"mjcf": str(path)}))
+    ref = run(panda, "generated", duration=2.3, progress=False, controller=ctrl)
+    assert np.array_equal(ext.q, ref.q)
+
+
+@pytest.mark.parametrize("plant, field", [
+    ({"delay": -1}, "plant.delay"),
+    ({"torque_limit": [87, 87]}, "plant.torque_limit"),
+    ({"friction": {"coulomb": -0.1}}, "plant.friction.coulomb"),
+    ({"joint_limits": {"lower": [0] * 7, "upper": [1] * 7}}, "plant.joint_limits"),  # q0 outside
+    ({"mjcf": "no/such/file.xml"}, "plant.mjcf"),
+    ({"perturbation": 100}, "plant.perturbation"),
+    ({"friction": {"stiction": 1}}, "plant.friction.stiction"),
+])
+def test_bad_plant_sections_name_the_field(panda, plant, field):
+    with pytest.raises(SpecError) as exc:
+        plant_of(parse_spec({**panda.raw, "plant": plant}, source="bad plant"))
+    assert exc.value.field == field
+
+
+def test_cli_plant_errors_exit_2(capsys):
+    assert main(["simulate", "panda_paper", "--plant-mjcf", "no/such.xml", "--duration", "0.01"]) == 2
+    assert "plant.mjcf" in capsys.readouterr().err
+    assert main(["simulate", "panda_paper", "--torque-limit", "lots", "--duration", "0.01"]) == 2
+
+
+def test_armature_changes_the_plant_not_the_controller(panda, ctrl):
+    r = _run(panda, ctrl, armature=0.2)
+    ref = run(panda, "generated", duration=2.3, progress=False, controller=ctrl)
+    assert np.array_equal(r.q[:1], ref.q[:1]) and np.abs(r.q - ref.q).max() > 1e-4
+    # With the model's M lacking the armature, S net of the flows is not the plant's energy:
+    # the balance still closes on the plant's side.
+    assert _balance(r) < BALANCE_REL
