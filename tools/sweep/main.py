@@ -112,7 +112,7 @@ def sweep_figure(spec, records: list[dict], path: Path) -> Path:
 
 def main_sweep(spec_name_or_path: str | None, plants: int, perturb: float, method: str, seed: int,
                out_dir: Path, workers: int | None = None, scheduler: str | None = None,
-               duration: float | None = None, plant_overrides: dict | None = None, stream=sys.stdout) -> int:
+               duration: float | None = None, plant_overrides: dict | None = None, stream=None) -> int:
     from tankctl.spec.load import load_spec, parse_spec
 
     from ..plant.config import plant_of
@@ -142,6 +142,7 @@ def main_sweep(spec_name_or_path: str | None, plants: int, perturb: float, metho
                "wall_s": wall, "executor": where, "stats": stats_dicts(stats), "runs": records}
     (out_dir / "sweep.json").write_text(json.dumps(payload, indent=1, default=float))
     fig = sweep_figure(spec, records, out_dir / "sweep.png")
+    stream = stream or sys.stdout
     stream.write(text)
     stream.write(f"wrote {out_dir / 'sweep.md'}, {out_dir / 'sweep.json'}, {fig}\n")
     return 0
