@@ -168,6 +168,7 @@ def test_external_mjcf_of_the_same_robot(panda, ctrl, tmp_path):
     ext = run(panda, "generated", duration=2.3, progress=False, controller=ctrl, plant=plant_of(panda, {"mjcf": str(path)}))
     ref = run(panda, "generated", duration=2.3, progress=False, controller=ctrl, plant=plant)
     assert ext.plant.source == str(path)
+    assert _run(panda, ctrl, duration=0.01, delay=2, armature=0.1).plant.source == "model + armature, delay 2 samples"
     assert np.array_equal(ext.q, ref.q)
     assert np.abs(ext.q - run(panda, "generated", duration=2.3, progress=False, controller=ctrl).q).max() > 1e-4
     # Joints matched by name, not by order: a file with the joints renamed fails clearly.

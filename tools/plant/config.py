@@ -51,6 +51,16 @@ class Plant:
                     "noise_q", "noise_dq", "quant_q", "quant_dq")))
 
     @property
+    def features(self) -> list[str]:
+        """What the plant sets, in words (for titles and tables)."""
+        names = (("coulomb_Nm", "Coulomb friction"), ("viscous_Nms", "viscous friction"), ("armature_kgm2", "armature"),
+                 ("q_lower", "joint limits"), ("torque_limit_Nm", "torque limits"),
+                 ("torque_rate_Nm_s", "torque-rate limit"), ("noise_q", "noise on q"), ("noise_dq", "noise on dq"),
+                 ("quant_q", "quantised q"), ("quant_dq", "quantised dq"))
+        out = [label for attr, label in names if getattr(self, attr) is not None]
+        return out + ([f"delay {self.delay} samples"] if self.delay else [])
+
+    @property
     def seeds(self) -> tuple[np.random.SeedSequence, np.random.SeedSequence]:
         """Independent streams for (perturbation, noise) from `seed`."""
         pert, noise = np.random.SeedSequence(self.seed).spawn(2)

@@ -61,4 +61,6 @@ def build_plant_model(spec: Spec, plant: Plant) -> PlantModel:
         m.jnt_range[pm.jnt, 0] = plant.q_lower
         m.jnt_range[pm.jnt, 1] = plant.q_upper
     m.opt.timestep = spec.sample_time_s
+    if plant.features:
+        pm.source += " + " + ", ".join(plant.features)
     return pm
