@@ -175,7 +175,7 @@ def parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("sweep", help="Monte-Carlo: the scenario on N seeded perturbed plants, per method",
                        description="Run the spec's scenario on N plants whose link inertias are perturbed by seeded "
-                       "factors within +-P %% (plus the spec's plant section), in a process pool or on a Dask cluster; "
+                       "factors within +-P % (plus the spec's plant section), in a process pool or on a Dask cluster; "
                        "tabulate per method (fraction stable, final errors, rise of S net of the accounted flows, "
                        "minimum tank energy, clipping) and write sweep.md, sweep.json and sweep.png.")
     _spec_arg(p)

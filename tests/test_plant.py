@@ -77,6 +77,10 @@ def test_torque_limit_clips_and_books_the_difference(panda, ctrl):
     clip_work = np.sum((log.tau_applied - log.tau_cmd) * dq, axis=1)
     assert np.allclose(log.work_clip[:-1], clip_work[:-1], rtol=0, atol=1e-15)
     assert _balance(r) < BALANCE_REL
+    # With the clipping booked, the passive law's S net of flows does not rise (measured
+    # 8e-10 J; the proposed law's discretisation on the exact model is 7e-14 J) although
+    # the clipped torques moved the arm by 142 J of flow.
+    assert ac.net_max_rise(r) < 1e-6
 
 
 def test_torque_rate_limit(panda, ctrl):
@@ -126,6 +130,7 @@ def test_joint_limits_act_and_are_booked(panda, ctrl):
     assert log.q_plant[:, 3].max() < upper[3] + 2e-3  # soft constraint: small penetration
     assert ac.totals(r)["limit"] != 0.0
     assert _balance(r) < BALANCE_LIMIT_REL
+    assert ac.net_max_rise(r) < 1e-6  # the limit's work booked (measured 0)
 
 
 def test_noise_is_seeded_and_quantisation_rounds(pendulum):
