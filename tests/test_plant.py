@@ -13,6 +13,7 @@ import pytest
 from tankctl.cli import main
 from tankctl.errors import SpecError, TankctlError
 from tankctl.spec.load import load_spec, parse_spec, robot_for
+from tankctl.tools.metrics import max_rise
 from tankctl.tools.mjmodel import mjcf_from_model
 from tankctl.tools.plant import accounting as ac
 from tankctl.tools.plant.config import plant_of
@@ -222,3 +223,22 @@ def test_armature_changes_the_plant_not_the_controller(panda, ctrl):
     # With the model's M lacking the armature, S net of the flows is not the plant's energy:
     # the balance still closes on the plant's side.
     assert _balance(r) < BALANCE_REL
+
+
+def test_external_torque_is_booked(panda, ctrl):
+    """An environment's joint torque (a 3 Nm push on joint 1 for 0.5 s) is booked as
+    external work, exactly tau_ext . dq over each step; the passive law stays passive net of it."""
+    def push(t, q, dq):
+        tau = np.zeros(7)
+        tau[0] = 3.0 if 0.5 <= t < 1.0 else 0.0
+        return tau
+
+    r = run_on_plant(panda, plant_of(panda), "generated", 1.5, progress=False, controller=ctrl, external=push)
+    log = r.plant
+    dq = np.diff(np.vstack([log.q_plant, log.q_plant[-1:]]), axis=0)
+    expect = np.where((r.t >= 0.5) & (r.t < 1.0), 3.0 * dq[:, 0], 0.0)
+    assert np.allclose(log.work["external"][:-1], expect[:-1], rtol=1e-9, atol=1e-15)
+    assert ac.totals(r)["external"] > 1e-3
+    assert _balance(r) < BALANCE_REL
+    assert ac.net_max_rise(r) < 1e-6
+    assert max_rise(r) > 1e-3  # S itself rises: the push put energy in

@@ -2,6 +2,7 @@
 
 Flows into the robot (cumulated to sample k, J; negative = taken out), from the PlantLog:
 - `clip`: (tau_applied - tau_cmd) . dq work: what the torque and rate limits changed;
+- `external`: an environment's torque (run_on_plant's `external`);
 - `coulomb`, `damping`: the plant's friction and damping (<= 0);
 - `limit`: the joint-limit constraints;
 - `other`: the plant's springs and any other constraint of an external MJCF.
@@ -12,7 +13,7 @@ plant's own dissipation and the clipping booked as external work), so
 discretisation. Where the plant is not the model (armature, perturbed inertias, an
 external MJCF, noise, delay) the rest of its rise is that mismatch's.
 
-`balance_residual`: E_plant(t) - E_plant(0) - (applied + coulomb + damping + limit + other)
+`balance_residual`: E_plant(t) - E_plant(0) - (applied + external + coulomb + damping + limit + other)
 -- the plant's own energy balance, zero up to the RK4 error: the check that the logged
 flows are the plant's energy.
 """
@@ -26,7 +27,7 @@ import numpy as np
 from ..metrics import storage_without_jumps
 from ..simulate import Run
 
-FLOWS = ("clip", "coulomb", "damping", "limit", "other")
+FLOWS = ("clip", "external", "coulomb", "damping", "limit", "other")
 
 
 def _cum(w: np.ndarray) -> np.ndarray:
@@ -99,7 +100,7 @@ def plant_markdown(summaries: list[PlantSummary]) -> str:
     if not summaries:
         return ""
     head = ["method", "torque-clipped samples", "rate-clipped samples", "limit samples", "clipping work [J]",
-            "Coulomb friction [J]", "damping [J]", "limits [J]", "other [J]", "largest rise of S net of flows [J]",
+            "external [J]", "Coulomb friction [J]", "damping [J]", "limits [J]", "other [J]", "largest rise of S net of flows [J]",
             "plant energy balance residual [J]"]
     lines = ["", f"### Energy accounting on the plant ({summaries[0].source})", "",
              "Works into the robot over the run (negative: dissipated). S net of flows = S - S(0) minus all of "

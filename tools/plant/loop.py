@@ -8,13 +8,16 @@ Sample k (t_k = k dt):
 3. the actuator: tau_k = clip(tau_cmd,k, tau_{k-1} +- rate dt) (rate limit; tau_{-1} =
    tau_cmd,0), then clip(., +-limit) (torque limit); a sample counts as clipped when
    any joint is;
-4. one RK4 step of the plant with tau_k held (`qfrc_applied`, zero-order hold).
+4. one RK4 step of the plant with tau_k held (`qfrc_applied`, zero-order hold), plus the
+   optional external joint torque tau_ext,k = external(t_k, q_k, dq_k) (the plant's true
+   state: an environment), held over the step too.
 
 The RK4 step is MuJoCo's own (the same four mj_forward stages and weights as mj_step,
 bit for bit on the same model), done here so that every force is seen at every stage:
 the work of force f over the step is W = dt sum_i b_i f_i . v_i (b = 1/6, 1/3, 1/3, 1/6,
 v_i the stage velocities), the quadrature under which the RK4 update of q is taken. For
 a held torque it is exactly tau_k . (q_{k+1} - q_k). Forces split: the applied torque,
+the external torque,
 Coulomb friction (constraint rows mjCNSTR_FRICTION_DOF), joint damping (`qfrc_damper`),
 joint limits (mjCNSTR_LIMIT_JOINT) and the rest (springs, other constraints). Their sum
 equals the change of the plant's energy E = T + U (mj_energyPos/Vel) up to the RK4
@@ -36,7 +39,7 @@ from .model import PlantModel, build_plant_model
 
 RK4_C = (0.5, 0.5, 1.0)
 RK4_B = (1.0 / 6.0, 1.0 / 3.0, 1.0 / 3.0, 1.0 / 6.0)
-WORKS = ("applied", "coulomb", "damping", "limit", "other")
+WORKS = ("applied", "external", "coulomb", "damping", "limit", "other")
 UNSTABLE_DQ = 1e3  # |dq| above this [rad/s] is a diverged plant, not a robot
 
 
@@ -120,6 +123,7 @@ class PlantStepper:
         T = mujoco.mjtConstraint
         self.FRICTION, self.LIMIT = int(T.mjCNSTR_FRICTION_DOF), int(T.mjCNSTR_LIMIT_JOINT)
         self._res = np.zeros(self.m.nv)
+        self._ext = np.zeros(self.m.nv)  # external joint torque of the current step (MuJoCo dofs)
 
     def set_state(self, q: np.ndarray, dq: np.ndarray) -> None:
         self.d.qpos[self.pm.qadr], self.d.qvel[self.pm.dof] = q, dq
@@ -149,18 +153,22 @@ class PlantStepper:
         return self._res.copy()
 
     def _powers(self) -> np.ndarray:
-        """Power [W] of (applied, coulomb, damping, limit, other) at the current stage."""
+        """Power [W] of WORKS at the current stage."""
         d, v = self.d, self.d.qvel
         fric, lim = self._constraint_force(self.FRICTION), self._constraint_force(self.LIMIT)
         other = d.qfrc_passive - d.qfrc_damper + d.qfrc_constraint - fric - lim
-        return np.array([d.qfrc_applied @ v, fric @ v, d.qfrc_damper @ v, lim @ v, other @ v])
+        ext = self._ext @ v
+        return np.array([d.qfrc_applied @ v - ext, ext, fric @ v, d.qfrc_damper @ v, lim @ v, other @ v])
 
-    def step(self, tau: np.ndarray) -> tuple[np.ndarray, bool]:
-        """Advance one sample with `tau` held; (works of WORKS [J], a limit was active)."""
+    def step(self, tau: np.ndarray, tau_ext: np.ndarray | None = None) -> tuple[np.ndarray, bool]:
+        """Advance one sample with `tau` (and `tau_ext`) held; (works of WORKS [J], a limit was active)."""
         mj, m, d = self.mj, self.m, self.d
         h = m.opt.timestep
-        d.qfrc_applied[:] = 0.0
-        d.qfrc_applied[self.pm.dof] = tau
+        self._ext = np.zeros(m.nv)
+        if tau_ext is not None:
+            self._ext[self.pm.dof] = tau_ext
+        d.qfrc_applied[:] = self._ext
+        d.qfrc_applied[self.pm.dof] += tau
         mj.mj_forward(m, d)  # stage 1 at the sample (tau enters qacc)
         q0, v0 = d.qpos.copy(), d.qvel.copy()
         V, A, P = [v0.copy()], [d.qacc.copy()], [self._powers()]
@@ -183,9 +191,11 @@ class PlantStepper:
 
 
 def run_on_plant(spec: Spec, plant: Plant, backend: str = "generated", duration: float | None = None,
-                 progress: bool = True, controller=None):
+                 progress: bool = True, controller=None, external=None):
     """tankctl.tools.simulate.run on `plant`: a Run whose q, dq are what the controller
-    measured and whose `plant` is the PlantLog. TankctlError if the plant diverges."""
+    measured and whose `plant` is the PlantLog. `external(t, q, dq) -> (n,)` joint torque
+    [Nm] of an environment, booked as the `external` work. PlantDivergedError if the
+    plant diverges."""
     from ..scenario import schedule
     from ..simulate import Run, control_step, make_controller, mujoco_warnings
 
@@ -222,7 +232,8 @@ def run_on_plant(spec: Spec, plant: Plant, backend: str = "generated", duration:
                 states[k] = state
                 tau[k], state, diag[k], status[k], failed[k] = control_step(ctrl, q[k], dq[k], xd[k], dt, state)
                 tau_app[k], rate_hit[k], limit_hit[k] = actuator.apply(np.asarray(tau[k], dtype=float))
-                works[k], lim_active[k] = stepper.step(tau_app[k])
+                tau_ext = None if external is None else np.asarray(external(t[k], qp[k], dqp[k]), dtype=float)
+                works[k], lim_active[k] = stepper.step(tau_app[k], tau_ext)
                 w_clip[k] = (tau_app[k] - tau[k]) @ (stepper.q - qp[k])
                 energy[k + 1] = stepper.energy()
                 dq_now = stepper.dq
