@@ -73,7 +73,9 @@ def _plant_overrides(args) -> dict:
             limit = float(limit)
         except ValueError:
             raise TankctlError(f"--torque-limit: {limit!r} is not valid; expected 'urdf' or a limit [Nm]") from None
-    out = {"mjcf": args.plant_mjcf, "perturbation": getattr(args, "perturb_one", None), "seed": args.plant_seed,
+    # A path given on the command line is relative to the working directory (a spec's own
+    # plant.mjcf is relative to the spec file).
+    out = {"mjcf": str(Path(args.plant_mjcf).absolute()) if args.plant_mjcf else None, "perturbation": getattr(args, "perturb_one", None), "seed": args.plant_seed,
            "delay": args.delay, "torque_limit": limit, "torque_rate_limit": args.torque_rate_limit,
            "armature": args.armature, "friction": friction or None, "noise": noise or None,
            "joint_limits": True if args.joint_limits else None}
