@@ -195,6 +195,31 @@ def test_external_mjcf_actuators_are_disabled(panda, ctrl, tmp_path):
     assert np.array_equal(ext.q, ref.q)
 
 
+def test_external_mjcf_keeps_its_own_joint_properties(panda, ctrl, tmp_path):
+    """The file's damping and frictionloss are the plant's, and their work is booked."""
+    xml = mjcf_from_model(robot_for(panda.robot).model).replace(
+        '<joint damping="0" armature="0" frictionloss="0"', '<joint damping="0.5" armature="0.1" frictionloss="0.3"')
+    path = tmp_path / "menagerie_like.xml"
+    path.write_text(xml)
+    r = run(panda, "generated", duration=2.3, progress=False, controller=ctrl, plant=plant_of(panda, {"mjcf": str(path)}))
+    w = ac.totals(r)
+    assert w["damping"] < -1e-3 and w["coulomb"] < -1e-3
+    assert _balance(r) < BALANCE_REL
+    # The plant section replaces the file's values for the joints it sets.
+    r0 = run(panda, "generated", duration=2.3, progress=False, controller=ctrl,
+             plant=plant_of(panda, {"mjcf": str(path), "damping": 0.0, "friction": {"coulomb": 0.0}}))
+    assert ac.totals(r0)["damping"] == 0.0 and ac.totals(r0)["coulomb"] == 0.0
+
+
+def test_external_mjcf_with_extra_joints_is_an_error(panda, tmp_path):
+    xml = mjcf_from_model(robot_for(panda.robot).model)
+    extra = '<body name="box" pos="1 0 0"><inertial pos="0 0 0" mass="1" diaginertia="1 1 1"/><joint name="slider" type="slide"/></body>'
+    path = tmp_path / "extra.xml"
+    path.write_text(xml.replace("  </worldbody>", f"    {extra}\n  </worldbody>"))
+    with pytest.raises(TankctlError, match=r"joints 'slider' are not in the controller's model"):
+        run(panda, "generated", duration=0.01, progress=False, plant=plant_of(panda, {"mjcf": str(path)}))
+
+
 @pytest.mark.parametrize("plant, field", [
     ({"delay": -1}, "plant.delay"),
     ({"torque_limit": [87, 87]}, "plant.torque_limit"),

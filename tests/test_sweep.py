@@ -55,6 +55,18 @@ def test_sweep_is_reproducible_on_a_process_pool(tmp_path, capsys):
     assert "| proposed |" in capsys.readouterr().out  # the table is printed
 
 
+def test_a_diverging_plant_counts_as_unstable(tmp_path):
+    """A torque-rate limit of 200 Nm/s on the pendulum's step at t = 0 makes the loop
+    diverge (measured at t = 0.268 s): the sweep records it instead of stopping."""
+    assert main_sweep(SPEC, 1, 1.0, "proposed", 0, tmp_path, workers=1, duration=DURATION,
+                      plant_overrides={"torque_rate_limit": 200.0}) == 0
+    (rec,) = _records(tmp_path)
+    assert rec["stable"] is False and rec["completed"] is False
+    assert 0.0 < rec["diverged_at_s"] < DURATION
+    stats = json.loads((tmp_path / "sweep.json").read_text())["stats"][0]
+    assert stats["stable_fraction"] == 0.0
+
+
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))

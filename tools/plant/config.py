@@ -46,9 +46,9 @@ class Plant:
         """True if nothing differs from the controller's model."""
         return (self.mjcf is None and self.delay == 0 and self.perturbation_pct == 0.0
                 and self.torque_rate_Nm_s is None and self.q_lower is None
-                and all(getattr(self, f) is None for f in (
-                    "coulomb_Nm", "viscous_Nms", "armature_kgm2", "torque_limit_Nm",
-                    "noise_q", "noise_dq", "quant_q", "quant_dq")))
+                and self.torque_limit_Nm is None
+                and not any(_sets(getattr(self, f)) for f in (
+                    "coulomb_Nm", "viscous_Nms", "armature_kgm2", "noise_q", "noise_dq", "quant_q", "quant_dq")))
 
     @property
     def features(self) -> list[str]:
@@ -57,7 +57,7 @@ class Plant:
                  ("q_lower", "joint limits"), ("torque_limit_Nm", "torque limits"),
                  ("torque_rate_Nm_s", "torque-rate limit"), ("noise_q", "noise on q"), ("noise_dq", "noise on dq"),
                  ("quant_q", "quantised q"), ("quant_dq", "quantised dq"))
-        out = [label for attr, label in names if getattr(self, attr) is not None]
+        out = [label for attr, label in names if _sets(getattr(self, attr))]
         return out + ([f"delay {self.delay} samples"] if self.delay else [])
 
     @property
@@ -117,8 +117,10 @@ def _pair(raw: dict, key: str, n: int, unit_q: str, unit_dq: str) -> tuple[np.nd
             _per_joint(sub.get("dq"), n, f"plant.{key}.dq", f"values [{unit_dq}]", allow_zero=True))
 
 
-def _nonzero(a: np.ndarray | None) -> np.ndarray | None:
-    return None if a is None or not np.any(a) else a
+def _sets(value) -> bool:
+    """A plant value that changes something: given, and (arrays) not all zero. An explicit 0
+    still matters on an external MJCF, where it replaces the file's value."""
+    return value is not None and (not isinstance(value, np.ndarray) or bool(np.any(value)))
 
 
 def plant_of(spec: Spec, overrides: dict | None = None, base_dir: Path | None = None) -> Plant:
@@ -156,7 +158,6 @@ def plant_of(spec: Spec, overrides: dict | None = None, base_dir: Path | None = 
     seed = raw.get("seed", 0)
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise SpecError("plant.seed", seed, "an integer >= 0")
-    return Plant(n, mjcf, _nonzero(coulomb), _nonzero(viscous), _nonzero(armature), lo, hi,
+    return Plant(n, mjcf, coulomb, viscous, armature, lo, hi,
                  _torque_limit(raw.get("torque_limit"), spec), None if rate is None else float(rate),
-                 _nonzero(noise_q), _nonzero(noise_dq), _nonzero(quant_q), _nonzero(quant_dq),
-                 delay, float(pct), seed)
+                 noise_q, noise_dq, quant_q, quant_dq, delay, float(pct), seed)
