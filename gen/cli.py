@@ -55,6 +55,8 @@ def cmd_generate(args) -> int:
 
 def cmd_simulate(args) -> int:
     if args.interaction:
+        if _plant_overrides(args):
+            raise TankctlError("--interaction runs the scenes on the exact model; the plant flags are not valid with it")
         from tankctl.tools.interaction import main_interaction
 
         return main_interaction(Path(args.out), spec_name=args.spec or "panda_paper")

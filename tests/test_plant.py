@@ -239,6 +239,8 @@ def test_cli_plant_errors_exit_2(capsys):
     assert main(["simulate", "panda_paper", "--plant-mjcf", "no/such.xml", "--duration", "0.01"]) == 2
     assert "plant.mjcf" in capsys.readouterr().err
     assert main(["simulate", "panda_paper", "--torque-limit", "lots", "--duration", "0.01"]) == 2
+    assert main(["simulate", "--interaction", "--delay", "2"]) == 2
+    assert "--interaction" in capsys.readouterr().err
 
 
 def test_armature_changes_the_plant_not_the_controller(panda, ctrl):
