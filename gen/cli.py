@@ -17,6 +17,7 @@ EPILOG = """examples:
   tankctl simulate --interaction            wall, spring and push: the energy audit
   tankctl simulate --method proposed --video  an MP4 of the run with the tank overlay
   tankctl view --method proposed            push the arm with the mouse, watch the tank
+  tankctl sweep --plants 50 --perturb 10    50 perturbed plants x 3 laws, in parallel
   tankctl bench --json bench.json           step and build times, C vs Python vs C++ peer
   tankctl robot kinova                      joints, limits and frames of a robot, by spec name
   tankctl example-spec > my_robot.yaml      a commented spec to start from
@@ -88,13 +89,62 @@ def cmd_check(args) -> int:
 
 def cmd_simulate(args) -> int:
     if args.interaction:
+        if _plant_overrides(args):
+            raise TankctlError("--interaction runs the scenes on the exact model; the plant flags are not valid with it")
         from tankctl.tools.interaction import main_interaction
 
         return main_interaction(Path(args.out), spec_name=args.spec or "panda_paper")
     from tankctl.tools.studies import main_simulate
 
-    return main_simulate(args.spec, args.method, args.backend, args.duration, Path(args.out), args.video,
-                         args.fps, args.video_speed)
+    return main_simulate(args.spec, args.method, args.backend, args.duration, Path(args.out), _plant_overrides(args),
+                         args.video, args.fps, args.video_speed)
+
+
+def _plant_overrides(args) -> dict:
+    """The `plant:` keys that the simulate/sweep flags set (None: keep the spec's)."""
+    friction = {k: v for k, v in (("coulomb", args.coulomb), ("viscous", args.viscous)) if v is not None}
+    noise = {k: v for k, v in (("q", args.noise_q), ("dq", args.noise_dq)) if v is not None}
+    limit = args.torque_limit
+    if limit is not None and limit != "urdf":
+        try:
+            limit = float(limit)
+        except ValueError:
+            raise TankctlError(f"--torque-limit: {limit!r} is not valid; expected 'urdf' or a limit [Nm]") from None
+    # A path given on the command line is relative to the working directory (a spec's own
+    # plant.mjcf is relative to the spec file).
+    out = {"mjcf": str(Path(args.plant_mjcf).absolute()) if args.plant_mjcf else None, "perturbation": getattr(args, "perturb_one", None), "seed": args.plant_seed,
+           "delay": args.delay, "torque_limit": limit, "torque_rate_limit": args.torque_rate_limit,
+           "armature": args.armature, "friction": friction or None, "noise": noise or None,
+           "joint_limits": True if args.joint_limits else None}
+    if args.exact_plant:
+        out["exact"] = True
+    return {k: v for k, v in out.items() if v is not None}
+
+
+def _plant_args(p: argparse.ArgumentParser, perturb: bool = True) -> None:
+    g = p.add_argument_group("plant (override the spec's plant: section; see tankctl spec-reference)")
+    g.add_argument("--plant-mjcf", metavar="PATH", help="an independently written MJCF of the robot as the plant")
+    if perturb:
+        g.add_argument("--perturb", dest="perturb_one", type=float, metavar="PERCENT",
+                       help="scale each link's mass, CoM and inertia by seeded factors within +-PERCENT %%")
+    g.add_argument("--plant-seed", type=int, metavar="N", help="seed of the perturbation and the noise")
+    g.add_argument("--coulomb", type=float, metavar="NM", help="Coulomb friction on every joint [Nm]")
+    g.add_argument("--viscous", type=float, metavar="NMS", help="viscous friction on every joint [Nms/rad]")
+    g.add_argument("--armature", type=float, metavar="KGM2", help="plant-only armature on every joint [kg m^2]")
+    g.add_argument("--joint-limits", action="store_true", help="the URDF's joint limits as MuJoCo limit constraints")
+    g.add_argument("--torque-limit", metavar="urdf|NM", help="clip the applied torque: the URDF's effort or a value [Nm]")
+    g.add_argument("--torque-rate-limit", type=float, metavar="NM_S", help="clip the torque rate [Nm/s] (libfranka: 1000)")
+    g.add_argument("--noise-q", type=float, metavar="RAD", help="std of the noise on q [rad]")
+    g.add_argument("--noise-dq", type=float, metavar="RAD_S", help="std of the noise on dq [rad/s]")
+    g.add_argument("--delay", type=int, metavar="SAMPLES", help="samples between measurement and torque")
+    g.add_argument("--exact-plant", action="store_true", help="ignore the spec's plant: section (the model itself)")
+
+
+def cmd_sweep(args) -> int:
+    from tankctl.tools.sweep.main import main_sweep
+
+    return main_sweep(args.spec, args.plants, args.perturb, args.method, args.seed, Path(args.out),
+                      args.workers, args.scheduler, args.duration, _plant_overrides(args))
 
 
 def cmd_demo(args) -> int:
@@ -207,7 +257,25 @@ def parser() -> argparse.ArgumentParser:
                    help="simulated seconds per video second (default 1: real time; 0.25: 4x slower)")
     p.add_argument("--interaction", action="store_true",
                    help="instead: the end effector meets a wall, a spring-damper and a push; energy audit per law")
+    _plant_args(p)
     p.set_defaults(func=cmd_simulate)
+
+    p = sub.add_parser("sweep", help="Monte-Carlo: the scenario on N seeded perturbed plants, per method",
+                       description="Run the spec's scenario on N plants whose link inertias are perturbed by seeded "
+                       "factors within +-P % (plus the spec's plant section), in a process pool or on a Dask cluster; "
+                       "tabulate per method (fraction stable, final errors, rise of S net of the accounted flows, "
+                       "minimum tank energy, clipping) and write sweep.md, sweep.json and sweep.png.")
+    _spec_arg(p)
+    p.add_argument("--plants", type=int, default=50, metavar="N", help="number of perturbed plants (default 50)")
+    p.add_argument("--perturb", type=float, default=10.0, metavar="PERCENT", help="inertia perturbation (default 10)")
+    p.add_argument("--method", default="all", help="classical | previous | proposed | all (default: all)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the plants (default 0)")
+    p.add_argument("--workers", type=int, default=None, help="processes of the local pool (default: CPU count)")
+    p.add_argument("--scheduler", metavar="ADDRESS", help="run on a Dask cluster, e.g. tcp://host:8786")
+    p.add_argument("--duration", type=float, default=None, metavar="SECONDS", help="override the scenario duration")
+    p.add_argument("--out", default="out/sweep", metavar="DIR", help="output folder (default: out/sweep)")
+    _plant_args(p, perturb=False)
+    p.set_defaults(func=cmd_sweep)
 
     p = sub.add_parser("demo", help="the main job: the paper's Panda study (IV-B) with both backends",
                        description="Generate the Panda controller, run IV-B for all three methods with the "

@@ -72,6 +72,7 @@ class Run:
     state: np.ndarray  # (N, nstate) controller state given to step k (layout state_layout)
     wall_s: float = 0.0  # wall-clock seconds of the loop
     setpoint_times: tuple[float, ...] = field(default=())
+    plant: object = None  # tankctl.tools.plant.loop.PlantLog on a plant that is not the model, else None
 
     @property
     def method(self) -> str:
@@ -104,8 +105,18 @@ class Run:
         return not bool(self.failed.any())
 
 
+def control_step(ctrl, q: np.ndarray, dq: np.ndarray, xd: np.ndarray, dt: float, state: np.ndarray):
+    """One controller call: (tau, state, diag, status, failed); on a ControllerStatusError the
+    error's fallback torque (else zeros), the state kept and a NaN diag."""
+    try:
+        tau, state, diag = ctrl.step(q, dq, xd, dt, state)
+        return tau, state, diag, getattr(ctrl, "last_status", 0), False
+    except ControllerStatusError as exc:
+        return getattr(exc, "fallback_tau", np.zeros(len(q))), state, np.nan, exc.status, True
+
+
 @contextmanager
-def _mujoco_warnings():
+def mujoco_warnings():
     """Collect MuJoCo's warnings (instead of printing them and writing MUJOCO_LOG.TXT)."""
     import mujoco
 
@@ -136,11 +147,13 @@ def _divergence_message(what: str, spec: Spec, t_s: float, dq: np.ndarray, warni
 
 
 def run(spec: Spec, backend: str = "generated", duration: float | None = None, progress: bool = True,
-        controller=None, substeps: int = 1) -> Run:
+        controller=None, substeps: int = 1, plant=None) -> Run:
     """Simulate spec's scenario for `duration` [s] (default scenario.duration_s).
 
     `substeps` RK4 steps of the plant per control sample (tau held over all of them): the
     controller is unchanged, only the plant's integration error shrinks.
+    `plant`: a tankctl.tools.plant.Plant that differs from the model (tankctl.tools.plant.loop
+    runs it); None or an exact plant: the controller's own model, as below.
 
     Raises SimulationDiverged (with the run up to that sample) if MuJoCo reports an
     unstable state (it would silently reset it).
@@ -149,6 +162,13 @@ def run(spec: Spec, backend: str = "generated", duration: float | None = None, p
 
     from .mjmodel import mujoco_model
 
+    if plant is not None and not plant.exact:
+        from .plant.loop import run_on_plant
+
+        if substeps != 1:
+            raise TankctlError("substeps: a plant that is not the model runs one RK4 step per sample")
+
+        return run_on_plant(spec, plant, backend, duration, progress, controller)
     ctrl = controller if controller is not None else make_controller(spec, backend)
     robot = robot_for(spec.robot)
     m = mujoco_model(robot.model, name=spec.name)
@@ -175,16 +195,10 @@ def run(spec: Spec, backend: str = "generated", duration: float | None = None, p
 
         bar = tqdm(total=N, desc=what, unit="step", leave=False, mininterval=0.5)
     wall0 = time.perf_counter()
-    with _mujoco_warnings() as warnings:
+    with mujoco_warnings() as warnings:
         for k in range(N):
             q[k], dq[k], states[k] = d.qpos, d.qvel, state
-            try:
-                tau[k], state, diag[k] = ctrl.step(q[k], dq[k], xd[k], dt, state)
-                status[k] = getattr(ctrl, "last_status", 0)
-            except ControllerStatusError as exc:
-                status[k], failed[k] = exc.status, True
-                tau[k] = getattr(exc, "fallback_tau", np.zeros(n))
-                diag[k] = np.nan
+            tau[k], state, diag[k], status[k], failed[k] = control_step(ctrl, q[k], dq[k], xd[k], dt, state)
             d.qfrc_applied[:] = tau[k]
             for _ in range(substeps):
                 mujoco.mj_step(m, d)
@@ -234,11 +248,18 @@ def write_log(r: Run, out_dir: Path) -> tuple[Path, Path]:
     stem = out_dir / log_stem(r)
     cols = log_columns(r.spec)
     table = np.column_stack([r.t, r.q, r.dq, r.tau, r.xd, r.diag, r.state, r.status, r.failed])
+    if r.plant is not None:  # q, dq are then the measurement; the plant's own columns follow
+        from .plant.accounting import log_columns as plant_columns
+
+        extra, extra_table = plant_columns(r)
+        cols, table = cols + extra, np.column_stack([table, extra_table])
     header = [
         f"tankctl closed-loop run: spec {r.spec.name} (sha256 {r.spec.sha256[:16]}), method {r.method}, "
         f"backend {r.backend}",
         f"MuJoCo RK4, dt = {r.spec.sample_time_s} s, zero-order hold; one row per control sample; "
         f"diag columns follow diag_layout (storage = S at this sample)",
+        *([] if r.plant is None else [f"plant: {r.plant.source}; q, dq = the controller's measurement; "
+                                      "W_* = work into the robot up to this sample"]),
         "columns (unit): " + ", ".join(f"{c} ({u})" for c, u in cols),
     ]
     csv = stem.with_suffix(".csv")
@@ -247,7 +268,8 @@ def write_log(r: Run, out_dir: Path) -> tuple[Path, Path]:
         fh.write(",".join(c for c, _ in cols) + "\n")
         np.savetxt(fh, table, delimiter=",", fmt="%.17g")
     npz = stem.with_suffix(".npz")
+    extra = {} if r.plant is None else {"plant": table[:, len(log_columns(r.spec)):]}
     np.savez_compressed(npz, t=r.t, q=r.q, dq=r.dq, tau=r.tau, xd=r.xd, diag=r.diag, state=r.state,
                         status=r.status, failed=r.failed, columns=np.array([c for c, _ in cols]),
-                        units=np.array([u for _, u in cols]), wall_s=r.wall_s)
+                        units=np.array([u for _, u in cols]), wall_s=r.wall_s, **extra)
     return csv, npz

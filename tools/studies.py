@@ -36,24 +36,34 @@ def _backends(backend: str) -> tuple[str, ...]:
 
 
 def run_study(spec_name_or_path, methods, backends, duration=None, progress=True,
-              diverged: dict | None = None, stream=sys.stderr) -> dict[tuple[str, str], Run]:
-    """{(method, backend): Run} for the spec's scenario.
+              plant_overrides: dict | None = None, diverged: dict | None = None,
+              stream=sys.stderr) -> dict[tuple[str, str], Run]:
+    """{(method, backend): Run} for the spec's scenario, on the spec's plant section with
+    `plant_overrides` (tankctl.tools.plant.config) on top; `{"exact": True}` ignores the section.
 
-    A run that diverges is reported in one line on `stream`; its partial run goes into
-    `diverged` (if given, else the error propagates) and the other runs go on.
+    A run that diverges is reported in one line on `stream`; its partial run (None on a
+    plant that is not the model) goes into `diverged` (if given, else the error
+    propagates) and the other runs go on.
     """
+    from .plant.config import plant_of
+    from .plant.loop import PlantDivergedError
+
     base = load_spec(spec_name_or_path)
+    overrides = dict(plant_overrides or {})
+    exact = overrides.pop("exact", False)
+    base_dir = Path(spec_name_or_path).parent if spec_name_or_path and Path(spec_name_or_path).is_file() else None
+    plant = None if exact else plant_of(base, overrides, base_dir)  # checked before any run
     runs = {}
     for m in methods:
         spec = base if base.method == m else base.with_method(m)
         for b in backends:
             try:
-                runs[(m, b)] = run(spec, b, duration=duration, progress=progress)
-            except SimulationDiverged as exc:
+                runs[(m, b)] = run(spec, b, duration=duration, progress=progress, plant=plant)
+            except (SimulationDiverged, PlantDivergedError) as exc:
                 if diverged is None:
                     raise
                 stream.write(f"tankctl: {exc}\n")
-                diverged[(m, b)] = exc.run
+                diverged[(m, b)] = getattr(exc, "run", None)
     return runs
 
 
@@ -79,6 +89,13 @@ def report(runs: dict[tuple[str, str], Run], out_dir: Path, stream=sys.stdout) -
     spec = next(iter(runs.values())).spec
     agree = agreement(runs)
     text = results_markdown(spec, [summarize(r) for r in runs.values()], agree or None)
+    on_plant = [r for r in runs.values() if r.plant is not None]
+    if on_plant:
+        from .plant.accounting import plant_markdown, summarize_plant
+        from .plant.figures import plant_figures
+
+        text += plant_markdown([summarize_plant(r) for r in on_plant])
+        files += plant_figures({m: r for m, r in by_method.items() if r.plant is not None}, out_dir)
     (out_dir / "results.md").write_text(text)
     files.append(out_dir / "results.md")
     stream.write(text)
@@ -121,14 +138,16 @@ def write_video(runs: dict[tuple[str, str], Run], out_dir: Path, fps: float = 25
 
 
 def main_simulate(spec_name_or_path: str | None, method: str, backend: str, duration: float | None,
-                  out_dir: Path, video: bool = False, fps: float = 25.0, speed: float = 1.0) -> int:
+                  out_dir: Path, plant_overrides: dict | None = None, video: bool = False, fps: float = 25.0,
+                  speed: float = 1.0) -> int:
     """Simulate, log, plot and tabulate (and with `video`, write the video); the exit
-    code is 1 if any controller step failed."""
-    return _simulate(spec_name_or_path, method, backend, duration, Path(out_dir), video, fps, speed)[0]
+    code is 1 if any controller step failed or a run diverged."""
+    return _simulate(spec_name_or_path, method, backend, duration, Path(out_dir), video, fps, speed,
+                     plant_overrides)[0]
 
 
 def _simulate(spec_name_or_path, method, backend, duration, out_dir: Path, video: bool, fps: float = 25.0,
-              speed: float = 1.0) -> tuple[int, dict]:
+              speed: float = 1.0, plant_overrides: dict | None = None) -> tuple[int, dict]:
     from .video import frame_times
 
     methods, backends = _methods(method), _backends(backend)
@@ -136,8 +155,11 @@ def _simulate(spec_name_or_path, method, backend, duration, out_dir: Path, video
         frame_times(1.0, fps, speed)  # bad fps/speed: fail before the runs
     _stability_warnings(spec_name_or_path, methods)
     diverged: dict = {}
-    runs = run_study(spec_name_or_path, methods, backends, duration, diverged=diverged)
+    runs = run_study(spec_name_or_path, methods, backends, duration, plant_overrides=plant_overrides,
+                     diverged=diverged)
     for r in diverged.values():  # the log up to the divergence, for a post-mortem
+        if r is None:
+            continue
         csv, _ = write_log(r, out_dir)
         sys.stderr.write(f"tankctl: wrote the log up to the divergence: {csv}\n")
     if runs:
