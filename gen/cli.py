@@ -7,7 +7,8 @@ import sys
 from pathlib import Path
 
 from . import __version__
-from .errors import TankctlError
+from .errors import CompileError, TankctlError
+from .outputs import output_dir, output_file
 
 EPILOG = """examples:
   tankctl demo                              the paper's Panda study, both backends
@@ -17,7 +18,18 @@ EPILOG = """examples:
   tankctl simulate --interaction            wall, spring and push: the energy audit
   tankctl bench --json bench.json           step and build times, C vs Python vs C++ peer
   tankctl example-spec > my_robot.yaml      a commented spec to start from
+
+exit status:
+  0  success
+  1  internal error (a bug in tankctl: the message asks for a report)
+  2  bad input: a spec, a path or a flag (one line on stderr naming it and what is valid),
+     or a file operation that failed
+  3  the controller failed a check: an unstable sampled loop, controller steps that
+     returned an error status, or a failed energy audit
 """
+
+# Exit codes (documented in the epilog above and in the README).
+EXIT_OK, EXIT_INTERNAL, EXIT_BAD_INPUT, EXIT_CHECK_FAILED = 0, 1, 2, 3
 
 
 def _spec_arg(p: argparse.ArgumentParser) -> None:
@@ -43,6 +55,8 @@ def cmd_generate(args) -> int:
     if args.method:
         spec = spec.with_method(args.method)
     out = Path(args.output) if args.output else Path("generated") / spec.name
+    names = [f"{spec.name}.c", f"{spec.name}.h", f"{spec.name}.pc", "CMakeLists.txt", f"lib{spec.name}.so"]
+    output_dir(out, "-o/--output" if args.output else "the default output folder", names)
     res = generate(spec, out, compile=not args.no_compile)
     for f in res.files + ((res.library,) if res.library else ()):
         print(f"wrote {f}")
@@ -53,6 +67,7 @@ def cmd_generate(args) -> int:
 
 
 def cmd_simulate(args) -> int:
+    output_dir(args.out, "--out")
     if args.interaction:
         from tankctl.tools.interaction import main_interaction
 
@@ -65,12 +80,15 @@ def cmd_simulate(args) -> int:
 def cmd_demo(args) -> int:
     from tankctl.tools.studies import main_demo
 
+    output_dir(args.out, "--out")
     return main_demo(Path(args.out))
 
 
 def cmd_bench(args) -> int:
     from tankctl.tools.bench import main_bench
 
+    if args.json:
+        output_file(args.json, "--json")
     return main_bench(args.spec, args.method, Path(args.json) if args.json else None, args.calls, not args.no_peer,
                       scale=args.scale)
 
@@ -89,8 +107,15 @@ def cmd_spec_reference(args) -> int:
     return 0
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with a one-line error (exit 2) that points to --help."""
+
+    def error(self, message: str):
+        self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(
+    ap = _Parser(
         prog="tankctl",
         description="Generate passive, strictly prioritised multi-task compliance controllers "
         "(energy tanks) as embeddable C, and check them against an independent numeric reference.",
@@ -98,7 +123,7 @@ def parser() -> argparse.ArgumentParser:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     ap.add_argument("--version", action="version", version=f"tankctl {__version__}")
-    sub = ap.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    sub = ap.add_subparsers(dest="command", metavar="COMMAND", required=True, parser_class=_Parser)
 
     p = sub.add_parser("build-bridge", help="compile the Pinocchio/CasADi bridge now (once per environment)",
                        description="Compile the C++ bridge that exports Pinocchio's algorithms as CasADi "
@@ -162,14 +187,44 @@ def main(argv: list[str] | None = None) -> int:
 
     os.environ.setdefault("MUJOCO_GL", "egl")
     args = parser().parse_args(argv)
+    return run_command(args.func, args)
+
+
+def _one_line(text: object) -> str:
+    return " ".join(str(text).split())
+
+
+def run_command(func, args) -> int:
+    """Run a subcommand with the exit codes of EPILOG: every command gets this handling.
+
+    Bad input (TankctlError) and failing file operations (OSError) print one line and
+    exit 2; anything else is a bug: one line asking for a report, exit 1 (the traceback
+    with TANKCTL_DEBUG=1).
+    """
+    import os
+
     try:
-        return args.func(args)
-    except TankctlError as exc:
+        return func(args)
+    except CompileError as exc:  # the compiler's own lines are the useful part
         print(f"tankctl: error: {exc}", file=sys.stderr)
-        return 2
+        return EXIT_BAD_INPUT
+    except TankctlError as exc:
+        print(f"tankctl: error: {_one_line(exc)}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except OSError as exc:
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"tankctl: error: {where}{_one_line(exc.strerror or exc)}", file=sys.stderr)
+        return EXIT_BAD_INPUT
     except KeyboardInterrupt:
         print("tankctl: interrupted", file=sys.stderr)
         return 130
+    except Exception as exc:  # noqa: BLE001 - the last line of defence: no traceback for users
+        if os.environ.get("TANKCTL_DEBUG"):
+            raise
+        print(f"tankctl: internal error: {type(exc).__name__}: {_one_line(exc)[:300]} -- this is a bug in "
+              f"tankctl {__version__}; please report it to the maintainers "
+              "with the command line and the spec (TANKCTL_DEBUG=1 shows the traceback)", file=sys.stderr)
+        return EXIT_INTERNAL
 
 
 if __name__ == "__main__":

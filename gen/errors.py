@@ -9,15 +9,21 @@ class TankctlError(Exception):
     """Base class of every error tankctl raises on purpose."""
 
 
+def shown(value: object, limit: int = 120) -> str:
+    """repr(value) on one line, shortened: messages stay one readable line whatever the input."""
+    text = " ".join(repr(value).split())
+    return text if len(text) <= limit else text[: limit - 4] + " ..."
+
+
 class SpecError(TankctlError):
     """A task spec field has a bad value."""
 
     def __init__(self, field: str, value: object, valid: str):
         self.field, self.value, self.valid = field, value, valid
-        if value == "<missing>":
+        if isinstance(value, str) and value == "<missing>":
             super().__init__(f"{field}: missing; expected {valid}")
         else:
-            super().__init__(f"{field}: {value!r} is not valid; expected {valid}")
+            super().__init__(f"{field}: {shown(value)} is not valid; expected {valid}")
 
 
 class UnknownNameError(TankctlError):
@@ -28,6 +34,14 @@ class UnknownNameError(TankctlError):
         where = f"{field}: " if field else ""
         listed = ", ".join(self.valid)
         super().__init__(f"{where}unknown {kind} {name!r}; valid {kind}s are: {listed}")
+
+
+class OutputPathError(TankctlError):
+    """An output file or folder that cannot be written (checked before any work is done)."""
+
+    def __init__(self, flag: str, path: object, problem: str):
+        self.flag, self.path = flag, path
+        super().__init__(f"{flag} {str(path)!r}: {problem}")
 
 
 class BridgeError(TankctlError):

@@ -109,17 +109,41 @@ class Robot:
         return pin.neutral(self.model)
 
 
+def _check_xml(path: Path) -> None:
+    """Well-formed XML, or an error with the line and column (the C++ parsers give neither)."""
+    from xml.etree import ElementTree
+
+    try:
+        ElementTree.parse(path)
+    except ElementTree.ParseError as exc:
+        line, col = exc.position
+        raise TankctlError(f"robot file {str(path)!r} is not well-formed XML at line {line}, column {col + 1}: "
+                           f"{str(exc).split(':')[0]}") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise TankctlError(f"robot file {str(path)!r} cannot be read: {exc}") from None
+
+
+def _parser_message(exc: Exception) -> str:
+    """The message of a Pinocchio parser error, without its C++ source location."""
+    text = str(exc)
+    if "message:" in text:
+        text = text.split("message:", 1)[1]
+    return " ".join(text.split())
+
+
 def _load_file(path: Path) -> pin.Model:
     if not path.is_file():
         raise TankctlError(f"robot file {str(path)!r} does not exist")
     suffix = path.suffix.lower()
+    if suffix in (".urdf", ".xml", ".mjcf"):
+        _check_xml(path)
     try:
         if suffix == ".urdf":
             return pin.buildModelFromUrdf(str(path))
         if suffix in (".xml", ".mjcf"):
             return pin.buildModelFromMJCF(str(path))
     except (RuntimeError, ValueError) as exc:  # Pinocchio's parsers raise these
-        raise TankctlError(f"Pinocchio could not parse robot file {str(path)!r}: {exc}") from None
+        raise TankctlError(f"Pinocchio could not parse robot file {str(path)!r}: {_parser_message(exc)}") from None
     raise TankctlError(
         f"robot file {str(path)!r} has suffix {suffix!r}; expected .urdf, .xml or .mjcf"
     )
@@ -138,6 +162,9 @@ def _lock(model: pin.Model, locked: Mapping[str, float], field_name: str) -> pin
         joint = model.joints[jid]
         if joint.nq != 1:
             raise SpecError(f"{field_name}.{name}", value, "a 1-DoF joint to lock")
+        lo, hi = model.lowerPositionLimit[joint.idx_q], model.upperPositionLimit[joint.idx_q]
+        if not lo - 1e-9 <= float(value) <= hi + 1e-9:
+            raise SpecError(f"{field_name}.{name}", value, f"a value within the joint's limits [{lo:.6g}, {hi:.6g}]")
         q_lock[joint.idx_q] = float(value)
         ids.append(jid)
     return pin.buildReducedModel(model, ids, q_lock)

@@ -270,7 +270,7 @@ def figure(runs: dict[str, InteractionRun], path: Path) -> Path:
 
 def main_interaction(out_dir: Path, spec_name: str = "panda_paper", stream=sys.stdout) -> int:
     """Free space and every scene x the three methods (generated backend): `interaction.md`
-    (printed too) and `interaction_<scene>.png` in out_dir. Exit code 1 if a passive law's
+    (printed too) and `interaction_<scene>.png` in out_dir. Exit code 3 if a passive law's
     margin rises by more than PASSIVE_TOL_J or its tank goes below E_min."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -295,4 +295,4 @@ def main_interaction(out_dir: Path, spec_name: str = "panda_paper", stream=sys.s
     for b in bad:
         stream.write(f"tankctl: {b}: the energy audit failed\n")
     stream.flush()
-    return 1 if bad else 0
+    return 3 if bad else 0

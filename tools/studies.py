@@ -86,14 +86,14 @@ def report(runs: dict[tuple[str, str], Run], out_dir: Path, stream=sys.stdout) -
 
 def main_simulate(spec_name_or_path: str | None, method: str, backend: str, duration: float | None,
                   out_dir: Path) -> int:
-    """Simulate, log, plot and tabulate; the exit code is 1 if any controller step failed."""
+    """Simulate, log, plot and tabulate; the exit code is 3 if any controller step failed."""
     methods, backends = _methods(method), _backends(backend)
     runs = run_study(spec_name_or_path, methods, backends, duration)
     report(runs, Path(out_dir))
     failed = {k: int(r.failed.sum()) for k, r in runs.items() if not r.ok}
     for (m, b), n in failed.items():
         sys.stderr.write(f"tankctl: {m} ({b}): {n} controller steps failed (error status, fallback torque)\n")
-    return 1 if failed else 0
+    return 3 if failed else 0
 
 
 def main_demo(out_dir: Path) -> int:

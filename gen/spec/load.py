@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -10,7 +11,6 @@ from typing import Any
 import jsonschema
 import numpy as np
 import pinocchio as pin
-import yaml
 
 from ..errors import SpecError, TankctlError, UnknownNameError
 from ..robots import ExtraFrame, Robot, load_robot
@@ -24,7 +24,8 @@ from .model import (
     Tank,
     Task,
 )
-from .schema import SCHEMA
+from .schema import NAME_MAX_LEN, SCHEMA
+from .yaml_io import read_yaml_file
 
 DEFAULT_SPEC = "panda_paper"
 DEFAULT_SINGULAR_THRESHOLD = 1e-3
@@ -44,23 +45,22 @@ def resolve_spec_path(spec: str | Path | None) -> Path:
     if str(spec) in shipped:
         return shipped[str(spec)]
     path = Path(spec)
-    if path.is_file():
-        return path
+    try:
+        exists, is_dir = path.exists(), path.is_dir()
+    except (OSError, ValueError) as exc:  # a name too long, a NUL byte
+        raise TankctlError(f"spec {str(spec)!r} is not a usable path: {exc}") from None
+    if is_dir:
+        raise TankctlError(f"spec {str(spec)!r} is a folder; expected a YAML file or one of: {', '.join(shipped)}")
+    if exists:
+        return path  # a regular file, or a device/pipe: read_yaml_file says what is wrong with it
+    if path.suffix.lower() in (".yaml", ".yml") or len(path.parts) > 1:
+        raise TankctlError(f"spec file {str(spec)!r} does not exist")
     raise UnknownNameError("spec", str(spec), list(shipped) + ["<path to a .yaml file>"])
 
 
 def load_spec(spec: str | Path | None = None) -> Spec:
     path = resolve_spec_path(spec)
-    text = path.read_text()
-    try:
-        raw = yaml.safe_load(text)
-    except yaml.MarkedYAMLError as exc:
-        mark = exc.problem_mark or exc.context_mark
-        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
-        raise TankctlError(f"{path}: malformed YAML{where}: {exc.problem or exc}") from None
-    except yaml.YAMLError as exc:
-        raise TankctlError(f"{path}: malformed YAML: {exc}") from None
-    return parse_spec(raw, source=str(path))
+    return parse_spec(read_yaml_file(path), source=str(path))
 
 
 # ------------------------------------------------------------------ helpers
@@ -73,7 +73,29 @@ def _field(path: Any) -> str:
     return out or "<spec>"
 
 
+def _check_numbers(node: Any, path: tuple = ()) -> None:
+    """Every number anywhere in the spec is finite (one rule for every field, present and future)."""
+    if isinstance(node, dict):
+        for k, v in node.items():
+            _check_numbers(v, path + (k,))
+    elif isinstance(node, list):
+        for k, v in enumerate(node):
+            _check_numbers(v, path + (k,))
+    elif isinstance(node, (int, float)) and not isinstance(node, bool):
+        try:
+            finite = math.isfinite(float(node))
+        except OverflowError:  # an integer beyond double range
+            finite = False
+        if not finite:
+            raise SpecError(_field(path), node, "a finite number (NaN, Inf and values beyond 1.8e308 are not)")
+
+
+_TYPE_WORDS = {"object": "a mapping", "array": "a list", "number": "a number", "string": "a string",
+               "integer": "an integer", "boolean": "true or false"}
+
+
 def _schema_check(raw: Any) -> None:
+    _check_numbers(raw)
     validator = jsonschema.Draft202012Validator(SCHEMA)
     errors = sorted(validator.iter_errors(raw), key=lambda e: (len(e.absolute_path), e.path))
     if not errors:
@@ -92,13 +114,20 @@ def _schema_check(raw: Any) -> None:
         raise SpecError(where, "<missing>", schema.get("properties", {}).get(missing, {}).get("description", "a value"))
     if err.validator == "enum":
         raise SpecError(field, err.instance, " | ".join(map(str, err.validator_value)))
+    if err.validator == "type":
+        types = err.validator_value if isinstance(err.validator_value, list) else [err.validator_value]
+        what = " or ".join(_TYPE_WORDS.get(t, t) for t in types)
+        raise SpecError(field, err.instance, f"{what}: {schema['description']}" if "description" in schema else what)
     if "description" in schema:  # anyOf alternatives, types, sizes: say what the field is
         raise SpecError(field, err.instance, f"{schema['description']} ({err.message})" if not err.context else schema["description"])
     raise SpecError(field, err.instance, err.message)
 
 
 def _gain_matrix(value: Any, m: int, field: str) -> np.ndarray:
-    arr = np.asarray(value, dtype=float)
+    try:
+        arr = np.asarray(value, dtype=float)
+    except ValueError:  # ragged nested lists
+        raise SpecError(field, value, f"a scalar, {m} per-axis values or a {m}x{m} matrix (rows of equal length)") from None
     if arr.ndim == 0:
         mat = float(arr) * np.eye(m)
     elif arr.ndim == 1:
@@ -150,6 +179,10 @@ def _position_axes(value: Any, field: str) -> np.ndarray:
     return rows
 
 
+def _article(word: str) -> str:
+    return "an" if word[:1] in "aeiou" else "a"
+
+
 def _positive(value: Any, field: str, what: str = "a number > 0") -> float:
     if value is None or not math.isfinite(float(value)) or float(value) <= 0:
         raise SpecError(field, value, what)
@@ -167,7 +200,7 @@ def _parse_task(raw: dict, k: int, robot: Robot, method: str) -> Task:
         robot.frame_id(frame, f"{f}.frame")
         for bad in ("joint",) + (("axes",) if kind == "orientation" else ()):
             if bad in raw:
-                raise SpecError(f"{f}.{bad}", raw[bad], f"no '{bad}' key in a {kind} task")
+                raise SpecError(f"{f}.{bad}", raw[bad], f"no '{bad}' key in {_article(kind)} {kind} task")
         m = 3
         if kind == "position":
             axes = _position_axes(raw.get("axes"), f"{f}.axes")
@@ -214,6 +247,8 @@ def _parse_tank(raw: dict | None, method: str) -> Tank | None:
     E_max = float(raw["E_max"])
     if not math.isfinite(E_max) or E_max <= E_min:
         raise SpecError("tank.E_max", raw["E_max"], f"an overflow level > E_min = {E_min} [J]")
+    if E0 > E_max:
+        raise SpecError("tank.E0", raw["E0"], f"an initial energy <= E_max = {E_max} [J] (E_max is the tank's upper limit)")
     delta = float(raw["delta_alpha"])
     if not math.isfinite(delta) or delta < 0:
         raise SpecError("tank.delta_alpha", raw["delta_alpha"], "a valve width >= 0 [J]")
@@ -245,6 +280,9 @@ def _check_hierarchy(robot: Robot, tasks: tuple[Task, ...], q0: np.ndarray) -> N
         listed = ", ".join(f"{t.name}={t.dim}" for t in tasks)
         raise SpecError("tasks", listed, f"task dimensions summing to the robot's n = {n} (they sum to {sum(dims)})")
     Js = task_jacobians_numeric(robot, tasks, q0)
+    if not all(np.all(np.isfinite(J)) for J in Js):
+        raise SpecError("q0", q0.tolist(), "a configuration where every task Jacobian is finite "
+                        "(check the magnitudes of q0 and of robot.frames translations)")
     for k in range(1, len(tasks) + 1):
         stacked = np.vstack(Js[:k])
         s = np.linalg.svd(stacked, compute_uv=False)
@@ -254,13 +292,26 @@ def _check_hierarchy(robot: Robot, tasks: tuple[Task, ...], q0: np.ndarray) -> N
                             f"[{names}] has smallest singular value {s[-1]:.3g} at q0")
 
 
-def _parse_scenario(raw: dict | None, tasks: tuple[Task, ...], n: int) -> Scenario:
+ROTATION_TOL = 1e-6  # |R R^T - I| and |det R - 1| allowed in a given R_d (row-major input rounding)
+
+
+def _rotation(value: np.ndarray, field: str) -> None:
+    R = value.reshape(3, 3)
+    if np.abs(R @ R.T - np.eye(3)).max() > ROTATION_TOL or abs(np.linalg.det(R) - 1.0) > ROTATION_TOL:
+        raise SpecError(field, value.tolist(), f"a rotation matrix R_d, row-major (R R^T = I, det R = +1, "
+                        f"within {ROTATION_TOL:g})")
+
+
+def _parse_scenario(raw: dict | None, tasks: tuple[Task, ...], n: int, sample_time: float) -> Scenario:
     raw = raw or {}
     index = {t.name: k for k, t in enumerate(tasks)}
     dq0 = np.asarray(raw.get("dq0", [0.0] * n), dtype=float)
     if dq0.shape != (n,) or not np.all(np.isfinite(dq0)):
         raise SpecError("scenario.dq0", raw.get("dq0"), f"{n} finite joint velocities [rad/s]")
     duration = _positive(raw.get("duration", 5.0), "scenario.duration", "a duration > 0 [s]")
+    if duration < sample_time:
+        raise SpecError("scenario.duration", raw.get("duration", 5.0),
+                        f"a duration >= sample_time = {sample_time} s (at least one control step)")
 
     def task_of(name: str, field: str) -> int:
         if name not in index:
@@ -273,6 +324,8 @@ def _parse_scenario(raw: dict | None, tasks: tuple[Task, ...], n: int) -> Scenar
         arr = np.asarray(value, dtype=float)
         if arr.shape != (tasks[k].xd_size,):
             raise SpecError(f"scenario.initial.{name}", value, f"{tasks[k].xd_size} values")
+        if tasks[k].type == "orientation":
+            _rotation(arr, f"scenario.initial.{name}")
         initial[k] = arr
     steps = []
     for j, st in enumerate(raw.get("steps") or []):
@@ -285,8 +338,10 @@ def _parse_scenario(raw: dict | None, tasks: tuple[Task, ...], n: int) -> Scenar
         arr = np.asarray(st.get("offset", st.get("value")), dtype=float)
         if arr.shape != (size,):
             raise SpecError(f"{f}.{'offset' if 'offset' in st else 'value'}", arr.tolist(), f"{size} values")
-        if float(st["t"]) < 0:
-            raise SpecError(f"{f}.t", st["t"], "a time >= 0 [s]")
+        if t.type == "orientation" and "value" in st:
+            _rotation(arr, f"{f}.value")
+        if not 0 <= float(st["t"]) < duration:
+            raise SpecError(f"{f}.t", st["t"], f"a time in [0, scenario.duration = {duration}) [s]")
         steps.append(SetpointStep(float(st["t"]), k, arr if "offset" in st else None, arr if "value" in st else None))
     steps.sort(key=lambda s: s.t_s)
     return Scenario(dq0, duration, tuple(steps), initial)
@@ -304,10 +359,33 @@ def robot_for(spec_robot: RobotSpec) -> Robot:
     return _robot_cache[key]
 
 
+LIMIT_TOL = 1e-9  # [rad or m]: a q0 written with rounded digits at a limit is still at it
+
+
+def _check_limits(robot: Robot, q0: np.ndarray) -> None:
+    """q0 within the model's joint limits (URDF <limit>; unlimited joints have infinite bounds)."""
+    lo, hi = np.asarray(robot.model.lowerPositionLimit), np.asarray(robot.model.upperPositionLimit)
+    for j, name in enumerate(robot.joint_names):
+        if q0[j] < lo[j] - LIMIT_TOL or q0[j] > hi[j] + LIMIT_TOL:
+            raise SpecError(f"q0[{j}]", float(q0[j]), f"a value within the limits of joint {name}: "
+                            f"[{lo[j]:.6g}, {hi[j]:.6g}] [rad or m]")
+
+
+def _check_names(raw: dict) -> None:
+    """Names are C identifiers: a full match (JSON Schema's pattern lets a trailing newline through)."""
+    if not re.fullmatch(r"[a-z][a-z0-9_]*", raw["name"]) or len(raw["name"]) > NAME_MAX_LEN:
+        raise SpecError("name", raw["name"], f"a C identifier prefix [a-z][a-z0-9_]* of at most {NAME_MAX_LEN} characters")
+    for k, t in enumerate(raw["tasks"]):
+        if not re.fullmatch(r"[A-Za-z][A-Za-z0-9_]*", t["name"]) or len(t["name"]) > NAME_MAX_LEN:
+            raise SpecError(f"tasks[{k}].name", t["name"], f"an identifier [A-Za-z][A-Za-z0-9_]* of at most "
+                            f"{NAME_MAX_LEN} characters")
+
+
 def parse_spec(raw: Any, source: str = "<spec>") -> Spec:
     if not isinstance(raw, dict):
         raise SpecError("<spec>", raw, "a YAML mapping with the keys name, robot, method, sample_time, tasks, q0")
     _schema_check(raw)
+    _check_names(raw)
     method = raw["method"]
     if method not in METHODS:  # also enforced by the schema
         raise SpecError("method", method, " | ".join(METHODS))
@@ -325,14 +403,18 @@ def parse_spec(raw: Any, source: str = "<spec>") -> Spec:
     tank = _parse_tank(raw.get("tank"), method)
     names = [t["name"] for t in raw["tasks"]]
     for k, name in enumerate(names):
-        if names.index(name) != k:
-            raise SpecError(f"tasks[{k}].name", name, "a task name not used by an earlier task")
+        # The header's macros are upper case: x1 and X1 would define NAME_XD_X1 twice.
+        earlier = [other for other in names[:k] if other.upper() == name.upper()]
+        if earlier:
+            raise SpecError(f"tasks[{k}].name", name, f"a task name not used by an earlier task, ignoring case "
+                            f"(the C macros are upper case; {earlier[0]!r} is taken)")
     tasks = tuple(_parse_task(t, k, robot, method) for k, t in enumerate(raw["tasks"]))
     q0 = np.asarray(raw["q0"], dtype=float)
     if q0.shape != (robot.nv,):
         raise SpecError("q0", raw["q0"], f"{robot.nv} joint values for joints {robot.joint_names}")
+    _check_limits(robot, q0)
     _check_hierarchy(robot, tasks, q0)
-    scenario = _parse_scenario(raw.get("scenario"), tasks, robot.nv)
+    scenario = _parse_scenario(raw.get("scenario"), tasks, robot.nv, sample_time)
     eps = float(raw.get("singular_threshold", DEFAULT_SINGULAR_THRESHOLD))
     if not (0.0 < eps < 0.5):
         raise SpecError("singular_threshold", raw.get("singular_threshold"), "a number in (0, 0.5)")

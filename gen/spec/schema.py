@@ -13,6 +13,7 @@ _gain = {
     ],
 }
 _axis_name = {"enum": ["x", "y", "z"]}
+NAME_MAX_LEN = 64  # controller and task names: C identifiers, and part of file names (libNAME.so)
 
 SCHEMA: dict = {
     "$schema": "https://json-schema.org/draft/2020-12/schema",
@@ -24,6 +25,7 @@ SCHEMA: dict = {
         "name": {
             "type": "string",
             "pattern": "^[a-z][a-z0-9_]*$",
+            "maxLength": NAME_MAX_LEN,
             "description": "controller name: C identifier prefix of every exported symbol",
         },
         "robot": {
@@ -83,10 +85,11 @@ SCHEMA: dict = {
             "description": "ordered tasks, highest priority first; dimensions sum to n",
             "items": {
                 "type": "object",
+                "description": "a task: a mapping with name, type, K, D and frame (position, orientation) or joint",
                 "additionalProperties": False,
                 "required": ["name", "type", "K", "D"],
                 "properties": {
-                    "name": {"type": "string", "pattern": "^[A-Za-z][A-Za-z0-9_]*$", "description": "task name (an identifier; names the C layout macros)"},
+                    "name": {"type": "string", "pattern": "^[A-Za-z][A-Za-z0-9_]*$", "maxLength": NAME_MAX_LEN, "description": "task name (an identifier; names the C layout macros)"},
                     "type": {"enum": ["position", "orientation", "joint"], "description": "task type"},
                     "frame": {"type": "string", "description": "frame of a position or orientation task"},
                     "joint": {"type": "string", "description": "joint of a joint task"},
