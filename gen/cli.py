@@ -67,11 +67,13 @@ def cmd_generate(args) -> int:
 
 
 def cmd_simulate(args) -> int:
+    if args.frame and not args.interaction:
+        raise TankctlError(f"--frame {args.frame!r} applies only with --interaction")
     output_dir(args.out, "--out")
     if args.interaction:
         from tankctl.tools.interaction import main_interaction
 
-        return main_interaction(Path(args.out), spec_name=args.spec or "panda_paper")
+        return main_interaction(Path(args.out), spec_name=args.spec or "panda_paper", frame=args.frame)
     from tankctl.tools.studies import main_simulate
 
     return main_simulate(args.spec, args.method, args.backend, args.duration, Path(args.out))
@@ -87,6 +89,9 @@ def cmd_demo(args) -> int:
 def cmd_bench(args) -> int:
     from tankctl.tools.bench import main_bench
 
+    if args.scale and (args.spec or args.method):
+        raise TankctlError("--scale benchmarks its own built-in specs (2-15 DoF, 2-7 tasks); "
+                           "drop SPEC and --method, or drop --scale to benchmark your spec")
     if args.json:
         output_file(args.json, "--json")
     return main_bench(args.spec, args.method, Path(args.json) if args.json else None, args.calls, not args.no_peer,
@@ -140,8 +145,9 @@ def parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_generate)
 
     p = sub.add_parser("simulate", help="closed-loop MuJoCo runs of a spec's scenario",
-                       description="Run the spec's scenario in MuJoCo (1 ms, RK4, zero-order hold) and write "
-                       "logs, figures and a results table.")
+                       description="Run the spec's scenario in MuJoCo (RK4 at the spec's sample_time, one controller "
+                       "call per step, zero-order hold) and write logs, figures and a results table. Exit 3 if "
+                       "a controller step returned an error status (or, with --interaction, an energy audit failed).")
     _spec_arg(p)
     p.add_argument("--method", default="all", help="classical | previous | proposed | all (default: all)")
     p.add_argument("--backend", default="generated", help="generated | numeric | both (default: generated)")
@@ -149,6 +155,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="out", metavar="DIR", help="output folder (default: out)")
     p.add_argument("--interaction", action="store_true",
                    help="instead: the end effector meets a wall, a spring-damper and a push; energy audit per law")
+    p.add_argument("--frame", metavar="FRAME", default=None,
+                   help="with --interaction: the frame the environment acts on (default: the frame of the "
+                   "highest-priority position task)")
     p.set_defaults(func=cmd_simulate)
 
     p = sub.add_parser("demo", help="the main job: the paper's Panda study (IV-B) with both backends",
@@ -167,7 +176,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--calls", type=int, default=100_000, help="timed calls per measurement (default 100000)")
     p.add_argument("--no-peer", action="store_true", help="skip the C++ peer (it needs a one-time C++ build)")
     p.add_argument("--scale", action="store_true",
-                   help="instead: step and build times over robots of 2-15 DoF and 3-7 tasks")
+                   help="instead: step and build times over built-in specs of 2-15 DoF with 2-7 tasks "
+                   "(SPEC and --method do not apply)")
     p.set_defaults(func=cmd_bench)
 
     p = sub.add_parser("example-spec", help="print a commented example spec to start from",

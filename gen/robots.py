@@ -91,6 +91,12 @@ class Robot:
         return [self.model.names[j] for j in range(1, self.model.njoints)]
 
     @property
+    def joint_kinds(self) -> list[str]:
+        """"revolute" or "prismatic" per actuated joint, in the order of q (units rad or m)."""
+        return ["prismatic" if self.model.joints[j].shortname().startswith("JointModelP") else "revolute"
+                for j in range(1, self.model.njoints)]
+
+    @property
     def frame_names(self) -> list[str]:
         return [f.name for f in self.model.frames]
 

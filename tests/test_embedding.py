@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import shlex
 import shutil
 import subprocess
 import sys
@@ -49,11 +50,18 @@ def test_pkg_config_links_the_controller(tmp_path, bridge):
     spec = load_spec("double_pendulum_paper")
     out = tmp_path / spec.name
     generate(spec, out, compile=True)
-    env = {**os.environ, "PKG_CONFIG_PATH": str(out)}
-    flags = _run([_tool("pkgconf"), "--cflags", "--libs", spec.name], env=env).split()
+    # The command line documented in the .pc file itself, run from the folder above `out`
+    # with the documented relative path; the binary must then run from any other folder.
+    documented = next(line[2:] for line in (out / f"{spec.name}.pc").read_text().splitlines()
+                      if "pkg-config --cflags --libs" in line)
+    command = documented.replace("path/to/generated/", "").replace("pkg-config", shlex.quote(_tool("pkgconf")))
+    flags = subprocess.run(["bash", "-c", command], cwd=tmp_path, capture_output=True, text=True,
+                           check=True).stdout.split()
     loop = Path(str(resources.files("tankctl.tools") / "c" / "control_loop.c"))
     exe = tmp_path / "loop"
     _run(["gcc", "-O2", f"-DCTRL_NAME={spec.name}", f"-DCTRL_PREFIX={spec.name.upper()}",
-          f'-DCTRL_HEADER="{spec.name}.h"', str(loop), "-o", str(exe), *flags])
-    result = _run([exe, *map(repr, spec.q0.tolist()), "100"])
+          f'-DCTRL_HEADER="{spec.name}.h"', str(loop), "-o", str(exe), *flags], cwd=tmp_path)
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    result = _run([exe, *map(repr, spec.q0.tolist()), "100"], cwd=elsewhere)
     assert "failures 0" in result

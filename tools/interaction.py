@@ -1,6 +1,7 @@
 """The Panda study (IV-B) meeting a passive environment, and an energy audit of each run.
 
-Scenes (`scenes(spec)`; p0: TCP `panda_hand_tcp` at q0, world frame), each with the spec's
+Scenes (`scenes(spec)`; p0: the interaction frame at q0, world frame — by default the frame
+of the spec's highest-priority position task, `panda_hand_tcp` for the paper's Panda), each with the spec's
 scenario (the IV-B set-point step at t = 2 s moves the TCP by (-9.1, 0, +5) cm):
 - `wall`: half-space x < x_w = p0_x - 3 cm, penalty force F = max(0, k_w pen - d_w v_x) e_x
   while pen = x_w - p_x > 0, k_w = 1e4 N/m, d_w = 20 Ns/m: the step drives the TCP into it.
@@ -39,7 +40,7 @@ from tankctl.spec.model import METHODS, Spec
 from .scenario import schedule
 from .simulate import Run, make_controller
 
-SITE = "panda_hand_tcp"
+SITE = "panda_hand_tcp"  # the paper's Panda TCP (what interaction_frame picks for panda_paper)
 _Z = np.zeros(3)
 WALL_OFFSET_M, WALL_K, WALL_D = 0.03, 1e4, 20.0  # wall 3 cm behind p0 (world -x) [m, N/m, Ns/m]
 SPRING_K, SPRING_D = 500.0, 10.0  # [N/m, Ns/m]
@@ -96,28 +97,44 @@ class Scene:
     title: str
     elements: tuple  # of Wall, Spring, Pulse: wrench(t, p, v) -> (F, M), world frame
     marks: tuple[tuple[float, float], ...] = ()  # time intervals to shade in the figure [s]
+    frame: str = SITE  # the robot frame the environment acts on
 
     def wrench(self, t, p, v):
         parts = [e.wrench(t, p, v) for e in self.elements]
         return sum((f for f, _ in parts), np.zeros(3)), sum((m for _, m in parts), np.zeros(3))
 
 
-def scenes(spec: Spec, free: bool = False) -> dict[str, Scene]:
-    """The scenes of the module docstring (with `free`, also "free": no environment)."""
+def interaction_frame(spec: Spec, frame: str | None = None) -> str:
+    """`frame` (checked), else the frame of the highest-priority position (then orientation) task."""
+    if frame is not None:
+        robot_for(spec.robot).frame_id(frame, "--frame")
+        return frame
+    for kind in ("position", "orientation"):
+        for t in spec.tasks:
+            if t.type == kind:
+                return t.frame
+    raise TankctlError(f"spec {spec.name!r} has no position or orientation task to take the interaction frame "
+                       "from; name one with --frame")
+
+
+def scenes(spec: Spec, free: bool = False, frame: str | None = None) -> dict[str, Scene]:
+    """The scenes of the module docstring (with `free`, also "free": no environment), acting on
+    `frame` (default: interaction_frame(spec))."""
     robot = robot_for(spec.robot)
+    frame = interaction_frame(spec, frame)
     data = robot.model.createData()
     pin.framesForwardKinematics(robot.model, data, spec.q0)
-    p0 = np.asarray(data.oMf[robot.frame_id(SITE)].translation).copy()
+    p0 = np.asarray(data.oMf[robot.frame_id(frame)].translation).copy()
     xw, down = p0[0] - WALL_OFFSET_M, np.array([0.0, 0.0, -PULSE_N])
-    out = {"free": Scene("free", "free space (reference)", ())} if free else {}
+    out = {"free": Scene("free", "free space (reference)", (), frame=frame)} if free else {}
     out["wall"] = Scene("wall", f"wall x < {xw:.4f} m (k_w = {WALL_K:g} N/m, d_w = {WALL_D:g} Ns/m)",
-                        (Wall(np.array([xw, 0.0, 0.0]), np.array([1.0, 0.0, 0.0]), WALL_K, WALL_D),))
+                        (Wall(np.array([xw, 0.0, 0.0]), np.array([1.0, 0.0, 0.0]), WALL_K, WALL_D),), frame=frame)
     out["spring"] = Scene("spring", f"spring-damper to p(q0) (k = {SPRING_K:g} N/m, d = {SPRING_D:g} Ns/m)",
-                          (Spring(p0, SPRING_K, SPRING_D),))
+                          (Spring(p0, SPRING_K, SPRING_D),), frame=frame)
     pulses = tuple(Pulse(down, _Z, t0, PULSE_S) for t0 in PULSE_T0)
     out["pulse"] = Scene("pulse", f"{PULSE_N:g} N along -z for {PULSE_S:g} s at t = "
                          + ", ".join(f"{t0:g}" for t0 in PULSE_T0) + " s, free space",
-                         pulses, marks=tuple((t0, t0 + PULSE_S) for t0 in PULSE_T0))
+                         pulses, marks=tuple((t0, t0 + PULSE_S) for t0 in PULSE_T0), frame=frame)
     return out
 
 
@@ -142,8 +159,8 @@ def simulate(spec: Spec, scene: Scene, backend: str = "generated", controller=No
     from .simulate import _mujoco_warnings
 
     ctrl = controller if controller is not None else make_controller(spec, backend)
-    m = mujoco_model(robot_for(spec.robot).model, sites=(SITE,), name=spec.name)
-    sid = site_ids(m, (SITE,))[0]
+    m = mujoco_model(robot_for(spec.robot).model, sites=(scene.frame,), name=spec.name)
+    sid = site_ids(m, (scene.frame,))[0]
     dt = spec.sample_time_s if dt is None else float(dt)
     m.opt.timestep = dt
     d, xd_of = mujoco.MjData(m), schedule(spec)
@@ -268,7 +285,7 @@ def figure(runs: dict[str, InteractionRun], path: Path) -> Path:
     return path
 
 
-def main_interaction(out_dir: Path, spec_name: str = "panda_paper", stream=sys.stdout) -> int:
+def main_interaction(out_dir: Path, spec_name: str = "panda_paper", stream=sys.stdout, frame: str | None = None) -> int:
     """Free space and every scene x the three methods (generated backend): `interaction.md`
     (printed too) and `interaction_<scene>.png` in out_dir. Exit code 3 if a passive law's
     margin rises by more than PASSIVE_TOL_J or its tank goes below E_min."""
@@ -276,7 +293,7 @@ def main_interaction(out_dir: Path, spec_name: str = "panda_paper", stream=sys.s
     out_dir.mkdir(parents=True, exist_ok=True)
     base = load_spec(spec_name)
     audits, files, bad = [], [], []
-    for scene in scenes(base, free=True).values():
+    for scene in scenes(base, free=True, frame=frame).values():
         runs = {}
         for method in METHODS:
             spec = base if base.method == method else base.with_method(method)

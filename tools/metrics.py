@@ -120,6 +120,11 @@ def _fmt_error(task, value: float) -> str:
     return f"{value:.3g} {unit}"
 
 
+def _row(cells) -> str:
+    """A markdown table row; a literal | in a cell is escaped, or GitHub splits the cell there."""
+    return "| " + " | ".join(str(c).replace("|", "\\|") for c in cells) + " |"
+
+
 def results_markdown(spec, summaries: list[Summary], agreement: dict[str, float] | None = None) -> str:
     """The results table (and the backend agreement, if given) as markdown."""
     tasks = spec.tasks
@@ -130,7 +135,7 @@ def results_markdown(spec, summaries: list[Summary], agreement: dict[str, float]
              "Final error = |x - x_d| at the last sample (orientation: rotation angle). "
              "S increases exclude the jumps at set-point changes. Tank empty = first sample with "
              f"alpha < 1 or E_t within {TANK_EMPTY_TOL_J:g} J of E_min.", "",
-             "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+             _row(head), "|" + "---|" * len(head)]
     for s in summaries:
         row = [s.method, s.backend] + [_fmt_error(t, e) for t, e in zip(tasks, s.final_errors)]
         row += [f"{s.energy_generated_J:.4g}", f"{s.max_rise_J:.4g}", f"{s.max_step_rise_J:.3g}",
@@ -140,7 +145,7 @@ def results_markdown(spec, summaries: list[Summary], agreement: dict[str, float]
             row[1] += f" ({s.failed_steps} failed steps)"
         if s.ceded_steps:
             row[1] += f" ({s.ceded_steps} steps near-singular, hierarchy ceded)"
-        lines.append("| " + " | ".join(row) + " |")
+        lines.append(_row(row))
     if agreement:
         lines += ["", "Backend agreement in closed loop, max over the run of |q_generated - q_numeric|:", "",
                   "| method | max abs q difference [rad] |", "|---|---|"]

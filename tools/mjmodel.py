@@ -14,7 +14,8 @@
   origins (or to its sites for leaf bodies): group 1, no collisions, mass 0, and
   `inertiafromgeom="false"`, so they never change the dynamics.
 
-Options follow the comparison rules of design/toolchain.md: timestep 1e-3 s, RK4,
+Options make MuJoCo integrate the same rigid-body model Pinocchio describes: timestep 1e-3 s
+(tankctl.tools.simulate sets the spec's sample time), RK4,
 gravity from `model.gravity`, contacts disabled, no joint limits, damping, armature and
 frictionloss 0, no actuators (apply joint torques/forces through `MjData.qfrc_applied`,
 which MuJoCo never clamps). Numbers are written with 17 significant digits.

@@ -16,6 +16,7 @@ kept, diag is NaN, the status is logged and the sample is marked `failed`.
 
 from __future__ import annotations
 
+import math
 import time
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -138,6 +139,8 @@ def run(spec: Spec, backend: str = "generated", duration: float | None = None, p
     d.qvel[:] = spec.scenario.dq0
     xd_of: Schedule = schedule(spec)
     T = spec.scenario.duration_s if duration is None else float(duration)
+    if not (math.isfinite(T) and T >= dt):
+        raise TankctlError(f"duration {T!r} is not valid; expected a finite duration >= the sample time {dt} s")
     N = int(round(T / dt))
     n, nxd, ndiag = spec.n, ctrl.nxd, ctrl.ndiag
     t, q, dq = np.arange(N) * dt, np.empty((N, n)), np.empty((N, n))

@@ -9,6 +9,7 @@ both backends the closed-loop agreement max |q_generated - q_numeric| per method
 
 from __future__ import annotations
 
+import math
 import sys
 from pathlib import Path
 
@@ -35,9 +36,21 @@ def _backends(backend: str) -> tuple[str, ...]:
     return BACKENDS if backend == "both" else (backend,)
 
 
+def check_duration(spec, duration: float | None, flag: str = "--duration") -> None:
+    """A run length that covers at least one control step and every set-point step of the scenario."""
+    if duration is None:
+        return
+    last = max((st.t_s for st in spec.scenario.steps), default=0.0)
+    if not math.isfinite(duration) or duration < spec.sample_time_s or duration <= last:
+        raise TankctlError(f"{flag} {duration!r} is not valid; expected a duration [s] >= the sample time "
+                           f"{spec.sample_time_s} s" + (f" and > {last} s, the scenario's last set-point step"
+                                                         if spec.scenario.steps else ""))
+
+
 def run_study(spec_name_or_path, methods, backends, duration=None, progress=True) -> dict[tuple[str, str], Run]:
     """{(method, backend): Run} for the spec's scenario."""
     base = load_spec(spec_name_or_path)
+    check_duration(base, duration)
     runs = {}
     for m in methods:
         spec = base if base.method == m else base.with_method(m)

@@ -193,6 +193,7 @@ def _parse_task(raw: dict, k: int, robot: Robot, method: str) -> Task:
     f = f"tasks[{k}]"
     kind = raw["type"]
     frame = joint = axes = None
+    prismatic = False
     if kind in ("position", "orientation"):
         if "frame" not in raw:
             raise SpecError(f"{f}.frame", "<missing>", f"a frame name for a {kind} task")
@@ -214,6 +215,7 @@ def _parse_task(raw: dict, k: int, robot: Robot, method: str) -> Task:
         joint = raw["joint"]
         robot.joint_index_v(joint, f"{f}.joint")
         m = 1
+        prismatic = robot.joint_kinds[robot.joint_names.index(joint)] == "prismatic"
     K = _gain_matrix(raw["K"], m, f"{f}.K")
     D = _gain_matrix(raw["D"], m, f"{f}.D")
     if kind == "orientation" and not np.allclose(K, K[0, 0] * np.eye(3), rtol=1e-12, atol=0):
@@ -232,7 +234,7 @@ def _parse_task(raw: dict, k: int, robot: Robot, method: str) -> Task:
     if not (0.0 <= beta <= 1.0):
         raise SpecError(f"{f}.beta", raw.get("beta"), "a damping refill coefficient in [0, 1]")
     return Task(raw["name"], kind, frame, joint, axes, K, D, saturation,
-                None if K_P is None else float(K_P), beta)
+                None if K_P is None else float(K_P), beta, prismatic)
 
 
 def _parse_tank(raw: dict | None, method: str) -> Tank | None:

@@ -43,6 +43,7 @@ class Task:
     saturation: float | None  # bound on the elastic force [N or Nm]; None = unsaturated
     K_P: float | None  # previous method drift gain [1/s]
     beta: float  # damping refill coefficient in [0, 1]
+    prismatic: bool = False  # a joint task on a prismatic joint: values in m, not rad
 
     @property
     def dim(self) -> int:
@@ -138,7 +139,9 @@ def _pack(slots: list[tuple[str, int, str, str]]) -> tuple[Slot, ...]:
 
 
 def _task_unit(task: Task) -> str:
-    return {"position": "m", "joint": "rad (or m, prismatic)", "orientation": "1"}[task.type]
+    if task.type == "joint":
+        return "m" if task.prismatic else "rad"
+    return {"position": "m", "orientation": "1"}[task.type]
 
 
 def xd_layout(spec: Spec) -> tuple[Slot, ...]:
@@ -150,7 +153,8 @@ def xd_layout(spec: Spec) -> tuple[Slot, ...]:
         elif t.type == "position":
             slots.append((f"{t.name}", t.dim, "m", f"position of {t.frame} along the task axes"))
         else:
-            slots.append((f"{t.name}", 1, "rad", f"angle of joint {t.joint}"))
+            what = "position of prismatic" if t.prismatic else "angle of"
+            slots.append((f"{t.name}", 1, _task_unit(t), f"{what} joint {t.joint}"))
     return _pack(slots)
 
 
