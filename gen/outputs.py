@@ -25,18 +25,30 @@ def _name_max(folder: Path) -> int:
         return _NAME_MAX_DEFAULT
 
 
-def _existing_ancestor(path: Path, flag: str, shown: Path) -> Path:
-    """The nearest existing ancestor of path; it must be a folder."""
+def _exists(path: Path) -> bool:
+    try:
+        return path.exists()
+    except OSError:  # a name over the limit: it cannot exist
+        return False
+
+
+def _existing_ancestor(path: Path) -> Path:
     a = path
-    while not a.exists() and a != a.parent:
+    while not _exists(a) and a != a.parent:
         a = a.parent
-    if not a.is_dir():
-        raise OutputPathError(flag, shown, f"{str(a)!r} is a file, not a folder")
     return a
 
 
+def _check_parent_chain(path: Path, flag: str, shown: Path) -> None:
+    """Every existing ancestor of path (it does not exist yet) is a folder."""
+    a = _existing_ancestor(path)
+    if not a.is_dir():
+        raise OutputPathError(flag, shown, f"{str(a)!r} is a file, not a folder")
+
+
 def _check_names(path: Path, names: Iterable[str], flag: str, shown: Path) -> None:
-    limit = _name_max(_existing_ancestor(path, flag, shown))
+    a = _existing_ancestor(path)
+    limit = _name_max(a if a.is_dir() else a.parent)
     for name in (*path.parts, *names):
         if len(os.fsencode(name)) > limit:
             raise OutputPathError(flag, shown, f"the name {name[:40]!r}... is {len(os.fsencode(name))} bytes; "
@@ -56,9 +68,10 @@ def output_dir(path: str | os.PathLike, flag: str, files: Iterable[str] = ()) ->
     """Check (and create) the output folder `path` for `flag`, which will hold `files`."""
     shown = Path(path)
     p = Path(os.path.abspath(shown))
+    _check_names(p, files, flag, shown)
     if p.exists() and not p.is_dir():
         raise OutputPathError(flag, shown, "is an existing file; expected a folder (created if missing)")
-    _check_names(p, files, flag, shown)
+    _check_parent_chain(p, flag, shown)
     try:
         p.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
@@ -74,9 +87,10 @@ def output_file(path: str | os.PathLike, flag: str) -> Path:
     """Check the output file `path` for `flag` (its folder is created if missing)."""
     shown = Path(path)
     p = Path(os.path.abspath(shown))
+    _check_names(p.parent, (p.name,), flag, shown)
     if p.is_dir():
         raise OutputPathError(flag, shown, "is a folder; expected a file name")
-    _check_names(p.parent, (p.name,), flag, shown)
+    _check_parent_chain(p.parent, flag, shown)
     try:
         p.parent.mkdir(parents=True, exist_ok=True)
     except OSError as exc:

@@ -114,6 +114,11 @@ def _schema_check(raw: Any) -> None:
         raise SpecError(where, "<missing>", schema.get("properties", {}).get(missing, {}).get("description", "a value"))
     if err.validator == "enum":
         raise SpecError(field, err.instance, " | ".join(map(str, err.validator_value)))
+    if err.validator in ("pattern", "maxLength", "minLength", "minItems", "maxItems"):
+        rule = {"pattern": f"matching {err.validator_value}", "maxLength": f"at most {err.validator_value} characters",
+                "minLength": f"at least {err.validator_value} characters", "minItems": f"at least {err.validator_value} items",
+                "maxItems": f"at most {err.validator_value} items"}[err.validator]
+        raise SpecError(field, err.instance, f"{schema['description']}, {rule}" if "description" in schema else rule)
     if err.validator == "type":
         types = err.validator_value if isinstance(err.validator_value, list) else [err.validator_value]
         what = " or ".join(_TYPE_WORDS.get(t, t) for t in types)

@@ -79,6 +79,7 @@ def read_yaml_file(path: Path) -> Any:
     except UnicodeDecodeError as exc:
         raise TankctlError(f"spec {str(path)!r} is not UTF-8 text (byte 0x{data[exc.start]:02x} at offset "
                            f"{exc.start}); expected a YAML file") from None
-    if not text.strip():
+    raw = parse_yaml(text, str(path))
+    if raw is None:  # no content, or comments only (also /dev/null)
         raise TankctlError(f"spec {str(path)!r} is empty; expected a YAML mapping (start from `tankctl example-spec`)")
-    return parse_yaml(text, str(path))
+    return raw
