@@ -16,6 +16,7 @@ from pathlib import Path
 import casadi as ca
 
 from .. import __version__
+from ..paper import CITATION_SHORT
 from ..spec.model import Slot, Spec, diag_layout, layout_size, state_layout, xd_layout
 from ..symbolic.laws import LawFunctions
 from .header_doc import comment_safe, joint_lines, task_lines
@@ -97,7 +98,7 @@ extern "C" {{
 {chr(10).join(f" *   {line}" for line in task_lines(spec))}
 {tank_doc} *
  * Units: q [rad] (prismatic joints [m]), dq [rad/s] ([m/s]), tau [Nm] ([N]), dt [s];
- * lengths [m], energies [J].
+ * lengths [m], energies [J]. Equation numbers (n) refer to {CITATION_SHORT}.
  * Thread safety: no globals are written; each call uses only its arguments and the
  * stack, so controllers (or threads) with their own state never interfere.
  * No heap allocation in either call.

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from ..paper import CITATION
 from .load import DEFAULT_SINGULAR_THRESHOLD
 from .schema import SCHEMA
 
@@ -13,7 +14,11 @@ checks that this file matches the schema. `tankctl example-spec` prints a commen
 A spec is a YAML mapping. Units: SI (m, rad, s, N, Nm, J). Required keys are marked
 **required**. Defaults: `robot.lock` none, `robot.frames` none, `tasks[].beta` 0,
 `tasks[].saturation` none (unsaturated), `scenario.dq0` zeros, `scenario.duration` 5 s,
-`scenario.initial` the task values at q0, `singular_threshold` {eps}.
+`scenario.initial` the task values at q0, `singular_threshold` {eps}. Every number must be
+finite (exponent forms such as `1e-3` are numbers); a key may appear only once per mapping.
+Names: the controller `name` becomes the C prefix and part of file names, task names become
+C macros (compared ignoring case: `x1` and `X1` collide). Equation numbers (n) refer to
+{citation}.
 
 | key | type | description |
 |---|---|---|
@@ -26,6 +31,9 @@ def _type(node: dict) -> str:
     if "anyOf" in node:
         return " or ".join(_type(n) for n in node["anyOf"])
     t = node.get("type", "")
+    if t == "string" and "pattern" in node:
+        limit = f", at most {node['maxLength']} characters" if "maxLength" in node else ""
+        return f"string matching `{node['pattern']}`{limit}"
     if t == "array":
         items = node.get("items", {})
         size = ""
@@ -48,4 +56,4 @@ def _rows(node: dict, path: str, required: bool) -> list[str]:
 
 
 def render_markdown() -> str:
-    return HEADER.format(eps=DEFAULT_SINGULAR_THRESHOLD) + "\n".join(_rows(SCHEMA, "", True)) + "\n"
+    return HEADER.format(eps=DEFAULT_SINGULAR_THRESHOLD, citation=CITATION) + "\n".join(_rows(SCHEMA, "", True)) + "\n"
