@@ -137,7 +137,8 @@ def parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_build_bridge)
 
     p = sub.add_parser("generate", help="write and compile the C controller for a spec",
-                       description="Build the control law symbolically, write NAME.c and NAME.h, and compile libNAME.so.")
+                       description="Build the control law symbolically, write NAME.c, NAME.h, NAME.pc and "
+                       "CMakeLists.txt into the output folder, and compile libNAME.so there.")
     _spec_arg(p)
     p.add_argument("-o", "--output", metavar="DIR", help="output folder (default: generated/NAME)")
     p.add_argument("--method", choices=("classical", "previous", "proposed"), help="override the spec's method")

@@ -8,6 +8,7 @@ import math
 import os
 import re
 
+import numpy as np
 import pytest
 import yaml
 
@@ -323,3 +324,98 @@ def test_failing_file_operations_exit_2(capsys, tmp_path):
     assert run_command(write_into_missing_folder, None) == EXIT_BAD_INPUT
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "No such file or directory" in err[0] and os.fspath(tmp_path) in err[0]
+
+
+def test_cli_reference_matches_the_parser(request):
+    """tools/docs/cli-reference.md lists every command and flag (update: --update-generated)."""
+    from pathlib import Path
+
+    from tankctl.cli import parser
+    from tankctl.cli_reference import render_markdown
+
+    doc = Path(__file__).resolve().parents[1] / "tools" / "docs" / "cli-reference.md"
+    if request.config.getoption("--update-generated"):
+        doc.write_text(render_markdown())
+    text = doc.read_text()
+    assert text == render_markdown(), "run `pytest --update-generated` to rewrite tools/docs/cli-reference.md"
+    sub = next(a for a in parser()._actions if a.__class__.__name__ == "_SubParsersAction")
+    for name, p in sub.choices.items():
+        assert f"## `tankctl {name}`" in text
+        for action in p._actions:
+            for flag in action.option_strings if action.dest != "help" else ():
+                assert flag in text, (name, flag)
+    assert "3  the controller failed a check" in text
+
+
+# ---------------------------------------------------------------- papercuts
+
+
+def test_results_table_escapes_pipes_in_cells():
+    """GitHub splits a table cell at an unescaped |: every row has as many cells as the header."""
+    from tankctl.tools.metrics import results_markdown
+
+    text = results_markdown(load_spec("panda_paper"), [])
+    rows = [line for line in text.splitlines() if line.startswith("|")]
+    cells = [len(re.split(r"(?<!\\)\|", row)) for row in rows]
+    assert len(rows) == 2 and cells[0] == cells[1], rows
+    assert "max \\|tau\\| per joint [Nm]" in rows[0]
+
+
+def _panda_with_fingers() -> dict:
+    """Panda with its two prismatic finger joints as joint tasks (n = 9)."""
+    return {"name": "panda_fingers", "robot": {"name": "panda"}, "method": "proposed", "sample_time": 0.001,
+            "q0": [0.0, 0.0, 0.0, -1.5707963267948966, 0.0, 1.5707963267948966, 0.7853981633974483, 0.02, 0.02],
+            "tank": {"E0": 2.0, "E_min": 1.0, "E_max": 5.0, "delta_alpha": 0.05},
+            "tasks": [{"name": "p", "type": "position", "frame": "panda_hand_tcp", "K": 300, "D": 35},
+                      {"name": "r", "type": "orientation", "frame": "panda_hand_tcp", "K": 50, "D": [8, 7, 6]},
+                      {"name": "f1", "type": "joint", "joint": "panda_finger_joint1", "K": 200, "D": 10},
+                      {"name": "f2", "type": "joint", "joint": "panda_finger_joint2", "K": 200, "D": 10},
+                      {"name": "j1", "type": "joint", "joint": "panda_joint1", "K": 30, "D": 3, "beta": 0.5}]}
+
+
+def test_header_lists_joints_axes_gains_and_prismatic_units():
+    from tankctl.codegen.emit import _header
+
+    spec = parse_spec(_panda_with_fingers())
+    header = _header(spec, spec.n)
+    assert " *   0: panda_joint1 (revolute, rad)" in header
+    assert " *   7: panda_finger_joint1 (prismatic, m)" in header
+    assert " *        axes (rows, world frame): (1, 0, 0); (0, 1, 0); (0, 0, 1)" in header
+    assert " *        K = 50 Nm/rad, D = diag(8, 7, 6) Nms/rad" in header
+    assert " *        K = 200 N/m, D = 10 Ns/m" in header  # a prismatic joint task: N/m, not Nm/rad
+    assert " *        K = 30 Nm/rad, D = 3 Nms/rad, beta = 0.5" in header
+    assert "#define PANDA_FINGERS_XD_F1 12  /* [1] m: position of prismatic joint panda_finger_joint1 */" in header
+    assert "#define PANDA_FINGERS_XD_J1 14  /* [1] rad: angle of joint panda_joint1 */" in header
+    assert "Tveter et al., IEEE Robotics and Automation Letters, 2025" in header
+    assert "rad (or m, prismatic)" not in header
+
+
+def test_header_comments_cannot_be_closed_by_names():
+    from tankctl.codegen.header_doc import comment_safe
+
+    assert comment_safe("a*/b\nc") == "a* /b c"
+
+
+def test_interaction_acts_on_the_top_position_task_frame():
+    from tankctl.errors import UnknownNameError
+    from tankctl.tools.interaction import interaction_frame, scenes, simulate
+
+    pendulum = load_spec("double_pendulum_paper")
+    assert interaction_frame(pendulum) == "tip" and interaction_frame(load_spec("panda_paper")) == "panda_hand_tcp"
+    with pytest.raises(UnknownNameError, match="--frame: unknown frame 'nope'"):
+        interaction_frame(pendulum, "nope")
+    joint_only = parse_spec(_edited(_panda_with_fingers(), lambda r: r.update(tasks=[
+        {"name": f"q{k}", "type": "joint", "joint": j, "K": 10, "D": 1} for k, j in enumerate(
+            [f"panda_joint{i}" for i in range(1, 8)] + ["panda_finger_joint1", "panda_finger_joint2"])])))
+    with pytest.raises(TankctlError, match="no position or orientation task .* --frame"):
+        interaction_frame(joint_only)
+    spring = scenes(pendulum)["spring"]
+    assert spring.frame == "tip"
+    ir = simulate(pendulum, spring, backend="numeric", duration=0.01)
+    # At t = 0 the tip is at the spring's anchor: no force yet; the set-point step then moves it.
+    assert np.allclose(ir.wrench[0], 0.0) and np.abs(ir.wrench[-1, :3]).max() > 0
+
+
+def test_simulate_frame_flag_needs_interaction(capsys, tmp_path):
+    code, err = _cli(capsys, "simulate", "--frame", "tip", "--out", tmp_path)
+    assert code == EXIT_BAD_INPUT and "--frame 'tip' applies only with --interaction" in err[0]

@@ -98,7 +98,8 @@ extern "C" {{
 {chr(10).join(f" *   {line}" for line in task_lines(spec))}
 {tank_doc} *
  * Units: q [rad] (prismatic joints [m]), dq [rad/s] ([m/s]), tau [Nm] ([N]), dt [s];
- * lengths [m], energies [J]. Equation numbers (n) refer to {CITATION_SHORT}.
+ * lengths [m], energies [J].
+ * Equation numbers (n) refer to {CITATION_SHORT}.
  * Thread safety: no globals are written; each call uses only its arguments and the
  * stack, so controllers (or threads) with their own state never interfere.
  * No heap allocation in either call.

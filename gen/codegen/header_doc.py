@@ -18,7 +18,9 @@ def comment_safe(text: str) -> str:
 
 
 def _num(x: float) -> str:
-    return f"{float(x):.6g}"
+    """The exact value (shortest round-trip form), without a trailing .0."""
+    text = repr(float(x))
+    return text[:-2] if text.endswith(".0") else text
 
 
 def _gain(M: np.ndarray) -> str:

@@ -12,12 +12,22 @@ extern "C" {
 #endif
 
 /*
- * Method: proposed. Tasks, highest priority first:
+ * Method: proposed, sample time 0.001 s.
+ * Joints, in the order of q, dq and tau (index: name (type, unit of q)):
+ *   0: joint1 (revolute, rad)
+ *   1: joint2 (revolute, rad)
+ * Tasks, highest priority first, with the gains this code was generated with:
  *   1. x1: position (tip), m = 1
+ *        axes (rows, world frame): (1, 0, 0)
+ *        K = 750 N/m, D = 27.386127875258307 Ns/m
  *   2. x2: position (tip), m = 1
+ *        axes (rows, world frame): (0.7071067811865476, 0, 0.7071067811865476)
+ *        K = 200 N/m, D = 14.142135623730951 Ns/m
  * Tank: E0 = 15.0 J, E_min = 1.0 J, E_max = 30.0 J, delta_alpha = 0.003 J.
  *
- * Units: q [rad], dq [rad/s], tau [Nm], dt [s]; lengths [m], energies [J].
+ * Units: q [rad] (prismatic joints [m]), dq [rad/s] ([m/s]), tau [Nm] ([N]), dt [s];
+ * lengths [m], energies [J].
+ * Equation numbers (n) refer to E. Tveter et al., IEEE Robotics and Automation Letters, 2025 (doi:10.1109/LRA.2025.3588045).
  * Thread safety: no globals are written; each call uses only its arguments and the
  * stack, so controllers (or threads) with their own state never interfere.
  * No heap allocation in either call.
