@@ -30,7 +30,7 @@ from hypothesis import strategies as st
 from tankctl.cli import EXIT_BAD_INPUT, EXIT_OK, main
 from tankctl.codegen.emit import _macro
 from tankctl.errors import TankctlError
-from tankctl.spec.load import load_spec, parse_spec, resolve_spec_path
+from tankctl.spec.load import load_spec, parse_spec, resolve_spec_path, robot_for
 from tankctl.spec.model import Spec, diag_layout, state_layout, xd_layout
 
 HERE = Path(__file__).parent
@@ -83,16 +83,43 @@ def _places(node, path=()):
             yield from _places(v, path + (k,))
 
 
-ALL_KINDS = ["number"] * 6 + ["value", "delete", "add_key", "list_len", "list_len", "copy_name", "stringify"]
+ALL_KINDS = ["number"] * 6 + ["value", "delete", "add_key", "list_len", "list_len", "copy_name", "stringify",
+                              "sibling_name", "setpoint", "setpoint"]
+
+
+def _add_setpoint(data, raw: dict) -> None:
+    """A set-point for a random task: a step (offset or value) or an initial value, of a likely size."""
+    task = data.draw(st.sampled_from([t.get("name") for t in raw.get("tasks", []) if isinstance(t, dict)] or ["x1"]))
+    size = data.draw(st.sampled_from([1, 2, 3, 9, 9]), label="size")
+    near_rotation = np.eye(3).reshape(-1) * data.draw(st.sampled_from([1.0, 2.0, 0.0, -1.0]))
+    vec = data.draw(st.sampled_from(["rotation-like", "random"]), label="vector")
+    value = (near_rotation.tolist() if size == 9 and vec == "rotation-like"
+             else data.draw(st.lists(st.floats(-3, 3), min_size=size, max_size=size)))
+    scenario = raw.setdefault("scenario", {}) if isinstance(raw.get("scenario", {}), dict) else {}
+    where = data.draw(st.sampled_from(["step value", "step offset", "initial"]), label="setpoint kind")
+    if where == "initial":
+        scenario.setdefault("initial", {})[task] = value
+    else:
+        step = {"t": data.draw(st.sampled_from([0.0, 0.5, 1.0, 3.0])), "task": task,
+                ("value" if where == "step value" else "offset"): value}
+        scenario.setdefault("steps", []).append(step)
 
 
 def _mutate_once(data, raw: dict, kinds=ALL_KINDS) -> None:
+    kind = data.draw(st.sampled_from(kinds), label="kind")
+    names = [t["name"] for t in raw.get("tasks", []) if isinstance(t, dict) and isinstance(t.get("name"), str)]
+    if kind == "setpoint":
+        return _add_setpoint(data, raw)
+    if kind == "sibling_name" and len(names) > 1:  # another task's name in another case: x1 and X1
+        k = data.draw(st.integers(0, len(names) - 1), label="task")
+        other = data.draw(st.sampled_from([n for j, n in enumerate(names) if j != k]), label="sibling")
+        raw["tasks"][k]["name"] = other.swapcase()
+        return None
     places = list(_places(raw))
     if kinds == ["number"]:
         places = [(c, k) for c, k in places if isinstance(c[k], (int, float)) and not isinstance(c[k], bool)]
     container, key = data.draw(st.sampled_from(places), label="place")
     old = container[key]
-    kind = data.draw(st.sampled_from(kinds), label="kind")
     if kind == "number" and isinstance(old, (int, float)) and not isinstance(old, bool):
         how = data.draw(st.sampled_from(["special", "scale", "near", "mild", "mild"]), label="how")
         if abs(old) > 1e308:  # an integer beyond double range: float arithmetic on it would overflow here
@@ -140,7 +167,15 @@ def _check_valid(spec: Spec) -> None:
     for st_ in spec.scenario.steps:
         arrays += [a for a in (st_.offset, st_.value) if a is not None]
         assert 0 <= st_.t_s < spec.scenario.duration_s
+    absolute = [(k, v) for k, v in spec.scenario.initial.items()]
+    absolute += [(s.task, s.value) for s in spec.scenario.steps if s.value is not None]
+    for k, v in absolute:  # an orientation set-point is a rotation matrix
+        if spec.tasks[k].type == "orientation":
+            R = np.asarray(v).reshape(3, 3)
+            assert np.allclose(R @ R.T, np.eye(3), atol=1e-5) and abs(np.linalg.det(R) - 1) < 1e-5, R
     assert all(np.all(np.isfinite(a)) for a in arrays)
+    model = robot_for(spec.robot).model  # q0 inside the joint limits (within the loader's 1e-9 tolerance)
+    assert np.all(spec.q0 >= model.lowerPositionLimit - 1e-9) and np.all(spec.q0 <= model.upperPositionLimit + 1e-9)
     numbers_ = [spec.sample_time_s, spec.scenario.duration_s, spec.singular_threshold]
     if spec.tank:
         numbers_ += [spec.tank.E0, spec.tank.E_min, spec.tank.E_max, spec.tank.delta_alpha]
