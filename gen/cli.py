@@ -26,6 +26,7 @@ exit status:
      or a file operation that failed
   3  the controller failed a check: an unstable sampled loop, controller steps that
      returned an error status, or a failed energy audit
+  130  interrupted (Ctrl-C)
 """
 
 # Exit codes (documented in the epilog above and in the README).
