@@ -87,9 +87,16 @@ ALL_KINDS = ["number"] * 6 + ["value", "delete", "add_key", "list_len", "list_le
                               "sibling_name", "setpoint", "setpoint"]
 
 
+def _named_tasks(raw: dict) -> list[tuple[int, str]]:
+    """(index, name) of the tasks that still have a string name (earlier mutations may break any of it)."""
+    tasks = raw.get("tasks")
+    return [(k, t["name"]) for k, t in enumerate(tasks if isinstance(tasks, list) else [])
+            if isinstance(t, dict) and isinstance(t.get("name"), str)]
+
+
 def _add_setpoint(data, raw: dict) -> None:
     """A set-point for a random task: a step (offset or value) or an initial value, of a likely size."""
-    task = data.draw(st.sampled_from([t.get("name") for t in raw.get("tasks", []) if isinstance(t, dict)] or ["x1"]))
+    task = data.draw(st.sampled_from([name for _, name in _named_tasks(raw)] or ["x1"]))
     size = data.draw(st.sampled_from([1, 2, 3, 9, 9]), label="size")
     near_rotation = np.eye(3).reshape(-1) * data.draw(st.sampled_from([1.0, 2.0, 0.0, -1.0]))
     vec = data.draw(st.sampled_from(["rotation-like", "random"]), label="vector")
@@ -98,21 +105,25 @@ def _add_setpoint(data, raw: dict) -> None:
     scenario = raw.setdefault("scenario", {}) if isinstance(raw.get("scenario", {}), dict) else {}
     where = data.draw(st.sampled_from(["step value", "step offset", "initial"]), label="setpoint kind")
     if where == "initial":
+        if not isinstance(scenario.get("initial", {}), dict):
+            scenario["initial"] = {}
         scenario.setdefault("initial", {})[task] = value
     else:
         step = {"t": data.draw(st.sampled_from([0.0, 0.5, 1.0, 3.0])), "task": task,
                 ("value" if where == "step value" else "offset"): value}
+        if not isinstance(scenario.get("steps", []), list):
+            scenario["steps"] = []
         scenario.setdefault("steps", []).append(step)
 
 
 def _mutate_once(data, raw: dict, kinds=ALL_KINDS) -> None:
     kind = data.draw(st.sampled_from(kinds), label="kind")
-    names = [t["name"] for t in raw.get("tasks", []) if isinstance(t, dict) and isinstance(t.get("name"), str)]
+    named = _named_tasks(raw)
     if kind == "setpoint":
         return _add_setpoint(data, raw)
-    if kind == "sibling_name" and len(names) > 1:  # another task's name in another case: x1 and X1
-        k = data.draw(st.integers(0, len(names) - 1), label="task")
-        other = data.draw(st.sampled_from([n for j, n in enumerate(names) if j != k]), label="sibling")
+    if kind == "sibling_name" and len(named) > 1:  # another task's name in another case: x1 and X1
+        k, name = data.draw(st.sampled_from(named), label="task")
+        other = data.draw(st.sampled_from([n for _, n in named if n != name] or [name]), label="sibling")
         raw["tasks"][k]["name"] = other.swapcase()
         return None
     places = list(_places(raw))
