@@ -63,7 +63,8 @@ def cmd_generate(args) -> int:
         print(f"wrote {f}")
     print(f"method: {spec.method}, n = {spec.n}, tasks: {', '.join(t.name for t in spec.tasks)}")
     print(f"instructions: {res.instructions}")
-    print(f"build time: symbolic {res.symbolic_s:.2f} s, C emission {res.codegen_s:.2f} s, compile {res.compile_s:.2f} s")
+    compiled = f", compile {res.compile_s:.2f} s" if res.library else " (not compiled: --no-compile)"
+    print(f"build time: symbolic {res.symbolic_s:.2f} s, C emission {res.codegen_s:.2f} s{compiled}")
     return 0
 
 
