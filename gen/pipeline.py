@@ -37,8 +37,9 @@ def generate_sources(spec: Spec) -> tuple[GeneratedC, float, float]:
     return gen, t1 - t0, time.monotonic() - t1
 
 
-def generate(spec: Spec, out_dir: Path, compile: bool = True, stream=sys.stderr) -> GenerateResult:
+def generate(spec: Spec, out_dir: Path, compile: bool = True, stream=None) -> GenerateResult:
     """Write `out_dir/NAME.c` and `NAME.h` and (optionally) compile `out_dir/libNAME.so`."""
+    stream = sys.stderr if stream is None else stream  # bound at call time: sys streams may be replaced
     from tankctl.runtime.compile import compile_shared
 
     stream.write(f"tankctl: building the {spec.method} law for '{spec.name}' symbolically\n")
@@ -53,12 +54,13 @@ def generate(spec: Spec, out_dir: Path, compile: bool = True, stream=sys.stderr)
     return GenerateResult(spec, Path(out_dir), files, library, gen.instructions, symbolic_s, codegen_s, compile_s)
 
 
-def compiled_controller(spec: Spec, stream=sys.stderr):
+def compiled_controller(spec: Spec, stream=None):
     """A loaded CompiledController for `spec`.
 
     The library is cached by the hash of the generated C itself, so a change anywhere in
     the generator (or the spec) recompiles, and nothing stale is ever reused.
     """
+    stream = sys.stderr if stream is None else stream  # bound at call time: sys streams may be replaced
     import hashlib
 
     from tankctl.bridge.build import cache_root

@@ -419,3 +419,22 @@ def test_interaction_acts_on_the_top_position_task_frame():
 def test_simulate_frame_flag_needs_interaction(capsys, tmp_path):
     code, err = _cli(capsys, "simulate", "--frame", "tip", "--out", tmp_path)
     assert code == EXIT_BAD_INPUT and "--frame 'tip' applies only with --interaction" in err[0]
+
+
+def test_progress_goes_to_the_current_stderr(tmp_path):
+    """Found by the fuzzer run after other tests: `stream=sys.stderr` defaults were bound at
+    import time, so once that stream was closed every later call failed (exit 1)."""
+    import contextlib
+    import io
+
+    from tankctl.pipeline import generate
+
+    spec = load_spec("double_pendulum_paper")
+    first = io.StringIO()
+    with contextlib.redirect_stderr(first):
+        generate(spec, tmp_path / "a", compile=False)
+    first.close()
+    second = io.StringIO()
+    with contextlib.redirect_stderr(second):
+        generate(spec, tmp_path / "b", compile=False)
+    assert "building the proposed law for 'double_pendulum_paper'" in second.getvalue()

@@ -285,10 +285,11 @@ def figure(runs: dict[str, InteractionRun], path: Path) -> Path:
     return path
 
 
-def main_interaction(out_dir: Path, spec_name: str = "panda_paper", stream=sys.stdout, frame: str | None = None) -> int:
+def main_interaction(out_dir: Path, spec_name: str = "panda_paper", stream=None, frame: str | None = None) -> int:
     """Free space and every scene x the three methods (generated backend): `interaction.md`
     (printed too) and `interaction_<scene>.png` in out_dir. Exit code 3 if a passive law's
     margin rises by more than PASSIVE_TOL_J or its tank goes below E_min."""
+    stream = sys.stdout if stream is None else stream  # bound at call time: sys streams may be replaced
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     base = load_spec(spec_name)

@@ -68,8 +68,9 @@ def agreement(runs: dict[tuple[str, str], Run]) -> dict[str, float]:
     return out
 
 
-def report(runs: dict[tuple[str, str], Run], out_dir: Path, stream=sys.stdout) -> tuple[str, list[Path]]:
+def report(runs: dict[tuple[str, str], Run], out_dir: Path, stream=None) -> tuple[str, list[Path]]:
     """Write logs, figures and results.md for `runs`; return the markdown and the files."""
+    stream = sys.stdout if stream is None else stream  # bound at call time: sys streams may be replaced
     from .plots import study_figures
 
     out_dir = Path(out_dir)

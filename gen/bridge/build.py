@@ -127,10 +127,11 @@ def _progress(stop: threading.Event, label: str, stream) -> None:
         stream.flush()
 
 
-def compile_cached(cmd_for, exe: Path, label: str, announce: str, stream=sys.stderr) -> float:
+def compile_cached(cmd_for, exe: Path, label: str, announce: str, stream=None) -> float:
     """Run the compiler command `cmd_for(tmp_output)` with progress output every 5 s, then
     move the result to `exe` atomically. Returns the seconds it took; raises BridgeError
     with the command and the compiler's last lines on failure."""
+    stream = sys.stderr if stream is None else stream  # bound at call time: sys streams may be replaced
     mem = _available_memory_gb()
     if mem is not None and mem < MIN_MEMORY_GB:
         raise BridgeError(
@@ -166,8 +167,9 @@ def compile_cached(cmd_for, exe: Path, label: str, announce: str, stream=sys.std
     return seconds
 
 
-def build_bridge(force: bool = False, stream=sys.stderr) -> Path:
+def build_bridge(force: bool = False, stream=None) -> Path:
     """Compile the bridge if the cache has no build for this environment; return its path."""
+    stream = sys.stderr if stream is None else stream  # bound at call time: sys streams may be replaced
     tc = toolchain()
     exe = bridge_path(tc)
     if exe.is_file() and not force:

@@ -35,8 +35,9 @@ def peer_source() -> Path:
     return Path(__file__).with_name("peer.cpp")
 
 
-def build_peer(force: bool = False, stream=sys.stderr) -> Path:
+def build_peer(force: bool = False, stream=None) -> Path:
     """Compile the peer if the cache has no build for this environment; return its path."""
+    stream = sys.stderr if stream is None else stream  # bound at call time: sys streams may be replaced
     tc = toolchain()
     key = cache_key(compiler_version(tc.cxx), peer_source().read_text(), " ".join(CXXFLAGS + DEFINES + LDFLAGS))
     exe = cache_root() / "peer" / key / "tankctl_peer"
