@@ -154,6 +154,12 @@ class Robot:
         return [self.model.names[j] for j in range(1, self.model.njoints)]
 
     @property
+    def joint_kinds(self) -> list[str]:
+        """"revolute" or "prismatic" per actuated joint, in the order of q (units rad or m)."""
+        return ["prismatic" if self.model.joints[j].shortname().startswith("JointModelP") else "revolute"
+                for j in range(1, self.model.njoints)]
+
+    @property
     def frame_names(self) -> list[str]:
         return [f.name for f in self.model.frames]
 
@@ -262,17 +268,41 @@ def unbounded_as_revolute(model: pin.Model) -> pin.Model:
     return out
 
 
+def _check_xml(path: Path) -> None:
+    """Well-formed XML, or an error with the line and column (the C++ parsers give neither)."""
+    from xml.etree import ElementTree
+
+    try:
+        ElementTree.parse(path)
+    except ElementTree.ParseError as exc:
+        line, col = exc.position
+        raise TankctlError(f"robot file {str(path)!r} is not well-formed XML at line {line}, column {col + 1}: "
+                           f"{str(exc).split(':')[0]}") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise TankctlError(f"robot file {str(path)!r} cannot be read: {exc}") from None
+
+
+def _parser_message(exc: Exception) -> str:
+    """The message of a Pinocchio parser error, without its C++ source location."""
+    text = str(exc)
+    if "message:" in text:
+        text = text.split("message:", 1)[1]
+    return " ".join(text.split())
+
+
 def _load_file(path: Path) -> pin.Model:
     if not path.is_file():
         raise TankctlError(f"robot file {str(path)!r} does not exist")
     suffix = path.suffix.lower()
+    if suffix in (".urdf", ".xml", ".mjcf"):
+        _check_xml(path)
     try:
         if suffix == ".urdf":
             return pin.buildModelFromUrdf(str(path))
         if suffix in (".xml", ".mjcf"):
             return pin.buildModelFromMJCF(str(path))
     except (RuntimeError, ValueError) as exc:  # Pinocchio's parsers raise these
-        raise TankctlError(f"Pinocchio could not parse robot file {str(path)!r}: {exc}") from None
+        raise TankctlError(f"Pinocchio could not parse robot file {str(path)!r}: {_parser_message(exc)}") from None
     raise TankctlError(
         f"robot file {str(path)!r} has suffix {suffix!r}; expected .urdf, .xml or .mjcf"
     )
@@ -294,6 +324,9 @@ def _lock(model: pin.Model, locked: Mapping[str, float], field_name: str) -> pin
                 f"{field_name}.{name}: joint {name!r} is a {joint.shortname()} joint with "
                 f"{joint.nq} position coordinates; only 1-DoF joints can be locked"
             )
+        lo, hi = model.lowerPositionLimit[joint.idx_q], model.upperPositionLimit[joint.idx_q]
+        if not lo - 1e-9 <= float(value) <= hi + 1e-9:
+            raise SpecError(f"{field_name}.{name}", value, f"a value within the joint's limits [{lo:.6g}, {hi:.6g}]")
         q_lock[joint.idx_q] = float(value)
         ids.append(jid)
     return pin.buildReducedModel(model, ids, q_lock)

@@ -16,9 +16,11 @@
 * optionally (`visuals=`, tankctl.tools.visuals) the robot's own meshes in place of the
   capsules, under the same visual-only defaults.
 
-Options follow the comparison rules of design/toolchain.md: timestep 1e-3 s, RK4,
-gravity from `model.gravity`, contacts disabled, no joint limits, damping and
-frictionloss 0, armature = `model.armature` (which Pinocchio's CRBA adds to M), no actuators (apply joint torques/forces through `MjData.qfrc_applied`,
+Options make MuJoCo integrate the same rigid-body model Pinocchio describes: timestep 1e-3 s
+(tankctl.tools.simulate sets the spec's sample time), RK4,
+gravity from `model.gravity`, contacts disabled, no joint limits, damping and frictionloss 0,
+armature = `model.armature` (which Pinocchio's CRBA adds to M), no actuators (apply joint
+torques/forces through `MjData.qfrc_applied`,
 which MuJoCo never clamps). Numbers are written with 17 significant digits.
 """
 

@@ -9,6 +9,7 @@ both backends the closed-loop agreement max |q_generated - q_numeric| per method
 
 from __future__ import annotations
 
+import math
 import sys
 from pathlib import Path
 
@@ -35,9 +36,20 @@ def _backends(backend: str) -> tuple[str, ...]:
     return BACKENDS if backend == "both" else (backend,)
 
 
+def check_duration(spec, duration: float | None, flag: str = "--duration") -> None:
+    """A run length that covers at least one control step and every set-point step of the scenario."""
+    if duration is None:
+        return
+    last = max((st.t_s for st in spec.scenario.steps), default=0.0)
+    if not math.isfinite(duration) or duration < spec.sample_time_s or duration <= last:
+        raise TankctlError(f"{flag} {duration!r} is not valid; expected a duration [s] >= the sample time "
+                           f"{spec.sample_time_s} s" + (f" and > {last} s, the scenario's last set-point step"
+                                                         if spec.scenario.steps else ""))
+
+
 def run_study(spec_name_or_path, methods, backends, duration=None, progress=True,
               plant_overrides: dict | None = None, diverged: dict | None = None,
-              stream=sys.stderr) -> dict[tuple[str, str], Run]:
+              stream=None) -> dict[tuple[str, str], Run]:
     """{(method, backend): Run} for the spec's scenario, on the spec's plant section with
     `plant_overrides` (tankctl.tools.plant.config) on top; `{"exact": True}` ignores the section.
 
@@ -53,6 +65,8 @@ def run_study(spec_name_or_path, methods, backends, duration=None, progress=True
     exact = overrides.pop("exact", False)
     base_dir = Path(spec_name_or_path).parent if spec_name_or_path and Path(spec_name_or_path).is_file() else None
     plant = None if exact else plant_of(base, overrides, base_dir)  # checked before any run
+    check_duration(base, duration)
+    stream = stream or sys.stderr
     runs = {}
     for m in methods:
         spec = base if base.method == m else base.with_method(m)
@@ -76,8 +90,9 @@ def agreement(runs: dict[tuple[str, str], Run]) -> dict[str, float]:
     return out
 
 
-def report(runs: dict[tuple[str, str], Run], out_dir: Path, stream=sys.stdout) -> tuple[str, list[Path]]:
+def report(runs: dict[tuple[str, str], Run], out_dir: Path, stream=None) -> tuple[str, list[Path]]:
     """Write logs, figures and results.md for `runs`; return the markdown and the files."""
+    stream = sys.stdout if stream is None else stream  # bound at call time: sys streams may be replaced
     from .plots import study_figures
 
     out_dir = Path(out_dir)
@@ -118,13 +133,14 @@ def _by_method(runs: dict[tuple[str, str], Run]) -> dict[str, Run]:
 
 
 def write_video(runs: dict[tuple[str, str], Run], out_dir: Path, fps: float = 25.0, speed: float = 1.0,
-                stream=sys.stdout) -> Path:
+                stream=None) -> Path:
     """`<spec>_video.mp4` in out_dir: the methods side by side with the tank overlay
     (tankctl.tools.video), and `<spec>_video.png`, its frame 0.2 s after the first set-point
     change (else mid-run); prints which geometry the robot got and the video's figures."""
     from .video import video_of_runs
     from .visuals import robot_mjcf
 
+    stream = stream or sys.stdout
     by_method = _by_method(runs)
     spec = next(iter(by_method.values())).spec
     mjcf = robot_mjcf(robot_for(spec.robot), sorted({t.frame for t in spec.tasks if t.frame}), spec.name, stream)
@@ -141,7 +157,7 @@ def main_simulate(spec_name_or_path: str | None, method: str, backend: str, dura
                   out_dir: Path, plant_overrides: dict | None = None, video: bool = False, fps: float = 25.0,
                   speed: float = 1.0) -> int:
     """Simulate, log, plot and tabulate (and with `video`, write the video); the exit
-    code is 1 if any controller step failed or a run diverged."""
+    code is 3 if any controller step failed or a run diverged."""
     return _simulate(spec_name_or_path, method, backend, duration, Path(out_dir), video, fps, speed,
                      plant_overrides)[0]
 
@@ -169,7 +185,7 @@ def _simulate(spec_name_or_path, method, backend, duration, out_dir: Path, video
     failed = {k: int(r.failed.sum()) for k, r in runs.items() if not r.ok}
     for (m, b), n in failed.items():
         sys.stderr.write(f"tankctl: {m} ({b}): {n} controller steps failed (error status, fallback torque)\n")
-    return (1 if failed or diverged else 0), runs
+    return (3 if failed or diverged else 0), runs
 
 
 def _stability_warnings(spec_name_or_path, methods) -> None:
@@ -205,6 +221,7 @@ def render_study(runs: dict[tuple[str, str], Run], path: Path) -> Path:
     from .render import filmstrip
     from .visuals import robot_mjcf
 
+    stream = stream or sys.stdout
     by_method = _by_method(runs)
     spec = next(iter(by_method.values())).spec
     mjcf = robot_mjcf(robot_for(spec.robot), sorted({t.frame for t in spec.tasks if t.frame}), spec.name, sys.stdout)
