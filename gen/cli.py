@@ -15,6 +15,7 @@ EPILOG = """examples:
   tankctl generate my_robot.yaml -o out/    C for your spec
   tankctl simulate double_pendulum_paper --method all --backend both
   tankctl simulate --interaction            wall, spring and push: the energy audit
+  tankctl franka fr3_paper --sim           the FR3 through libfranka's protocol (franky-sim)
   tankctl bench --json bench.json           step and build times, C vs Python vs C++ peer
   tankctl example-spec > my_robot.yaml      a commented spec to start from
 """
@@ -60,6 +61,14 @@ def cmd_simulate(args) -> int:
     from tankctl.tools.studies import main_simulate
 
     return main_simulate(args.spec, args.method, args.backend, args.duration, Path(args.out))
+
+
+def cmd_franka(args) -> int:
+    from tankctl.tools.franka.study import main_franka
+
+    realtime = {"auto": None, "enforce": True, "ignore": False}[args.realtime]
+    return main_franka(args.spec, args.method, args.duration, args.sim, args.host, Path(args.out), realtime,
+                       args.yes, args.sim_pace, args.sim_lockstep)
 
 
 def cmd_demo(args) -> int:
@@ -125,6 +134,31 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--interaction", action="store_true",
                    help="instead: the end effector meets a wall, a spring-damper and a push; energy audit per law")
     p.set_defaults(func=cmd_simulate)
+
+    p = sub.add_parser("franka", help="run a spec's scenario through libfranka (pylibfranka), simulated or real",
+                       description="Connect with pylibfranka, move to the spec's q0, run the scenario with the "
+                       "generated controller in libfranka's torque loop (sending tau - g: the robot adds gravity "
+                       "compensation) and write the logs, table and figures of `simulate` plus the protocol "
+                       "side: latency, skipped states, commanded vs measured torque. --sim starts a franky-sim "
+                       "server on a free loopback address (pip install 'tankctl[franka]') and stops it after "
+                       "each law; without --sim, --host is a real arm (see the README's safety steps).")
+    _spec_arg(p)
+    p.add_argument("--sim", action="store_true", help="start a franky-sim server (MuJoCo FR3) for each law")
+    p.add_argument("--host", metavar="ADDRESS",
+                   help="the robot's address (with --sim: a loopback address for the server; default: a free one)")
+    p.add_argument("--method", default="all", help="classical | previous | proposed | all (default: all)")
+    p.add_argument("--duration", type=float, default=None, metavar="SECONDS",
+                   help="robot time to run (default: the scenario's duration)")
+    p.add_argument("--out", default="out/franka", metavar="DIR", help="output folder (default: out/franka)")
+    p.add_argument("--realtime", choices=("auto", "enforce", "ignore"), default="auto",
+                   help="libfranka's realtime check: enforce (a real-time kernel required) or ignore; "
+                   "auto: enforce on a real arm, ignore with --sim")
+    p.add_argument("--sim-pace", type=float, default=1.0, metavar="P",
+                   help="--sim: wall seconds per simulated second (default 1, real time; > 1 on a loaded machine)")
+    p.add_argument("--sim-lockstep", action="store_true",
+                   help="--sim: the simulator waits for each command (repeatable; a real arm never waits)")
+    p.add_argument("--yes", action="store_true", help="real arm: do not ask for confirmation before moving")
+    p.set_defaults(func=cmd_franka)
 
     p = sub.add_parser("demo", help="the main job: the paper's Panda study (IV-B) with both backends",
                        description="Generate the Panda controller, run IV-B for all three methods with the "

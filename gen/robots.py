@@ -1,4 +1,8 @@
-"""Robots as Pinocchio models: by example-robot-data name, URDF path or MJCF path.
+"""Robots as Pinocchio models: by example-robot-data name, URDF/MJCF path, or a file in a package.
+
+`package:<python package>/<path>` names a robot file shipped inside an installed Python
+package (e.g. `package:franky_sim/assets/fr3.urdf`), found where the package is installed
+without importing it; the file is read at run time, never copied into the repository.
 
 A `Robot` is a fixed-base Pinocchio model (nq == nv) after locking joints and adding
 named frames. Everything downstream (bridge, numeric reference, MuJoCo model) starts
@@ -21,6 +25,10 @@ from .errors import SpecError, TankctlError, UnknownNameError
 
 # Robots shipped with tankctl; they take precedence over example-robot-data names.
 SHIPPED_URDFS = {"double_pendulum": "double_pendulum.urdf"}
+
+PACKAGE_PREFIX = "package:"
+# How to install the packages whose robot files tankctl's own specs use.
+PACKAGE_INSTALL_HINTS = {"franky_sim": "pip install 'tankctl[franka]'"}
 
 
 def _erd_robots_dir() -> Path:
@@ -109,6 +117,29 @@ class Robot:
         return pin.neutral(self.model)
 
 
+def package_file(ref: str, field_name: str = "robot.name") -> Path:
+    """The file `package:<python package>/<path inside it>` names, in the installed package."""
+    import importlib.util
+
+    package, _, inner = ref[len(PACKAGE_PREFIX):].partition("/")
+    form = "package:<python package>/<path to a .urdf, .xml or .mjcf file inside it>"
+    if not package or not inner or not package.isidentifier():
+        raise SpecError(field_name, ref, form)
+    try:
+        found = importlib.util.find_spec(package)
+    except (ImportError, ValueError):
+        found = None
+    if found is None or not found.submodule_search_locations:
+        hint = PACKAGE_INSTALL_HINTS.get(package, f"install the distribution that provides {package!r}")
+        raise TankctlError(f"{field_name}: {ref!r} needs the Python package {package!r}, which is not "
+                           f"installed; {hint}")
+    path = Path(next(iter(found.submodule_search_locations))) / inner
+    if not path.is_file():
+        raise TankctlError(f"{field_name}: {ref!r}: the package {package!r} has no file {inner!r} "
+                           f"(looked in {path.parent})")
+    return path
+
+
 def _load_file(path: Path) -> pin.Model:
     if not path.is_file():
         raise TankctlError(f"robot file {str(path)!r} does not exist")
@@ -172,7 +203,8 @@ def load_robot(
     frames: Sequence[ExtraFrame] = (),
     field_name: str = "robot",
 ) -> Robot:
-    """Load a robot by name (`panda`, `ur5`, `double_pendulum`, ...) or by file path.
+    """Load a robot by name (`panda`, `ur5`, `double_pendulum`, ...), by file path, or by
+    `package:<python package>/<file>` (see the module docstring).
 
     `locked_joints` maps joint names to the angle (rad) they are fixed at, or lists names
     to fix at their neutral value. `frames` adds named frames at an offset from a parent.
@@ -180,12 +212,14 @@ def load_robot(
     names = robot_names()
     if robot in names:
         path, name = names[robot], robot
+    elif robot.startswith(PACKAGE_PREFIX):
+        path = package_file(robot, f"{field_name}.name")
+        name = path.stem
     elif robot.lower().endswith((".urdf", ".xml", ".mjcf")):
         path, name = Path(robot), Path(robot).stem
     else:
-        raise UnknownNameError(
-            "robot", robot, list(names) + ["<path to a .urdf, .xml or .mjcf file>"], f"{field_name}.name"
-        )
+        forms = ["<path to a .urdf, .xml or .mjcf file>", "package:<python package>/<file>"]
+        raise UnknownNameError("robot", robot, list(names) + forms, f"{field_name}.name")
     model = _load_file(path)
     if not isinstance(locked_joints, Mapping):
         locked_joints = {name_: 0.0 for name_ in locked_joints}

@@ -1,0 +1,68 @@
+"""`python -m tankctl.tools.franka.serve --hostname H [--pace P] [--lockstep]`: franky-sim's
+MuJoCo FR3 server (the scene `franky-sim --simulator mujoco` builds) with two timing modes.
+
+Free-running (default): the simulator steps every P ms of wall time (P = 1: real time)
+whether or not a command arrived, like a real arm; a client that misses a tick sees a
+skipped state and a longer latency.
+
+Lockstep: during a motion, after sending a state the simulator waits (up to a timeout)
+for the client's command before it steps again, so a client on a loaded machine never
+misses a state: simulated time waits for it. A real arm never waits; this mode is for
+repeatable tests of the protocol path, not for its timing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import select
+import time
+
+
+def _udp_socket(robot_server):
+    """The server's UDP socket to the client, or None before a client connected.
+    franky-sim 1.0.4 (pinned) keeps it private."""
+    return getattr(robot_server, "_FrankaServer__udp_socket", None)
+
+
+def run_lockstep(server, pace: float, timeout_s: float) -> None:
+    """Step, send the state, and during a motion wait for the client's reply before the next step."""
+    while True:
+        t0 = time.monotonic()
+        server.run_once(realtime=False)
+        socks = [s for s in map(_udp_socket, server.robot_servers) if s is not None]
+        if socks and any(rs.current_motion_id for rs in server.robot_servers):
+            select.select(socks, [], [], timeout_s)
+        else:
+            time.sleep(max(0.0, 0.001 * pace - (time.monotonic() - t0)))
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--hostname", required=True, help="loopback address to listen on (TCP 1337, 1338)")
+    ap.add_argument("--pace", type=float, default=1.0, help="wall ms per simulated ms (default 1: real time)")
+    ap.add_argument("--lockstep", action="store_true", help="during a motion, wait for each command")
+    ap.add_argument("--lockstep-timeout", type=float, default=0.5, metavar="S",
+                    help="longest wait for a command in lockstep [s] (default 0.5)")
+    args = ap.parse_args(argv)
+    if not args.pace > 0:
+        ap.error(f"--pace must be > 0, got {args.pace}")
+
+    import franky_sim
+    from franky_sim.mujoco_simulator import MujocoSimulator
+
+    with MujocoSimulator(enable_visualization=False) as sim:
+        robot = sim.add_robot()
+        with franky_sim.SimulationServer(sim, hostname_candidates=[args.hostname]) as server:
+            mode = "lockstep" if args.lockstep else f"free-running, pace {args.pace:g}"
+            print(f"franky-sim (MuJoCo) listening on {robot.hostname}, {mode}", flush=True)
+            try:
+                if args.lockstep:
+                    run_lockstep(server, args.pace, args.lockstep_timeout)
+                else:
+                    server.run_forever(realtime=args.pace)
+            except KeyboardInterrupt:
+                pass
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,82 @@
+"""`tankctl franka`: a spec's scenario per law through libfranka, on franky-sim or a real arm.
+
+With `sim`, every law gets a fresh franky-sim server (same initial state, one client at a
+time), stopped when its run ends. Writes what `simulate` writes (logs, the table, the
+storage and error figures) plus the protocol trace, its table and figures.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from tankctl.errors import TankctlError
+from tankctl.spec.load import load_spec
+
+from ..simulate import Run
+from ..studies import _methods, report
+from .loop import ProtocolTrace, run_torque_loop
+from .report import protocol_figures, protocol_markdown, summarize_protocol, write_trace
+from .server import sim_server
+
+
+def run_protocol_study(spec_name_or_path, methods, duration: float | None = None, sim: bool = True,
+                       host: str | None = None, realtime: bool = False, log_dir: Path | None = None,
+                       progress: bool = True, pace: float = 1.0, lockstep: bool = False) -> dict[str, tuple[Run, ProtocolTrace]]:
+    """{method: (Run, ProtocolTrace)} for spec's scenario through the torque loop."""
+    base = load_spec(spec_name_or_path)
+    if not sim and not host:
+        raise TankctlError("a real robot needs its address: --host ROBOT_IP (or --sim for the simulator)")
+    out = {}
+    for m in methods:
+        spec = base if base.method == m else base.with_method(m)
+        if sim:
+            log = Path(log_dir or ".") / f"franky_sim_{spec.name}_{m}.log"
+            with sim_server(host, log, pace, lockstep) as server:
+                out[m] = run_torque_loop(spec, server.host, duration, realtime, progress=progress)
+        else:
+            out[m] = run_torque_loop(spec, host, duration, realtime, progress=progress)
+    return out
+
+
+def _confirm_real_robot(host: str, spec_name: str) -> None:
+    sys.stderr.write(
+        f"tankctl: about to run {spec_name} in torque control on the robot at {host}.\n"
+        "  Reduced gains first, the external stop button in reach, the workspace clear.\n"
+        "  Type 'yes' to start: ")
+    sys.stderr.flush()
+    if sys.stdin.readline().strip() != "yes":
+        raise TankctlError("not confirmed; nothing was sent to the robot")
+
+
+def main_franka(spec_name_or_path, method: str, duration: float | None, sim: bool, host: str | None,
+                out_dir: Path, realtime: bool | None = None, yes: bool = False, pace: float = 1.0,
+                lockstep: bool = False) -> int:
+    """Run, log, plot and tabulate; exit code 1 if any controller step failed."""
+    methods = _methods(method)
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    if not sim:
+        if not host:
+            raise TankctlError("a real robot needs its address: --host ROBOT_IP (or --sim for the simulator)")
+        if not yes:
+            _confirm_real_robot(host, str(spec_name_or_path or "panda_paper"))
+    realtime = (not sim) if realtime is None else realtime
+    runs = run_protocol_study(spec_name_or_path, methods, duration, sim, host, realtime, out_dir, pace=pace,
+                              lockstep=lockstep)
+    report({(m, "libfranka"): r for m, (r, _) in runs.items()}, out_dir)
+    spec = next(iter(runs.values()))[0].spec
+    hosts = ", ".join(sorted({tr.host for _, tr in runs.values()}))
+    where = (f"franky-sim on {hosts}, " + ("lockstep" if lockstep else f"free-running at pace {pace:g}")) \
+        if sim else hosts
+    table = protocol_markdown(spec, [summarize_protocol(r, tr) for r, tr in runs.values()], where)
+    with (out_dir / "results.md").open("a") as fh:
+        fh.write("\n" + table)
+    sys.stdout.write("\n" + table)
+    files = [write_trace(r, tr, out_dir) for r, tr in runs.values()] + protocol_figures(runs, out_dir)
+    sys.stdout.write(f"wrote to {out_dir}: {', '.join(p.name for p in files)}\n")
+    failed = {m: int(r.failed.sum()) for m, (r, _) in runs.items() if not r.ok}
+    for m, n in failed.items():
+        sys.stderr.write(f"tankctl: {m}: {n} controller steps failed (fallback: the arm floats under the "
+                         "robot's gravity compensation)\n")
+    return 1 if failed else 0
