@@ -50,7 +50,7 @@ def _transient_window(runs: dict[str, Run]) -> tuple[float, float]:
     their final value (relative to their range after the step)."""
     first = next(iter(runs.values()))
     t_step = first.setpoint_times[-1] if first.setpoint_times else 0.0
-    k0 = int(np.searchsorted(first.t, t_step))
+    k0 = min(int(np.searchsorted(first.t, t_step)), len(first.t) - 1)  # a step after the run's end
     t_in = t_step
     for r in runs.values():
         S = r.col("storage")[k0:]

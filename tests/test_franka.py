@@ -1,0 +1,189 @@
+"""The generated controller over the real libfranka protocol: pylibfranka against franky-sim.
+
+Every test starts its own franky-sim server on a free loopback address and checks, by its
+process id, that the server is gone afterwards. The per-law runs use the server's lockstep
+mode (the simulator waits for each command), so that a loaded 2-core machine still sees
+every state; one run is free-running at real time, as a real arm, for the timing bounds.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import yaml
+
+from tankctl.spec.load import load_spec, resolve_spec_path
+from tankctl.tools.franka.loop import FR3_TAU_MAX_NM, UNMATCHED, run_torque_loop
+from tankctl.tools.franka.plant import run_on_franky_plant
+from tankctl.tools.franka.server import ROBOT_PORT, _port_free, sim_server
+from tankctl.tools.metrics import final_errors
+
+LAWS = ("classical", "previous", "proposed")
+DURATION_S = 4.0  # the whole fr3_paper scenario: 1 s hold, step, 3 s to settle
+
+
+def _gone(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return True
+    return False
+
+
+def _protocol_run(spec, tmp_path, duration=DURATION_S, lockstep=True):
+    """(Run, ProtocolTrace) through a server of its own; asserts the server is stopped after."""
+    with sim_server(log_path=tmp_path / f"server_{spec.name}_{spec.method}.log", lockstep=lockstep) as server:
+        pid, host = server.pid, server.host
+        assert host.startswith("127.") and host != "127.0.0.1"
+        result = run_torque_loop(spec, host, duration, progress=False)
+    server.process.wait(timeout=10)  # reap it; stop_server has signalled the group
+    assert _gone(pid), f"franky-sim server {pid} still running"
+    assert _port_free(host, ROBOT_PORT)
+    return result
+
+
+@pytest.fixture(scope="module")
+def protocol_runs(bridge, tmp_path_factory):
+    base = load_spec("fr3_paper")
+    tmp = tmp_path_factory.mktemp("franka")
+    return {m: _protocol_run(base.with_method(m), tmp) for m in LAWS}
+
+
+def test_server_is_stopped_by_pid_even_when_the_block_raises(tmp_path):
+    with pytest.raises(RuntimeError, match="inside"):
+        with sim_server(log_path=tmp_path / "server.log") as server:
+            pid, host = server.pid, server.host
+            assert not _gone(pid) and not _port_free(host, ROBOT_PORT)  # running and listening
+            raise RuntimeError("inside the block")
+    server.process.wait(timeout=10)
+    assert _gone(pid) and _port_free(host, ROBOT_PORT)
+
+
+@pytest.mark.parametrize("law", LAWS)
+def test_protocol_run_sees_every_state_with_one_cycle_latency(protocol_runs, law):
+    run, trace = protocol_runs[law]
+    assert run.ok and not run.status.any()  # no controller step failed or warned
+    assert trace.skipped_states == 0 and np.all(trace.period_samples == 1)
+    # State k echoes the command of cycle k - 1 (lockstep: the simulator waits for it).
+    assert trace.unmatched == 0 and np.all(trace.latency_samples[1:] == 1)
+    assert trace.latency_percentile(99) <= 2
+    assert np.all(trace.success_rate == 1.0)
+    assert not trace.clipped.any() and np.all(np.abs(trace.tau_cmd) <= FR3_TAU_MAX_NM)
+
+
+@pytest.mark.parametrize("law", LAWS)
+def test_command_is_tau_minus_g_and_the_robot_adds_its_gravity(protocol_runs, law):
+    run, trace = protocol_runs[law]
+    # What was sent is the controller's torque minus its model's gravity...
+    np.testing.assert_allclose(trace.tau_cmd, run.tau - trace.gravity, rtol=0, atol=1e-12)
+    # ...the robot echoes it (float32 on the wire: 1e-6 relative) one cycle later...
+    np.testing.assert_allclose(trace.tau_J_d[1:], trace.tau_cmd[:-1], rtol=1e-6, atol=1e-6)
+    # ...and applies it plus its own gravity model (franky-sim: the FR3 URDF with a 0.73 kg hand
+    # at the flange; the controller's: the URDF's hand and fingers). Had tau (with g, up to
+    # 40 Nm here) been sent, the difference would be g itself.
+    robot_minus_ours = trace.tau_J[1:] - trace.tau_J_d[1:] - trace.gravity[1:]
+    assert np.abs(robot_minus_ours).max() < 0.3, np.abs(robot_minus_ours).max(axis=0)
+    assert np.abs(trace.gravity).max() > 20.0
+
+
+# Set-points reached: franky-sim's joints have MuJoCo Menagerie's frictionloss (0.25-1.14 Nm),
+# so the arm stops where the springs' joint torques fall below it: x2 (K = 100 N/m) keeps
+# ~1.7 cm, x1 ~4 mm, x3 a fraction of a degree. Bounds: 1.5x those, far below the 10 cm / 5 cm
+# the step asks for.
+FINAL_ERROR_BOUNDS = {"x1": 0.01, "x2": 0.025, "x3": math.radians(1.0), "x4": 1e-3}
+
+
+@pytest.mark.parametrize("law", LAWS)
+def test_set_points_reached_and_tank_never_below_E_min(protocol_runs, law):
+    run, _ = protocol_runs[law]
+    errors = dict(zip([t.name for t in run.spec.tasks], final_errors(run)))
+    for name, bound in FINAL_ERROR_BOUNDS.items():
+        assert errors[name] <= bound, (name, errors[name], bound)
+    k_step = int(np.searchsorted(run.t, run.setpoint_times[-1] - 1e-9))
+    assert run.task_error(0)[k_step] > 0.09  # the step did happen (10 cm on x1)
+    if run.spec.tank is not None:
+        assert np.nanmin(run.col("tank_energy")) >= run.spec.tank.E_min - 1e-12
+
+
+def test_drained_tank_stays_at_E_min_through_the_protocol(bridge, tmp_path):
+    """E0 = 1.2 J: the step's null-space work (~0.33 J at E0 = 1.8) drains the tank into the valve's band above E_min; the valve keeps it above E_min."""
+    raw = yaml.safe_load(resolve_spec_path("fr3_paper").read_text())
+    raw["name"], raw["tank"]["E0"] = "fr3_small_tank", 1.2  # the step costs ~0.33 J
+    path = tmp_path / "fr3_small_tank.yaml"
+    path.write_text(yaml.safe_dump(raw))
+    run, trace = _protocol_run(load_spec(path), tmp_path, duration=2.5)
+    E = run.col("tank_energy")
+    assert run.ok and trace.skipped_states == 0
+    assert E.min() >= 1.0 - 1e-12  # never below E_min
+    # and it was drained into the valve's band: the projections faded (alpha < 1)
+    assert E.min() < 1.0 + run.spec.tank.delta_alpha and run.col("alpha").min() < 1.0
+
+
+def test_protocol_run_agrees_with_the_same_physics_without_the_protocol(protocol_runs):
+    """franky-sim's MJCF stepped in-process with the controller's torque applied directly.
+
+    What differs: one cycle of latency, the robot's gravity model instead of the controller's
+    (< 0.3 Nm, see above), the move to q0 (q differs by < 1e-3 rad at the start), the
+    fingers' servo; Menagerie's stiction makes the end point path-dependent, so the joint
+    paths agree to 0.03 rad (measured 0.015) and the final task errors to 1 cm / 0.5 deg.
+    """
+    for law in LAWS:
+        run, _ = protocol_runs[law]
+        plant = run_on_franky_plant(run.spec, DURATION_S)
+        assert plant.ok
+        assert np.abs(run.q - plant.q).max() < 0.03, law
+        for k, (a, b) in enumerate(zip(final_errors(run), final_errors(plant))):
+            bound = math.radians(0.5) if run.spec.tasks[k].type == "orientation" else 0.01
+            assert abs(a - b) < bound, (law, run.spec.tasks[k].name, a, b)
+
+
+def test_free_running_real_time_latency(bridge, tmp_path):
+    """As a real arm: the simulator does not wait. On a loaded 2-core machine the client is
+    sometimes descheduled for more than a cycle (measured 0-0.35 % of cycles at load 3-5):
+    latency p99 <= 2 samples and at most 1 % of states skipped."""
+    spec = load_spec("fr3_paper")
+    run, trace = _protocol_run(spec, tmp_path, duration=2.0, lockstep=False)
+    assert run.ok
+    assert trace.latency_percentile(99) <= 2
+    assert trace.skipped_states <= 0.01 * len(run.t)
+    assert trace.unmatched <= 0.01 * len(run.t)
+    assert np.all(trace.latency_samples[1:][trace.latency_samples[1:] != UNMATCHED] >= 1)
+
+
+def test_franka_cli_writes_logs_table_and_protocol_figures(bridge, tmp_path):
+    out = tmp_path / "out"
+    proc = subprocess.run([sys.executable, "-m", "tankctl.cli", "franka", "fr3_paper", "--sim", "--sim-lockstep",
+                           "--method", "proposed", "--duration", "0.3", "--out", str(out)],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    names = {p.name for p in out.iterdir()}
+    for f in ("results.md", "fr3_paper_proposed_libfranka.csv", "fr3_paper_proposed_libfranka_protocol.npz",
+              "fr3_paper_protocol_timing.png", "fr3_paper_proposed_protocol_torques.png", "fr3_paper_errors.png"):
+        assert f in names, (f, sorted(names))
+    text = (out / "results.md").read_text()
+    assert "libfranka protocol" in text and "| proposed | 300 | 0 |" in text
+
+
+@pytest.mark.parametrize("args, fragment", [
+    (["franka", "fr3_paper"], "needs its address"),
+    (["franka", "fr3_paper", "--sim", "--host", "10.0.0.2"], "loopback"),
+])
+def test_franka_cli_bad_use_exits_2(args, fragment):
+    proc = subprocess.run([sys.executable, "-m", "tankctl.cli", *args], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and fragment in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
+
+
+def test_package_robot_names_a_missing_package_clearly():
+    from tankctl.errors import TankctlError
+    from tankctl.robots import load_robot
+
+    with pytest.raises(TankctlError, match="'no_such_pkg'.*not installed"):
+        load_robot("package:no_such_pkg/robot.urdf")
+    with pytest.raises(TankctlError, match="has no file"):
+        load_robot("package:franky_sim/assets/missing.urdf")
+    assert load_robot("package:franky_sim/assets/fr3.urdf").nv == 9  # arm + two fingers
