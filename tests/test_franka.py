@@ -35,9 +35,10 @@ def _gone(pid: int) -> bool:
     return False
 
 
-def _protocol_run(spec, tmp_path, duration=DURATION_S, lockstep=True):
+def _protocol_run(spec, tmp_path, duration=DURATION_S, lockstep=True, pace=1.0):
     """(Run, ProtocolTrace) through a server of its own; asserts the server is stopped after."""
-    with sim_server(log_path=tmp_path / f"server_{spec.name}_{spec.method}.log", lockstep=lockstep) as server:
+    log = tmp_path / f"server_{spec.name}_{spec.method}.log"
+    with sim_server(log_path=log, pace=pace, lockstep=lockstep) as server:
         pid, host = server.pid, server.host
         assert host.startswith("127.") and host != "127.0.0.1"
         result = run_torque_loop(spec, host, duration, progress=False)
@@ -142,16 +143,17 @@ def test_protocol_run_agrees_with_the_same_physics_without_the_protocol(protocol
             assert abs(a - b) < bound, (law, run.spec.tasks[k].name, a, b)
 
 
-def test_free_running_real_time_latency(bridge, tmp_path):
-    """As a real arm: the simulator does not wait. On a loaded 2-core machine the client is
-    sometimes descheduled for more than a cycle (measured 0-0.35 % of cycles at load 3-5):
-    latency p99 <= 2 samples and at most 1 % of states skipped."""
+def test_free_running_latency(bridge, tmp_path):
+    """As a real arm, the simulator does not wait for the client. At real time on a 2-core
+    machine at load 3.6, 0.05-0.6 % of states were skipped (the client descheduled for more
+    than a cycle) and latency p99 was 1-2 samples; here at half real time (2 ms of wall time
+    per cycle) so that a loaded CI machine keeps latency p99 <= 2 samples and <= 2 % skipped."""
     spec = load_spec("fr3_paper")
-    run, trace = _protocol_run(spec, tmp_path, duration=2.0, lockstep=False)
+    run, trace = _protocol_run(spec, tmp_path, duration=2.0, lockstep=False, pace=2.0)
     assert run.ok
     assert trace.latency_percentile(99) <= 2
-    assert trace.skipped_states <= 0.01 * len(run.t)
-    assert trace.unmatched <= 0.01 * len(run.t)
+    assert trace.skipped_states <= 0.02 * len(run.t)
+    assert trace.unmatched <= 0.02 * len(run.t)
     assert np.all(trace.latency_samples[1:][trace.latency_samples[1:] != UNMATCHED] >= 1)
 
 

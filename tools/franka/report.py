@@ -49,7 +49,7 @@ def summarize_protocol(run: Run, trace: ProtocolTrace) -> ProtocolSummary:
 
 def protocol_markdown(spec, summaries: list[ProtocolSummary], host: str) -> str:
     head = ["method", "cycles", "skipped states", "latency p50 / p99 / max [samples]", "unmatched echoes",
-            "client compute median / p99 [µs]", "cycles per wall second", "max |dτ/dt| [Nm/s]",
+            "client compute median / p99 [µs]", "cycles per wall second", "largest torque rate [Nm/s]",
             "clipped commands", "min success rate", "min tank E_t [J]"]
     lines = [f"## {spec.name}: libfranka protocol ({host})", "",
              "Latency: cycles between writing a torque and seeing it as tau_J_d in the state. Skipped "
