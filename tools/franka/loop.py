@@ -98,6 +98,34 @@ def _latency(tau_J_d: np.ndarray, sent: np.ndarray, k: int, rel_tol: float = 1e-
     return best
 
 
+class _Stepper:
+    """One controller step per call: (tau, diag, status, failed). A compiled controller runs
+    through its preallocated buffers (~5 µs instead of ~40 µs for the checked `step`); on
+    an error status tau is the step's fallback g(q), the state is kept and diag is NaN."""
+
+    def __init__(self, ctrl, state: np.ndarray):
+        self.ctrl = ctrl
+        self.buf = ctrl.buffers(state) if hasattr(ctrl, "buffers") else None
+        self._state = np.array(state, dtype=float)
+
+    @property
+    def state(self) -> np.ndarray:
+        return self.buf.state if self.buf is not None else self._state
+
+    def __call__(self, q, dq, xd, dt: float):
+        if self.buf is not None:
+            b = self.buf
+            b.q[:], b.dq[:], b.xd[:] = q, dq, xd
+            status = b.step(dt)
+            failed = status not in (0, self.ctrl.WARN_SINGULAR)
+            return b.tau, (np.nan if failed else b.diag), status, failed
+        try:
+            tau, self._state, diag = self.ctrl.step(q, dq, xd, dt, self._state)
+            return tau, diag, getattr(self.ctrl, "last_status", 0), False
+        except ControllerStatusError as exc:
+            return getattr(exc, "fallback_tau", np.zeros(len(q))), np.nan, exc.status, True
+
+
 def move_to(ctl_robot, q_target: np.ndarray, max_speed_rad_s: float = 0.3, min_time_s: float = 0.5,
             tolerance_rad: float = 1e-4) -> float:
     """Joint-position move to q_target along a cosine profile; returns its robot time [s]."""
@@ -159,7 +187,7 @@ def run_torque_loop(spec: Spec, host: str, duration: float | None = None, realti
     bar = None
     try:
         move_s = move_to(robot, np.asarray(spec.q0, dtype=float), tolerance_rad=q0_tolerance)
-        state = ctrl.init(spec.q0)
+        step = _Stepper(ctrl, ctrl.init(spec.q0))
         if progress:
             from tqdm import tqdm
 
@@ -174,19 +202,14 @@ def run_torque_loop(spec: Spec, host: str, duration: float | None = None, realti
             if k:
                 period[k] = max(int(round(elapsed.to_sec() / dt)), 0)
                 t_robot += period[k] * dt
-            t[k], q[k], dq[k], states[k] = t_robot, rs.q, rs.dq, state
+            t[k], q[k], dq[k], states[k] = t_robot, rs.q, rs.dq, step.state
             xd[k] = xd_of(t_robot)
             tau_J_d[k], tau_J[k], success[k] = rs.tau_J_d, rs.tau_J, rs.control_command_success_rate
-            try:
-                tau[k], state, diag[k] = ctrl.step(q[k], dq[k], xd[k], dt * max(period[k], 1), state)
-                status[k] = getattr(ctrl, "last_status", 0)
-            except ControllerStatusError as exc:  # fallback torque: g(q), the arm floats
-                status[k], failed[k] = exc.status, True
-                tau[k] = getattr(exc, "fallback_tau", np.zeros(n))
-                diag[k] = np.nan
+            tau[k], diag[k], status[k], failed[k] = step(q[k], dq[k], xd[k], dt * max(period[k], 1))
             grav[k] = pin.computeGeneralizedGravity(model, pdata, q[k])
-            cmd = np.clip(tau[k] - grav[k], -FR3_TAU_MAX_NM, FR3_TAU_MAX_NM)
-            clipped[k] = bool(np.any(cmd != tau[k] - grav[k]))
+            raw = tau[k] - grav[k]
+            cmd = np.clip(raw, -FR3_TAU_MAX_NM, FR3_TAU_MAX_NM)
+            clipped[k] = not np.array_equal(cmd, raw)
             tau_cmd[k] = cmd
             command = plf.Torques(cmd.tolist())
             command.motion_finished = k == N - 1
