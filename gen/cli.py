@@ -16,7 +16,7 @@ EPILOG = """examples:
   tankctl simulate double_pendulum_paper --method all --backend both
   tankctl simulate --interaction            wall, spring and push: the energy audit
   tankctl sweep --plants 50 --perturb 10    50 perturbed plants x 3 laws, in parallel
-  tankctl franka fr3_paper --sim           the FR3 through libfranka's protocol (franky-sim)
+  tankctl franka fr3_paper --sim            the FR3 through libfranka's protocol (franky-sim)
   tankctl bench --json bench.json           step and build times, C vs Python vs C++ peer
   tankctl example-spec > my_robot.yaml      a commented spec to start from
 """
@@ -114,7 +114,7 @@ def cmd_franka(args) -> int:
 
     realtime = {"auto": None, "enforce": True, "ignore": False}[args.realtime]
     return main_franka(args.spec, args.method, args.duration, args.sim, args.host, Path(args.out), realtime,
-                       args.yes, args.sim_pace, args.sim_lockstep)
+                       args.yes, args.sim_pace, args.sim_lockstep, args.compare)
 
 
 def cmd_demo(args) -> int:
@@ -221,6 +221,8 @@ def parser() -> argparse.ArgumentParser:
                    help="--sim: wall seconds per simulated second (default 1, real time; > 1 on a loaded machine)")
     p.add_argument("--sim-lockstep", action="store_true",
                    help="--sim: the simulator waits for each command (repeatable; a real arm never waits)")
+    p.add_argument("--compare", action="store_true",
+                   help="also run each law in `simulate` on the simulator's MJCF (no protocol) and tabulate the difference")
     p.add_argument("--yes", action="store_true", help="real arm: do not ask for confirmation before moving")
     p.set_defaults(func=cmd_franka)
 

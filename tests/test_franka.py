@@ -19,7 +19,7 @@ import yaml
 
 from tankctl.spec.load import load_spec, resolve_spec_path
 from tankctl.tools.franka.loop import FR3_TAU_MAX_NM, UNMATCHED, run_torque_loop
-from tankctl.tools.franka.plant import run_on_franky_plant
+from tankctl.tools.franka.plant import simulate_on_franky_plant, write_franky_plant
 from tankctl.tools.franka.server import ROBOT_PORT, _port_free, sim_server
 from tankctl.tools.metrics import final_errors
 
@@ -125,17 +125,21 @@ def test_drained_tank_stays_at_E_min_through_the_protocol(bridge, tmp_path):
     assert E.min() < 1.0 + run.spec.tank.delta_alpha and run.col("alpha").min() < 1.0
 
 
-def test_protocol_run_agrees_with_the_same_physics_without_the_protocol(protocol_runs):
-    """franky-sim's MJCF stepped in-process with the controller's torque applied directly.
+def test_protocol_run_agrees_with_simulate_on_the_simulators_mjcf(protocol_runs, tmp_path):
+    """`tankctl simulate --plant-mjcf` on franky-sim's MJCF: the controller's torque applied
+    directly (RK4), no protocol.
 
     What differs: one cycle of latency, the robot's gravity model instead of the controller's
     (< 0.3 Nm, see above), the move to q0 (q differs by < 1e-3 rad at the start), the
-    fingers' servo; Menagerie's stiction makes the end point path-dependent, so the joint
-    paths agree to 0.03 rad (measured 0.015) and the final task errors to 1 cm / 0.5 deg.
+    fingers' servo, the integrator (RK4 / franky-sim's implicitfast: 3e-4 rad apart); a
+    one-sample delay in simulate changes nothing visible. Menagerie's stiction makes the end
+    point path-dependent, so the joint paths agree to 0.03 rad (measured 0.014-0.018) and the
+    final task errors to 1 cm / 0.5 deg (measured 4 mm / 0.3 deg).
     """
+    mjcf = write_franky_plant(tmp_path / "fr3_plant.xml")
     for law in LAWS:
         run, _ = protocol_runs[law]
-        plant = run_on_franky_plant(run.spec, DURATION_S)
+        plant = simulate_on_franky_plant(run.spec, mjcf, DURATION_S)
         assert plant.ok
         assert np.abs(run.q - plant.q).max() < 0.03, law
         for k, (a, b) in enumerate(zip(final_errors(run), final_errors(plant))):
@@ -160,15 +164,17 @@ def test_free_running_latency(bridge, tmp_path):
 def test_franka_cli_writes_logs_table_and_protocol_figures(bridge, tmp_path):
     out = tmp_path / "out"
     proc = subprocess.run([sys.executable, "-m", "tankctl.cli", "franka", "fr3_paper", "--sim", "--sim-lockstep",
-                           "--method", "proposed", "--duration", "0.3", "--out", str(out)],
+                           "--method", "proposed", "--duration", "0.3", "--compare", "--out", str(out)],
                           capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-2000:]
     names = {p.name for p in out.iterdir()}
     for f in ("results.md", "fr3_paper_proposed_libfranka.csv", "fr3_paper_proposed_libfranka_protocol.npz",
-              "fr3_paper_protocol_timing.png", "fr3_paper_proposed_protocol_torques.png", "fr3_paper_errors.png"):
+              "fr3_paper_protocol_timing.png", "fr3_paper_proposed_protocol_torques.png", "fr3_paper_errors.png",
+              "franky_fr3_plant.xml"):
         assert f in names, (f, sorted(names))
     text = (out / "results.md").read_text()
     assert "libfranka protocol" in text and "| proposed | 300 | 0 |" in text
+    assert "protocol run vs `tankctl simulate`" in text
 
 
 @pytest.mark.parametrize("args, fragment", [

@@ -1,4 +1,4 @@
-"""franky-sim's physics without its protocol: the same MJCF stepped in-process.
+"""franky-sim's physics without its protocol: its MJCF as a plant for `tankctl simulate`.
 
 `franky_plant_xml()` is the simulator's arm (franky-sim's `fr3.xml`: MuJoCo Menagerie's FR3
 with joint damping, armature and frictionloss, and the Franka hand) made standalone:
@@ -6,28 +6,25 @@ meshes dropped (every body has an explicit inertial; meshes only shape looks and
 contacts), the finger joints removed so the fingers are part of the hand (the controller's
 model locks them too), and the finger tendon, equality, actuators and keyframe removed.
 
-`run_on_franky_plant(spec)` runs the spec's scenario on it the way `tankctl simulate` runs
-its own plant: one controller step per 1 ms `mj_step`, the controller's torque (its own
-g(q) included) applied directly, the file's integrator (implicitfast, as franky-sim).
-Compared with the protocol run, what differs is only what the protocol and the robot
+`write_franky_plant(path)` writes it for `tankctl simulate SPEC --plant-mjcf PATH`, which
+runs the scenario on it with the controller's torque (its own g(q) included) applied
+directly. Compared with the protocol run, what differs is what the protocol and the robot
 side add: one cycle of latency, the robot's gravity compensation (franky-sim's own model
-of the arm and hand instead of the controller's g), torque clipping, the fingers'
-servo, and the move to q0 before the run.
+of the arm and hand instead of the controller's g), the fingers' servo, the move to q0
+before the run, and the integrator (RK4 there, franky-sim's implicitfast here).
 """
 
 from __future__ import annotations
 
-import time
 import xml.etree.ElementTree as ET
+from pathlib import Path
 
 import numpy as np
 
 from tankctl.errors import TankctlError
-from tankctl.spec.load import robot_for
 from tankctl.spec.model import Spec
 
-from ..scenario import schedule
-from ..simulate import Run, make_controller
+from ..simulate import Run
 
 
 def _franky_mjcf_path():
@@ -36,8 +33,6 @@ def _franky_mjcf_path():
     found = importlib.util.find_spec("franky_sim")
     if found is None or not found.submodule_search_locations:
         raise TankctlError("franky-sim is not installed; install it with pip install 'tankctl[franka]'")
-    from pathlib import Path
-
     return Path(next(iter(found.submodule_search_locations))) / "assets" / "fr3.xml"
 
 
@@ -57,48 +52,44 @@ def franky_plant_xml() -> str:
     return ET.tostring(root, encoding="unicode")
 
 
-def franky_plant_model():
-    """(MjModel, dof addresses of the spec's 7 arm joints fr3_joint1..7)."""
-    import mujoco
-
-    m = mujoco.MjModel.from_xml_string(franky_plant_xml())
-    m.opt.timestep = 0.001
-    ids = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, f"fr3_joint{i}") for i in range(1, 8)]
-    if min(ids) < 0 or m.nv != 7:
-        raise TankctlError(f"franky-sim's fr3.xml changed: expected 7 joints fr3_joint1..7, got nv = {m.nv}")
-    return m, np.array([m.jnt_dofadr[j] for j in ids])
+def write_franky_plant(path: Path) -> Path:
+    """Write the standalone plant MJCF to `path`, for `tankctl simulate --plant-mjcf PATH`."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(franky_plant_xml())
+    return path
 
 
-def run_on_franky_plant(spec: Spec, duration: float | None = None, controller=None) -> Run:
-    """The spec's scenario on franky-sim's plant, no protocol (see the module docstring)."""
-    import mujoco
+def simulate_on_franky_plant(spec: Spec, mjcf: Path, duration: float | None = None, progress: bool = False) -> Run:
+    """`tankctl simulate SPEC --plant-mjcf MJCF` for one law: the controller's torque applied
+    directly to the plant (RK4 at the sample time), no protocol."""
+    from ..plant.config import plant_of
+    from ..simulate import run
 
-    if robot_for(spec.robot).joint_names != [f"fr3_joint{i}" for i in range(1, 8)]:
-        raise TankctlError(f"spec {spec.name!r}: franky-sim's plant needs the joints fr3_joint1..7")
-    ctrl = controller if controller is not None else make_controller(spec, "generated")
-    m, dof = franky_plant_model()
-    d = mujoco.MjData(m)
-    d.qpos[dof], d.qvel[dof] = spec.q0, spec.scenario.dq0
-    dt = spec.sample_time_s
-    if abs(dt - m.opt.timestep) > 1e-12:
-        raise TankctlError(f"spec {spec.name!r}: sample_time {dt} s; franky-sim steps at {m.opt.timestep} s")
-    xd_of = schedule(spec)
-    T = spec.scenario.duration_s if duration is None else float(duration)
-    N, n = int(round(T / dt)), spec.n
-    t = np.arange(N) * dt
-    xd = np.array([xd_of(tk) for tk in t]).reshape(N, ctrl.nxd)
-    q, dq, tau = np.empty((N, n)), np.empty((N, n)), np.empty((N, n))
-    diag, states = np.empty((N, ctrl.ndiag)), np.empty((N, ctrl.nstate))
-    status, failed = np.zeros(N, dtype=int), np.zeros(N, dtype=bool)
-    state = ctrl.init(spec.q0)
-    wall0 = time.perf_counter()
-    for k in range(N):
-        q[k], dq[k], states[k] = d.qpos[dof], d.qvel[dof], state
-        tau[k], state, diag[k] = ctrl.step(q[k], dq[k], xd[k], dt, state)
-        status[k] = getattr(ctrl, "last_status", 0)
-        d.qfrc_applied[dof] = tau[k]
-        mujoco.mj_step(m, d)
-        if not np.all(np.isfinite(d.qpos)):
-            raise TankctlError(f"franky-sim's plant became unstable at t = {t[k]:.4f} s ({spec.name} {spec.method})")
-    return Run(spec, "franky-plant", t, q, dq, xd, tau, diag, status, failed, states, time.perf_counter() - wall0,
-               xd_of.change_times)
+    return run(spec, "generated", duration, progress, plant=plant_of(spec, {"mjcf": str(mjcf)}))
+
+
+def compare(protocol: Run, simulated: Run) -> dict[str, object]:
+    """How a protocol run and the simulate run of the same law differ: max |dq| per joint
+    [rad] over the common samples and the final task errors of both."""
+    from ..metrics import final_errors
+
+    n = min(len(protocol.t), len(simulated.t))
+    return {"max_abs_dq": np.abs(protocol.q[:n] - simulated.q[:n]).max(axis=0),
+            "final_protocol": final_errors(protocol), "final_simulate": final_errors(simulated)}
+
+
+def comparison_markdown(spec: Spec, rows: dict[str, dict], command: str) -> str:
+    from ..metrics import _fmt_error
+
+    head = ["method", "max abs q difference [rad]"] + [f"final error {t.name}: protocol / simulate" for t in spec.tasks]
+    lines = [f"## {spec.name}: protocol run vs `tankctl simulate` on the same MJCF", "",
+             f"`{command}`: the controller's torque applied directly (RK4), no protocol; the "
+             "protocol run adds one cycle of latency, the robot's gravity model, the move to q0 and "
+             "the fingers' servo.", "",
+             "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for m, c in rows.items():
+        errs = [f"{_fmt_error(t, a)} / {_fmt_error(t, b)}"
+                for t, a, b in zip(spec.tasks, c["final_protocol"], c["final_simulate"])]
+        lines.append("| " + " | ".join([m, f"{float(np.max(c['max_abs_dq'])):.3g}"] + errs) + " |")
+    return "\n".join(lines) + "\n"

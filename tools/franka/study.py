@@ -39,6 +39,21 @@ def run_protocol_study(spec_name_or_path, methods, duration: float | None = None
     return out
 
 
+def _compare(runs, spec_name_or_path, duration, out_dir: Path) -> Path:
+    """Each law in `tankctl simulate` on franky-sim's MJCF; the table appended to results.md."""
+    from .plant import compare, comparison_markdown, simulate_on_franky_plant, write_franky_plant
+
+    mjcf = write_franky_plant(out_dir / "franky_fr3_plant.xml")
+    rows = {m: compare(r, simulate_on_franky_plant(r.spec, mjcf, duration)) for m, (r, _) in runs.items()}
+    spec = next(iter(runs.values()))[0].spec
+    command = f"tankctl simulate {spec_name_or_path or 'panda_paper'} --plant-mjcf {mjcf}"
+    table = comparison_markdown(spec, rows, command)
+    with (out_dir / "results.md").open("a") as fh:
+        fh.write("\n" + table)
+    sys.stdout.write("\n" + table)
+    return mjcf
+
+
 def _confirm_real_robot(host: str, spec_name: str) -> None:
     sys.stderr.write(
         f"tankctl: about to run {spec_name} in torque control on the robot at {host}.\n"
@@ -51,8 +66,9 @@ def _confirm_real_robot(host: str, spec_name: str) -> None:
 
 def main_franka(spec_name_or_path, method: str, duration: float | None, sim: bool, host: str | None,
                 out_dir: Path, realtime: bool | None = None, yes: bool = False, pace: float = 1.0,
-                lockstep: bool = False) -> int:
-    """Run, log, plot and tabulate; exit code 1 if any controller step failed."""
+                lockstep: bool = False, compare: bool = False) -> int:
+    """Run, log, plot and tabulate; exit code 1 if any controller step failed. `compare`: also
+    `simulate` each law on franky-sim's MJCF without the protocol and tabulate the difference."""
     methods = _methods(method)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -74,6 +90,8 @@ def main_franka(spec_name_or_path, method: str, duration: float | None, sim: boo
         fh.write("\n" + table)
     sys.stdout.write("\n" + table)
     files = [write_trace(r, tr, out_dir) for r, tr in runs.values()] + protocol_figures(runs, out_dir)
+    if compare:
+        files.append(_compare(runs, spec_name_or_path, duration, out_dir))
     sys.stdout.write(f"wrote to {out_dir}: {', '.join(p.name for p in files)}\n")
     failed = {m: int(r.failed.sum()) for m, (r, _) in runs.items() if not r.ok}
     for m, n in failed.items():
