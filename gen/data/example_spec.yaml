@@ -7,7 +7,8 @@ name: my_robot
 
 robot:
   # A shipped or example-robot-data name (panda, ur5, double_pendulum, xarm7, ...)
-  # or a path to a .urdf / MJCF .xml file.
+  # or a path to a .urdf / MJCF .xml file, or a file inside an installed Python package:
+  # package:franky_sim/assets/fr3.urdf (the FR3 of pip install 'tankctl[franka]').
   name: panda
   # Joints to remove from the model, fixed at 0 (or {joint: value} to fix elsewhere).
   lock: [panda_finger_joint1, panda_finger_joint2]

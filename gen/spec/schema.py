@@ -95,7 +95,7 @@ SCHEMA: dict = {
             "additionalProperties": False,
             "required": ["name"],
             "properties": {
-                "name": {"type": "string", "description": "robot name (panda, ur5, double_pendulum, ...) or path to a .urdf/.xml file"},
+                "name": {"type": "string", "description": "robot name (panda, ur5, double_pendulum, ...), path to a .urdf/.xml file, or package:<python package>/<file in it>"},
                 "lock": {
                     "description": "joints fixed out of the model: list of names (at 0) or {name: value [rad or m]}",
                     "anyOf": [
