@@ -23,6 +23,10 @@ import pinocchio as pin
 
 from .errors import SpecError, TankctlError, UnknownNameError
 
+# Reflected motor inertia: None (the file's), one value for all joints, per joint in q
+# order, or per joint name.
+Armature = float | Sequence[float] | Mapping[str, float] | None
+
 # Robots shipped with tankctl; they take precedence over example-robot-data names.
 SHIPPED_URDFS = {"double_pendulum": "double_pendulum.urdf"}
 
@@ -49,21 +53,80 @@ def _erd_robots_dir() -> Path:
     )
 
 
-@functools.cache
-def robot_names() -> dict[str, Path]:
-    """Every loadable robot name and its URDF: the shipped ones, then example-robot-data's.
+# example-robot-data files that look like URDFs but hold no link (ur3.urdf in 6.0.0 is an
+# empty <robot>): not robots, so they get no name.
+_URDF_LINK = "<link"
 
-    An example-robot-data URDF `<stem>.urdf` is named `<stem>` without a `_robot` suffix
-    (`ur5_robot.urdf` -> `ur5`); the first file of a name wins.
+
+def _erd_short_name(urdf: Path) -> str:
+    """`ur5_robot.urdf` -> `ur5`, `anymal-kinova.urdf` -> `anymal_kinova`, `TwoDofs.urdf` -> `twodofs`."""
+    stem = urdf.stem.lower().replace("-", "_").replace(".", "_")
+    return stem.removesuffix("_robot")
+
+
+@dataclass(frozen=True)
+class RobotEntry:
+    """One loadable robot: the name to use, the name that always works, and its file."""
+
+    name: str  # short name if unique, else the qualified one
+    qualified: str  # `<package folder>/<short name>` for example-robot-data, the name if shipped
+    path: Path
+    origin: str  # "tankctl" or "example-robot-data"
+    file: str  # the path within its origin (`kinova_description/robots/kinova.urdf`)
+
+
+@functools.cache
+def robot_catalog() -> tuple[RobotEntry, ...]:
+    """Every loadable robot: tankctl's own, then every URDF example-robot-data ships.
+
+    Names: an example-robot-data URDF is named by its file stem, lower case, `-` and `.`
+    as `_`, without a `_robot` suffix (`ur_description/urdf/ur5_robot.urdf` -> `ur5`,
+    `kinova_description/robots/kinova.urdf` -> `kinova`), wherever it lies in its package.
+    Every one is also named `<package folder>/<short name>` (`ur_description/ur5`). A short
+    name two files share (`anymal`, in anymal_b_simple_description and
+    anymal_c_simple_description) or that a shipped robot uses (`double_pendulum`) is not a
+    name: those files go by their qualified name only.
     """
-    names: dict[str, Path] = {}
     data = resources.files("tankctl") / "data" / "robots"
-    for name, filename in SHIPPED_URDFS.items():
-        names[name] = Path(str(data / filename))
-    for urdf in sorted(_erd_robots_dir().glob("*_description/urdf/*.urdf")):
-        stem = urdf.stem.removesuffix("_robot")
-        names.setdefault(stem, urdf)
-    return names
+    shipped = [RobotEntry(n, n, Path(str(data / f)), "tankctl", f) for n, f in SHIPPED_URDFS.items()]
+    root = _erd_robots_dir()
+    found: list[tuple[str, str, Path]] = []
+    for urdf in sorted(root.rglob("*.urdf")):
+        if _URDF_LINK not in urdf.read_text(errors="replace"):
+            continue
+        short = _erd_short_name(urdf)
+        package = urdf.relative_to(root).parts[0]
+        found.append((short, f"{package}/{short}", urdf))
+    taken = {e.name for e in shipped}
+    counts: dict[str, int] = {}
+    for short, _, _ in found:
+        counts[short] = counts.get(short, 0) + 1
+    erd = [
+        RobotEntry(short if counts[short] == 1 and short not in taken else qualified, qualified, urdf,
+                   "example-robot-data", str(urdf.relative_to(root)))
+        for short, qualified, urdf in found
+    ]
+    return tuple(shipped + erd)
+
+
+def robot_names() -> dict[str, Path]:
+    """Every loadable robot name (short where unique, else qualified) and its file."""
+    return {e.name: e.path for e in robot_catalog()}
+
+
+def _find_robot(robot: str, field_name: str) -> tuple[str, Path] | None:
+    """(name, path) of a catalogued robot by its name or qualified name; None if not one."""
+    catalog = robot_catalog()
+    for e in catalog:
+        if robot in (e.name, e.qualified):
+            return e.name, e.path
+    shared = [e.qualified for e in catalog if e.qualified.rsplit("/", 1)[-1] == robot]
+    if shared:
+        raise TankctlError(
+            f"{field_name}.name: robot name {robot!r} is ambiguous: several example-robot-data "
+            f"files use it; name one of {', '.join(shared)}"
+        )
+    return None
 
 
 @dataclass(frozen=True)
@@ -103,9 +166,7 @@ class Robot:
         return [f.name for f in self.model.frames]
 
     def frame_id(self, name: str, field_name: str | None = None) -> int:
-        if not self.model.existFrame(name):
-            raise UnknownNameError("frame", name, set(self.frame_names), field_name)
-        return self.model.getFrameId(name)
+        return frame_id(self.model, name, field_name)
 
     def joint_index_v(self, name: str, field_name: str | None = None) -> int:
         """Index of joint `name` in q and v."""
@@ -140,6 +201,98 @@ def package_file(ref: str, field_name: str = "robot.name") -> Path:
     return path
 
 
+# Which frame a name means when Pinocchio holds it more than once (a URDF link and a joint
+# of the same name): a frame the user added, else the link. URDF names links and joints
+# uniquely, so at most one of each of these types exists for a name.
+FRAME_NAME_PREFERENCE = (pin.FrameType.OP_FRAME, pin.FrameType.BODY)
+
+
+def frame_id(model: pin.Model, name: str, field_name: str | None = None) -> int:
+    """Index of the frame `name`; a name held twice resolves by FRAME_NAME_PREFERENCE."""
+    matches = [i for i, f in enumerate(model.frames) if f.name == name]
+    if not matches:
+        raise UnknownNameError("frame", name, {f.name for f in model.frames}, field_name)
+    if len(matches) == 1:
+        return matches[0]
+    for kind in FRAME_NAME_PREFERENCE:
+        of_kind = [i for i in matches if model.frames[i].type == kind]
+        if len(of_kind) == 1:
+            return of_kind[0]
+    where = f"{field_name}: " if field_name else ""
+    listed = "; ".join(
+        f"{model.frames[i].type.name} frame on joint {model.names[model.frames[i].parentJoint]!r}"
+        for i in matches
+    )
+    raise TankctlError(
+        f"{where}frame name {name!r} is held by {len(matches)} frames ({listed}) and none is the one "
+        "operational or body frame it would resolve to; rename one of them in the robot file"
+    )
+
+
+def _unaligned_axis(model: pin.Model, j: int) -> np.ndarray:
+    """Axis of a skew continuous joint: its motion subspace's angular part (the Python
+    binding of JointModelRevoluteUnboundedUnaligned does not expose `axis`)."""
+    data = model.createData()
+    pin.forwardKinematics(model, data, pin.neutral(model))
+    return np.asarray(data.joints[j].S, dtype=float).ravel()[3:]
+
+
+# Pinocchio's continuous (unbounded revolute) joints and their bounded twins about the same
+# axis: the unbounded ones use (cos, sin) coordinates (nq = 2, nv = 1).
+_UNBOUNDED_AS_REVOLUTE = {
+    "JointModelRUBX": lambda model, j: pin.JointModelRX(),
+    "JointModelRUBY": lambda model, j: pin.JointModelRY(),
+    "JointModelRUBZ": lambda model, j: pin.JointModelRZ(),
+    "JointModelRevoluteUnboundedUnaligned": lambda model, j: pin.JointModelRevoluteUnaligned(
+        *_unaligned_axis(model, j)
+    ),
+}
+
+
+def unbounded_joints(model: pin.Model) -> list[str]:
+    """Names of the continuous (unbounded revolute) joints of `model`."""
+    return [model.names[j] for j in range(1, model.njoints)
+            if model.joints[j].shortname() in _UNBOUNDED_AS_REVOLUTE]
+
+
+def unbounded_as_revolute(model: pin.Model) -> pin.Model:
+    """`model` with every continuous joint replaced by a revolute joint about the same axis.
+
+    The angle coordinate theta of the new joint and the (cos theta, sin theta) of the old
+    one describe the same motion with the same velocity, so M, C, g and every frame's
+    placement and Jacobian are the same functions of theta: the controller then takes
+    angles, as robot drivers report them, and nq == nv. Position limits become +-inf;
+    placements, inertias, velocity/effort/friction limits, damping, armature and all
+    frames are copied. Returns `model` itself when it has no continuous joint.
+    """
+    if not unbounded_joints(model):
+        return model
+    out = pin.Model()
+    out.name, out.gravity = model.name, model.gravity
+    for j in range(1, model.njoints):
+        jm = model.joints[j]
+        make = _UNBOUNDED_AS_REVOLUTE.get(jm.shortname())
+        q, nq, v, nv = jm.idx_q, jm.nq, jm.idx_v, jm.nv
+        if make is None:
+            new, lo, hi = jm, model.lowerPositionLimit[q:q + nq], model.upperPositionLimit[q:q + nq]
+            margin = model.positionLimitMargin[q:q + nq]
+        else:
+            new, lo, hi, margin = make(model, j), np.array([-np.inf]), np.array([np.inf]), np.zeros(1)
+        tv = slice(v, v + nv)
+        jid = out.addJoint(
+            model.parents[j], new, model.jointPlacements[j], model.names[j],
+            model.lowerEffortLimit[tv], model.upperEffortLimit[tv],
+            model.lowerVelocityLimit[tv], model.upperVelocityLimit[tv], lo, hi, margin,
+            model.lowerDryFrictionLimit[tv], model.upperDryFrictionLimit[tv], model.damping[tv],
+        )
+        out.inertias[jid] = model.inertias[j]
+    # Same joint order, so v-indexed vectors carry over as they are.
+    out.armature, out.rotorInertia, out.rotorGearRatio = model.armature, model.rotorInertia, model.rotorGearRatio
+    for frame in list(model.frames)[1:]:  # frame 0 is the universe, already in `out`
+        out.addFrame(pin.Frame(frame), False)  # inertias were copied with the joints
+    return out
+
+
 def _load_file(path: Path) -> pin.Model:
     if not path.is_file():
         raise TankctlError(f"robot file {str(path)!r} does not exist")
@@ -168,7 +321,10 @@ def _lock(model: pin.Model, locked: Mapping[str, float], field_name: str) -> pin
         jid = model.getJointId(name)
         joint = model.joints[jid]
         if joint.nq != 1:
-            raise SpecError(f"{field_name}.{name}", value, "a 1-DoF joint to lock")
+            raise TankctlError(
+                f"{field_name}.{name}: joint {name!r} is a {joint.shortname()} joint with "
+                f"{joint.nq} position coordinates; only 1-DoF joints can be locked"
+            )
         q_lock[joint.idx_q] = float(value)
         ids.append(jid)
     return pin.buildReducedModel(model, ids, q_lock)
@@ -179,11 +335,7 @@ def _add_frames(model: pin.Model, frames: Sequence[ExtraFrame], field_name: str)
         where = f"{field_name}[{k}]"
         if model.existFrame(extra.name):
             raise SpecError(f"{where}.name", extra.name, "a frame name not already in the model")
-        if not model.existFrame(extra.parent):
-            raise UnknownNameError(
-                "frame", extra.parent, [f.name for f in model.frames], f"{where}.parent"
-            )
-        parent_id = model.getFrameId(extra.parent)
+        parent_id = frame_id(model, extra.parent, f"{where}.parent")
         parent = model.frames[parent_id]
         offset = pin.SE3(pin.rpy.rpyToMatrix(*extra.rpy_rad), np.array(extra.translation_m))
         model.addFrame(
@@ -197,21 +349,52 @@ def _add_frames(model: pin.Model, frames: Sequence[ExtraFrame], field_name: str)
         )
 
 
+def _set_armature(model: pin.Model, armature: Armature, field_name: str) -> None:
+    """Reflected motor inertia [kg m^2 (rad), kg (prismatic)] on the diagonal of M.
+
+    Pinocchio's CRBA adds `model.armature` to M, so the bridge (which serialises the
+    model), the numeric reference and the MuJoCo writer all see it. None keeps the file's
+    own values (a URDF has none; Pinocchio's MJCF parser reads `armature`).
+    """
+    if armature is None:
+        return
+    names = [model.names[j] for j in range(1, model.njoints)]
+    if isinstance(armature, Mapping):
+        values = np.array(model.armature, dtype=float)
+        for name, value in armature.items():
+            if name not in names:
+                raise UnknownNameError("joint", name, names, field_name)
+            values[model.joints[model.getJointId(name)].idx_v] = value
+    elif isinstance(armature, (int, float)):
+        values = np.full(model.nv, float(armature))
+    else:
+        values = np.asarray(armature, dtype=float)
+        if values.shape != (model.nv,):
+            raise SpecError(field_name, list(armature), f"a number or {model.nv} values, one per joint {names}")
+    bad = [k for k, a in enumerate(values) if not (math.isfinite(a) and a >= 0.0)]
+    if bad:
+        raise SpecError(f"{field_name}", float(values[bad[0]]), f"armature >= 0 [kg m^2] for joint {names[bad[0]]!r}")
+    model.armature = values
+
+
 def load_robot(
     robot: str,
     locked_joints: Mapping[str, float] | Sequence[str] = (),
     frames: Sequence[ExtraFrame] = (),
     field_name: str = "robot",
+    armature: Armature = None,
 ) -> Robot:
     """Load a robot by name (`panda`, `ur5`, `double_pendulum`, ...), by file path, or by
     `package:<python package>/<file>` (see the module docstring).
 
     `locked_joints` maps joint names to the angle (rad) they are fixed at, or lists names
     to fix at their neutral value. `frames` adds named frames at an offset from a parent.
+    `armature` (scalar, one value per remaining joint, or {joint: value}) replaces the
+    model's reflected motor inertias [kg m^2].
     """
-    names = robot_names()
-    if robot in names:
-        path, name = names[robot], robot
+    found = _find_robot(robot, field_name)
+    if found is not None:
+        name, path = found
     elif robot.startswith(PACKAGE_PREFIX):
         path = package_file(robot, f"{field_name}.name")
         name = path.stem
@@ -219,15 +402,16 @@ def load_robot(
         path, name = Path(robot), Path(robot).stem
     else:
         forms = ["<path to a .urdf, .xml or .mjcf file>", "package:<python package>/<file>"]
-        raise UnknownNameError("robot", robot, list(names) + forms, f"{field_name}.name")
-    model = _load_file(path)
+        raise UnknownNameError("robot", robot, list(robot_names()) + forms, f"{field_name}.name")
+    model = unbounded_as_revolute(_load_file(path))
     if not isinstance(locked_joints, Mapping):
         locked_joints = {name_: 0.0 for name_ in locked_joints}
     model = _lock(model, locked_joints, f"{field_name}.lock")
     _add_frames(model, frames, f"{field_name}.frames")
+    _set_armature(model, armature, f"{field_name}.armature")
     if model.nq != model.nv:
         raise TankctlError(
-            f"robot {robot!r} has nq={model.nq} != nv={model.nv} (continuous, spherical or "
+            f"robot {robot!r} has nq={model.nq} != nv={model.nv} (spherical, planar or "
             "free joints); tankctl supports fixed-base robots with 1-DoF joints only"
         )
     for j in range(1, model.njoints):

@@ -15,8 +15,8 @@
   `inertiafromgeom="false"`, so they never change the dynamics.
 
 Options follow the comparison rules of design/toolchain.md: timestep 1e-3 s, RK4,
-gravity from `model.gravity`, contacts disabled, no joint limits, damping, armature and
-frictionloss 0, no actuators (apply joint torques/forces through `MjData.qfrc_applied`,
+gravity from `model.gravity`, contacts disabled, no joint limits, damping and
+frictionloss 0, armature = `model.armature` (which Pinocchio's CRBA adds to M), no actuators (apply joint torques/forces through `MjData.qfrc_applied`,
 which MuJoCo never clamps). Numbers are written with 17 significant digits.
 """
 
@@ -29,6 +29,7 @@ import numpy as np
 import pinocchio as pin
 
 from ..errors import TankctlError
+from ..robots import frame_id
 
 VISUAL_RADIUS_M = 0.02
 _AXES = {"X": (1.0, 0.0, 0.0), "Y": (0.0, 1.0, 0.0), "Z": (0.0, 0.0, 1.0)}
@@ -42,6 +43,12 @@ def _pose(placement: pin.SE3) -> str:
     """`pos` (m) and `quat` (w x y z) attributes of a placement."""
     x, y, z, w = pin.Quaternion(placement.rotation).coeffs()
     return f'pos="{_num(placement.translation)}" quat="{_num((w, x, y, z))}"'
+
+
+def _armature(model: pin.Model, j: int) -> str:
+    """The joint's reflected motor inertia, the same that Pinocchio's CRBA adds to M."""
+    a = float(model.armature[model.joints[j].idx_v])
+    return f' armature="{a:.17g}"' if a != 0.0 else ""
 
 
 def _joint_kind(model: pin.Model, j: int) -> tuple[str, np.ndarray]:
@@ -128,9 +135,7 @@ def mjcf_from_model(model: pin.Model, sites: Sequence[str] = (), name: str = "ro
     site_lines: dict[int, list[str]] = {j: [] for j in range(model.njoints)}
     site_ends: dict[int, list[np.ndarray]] = {j: [] for j in range(model.njoints)}
     for site in sites:
-        if not model.existFrame(site):
-            raise TankctlError(f"frame {site!r} requested as a MuJoCo site is not in the model")
-        frame = model.frames[model.getFrameId(site)]
+        frame = model.frames[frame_id(model, site, "MuJoCo site")]
         site_lines[frame.parentJoint].append(
             f'<site name={quoteattr(site)} {_pose(frame.placement)} size="{VISUAL_RADIUS_M}"/>'
         )
@@ -146,7 +151,7 @@ def mjcf_from_model(model: pin.Model, sites: Sequence[str] = (), name: str = "ro
         lines = [
             f"{indent}<body name={quoteattr(bname)} {_pose(model.jointPlacements[j])}>",
             f"{indent}  {_inertial(model, j)}",
-            f'{indent}  <joint name={quoteattr(model.names[j])} type="{kind}" pos="0 0 0" axis="{_num(axis)}"/>',
+            f'{indent}  <joint name={quoteattr(model.names[j])} type="{kind}" pos="0 0 0" axis="{_num(axis)}"{_armature(model, j)}/>',
         ]
         lines += [f"{indent}  {g}" for g in _capsules(ends or site_ends[j])]
         lines += [f"{indent}  {s}" for s in site_lines[j]]
