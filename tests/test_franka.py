@@ -112,9 +112,10 @@ def test_set_points_reached_and_tank_never_below_E_min(protocol_runs, law):
 
 
 def test_drained_tank_stays_at_E_min_through_the_protocol(bridge, tmp_path):
-    """E0 = 1.2 J: the step's null-space work (~0.33 J at E0 = 1.8) drains the tank into the valve's band above E_min; the valve keeps it above E_min."""
+    """E0 = 1.1 J: the step's null-space work (~0.14 J from E0 = 1.2 J) drains the tank into
+    the valve's band above E_min; the valve keeps it above E_min."""
     raw = yaml.safe_load(resolve_spec_path("fr3_paper").read_text())
-    raw["name"], raw["tank"]["E0"] = "fr3_small_tank", 1.2  # the step costs ~0.33 J
+    raw["name"], raw["tank"]["E0"] = "fr3_small_tank", 1.1  # the step costs ~0.14 J from 1.2 J
     path = tmp_path / "fr3_small_tank.yaml"
     path.write_text(yaml.safe_dump(raw))
     run, trace = _protocol_run(load_spec(path), tmp_path, duration=2.5)

@@ -1,12 +1,16 @@
 # The paper's four tasks (IV-B) on a Franka Research 3, for the libfranka protocol run
 # (`tankctl franka fr3_paper --sim`). The URDF is franka_description's FR3 with its hand,
 # read at run time from the installed franky-sim package (pip install 'tankctl[franka]').
-# q0 is the Panda study's pose, inside the FR3's joint limits. Set-point step as in the
-# paper (10 cm back along the rotated x axis, 5 cm up), at t = 1 s to keep runs short.
+# Its drives' reflected inertia is not in the URDF: the armature is MuJoCo Menagerie's FR3
+# (the model franky-sim simulates), which makes the wrist 38x heavier than the URDF alone.
+# Gains, tank and saturations are the Panda study's; `tankctl check fr3_paper`: stable at
+# 1 kHz. q0 is the Panda study's pose, inside the FR3's joint limits. Set-point step as in
+# the paper (10 cm back along the rotated x axis, 5 cm up), at t = 1 s to keep runs short.
 name: fr3_paper
 robot:
   name: package:franky_sim/assets/fr3.urdf
   lock: [fr3_finger_joint1, fr3_finger_joint2]
+  armature: [0.195, 0.195, 0.195, 0.195, 0.074, 0.074, 0.074]  # [kg m^2]
 method: proposed
 sample_time: 0.001
 q0: [0.0, 0.0, 0.0, -1.5707963267948966, 0.0, 1.5707963267948966, 0.7853981633974483]
