@@ -196,3 +196,19 @@ def test_package_robot_names_a_missing_package_clearly():
     with pytest.raises(TankctlError, match="has no file"):
         load_robot("package:franky_sim/assets/missing.urdf")
     assert load_robot("package:franky_sim/assets/fr3.urdf").nv == 9  # arm + two fingers
+
+
+def test_fr3_paper_is_stable_at_1khz_because_of_the_armature(bridge):
+    """With the paper's law (no cap on the sampled damping), the FR3 URDF alone has a 38x
+    lighter wrist than the arm: its orientation damper is unstable at 1 ms. With Menagerie's
+    armature in the model (as fr3_paper has it), the hold at q0 is stable."""
+    from tankctl.pipeline import compiled_controller
+    from tankctl.spec.load import parse_spec
+    from tankctl.tools.stability import RADIUS_TOL, radius, without_damping_limit
+
+    spec = without_damping_limit(load_spec("fr3_paper"))
+    q0 = np.array(spec.q0)
+    assert radius(spec, compiled_controller(spec), q0, spec.tank.E0) <= 1 + RADIUS_TOL
+    robot = {k: v for k, v in spec.raw["robot"].items() if k != "armature"}
+    bare = parse_spec({**spec.raw, "name": "fr3_no_armature", "robot": robot})
+    assert radius(bare, compiled_controller(bare), q0, bare.tank.E0) > 1.5  # period-2 chatter
