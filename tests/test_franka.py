@@ -94,8 +94,8 @@ def test_command_is_tau_minus_g_and_the_robot_adds_its_gravity(protocol_runs, la
 
 # Set-points reached: franky-sim's joints have MuJoCo Menagerie's frictionloss (0.25-1.14 Nm),
 # so the arm stops where the springs' joint torques fall below it: x2 (K = 100 N/m) keeps
-# ~1.7 cm, x1 ~4 mm, x3 a fraction of a degree. Bounds: 1.5x those, far below the 10 cm / 5 cm
-# the step asks for.
+# ~1.8 cm, x1 ~2.4 mm, x3 ~0.3 deg. Bounds: 1.4-4x those, far below the 10 cm / 5 cm the
+# step asks for.
 FINAL_ERROR_BOUNDS = {"x1": 0.01, "x2": 0.025, "x3": math.radians(1.0), "x4": 1e-3}
 
 
@@ -134,17 +134,17 @@ def test_protocol_run_agrees_with_simulate_on_the_simulators_mjcf(protocol_runs,
     (< 0.3 Nm, see above), the move to q0 (q differs by < 1e-3 rad at the start), the
     fingers' servo, the integrator (RK4 / franky-sim's implicitfast: 3e-4 rad apart); a
     one-sample delay in simulate changes nothing visible. Menagerie's stiction makes the end
-    point path-dependent, so the joint paths agree to 0.03 rad (measured 0.014-0.018) and the
-    final task errors to 1 cm / 0.5 deg (measured 4 mm / 0.3 deg).
+    point path-dependent: measured 0.005 rad on the joint paths, 1 mm / 0.1 deg on the final
+    errors; bounds 3x and 5x that.
     """
     mjcf = write_franky_plant(tmp_path / "fr3_plant.xml")
     for law in LAWS:
         run, _ = protocol_runs[law]
         plant = simulate_on_franky_plant(run.spec, mjcf, DURATION_S)
         assert plant.ok
-        assert np.abs(run.q - plant.q).max() < 0.03, law
+        assert np.abs(run.q - plant.q).max() < 0.015, law
         for k, (a, b) in enumerate(zip(final_errors(run), final_errors(plant))):
-            bound = math.radians(0.5) if run.spec.tasks[k].type == "orientation" else 0.01
+            bound = math.radians(0.5) if run.spec.tasks[k].type == "orientation" else 0.005
             assert abs(a - b) < bound, (law, run.spec.tasks[k].name, a, b)
 
 
