@@ -37,7 +37,7 @@ def _backends(backend: str) -> tuple[str, ...]:
 
 def run_study(spec_name_or_path, methods, backends, duration=None, progress=True,
               plant_overrides: dict | None = None, diverged: dict | None = None,
-              stream=sys.stderr) -> dict[tuple[str, str], Run]:
+              stream=None) -> dict[tuple[str, str], Run]:
     """{(method, backend): Run} for the spec's scenario, on the spec's plant section with
     `plant_overrides` (tankctl.tools.plant.config) on top; `{"exact": True}` ignores the section.
 
@@ -60,7 +60,7 @@ def run_study(spec_name_or_path, methods, backends, duration=None, progress=True
             except SimulationDiverged as exc:
                 if diverged is None:
                     raise
-                stream.write(f"tankctl: {exc}\n")
+                (stream or sys.stderr).write(f"tankctl: {exc}\n")  # sys.stderr at call time
                 diverged[(m, b)] = exc.run
     return runs
 
