@@ -44,7 +44,8 @@ def _compare(runs, spec_name_or_path, duration, out_dir: Path) -> Path:
     from .plant import compare, comparison_markdown, simulate_on_franky_plant, write_franky_plant
 
     mjcf = write_franky_plant(out_dir / "franky_fr3_plant.xml")
-    rows = {m: compare(r, simulate_on_franky_plant(r.spec, mjcf, duration, progress=True)) for m, (r, _) in runs.items()}
+    rows = {m: compare(r, simulate_on_franky_plant(r.spec, mjcf, duration, progress=True))
+            for m, (r, _) in runs.items()}
     spec = next(iter(runs.values()))[0].spec
     command = f"tankctl simulate {spec_name_or_path or 'panda_paper'} --plant-mjcf {mjcf}"
     table = comparison_markdown(spec, rows, command)
