@@ -1,8 +1,9 @@
 """A franky-sim server (the libfranka network protocol over MuJoCo physics) as a child process.
 
 `sim_server()` picks a free loopback address, starts franky-sim's MuJoCo server there
-(`tankctl.tools.franka.serve`: free-running at a pace, or in lockstep with the client) in its own process group, waits until it listens, and always stops it (the whole group, by its
-id) on exit. franky-sim serves one client at a time on TCP 1337 (robot) and 1338
+(`tankctl.tools.franka.serve`: free-running at a pace, or in lockstep with the client) in
+its own process group, waits until it listens, and always stops it (the whole group, by
+its id) on exit. franky-sim serves one client at a time on TCP 1337 (robot) and 1338
 (gripper); a second client waits silently, so every run gets a server of its own.
 """
 

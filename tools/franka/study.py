@@ -22,7 +22,8 @@ from .server import sim_server
 
 def run_protocol_study(spec_name_or_path, methods, duration: float | None = None, sim: bool = True,
                        host: str | None = None, realtime: bool = False, log_dir: Path | None = None,
-                       progress: bool = True, pace: float = 1.0, lockstep: bool = False) -> dict[str, tuple[Run, ProtocolTrace]]:
+                       progress: bool = True, pace: float = 1.0,
+                       lockstep: bool = False) -> dict[str, tuple[Run, ProtocolTrace]]:
     """{method: (Run, ProtocolTrace)} for spec's scenario through the torque loop."""
     base = load_spec(spec_name_or_path)
     if not sim and not host:
