@@ -17,6 +17,8 @@ import argparse
 import select
 import time
 
+READY_MARK = "franky-sim (MuJoCo) listening on"  # printed once the server has bound its ports
+
 
 def _udp_socket(robot_server):
     """The server's UDP socket to the client, or None before a client connected.
@@ -54,7 +56,7 @@ def main(argv: list[str] | None = None) -> None:
         robot = sim.add_robot()
         with franky_sim.SimulationServer(sim, hostname_candidates=[args.hostname]) as server:
             mode = "lockstep" if args.lockstep else f"free-running, pace {args.pace:g}"
-            print(f"franky-sim (MuJoCo) listening on {robot.hostname}, {mode}", flush=True)
+            print(f"{READY_MARK} {robot.hostname}, {mode}", flush=True)
             try:
                 if args.lockstep:
                     run_lockstep(server, args.pace, args.lockstep_timeout)

@@ -21,6 +21,8 @@ from pathlib import Path
 
 from tankctl.errors import TankctlError
 
+from .serve import READY_MARK
+
 ROBOT_PORT, GRIPPER_PORT = 1337, 1338
 START_TIMEOUT_S = 60.0  # a loaded 2-core machine needs ~3 s to import MuJoCo and Pinocchio
 
@@ -34,20 +36,25 @@ def _port_free(host: str, port: int) -> bool:
     return True
 
 
-def free_loopback_address(start: int = 2) -> str:
-    """The first 127.0.x.y (from 127.0.0.<start>) whose robot and gripper ports are free.
+def _loopback_candidates(first: int):
+    """127.0.y.z (z in 1..254, never 127.0.0.1) starting at the `first`-th, wrapping round."""
+    hosts = [f"127.0.{y}.{z}" for y in range(256) for z in range(1, 255) if (y, z) != (0, 1)]
+    k = first % len(hosts)
+    return hosts[k:] + hosts[:k]
 
-    127.0.0.1 is skipped so that a real libfranka service on localhost is never hit."""
-    for y in range(256):
-        for z in range(start if y == 0 else 1, 255):
-            host = f"127.0.{y}.{z}"
-            if all(_port_free(host, p) for p in (ROBOT_PORT, GRIPPER_PORT)):
-                return host
-    raise TankctlError("no loopback address 127.0.x.y with TCP 1337 and 1338 free")
+
+def free_loopback_address(exclude: tuple[str, ...] = ()) -> str:
+    """A 127.0.y.z whose robot and gripper ports are free, never 127.0.0.1 (a real libfranka
+    service on localhost is never hit). The search starts at an offset taken from the
+    process id, so that test runs in parallel on one machine pick different addresses."""
+    for host in _loopback_candidates(os.getpid() % 4096):
+        if host not in exclude and all(_port_free(host, p) for p in (ROBOT_PORT, GRIPPER_PORT)):
+            return host
+    raise TankctlError("no loopback address 127.0.y.z with TCP 1337 and 1338 free")
 
 
 def _listening(host: str, port: int) -> bool:
-    """True once a server has bound host:port (probed by binding, not connecting: a probe
+    """True if something has bound host:port (probed by binding, not connecting: a probe
     connection would take the server's single client slot)."""
     return not _port_free(host, port)
 
@@ -87,21 +94,7 @@ def stop_server(server: SimServer, timeout_s: float = 10.0) -> None:
             continue
 
 
-def start_server(host: str | None, log_path: Path, pace: float = 1.0, lockstep: bool = False,
-                 timeout_s: float = START_TIMEOUT_S) -> SimServer:
-    """Start franky-sim's MuJoCo server on `host` (default: a free loopback address), at
-    `pace` wall seconds per simulated second, or in lockstep (see tankctl.tools.franka.serve)."""
-    try:
-        import franky_sim  # noqa: F401  (only to fail early with a clear message)
-    except ImportError:
-        raise TankctlError("franky-sim is not installed; install it with pip install 'tankctl[franka]'") from None
-    host = host or free_loopback_address()
-    if not host.startswith("127."):
-        raise TankctlError(f"the simulated robot listens on a loopback address only; got {host!r}")
-    if _listening(host, ROBOT_PORT):
-        raise TankctlError(f"{host}:{ROBOT_PORT} is already in use (another robot server?)")
-    log_path = Path(log_path)
-    log_path.parent.mkdir(parents=True, exist_ok=True)
+def _spawn(host: str, log_path: Path, pace: float, lockstep: bool) -> SimServer:
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     with log_path.open("w") as log:
         proc = subprocess.Popen(
@@ -110,16 +103,51 @@ def start_server(host: str | None, log_path: Path, pace: float = 1.0, lockstep: 
             stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env,
             start_new_session=True,  # own process group: stop_server ends it and its children
         )
-    server = SimServer(host, proc, log_path)
+    return SimServer(host, proc, log_path)
+
+
+def _wait_ready(server: SimServer, timeout_s: float) -> str | None:
+    """None once our own server says it listens (its log line, printed after binding);
+    else why not. A bound port alone could be another process's server."""
     deadline = time.monotonic() + timeout_s
-    while not _listening(host, ROBOT_PORT):
-        if proc.poll() is not None or time.monotonic() > deadline:
-            stop_server(server)
-            why = f"exited with status {proc.returncode}" if proc.returncode is not None else \
-                f"did not listen on {host}:{ROBOT_PORT} within {timeout_s:g} s"
-            raise TankctlError(f"the franky-sim server {why}; its output:\n{server.log_tail()}")
+    while True:
+        if READY_MARK in server.log_tail(50):
+            return None
+        if server.process.poll() is not None:
+            return f"exited with status {server.process.returncode}"
+        if time.monotonic() > deadline:
+            return f"did not listen on {server.host}:{ROBOT_PORT} within {timeout_s:g} s"
         time.sleep(0.05)
-    return server
+
+
+def start_server(host: str | None, log_path: Path, pace: float = 1.0, lockstep: bool = False,
+                 timeout_s: float = START_TIMEOUT_S, attempts: int = 5) -> SimServer:
+    """Start franky-sim's MuJoCo server on `host` (default: a free loopback address), at
+    `pace` wall seconds per simulated second, or in lockstep (see tankctl.tools.franka.serve).
+
+    With a chosen address, a server that lost the address to another process starting at
+    the same moment is retried on the next free one (up to `attempts` addresses)."""
+    try:
+        import franky_sim  # noqa: F401  (only to fail early with a clear message)
+    except ImportError:
+        raise TankctlError("franky-sim is not installed; install it with pip install 'tankctl[franka]'") from None
+    if host is not None and not host.startswith("127."):
+        raise TankctlError(f"the simulated robot listens on a loopback address only; got {host!r}")
+    if host is not None and _listening(host, ROBOT_PORT):
+        raise TankctlError(f"{host}:{ROBOT_PORT} is already in use (another robot server?)")
+    log_path = Path(log_path)
+    log_path.parent.mkdir(parents=True, exist_ok=True)
+    tried: tuple[str, ...] = ()
+    while True:
+        server = _spawn(host or free_loopback_address(tried), log_path, pace, lockstep)
+        why = _wait_ready(server, timeout_s)
+        if why is None:
+            return server
+        stop_server(server)
+        tried += (server.host,)
+        lost_the_address = server.process.returncode is not None and _listening(server.host, ROBOT_PORT)
+        if host is not None or not lost_the_address or len(tried) >= attempts:
+            raise TankctlError(f"the franky-sim server on {server.host} {why}; its output:\n{server.log_tail()}")
 
 
 @contextmanager
