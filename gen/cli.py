@@ -146,7 +146,8 @@ def cmd_franka(args) -> int:
 
     realtime = {"auto": None, "enforce": True, "ignore": False}[args.realtime]
     return main_franka(args.spec, args.method, args.duration, args.sim, args.host, Path(args.out), realtime,
-                       args.yes, args.sim_pace, args.sim_lockstep, args.compare)
+                       args.yes, args.sim_pace, args.sim_lockstep, args.compare,
+                       args.max_torque_rate)
 
 
 def cmd_demo(args) -> int:
@@ -273,6 +274,9 @@ def parser() -> argparse.ArgumentParser:
                    help="--sim: wall seconds per simulated second (default 1, real time; > 1 on a loaded machine)")
     p.add_argument("--sim-lockstep", action="store_true",
                    help="--sim: the simulator waits for each command (repeatable; a real arm never waits)")
+    p.add_argument("--max-torque-rate", type=float, default=None, metavar="NM_S",
+                   help="limit the command's change per cycle [Nm/s] as libfranka's limitRate (default: off "
+                   "with --sim, 1000 on a real arm)")
     p.add_argument("--compare", action="store_true",
                    help="also run each law in `simulate` on the simulator's MJCF (no protocol) and tabulate the difference")
     p.add_argument("--yes", action="store_true", help="real arm: do not ask for confirmation before moving")

@@ -35,13 +35,13 @@ def _gone(pid: int) -> bool:
     return False
 
 
-def _protocol_run(spec, tmp_path, duration=DURATION_S, lockstep=True, pace=1.0):
+def _protocol_run(spec, tmp_path, duration=DURATION_S, lockstep=True, pace=1.0, max_torque_rate=None):
     """(Run, ProtocolTrace) through a server of its own; asserts the server is stopped after."""
     log = tmp_path / f"server_{spec.name}_{spec.method}.log"
     with sim_server(log_path=log, pace=pace, lockstep=lockstep) as server:
         pid, host = server.pid, server.host
         assert host.startswith("127.") and host != "127.0.0.1"
-        result = run_torque_loop(spec, host, duration, progress=False)
+        result = run_torque_loop(spec, host, duration, progress=False, max_torque_rate=max_torque_rate)
     server.process.wait(timeout=10)  # reap it; stop_server has signalled the group
     assert _gone(pid), f"franky-sim server {pid} still running"
     assert _port_free(host, ROBOT_PORT)
@@ -146,6 +146,20 @@ def test_protocol_run_agrees_with_simulate_on_the_simulators_mjcf(protocol_runs,
         for k, (a, b) in enumerate(zip(final_errors(run), final_errors(plant))):
             bound = math.radians(0.5) if run.spec.tasks[k].type == "orientation" else 0.005
             assert abs(a - b) < bound, (law, run.spec.tasks[k].name, a, b)
+
+
+def test_torque_rate_limit_keeps_the_command_within_libfrankas_rate(bridge, tmp_path):
+    """The set-point step asks for 9.8 Nm in one cycle; with max_torque_rate = 1000 Nm/s
+    (a real FR3's limit) every change is <= 1 Nm per cycle, the step is spread over ~10
+    cycles, and the run still settles and keeps its tank."""
+    spec = load_spec("fr3_paper").with_method("proposed")
+    run, trace = _protocol_run(spec, tmp_path, duration=2.0, max_torque_rate=1000.0)
+    assert run.ok and trace.skipped_states == 0
+    steps = np.abs(np.diff(trace.tau_cmd, axis=0)).max(axis=1)
+    assert steps.max() <= 1.0 + 1e-9  # 1000 Nm/s x 1 ms
+    assert 5 <= trace.rate_limited.sum() <= 50  # the step and the cycles right after it
+    assert np.nanmin(run.col("tank_energy")) >= spec.tank.E_min - 1e-12
+    assert final_errors(run)[0] <= FINAL_ERROR_BOUNDS["x1"]
 
 
 def test_free_running_latency(bridge, tmp_path):

@@ -4,7 +4,11 @@ One cycle, as on a real arm: `readOnce()` gives the robot state and the robot ti
 the previous state; the controller steps on (q, dq) with that period; the command sent is
 tau - g(q): the robot adds its own gravity compensation, so the controller's gravity term
 (its model's g, Pinocchio on the spec's robot) is taken out and the robot's remains.
-The command is clipped to the FR3's torque limits (the robot would refuse more).
+The command is clipped to the FR3's torque limits (the robot would refuse more) and, with
+`max_torque_rate`, its change per cycle limited the way libfranka's `limitRate` does
+(from the last commanded torque), so a set-point step does not trip a real arm's
+torque-discontinuity reflex. A limited command is not the controller's torque: the tank
+does not see the difference, so keep the limiter for safety, not as part of the law.
 
 Before the torque loop, `move_to` brings the arm to the spec's q0 with libfranka's joint
 position interface (a cosine profile), if it is farther than `q0_tolerance`.
@@ -60,6 +64,7 @@ class ProtocolTrace:
     compute_s: np.ndarray  # (N,) [s] wall time from readOnce's return to writeOnce
     success_rate: np.ndarray  # (N,) the robot's control_command_success_rate
     clipped: np.ndarray  # (N,) bool: the command hit a torque limit
+    rate_limited: np.ndarray  # (N,) bool: the command's change was limited (max_torque_rate)
     host: str
     move_s: float  # robot time of the move to q0 [s] (0: already there)
     wall_s: float  # wall time of the torque loop [s]
@@ -159,9 +164,14 @@ def connect(host: str, realtime: bool):
 
 
 def run_torque_loop(spec: Spec, host: str, duration: float | None = None, realtime: bool = False,
-                    q0_tolerance: float = 1e-4, progress: bool = True, controller=None) -> tuple[Run, ProtocolTrace]:
-    """Move to q0, then run spec's scenario for `duration` [s] of robot time in the torque loop."""
+                    q0_tolerance: float = 1e-4, progress: bool = True, controller=None,
+                    max_torque_rate: float | None = None) -> tuple[Run, ProtocolTrace]:
+    """Move to q0, then run spec's scenario for `duration` [s] of robot time in the torque loop.
+    `max_torque_rate` [Nm/s]: limit the command's rate (see the module docstring); None: off."""
     import pinocchio as pin
+
+    if max_torque_rate is not None and not (math.isfinite(max_torque_rate) and max_torque_rate > 0):
+        raise TankctlError(f"max_torque_rate: {max_torque_rate!r} is not valid; expected a rate > 0 [Nm/s]")
 
     plf = _pylibfranka()
     ctrl = controller if controller is not None else make_controller(spec, "generated")
@@ -181,7 +191,7 @@ def run_torque_loop(spec: Spec, host: str, duration: float | None = None, realti
     period = np.ones(N, dtype=int)
     tau_cmd, tau_J_d, tau_J, grav = (np.zeros((N, n)) for _ in range(4))
     latency, compute = np.full(N, UNMATCHED), np.zeros(N)
-    success, clipped = np.ones(N), np.zeros(N, dtype=bool)
+    success, clipped, rate_limited = np.ones(N), np.zeros(N, dtype=bool), np.zeros(N, dtype=bool)
 
     robot = connect(host, realtime)
     bar = None
@@ -210,6 +220,12 @@ def run_torque_loop(spec: Spec, host: str, duration: float | None = None, realti
             raw = tau[k] - grav[k]
             cmd = np.clip(raw, -FR3_TAU_MAX_NM, FR3_TAU_MAX_NM)
             clipped[k] = not np.array_equal(cmd, raw)
+            if max_torque_rate is not None:  # from the last commanded torque, as libfranka's limitRate
+                last = tau_cmd[k - 1] if k else tau_J_d[0]
+                bound = max_torque_rate * dt * max(period[k], 1)
+                limited = last + np.clip(cmd - last, -bound, bound)
+                rate_limited[k] = not np.array_equal(limited, cmd)
+                cmd = limited
             tau_cmd[k] = cmd
             command = plf.Torques(cmd.tolist())
             command.motion_finished = k == N - 1
@@ -229,6 +245,6 @@ def run_torque_loop(spec: Spec, host: str, duration: float | None = None, realti
         except Exception:  # already stopped or disconnected: nothing left to stop
             pass
     run = Run(spec, "libfranka", t, q, dq, xd, tau, diag, status, failed, states, wall, xd_of.change_times)
-    trace = ProtocolTrace(period, tau_cmd, tau_J_d, tau_J, grav, latency, compute, success, clipped, host,
-                          move_s, wall)
+    trace = ProtocolTrace(period, tau_cmd, tau_J_d, tau_J, grav, latency, compute, success, clipped, rate_limited,
+                          host, move_s, wall)
     return run, trace

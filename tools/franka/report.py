@@ -32,6 +32,7 @@ class ProtocolSummary:
     cycles_per_wall_s: float  # the simulator's pace (a real arm: 1000)
     max_torque_rate_Nm_s: float
     clipped: int
+    rate_limited: int
     min_success_rate: float
     min_tank_J: float | None
 
@@ -44,13 +45,14 @@ def summarize_protocol(run: Run, trace: ProtocolTrace) -> ProtocolSummary:
         float(lat.max()) if len(lat) else math.inf, trace.unmatched,
         1e6 * float(np.median(trace.compute_s)), 1e6 * float(np.percentile(trace.compute_s, 99)),
         len(run.t) / trace.wall_s, trace.max_torque_rate(run.spec.sample_time_s), int(trace.clipped.sum()),
+        int(trace.rate_limited.sum()),
         float(trace.success_rate.min()), None if tank is None else float(np.nanmin(tank)))
 
 
 def protocol_markdown(spec, summaries: list[ProtocolSummary], host: str) -> str:
     head = ["method", "cycles", "skipped states", "latency p50 / p99 / max [samples]", "unmatched echoes",
             "client compute median / p99 [µs]", "cycles per wall second", "largest torque rate [Nm/s]",
-            "clipped commands", "min success rate", "min tank E_t [J]"]
+            "clipped commands", "rate-limited commands", "min success rate", "min tank E_t [J]"]
     lines = [f"## {spec.name}: libfranka protocol ({host})", "",
              "Latency: cycles between writing a torque and seeing it as tau_J_d in the state. Skipped "
              "states: robot time that advanced by more than one sample between two reads. "
@@ -62,7 +64,7 @@ def protocol_markdown(spec, summaries: list[ProtocolSummary], host: str) -> str:
             s.method, str(s.cycles), str(s.skipped_states),
             f"{s.latency_p50:g} / {s.latency_p99:g} / {s.latency_max:g}", str(s.unmatched),
             f"{s.compute_median_us:.0f} / {s.compute_p99_us:.0f}", f"{s.cycles_per_wall_s:.0f}",
-            f"{s.max_torque_rate_Nm_s:.4g}", str(s.clipped), f"{s.min_success_rate:.3g}",
+            f"{s.max_torque_rate_Nm_s:.4g}", str(s.clipped), str(s.rate_limited), f"{s.min_success_rate:.3g}",
             "—" if s.min_tank_J is None else f"{s.min_tank_J:.4g}"]) + " |")
     return "\n".join(lines) + "\n"
 
@@ -73,7 +75,8 @@ def write_trace(run: Run, trace: ProtocolTrace, out_dir: Path) -> Path:
     np.savez_compressed(path, t=run.t, period_samples=trace.period_samples, tau_cmd=trace.tau_cmd,
                         tau_J_d=trace.tau_J_d, tau_J=trace.tau_J, gravity=trace.gravity,
                         latency_samples=trace.latency_samples, compute_s=trace.compute_s,
-                        success_rate=trace.success_rate, clipped=trace.clipped, host=trace.host,
+                        success_rate=trace.success_rate, clipped=trace.clipped, rate_limited=trace.rate_limited,
+                        host=trace.host,
                         move_s=trace.move_s, wall_s=trace.wall_s,
                         units=np.array(["t: s", "period: samples", "tau_*: Nm", "gravity: Nm", "latency: samples",
                                         "compute: s"]))

@@ -15,15 +15,15 @@ from tankctl.spec.load import load_spec
 
 from ..simulate import Run
 from ..studies import _methods, report
-from .loop import ProtocolTrace, run_torque_loop
+from .loop import FR3_TAU_RATE_MAX_NM_S, ProtocolTrace, run_torque_loop
 from .report import protocol_figures, protocol_markdown, summarize_protocol, write_trace
 from .server import sim_server
 
 
 def run_protocol_study(spec_name_or_path, methods, duration: float | None = None, sim: bool = True,
                        host: str | None = None, realtime: bool = False, log_dir: Path | None = None,
-                       progress: bool = True, pace: float = 1.0,
-                       lockstep: bool = False) -> dict[str, tuple[Run, ProtocolTrace]]:
+                       progress: bool = True, pace: float = 1.0, lockstep: bool = False,
+                       max_torque_rate: float | None = None) -> dict[str, tuple[Run, ProtocolTrace]]:
     """{method: (Run, ProtocolTrace)} for spec's scenario through the torque loop."""
     base = load_spec(spec_name_or_path)
     if not sim and not host:
@@ -34,9 +34,11 @@ def run_protocol_study(spec_name_or_path, methods, duration: float | None = None
         if sim:
             log = Path(log_dir or ".") / f"franky_sim_{spec.name}_{m}.log"
             with sim_server(host, log, pace, lockstep) as server:
-                out[m] = run_torque_loop(spec, server.host, duration, realtime, progress=progress)
+                out[m] = run_torque_loop(spec, server.host, duration, realtime, progress=progress,
+                                         max_torque_rate=max_torque_rate)
         else:
-            out[m] = run_torque_loop(spec, host, duration, realtime, progress=progress)
+            out[m] = run_torque_loop(spec, host, duration, realtime, progress=progress,
+                                     max_torque_rate=max_torque_rate)
     return out
 
 
@@ -68,9 +70,10 @@ def _confirm_real_robot(host: str, spec_name: str) -> None:
 
 def main_franka(spec_name_or_path, method: str, duration: float | None, sim: bool, host: str | None,
                 out_dir: Path, realtime: bool | None = None, yes: bool = False, pace: float = 1.0,
-                lockstep: bool = False, compare: bool = False) -> int:
+                lockstep: bool = False, compare: bool = False, max_torque_rate: float | None = None) -> int:
     """Run, log, plot and tabulate; exit code 1 if any controller step failed. `compare`: also
-    `simulate` each law on franky-sim's MJCF without the protocol and tabulate the difference."""
+    `simulate` each law on franky-sim's MJCF without the protocol and tabulate the difference.
+    `max_torque_rate` [Nm/s]: default off with `sim`, libfranka's 1000 on a real arm."""
     methods = _methods(method)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -80,8 +83,10 @@ def main_franka(spec_name_or_path, method: str, duration: float | None, sim: boo
         if not yes:
             _confirm_real_robot(host, str(spec_name_or_path or "panda_paper"))
     realtime = (not sim) if realtime is None else realtime
+    if max_torque_rate is None and not sim:
+        max_torque_rate = FR3_TAU_RATE_MAX_NM_S
     runs = run_protocol_study(spec_name_or_path, methods, duration, sim, host, realtime, out_dir, pace=pace,
-                              lockstep=lockstep)
+                              lockstep=lockstep, max_torque_rate=max_torque_rate)
     report({(m, "libfranka"): r for m, (r, _) in runs.items()}, out_dir)
     spec = next(iter(runs.values()))[0].spec
     hosts = ", ".join(sorted({tr.host for _, tr in runs.values()}))
