@@ -25,7 +25,7 @@ import numpy as np
 
 from tankctl.errors import TankctlError
 from tankctl.runtime.compile import CFLAGS, c_compiler
-from tankctl.spec.model import Spec
+from tankctl.spec.model import Spec, settles
 
 N_SAMPLES = 256
 
@@ -39,6 +39,8 @@ def sample_inputs(spec: Spec, ctrl, n: int = N_SAMPLES, seed: int = 0) -> list[t
         dq = rng.normal(0.0, 0.5, spec.n)
         xd = ctrl.task_values(spec.q0 + rng.uniform(-0.2, 0.2, spec.n))
         state = ctrl.init(spec.q0)
+        if settles(spec):  # hold a previous call, so that the timed step settles it
+            state = ctrl.step(q - 1e-3 * dq, dq, xd, 1e-3, state)[1]
         if spec.tank is not None and spec.method != "classical":
             state[0] = rng.uniform(spec.tank.E_min, spec.tank.E0 + spec.tank.delta_alpha)
         out.append((q, dq, xd, 1e-3, state))
