@@ -19,6 +19,7 @@ EPILOG = """examples:
   tankctl simulate --method proposed --video  an MP4 of the run with the tank overlay
   tankctl view --method proposed            push the arm with the mouse, watch the tank
   tankctl sweep --plants 50 --perturb 10    50 perturbed plants x 3 laws, in parallel
+  tankctl franka fr3_paper --sim            the FR3 through libfranka's protocol (franky-sim)
   tankctl bench --json bench.json           step and build times, C vs Python vs C++ peer
   tankctl robot kinova                      joints, limits and frames of a robot, by spec name
   tankctl example-spec > my_robot.yaml      a commented spec to start from
@@ -164,6 +165,15 @@ def cmd_sweep(args) -> int:
 
     return main_sweep(args.spec, args.plants, args.perturb, args.method, args.seed, Path(args.out),
                       args.workers, args.scheduler, args.duration, _plant_overrides(args))
+
+
+def cmd_franka(args) -> int:
+    from tankctl.tools.franka.study import main_franka
+
+    realtime = {"auto": None, "enforce": True, "ignore": False}[args.realtime]
+    return main_franka(args.spec, args.method, args.duration, args.sim, args.host, Path(args.out), realtime,
+                       args.yes, args.sim_pace, args.sim_lockstep, args.compare,
+                       args.max_torque_rate)
 
 
 def cmd_demo(args) -> int:
@@ -313,6 +323,36 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="out/sweep", metavar="DIR", help="output folder (default: out/sweep)")
     _plant_args(p, perturb=False)
     p.set_defaults(func=cmd_sweep)
+
+    p = sub.add_parser("franka", help="run a spec's scenario through libfranka (pylibfranka), simulated or real",
+                       description="Connect with pylibfranka, move to the spec's q0, run the scenario with the "
+                       "generated controller in libfranka's torque loop (sending tau - g: the robot adds gravity "
+                       "compensation) and write the logs, table and figures of `simulate` plus the protocol "
+                       "side: latency, skipped states, commanded vs measured torque. --sim starts a franky-sim "
+                       "server on a free loopback address (pip install 'tankctl[franka]') and stops it after "
+                       "each law; without --sim, --host is a real arm (see the README's safety steps).")
+    _spec_arg(p)
+    p.add_argument("--sim", action="store_true", help="start a franky-sim server (MuJoCo FR3) for each law")
+    p.add_argument("--host", metavar="ADDRESS",
+                   help="the robot's address (with --sim: a loopback address for the server; default: a free one)")
+    p.add_argument("--method", default="all", help="classical | previous | proposed | all (default: all)")
+    p.add_argument("--duration", type=float, default=None, metavar="SECONDS",
+                   help="robot time to run (default: the scenario's duration)")
+    p.add_argument("--out", default="out/franka", metavar="DIR", help="output folder (default: out/franka)")
+    p.add_argument("--realtime", choices=("auto", "enforce", "ignore"), default="auto",
+                   help="libfranka's realtime check: enforce (a real-time kernel required) or ignore; "
+                   "auto: enforce on a real arm, ignore with --sim")
+    p.add_argument("--sim-pace", type=float, default=1.0, metavar="P",
+                   help="--sim: wall seconds per simulated second (default 1, real time; > 1 on a loaded machine)")
+    p.add_argument("--sim-lockstep", action="store_true",
+                   help="--sim: the simulator waits for each command (repeatable; a real arm never waits)")
+    p.add_argument("--max-torque-rate", type=float, default=None, metavar="NM_S",
+                   help="limit the command's change per cycle [Nm/s] as libfranka's limitRate (default: off "
+                   "with --sim, 1000 on a real arm)")
+    p.add_argument("--compare", action="store_true",
+                   help="also run each law in `simulate` on the simulator's MJCF (no protocol) and tabulate the difference")
+    p.add_argument("--yes", action="store_true", help="real arm: do not ask for confirmation before moving")
+    p.set_defaults(func=cmd_franka)
 
     p = sub.add_parser("demo", help="the main job: the paper's Panda study (IV-B) with both backends",
                        description="Generate the Panda controller, run IV-B for all three methods with the "
