@@ -12,14 +12,31 @@ extern "C" {
 #endif
 
 /*
- * Method: proposed. Tasks, highest priority first:
+ * Method: proposed, sample time 0.001 s.
+ * Joints, in the order of q, dq and tau (index: name (type, unit of q)):
+ *   0: panda_joint1 (revolute, rad)
+ *   1: panda_joint2 (revolute, rad)
+ *   2: panda_joint3 (revolute, rad)
+ *   3: panda_joint4 (revolute, rad)
+ *   4: panda_joint5 (revolute, rad)
+ *   5: panda_joint6 (revolute, rad)
+ *   6: panda_joint7 (revolute, rad)
+ * Tasks, highest priority first, with the gains this code was generated with:
  *   1. x1: position (panda_hand_tcp), m = 2
+ *        axes (rows, world frame): (0.7071067811865476, 0, -0.7071067811865475); (0, 1, 0)
+ *        K = 300 N/m, D = 34.64101615137755 Ns/m, saturation = 15 N
  *   2. x2: position (panda_hand_tcp), m = 1
+ *        axes (rows, world frame): (0, 0, 1)
+ *        K = 100 N/m, D = 20 Ns/m, saturation = 15 N
  *   3. x3: orientation (panda_hand_tcp), m = 3
+ *        K = 100 Nm/rad, D = 10 Nms/rad, saturation = 10 Nm
  *   4. x4: joint (panda_joint1), m = 1
+ *        K = 100 Nm/rad, D = 5 Nms/rad, saturation = 10 Nm
  * Tank: E0 = 1.8 J, E_min = 1.0 J, E_max = 10.0 J, delta_alpha = 0.05 J.
  *
- * Units: q [rad], dq [rad/s], tau [Nm], dt [s]; lengths [m], energies [J].
+ * Units: q [rad] (prismatic joints [m]), dq [rad/s] ([m/s]), tau [Nm] ([N]), dt [s];
+ * lengths [m], energies [J].
+ * Equation numbers (n) refer to E. Tveter et al., IEEE Robotics and Automation Letters, 2025 (doi:10.1109/LRA.2025.3588045).
  * Thread safety: no globals are written; each call uses only its arguments and the
  * stack, so controllers (or threads) with their own state never interfere.
  * No heap allocation in either call.
@@ -73,7 +90,7 @@ extern "C" {
 #define PANDA_PAPER_DIAG_ERR_X1 17  /* [2] m: x - x_d of task x1 */
 #define PANDA_PAPER_DIAG_ERR_X2 19  /* [1] m: x - x_d of task x2 */
 #define PANDA_PAPER_DIAG_ERR_X3 20  /* [1] rad: rotation angle between R and R_d of x3 */
-#define PANDA_PAPER_DIAG_ERR_X4 21  /* [1] rad (or m, prismatic): x - x_d of task x4 */
+#define PANDA_PAPER_DIAG_ERR_X4 21  /* [1] rad: x - x_d of task x4 */
 
 /* Initialise the controller state at configuration q0 (tank at E0; previous method:
  * x_hat = x(q0)). Returns PANDA_PAPER_OK, PANDA_PAPER_ERR_NULL or PANDA_PAPER_ERR_NONFINITE_INPUT. */
