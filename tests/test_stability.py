@@ -167,7 +167,7 @@ def test_generate_and_simulate_warn_about_an_unstable_loop(bridge, tmp_path, cap
 
     raw = yaml.safe_load(Path(UR10).read_text())
     raw["damping_limit"] = None
-    raw["scenario"]["duration"] = 0.2
+    raw["scenario"]["duration"] = 0.6  # the loop diverges within 0.1 s
     spec_file = tmp_path / "ur10_off.yaml"
     spec_file.write_text(yaml.safe_dump(raw))
     assert main(["generate", str(spec_file), "-o", str(tmp_path / "gen")]) == 0
@@ -179,7 +179,7 @@ def test_generate_and_simulate_warn_about_an_unstable_loop(bridge, tmp_path, cap
     # its log up to the divergence written; the exit status says a run failed.
     code = main(["simulate", str(spec_file), "--out", str(tmp_path / "sim")])
     err = capsys.readouterr().err
-    assert code == 1
+    assert code == 3  # the controller failed a check (tankctl's exit codes)
     for m in ("classical", "previous", "proposed"):
         lines = [ln for ln in err.splitlines() if f"{m} (generated) diverged" in ln]
         assert len(lines) == 1, err

@@ -675,6 +675,7 @@ namespace
       dscale.assign(cfg.tasks.size(), 1.0);
       for (const TaskConfig & t : cfg.tasks)
         Dused.push_back(t.D);
+      state_in.assign(cfg.nstate, 0.0);
     }
 
     // The sampled-damping limit: r_i = dt sqrt(tr((X_ii D_i)^2)), X_ii the diagonal block
@@ -708,7 +709,6 @@ namespace
           for (int l = 0; l < t.m; ++l)
             Dused[i](j, l) = f * t.D(j, l);
       }
-      state_in.assign(cfg.nstate, 0.0);
     }
 
     // M (symmetric), C, g, frame placements, J and dJ (stacked task rows), task values.
