@@ -35,6 +35,7 @@ FD_STEP_Q = 1e-6  # [rad or m]
 FD_STEP_DQ = 1e-6  # [rad/s or m/s]
 RADIUS_TOL = 1e-6
 SCALE_RANGE = (1.0 / 64.0, 64.0)  # gain scales searched by the check
+DT_RANGE = (1.0 / 16.0, 16.0)  # sample times searched, relative to the spec's
 
 
 @dataclass
@@ -90,7 +91,7 @@ class Report:
             f"{verdict}, spectral radius {self.spectral_radius:.4f} per sample",
             f"  dominant mode: eigenvalue {d.eigenvalue.real:+.4f}{d.eigenvalue.imag:+.4f}j in task {d.dominant_task!r}, "
             f"joints {', '.join(d.dominant_joints)} ({d.label})",
-            f"  largest stable sample time: {_fmt_dt(self.max_stable_sample_time_s)}",
+            f"  largest stable sample time: {_fmt_dt(self.max_stable_sample_time_s, self.sample_time_s)}",
         ]
         for name, t in self.tasks.items():
             lines.append(f"  task {name}: dt |X D| = {t['damper_ratio']:.3f}, stable for D x {_fmt_scale(t['max_stable_D_scale'])}, "
@@ -111,15 +112,19 @@ class Report:
         if t.get("max_stable_D_scale", 0.0) > 0.0:
             remedy.append(f"scale D of {d.dominant_task} by {_fmt_scale(t['max_stable_D_scale'])}")
         if self.max_stable_sample_time_s > 0.0:
-            remedy.append(f"sample faster than {_fmt_dt(self.max_stable_sample_time_s)}")
+            remedy.append(f"sample faster than {_fmt_dt(self.max_stable_sample_time_s, self.sample_time_s)}")
         return (f"warning: the sampled loop of {self.spec_name} ({self.method}) is unstable at dt = "
                 f"{self.sample_time_s:g} s: radius {self.spectral_radius:.3f} in task {d.dominant_task!r} "
                 f"(joints {', '.join(d.dominant_joints)}); " + ("; or ".join(remedy) or "lower its gains")
                 + "; details: tankctl check")
 
 
-def _fmt_dt(dt: float) -> str:
-    return "none found (below 1/16 of the sample time)" if dt <= 0 else f"{dt * 1e3:.3g} ms"
+def _fmt_dt(dt: float, dt0: float) -> str:
+    if dt <= 0:
+        return "none found (unstable down to 1/16 of the sample time)"
+    if dt >= DT_RANGE[1] * dt0 * (1 - 1e-12):
+        return f">= {dt * 1e3:.3g} ms (the longest checked)"
+    return f"{dt * 1e3:.3g} ms"
 
 
 def _fmt_scale(s: float) -> str:
@@ -127,7 +132,7 @@ def _fmt_scale(s: float) -> str:
     if s >= hi:
         return f"up to >= {hi:g}"
     if s <= 0:
-        return f"none (unstable down to {lo:g})"
+        return f"none in [{lo:g}, {hi:g}] (this task alone does not decide it)"
     return f"<= {s:.3g}"
 
 
@@ -289,7 +294,7 @@ def check(spec: Spec, backend: str = "generated", along_scenario: bool = True, p
     worst = max(results, key=lambda m: m.spectral_radius)
     points = [(worst.q, E) for _, E in _modes(spec)]
     dt0 = spec.sample_time_s
-    dt_max = dt0 * _largest_stable(lambda s: _worst_radius(spec, ctrl, points, s * dt0), 1 / 16, 16)
+    dt_max = dt0 * _largest_stable(lambda s: _worst_radius(spec, ctrl, points, s * dt0), *DT_RANGE)
     # Gain scales with the numeric reference (gains are constants of the generated C).
     tasks = {}
     from .reference.damping import damper_ratio
