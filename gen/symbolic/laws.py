@@ -97,6 +97,9 @@ def build_law(spec: Spec, robot: Robot, prim: Primitives | None = None, prefix: 
         tau = ca.if_else(hier_ok, g + H.tau_mu + tau_prev, g + direct)
         state_next = ca.if_else(hier_ok, state_prev, state_in)
         ready, hat_change = ca.if_else(hier_ok, 1.0, 0.0), st.hat_change(spec, *zip(*hats), yd) if hats else 0.0
+        # Fully ceded, the state is held and this sample is not settled (control-step.md):
+        # nothing is booked for it.
+        kept, hat_change = ca.if_else(hier_ok, kept, 0.0), ca.if_else(hier_ok, hat_change, 0.0)
         alpha, gamma, power = (ca.if_else(hier_ok, a, b) for a, b in ((alpha, 0.0), (gamma, 1.0), (power, 0.0)))
     elif spec.method == "classical":
         tau = ca.if_else(hier_ok, g + sigma * (H.tau_mu + H.projected(Fs)) + (1 - sigma) * direct, g + direct)
