@@ -7,7 +7,8 @@ import sys
 from pathlib import Path
 
 from . import __version__
-from .errors import TankctlError
+from .errors import CompileError, TankctlError
+from .outputs import output_dir, output_file
 
 EPILOG = """examples:
   tankctl demo                              the paper's Panda study, both backends
@@ -15,10 +16,26 @@ EPILOG = """examples:
   tankctl generate my_robot.yaml -o out/    C for your spec
   tankctl simulate double_pendulum_paper --method all --backend both
   tankctl simulate --interaction            wall, spring and push: the energy audit
+  tankctl simulate --method proposed --video  an MP4 of the run with the tank overlay
+  tankctl view --method proposed            push the arm with the mouse, watch the tank
+  tankctl sweep --plants 50 --perturb 10    50 perturbed plants x 3 laws, in parallel
+  tankctl franka fr3_paper --sim            the FR3 through libfranka's protocol (franky-sim)
   tankctl bench --json bench.json           step and build times, C vs Python vs C++ peer
   tankctl robot kinova                      joints, limits and frames of a robot, by spec name
   tankctl example-spec > my_robot.yaml      a commented spec to start from
+
+exit status:
+  0  success
+  1  internal error (a bug in tankctl: the message asks for a report)
+  2  bad input: a spec, a path or a flag (one line on stderr naming it and what is valid),
+     or a file operation that failed
+  3  the controller failed a check: an unstable sampled loop, controller steps that
+     returned an error status, or a failed energy audit
+  130  interrupted (Ctrl-C)
 """
+
+# Exit codes (documented in the epilog above and in the README).
+EXIT_OK, EXIT_INTERNAL, EXIT_BAD_INPUT, EXIT_CHECK_FAILED = 0, 1, 2, 3
 
 
 def _spec_arg(p: argparse.ArgumentParser) -> None:
@@ -44,12 +61,15 @@ def cmd_generate(args) -> int:
     if args.method:
         spec = spec.with_method(args.method)
     out = Path(args.output) if args.output else Path("generated") / spec.name
+    names = [f"{spec.name}.c", f"{spec.name}.h", f"{spec.name}.pc", "CMakeLists.txt", f"lib{spec.name}.so"]
+    output_dir(out, "-o/--output" if args.output else "the default output folder", names)
     res = generate(spec, out, compile=not args.no_compile)
     for f in res.files + ((res.library,) if res.library else ()):
         print(f"wrote {f}")
     print(f"method: {spec.method}, n = {spec.n}, tasks: {', '.join(t.name for t in spec.tasks)}")
     print(f"instructions: {res.instructions}")
-    print(f"build time: symbolic {res.symbolic_s:.2f} s, C emission {res.codegen_s:.2f} s, compile {res.compile_s:.2f} s")
+    compiled = f", compile {res.compile_s:.2f} s" if res.library else " (not compiled: --no-compile)"
+    print(f"build time: symbolic {res.symbolic_s:.2f} s, C emission {res.codegen_s:.2f} s{compiled}")
     if res.library:
         from tankctl.runtime.controller import CompiledController
         from tankctl.tools.stability import quick_warning
@@ -85,24 +105,115 @@ def cmd_check(args) -> int:
 
 
 def cmd_simulate(args) -> int:
+    if args.frame and not args.interaction:
+        raise TankctlError(f"--frame {args.frame!r} applies only with --interaction")
+    output_dir(args.out, "--out")
     if args.interaction:
+        if _plant_overrides(args):
+            raise TankctlError("--interaction runs the scenes on the exact model; the plant flags are not valid with it")
         from tankctl.tools.interaction import main_interaction
 
-        return main_interaction(Path(args.out), spec_name=args.spec or "panda_paper")
+        return main_interaction(Path(args.out), spec_name=args.spec or "panda_paper", frame=args.frame)
     from tankctl.tools.studies import main_simulate
 
-    return main_simulate(args.spec, args.method, args.backend, args.duration, Path(args.out))
+    return main_simulate(args.spec, args.method, args.backend, args.duration, Path(args.out), _plant_overrides(args),
+                         args.video, args.fps, args.video_speed)
+
+
+def _plant_overrides(args) -> dict:
+    """The `plant:` keys that the simulate/sweep flags set (None: keep the spec's)."""
+    friction = {k: v for k, v in (("coulomb", args.coulomb), ("viscous", args.viscous)) if v is not None}
+    noise = {k: v for k, v in (("q", args.noise_q), ("dq", args.noise_dq)) if v is not None}
+    limit = args.torque_limit
+    if limit is not None and limit != "urdf":
+        try:
+            limit = float(limit)
+        except ValueError:
+            raise TankctlError(f"--torque-limit: {limit!r} is not valid; expected 'urdf' or a limit [Nm]") from None
+    # A path given on the command line is relative to the working directory (a spec's own
+    # plant.mjcf is relative to the spec file).
+    out = {"mjcf": str(Path(args.plant_mjcf).absolute()) if args.plant_mjcf else None, "perturbation": getattr(args, "perturb_one", None), "seed": args.plant_seed,
+           "delay": args.delay, "torque_limit": limit, "torque_rate_limit": args.torque_rate_limit,
+           "armature": args.armature, "friction": friction or None, "noise": noise or None,
+           "joint_limits": True if args.joint_limits else None}
+    if args.exact_plant:
+        out["exact"] = True
+    return {k: v for k, v in out.items() if v is not None}
+
+
+def _plant_args(p: argparse.ArgumentParser, perturb: bool = True) -> None:
+    g = p.add_argument_group("plant (override the spec's plant: section; see tankctl spec-reference)")
+    g.add_argument("--plant-mjcf", metavar="PATH", help="an independently written MJCF of the robot as the plant")
+    if perturb:
+        g.add_argument("--perturb", dest="perturb_one", type=float, metavar="PERCENT",
+                       help="scale each link's mass, CoM and inertia by seeded factors within +-PERCENT %%")
+    g.add_argument("--plant-seed", type=int, metavar="N", help="seed of the perturbation and the noise")
+    g.add_argument("--coulomb", type=float, metavar="NM", help="Coulomb friction on every joint [Nm]")
+    g.add_argument("--viscous", type=float, metavar="NMS", help="viscous friction on every joint [Nms/rad]")
+    g.add_argument("--armature", type=float, metavar="KGM2", help="plant-only armature on every joint [kg m^2]")
+    g.add_argument("--joint-limits", action="store_true", help="the URDF's joint limits as MuJoCo limit constraints")
+    g.add_argument("--torque-limit", metavar="urdf|NM", help="clip the applied torque: the URDF's effort or a value [Nm]")
+    g.add_argument("--torque-rate-limit", type=float, metavar="NM_S", help="clip the torque rate [Nm/s] (libfranka: 1000)")
+    g.add_argument("--noise-q", type=float, metavar="RAD", help="std of the noise on q [rad]")
+    g.add_argument("--noise-dq", type=float, metavar="RAD_S", help="std of the noise on dq [rad/s]")
+    g.add_argument("--delay", type=int, metavar="SAMPLES", help="samples between measurement and torque")
+    g.add_argument("--exact-plant", action="store_true", help="ignore the spec's plant: section (the model itself)")
+
+
+def cmd_sweep(args) -> int:
+    from tankctl.tools.sweep.main import main_sweep
+
+    return main_sweep(args.spec, args.plants, args.perturb, args.method, args.seed, Path(args.out),
+                      args.workers, args.scheduler, args.duration, _plant_overrides(args))
+
+
+def cmd_franka(args) -> int:
+    from tankctl.tools.franka.study import main_franka
+
+    realtime = {"auto": None, "enforce": True, "ignore": False}[args.realtime]
+    return main_franka(args.spec, args.method, args.duration, args.sim, args.host, Path(args.out), realtime,
+                       args.yes, args.sim_pace, args.sim_lockstep, args.compare,
+                       args.max_torque_rate)
 
 
 def cmd_demo(args) -> int:
     from tankctl.tools.studies import main_demo
 
-    return main_demo(Path(args.out))
+    output_dir(args.out, "--out")
+    return main_demo(Path(args.out), video=not args.no_video)
+
+
+def cmd_view(args) -> int:
+    from .spec.load import load_spec
+
+    spec = load_spec(args.spec)
+    if args.method:
+        spec = spec.with_method(args.method)
+    if args.still:
+        from tankctl.tools.viewer import still
+
+        path, audit = still(spec, Path(args.still), backend=args.backend)
+        print(f"rendered {path}: {spec.method}, TCP pushed 20 N down for 0.3 s; W_ext = {audit.W_ext:.4g} J, "
+              f"max rise of the energy margin {audit.max_rise:.3g} J")
+        return 0
+    # the interactive viewer needs GLFW, not the offscreen EGL default of main()
+    if "mujoco" not in sys.modules:
+        import os
+
+        os.environ["MUJOCO_GL"] = "glfw"
+    from tankctl.tools.viewer import view
+
+    return view(spec, args.backend)
 
 
 def cmd_bench(args) -> int:
     from tankctl.tools.bench import main_bench
 
+    if args.scale and (args.spec or args.method):
+        raise TankctlError("--scale benchmarks its own built-in specs (2-15 DoF, 2-7 tasks); "
+                           "drop SPEC and --method, or drop --scale to benchmark your spec")
+    if args.json:
+        output_file(args.json, "--json")
     return main_bench(args.spec, args.method, Path(args.json) if args.json else None, args.calls, not args.no_peer,
                       scale=args.scale)
 
@@ -127,8 +238,15 @@ def cmd_spec_reference(args) -> int:
     return 0
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with a one-line error (exit 2) that points to --help."""
+
+    def error(self, message: str):
+        self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(
+    ap = _Parser(
         prog="tankctl",
         description="Generate passive, strictly prioritised multi-task compliance controllers "
         "(energy tanks) as embeddable C, and check them against an independent numeric reference.",
@@ -136,7 +254,7 @@ def parser() -> argparse.ArgumentParser:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     ap.add_argument("--version", action="version", version=f"tankctl {__version__}")
-    sub = ap.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    sub = ap.add_subparsers(dest="command", metavar="COMMAND", required=True, parser_class=_Parser)
 
     p = sub.add_parser("build-bridge", help="compile the Pinocchio/CasADi bridge now (once per environment)",
                        description="Compile the C++ bridge that exports Pinocchio's algorithms as CasADi "
@@ -145,7 +263,8 @@ def parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_build_bridge)
 
     p = sub.add_parser("generate", help="write and compile the C controller for a spec",
-                       description="Build the control law symbolically, write NAME.c and NAME.h, and compile libNAME.so.")
+                       description="Build the control law symbolically, write NAME.c, NAME.h, NAME.pc and "
+                       "CMakeLists.txt into the output folder, and compile libNAME.so there.")
     _spec_arg(p)
     p.add_argument("-o", "--output", metavar="DIR", help="output folder (default: generated/NAME)")
     p.add_argument("--method", choices=("classical", "previous", "proposed"), help="override the spec's method")
@@ -167,22 +286,92 @@ def parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_check)
 
     p = sub.add_parser("simulate", help="closed-loop MuJoCo runs of a spec's scenario",
-                       description="Run the spec's scenario in MuJoCo (1 ms, RK4, zero-order hold) and write "
-                       "logs, figures and a results table.")
+                       description="Run the spec's scenario in MuJoCo (RK4 at the spec's sample_time, one controller "
+                       "call per step, zero-order hold) and write logs, figures and a results table. Exit 3 if "
+                       "a controller step returned an error status (or, with --interaction, an energy audit failed).")
     _spec_arg(p)
     p.add_argument("--method", default="all", help="classical | previous | proposed | all (default: all)")
     p.add_argument("--backend", default="generated", help="generated | numeric | both (default: generated)")
     p.add_argument("--duration", type=float, default=None, metavar="SECONDS", help="override the scenario duration")
     p.add_argument("--out", default="out", metavar="DIR", help="output folder (default: out)")
+    p.add_argument("--video", action="store_true",
+                   help="also write SPEC_video.mp4: the methods side by side with E_t, alpha and the task errors")
+    p.add_argument("--fps", type=float, default=25.0, help="video frames per second (default 25)")
+    p.add_argument("--video-speed", type=float, default=1.0, metavar="X",
+                   help="simulated seconds per video second (default 1: real time; 0.25: 4x slower)")
     p.add_argument("--interaction", action="store_true",
                    help="instead: the end effector meets a wall, a spring-damper and a push; energy audit per law")
+    p.add_argument("--frame", metavar="FRAME", default=None,
+                   help="with --interaction: the frame the environment acts on (default: the frame of the "
+                   "highest-priority position task)")
+    _plant_args(p)
     p.set_defaults(func=cmd_simulate)
+
+    p = sub.add_parser("sweep", help="Monte-Carlo: the scenario on N seeded perturbed plants, per method",
+                       description="Run the spec's scenario on N plants whose link inertias are perturbed by seeded "
+                       "factors within +-P % (plus the spec's plant section), in a process pool or on a Dask cluster; "
+                       "tabulate per method (fraction stable, final errors, rise of S net of the accounted flows, "
+                       "minimum tank energy, clipping) and write sweep.md, sweep.json and sweep.png.")
+    _spec_arg(p)
+    p.add_argument("--plants", type=int, default=50, metavar="N", help="number of perturbed plants (default 50)")
+    p.add_argument("--perturb", type=float, default=10.0, metavar="PERCENT", help="inertia perturbation (default 10)")
+    p.add_argument("--method", default="all", help="classical | previous | proposed | all (default: all)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the plants (default 0)")
+    p.add_argument("--workers", type=int, default=None, help="processes of the local pool (default: CPU count)")
+    p.add_argument("--scheduler", metavar="ADDRESS", help="run on a Dask cluster, e.g. tcp://host:8786")
+    p.add_argument("--duration", type=float, default=None, metavar="SECONDS", help="override the scenario duration")
+    p.add_argument("--out", default="out/sweep", metavar="DIR", help="output folder (default: out/sweep)")
+    _plant_args(p, perturb=False)
+    p.set_defaults(func=cmd_sweep)
+
+    p = sub.add_parser("franka", help="run a spec's scenario through libfranka (pylibfranka), simulated or real",
+                       description="Connect with pylibfranka, move to the spec's q0, run the scenario with the "
+                       "generated controller in libfranka's torque loop (sending tau - g: the robot adds gravity "
+                       "compensation) and write the logs, table and figures of `simulate` plus the protocol "
+                       "side: latency, skipped states, commanded vs measured torque. --sim starts a franky-sim "
+                       "server on a free loopback address (pip install 'tankctl[franka]') and stops it after "
+                       "each law; without --sim, --host is a real arm (see the README's safety steps).")
+    _spec_arg(p)
+    p.add_argument("--sim", action="store_true", help="start a franky-sim server (MuJoCo FR3) for each law")
+    p.add_argument("--host", metavar="ADDRESS",
+                   help="the robot's address (with --sim: a loopback address for the server; default: a free one)")
+    p.add_argument("--method", default="all", help="classical | previous | proposed | all (default: all)")
+    p.add_argument("--duration", type=float, default=None, metavar="SECONDS",
+                   help="robot time to run (default: the scenario's duration)")
+    p.add_argument("--out", default="out/franka", metavar="DIR", help="output folder (default: out/franka)")
+    p.add_argument("--realtime", choices=("auto", "enforce", "ignore"), default="auto",
+                   help="libfranka's realtime check: enforce (a real-time kernel required) or ignore; "
+                   "auto: enforce on a real arm, ignore with --sim")
+    p.add_argument("--sim-pace", type=float, default=1.0, metavar="P",
+                   help="--sim: wall seconds per simulated second (default 1, real time; > 1 on a loaded machine)")
+    p.add_argument("--sim-lockstep", action="store_true",
+                   help="--sim: the simulator waits for each command (repeatable; a real arm never waits)")
+    p.add_argument("--max-torque-rate", type=float, default=None, metavar="NM_S",
+                   help="limit the command's change per cycle [Nm/s] as libfranka's limitRate (default: off "
+                   "with --sim, 1000 on a real arm)")
+    p.add_argument("--compare", action="store_true",
+                   help="also run each law in `simulate` on the simulator's MJCF (no protocol) and tabulate the difference")
+    p.add_argument("--yes", action="store_true", help="real arm: do not ask for confirmation before moving")
+    p.set_defaults(func=cmd_franka)
 
     p = sub.add_parser("demo", help="the main job: the paper's Panda study (IV-B) with both backends",
                        description="Generate the Panda controller, run IV-B for all three methods with the "
                        "generated and the numeric backends, write figures and the table, print the agreement.")
     p.add_argument("--out", default="out/demo", metavar="DIR", help="output folder (default: out/demo)")
+    p.add_argument("--no-video", action="store_true", help="skip the video (rendering takes ~1 min on a CPU)")
     p.set_defaults(func=cmd_demo)
+
+    p = sub.add_parser("view", help="live MuJoCo viewer with the controller in the loop: push the arm, watch the tank",
+                       description="Open MuJoCo's interactive viewer on the spec's robot with the generated "
+                       "controller at the spec's sample time in real time. Double-click a link and Ctrl + right-drag "
+                       "to push it; the top-left panel shows E_t, alpha, S and the task errors. Keys: N next set-point, "
+                       "L next law, Home reset. Needs a display; --still renders the scene offscreen instead.")
+    _spec_arg(p)
+    p.add_argument("--method", choices=("classical", "previous", "proposed"), help="override the spec's method")
+    p.add_argument("--backend", default="generated", choices=("generated", "numeric"),
+                   help="controller in the loop (default: generated)")
+    p.add_argument("--still", metavar="PNG", help="instead: push the TCP headless for 0.3 s and render the scene")
+    p.set_defaults(func=cmd_view)
 
     p = sub.add_parser("bench", help="benchmark: step time (C, Python, numeric, C++ peer) and build time",
                        description="Measure NAME_step in a C loop (median, p99), through the Python runtime, the "
@@ -194,7 +383,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--calls", type=int, default=100_000, help="timed calls per measurement (default 100000)")
     p.add_argument("--no-peer", action="store_true", help="skip the C++ peer (it needs a one-time C++ build)")
     p.add_argument("--scale", action="store_true",
-                   help="instead: step and build times over robots of 2-15 DoF and 3-7 tasks")
+                   help="instead: step and build times over built-in specs of 2-15 DoF with 2-7 tasks "
+                   "(SPEC and --method do not apply)")
     p.set_defaults(func=cmd_bench)
 
     p = sub.add_parser("robot", help="list the loadable robots, or one robot's joints, frames and mass",
@@ -223,14 +413,44 @@ def main(argv: list[str] | None = None) -> int:
 
     os.environ.setdefault("MUJOCO_GL", "egl")
     args = parser().parse_args(argv)
+    return run_command(args.func, args)
+
+
+def _one_line(text: object) -> str:
+    return " ".join(str(text).split())
+
+
+def run_command(func, args) -> int:
+    """Run a subcommand with the exit codes of EPILOG: every command gets this handling.
+
+    Bad input (TankctlError) and failing file operations (OSError) print one line and
+    exit 2; anything else is a bug: one line asking for a report, exit 1 (the traceback
+    with TANKCTL_DEBUG=1).
+    """
+    import os
+
     try:
-        return args.func(args)
-    except TankctlError as exc:
+        return func(args)
+    except CompileError as exc:  # the compiler's own lines are the useful part
         print(f"tankctl: error: {exc}", file=sys.stderr)
-        return 2
+        return EXIT_BAD_INPUT
+    except TankctlError as exc:
+        print(f"tankctl: error: {_one_line(exc)}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except OSError as exc:
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"tankctl: error: {where}{_one_line(exc.strerror or exc)}", file=sys.stderr)
+        return EXIT_BAD_INPUT
     except KeyboardInterrupt:
         print("tankctl: interrupted", file=sys.stderr)
         return 130
+    except Exception as exc:  # noqa: BLE001 - the last line of defence: no traceback for users
+        if os.environ.get("TANKCTL_DEBUG"):
+            raise
+        print(f"tankctl: internal error: {type(exc).__name__}: {_one_line(exc)[:300]} -- this is a bug in "
+              f"tankctl {__version__}; please report it to the maintainers "
+              "with the command line and the spec (TANKCTL_DEBUG=1 shows the traceback)", file=sys.stderr)
+        return EXIT_INTERNAL
 
 
 if __name__ == "__main__":

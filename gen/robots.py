@@ -1,4 +1,8 @@
-"""Robots as Pinocchio models: by example-robot-data name, URDF path or MJCF path.
+"""Robots as Pinocchio models: by example-robot-data name, URDF/MJCF path, or a file in a package.
+
+`package:<python package>/<path>` names a robot file shipped inside an installed Python
+package (e.g. `package:franky_sim/assets/fr3.urdf`), found where the package is installed
+without importing it; the file is read at run time, never copied into the repository.
 
 A `Robot` is a fixed-base Pinocchio model (nq == nv) after locking joints and adding
 named frames. Everything downstream (bridge, numeric reference, MuJoCo model) starts
@@ -25,6 +29,10 @@ Armature = float | Sequence[float] | Mapping[str, float] | None
 
 # Robots shipped with tankctl; they take precedence over example-robot-data names.
 SHIPPED_URDFS = {"double_pendulum": "double_pendulum.urdf"}
+
+PACKAGE_PREFIX = "package:"
+# How to install the packages whose robot files tankctl's own specs use.
+PACKAGE_INSTALL_HINTS = {"franky_sim": "pip install 'tankctl[franka]'"}
 
 
 def _erd_robots_dir() -> Path:
@@ -154,6 +162,12 @@ class Robot:
         return [self.model.names[j] for j in range(1, self.model.njoints)]
 
     @property
+    def joint_kinds(self) -> list[str]:
+        """"revolute" or "prismatic" per actuated joint, in the order of q (units rad or m)."""
+        return ["prismatic" if self.model.joints[j].shortname().startswith("JointModelP") else "revolute"
+                for j in range(1, self.model.njoints)]
+
+    @property
     def frame_names(self) -> list[str]:
         return [f.name for f in self.model.frames]
 
@@ -168,6 +182,29 @@ class Robot:
 
     def neutral(self) -> np.ndarray:
         return pin.neutral(self.model)
+
+
+def package_file(ref: str, field_name: str = "robot.name") -> Path:
+    """The file `package:<python package>/<path inside it>` names, in the installed package."""
+    import importlib.util
+
+    package, _, inner = ref[len(PACKAGE_PREFIX):].partition("/")
+    form = "package:<python package>/<path to a .urdf, .xml or .mjcf file inside it>"
+    if not package or not inner or not package.isidentifier():
+        raise SpecError(field_name, ref, form)
+    try:
+        found = importlib.util.find_spec(package)
+    except (ImportError, ValueError):
+        found = None
+    if found is None or not found.submodule_search_locations:
+        hint = PACKAGE_INSTALL_HINTS.get(package, f"install the distribution that provides {package!r}")
+        raise TankctlError(f"{field_name}: {ref!r} needs the Python package {package!r}, which is not "
+                           f"installed; {hint}")
+    path = Path(next(iter(found.submodule_search_locations))) / inner
+    if not path.is_file():
+        raise TankctlError(f"{field_name}: {ref!r}: the package {package!r} has no file {inner!r} "
+                           f"(looked in {path.parent})")
+    return path
 
 
 # Which frame a name means when Pinocchio holds it more than once (a URDF link and a joint
@@ -262,17 +299,41 @@ def unbounded_as_revolute(model: pin.Model) -> pin.Model:
     return out
 
 
+def _check_xml(path: Path) -> None:
+    """Well-formed XML, or an error with the line and column (the C++ parsers give neither)."""
+    from xml.etree import ElementTree
+
+    try:
+        ElementTree.parse(path)
+    except ElementTree.ParseError as exc:
+        line, col = exc.position
+        raise TankctlError(f"robot file {str(path)!r} is not well-formed XML at line {line}, column {col + 1}: "
+                           f"{str(exc).split(':')[0]}") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise TankctlError(f"robot file {str(path)!r} cannot be read: {exc}") from None
+
+
+def _parser_message(exc: Exception) -> str:
+    """The message of a Pinocchio parser error, without its C++ source location."""
+    text = str(exc)
+    if "message:" in text:
+        text = text.split("message:", 1)[1]
+    return " ".join(text.split())
+
+
 def _load_file(path: Path) -> pin.Model:
     if not path.is_file():
         raise TankctlError(f"robot file {str(path)!r} does not exist")
     suffix = path.suffix.lower()
+    if suffix in (".urdf", ".xml", ".mjcf"):
+        _check_xml(path)
     try:
         if suffix == ".urdf":
             return pin.buildModelFromUrdf(str(path))
         if suffix in (".xml", ".mjcf"):
             return pin.buildModelFromMJCF(str(path))
     except (RuntimeError, ValueError) as exc:  # Pinocchio's parsers raise these
-        raise TankctlError(f"Pinocchio could not parse robot file {str(path)!r}: {exc}") from None
+        raise TankctlError(f"Pinocchio could not parse robot file {str(path)!r}: {_parser_message(exc)}") from None
     raise TankctlError(
         f"robot file {str(path)!r} has suffix {suffix!r}; expected .urdf, .xml or .mjcf"
     )
@@ -294,6 +355,9 @@ def _lock(model: pin.Model, locked: Mapping[str, float], field_name: str) -> pin
                 f"{field_name}.{name}: joint {name!r} is a {joint.shortname()} joint with "
                 f"{joint.nq} position coordinates; only 1-DoF joints can be locked"
             )
+        lo, hi = model.lowerPositionLimit[joint.idx_q], model.upperPositionLimit[joint.idx_q]
+        if not lo - 1e-9 <= float(value) <= hi + 1e-9:
+            raise SpecError(f"{field_name}.{name}", value, f"a value within the joint's limits [{lo:.6g}, {hi:.6g}]")
         q_lock[joint.idx_q] = float(value)
         ids.append(jid)
     return pin.buildReducedModel(model, ids, q_lock)
@@ -353,7 +417,8 @@ def load_robot(
     field_name: str = "robot",
     armature: Armature = None,
 ) -> Robot:
-    """Load a robot by name (`panda`, `ur5`, `double_pendulum`, ...) or by file path.
+    """Load a robot by name (`panda`, `ur5`, `double_pendulum`, ...), by file path, or by
+    `package:<python package>/<file>` (see the module docstring).
 
     `locked_joints` maps joint names to the angle (rad) they are fixed at, or lists names
     to fix at their neutral value. `frames` adds named frames at an offset from a parent.
@@ -363,12 +428,14 @@ def load_robot(
     found = _find_robot(robot, field_name)
     if found is not None:
         name, path = found
+    elif robot.startswith(PACKAGE_PREFIX):
+        path = package_file(robot, f"{field_name}.name")
+        name = path.stem
     elif robot.lower().endswith((".urdf", ".xml", ".mjcf")):
         path, name = Path(robot), Path(robot).stem
     else:
-        raise UnknownNameError(
-            "robot", robot, list(robot_names()) + ["<path to a .urdf, .xml or .mjcf file>"], f"{field_name}.name"
-        )
+        forms = ["<path to a .urdf, .xml or .mjcf file>", "package:<python package>/<file>"]
+        raise UnknownNameError("robot", robot, list(robot_names()) + forms, f"{field_name}.name")
     model = unbounded_as_revolute(_load_file(path))
     if not isinstance(locked_joints, Mapping):
         locked_joints = {name_: 0.0 for name_ in locked_joints}

@@ -9,6 +9,7 @@ both backends the closed-loop agreement max |q_generated - q_numeric| per method
 
 from __future__ import annotations
 
+import math
 import sys
 from pathlib import Path
 
@@ -35,25 +36,48 @@ def _backends(backend: str) -> tuple[str, ...]:
     return BACKENDS if backend == "both" else (backend,)
 
 
-def run_study(spec_name_or_path, methods, backends, duration=None, progress=True,
-              diverged: dict | None = None, stream=sys.stderr) -> dict[tuple[str, str], Run]:
-    """{(method, backend): Run} for the spec's scenario.
+def check_duration(spec, duration: float | None, flag: str = "--duration") -> None:
+    """A run length that covers at least one control step and every set-point step of the scenario."""
+    if duration is None:
+        return
+    last = max((st.t_s for st in spec.scenario.steps), default=0.0)
+    if not math.isfinite(duration) or duration < spec.sample_time_s or duration <= last:
+        raise TankctlError(f"{flag} {duration!r} is not valid; expected a duration [s] >= the sample time "
+                           f"{spec.sample_time_s} s" + (f" and > {last} s, the scenario's last set-point step"
+                                                         if spec.scenario.steps else ""))
 
-    A run that diverges is reported in one line on `stream`; its partial run goes into
-    `diverged` (if given, else the error propagates) and the other runs go on.
+
+def run_study(spec_name_or_path, methods, backends, duration=None, progress=True,
+              plant_overrides: dict | None = None, diverged: dict | None = None,
+              stream=None) -> dict[tuple[str, str], Run]:
+    """{(method, backend): Run} for the spec's scenario, on the spec's plant section with
+    `plant_overrides` (tankctl.tools.plant.config) on top; `{"exact": True}` ignores the section.
+
+    A run that diverges is reported in one line on `stream`; its partial run (None on a
+    plant that is not the model) goes into `diverged` (if given, else the error
+    propagates) and the other runs go on.
     """
+    from .plant.config import plant_of
+    from .plant.loop import PlantDivergedError
+
     base = load_spec(spec_name_or_path)
+    overrides = dict(plant_overrides or {})
+    exact = overrides.pop("exact", False)
+    base_dir = Path(spec_name_or_path).parent if spec_name_or_path and Path(spec_name_or_path).is_file() else None
+    plant = None if exact else plant_of(base, overrides, base_dir)  # checked before any run
+    check_duration(base, duration)
+    stream = stream or sys.stderr
     runs = {}
     for m in methods:
         spec = base if base.method == m else base.with_method(m)
         for b in backends:
             try:
-                runs[(m, b)] = run(spec, b, duration=duration, progress=progress)
-            except SimulationDiverged as exc:
+                runs[(m, b)] = run(spec, b, duration=duration, progress=progress, plant=plant)
+            except (SimulationDiverged, PlantDivergedError) as exc:
                 if diverged is None:
                     raise
                 stream.write(f"tankctl: {exc}\n")
-                diverged[(m, b)] = exc.run
+                diverged[(m, b)] = getattr(exc, "run", None)
     return runs
 
 
@@ -66,8 +90,9 @@ def agreement(runs: dict[tuple[str, str], Run]) -> dict[str, float]:
     return out
 
 
-def report(runs: dict[tuple[str, str], Run], out_dir: Path, stream=sys.stdout) -> tuple[str, list[Path]]:
+def report(runs: dict[tuple[str, str], Run], out_dir: Path, stream=None) -> tuple[str, list[Path]]:
     """Write logs, figures and results.md for `runs`; return the markdown and the files."""
+    stream = sys.stdout if stream is None else stream  # bound at call time: sys streams may be replaced
     from .plots import study_figures
 
     out_dir = Path(out_dir)
@@ -75,14 +100,17 @@ def report(runs: dict[tuple[str, str], Run], out_dir: Path, stream=sys.stdout) -
     files: list[Path] = []
     for r in runs.values():
         files += write_log(r, out_dir)
-    by_method: dict[str, Run] = {}
-    for (m, b), r in runs.items():  # figures from the generated runs where there are both
-        if m not in by_method or b == "generated":
-            by_method[m] = r
-    files += study_figures(by_method, out_dir)
+    files += study_figures(_by_method(runs), out_dir)  # the generated runs where there are both
     spec = next(iter(runs.values())).spec
     agree = agreement(runs)
     text = results_markdown(spec, [summarize(r) for r in runs.values()], agree or None)
+    on_plant = [r for r in runs.values() if r.plant is not None]
+    if on_plant:
+        from .plant.accounting import plant_markdown, summarize_plant
+        from .plant.figures import plant_figures
+
+        text += plant_markdown([summarize_plant(r) for r in on_plant])
+        files += plant_figures({m: r for m, r in by_method.items() if r.plant is not None}, out_dir)
     (out_dir / "results.md").write_text(text)
     files.append(out_dir / "results.md")
     stream.write(text)
@@ -95,22 +123,69 @@ def report(runs: dict[tuple[str, str], Run], out_dir: Path, stream=sys.stdout) -
     return text, files
 
 
+def _by_method(runs: dict[tuple[str, str], Run]) -> dict[str, Run]:
+    """One run per method: the generated backend's where there are both."""
+    out: dict[str, Run] = {}
+    for (m, b), r in runs.items():
+        if m not in out or b == "generated":
+            out[m] = r
+    return out
+
+
+def write_video(runs: dict[tuple[str, str], Run], out_dir: Path, fps: float = 25.0, speed: float = 1.0,
+                stream=None) -> Path:
+    """`<spec>_video.mp4` in out_dir: the methods side by side with the tank overlay
+    (tankctl.tools.video), and `<spec>_video.png`, its frame 0.2 s after the first set-point
+    change (else mid-run); prints which geometry the robot got and the video's figures."""
+    from .video import video_of_runs
+    from .visuals import robot_mjcf
+
+    stream = stream or sys.stdout
+    by_method = _by_method(runs)
+    spec = next(iter(by_method.values())).spec
+    mjcf = robot_mjcf(robot_for(spec.robot), sorted({t.frame for t in spec.tasks if t.frame}), spec.name, stream)
+    first = next(iter(by_method.values()))
+    poster = first.setpoint_times[0] + 0.2 if first.setpoint_times else 0.5 * float(first.t[-1])
+    res = video_of_runs(by_method, mjcf, Path(out_dir) / f"{spec.name}_video", fps=fps, speed=speed, poster_s=poster)
+    stream.write(res.summary() + ("" if res.path.suffix == ".mp4" else " (PyAV not installed: "
+                                  "pip install 'tankctl[video]' for MP4)") + "\n")
+    stream.flush()
+    return res.path
+
+
 def main_simulate(spec_name_or_path: str | None, method: str, backend: str, duration: float | None,
-                  out_dir: Path) -> int:
-    """Simulate, log, plot and tabulate; the exit code is 1 if any controller step failed."""
+                  out_dir: Path, plant_overrides: dict | None = None, video: bool = False, fps: float = 25.0,
+                  speed: float = 1.0) -> int:
+    """Simulate, log, plot and tabulate (and with `video`, write the video); the exit
+    code is 3 if any controller step failed or a run diverged."""
+    return _simulate(spec_name_or_path, method, backend, duration, Path(out_dir), video, fps, speed,
+                     plant_overrides)[0]
+
+
+def _simulate(spec_name_or_path, method, backend, duration, out_dir: Path, video: bool, fps: float = 25.0,
+              speed: float = 1.0, plant_overrides: dict | None = None) -> tuple[int, dict]:
+    from .video import frame_times
+
     methods, backends = _methods(method), _backends(backend)
+    if video:
+        frame_times(1.0, fps, speed)  # bad fps/speed: fail before the runs
     _stability_warnings(spec_name_or_path, methods)
     diverged: dict = {}
-    runs = run_study(spec_name_or_path, methods, backends, duration, diverged=diverged)
+    runs = run_study(spec_name_or_path, methods, backends, duration, plant_overrides=plant_overrides,
+                     diverged=diverged)
     for r in diverged.values():  # the log up to the divergence, for a post-mortem
-        csv, _ = write_log(r, Path(out_dir))
+        if r is None:
+            continue
+        csv, _ = write_log(r, out_dir)
         sys.stderr.write(f"tankctl: wrote the log up to the divergence: {csv}\n")
     if runs:
-        report(runs, Path(out_dir))
+        report(runs, out_dir)
+        if video:
+            write_video(runs, out_dir, fps, speed)
     failed = {k: int(r.failed.sum()) for k, r in runs.items() if not r.ok}
     for (m, b), n in failed.items():
         sys.stderr.write(f"tankctl: {m} ({b}): {n} controller steps failed (error status, fallback torque)\n")
-    return 1 if failed or diverged else 0
+    return (3 if failed or diverged else 0), runs
 
 
 def _stability_warnings(spec_name_or_path, methods) -> None:
@@ -126,24 +201,29 @@ def _stability_warnings(spec_name_or_path, methods) -> None:
             sys.stderr.write(f"tankctl: {line}\n")
 
 
-def main_demo(out_dir: Path) -> int:
-    """The Panda study of the paper (IV-B): all three methods, both backends, and a picture."""
-    code = main_simulate("panda_paper", "all", "both", None, Path(out_dir))
+def main_demo(out_dir: Path, video: bool = True) -> int:
+    """The Panda study of the paper (IV-B): all three methods, both backends, a filmstrip
+    and (unless video=False) the side-by-side video."""
+    out_dir = Path(out_dir)
+    code, runs = _simulate("panda_paper", "all", "both", None, out_dir, False)
     try:
-        path = render_study("panda_paper", Path(out_dir) / "panda_filmstrip.png")
+        path = render_study(runs, out_dir / "panda_filmstrip.png")
         print(f"rendered {path}")
+        if video:
+            write_video(runs, out_dir)
     except TankctlError as exc:
         print(f"no picture: {exc}")
     return code
 
 
-def render_study(spec_name: str, path: Path) -> Path:
-    """A filmstrip of the three methods' runs (generated backend), rendered offscreen."""
-    from .mjmodel import mjcf_from_model
+def render_study(runs: dict[tuple[str, str], Run], path: Path) -> Path:
+    """A filmstrip of the methods' runs (generated backend where there are both), rendered offscreen."""
     from .render import filmstrip
+    from .visuals import robot_mjcf
 
-    spec = load_spec(spec_name)
-    runs = {m: run(spec.with_method(m), "generated", None, False) for m in METHODS}
-    mjcf = mjcf_from_model(robot_for(spec.robot).model, sites=sorted({t.frame for t in spec.tasks if t.frame}))
+    stream = stream or sys.stdout
+    by_method = _by_method(runs)
+    spec = next(iter(by_method.values())).spec
+    mjcf = robot_mjcf(robot_for(spec.robot), sorted({t.frame for t in spec.tasks if t.frame}), spec.name, sys.stdout)
     times = [0.0, 2.1, 2.3, 2.6, spec.scenario.duration_s]
-    return filmstrip(runs, times, mjcf, path)
+    return filmstrip(by_method, times, mjcf, path)

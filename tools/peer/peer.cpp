@@ -751,7 +751,6 @@ namespace
           for (int l = 0; l < t.m; ++l)
             Dused[i](j, l) = f * t.D(j, l);
       }
-      state_in.assign(cfg.nstate, 0.0);
     }
 
     // M (symmetric), C, g, frame placements, J and dJ (stacked task rows), task values.
