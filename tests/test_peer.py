@@ -49,13 +49,7 @@ def test_peer_equals_generated(spec_key, method, bridge, peer):
     gen, num = compiled_controller(spec), NumericController(spec)
     rng = np.random.default_rng([7, list(SPECS).index(spec_key), METHODS.index(method)])
     samples = [random_inputs(spec, gen, num, rng) for _ in range(N_SAMPLES)]
-    out = run_peer_check(spec, samples, with_diag=True)
-    worst = {"tau": 0.0, "state": 0.0, "diag": 0.0}
-    for s, (tau_p, st_p, d_p) in zip(samples, out):
-        tau_g, st_g, d_g = gen.step(*s)
-        worst["tau"] = max(worst["tau"], _rel(tau_p, tau_g))
-        worst["state"] = max(worst["state"], _rel(st_p, st_g))
-        worst["diag"] = max(worst["diag"], _rel(d_p, d_g))
+    worst = _worst_vs_generated(spec, gen, samples)
     assert max(worst.values()) < RTOL, f"{spec_key}/{method}: worst relative errors {worst}"
 
 
@@ -175,11 +169,14 @@ def test_peer_equals_generated_with_limits_acting(method, settle, bridge, peer):
         if method != "classical":
             state[0] = rng.choice([spec.tank.E_min, spec.tank.E_min + 0.01, 5.0, spec.tank.E_max])
         samples.append((q, dq, xd, 1e-3, state))
-    out = run_peer_check(spec, samples, with_diag=True)
-    worst = {"tau": 0.0, "state": 0.0, "diag": 0.0}
-    for s, (tau_p, st_p, d_p) in zip(samples, out):
-        tau_g, st_g, d_g = gen.step(*s)
-        worst["tau"] = max(worst["tau"], _rel(tau_p, tau_g))
-        worst["state"] = max(worst["state"], _rel(st_p, st_g))
-        worst["diag"] = max(worst["diag"], _rel(d_p, d_g))
+    worst = _worst_vs_generated(spec, gen, samples)
     assert max(worst.values()) < RTOL, f"limits/{method}: worst relative errors {worst}"
+
+
+def _worst_vs_generated(spec, gen, samples) -> dict:
+    """Largest relative difference of tau, state and diag, peer against generated, over the samples."""
+    worst = {"tau": 0.0, "state": 0.0, "diag": 0.0}
+    for s, outs in zip(samples, run_peer_check(spec, samples, with_diag=True)):
+        for key, p, g in zip(worst, outs, gen.step(*s)):
+            worst[key] = max(worst[key], _rel(p, g))
+    return worst
