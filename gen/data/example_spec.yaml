@@ -73,6 +73,14 @@ tasks:
 # damping_limit: 1.8          # bound on dt |X_ii D_i| per task (a sampled damper needs < 2);
 #                             # null turns it off. `tankctl check` tells whether the loop is stable.
 
+# Limits the step enforces itself (optional; tools/docs/control-step.md, "Limits"): a passive
+# joint-limit barrier, |tau| and |dtau|/dt bounds, the tank paying what clipping changes.
+# limits:
+#   preset: franka             # 87/12 Nm, 1000 Nm/s, barrier 0.1 rad inside the URDF limits
+#   torque: [87, 87, 87, 87, 12, 12, 12]   # [Nm], bound on the whole joint torque
+#   torque_rate: 1000          # [Nm/s]
+#   barrier: {margin: 0.1, stiffness: 500, damping: 10}   # [rad, Nm/rad, Nms/rad]
+
 # What `tankctl simulate` runs (the C controller itself takes xd at every call).
 scenario:
   duration: 8.0                # [s]
