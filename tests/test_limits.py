@@ -191,3 +191,24 @@ def test_barrier_keeps_the_joint_inside_its_limit(settle):
     assert it.max_rise(mg) <= tol, f"S - W_ext - unaccounted rose by {it.max_rise(mg):.3g} J"
     # Without the barrier the same run passes the limit: the test can fail.
     assert near_limit(False, settle).run.q[:, 0].max() > upper + 0.1
+
+
+def test_barrier_force_is_the_potential_gradient():
+    """tau_b(q, dq = 0) = -dV_b/dq (reference backend; the generated one equals it, above).
+    Central differences, h = 1e-6 rad: V_b is piecewise quadratic, so the difference is exact
+    up to rounding (~1e-10 Nm) except within h of a layer's edge, where V_b is only C^1 (a
+    seeded draw lands there with probability ~1e-5 per joint); tolerance 1e-6 Nm."""
+    from tankctl.tools.reference import limits as ref
+
+    spec = with_limits(paper(), ACTING)
+    lim, n, rng = spec.limits, spec.n, np.random.default_rng(3)
+    M = np.eye(n)
+    inside = 0
+    for _ in range(50):
+        q = rng.uniform(lim.barrier.lower, np.minimum(lim.barrier.upper, lim.barrier.lower + 1.0))
+        b = ref.barrier(lim, q, np.zeros(n), M, 1e-3, None)
+        grad = np.array([(ref.barrier_potential(lim, q + h) - ref.barrier_potential(lim, q - h)) / 2e-6
+                         for h in np.eye(n) * 1e-6])
+        assert np.allclose(b.tau, -grad, atol=1e-6), (b.tau, -grad)
+        inside += b.active
+    assert inside > 20  # the layers are hit
