@@ -269,3 +269,16 @@ def test_external_torque_is_booked(panda, ctrl):
     assert _balance(r) < BALANCE_REL
     assert ac.net_max_rise(r) < 1e-6
     assert max_rise(r) > 1e-3  # S itself rises: the push put energy in
+
+
+def test_simulate_cli_on_a_plant_writes_the_accounting(bridge, tmp_path):
+    """`tankctl simulate` with plant flags: the run goes through the plant loop and
+    results.md carries the energy accounting; the plant figures are written."""
+    from tankctl.cli import main
+
+    out = tmp_path / "sim"
+    assert main(["simulate", "double_pendulum_paper", "--method", "proposed", "--duration", "0.5",
+                 "--coulomb", "0.2", "--torque-limit", "50", "--out", str(out)]) == 0
+    text = (out / "results.md").read_text()
+    assert "Energy accounting on the plant" in text and "Coulomb friction" in text
+    assert (out / "plant_tank.png").is_file()

@@ -100,7 +100,8 @@ def report(runs: dict[tuple[str, str], Run], out_dir: Path, stream=None) -> tupl
     files: list[Path] = []
     for r in runs.values():
         files += write_log(r, out_dir)
-    files += study_figures(_by_method(runs), out_dir)  # the generated runs where there are both
+    by_method = _by_method(runs)  # the generated runs where there are both
+    files += study_figures(by_method, out_dir)
     spec = next(iter(runs.values())).spec
     agree = agreement(runs)
     text = results_markdown(spec, [summarize(r) for r in runs.values()], agree or None)
