@@ -222,7 +222,6 @@ def render_study(runs: dict[tuple[str, str], Run], path: Path) -> Path:
     from .render import filmstrip
     from .visuals import robot_mjcf
 
-    stream = stream or sys.stdout
     by_method = _by_method(runs)
     spec = next(iter(by_method.values())).spec
     mjcf = robot_mjcf(robot_for(spec.robot), sorted({t.frame for t in spec.tasks if t.frame}), spec.name, sys.stdout)
