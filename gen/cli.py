@@ -39,9 +39,12 @@ EXIT_OK, EXIT_INTERNAL, EXIT_BAD_INPUT, EXIT_CHECK_FAILED = 0, 1, 2, 3
 
 
 def _spec_arg(p: argparse.ArgumentParser) -> None:
+    from .spec.load import shipped_specs
+
+    names = ", ".join(sorted(shipped_specs()))
     p.add_argument(
         "spec", nargs="?", default=None,
-        help="a shipped spec name (panda_paper, double_pendulum_paper) or a YAML file; default: panda_paper",
+        help=f"a shipped spec name ({names}) or a YAML file; default: panda_paper",
     )
 
 
@@ -95,11 +98,12 @@ def cmd_check(args) -> int:
         from .spec.load import parse_spec
 
         spec = parse_spec({**spec.raw, "sample_time": args.sample_time}, source=spec.name)
+    json_path = output_file(args.json, "--json") if args.json else None
     report = check(spec, backend=args.backend, along_scenario=not args.q0_only)
     print(report.summary())
     print(f"check time: {report.wall_s:.1f} s")
-    if args.json:
-        Path(args.json).write_text(json.dumps(report.to_json(), indent=2) + "\n")
+    if json_path:
+        json_path.write_text(json.dumps(report.to_json(), indent=2) + "\n")
         print(f"wrote {args.json}")
     return 0 if report.stable else 3
 
@@ -109,6 +113,9 @@ def cmd_simulate(args) -> int:
         raise TankctlError(f"--frame {args.frame!r} applies only with --interaction")
     output_dir(args.out, "--out")
     if args.interaction:
+        if args.method != "all" or args.duration is not None:
+            raise TankctlError("--interaction runs its fixed scenes (free, wall, spring, pulse) for all three laws; "
+                               "--method and --duration do not apply to it")
         if _plant_overrides(args):
             raise TankctlError("--interaction runs the scenes on the exact model; the plant flags are not valid with it")
         from tankctl.tools.interaction import main_interaction

@@ -36,7 +36,7 @@ def render_markdown(ap: argparse.ArgumentParser | None = None) -> str:
         for action in p._actions:
             if isinstance(action, argparse._HelpAction):
                 continue
-            help_text = action.help or ""
+            help_text = (action.help or "").replace("%%", "%")  # argparse's escape, as --help prints it
             out.append(f"| {_cell(_flag(action))} | {_cell(help_text)} |")
         out.append("")
     status = EPILOG.split("exit status:", 1)[1].strip("\n")

@@ -177,9 +177,10 @@ def test_free_running_latency(bridge, tmp_path):
 
 
 def test_franka_cli_writes_logs_table_and_protocol_figures(bridge, tmp_path):
+    # 1.2 s: past the scenario's set-point step at 1 s (shorter runs are refused, as in simulate)
     out = tmp_path / "out"
     proc = subprocess.run([sys.executable, "-m", "tankctl.cli", "franka", "fr3_paper", "--sim", "--sim-lockstep",
-                           "--method", "proposed", "--duration", "0.3", "--compare", "--out", str(out)],
+                           "--method", "proposed", "--duration", "1.2", "--compare", "--out", str(out)],
                           capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-2000:]
     names = {p.name for p in out.iterdir()}
@@ -188,7 +189,7 @@ def test_franka_cli_writes_logs_table_and_protocol_figures(bridge, tmp_path):
               "franky_fr3_plant.xml"):
         assert f in names, (f, sorted(names))
     text = (out / "results.md").read_text()
-    assert "libfranka protocol" in text and "| proposed | 300 | 0 |" in text
+    assert "libfranka protocol" in text and "| proposed | 1200 | 0 |" in text
     assert "protocol run vs `tankctl simulate`" in text
 
 

@@ -61,10 +61,13 @@ def rise_above_step(r: Run) -> float:
 
 
 def tank_empty_time(r: Run) -> float | None:
-    """First t [s] with alpha < 1 or E_t within 1e-6 J of E_min; None if never (or classical)."""
+    """First t [s] where the tank closes the valve (alpha below the singularity valve sigma,
+    which alone would scale it) or E_t is within 1e-6 J of E_min; None if never (or classical).
+    A hierarchy ceded near a singularity (alpha = sigma < 1) is not an empty tank."""
     if r.spec.tank is None:
         return None
-    empty = (r.col("alpha") < 1.0) | (np.abs(r.col("tank_energy") - r.spec.tank.E_min) <= TANK_EMPTY_TOL_J)
+    valve_closed = r.col("alpha") < r.col("hierarchy_valve") * (1.0 - 1e-12)
+    empty = valve_closed | (np.abs(r.col("tank_energy") - r.spec.tank.E_min) <= TANK_EMPTY_TOL_J)
     k = np.nonzero(empty)[0]
     return float(r.t[k[0]]) if len(k) else None
 

@@ -61,6 +61,8 @@ class Report:
     tasks: dict[str, dict[str, float]]  # per task: max_stable_D_scale, max_stable_K_scale, damper_ratio
     modes: list[ModeResult] = field(default_factory=list)
     wall_s: float = 0.0
+    conditioning_q0: float = 1.0  # rho of the hierarchy at q0 (control-step.md, "Near singularities")
+    hierarchy_valve_q0: float = 1.0  # sigma at q0: < 1 means every step there cedes the hierarchy
 
     def to_json(self) -> dict:
         d = self.dominant
@@ -81,13 +83,16 @@ class Report:
             "modes": [{"label": m.label, "q": m.q.tolist(), "spectral_radius": m.spectral_radius,
                        "dominant_joints": m.dominant_joints, "dominant_task": m.dominant_task} for m in self.modes],
             "wall_s": self.wall_s,
+            "conditioning_q0": self.conditioning_q0,
+            "hierarchy_valve_q0": self.hierarchy_valve_q0,
         }
 
     def summary(self) -> str:
         d = self.dominant
         verdict = "stable" if self.stable else "UNSTABLE"
         lines = [
-            f"{self.spec_name} ({self.method}), dt = {self.sample_time_s:g} s, damping_limit = {self.damping_limit}: "
+            f"{self.spec_name} ({self.method}), dt = {self.sample_time_s:g} s, damping_limit = "
+            f"{'off' if self.damping_limit is None else f'{self.damping_limit:g}'}: "
             f"{verdict}, spectral radius {self.spectral_radius:.4f} per sample",
             f"  dominant mode: eigenvalue {d.eigenvalue.real:+.4f}{d.eigenvalue.imag:+.4f}j in task {d.dominant_task!r}, "
             f"joints {', '.join(d.dominant_joints)} ({d.label})",
@@ -98,12 +103,23 @@ class Report:
                          f"K x {_fmt_scale(t['max_stable_K_scale'])} (others unchanged)")
         for m in self.modes:
             lines.append(f"  {m.label}: radius {m.spectral_radius:.4f}")
+        if self.singular_line():
+            lines.append("  " + self.singular_line())
         return "\n".join(lines)
+
+    def singular_line(self) -> str | None:
+        """Why every step at q0 returns WARN_SINGULAR, or None."""
+        if self.hierarchy_valve_q0 >= 1.0:
+            return None
+        return (f"near-singular at q0: conditioning rho = {self.conditioning_q0:.3g}, so the hierarchy is ceded "
+                f"(sigma = {self.hierarchy_valve_q0:.3g} < 1) and every step there returns WARN_SINGULAR; "
+                "choose a q0 away from the singularity or other tasks")
 
     def warning(self) -> str | None:
         """One line naming the task, the joints and the remedy, or None when stable."""
         if self.stable:
-            return None
+            line = self.singular_line()
+            return None if line is None else f"warning: {self.spec_name} ({self.method}): {line}"
         d = self.dominant
         t = self.tasks.get(d.dominant_task, {})
         remedy = []
@@ -310,9 +326,20 @@ def check(spec: Spec, backend: str = "generated", along_scenario: bool = True, p
             entry[f"max_stable_{key}_scale"] = _largest_stable(f, *SCALE_RANGE)
         entry["damper_ratio"] = damper_ratio(snap.J[i], snap.M, t.D, dt0)
         tasks[t.name] = entry
+    rho, sigma = _hierarchy_at(spec, ctrl, np.array(spec.q0, dtype=float))
     return Report(spec.name, spec.method, dt0, spec.damping_limit, worst.spectral_radius,
                   worst.spectral_radius <= 1 + RADIUS_TOL, worst, dt_max, tasks, results,
-                  time.perf_counter() - wall0)
+                  time.perf_counter() - wall0, rho, sigma)
+
+
+def _hierarchy_at(spec: Spec, ctrl, q: np.ndarray) -> tuple[float, float]:
+    """(rho, sigma) of one step of the hold at q (diag slots conditioning, hierarchy_valve)."""
+    from tankctl.spec.model import diag_layout
+
+    xd, state = _hold_inputs(ctrl, q, None)
+    _, _, diag = ctrl.step(q, np.zeros(spec.n), xd, spec.sample_time_s, state)
+    at = {s.name: s.offset for s in diag_layout(spec)}
+    return float(diag[at["conditioning"]]), float(diag[at["hierarchy_valve"]])
 
 
 def quick_warning(spec: Spec, ctrl, backend: str = "generated") -> str | None:
@@ -320,7 +347,10 @@ def quick_warning(spec: Spec, ctrl, backend: str = "generated") -> str | None:
     full analysis (with `backend`) only if that is unstable."""
     worst = max(radius(spec, ctrl, np.array(spec.q0, dtype=float), E) for _, E in _modes(spec))
     if worst <= 1 + RADIUS_TOL:
-        return None
+        rho, sigma = _hierarchy_at(spec, ctrl, np.array(spec.q0, dtype=float))
+        return None if sigma >= 1.0 else Report(
+            spec.name, spec.method, spec.sample_time_s, spec.damping_limit, worst, True, None, 0.0, {},
+            conditioning_q0=rho, hierarchy_valve_q0=sigma).warning()
     return check(spec, backend=backend, along_scenario=False, progress=False).warning()
 
 

@@ -14,7 +14,7 @@ from tankctl.errors import TankctlError
 from tankctl.spec.load import load_spec
 
 from ..simulate import Run
-from ..studies import _methods, report
+from ..studies import _methods, check_duration, report
 from .loop import FR3_TAU_RATE_MAX_NM_S, ProtocolTrace, run_torque_loop
 from .report import protocol_figures, protocol_markdown, summarize_protocol, write_trace
 from .server import sim_server
@@ -75,6 +75,7 @@ def main_franka(spec_name_or_path, method: str, duration: float | None, sim: boo
     `simulate` each law on franky-sim's MJCF without the protocol and tabulate the difference.
     `max_torque_rate` [Nm/s]: default off with `sim`, libfranka's 1000 on a real arm."""
     methods = _methods(method)
+    check_duration(load_spec(spec_name_or_path), duration)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     if not sim:

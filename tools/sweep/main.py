@@ -116,9 +116,10 @@ def main_sweep(spec_name_or_path: str | None, plants: int, perturb: float, metho
     from tankctl.spec.load import load_spec, parse_spec
 
     from ..plant.config import plant_of
-    from ..studies import _methods
+    from ..studies import _methods, check_duration
 
     spec = load_spec(spec_name_or_path)
+    check_duration(spec, duration)
     methods = _methods(method)
     overrides = {k: v for k, v in (plant_overrides or {}).items() if k != "exact"}
     if (plant_overrides or {}).get("exact"):  # ignore the spec's plant section
