@@ -23,9 +23,12 @@ class CompiledController:
 
     WARN_SINGULAR = 6  # a warning: outputs valid (see the generated header)
 
-    def __init__(self, library: Path, name: str, nq: int, nxd: int, nstate: int, ndiag: int):
+    def __init__(self, library: Path, name: str, nq: int, nxd: int, nstate: int, ndiag: int,
+                 param_slots: dict[str, tuple[int, int]] | None = None):
         self.library, self.name = Path(library), name
         self.nq, self.nxd, self.nstate, self.ndiag = nq, nxd, nstate, ndiag
+        self.param_slots = dict(param_slots or {})  # name -> (offset, size)
+        self.nparams = sum(size for _, size in self.param_slots.values())
         try:
             # RTLD_LOCAL: two controllers in one process keep their symbols apart.
             self._lib = ctypes.CDLL(str(self.library), mode=ctypes.RTLD_LOCAL)
@@ -33,6 +36,9 @@ class CompiledController:
             self._step = getattr(self._lib, f"{name}_step")
             self._status = getattr(self._lib, f"{name}_status_string")
             self._task_values = getattr(self._lib, f"{name}_task_values")
+            self._default_params = getattr(self._lib, f"{name}_default_params")
+            self._check_params = getattr(self._lib, f"{name}_check_params")
+            self._params_error = getattr(self._lib, f"{name}_params_error")
         except (OSError, AttributeError) as exc:
             raise TankctlError(f"cannot load controller {name!r} from {self.library}: {exc}") from None
         # void* arguments: passing an array's address (an int) is the cheapest ctypes path.
@@ -41,16 +47,57 @@ class CompiledController:
         for fn in (self._init, self._task_values):
             fn.argtypes = [vp, vp]
             fn.restype = ctypes.c_int
-        self._step.argtypes = [vp, vp, vp, ctypes.c_double, vp, vp, vp]
+        self._step.argtypes = [vp, vp, vp, ctypes.c_double, vp, vp, vp, vp]
         self._step.restype = ctypes.c_int
+        self._default_params.argtypes = [vp]
+        self._default_params.restype = None
+        self._check_params.argtypes = [vp]
+        self._check_params.restype = ctypes.c_int
+        self._params_error.argtypes = [ctypes.c_int]
+        self._params_error.restype = ctypes.c_char_p
         self._status.argtypes = [ctypes.c_int]
         self._status.restype = ctypes.c_char_p
 
     @classmethod
     def from_spec(cls, library: Path, spec) -> "CompiledController":
-        from tankctl.spec.model import diag_layout, layout_size, state_layout, xd_layout
+        from tankctl.spec.model import diag_layout, layout_size, params_layout, state_layout, xd_layout
 
-        return cls(library, spec.name, spec.n, *(layout_size(f(spec)) for f in (xd_layout, state_layout, diag_layout)))
+        slots = {s.name: (s.offset, s.size) for s in params_layout(spec)}
+        return cls(library, spec.name, spec.n, *(layout_size(f(spec)) for f in (xd_layout, state_layout, diag_layout)),
+                   param_slots=slots)
+
+    # ------------------------------------------------------------ runtime parameters
+
+    def default_params(self) -> np.ndarray:
+        """NAME_default_params: the spec's values."""
+        p = np.zeros(self.nparams)
+        self._default_params(p.ctypes.data)
+        return p
+
+    def params(self, base=None, **values) -> np.ndarray:
+        """A parameter vector: `base` (default: the spec's values) with entries set by name,
+        e.g. params(K_x2=200.0, D_x2=28.3, rate_limit_x1=0.1). Matrices as nested lists or
+        arrays (row-major). Checked: raises on an unknown name, a wrong size or a value that
+        fails NAME_check_params."""
+        p = self.default_params() if base is None else self._vec(base, self.nparams, "params").copy()
+        for name, value in values.items():
+            if name not in self.param_slots:
+                raise TankctlError(f"params: unknown parameter {name!r}; valid: {', '.join(self.param_slots)}")
+            off, size = self.param_slots[name]
+            v = np.asarray(value, dtype=np.float64).reshape(-1)
+            if v.size != size:
+                raise TankctlError(f"params: {name} takes {size} values, got {v.size}")
+            p[off:off + size] = v
+        code, msg = self.check_params(p)
+        if code:
+            raise TankctlError(f"params: {msg}")
+        return p
+
+    def check_params(self, params) -> tuple[int, str]:
+        """(0, "ok") or (1 + index of the first bad entry, "NAME: rule")."""
+        p = self._vec(params, self.nparams, "params")
+        code = int(self._check_params(p.ctypes.data))
+        return code, self._params_error(code).decode()
 
     def status_string(self, status: int) -> str:
         return self._status(int(status)).decode()
@@ -78,26 +125,30 @@ class CompiledController:
         """x(q) in the xd layout: the set-point that holds the current pose."""
         return self._q_to_vector(self._task_values, q, self.nxd, "q")
 
-    def step_raw(self, q, dq, xd, dt: float, state: np.ndarray, tau: np.ndarray, diag: np.ndarray | None) -> int:
+    def step_raw(self, q, dq, xd, dt: float, state: np.ndarray, tau: np.ndarray, diag: np.ndarray | None,
+                 params: np.ndarray | None = None) -> int:
         """The C call itself: state updated in place, tau and diag written; returns the status.
 
         Arrays must be C-contiguous float64 of the right sizes (not checked: this is the
-        fast path; `step` checks)."""
-        return self._step(q.ctypes.data, dq.ctypes.data, xd.ctypes.data, dt, state.ctypes.data,
+        fast path; `step` checks). params None: the spec's values."""
+        return self._step(q.ctypes.data, dq.ctypes.data, xd.ctypes.data, dt,
+                          None if params is None else params.ctypes.data, state.ctypes.data,
                           tau.ctypes.data, None if diag is None else diag.ctypes.data)
 
     def buffers(self, state: np.ndarray | None = None) -> "StepBuffers":
         """Preallocated arrays bound to this controller: the fastest loop from Python."""
         return StepBuffers(self, state)
 
-    def step(self, q, dq, xd, dt: float, state) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def step(self, q, dq, xd, dt: float, state, params=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(tau, next_state, diag); the given state is not modified. Raises on an error status;
-        the warning WARN_SINGULAR is left in `last_status` (diag has conditioning and sigma)."""
+        the warning WARN_SINGULAR is left in `last_status` (diag has conditioning and sigma).
+        params: a vector (see `params`) or None (the spec's values)."""
         q, dq = self._vec(q, self.nq, "q"), self._vec(dq, self.nq, "dq")
         xd = self._vec(xd, self.nxd, "xd")
+        p = None if params is None else self._vec(params, self.nparams, "params")
         nxt = self._vec(state, self.nstate, "state").copy()
         tau, diag = np.zeros(self.nq), np.zeros(self.ndiag)
-        status = self.step_raw(q, dq, xd, dt, nxt, tau, diag)
+        status = self.step_raw(q, dq, xd, dt, nxt, tau, diag, p)
         self.last_status = status
         if status and status != self.WARN_SINGULAR:
             err = ControllerStatusError(status, self.status_string(status))
@@ -109,7 +160,8 @@ class CompiledController:
 class StepBuffers:
     """q, dq, xd, state, tau, diag arrays with their addresses resolved once.
 
-    Write the inputs in place (`buf.q[:] = ...`), call `buf.step(dt)`, read `buf.tau`.
+    Write the inputs in place (`buf.q[:] = ...`, `buf.params[...] = ...`), call `buf.step(dt)`,
+    read `buf.tau`.
     """
 
     def __init__(self, ctrl: CompiledController, state: np.ndarray | None = None):
@@ -118,10 +170,11 @@ class StepBuffers:
         self.xd = np.zeros(ctrl.nxd)
         self.state = np.zeros(ctrl.nstate) if state is None else np.array(state, dtype=np.float64)
         self.tau, self.diag = np.zeros(ctrl.nq), np.zeros(ctrl.ndiag)
-        self._args = [a.ctypes.data for a in (self.q, self.dq, self.xd)]
+        self.params = ctrl.default_params()  # edit in place to tune (NAME_check_params runs each step)
+        self._args = [a.ctypes.data for a in (self.q, self.dq, self.xd, self.params)]
         self._out = [a.ctypes.data for a in (self.state, self.tau, self.diag)]
         self._fn = ctrl._step
 
     def step(self, dt: float) -> int:
         a, o = self._args, self._out
-        return self._fn(a[0], a[1], a[2], dt, o[0], o[1], o[2])
+        return self._fn(a[0], a[1], a[2], dt, a[3], o[0], o[1], o[2])

@@ -16,7 +16,7 @@ from pathlib import Path
 import casadi as ca
 
 from .. import __version__
-from ..spec.model import Slot, Spec, diag_layout, layout_size, state_layout, xd_layout
+from ..spec.model import PARAM_RULES, Slot, Spec, diag_layout, layout_size, params_layout, state_layout, xd_layout
 from ..symbolic.laws import LawFunctions
 
 STATUS = (
@@ -27,6 +27,7 @@ STATUS = (
     ("ERR_BAD_STATE", "the tank energy state[0] is below E_min (or negative)"),
     ("ERR_NONFINITE_OUTPUT", "the control law produced NaN or Inf"),
     ("WARN_SINGULAR", "warning: near-singular task hierarchy, hierarchy (partly) ceded; tau and state are valid"),
+    ("ERR_BAD_PARAMS", "the parameter vector fails NAME_check_params (its code names the first bad entry)"),
 )
 
 
@@ -73,8 +74,8 @@ def _layout_doc(prefix: str, kind: str, slots: tuple[Slot, ...]) -> str:
 def _header(spec: Spec, n_q: int) -> str:
     P = spec.name.upper()
     p = spec.name
-    xd, st, dg = xd_layout(spec), state_layout(spec), diag_layout(spec)
-    status = "\n".join(f"#define {P}_{code} {k}  /* {doc} */" for k, (code, doc) in enumerate(STATUS))
+    xd, st, dg, pr = xd_layout(spec), state_layout(spec), diag_layout(spec), params_layout(spec)
+    status = "\n".join(f"#define {P}_{code} {k}  /* {doc.replace('NAME', p)} */" for k, (code, doc) in enumerate(STATUS))
     tank = spec.tank
     tank_doc = (
         f" * Tank: E0 = {tank.E0} J, E_min = {tank.E_min} J, E_max = {tank.E_max} J, "
@@ -102,13 +103,16 @@ extern "C" {{
 #define {P}_NXD {layout_size(xd)}        /* desired-value vector xd */
 #define {P}_NSTATE {layout_size(st)}     /* controller state */
 #define {P}_NDIAG {layout_size(dg)}      /* diagnostics */
+#define {P}_NPARAMS {layout_size(pr)}    /* runtime parameters */
 #define {P}_METHOD "{spec.method}"
 #define {P}_SPEC_SHA256 "{spec.sha256}"
 
-/* Status codes returned by {p}_init and {p}_step. Codes 1-5 are errors (fallback
+/* Status codes returned by {p}_init and {p}_step. Codes 1-5 and 7 are errors (fallback
  * torque, state untouched); {P}_WARN_SINGULAR is a warning: tau and state were written
  * and are valid (see diag conditioning / hierarchy_valve). */
 {status}
+
+{_layout_doc(P, "PARAM", pr)}
 
 {_layout_doc(P, "XD", xd)}
 
@@ -120,8 +124,23 @@ extern "C" {{
  * x_hat = x(q0)). Returns {P}_OK, {P}_ERR_NULL or {P}_ERR_NONFINITE_INPUT. */
 int {p}_init(const double *q0, double *state);
 
-/* One control step. Reads q, dq, xd, dt and state; writes tau[{P}_NQ], updates state in
- * place and, if diag is not NULL, writes diag[{P}_NDIAG].
+/* The spec's values of the runtime parameters: params[{P}_NPARAMS]. */
+void {p}_default_params(double *params);
+
+/* 0 if params[{P}_NPARAMS] is valid, else 1 + the index (in layout order) of the first bad
+ * entry; {p}_params_error names it and the rule. Rules: K and D symmetric positive definite
+ * (saturated tasks: the diagonal of K > 0; orientation: k > 0, K = k I), saturation > 0,
+ * K_P >= 0, beta in [0, 1], E_min > 0, E_max > E_min, delta_alpha >= 0, rate limits and
+ * time constants >= 0 (0: off), singular_threshold in (0, 0.5), damping_limit in (0, 2) or
+ * 0 (off); every entry finite. */
+int {p}_check_params(const double *params);
+
+/* A static string naming the entry and the rule of a {p}_check_params code. */
+const char *{p}_params_error(int code);
+
+/* One control step. Reads q, dq, xd, dt, params (NULL: the spec's values) and state;
+ * writes tau[{P}_NQ], updates state in place and, if diag is not NULL, writes diag[{P}_NDIAG].
+ * params that fail {p}_check_params give {P}_ERR_BAD_PARAMS (fallback torque, state untouched).
  * On an error status (1-5) the state is left unchanged, diag (if given) is zeroed, and
  * tau holds the fallback torque: gravity compensation g(q) when q is finite, else zeros.
  * Near a singular hierarchy (diag conditioning rho < 2 eps, eps = {spec.singular_threshold:g})
@@ -130,7 +149,7 @@ int {p}_init(const double *q0, double *state);
  * (Gravity compensation alone is passive: it injects no energy, so the robot coasts
  * and any damping in the stack or the environment brings it to rest.) */
 int {p}_step(const double *q, const double *dq, const double *xd, double dt,
-             double *state, double *tau, double *diag);
+             const double *params, double *state, double *tau, double *diag);
 
 /* The current task values at q, in the xd layout (orientation: R(q) row-major):
  * set xd to this at start-up to hold the current pose. Returns {P}_OK,
@@ -148,14 +167,44 @@ const char *{p}_status_string(int status);
 """
 
 
+def _c_check(spec: Spec) -> str:
+    """The body of NAME_check_params: one test per entry of the layout, in order."""
+    P, p = spec.name.upper(), spec.name
+    lines = [f"  for (i = 0; i < {P}_NPARAMS; ++i)", f"    if (!isfinite(params[i])) break;"]
+    lines.append(f"  if (i < {P}_NPARAMS) {{")
+    pr = params_layout(spec)
+    for k, s in enumerate(pr):
+        lines.append(f"    if (i < {s.offset + s.size}) return {k + 1};")
+    lines.append("  }")
+    e_min = next((s.offset for s in pr if s.name == "E_min"), None)
+    for k, s in enumerate(pr):
+        o = s.offset
+        if s.rule == "spd":
+            m = int(round(s.size ** 0.5))
+            test = f"!{p}_spd(params + {o}, {m})"
+        else:
+            cond = {"positive": "params[{o}] > 0.0", "nonneg": "params[{o}] >= 0.0",
+                    "unit": "params[{o}] >= 0.0 && params[{o}] <= 1.0",
+                    "half_open": "params[{o}] > 0.0 && params[{o}] < 0.5",
+                    "limit_or_off": "params[{o}] == 0.0 || (params[{o}] > 0.0 && params[{o}] < 2.0)",
+                    "above_E_min": f"params[{{o}}] > params[{e_min}]"}[s.rule]
+            test = " || ".join(f"!({cond.format(o=o + j)})" for j in range(s.size))
+        lines.append(f"  if ({test}) return {k + 1};  /* {s.name} */")
+    lines.append("  return 0;")
+    return "\n".join(lines)
+
+
 def _wrapper(spec: Spec, law: LawFunctions, n_q: int) -> str:
     P, p = spec.name.upper(), spec.name
+    pr = params_layout(spec)
+    defaults = ", ".join(repr(v) for s in pr for v in s.default)
+    perr = "\n".join(f'    case {k + 1}: return "{s.name}: {PARAM_RULES[s.rule]}";' for k, s in enumerate(pr))
     step, init, grav = law.step, law.init, law.gravity
-    e_min = spec.tank.E_min if (spec.tank and spec.method != "classical") else None
+    e_min = next((s.offset for s in pr if s.name == "E_min"), None)
     state_check = (
-        f"  if (!(state[0] >= {e_min!r})) return {P}_ERR_BAD_STATE;\n" if e_min is not None else ""
+        f"  if (!(state[0] >= params[{e_min}])) return {P}_ERR_BAD_STATE;\n" if e_min is not None else ""
     )
-    cases = "\n".join(f'    case {k}: return "{doc}";' for k, (_, doc) in enumerate(STATUS))
+    cases = "\n".join(f'    case {k}: return "{doc.replace("NAME", p)}";' for k, (_, doc) in enumerate(STATUS))
     iw = lambda f: max(1, f.sz_iw())  # noqa: E731
     w = lambda f: max(1, f.sz_w())  # noqa: E731
     return f"""
@@ -185,8 +234,50 @@ static void {p}_fallback(const double *q, double *tau) {{
   for (i = 0; i < {P}_NQ; ++i) tau[i] = 0.0;
 }}
 
+static const double {p}_defaults[{P}_NPARAMS] = {{{defaults}}};
+
+void {p}_default_params(double *params) {{
+  int i;
+  for (i = 0; i < {P}_NPARAMS; ++i) params[i] = {p}_defaults[i];
+}}
+
+/* a (row-major m x m, m <= 9) symmetric to rounding and positive definite (Cholesky). */
+static int {p}_spd(const double *a, int m) {{
+  double L[81];
+  int i, j, k;
+  for (i = 0; i < m; ++i)
+    for (j = 0; j < i; ++j)
+      if (fabs(a[i * m + j] - a[j * m + i]) > 1e-12 * (fabs(a[i * m + j]) + fabs(a[j * m + i]))) return 0;
+  for (j = 0; j < m; ++j) {{
+    double s = a[j * m + j];
+    for (k = 0; k < j; ++k) s -= L[j * m + k] * L[j * m + k];
+    if (!(s > 0.0)) return 0;
+    L[j * m + j] = sqrt(s);
+    for (i = j + 1; i < m; ++i) {{
+      double t = a[i * m + j];
+      for (k = 0; k < j; ++k) t -= L[i * m + k] * L[j * m + k];
+      L[i * m + j] = t / L[j * m + j];
+    }}
+  }}
+  return 1;
+}}
+
+int {p}_check_params(const double *params) {{
+  int i;
+  if (params == 0) return 0;
+{_c_check(spec)}
+}}
+
+const char *{p}_params_error(int code) {{
+  switch (code) {{
+    case 0: return "ok";
+{perr}
+    default: return "unknown parameter code";
+  }}
+}}
+
 static int {p}_check_inputs(const double *q, const double *dq, const double *xd, double dt,
-                            const double *state) {{
+                            const double *params, const double *state) {{
   if (!{p}_all_finite(q, {P}_NQ) || !{p}_all_finite(dq, {P}_NQ) ||
       !{p}_all_finite(xd, {P}_NXD) || !{p}_all_finite(state, {P}_NSTATE))
     return {P}_ERR_NONFINITE_INPUT;
@@ -221,8 +312,8 @@ int {p}_task_values(const double *q, double *xd) {{
 }}
 
 int {p}_step(const double *q, const double *dq, const double *xd, double dt,
-             double *state, double *tau, double *diag) {{
-  const casadi_real *arg[5];
+             const double *params, double *state, double *tau, double *diag) {{
+  const casadi_real *arg[6];
   casadi_real *res[3];
   casadi_int iw[{iw(step)}];
   casadi_real w[{w(step)}];
@@ -234,12 +325,18 @@ int {p}_step(const double *q, const double *dq, const double *xd, double dt,
     status = {P}_ERR_NULL;
     goto fail;
   }}
-  status = {p}_check_inputs(q, dq, xd, dt, state);
+  if (params == 0) params = {p}_defaults;
+  else if ({p}_check_params(params) != 0) {{
+    {p}_fallback(q, tau);
+    status = {P}_ERR_BAD_PARAMS;
+    goto fail;
+  }}
+  status = {p}_check_inputs(q, dq, xd, dt, params, state);
   if (status != {P}_OK) {{
     {p}_fallback(q, tau);
     goto fail;
   }}
-  arg[0] = q; arg[1] = dq; arg[2] = xd; arg[3] = &dt; arg[4] = state;
+  arg[0] = q; arg[1] = dq; arg[2] = xd; arg[3] = &dt; arg[4] = params; arg[5] = state;
   res[0] = tau_new; res[1] = state_new; res[2] = diag_new;
   {p}_kernel_step(arg, res, iw, w, 0);
   if (!{p}_all_finite(tau_new, {P}_NQ) || !{p}_all_finite(state_new, {P}_NSTATE) ||

@@ -201,8 +201,15 @@ def _parse_task(raw: dict, k: int, robot: Robot, method: str) -> Task:
     beta = float(raw.get("beta", 0.0))
     if not (0.0 <= beta <= 1.0):
         raise SpecError(f"{f}.beta", raw.get("beta"), "a damping refill coefficient in [0, 1]")
+    shaping = raw.get("shaping", {})
+    shape = {}
+    for key in ("rate_limit", "time_constant"):
+        v = float(shaping.get(key, 0.0))
+        if not math.isfinite(v) or v < 0:
+            raise SpecError(f"{f}.shaping.{key}", shaping.get(key), "a number >= 0 (0: off)")
+        shape[key] = v
     return Task(raw["name"], kind, frame, joint, axes, K, D, saturation,
-                None if K_P is None else float(K_P), beta)
+                None if K_P is None else float(K_P), beta, **shape)
 
 
 def _parse_tank(raw: dict | None, method: str) -> Tank | None:

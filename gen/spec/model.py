@@ -46,6 +46,9 @@ class Task:
     saturation: float | None  # bound on the elastic force [N or Nm]; None = unsaturated
     K_P: float | None  # previous method drift gain [1/s]
     beta: float  # damping refill coefficient in [0, 1]
+    # Set-point shaping (control-step.md, "Set-point shaping"); 0 = off.
+    rate_limit: float = 0.0  # [m/s, rad/s; orientation: rad/s along the geodesic]
+    time_constant: float = 0.0  # first-order filter [s]
 
     @property
     def dim(self) -> int:
@@ -168,9 +171,28 @@ def state_layout(spec: Spec) -> tuple[Slot, ...]:
                 slots.append((f"{t.name}_hat", 9, "1", f"R_hat of task {t.name}, row-major"))
             else:
                 slots.append((f"{t.name}_hat", t.dim, _task_unit(t), f"x_hat of task {t.name}"))
+    slots += _tuning_state(spec)
     if settles(spec):
         slots += _settle_state(spec)
     return _pack(slots)
+
+
+def pays_stiffness(spec: Spec) -> bool:
+    """Whether stiffness changes are paid through the tank (K_used in the state)."""
+    return spec.method != "classical"
+
+
+def _tuning_state(spec: Spec) -> list[tuple[str, int, str, str]]:
+    """The stiffness in use (tank-paid laws) and the shaped set-point of each task."""
+    slots = []
+    if pays_stiffness(spec):
+        for t in spec.tasks:
+            slots.append((f"K_used_{t.name}", stiffness_size(t), "as K", f"stiffness in use of task {t.name} (K layout)"))
+            if t.saturation is not None:
+                slots.append((f"saturation_used_{t.name}", 1, "N or Nm", f"saturation bound in use of task {t.name}"))
+    for t in spec.tasks:
+        slots.append((f"setpoint_{t.name}", t.xd_size, "as xd", f"shaped set-point of task {t.name} (xd layout)"))
+    return slots
 
 
 def settles(spec: Spec) -> bool:
@@ -220,6 +242,13 @@ def diag_layout(spec: Spec) -> tuple[Slot, ...]:
             slots.append((f"err_{t.name}", 1, "rad", f"rotation angle between R and R_d of {t.name}"))
         else:
             slots.append((f"err_{t.name}", t.dim, _task_unit(t), f"x - x_d of task {t.name}"))
+    for t in spec.tasks:
+        slots.append((f"stiffness_{t.name}", 1, "N/m or Nm/rad",
+                      f"mean diagonal of the stiffness in use of task {t.name} (tank-paid laws: moves toward the requested one)"))
+    slots.append(("stiffness_blend", 1, "1",
+                  "fraction of the requested stiffness change made this step (1: all of it, or none requested)"))
+    for t in spec.tasks:
+        slots.append((f"setpoint_{t.name}", t.xd_size, "as xd", f"shaped set-point of task {t.name} used this step"))
     if settles(spec):
         slots += SETTLE_DIAG
     return _pack(slots)
@@ -227,3 +256,100 @@ def diag_layout(spec: Spec) -> tuple[Slot, ...]:
 
 def layout_size(slots: tuple[Slot, ...]) -> int:
     return sum(s.size for s in slots)
+
+
+# ---------------------------------------------------------------- runtime parameters
+#
+# The parameter vector of NAME_step (NAME_NPARAMS doubles). Each entry is a ParamSlot: its
+# name, size, unit, doc, the spec's value (the default) and the rule NAME_check_params
+# applies. To add parameters (e.g. a new option of the step), append entries in
+# `_param_entries`: the layout macros, NAME_default_params, NAME_check_params (C) and the
+# reference's check follow from the list.
+
+# Check rules (the C check and tankctl.tools.reference.params implement each):
+PARAM_RULES = {
+    "spd": "symmetric positive definite (row-major m x m)",
+    "positive": "every entry > 0",
+    "nonneg": "every entry >= 0",
+    "unit": "in [0, 1]",
+    "half_open": "in (0, 0.5)",
+    "limit_or_off": "in (0, 2), or 0 (off)",
+    "above_E_min": "> E_min",
+}
+
+
+@dataclass(frozen=True)
+class ParamSlot:
+    name: str
+    offset: int
+    size: int
+    unit: str
+    doc: str
+    default: tuple[float, ...]
+    rule: str  # a key of PARAM_RULES
+
+
+def stiffness_size(task: Task) -> int:
+    """Entries of K in the parameter vector: orientation k; saturated (diagonal) K its
+    diagonal; else the full row-major m x m."""
+    if task.type == "orientation":
+        return 1
+    return task.dim if task.saturation is not None else task.dim**2
+
+
+def stiffness_entries(task: Task) -> tuple[float, ...]:
+    """K of the spec in its parameter layout (stiffness_size entries)."""
+    if task.type == "orientation":
+        return (float(task.K[0, 0]),)
+    if task.saturation is not None:
+        return tuple(float(v) for v in np.diag(task.K))
+    return tuple(float(v) for v in task.K.reshape(-1))
+
+
+def _param_entries(spec: Spec) -> list[tuple[str, int, str, str, tuple[float, ...], str]]:
+    out = []
+    tank_law = spec.method != "classical"
+    for k, t in enumerate(spec.tasks):
+        kunit = "Nm/rad" if t.type == "orientation" else ("N/m" if t.type == "position" else "Nm/rad")
+        krule = "positive" if stiffness_size(t) != t.dim**2 or t.dim == 1 else "spd"
+        what = "k (K = k I)" if t.type == "orientation" else ("diagonal of K" if t.saturation is not None else "K, row-major")
+        out.append((f"K_{t.name}", stiffness_size(t), kunit, f"stiffness of task {t.name}: {what}",
+                    stiffness_entries(t), krule))
+        out.append((f"D_{t.name}", t.dim**2, kunit.replace("/", "s/"), f"damping of task {t.name}, row-major",
+                    tuple(float(v) for v in t.D.reshape(-1)), "spd"))
+        if t.saturation is not None:
+            out.append((f"saturation_{t.name}", 1, "N or Nm", f"bound on the elastic force of task {t.name}",
+                        (float(t.saturation),), "positive"))
+        if spec.method == "previous" and k > 0:
+            out.append((f"K_P_{t.name}", 1, "1/s", f"drift gain of task {t.name}", (float(t.K_P),), "nonneg"))
+        if tank_law:
+            out.append((f"beta_{t.name}", 1, "1", f"damping refill of task {t.name}", (float(t.beta),), "unit"))
+        out.append((f"rate_limit_{t.name}", 1, "m/s or rad/s", f"set-point rate limit of task {t.name} (0: off)",
+                    (float(t.rate_limit),), "nonneg"))
+        out.append((f"time_constant_{t.name}", 1, "s", f"set-point filter time constant of task {t.name} (0: off)",
+                    (float(t.time_constant),), "nonneg"))
+    if tank_law:
+        tank = spec.tank
+        out.append(("E_min", 1, "J", "tank lower limit", (tank.E_min,), "positive"))
+        out.append(("E_max", 1, "J", "tank overflow level", (tank.E_max,), "above_E_min"))
+        out.append(("delta_alpha", 1, "J", "width of the valve's smoothing layer", (tank.delta_alpha,), "nonneg"))
+    out.append(("singular_threshold", 1, "1", "epsilon of the singularity valve", (spec.singular_threshold,), "half_open"))
+    out.append(("damping_limit", 1, "1", "bound on each task's sampled damper ratio (0: off)",
+                (0.0 if spec.damping_limit is None else spec.damping_limit,), "limit_or_off"))
+    return out
+
+
+def params_layout(spec: Spec) -> tuple[ParamSlot, ...]:
+    """Runtime parameters: per task K, D, saturation, K_P, beta and set-point shaping; the
+    tank's E_min, E_max, delta_alpha; the singularity threshold; the damping limit."""
+    out, k = [], 0
+    for name, size, unit, doc, default, rule in _param_entries(spec):
+        assert len(default) == size and rule in PARAM_RULES, name
+        out.append(ParamSlot(name, k, size, unit, doc, default, rule))
+        k += size
+    return tuple(out)
+
+
+def default_params(spec: Spec) -> np.ndarray:
+    """The spec's values in the parameter layout."""
+    return np.array([v for s in params_layout(spec) for v in s.default], dtype=float)

@@ -135,6 +135,15 @@ SCHEMA: dict = {
                     "saturation": {**_number, "description": "bound on the elastic force, per element (norm for orientation) [N or Nm]"},
                     "K_P": {**_number, "description": "previous method drift gain [1/s]"},
                     "beta": {**_number, "description": "damping refill coefficient in [0, 1] (default 0)"},
+                    "shaping": {
+                        "type": "object",
+                        "additionalProperties": False,
+                        "description": "set-point shaping inside the step (defaults of the runtime parameters; 0 = off)",
+                        "properties": {
+                            "rate_limit": {**_number, "description": "largest set-point speed [m/s, rad/s; orientation: rad/s along the geodesic]"},
+                            "time_constant": {**_number, "description": "first-order filter time constant [s]"},
+                        },
+                    },
                 },
             },
         },

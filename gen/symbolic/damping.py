@@ -12,22 +12,17 @@ from __future__ import annotations
 
 import casadi as ca
 
-from ..spec.model import Task
 
 
-def limited_damping(tasks: tuple[Task, ...], mobility: list[ca.SX], dt: ca.SX,
-                    limit: float | None) -> tuple[list[ca.SX], list[ca.SX]]:
-    """Per task the damping matrix in use [Ns/m, Nms/rad] and its factor in (0, 1]."""
-    Ds, scales = [], []
-    for t, X in zip(tasks, mobility):
-        D = ca.SX(ca.DM(t.D))
-        if limit is None:
-            Ds.append(D)
-            scales.append(ca.SX(1.0))
-            continue
+def limited_damping(Ds: list[ca.SX], mobility: list[ca.SX], dt: ca.SX,
+                    limit: ca.SX) -> tuple[list[ca.SX], list[ca.SX]]:
+    """Per task the damping matrix in use [Ns/m, Nms/rad] and its factor in (0, 1]
+    (limit <= 0: off)."""
+    out, scales = [], []
+    for D, X in zip(Ds, mobility):
         A = X @ D
         ratio = dt * ca.sqrt(ca.sum1(ca.sum2(A * A.T)))  # dt sqrt(tr((X D)^2))
-        f = ca.if_else(ratio > limit, limit / ratio, 1.0)
-        Ds.append(f * D)
+        f = ca.if_else(ca.logic_and(limit > 0, ratio > limit), limit / ratio, 1.0)
+        out.append(f * D)
         scales.append(f)
-    return Ds, scales
+    return out, scales

@@ -1,7 +1,8 @@
-"""The three control laws as CasADi SX Functions: step(q, dq, xd, dt, state) -> (tau, state+, diag).
+"""The three control laws as CasADi SX Functions: step(q, dq, xd, dt, params, state) -> (tau, state+, diag).
 
-Exactly the step of tools/docs/control-step.md. Gains and tank parameters are constants
-of the generated code; q, dq, xd, dt and the state are inputs.
+Exactly the step of tools/docs/control-step.md. Gains, tank parameters and options are
+the runtime parameter vector (layout params_layout), an input like q, dq, xd, dt and the
+state: the spec's values are only its defaults.
 """
 
 from __future__ import annotations
@@ -13,8 +14,10 @@ import casadi as ca
 
 from ..bridge.primitives import Primitives, robot_primitives
 from ..robots import Robot
-from ..spec.model import Spec, Task, diag_layout, layout_size, settles, state_layout, xd_layout
+from ..spec.model import (Spec, Task, diag_layout, layout_size, params_layout, pays_stiffness, settles,
+                          state_layout, xd_layout)
 from . import settle as st
+from . import tuning as tn
 from .damping import limited_damping
 from .hierarchy import hierarchy
 from .linalg import so3_exp, vex
@@ -23,21 +26,19 @@ from .tasks import desired_slice, elastic, task_kinematics
 
 @dataclass
 class LawFunctions:
-    step: ca.Function  # (q, dq, xd, dt, state) -> (tau, state_next, diag)
+    step: ca.Function  # (q, dq, xd, dt, params, state) -> (tau, state_next, diag)
     init: ca.Function  # (q0) -> state0
     gravity: ca.Function  # (q) -> g, the fallback torque
     task_values: ca.Function  # (q) -> x(q) in the xd layout (to hold the current pose)
 
 
-def _valve(E: ca.SX, E_min: float, delta: float) -> ca.SX:
-    """alpha(E_t) of (15)."""
-    if delta == 0:
-        return ca.if_else(E <= E_min, 0.0, 1.0)
+def _valve(E: ca.SX, E_min: ca.SX, delta: ca.SX) -> ca.SX:
+    """alpha(E_t) of (15) (delta = 0: a step at E_min)."""
     smooth = 0.5 * (1.0 - ca.cos(math.pi * (E - E_min) / delta))
     return ca.if_else(E <= E_min, 0.0, ca.if_else(E < E_min + delta, smooth, 1.0))
 
 
-def _sigma(rho: ca.SX, eps: float) -> ca.SX:
+def _sigma(rho: ca.SX, eps: ca.SX) -> ca.SX:
     """Singularity valve: 0 for rho <= eps, 1 for rho >= 2 eps, a cosine blend between (NaN -> 0)."""
     smooth = 0.5 * (1.0 - ca.cos(math.pi * (rho - eps) / eps))
     return ca.if_else(rho >= 2 * eps, 1.0, ca.if_else(rho > eps, smooth, 0.0))
@@ -63,6 +64,10 @@ def build_law(spec: Spec, robot: Robot, prim: Primitives | None = None, prefix: 
     nxd, ns, nd = (layout_size(f(spec)) for f in (xd_layout, state_layout, diag_layout))
     q, dq = ca.SX.sym("q", n), ca.SX.sym("dq", n)
     xd, dt, state = ca.SX.sym("xd", nxd), ca.SX.sym("dt"), ca.SX.sym("state", ns)
+    p_sym = ca.SX.sym("params", layout_size(params_layout(spec)))
+    par = tn.Params(spec, p_sym)
+    slot = {s.name: s for s in state_layout(spec)}
+    law_n = min(s.offset for s in slot.values() if s.name.startswith(("K_used_", "setpoint_")))
 
     M, C, g = prim.M(q), prim.C(q, dq), prim.g(q)
     kin = [task_kinematics(t, robot, prim, q, dq) for t in tasks]
@@ -70,53 +75,73 @@ def build_law(spec: Spec, robot: Robot, prim: Primitives | None = None, prefix: 
     H = hierarchy(M, C, Js, [k.dJ for k in kin], dq)
     xdot = [J @ dq for J in Js]
     offs = [s.offset for s in xd_layout(spec)]
-    yd = [desired_slice(t, xd, o) for t, o in zip(tasks, offs)]
+    # Set-point shaping: the law uses the shaped set-point xs+ (state setpoint_*).
+    xs = ca.vertcat(*(tn.shaped_setpoint(t, tn.state_part(spec, state, f"setpoint_{t.name}"),
+                                         xd[o : o + t.xd_size], dt, par[f"rate_limit_{t.name}"],
+                                         par[f"time_constant_{t.name}"]) for t, o in zip(tasks, offs)))
+    yd = [desired_slice(t, xs, o) for t, o in zip(tasks, offs)]
+    requested = [par.spring(t) for t in tasks]
+    E_min = par.get("E_min")
 
+    paying = pays_stiffness(spec)
+    used = tn.used_springs(spec, state) if paying else requested
     settler = st.Settler(spec, robot, prim, q, [k.x for k in kin], state) if settles(spec) else None
-    paid = settler.settle() if settler else None
+    paid = settler.settle(used, E_min) if settler else None
     state_in = settler.law_state(paid.E) if settler else state  # the law starts from the settled E
     E = state_in[0]
+    blend = ca.SX(1.0)
+    if paying:  # move the springs toward the requested ones as far as the tank pays
+        points = [k.x for k in kin]
+        if spec.method == "previous":
+            points = points[:1] + [_hat(t, state_in, slot[f"{t.name}_hat"]) for t in tasks[1:]]
+        change = tn.stiffness_change(tasks, points, yd, used, requested, E, E_min, par["E_max"])
+        springs, blend, E = change.springs, change.blend, change.E
+        state_in = ca.vertcat(E, state_in[1:])
+    else:  # classical: changes apply directly (not passive)
+        springs = requested
     alpha, gamma, power = ca.SX(1.0), ca.SX(0.0), ca.SX(0.0)
-    state_next = ca.SX(state)
+    state_next = ca.SX(state[:law_n])
     # Springs at the true task values: the errors reported, and the forces of the
     # classical and proposed laws (the previous law re-evaluates them at x_hat).
-    FKs, Vs, errs = (list(c) for c in zip(*(elastic(t, k.x, yd[i]) for i, (t, k) in enumerate(zip(tasks, kin)))))
+    FKs, Vs, errs = (list(c) for c in zip(*(elastic(t, k.x, yd[i], springs[i])
+                                               for i, (t, k) in enumerate(zip(tasks, kin)))))
     # The damping in use: D_i, limited where the sampled damper would not be stable at dt.
-    Ds, dscales = limited_damping(tasks, H.mobility, dt, spec.damping_limit)
+    Ds, dscales = limited_damping([par.damping(t) for t in tasks], H.mobility, dt, par["damping_limit"])
     Fs = [FKs[i] - Ds[i] @ xdot[i] for i in range(len(tasks))]
     # Near a singular hierarchy (rho < 2 eps) the hierarchy is ceded smoothly: sigma -> 0
     # leaves the passive, bounded g + sum J_i^T F_i. Every branch that may be NaN at a
     # singularity sits behind an if_else (a C ternary), never behind a product.
-    sigma = _sigma(H.conditioning, spec.singular_threshold)
+    sigma = _sigma(H.conditioning, par["singular_threshold"])
     hier_ok = sigma > 0
     direct = sum((Js[i].T @ Fs[i] for i in range(len(tasks))), ca.SX.zeros(n))  # sum J_i^T F_i
 
     if spec.method == "previous":
         tau_prev, Vs, state_prev, alpha, gamma, power, kept, hats = _previous(
-            spec, kin, xdot, H, yd, state_in, dt, Fs[0], Vs[0], Ds)
+            spec, par, kin, xdot, H, yd, state_in, dt, Fs[0], Vs[0], Ds, springs)
         tau = ca.if_else(hier_ok, g + H.tau_mu + tau_prev, g + direct)
-        state_next = ca.if_else(hier_ok, state_prev, state_in)
-        ready, hat_change = ca.if_else(hier_ok, 1.0, 0.0), st.hat_change(spec, *zip(*hats), yd) if hats else 0.0
+        state_next = ca.if_else(hier_ok, state_prev, state_in[:law_n])
+        ready = ca.if_else(hier_ok, 1.0, 0.0)
+        hat_change = st.hat_change(spec, *zip(*hats), yd, springs) if hats else 0.0
         alpha, gamma, power = (ca.if_else(hier_ok, a, b) for a, b in ((alpha, 0.0), (gamma, 1.0), (power, 0.0)))
     elif spec.method == "classical":
         tau = ca.if_else(hier_ok, g + sigma * (H.tau_mu + H.projected(Fs)) + (1 - sigma) * direct, g + direct)
     else:
-        tank = spec.tank
-        alpha0 = sigma * _valve(E, tank.E_min, tank.delta_alpha)
-        P_D = sum((t.beta * _qf(Ds[i], xdot[i]) for i, t in enumerate(tasks) if t.beta > 0), ca.SX(0.0))
+        betas = [par[f"beta_{t.name}"] for t in tasks]
+        alpha0 = sigma * _valve(E, E_min, par["delta_alpha"])
+        P_D = sum((betas[i] * _qf(Ds[i], xdot[i]) for i in range(len(tasks))), ca.SX(0.0))
         P_w = sum((ca.dot(xdot[i] - H.kappa[i], Fs[i]) for i in range(1, len(tasks))), ca.SX(0.0))
         # Discrete-time guard: limit the valve so this step cannot overdraw the tank.
-        overdraw = ca.logic_and(P_w < 0, E + dt * (P_D + alpha0 * P_w) < tank.E_min)
+        overdraw = ca.logic_and(P_w < 0, E + dt * (P_D + alpha0 * P_w) < E_min)
         denom = ca.if_else(P_w < 0, -dt * P_w, 1.0)
-        alpha_lim = ca.fmin(ca.fmax((E - tank.E_min + dt * P_D) / denom, 0.0), alpha0)
+        alpha_lim = ca.fmin(ca.fmax((E - E_min + dt * P_D) / denom, 0.0), alpha0)
         alpha = ca.if_else(hier_ok, ca.if_else(overdraw, alpha_lim, alpha0), 0.0)
         power_raw = ca.if_else(hier_ok, P_D + alpha * P_w, P_D)
-        gamma = ca.if_else(ca.logic_and(E >= tank.E_max, power_raw > 0), 0.0, 1.0)
+        gamma = ca.if_else(ca.logic_and(E >= par["E_max"], power_raw > 0), 0.0, 1.0)
         power = gamma * power_raw
-        kept = sum(((1 - t.beta) * _qf(Ds[i], xdot[i]) for i, t in enumerate(tasks)), (1 - gamma) * power_raw)
+        kept = sum(((1 - betas[i]) * _qf(Ds[i], xdot[i]) for i in range(len(tasks))), (1 - gamma) * power_raw)
         ready, hat_change = ca.SX(1.0), ca.SX(0.0)
         E_next = E + dt * power
-        state_next = ca.vertcat(ca.if_else(E >= tank.E_min, ca.fmax(E_next, tank.E_min), E_next))
+        state_next = ca.vertcat(ca.if_else(E >= E_min, ca.fmax(E_next, E_min), E_next))
         # sum_i J_i^T F_i + alpha (N_i - I) J_i^T F_i
         tau = ca.if_else(hier_ok, g + sigma * H.tau_mu + direct + alpha * (H.projected(Fs) - direct), g + direct)
 
@@ -124,15 +149,21 @@ def build_law(spec: Spec, robot: Robot, prim: Primitives | None = None, prefix: 
     tank_energy = ca.SX(0.0) if spec.method == "classical" else E
     S = H.kinetic + potential + tank_energy
     rho = ca.fmax(H.conditioning, 0.0)  # NaN (exactly singular) -> 0
-    diag = ca.vertcat(S, H.kinetic, potential, tank_energy, alpha, gamma, power, rho, sigma, *Vs, *dscales, *errs)
+    stiff = [tn.mean_stiffness(t, s) for t, s in zip(tasks, springs)]
+    diag = ca.vertcat(S, H.kinetic, potential, tank_energy, alpha, gamma, power, rho, sigma, *Vs, *dscales, *errs,
+                      *stiff, blend, xs)
+    if paying:
+        state_next = ca.vertcat(state_next, *(v for s in springs for v in ((s.K,) if s.bound is None else (s.K, s.bound))))
+    state_next = ca.vertcat(state_next, xs)
     if settler:  # keep what the next call needs to settle this sample
-        state_next = ca.vertcat(state_next, settler.record(tau, xd, state_next[0] - E, dt * kept, hat_change, ready))
+        state_next = ca.vertcat(state_next, settler.record(tau, xs, springs, state_next[0] - E, dt * kept,
+                                                           hat_change, ready))
         diag = ca.vertcat(diag, paid.settled, paid.unsettled, dt * kept)
-    assert diag.shape[0] == nd and state_next.shape[0] == ns
+    assert diag.shape[0] == nd and state_next.shape[0] == ns, (diag.shape, nd, state_next.shape, ns)
 
     step = ca.Function(
-        f"{prefix}step", [q, dq, xd, dt, state], [tau, state_next, diag],
-        ["q", "dq", "xd", "dt", "state"], ["tau", "state_next", "diag"], {"cse": True},
+        f"{prefix}step", [q, dq, xd, dt, p_sym, state], [tau, state_next, diag],
+        ["q", "dq", "xd", "dt", "params", "state"], ["tau", "state_next", "diag"], {"cse": True},
     )
     # init: E0, and x_hat_i = x_i(q0) for the previous method.
     q0 = ca.SX.sym("q0", n)
@@ -141,6 +172,10 @@ def build_law(spec: Spec, robot: Robot, prim: Primitives | None = None, prefix: 
     parts = [ca.SX(E0)]
     if spec.method == "previous":
         parts += [_flat(t, k.x) for t, k in zip(tasks[1:], kin0[1:])]
+    if pays_stiffness(spec):  # the spec's springs are in use at start
+        parts += [ca.DM(s.default) for s in params_layout(spec)
+                  if s.name.startswith(("K_", "saturation_")) and not s.name.startswith("K_P_")]
+    parts += [_flat(t, k.x) for t, k in zip(tasks, kin0)]  # shaped set-points start at x(q0)
     if settles(spec):  # nothing to settle before the first call
         parts.append(ca.SX.zeros(ns - sum(p.shape[0] for p in parts)))
     init = ca.Function(f"{prefix}init", [q0], [ca.vertcat(*parts)], ["q0"], ["state0"], {"cse": True})
@@ -152,31 +187,36 @@ def build_law(spec: Spec, robot: Robot, prim: Primitives | None = None, prefix: 
     return LawFunctions(step, init, gravity, task_values)
 
 
-def _previous(spec: Spec, kin, xdot, H, yd, state, dt, F1, V1, Ds):
+def _hat(t: Task, state: ca.SX, sl) -> ca.SX:
+    """x_hat_i from its state slot (orientation: R_hat from row-major entries)."""
+    raw = state[sl.offset : sl.offset + sl.size]
+    return ca.reshape(raw, 3, 3).T if t.type == "orientation" else raw
+
+
+def _previous(spec: Spec, par, kin, xdot, H, yd, state, dt, F1, V1, Ds, springs):
     """The paper's ref. [11]: x_hat_i for i >= 2, one global tank paying exactly the activity.
 
     Task 1 uses x_1 itself (its force F1 and potential V1 come in); every lower task
     springs from x_hat_i, whose rate is the active or the inactive one for all at once.
     """
-    tasks, tank = spec.tasks, spec.tank
-    E = state[0]
+    tasks = spec.tasks
+    E, E_min = state[0], par["E_min"]
     layout = state_layout(spec)
     Vs, y_hats, rates_a, rates_i, F_a, F_i, hats = [V1], [], [], [], [], [], []
     P_act, P_inact = ca.SX(0.0), ca.SX(0.0)
     for i in range(1, len(tasks)):
         t, k = tasks[i], kin[i]
-        raw = state[layout[i].offset : layout[i].offset + layout[i].size]
+        y_hat = _hat(t, state, layout[i])
         if t.type == "orientation":
-            y_hat = ca.reshape(raw, 3, 3).T
             drift = vex(0.5 * (k.x @ y_hat.T - y_hat @ k.x.T))
         else:
-            y_hat = raw
             drift = k.x - y_hat
-        FK, V, _ = elastic(t, y_hat, yd[i])
-        ra, ri = xdot[i] + t.K_P * drift, H.kappa[i]
+        FK, V, _ = elastic(t, y_hat, yd[i], springs[i])
+        beta = par[f"beta_{t.name}"]
+        ra, ri = xdot[i] + par[f"K_P_{t.name}"] * drift, H.kappa[i]
         fa, fi = FK - Ds[i] @ ra, FK - Ds[i] @ ri
-        P_act += ca.dot(ra - H.kappa[i], fa) + t.beta * _qf(Ds[i], ra)
-        P_inact += t.beta * _qf(Ds[i], ri)
+        P_act += ca.dot(ra - H.kappa[i], fa) + beta * _qf(Ds[i], ra)
+        P_inact += beta * _qf(Ds[i], ri)
         Vs.append(V)
         y_hats.append(y_hat)
         rates_a.append(ra)
@@ -184,18 +224,18 @@ def _previous(spec: Spec, kin, xdot, H, yd, state, dt, F1, V1, Ds):
         F_a.append(fa)
         F_i.append(fi)
     # The guard: a step that would overdraw the tank is taken inactive.
-    active = ca.logic_and(E >= tank.E_min, E + dt * P_act >= tank.E_min)
+    active = ca.logic_and(E >= E_min, E + dt * P_act >= E_min)
     power_raw = ca.if_else(active, P_act, P_inact)
-    gamma = ca.if_else(ca.logic_and(E >= tank.E_max, power_raw > 0), 0.0, 1.0)
+    gamma = ca.if_else(ca.logic_and(E >= par["E_max"], power_raw > 0), 0.0, 1.0)
     power = gamma * power_raw
     E_next = E + dt * power
     # Rounding only: the guard already keeps E_next >= E_min.
-    next_parts = [ca.if_else(E >= tank.E_min, ca.fmax(E_next, tank.E_min), E_next)]
+    next_parts = [ca.if_else(E >= E_min, ca.fmax(E_next, E_min), E_next)]
     Fs = [F1]
     kept = _qf(Ds[0], xdot[0]) + (1 - gamma) * power_raw  # the dissipation meant (settled samples)
     for j, t in enumerate(tasks[1:]):
         rate = ca.if_else(active, rates_a[j], rates_i[j])
-        kept += (1 - t.beta) * _qf(Ds[j + 1], rate)
+        kept += (1 - par[f"beta_{t.name}"]) * _qf(Ds[j + 1], rate)
         Fs.append(ca.if_else(active, F_a[j], F_i[j]))
         nxt = so3_exp(rate * dt) @ y_hats[j] if t.type == "orientation" else y_hats[j] + dt * rate
         next_parts.append(_flat(t, nxt))

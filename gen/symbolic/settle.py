@@ -79,33 +79,35 @@ class Settler:
         s = self.slot[name]
         return self.state[s.offset : s.offset + s.size]
 
-    def springs(self, xd: ca.SX) -> ca.SX:
+    def springs(self, xd: ca.SX, springs: list) -> ca.SX:
         """Sum of V_i(x_i(q); xd_i) over the tasks whose spring is at the true x_i [J]."""
         tasks = self.spec.tasks[: self.true_x_tasks]
-        return sum((elastic(t, self.x[i], desired_slice(t, xd, self.offs[i]))[1] for i, t in enumerate(tasks)),
-                   ca.SX(0.0))
+        return sum((elastic(t, self.x[i], desired_slice(t, xd, self.offs[i]), springs[i])[1]
+                    for i, t in enumerate(tasks)), ca.SX(0.0))
 
-    def settle(self) -> Settlement:
-        """r = tau_k^T q - U(q) + V(x; xd_k) - settle_base, paid by the tank down to E_min."""
-        E, tank = self.state[0], self.spec.tank
-        r = ca.dot(self._part("tau_prev"), self.q) - self.U + self.springs(self._part("xd_prev")) \
+    def settle(self, springs_prev: list, E_min: ca.SX) -> Settlement:
+        """r = tau_k^T q - U(q) + V(x; xd_k) - settle_base, paid by the tank down to E_min
+        (springs_prev: the springs call k used)."""
+        E = self.state[0]
+        r = ca.dot(self._part("tau_prev"), self.q) - self.U + self.springs(self._part("xd_prev"), springs_prev) \
             - self._part("settle_base")
         r = ca.if_else(self._part("settle_ready") == 1.0, r, 0.0)
-        paid = ca.if_else(r <= 0.0, r, ca.fmin(r, ca.fmax(E - tank.E_min, 0.0)))
+        paid = ca.if_else(r <= 0.0, r, ca.fmin(r, ca.fmax(E - E_min, 0.0)))
         return Settlement(E - paid, paid, r - paid)
 
     def law_state(self, E: ca.SX) -> ca.SX:
         """The law's state slots with the settled tank energy."""
         return ca.vertcat(E, self.state[1 : self.law_size])
 
-    def record(self, tau: ca.SX, xd: ca.SX, booked: ca.SX, dissipation: ca.SX, hat_change: ca.SX,
-               ready: ca.SX) -> ca.SX:
-        """settle_ready, settle_base, tau_prev, xd_prev for the next call."""
-        base = ca.dot(tau, self.q) - self.U + self.springs(xd) - hat_change - booked - dissipation
+    def record(self, tau: ca.SX, xd: ca.SX, springs: list, booked: ca.SX, dissipation: ca.SX,
+               hat_change: ca.SX, ready: ca.SX) -> ca.SX:
+        """settle_ready, settle_base, tau_prev, xd_prev for the next call (xd: the shaped
+        set-point this call used, springs: the springs it used)."""
+        base = ca.dot(tau, self.q) - self.U + self.springs(xd, springs) - hat_change - booked - dissipation
         return ca.vertcat(ready, base, tau, xd)
 
 
-def hat_change(spec: Spec, xhat: list, xhat_next: list, yd: list) -> ca.SX:
+def hat_change(spec: Spec, xhat: list, xhat_next: list, yd: list, springs: list) -> ca.SX:
     """Previous law: sum_{i>=2} V_i(x_hat_i+; xd_i) - V_i(x_hat_i; xd_i) [J], exact at this call."""
-    return sum((elastic(t, xn, d)[1] - elastic(t, xh, d)[1]
-                for t, xh, xn, d in zip(spec.tasks[1:], xhat, xhat_next, yd[1:])), ca.SX(0.0))
+    return sum((elastic(t, xn, d, s)[1] - elastic(t, xh, d, s)[1]
+                for t, xh, xn, d, s in zip(spec.tasks[1:], xhat, xhat_next, yd[1:], springs[1:])), ca.SX(0.0))

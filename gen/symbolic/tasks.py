@@ -11,7 +11,6 @@ import math
 from dataclasses import dataclass
 
 import casadi as ca
-import numpy as np
 
 from ..bridge.primitives import Primitives
 from ..robots import Robot
@@ -40,49 +39,58 @@ def task_kinematics(task: Task, robot: Robot, prim: Primitives, q: ca.SX, dq: ca
     return TaskKinematics(task, R, J6[3:6, :], dJ6[3:6, :])
 
 
-def _diag(K: np.ndarray) -> list[float]:
-    return [float(K[j, j]) for j in range(K.shape[0])]
+@dataclass
+class Spring:
+    """A task spring's runtime values: K in the parameter layout (orientation k, saturated:
+    the diagonal, else row-major m x m) and the saturation bound (None: unsaturated task)."""
+
+    K: ca.SX
+    bound: ca.SX | None
 
 
-def elastic(task: Task, y: ca.SX, yd: ca.SX) -> tuple[ca.SX, ca.SX, ca.SX]:
+def elastic(task: Task, y: ca.SX, yd: ca.SX, spring: Spring) -> tuple[ca.SX, ca.SX, ca.SX]:
     """(F_K, V, err) at spring point y with set-point yd (orientation: 3x3 rotations).
 
     err is y - yd for position/joint and the rotation angle for orientation.
     """
     if task.type == "orientation":
-        return _orientation(task, y, yd)
+        return _orientation(spring, y, yd)
     e = y - yd
-    if task.saturation is None:
-        K = ca.DM(task.K)
+    m = task.dim
+    if spring.bound is None:
+        K = ca.reshape(spring.K, m, m).T  # row-major
         return -(K @ e), 0.5 * ca.dot(e, K @ e), e
-    bound = task.saturation
+    bound = spring.bound
     F, V = [], 0
-    for j, k in enumerate(_diag(task.K)):
+    for j in range(m):
+        k = spring.K[j]
         ke = k * e[j]
         F.append(-ca.fmin(ca.fmax(ke, -bound), bound))
         V += ca.if_else(ca.fabs(ke) <= bound, 0.5 * k * e[j] ** 2, bound * ca.fabs(e[j]) - bound**2 / (2 * k))
     return ca.vertcat(*F), V, e
 
 
-def _orientation(task: Task, R: ca.SX, Rd: ca.SX) -> tuple[ca.SX, ca.SX, ca.SX]:
-    k = float(task.K[0, 0])
+def _orientation(spring: Spring, R: ca.SX, Rd: ca.SX) -> tuple[ca.SX, ca.SX, ca.SX]:
+    k = spring.K[0]
     Re = R @ Rd.T
     u = vex(0.5 * (Re - Re.T))
     c = 0.5 * (Re[0, 0] + Re[1, 1] + Re[2, 2] - 1.0)
     s = ca.sqrt(ca.dot(u, u))
     theta = ca.atan2(s, c)
-    bound = task.saturation
-    if bound is None or k <= bound:
-        return -k * u, k * (1.0 - c), theta
-    # Norm-clipped spring: the gradient of V(theta) = int_0^theta min(k sin t, bound) dt.
+    bound = spring.bound
+    V_low = k * (1.0 - c)
+    if bound is None:
+        return -k * u, V_low, theta
+    # Norm-clipped spring: the gradient of V(theta) = int_0^theta min(k sin t, bound) dt
+    # (k <= bound: never clipped, V = k (1 - c)).
     safe = ca.if_else(s > 0, s, 1.0)
     scale = ca.if_else(k * s > bound, bound / (k * safe), 1.0)
-    th_star = math.asin(bound / k)
-    c_star = math.cos(th_star)
-    V_low = k * (1.0 - c)
+    th_star = ca.asin(ca.fmin(bound / k, 1.0))
+    c_star = ca.cos(th_star)
     V_mid = k * (1.0 - c_star) + bound * (theta - th_star)
     V_high = k * (1.0 - c_star) + bound * (math.pi - 2 * th_star) + k * (-c_star - c)
-    V = ca.if_else(theta <= th_star, V_low, ca.if_else(theta <= math.pi - th_star, V_mid, V_high))
+    V = ca.if_else(ca.logic_or(k <= bound, theta <= th_star), V_low,
+                   ca.if_else(theta <= math.pi - th_star, V_mid, V_high))
     return -k * scale * u, V, theta
 
 

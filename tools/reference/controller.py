@@ -14,9 +14,11 @@ import numpy as np
 
 from tankctl.robots import Robot
 from tankctl.spec.load import robot_for
-from tankctl.spec.model import Spec, diag_layout, layout_size, settles, state_layout, xd_layout
+from tankctl.spec.model import (Spec, default_params, diag_layout, layout_size, params_layout, pays_stiffness,
+                               settles, state_layout, xd_layout)
 
 from . import damping, laws, settle, singular
+from . import params as pm
 from . import tasks as tk
 from .hierarchy import Hierarchy, hierarchy
 from .kinematics import Kinematics, Snapshot
@@ -68,6 +70,8 @@ class NumericController:
         self.ndiag = layout_size(self.diag_slots)
         self.settler = settle.Settler(spec, self.robot.model) if settles(spec) else None
         self._slot = {sl.name: sl for sl in self.state_slots}
+        self.nparams = layout_size(params_layout(spec))
+        self.default_params = default_params(spec)
 
     # ------------------------------------------------------------ vectors <-> values
 
@@ -98,6 +102,9 @@ class NumericController:
         if self.method == "previous":
             x = self.kin.values(q0)
             parts += [tk.to_flat(t, v) for t, v in zip(self.tasks[1:], x[1:])]
+        if pays_stiffness(self.spec):  # the spec's springs are in use at start
+            parts += [a for t in self.tasks for a in pm.to_state(t)]
+        parts += [tk.to_flat(t, v) for t, v in zip(self.tasks, self.kin.values(q0))]  # shaped set-points
         if self.settler is not None:  # nothing to settle before the first call
             parts.append(np.zeros(2 + self.nq + self.nxd))
         state = np.concatenate(parts)
@@ -114,48 +121,80 @@ class NumericController:
         snap = self.kin.evaluate(q, dq)
         return snap, hierarchy(snap.M, snap.C, snap.J, snap.dJ, dq, basis)
 
-    def details(self, q, dq, xd, dt, state, method: str | None = None) -> StepDetails:
-        """One step with all intermediates; `method` overrides spec.method (same layouts)."""
+    def check_params(self, params) -> tuple[int, str]:
+        """(0, "ok") or (1 + index of the first bad entry, its name and rule)."""
+        return pm.check(self.spec, _vector("params", params, self.nparams))
+
+    def details(self, q, dq, xd, dt, state, method: str | None = None, params=None) -> StepDetails:
+        """One step with all intermediates; `method` overrides spec.method (same layouts;
+        another method than the spec's applies stiffness changes directly); params: the
+        runtime parameter vector (None: the spec's values)."""
         method = method or self.method
         dq = _vector("dq", dq, self.nq)
         xd = _vector("xd", xd, self.nxd)
         state = _vector("state", state, self.nstate)
+        p = self.default_params if params is None else _vector("params", params, self.nparams)
+        code, msg = pm.check(self.spec, p)
+        if code:
+            raise ValueError(f"params: {msg}")
         dt = float(dt)
         if not dt > 0.0:
             raise ValueError(f"dt: expected a sample time > 0 [s], got {dt}")
         q = _vector("q", q, self.nq)
+        tune = pm.read(self.spec, p)
         snap = self.kin.evaluate(q, dq)
         rho = singular.conditioning(snap.M, snap.J)
-        sigma = singular.valve(rho, self.spec.singular_threshold)
+        sigma = singular.valve(rho, tune.singular_threshold)
         hier = hierarchy(snap.M, snap.C, snap.J, snap.dJ, dq) if sigma > 0 else None
-        scales = damping.damping_scales(self.tasks, snap.J, snap.M, dt, self.spec.damping_limit)
-        sample = laws.Sample(damping.with_damping(self.tasks, scales), snap, hier, self.unpack_xd(xd), dq, dt, sigma)
+        # Set-point shaping: the law uses the shaped set-point.
+        xs_prev = self._split(state, [self._slot[f"setpoint_{t.name}"] for t in self.tasks], self.tasks)
+        xs = tuple(pm.shape(t, a, b, dt) for t, a, b in zip(tune.tasks, xs_prev, self.unpack_xd(xd)))
+        xs_flat = np.concatenate([tk.to_flat(t, v) for t, v in zip(self.tasks, xs)])
+        paying = pays_stiffness(self.spec) and method == self.method
+        used = pm.used_from_state(self.spec, tune.tasks, lambda n: self._part(state, n)) if paying else tune.tasks
         E = float(state[0])
         next_state = state.copy()
         settling = self.settler is not None and method == self.method
         if settling:  # settle the previous sample first: the law starts from the settled E
-            paid = self.settler.settle(E, state[self._at("settle_ready")], state[self._at("settle_base")],
+            paid = self.settler.settle(used, E, state[self._at("settle_ready")], state[self._at("settle_base")],
                                        self._part(state, "tau_prev"), self.unpack_xd(self._part(state, "xd_prev")),
-                                       q, snap.x)
+                                       q, snap.x, tune.tank.E_min)
             E = paid.E
+        blend, in_use = 1.0, tune.tasks
+        if paying:  # the springs move toward the requested ones as far as the tank pays
+            points = list(snap.x)
+            if self.method == "previous":
+                points = points[:1] + list(self.unpack_xhat(state))
+            change = pm.stiffness_change(used, tune.tasks, points, xs, E, tune.tank)
+            in_use, blend, E = change.tasks, change.blend, change.E
+        scales = damping.damping_scales(in_use, snap.J, snap.M, dt, tune.damping_limit)
+        sample = laws.Sample(damping.with_damping(in_use, scales), snap, hier, xs, dq, dt, sigma)
         if method == "classical":
             law = laws.classical(sample)
             E_diag = 0.0
         elif method == "proposed":
-            law = laws.proposed(sample, self.spec.tank, E)
+            law = laws.proposed(sample, tune.tank, E)
             next_state[0], E_diag = law.E_next, E
         elif method == "previous":
             if self.method != "previous":
                 raise ValueError("the previous law needs a spec with method 'previous' (its state layout)")
-            law = laws.previous(sample, self.spec.tank, E, self.unpack_xhat(state))
+            law = laws.previous(sample, tune.tank, E, self.unpack_xhat(state))
             next_state[0], E_diag = law.E_next, E
             for slot, t, xh in zip(self.state_slots[1:], self.tasks[1:], law.xhat_next):
                 next_state[slot.offset:slot.offset + slot.size] = tk.to_flat(t, xh)
         else:
             raise ValueError(f"method: {method!r} is not one of classical, previous, proposed")
-        diag = self._diag(sample, law, E_diag, rho, scales)
+        if paying:
+            for t in in_use:
+                vals = pm.to_state(t)
+                self._part(next_state, f"K_used_{t.name}")[:] = vals[0]
+                if t.saturation is not None:
+                    self._part(next_state, f"saturation_used_{t.name}")[:] = vals[1]
+        for t, v in zip(self.tasks, xs):
+            self._part(next_state, f"setpoint_{t.name}")[:] = tk.to_flat(t, v)
+        diag = self._diag(sample, law, E_diag, rho, scales, in_use, blend, xs_flat)
         if settling:
-            self._record(next_state, sample, law, E, q, xd, state)
+            self._record(next_state, sample, law, E, q, xs_flat, state, in_use)
             diag[-3:] = paid.settled, paid.unsettled, dt * law.dissipation
         return StepDetails(law.tau, next_state, diag, sample, law)
 
@@ -166,30 +205,34 @@ class NumericController:
         sl = self._slot[name]
         return vec[sl.offset:sl.offset + sl.size]
 
-    def _record(self, next_state, s: laws.Sample, law: laws.LawResult, E: float, q, xd, state) -> None:
+    def _record(self, next_state, s: laws.Sample, law: laws.LawResult, E: float, q, xd, state, in_use) -> None:
         """What the next call needs to settle this sample (state slots settle_*, tau_prev, xd_prev)."""
         ceded_previous = self.method == "previous" and s.sigma == 0.0  # state held: not settled
         hats = 0.0
         if self.method == "previous" and not ceded_previous:
-            hats = settle.hat_change(self.spec, self.unpack_xhat(state), law.xhat_next, s.xd)
-        base = self.settler.base(law.tau, q, s.snap.x, s.xd, law.E_next - E, s.dt * law.dissipation, hats)
+            hats = settle.hat_change(in_use, self.unpack_xhat(state), law.xhat_next, s.xd)
+        base = self.settler.base(in_use, law.tau, q, s.snap.x, s.xd, law.E_next - E, s.dt * law.dissipation, hats)
         next_state[self._at("settle_ready")] = 0.0 if ceded_previous else 1.0
         next_state[self._at("settle_base")] = base
         self._part(next_state, "tau_prev")[:] = law.tau
         self._part(next_state, "xd_prev")[:] = xd
 
-    def step(self, q, dq, xd, dt, state) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """tau [Nm], next state, diag for one control step of spec.method."""
-        d = self.details(q, dq, xd, dt, state)
+    def step(self, q, dq, xd, dt, state, params=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """tau [Nm], next state, diag for one control step of spec.method (params: None =
+        the spec's values)."""
+        d = self.details(q, dq, xd, dt, state, params=params)
         return d.tau, d.next_state, d.diag
 
-    def _diag(self, s: laws.Sample, law: laws.LawResult, E: float, rho: float, scales) -> np.ndarray:
+    def _diag(self, s: laws.Sample, law: laws.LawResult, E: float, rho: float, scales, in_use, blend,
+              xs_flat) -> np.ndarray:
         kinetic = 0.5 * float(s.dq @ s.snap.M @ s.dq)
         potential = float(sum(law.V))
         head = [kinetic + potential + E, kinetic, potential, E, law.alpha, law.gamma, law.tank_power,
                 rho, s.sigma]
         errs = [tk.error(t, x, xd) for t, x, xd in zip(self.tasks, s.snap.x, s.xd)]
         tail = [np.zeros(3)] if self.settler is not None else []  # settled, unsettled, dissipation
-        diag = np.concatenate([np.array(head), np.array(law.V), np.array(scales), *errs, *tail])
+        stiff = [pm.mean_stiffness(t) for t in in_use]
+        diag = np.concatenate([np.array(head), np.array(law.V), np.array(scales), *errs, np.array(stiff),
+                               np.array([blend]), xs_flat, *tail])
         assert diag.shape == (self.ndiag,)
         return diag

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
-from tankctl.spec.model import Spec, Tank
+from tankctl.spec.model import Spec
 
 from . import tasks as tk
 
@@ -38,32 +38,34 @@ class Settler:
         """U(q): the robot's gravitational potential energy [J]."""
         return float(pin.computePotentialEnergy(self.model, self.data, q))
 
-    def spring_energy(self, x: tuple, xd: tuple) -> float:
-        """Sum of V_i(x_i; xd_i) over the tasks whose spring is at the true x_i [J]."""
-        return sum(tk.elastic(t, xi, di)[1] for t, xi, di in list(zip(self.spec.tasks, x, xd))[: self.true_x_tasks])
+    def spring_energy(self, tasks: tuple, x: tuple, xd: tuple) -> float:
+        """Sum of V_i(x_i; xd_i) over the tasks whose spring is at the true x_i [J]
+        (tasks: with the stiffness in use)."""
+        return sum(tk.elastic(t, xi, di)[1] for t, xi, di in list(zip(tasks, x, xd))[: self.true_x_tasks])
 
-    def settle(self, E_booked: float, ready: float, base: float, tau_prev: np.ndarray, xd_prev: tuple,
-               q: np.ndarray, x: tuple) -> Settlement:
-        """Settle the previous sample: r = tau_k^T q - U(q) + V(x; xd_k) - base_k."""
+    def settle(self, tasks: tuple, E_booked: float, ready: float, base: float, tau_prev: np.ndarray,
+               xd_prev: tuple, q: np.ndarray, x: tuple, E_min: float) -> Settlement:
+        """Settle the previous sample: r = tau_k^T q - U(q) + V(x; xd_k) - base_k (tasks: the
+        springs call k used)."""
         if ready != 1.0:
             return Settlement(E_booked, 0.0, 0.0)
-        r = float(tau_prev @ q) - self.potential(q) + self.spring_energy(x, xd_prev) - base
-        return pay(r, E_booked, self.tank)
+        r = float(tau_prev @ q) - self.potential(q) + self.spring_energy(tasks, x, xd_prev) - base
+        return pay(r, E_booked, E_min)
 
-    def base(self, tau: np.ndarray, q: np.ndarray, x: tuple, xd: tuple, booked: float, dissipation: float,
-             hat_change: float) -> float:
+    def base(self, tasks: tuple, tau: np.ndarray, q: np.ndarray, x: tuple, xd: tuple, booked: float,
+             dissipation: float, hat_change: float) -> float:
         """settle_base of this call: tau^T q - U(q) + V(x; xd) - dV_hat - booked - dissipation."""
-        return (float(tau @ q) - self.potential(q) + self.spring_energy(x, xd) - hat_change - booked
+        return (float(tau @ q) - self.potential(q) + self.spring_energy(tasks, x, xd) - hat_change - booked
                 - dissipation)
 
 
-def pay(r: float, E: float, tank: Tank) -> Settlement:
+def pay(r: float, E: float, E_min: float) -> Settlement:
     """The tank pays r (refunds -r) but never goes below E_min; the rest is unsettled."""
-    paid = r if r <= 0.0 else min(r, max(E - tank.E_min, 0.0))
+    paid = r if r <= 0.0 else min(r, max(E - E_min, 0.0))
     return Settlement(E - paid, paid, r - paid)
 
 
-def hat_change(spec: Spec, xhat: tuple, xhat_next: tuple, xd: tuple) -> float:
+def hat_change(tasks: tuple, xhat: tuple, xhat_next: tuple, xd: tuple) -> float:
     """Previous law: sum_{i>=2} V_i(x_hat_i+; xd_i) - V_i(x_hat_i; xd_i), exact at this call [J]."""
     return sum(tk.elastic(t, xn, d)[1] - tk.elastic(t, xh, d)[1]
-               for t, xh, xn, d in zip(spec.tasks[1:], xhat, xhat_next, xd[1:]))
+               for t, xh, xn, d in zip(tasks[1:], xhat, xhat_next, xd[1:]))

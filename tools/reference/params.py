@@ -1,0 +1,196 @@
+"""Runtime parameters, numerically (tools/docs/control-step.md, "Runtime parameters").
+
+The parameter vector (layout tankctl.spec.model.params_layout) read into the spec's own
+types, its check, stiffness changes paid through the tank and set-point shaping. Nothing
+here is shared with tankctl.symbolic. Units: K [N/m, Nm/rad], energies [J], dt [s].
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from tankctl.spec.model import PARAM_RULES, Spec, Tank, Task, params_layout
+
+from . import so3
+from . import tasks as tk
+
+BISECTIONS = 6  # as the contract fixes it
+
+
+@dataclass(frozen=True)
+class Tuning:
+    """The parameter vector as the reference's inputs: tasks with their runtime gains
+    (K = the requested stiffness), the tank and the step's options."""
+
+    tasks: tuple[Task, ...]
+    tank: Tank | None
+    singular_threshold: float
+    damping_limit: float | None  # None: off
+
+
+def _values(spec: Spec, p: np.ndarray) -> dict[str, np.ndarray]:
+    return {s.name: np.asarray(p[s.offset:s.offset + s.size], dtype=float) for s in params_layout(spec)}
+
+
+def stiffness_matrix(task: Task, entries: np.ndarray) -> np.ndarray:
+    """K (m x m) from its parameter-layout entries."""
+    if task.type == "orientation":
+        return float(entries[0]) * np.eye(3)
+    if task.saturation is not None:
+        return np.diag(entries)
+    return np.asarray(entries, dtype=float).reshape(task.dim, task.dim)
+
+
+def read(spec: Spec, p: np.ndarray) -> Tuning:
+    v = _values(spec, p)
+    tasks = []
+    for k, t in enumerate(spec.tasks):
+        tasks.append(dataclasses.replace(
+            t, K=stiffness_matrix(t, v[f"K_{t.name}"]), D=v[f"D_{t.name}"].reshape(t.dim, t.dim),
+            saturation=float(v[f"saturation_{t.name}"][0]) if t.saturation is not None else None,
+            K_P=float(v[f"K_P_{t.name}"][0]) if f"K_P_{t.name}" in v else t.K_P,
+            beta=float(v[f"beta_{t.name}"][0]) if f"beta_{t.name}" in v else t.beta,
+            rate_limit=float(v[f"rate_limit_{t.name}"][0]), time_constant=float(v[f"time_constant_{t.name}"][0])))
+    tank = None
+    if spec.tank is not None and "E_min" in v:
+        tank = dataclasses.replace(spec.tank, E_min=float(v["E_min"][0]), E_max=float(v["E_max"][0]),
+                                   delta_alpha=float(v["delta_alpha"][0]))
+    limit = float(v["damping_limit"][0])
+    return Tuning(tuple(tasks), tank, float(v["singular_threshold"][0]), limit if limit > 0 else None)
+
+
+def _rule_ok(rule: str, x: np.ndarray, E_min: float | None) -> bool:
+    if rule == "spd":
+        m = int(round(math.sqrt(x.size)))
+        A = x.reshape(m, m)
+        if np.any(np.abs(A - A.T) > 1e-12 * (np.abs(A) + np.abs(A.T))):
+            return False
+        return bool(np.all(np.linalg.eigvalsh(0.5 * (A + A.T)) > 0.0))
+    checks = {
+        "positive": lambda a: a > 0.0,
+        "nonneg": lambda a: a >= 0.0,
+        "unit": lambda a: 0.0 <= a <= 1.0,
+        "half_open": lambda a: 0.0 < a < 0.5,
+        "limit_or_off": lambda a: a == 0.0 or 0.0 < a < 2.0,
+        "above_E_min": lambda a: a > E_min,
+    }
+    return all(checks[rule](float(a)) for a in x)
+
+
+def check(spec: Spec, p) -> tuple[int, str]:
+    """(0, "ok") or (1 + index of the first bad entry, "NAME: rule"), as NAME_check_params."""
+    p = np.asarray(p, dtype=float)
+    slots = params_layout(spec)
+    bad_finite = next((k for k, s in enumerate(slots) if not np.all(np.isfinite(p[s.offset:s.offset + s.size]))), None)
+    if bad_finite is not None:
+        return bad_finite + 1, f"{slots[bad_finite].name}: {PARAM_RULES[slots[bad_finite].rule]}"
+    v = _values(spec, p)
+    E_min = float(v["E_min"][0]) if "E_min" in v else None
+    for k, s in enumerate(slots):
+        if not _rule_ok(s.rule, v[s.name], E_min):
+            return k + 1, f"{s.name}: {PARAM_RULES[s.rule]}"
+    return 0, "ok"
+
+
+# ------------------------------------------------------------ stiffness in use
+
+def used_from_state(spec: Spec, tasks: tuple[Task, ...], part) -> tuple[Task, ...]:
+    """The tasks with the stiffness (and bound) in use from the state slots K_used_*."""
+    out = []
+    for t in tasks:
+        sat = float(part(f"saturation_used_{t.name}")[0]) if t.saturation is not None else None
+        out.append(dataclasses.replace(t, K=stiffness_matrix(t, part(f"K_used_{t.name}")), saturation=sat))
+    return tuple(out)
+
+
+def to_state(t: Task) -> list[np.ndarray]:
+    """K_used (parameter layout) and saturation_used of a task, as state entries."""
+    if t.type == "orientation":
+        K = np.array([t.K[0, 0]])
+    elif t.saturation is not None:
+        K = np.diag(t.K).copy()
+    else:
+        K = t.K.reshape(-1).copy()
+    return [K] if t.saturation is None else [K, np.array([t.saturation])]
+
+
+def _mix(a: Task, b: Task, lam: float) -> Task:
+    sat = None if a.saturation is None else a.saturation + lam * (b.saturation - a.saturation)
+    return dataclasses.replace(b, K=a.K + lam * (b.K - a.K), saturation=sat)
+
+
+@dataclass(frozen=True)
+class Change:
+    tasks: tuple[Task, ...]  # with the stiffness in use this step
+    blend: float
+    E: float
+
+
+def stiffness_change(used: tuple[Task, ...], requested: tuple[Task, ...], points, xd, E: float,
+                     tank: Tank) -> Change:
+    """Blend l in [0, 1] toward the requested springs that the tank pays above E_min."""
+    def potential(ts):
+        return sum(tk.elastic(t, y, d)[1] for t, y, d in zip(ts, points, xd))
+
+    V0 = potential(used)
+
+    def cost(lam):
+        return potential([_mix(u, r, lam) for u, r in zip(used, requested)]) - V0
+
+    avail = max(E - tank.E_min, 0.0)
+    c1 = cost(1.0)
+    if c1 <= avail:
+        lam, paid = 1.0, c1
+    else:
+        lam = avail / c1
+        if any(t.saturation is not None for t in requested):
+            c_lin = cost(lam)
+            if c_lin <= avail:
+                paid = c_lin
+            else:  # bisect [0, lam], keeping the largest affordable blend
+                lo, c_lo, hi = 0.0, 0.0, lam
+                for _ in range(BISECTIONS):
+                    mid = 0.5 * (lo + hi)
+                    c_mid = cost(mid)
+                    if c_mid <= avail:
+                        lo, c_lo = mid, c_mid
+                    else:
+                        hi = mid
+                lam, paid = lo, c_lo
+        else:
+            paid = avail
+    E_new = E - paid
+    if paid < 0:  # released energy is stored up to E_max, the rest discarded
+        E_new = min(E_new, max(E, tank.E_max))
+    if E >= tank.E_min:
+        E_new = max(E_new, tank.E_min)
+    return Change(tuple(_mix(u, r, lam) for u, r in zip(used, requested)), lam, E_new)
+
+
+def mean_stiffness(t: Task) -> float:
+    return float(np.trace(t.K)) / t.K.shape[0] if t.type != "orientation" else float(t.K[0, 0])
+
+
+# ------------------------------------------------------------ set-point shaping
+
+def _log(R: np.ndarray) -> np.ndarray:
+    """Rotation vector of R (world frame)."""
+    u, c = so3.sin_axis_and_cos(R)
+    s = float(np.linalg.norm(u))
+    return u * (math.atan2(s, c) / s) if s > 0 else u
+
+
+def shape(t: Task, xs, xd, dt: float):
+    """The shaped set-point after this sample (orientation: a 3x3 rotation)."""
+    if t.rate_limit <= 0 and t.time_constant <= 0:
+        return xd
+    a = dt / (t.time_constant + dt) if t.time_constant > 0 else 1.0
+    step = a * (_log(xd @ xs.T) if t.type == "orientation" else np.asarray(xd) - np.asarray(xs))
+    size = float(np.linalg.norm(step))
+    if t.rate_limit > 0 and size > t.rate_limit * dt:
+        step = step * (t.rate_limit * dt / size)
+    return so3.exp(step) @ xs if t.type == "orientation" else np.asarray(xs) + step
