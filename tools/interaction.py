@@ -133,9 +133,10 @@ class InteractionRun:
 
 
 def simulate(spec: Spec, scene: Scene, backend: str = "generated", controller=None, dt: float | None = None,
-             duration: float | None = None) -> InteractionRun:
+             duration: float | None = None, params=None) -> InteractionRun:
     """Spec's scenario (set-point schedule, q0, dq0) with `scene` acting on the TCP. `dt`
-    (default spec.sample_time_s): MuJoCo's and the controller's. An error status raises."""
+    (default spec.sample_time_s): MuJoCo's and the controller's. An error status raises.
+    `params`: None (the spec's values) or a gain schedule t [s] -> runtime parameter vector."""
     import mujoco
 
     from .mjmodel import mujoco_model, site_ids
@@ -161,10 +162,11 @@ def simulate(spec: Spec, scene: Scene, backend: str = "generated", controller=No
         for k in range(N):
             q[k], dq[k], states[k] = d.qpos, d.qvel, state
             try:
-                tau[k], state, diag[k] = ctrl.step(q[k], dq[k], xd[k], dt, state)
+                pk = None if params is None else params(t[k])
+                tau[k], state, diag[k] = ctrl.step(q[k], dq[k], xd[k], dt, state, params=pk)
                 status[k] = getattr(ctrl, "last_status", 0)  # WARN_SINGULAR: outputs valid
                 if k > 0 and np.any(xd[k] != xd[k - 1]):
-                    _, _, old = ctrl.step(q[k], dq[k], xd[k - 1], dt, states[k])
+                    _, _, old = ctrl.step(q[k], dq[k], xd[k - 1], dt, states[k], params=pk)
                     s_jump[k] = diag[k, 0] - old[0]
             except ControllerStatusError as exc:
                 raise TankctlError(f"{what}: controller status {exc.status} at t = {t[k]:.4f} s") from None

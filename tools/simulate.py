@@ -136,7 +136,7 @@ def _divergence_message(what: str, spec: Spec, t_s: float, dq: np.ndarray, warni
 
 
 def run(spec: Spec, backend: str = "generated", duration: float | None = None, progress: bool = True,
-        controller=None, substeps: int = 1) -> Run:
+        controller=None, substeps: int = 1, params=None) -> Run:
     """Simulate spec's scenario for `duration` [s] (default scenario.duration_s).
 
     `substeps` RK4 steps of the plant per control sample (tau held over all of them): the
@@ -144,6 +144,9 @@ def run(spec: Spec, backend: str = "generated", duration: float | None = None, p
 
     Raises SimulationDiverged (with the run up to that sample) if MuJoCo reports an
     unstable state (it would silently reset it).
+
+    `params`: None (the spec's values) or a gain schedule t [s] -> runtime parameter vector
+    (layout params_layout), read at every sample.
     """
     import mujoco
 
@@ -179,7 +182,8 @@ def run(spec: Spec, backend: str = "generated", duration: float | None = None, p
         for k in range(N):
             q[k], dq[k], states[k] = d.qpos, d.qvel, state
             try:
-                tau[k], state, diag[k] = ctrl.step(q[k], dq[k], xd[k], dt, state)
+                p = None if params is None else params(t[k])
+                tau[k], state, diag[k] = ctrl.step(q[k], dq[k], xd[k], dt, state, params=p)
                 status[k] = getattr(ctrl, "last_status", 0)
             except ControllerStatusError as exc:
                 status[k], failed[k] = exc.status, True

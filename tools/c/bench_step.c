@@ -1,4 +1,4 @@
-/* Time NAME_step in a C loop: median and p99 over CALLS calls after warm-up.
+/* Time NAME_step in a C loop (with a runtime parameter vector): median and p99 over CALLS calls after warm-up.
  *
  *   cc -O2 -DCTRL_NAME=NAME -DCTRL_PREFIX=NAME_UPPER '-DCTRL_HEADER="NAME.h"' \
  *      -I DIR bench_step.c DIR/NAME.c -lm
@@ -41,7 +41,7 @@ static int cmp(const void *a, const void *b) {
 int main(int argc, char **argv) {
   FILE *f;
   long n, k, calls, warm;
-  double *samples, *times, tau[NQ], state[NS], diag[MAC(_NDIAG)], sink = 0, t0, t1, timer = 0;
+  double *samples, *times, tau[NQ], state[NS], diag[MAC(_NDIAG)], params[MAC(_NPARAMS)], sink = 0, t0, t1, timer = 0;
   int bad = 0;
   if (argc != 3) {
     fprintf(stderr, "usage: %s SAMPLES_FILE CALLS\n", argv[0]);
@@ -53,6 +53,7 @@ int main(int argc, char **argv) {
   for (k = 0; k < n * NSAMPLE; ++k)
     if (fscanf(f, "%lf", &samples[k]) != 1) return 2;
   fclose(f);
+  FN(_default_params)(params); /* a runtime parameter vector: checked and read every call */
   calls = atol(argv[2]);
   warm = calls / 10 + 1;
   times = malloc(sizeof(double) * calls);
@@ -61,7 +62,7 @@ int main(int argc, char **argv) {
     const double *s = samples + (((k % n) + n) % n) * NSAMPLE;
     memcpy(state, s + 2 * NQ + NXD + 1, sizeof(double) * NS);
     t0 = now_ns();
-    bad |= FN(_step)(s, s + NQ, s + 2 * NQ, s[2 * NQ + NXD], state, tau, diag);
+    bad |= FN(_step)(s, s + NQ, s + 2 * NQ, s[2 * NQ + NXD], params, state, tau, diag);
     t1 = now_ns();
     sink += tau[0];
     if (k >= 0) times[k] = (t1 - t0) * 1e-3;

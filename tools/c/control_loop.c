@@ -48,7 +48,7 @@ int main(int argc, char **argv) {
       q[i] = q0[i] + 0.1 * s;
       dq[i] = 0.1 * 2 * pi * 0.5 * c;
     }
-    status = FN(_step)(q, dq, xd, dt, state, tau, diag);
+    status = FN(_step)(q, dq, xd, dt, 0, state, tau, diag); /* params NULL: the spec's values */
     if (status != MAC(_OK)) ++failures;
   }
   printf("tau");

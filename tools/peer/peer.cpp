@@ -220,6 +220,10 @@ namespace
     std::vector<TaskConfig> tasks;
     std::vector<int> frames;  // unique frame ids of the tasks (TaskConfig::slot indexes it)
     int nxd = 0, nstate = 0, ndiag = 0;
+    // Runtime parameters (control-step.md): this peer runs the spec's values only. Its
+    // state keeps the stiffness in use (constant here) and the shaped set-point (= xd with
+    // shaping off); diag reports them.
+    int setpoint_off = -1, nerr = 0;
   };
 
   class Tokens
@@ -481,11 +485,17 @@ namespace
       throw std::runtime_error("config: task dimensions must sum to nv");
     if (cfg.settle && cfg.method == CLASSICAL)
       throw std::runtime_error("config: settle needs a tank (proposed, previous)");
+    if (cfg.method != CLASSICAL)  // K_used (parameter layout) and saturation_used per task
+      for (const TaskConfig & t : cfg.tasks)
+        st += (t.type == ORIENTATION ? 1 : (t.saturated ? t.m : t.m * t.m)) + (t.saturated ? 1 : 0);
+    cfg.setpoint_off = st;
+    st += xd;
     cfg.nxd = xd;
     cfg.nstate = st;
     cfg.ndiag = 9 + 2 * static_cast<int>(cfg.tasks.size());  // head, V_i, damping scales
     for (const TaskConfig & t : cfg.tasks)
-      cfg.ndiag += t.type == ORIENTATION ? 1 : t.m;
+      cfg.nerr += t.type == ORIENTATION ? 1 : t.m;
+    cfg.ndiag += cfg.nerr + static_cast<int>(cfg.tasks.size()) + 1 + xd;  // errors, stiffness, blend, set-points
     if (cfg.settle)
     {
       cfg.settle_off = st;
@@ -1038,6 +1048,15 @@ namespace
       {
         diag[9 + i] = V[i];
         diag[9 + r + i] = dscale[i];
+      }
+      double * tune = diag + 9 + 2 * r + cfg.nerr;  // stiffness in use, blend, shaped set-points
+      for (int i = 0; i < r; ++i)
+        tune[i] = cfg.tasks[i].K.diagonal().mean();
+      tune[r] = 1.0;
+      for (int k = 0; k < cfg.nxd; ++k)
+      {
+        tune[r + 1 + k] = xd[k];
+        state_next[cfg.setpoint_off + k] = xd[k];
       }
       if (cfg.settle)
         record(q, xd, dt, state, tau, state_next, diag, U, settled, unsettled);

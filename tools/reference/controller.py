@@ -123,7 +123,10 @@ class NumericController:
 
     def check_params(self, params) -> tuple[int, str]:
         """(0, "ok") or (1 + index of the first bad entry, its name and rule)."""
-        return pm.check(self.spec, _vector("params", params, self.nparams))
+        p = np.asarray(params, dtype=float).reshape(-1)
+        if p.shape != (self.nparams,):
+            raise ValueError(f"params: expected {self.nparams} values, got shape {np.shape(params)}")
+        return pm.check(self.spec, p)
 
     def details(self, q, dq, xd, dt, state, method: str | None = None, params=None) -> StepDetails:
         """One step with all intermediates; `method` overrides spec.method (same layouts;

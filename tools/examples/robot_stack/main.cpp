@@ -56,6 +56,8 @@ int main(int argc, char** argv) {
   std::array<double, PANDA_PAPER_NSTATE> state{};
   std::array<double, PANDA_PAPER_NXD> xd{};
   std::array<double, PANDA_PAPER_NDIAG> diag{};
+  std::array<double, PANDA_PAPER_NPARAMS> params{};
+  panda_paper_default_params(params.data());  // the spec's gains; edit between steps to tune
   Joints q{}, dq{}, tau{};
   if (panda_paper_init(q0.data(), state.data()) != PANDA_PAPER_OK ||
       panda_paper_task_values(q0.data(), xd.data()) != PANDA_PAPER_OK) {
@@ -63,6 +65,8 @@ int main(int argc, char** argv) {
     return 1;
   }
   xd[PANDA_PAPER_XD_X2] += 0.01;  // ask for 1 cm up on task x2
+  params[PANDA_PAPER_PARAM_RATE_LIMIT_X2] = 0.05;  // ... reached at <= 5 cm/s (set-point shaping)
+  if (panda_paper_check_params(params.data()) != 0) return 1;
 
   // ---- the real-time loop ----------------------------------------------------------
   long warnings = 0, errors = 0, overruns = 0;
@@ -71,7 +75,8 @@ int main(int argc, char** argv) {
   for (long k = 0; k < ticks; ++k) {
     robot.read(k * dt, q, dq);
     const auto t0 = std::chrono::steady_clock::now();
-    const int status = panda_paper_step(q.data(), dq.data(), xd.data(), dt, state.data(), tau.data(), diag.data());
+    const int status = panda_paper_step(q.data(), dq.data(), xd.data(), dt, params.data(), state.data(),
+                                        tau.data(), diag.data());
     const auto t1 = std::chrono::steady_clock::now();
     if (status == PANDA_PAPER_WARN_SINGULAR) {
       ++warnings;  // hierarchy ceded near a singularity; tau is valid

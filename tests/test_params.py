@@ -1,0 +1,207 @@
+"""Runtime parameters (tools/docs/control-step.md, "Runtime parameters"): generated C against
+the numeric reference with random parameter vectors and random stiffness-in-use states;
+the check; what a failed check does; stiffness changes paid through the tank.
+
+Tolerance 1e-9 relative to the largest entry of each vector, as tests/test_equivalence.py
+(measured here: ~1e-13). The stiffness blend of saturated springs is a bisection: a
+comparison that rounds the other way in one backend would move the blend by 1/64 of the
+rest of the change; it did not happen in these seeded samples.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from tankctl.pipeline import compiled_controller
+from tankctl.spec.load import load_spec
+from tankctl.spec.model import default_params, diag_layout, params_layout, state_layout, xd_layout
+from tankctl.tools.reference import NumericController
+from tests.test_equivalence import SPECS, random_inputs
+
+N_SAMPLES = 60
+RTOL = 1e-9
+METHODS = ["classical", "previous", "proposed"]
+
+
+def _spd(rng, A0: np.ndarray) -> np.ndarray:
+    """A random SPD matrix of A0's size and scale."""
+    m = A0.shape[0]
+    B = rng.normal(size=(m, m))
+    return (0.3 * B @ B.T + np.eye(m)) * float(np.trace(A0)) / m * rng.uniform(0.3, 2.0)
+
+
+def random_params(spec, rng) -> np.ndarray:
+    """Every entry of the parameter vector drawn around the spec's value, valid."""
+    p = default_params(spec)
+    for s in params_layout(spec):
+        v = np.array(s.default)
+        if s.rule == "spd":
+            m = int(round(np.sqrt(s.size)))
+            v = _spd(rng, v.reshape(m, m)).reshape(-1)
+        elif s.name.startswith("K_P_"):
+            v = v * rng.uniform(0.0, 3.0)
+        elif s.rule == "positive" and s.name != "E_min":
+            v = v * rng.uniform(0.3, 2.5, s.size)
+        elif s.rule == "unit":
+            v = rng.uniform(0, 1, 1)
+        elif s.name.startswith("rate_limit_"):
+            v = rng.choice([0.0, rng.uniform(0.02, 1.0)], 1)
+        elif s.name.startswith("time_constant_"):
+            v = rng.choice([0.0, rng.uniform(0.001, 0.2)], 1)
+        elif s.name == "E_min":
+            v = v * rng.uniform(0.5, 1.0)
+        elif s.name == "delta_alpha":
+            v = rng.uniform(0.0, 0.3, 1)
+        elif s.name == "singular_threshold":
+            v = rng.uniform(1e-4, 1e-2, 1)
+        elif s.name == "damping_limit":
+            v = rng.choice([0.0, rng.uniform(0.2, 1.9)], 1)
+        p[s.offset:s.offset + s.size] = v
+    return p
+
+
+def _part(spec, vec, name):
+    s = {sl.name: sl for sl in state_layout(spec)}[name]
+    return vec[s.offset:s.offset + s.size]
+
+
+def _rel(a, b):
+    return np.abs(a - b).max() / max(np.abs(b).max(), 1e-12)
+
+
+@pytest.mark.parametrize("method", METHODS)
+@pytest.mark.parametrize("spec_key", ["panda_paper", "double_pendulum_paper", "ur5_mixed"])
+def test_generated_equals_numeric_with_random_params(spec_key, method, bridge):
+    spec = load_spec(SPECS[spec_key]).with_method(method)
+    gen, num = compiled_controller(spec), NumericController(spec)
+    rng = np.random.default_rng([13, ["panda_paper", "double_pendulum_paper", "ur5_mixed"].index(spec_key),
+                                 METHODS.index(method)])
+    worst = {"tau": 0.0, "state": 0.0, "diag": 0.0}
+    blends = []
+    for _ in range(N_SAMPLES):
+        q, dq, xd, dt, state = random_inputs(spec, gen, num, rng)
+        p = random_params(spec, rng)
+        if method != "classical":  # a stiffness in use that differs from the request
+            start = random_params(spec, rng)
+            for t in spec.tasks:
+                _part(spec, state, f"K_used_{t.name}")[:] = start[params_layout_slot(spec, f"K_{t.name}")]
+                if t.saturation is not None:
+                    _part(spec, state, f"saturation_used_{t.name}")[:] = start[params_layout_slot(spec, f"saturation_{t.name}")]
+            state[0] = max(state[0], p[params_layout_slot(spec, "E_min")][0])
+        held = num.desired_at_q(spec.q0 + rng.uniform(-0.2, 0.2, spec.n))
+        for t, s in zip(spec.tasks, xd_layout(spec)):  # a shaped set-point away from xd
+            _part(spec, state, f"setpoint_{t.name}")[:] = held[s.offset:s.offset + s.size]
+        tau_g, st_g, d_g = gen.step(q, dq, xd, dt, state, params=p)
+        tau_n, st_n, d_n = num.step(q, dq, xd, dt, state, params=p)
+        worst["tau"] = max(worst["tau"], _rel(tau_g, tau_n))
+        worst["state"] = max(worst["state"], _rel(st_g, st_n))
+        worst["diag"] = max(worst["diag"], _rel(d_g, d_n))
+        blends.append(d_n[[s.offset for s in diag_layout(spec) if s.name == "stiffness_blend"][0]])
+    assert max(worst.values()) < RTOL, f"{spec_key}/{method}: worst relative errors {worst}"
+    if method != "classical":  # the samples exercise partial blends and full changes
+        assert min(blends) < 1.0 and max(blends) == 1.0, blends
+
+
+def params_layout_slot(spec, name) -> slice:
+    s = {sl.name: sl for sl in params_layout(spec)}[name]
+    return slice(s.offset, s.offset + s.size)
+
+
+# ----------------------------------------------------------------- the check
+
+BAD = {  # name -> (entry, value or function of the vector), the first bad entry the check names
+    "D not symmetric": ("D_x1", lambda v: [[30, 1], [0, 30]]),
+    "K diagonal entry zero": ("K_x1", lambda v: [300, 0]),
+    "D not positive definite": ("D_x1", lambda v: [[30, 40], [40, 30]]),
+    "saturation zero": ("saturation_x2", lambda v: 0.0),
+    "beta above 1": ("beta_x3", lambda v: 1.5),
+    "E_max below E_min": ("E_max", lambda v: 0.5),
+    "E_min zero": ("E_min", lambda v: 0.0),
+    "negative rate limit": ("rate_limit_x4", lambda v: -0.1),
+    "threshold too large": ("singular_threshold", lambda v: 0.6),
+    "damping limit 2": ("damping_limit", lambda v: 2.0),
+    "NaN": ("D_x4", lambda v: np.nan),
+    "orientation k negative": ("K_x3", lambda v: -100.0),
+}
+
+
+@pytest.mark.parametrize("case", list(BAD))
+def test_bad_params_give_a_status_the_fallback_and_an_untouched_state(case, bridge):
+    spec = load_spec("panda_paper")
+    gen, num = compiled_controller(spec), NumericController(spec)
+    name, value = BAD[case]
+    slot = params_layout_slot(spec, name)
+    p = default_params(spec)
+    p[slot] = np.asarray(value(p[slot]), dtype=float).reshape(-1)
+    code, msg = gen.check_params(p)
+    index = [s.name for s in params_layout(spec)].index(name)
+    assert code == index + 1 and msg.startswith(f"{name}:"), (code, msg)
+    assert num.check_params(p) == (code, msg)
+    q = spec.q0 + 0.1
+    state = gen.init(spec.q0)
+    before = state.copy()
+    tau, diag = np.zeros(spec.n), np.full(gen.ndiag, 7.0)
+    status = gen.step_raw(q, np.zeros(spec.n), gen.task_values(spec.q0), 1e-3, state, tau, diag, p)
+    assert status == 7 and "check_params" in gen.status_string(status)
+    np.testing.assert_array_equal(state, before)
+    np.testing.assert_allclose(tau, num.kin.evaluate(q, np.zeros(spec.n)).g, rtol=1e-12, atol=1e-12)
+    assert not diag.any()
+    with pytest.raises(Exception, match=name):
+        gen.params(p)
+
+
+def test_params_by_name_and_null_are_the_spec(bridge):
+    spec = load_spec("panda_paper")
+    gen = compiled_controller(spec)
+    np.testing.assert_array_equal(gen.default_params(), default_params(spec))
+    p = gen.params(K_x2=200.0, D_x2=28.0, rate_limit_x1=0.1)
+    assert p[params_layout_slot(spec, "K_x2")][0] == 200.0 and p[params_layout_slot(spec, "rate_limit_x1")][0] == 0.1
+    with pytest.raises(Exception, match="unknown parameter 'K_x9'"):
+        gen.params(K_x9=1.0)
+    with pytest.raises(Exception, match="D_x1 takes 4 values"):
+        gen.params(D_x1=3.0)
+    state = gen.init(spec.q0)
+    xd = gen.task_values(spec.q0) + 0.01
+    a = gen.step(spec.q0, np.zeros(spec.n), xd, 1e-3, state)
+    b = gen.step(spec.q0, np.zeros(spec.n), xd, 1e-3, state, params=default_params(spec))
+    for x, y in zip(a, b):
+        np.testing.assert_array_equal(x, y)
+
+
+# ----------------------------------------------------------------- paying for stiffness
+
+
+def _diag(spec, d, name):
+    s = {sl.name: sl for sl in diag_layout(spec)}[name]
+    return d[s.offset:s.offset + s.size]
+
+
+def test_raising_stiffness_is_paid_by_the_tank_and_waits_when_it_is_empty(bridge):
+    """Proposed law at rest with a 3 cm error on x2 (unsaturated there: 100 N/m * 3 cm = 3 N
+    < 15 N): K 100 -> 400 N/m costs 1/2 * 300 * 0.03^2 = 0.135 J, paid at once from 0.8 J
+    above E_min; S is unchanged by it (1e-9 J allowed: rounding of J-sized sums). Then x2 to
+    4000 N/m with a 200 N bound costs 1.62 J > what is left (0.665 J): a partial blend, the
+    tank ends near E_min (the bisection stops within 1/64 of the step) and the rest waits for
+    the tank. Lowering the stiffness again stores the released energy."""
+    spec = load_spec("panda_paper")
+    gen = compiled_controller(spec)
+    q, dq = spec.q0, np.zeros(spec.n)
+    xd = gen.task_values(q)
+    o = {s.name: s.offset for s in xd_layout(spec)}["x2"]
+    xd[o] += 0.03
+    state = gen.init(q)
+    _, s0, d0 = gen.step(q, dq, xd, 1e-3, state)
+    _, s1, d1 = gen.step(q, dq, xd, 1e-3, s0, params=gen.params(K_x2=400.0))
+    assert _diag(spec, d1, "stiffness_blend")[0] == 1.0 and _diag(spec, d1, "stiffness_x2")[0] == 400.0
+    assert abs((d0[3] - d1[3]) - 0.5 * 300 * 0.03**2) < 1e-9  # tank paid ΔV
+    assert abs(d1[0] - d0[0]) < 1e-9  # S unchanged (both at rest, same q)
+    _, s2, d2 = gen.step(q, dq, xd, 1e-3, s1, params=gen.params(K_x2=4000.0, saturation_x2=200.0))
+    lam = _diag(spec, d2, "stiffness_blend")[0]
+    assert 0.0 < lam < 1.0 and abs(d2[0] - d1[0]) < 1e-9
+    assert s2[0] - spec.tank.E_min < 0.02  # the tank paid what it had (bisection: to 1/64 of the step)
+    _, s3, d3 = gen.step(q, dq, xd, 1e-3, s2, params=gen.params(K_x2=4000.0, saturation_x2=200.0))
+    assert _diag(spec, d3, "stiffness_x2")[0] < 4000.0 and s3[0] >= spec.tank.E_min
+    # lowering it again releases energy into the tank (up to E_max)
+    _, s4, d4 = gen.step(q, dq, xd, 1e-3, s3, params=gen.params(K_x2=100.0))
+    assert _diag(spec, d4, "stiffness_x2")[0] == 100.0 and s4[0] > s3[0] and abs(d4[0] - d3[0]) < 1e-9
