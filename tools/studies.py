@@ -129,6 +129,9 @@ def _stability_warnings(spec_name_or_path, methods) -> None:
 def main_demo(out_dir: Path) -> int:
     """The Panda study of the paper (IV-B): all three methods, both backends, and a picture."""
     code = main_simulate("panda_paper", "all", "both", None, Path(out_dir))
+    from .shaping_study import main as shaping
+
+    print(shaping(Path(out_dir)))  # the shaped set-point beside the paper's step
     try:
         path = render_study("panda_paper", Path(out_dir) / "panda_filmstrip.png")
         print(f"rendered {path}")
