@@ -1051,7 +1051,13 @@ namespace
       }
       double * tune = diag + 9 + 2 * r + cfg.nerr;  // stiffness in use, blend, shaped set-points
       for (int i = 0; i < r; ++i)
-        tune[i] = cfg.tasks[i].K.diagonal().mean();
+      {
+        const TaskConfig & t = cfg.tasks[i];
+        double k = 0.0;
+        for (int j = 0; j < t.m; ++j)
+          k += t.K(j, j);
+        tune[i] = k / t.m;
+      }
       tune[r] = 1.0;
       for (int k = 0; k < cfg.nxd; ++k)
       {
