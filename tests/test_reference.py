@@ -289,6 +289,13 @@ def test_f_strict_priority(ctrl):
 # ------------------------------------------------------------ (g)-(i) proposed
 
 
+def _tank_state(c: NumericController, E: float) -> np.ndarray:
+    """The state of init with tank energy E (stiffness in use = the spec's, shaping off)."""
+    state = c.init(c.spec.q0)
+    state[0] = E
+    return state
+
+
 def _proposed(name="panda_paper", **changes):
     return NumericController(_load(name, method="proposed", **changes))
 
@@ -300,8 +307,8 @@ def test_g_full_tank_equals_classical(name):
     E = 0.5 * (c.spec.tank.E_min + c.spec.tank.E_max)
     for q, dq in _states(c):
         xd = _offset_xd(c, q, rng)
-        p = c.details(q, dq, xd, 1e-3, np.array([E]))
-        k = c.details(q, dq, xd, 1e-3, np.array([E]), method="classical")
+        p = c.details(q, dq, xd, 1e-3, _tank_state(c, E))
+        k = c.details(q, dq, xd, 1e-3, _tank_state(c, E), method="classical")
         assert p.law.alpha == 1.0
         assert _rel(p.tau, k.tau) < 1e-12
         # same storage apart from the tank term
@@ -316,7 +323,7 @@ def test_h_empty_tank_is_unprojected(name):
     rng = np.random.default_rng(6)
     for q, dq in _states(c):
         xd = _offset_xd(c, q, rng)
-        d = c.details(q, dq, xd, 1e-3, np.array([tank.E_min]))
+        d = c.details(q, dq, xd, 1e-3, _tank_state(c, tank.E_min))
         snap, h = d.snap, d.hier
         xds = c.unpack_xd(xd)
         expect = snap.g + h.tau_mu
@@ -339,7 +346,7 @@ def test_i_discrete_guard_keeps_E_above_E_min(delta_alpha):
     for q, dq in _states(c, seed=9, n=40, scale=3.0):
         xd = _offset_xd(c, q, rng, size=0.3)
         for E in (tank.E_min + delta_alpha + 1e-6, tank.E_min + 0.5 * delta_alpha, tank.E_min + 1e-9):
-            d = c.details(q, dq, xd, dt, np.array([E]))
+            d = c.details(q, dq, xd, dt, _tank_state(c, E))
             P_w = sum(float(w @ f) for w, f in zip(d.hier.w, d.law.F))
             assert d.next_state[0] >= tank.E_min
             assert 0.0 <= d.law.alpha <= valve(E, tank)
@@ -368,7 +375,10 @@ def _previous(name="panda_paper", beta=0.3):
 
 def _hat_state(c: NumericController, E: float, q_hat) -> np.ndarray:
     """A previous-method state with x_hat_i = x_i(q_hat) (so the drift is non-zero)."""
-    return np.concatenate([[E], c.desired_at_q(q_hat)[c.xd_slots[1].offset:]])
+    state = _tank_state(c, E)
+    hats = c.desired_at_q(q_hat)[c.xd_slots[1].offset:]
+    state[1:1 + hats.size] = hats  # the x_hat slots follow the tank energy
+    return state
 
 
 @pytest.mark.parametrize("name", SPECS)
@@ -448,7 +458,8 @@ def test_at_rest_on_target(name, method):
     nhead = len(DIAG_HEAD)
     assert np.abs(diag[nhead:nhead + nV]).max() < 1e-7  # V_i (acos-free angle: ~1e-8 noise at most)
     assert np.all(diag[nhead + nV:nhead + 2 * nV] == 1.0)  # damping scales: the limit does not act
-    assert np.abs(diag[nhead + 2 * nV:]).max() < 1e-7  # errors
+    nerr = sum(t.err_size for t in c.tasks)
+    assert np.abs(diag[nhead + 2 * nV:nhead + 2 * nV + nerr]).max() < 1e-7  # errors
     E = 0.0 if method == "classical" else c.spec.tank.E0
     assert diag[3] == E and abs(diag[0] - (diag[1] + diag[2] + diag[3])) < 1e-15
     assert abs(diag[2] - diag[nhead:nhead + nV].sum()) < 1e-15
@@ -465,9 +476,10 @@ def test_diag_parts(method):
         M = c.kin.evaluate(q, dq).M
         assert abs(diag[1] - 0.5 * dq @ M @ dq) < 1e-12 * diag[1]
         assert abs(diag[0] - diag[1] - diag[2] - diag[3]) < 1e-12 * diag[0]
-        o = c.diag_slots[-1].offset  # err of the joint task, x4 = panda_joint1
+        by_name = {sl.name: sl for sl in c.diag_slots}
+        o = by_name["err_x4"].offset  # err of the joint task, x4 = panda_joint1
         assert diag[o] == q[0] - xd[-1]
-        s = c.diag_slots[-2]  # orientation error angle
+        s = by_name["err_x3"]  # orientation error angle
         R, R_d = c.kin.values(q)[2], xd[c.xd_slots[2].offset:][:9].reshape(3, 3)
         cos = np.clip((np.trace(R @ R_d.T) - 1) / 2, -1, 1)
         assert abs(diag[s.offset] - math.acos(cos)) < 1e-6

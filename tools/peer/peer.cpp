@@ -685,6 +685,7 @@ namespace
       dscale.assign(cfg.tasks.size(), 1.0);
       for (const TaskConfig & t : cfg.tasks)
         Dused.push_back(t.D);
+      state_in.assign(cfg.nstate, 0.0);  // sized here: the step must not allocate
     }
 
     // The sampled-damping limit: r_i = dt sqrt(tr((X_ii D_i)^2)), X_ii the diagonal block
