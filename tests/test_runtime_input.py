@@ -89,14 +89,14 @@ def test_null_pointers(setup):
     tau = np.full(spec.n, 9.0)
     st = state.copy()
     step = ctrl._step
-    assert step(None, p(dq), p(xd), 1e-3, p(st), p(tau), None) == ERR_NULL
+    assert step(None, p(dq), p(xd), 1e-3, None, p(st), p(tau), None) == ERR_NULL  # params NULL is valid
     assert np.all(tau == 0.0)  # q unknown: zeros
     for args in [(p(q), None, p(xd)), (p(q), p(dq), None)]:
         tau[:] = 9.0
-        assert step(*args, 1e-3, p(st), p(tau), None) == ERR_NULL
+        assert step(*args, 1e-3, None, p(st), p(tau), None) == ERR_NULL
         np.testing.assert_allclose(tau, g_q, rtol=1e-12, atol=1e-12)
-    assert step(p(q), p(dq), p(xd), 1e-3, None, p(tau), None) == ERR_NULL
-    assert step(p(q), p(dq), p(xd), 1e-3, p(st), None, None) == ERR_NULL  # nowhere to write
+    assert step(p(q), p(dq), p(xd), 1e-3, None, None, p(tau), None) == ERR_NULL
+    assert step(p(q), p(dq), p(xd), 1e-3, None, p(st), None, None) == ERR_NULL  # nowhere to write
     np.testing.assert_array_equal(st, state)
     assert ctrl._init(None, p(st)) == ERR_NULL and ctrl._init(p(q), None) == ERR_NULL
 

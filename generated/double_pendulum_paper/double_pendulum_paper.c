@@ -33,6 +33,8 @@
 #define casadi_s0 CASADI_PREFIX(s0)
 #define casadi_s1 CASADI_PREFIX(s1)
 #define casadi_s2 CASADI_PREFIX(s2)
+#define casadi_s3 CASADI_PREFIX(s3)
+#define casadi_s4 CASADI_PREFIX(s4)
 #define casadi_sq CASADI_PREFIX(sq)
 
 casadi_real casadi_sq(casadi_real x) { return x*x;}
@@ -76,427 +78,572 @@ int double_pendulum_paper_casadi_real_size(void) { return (int) sizeof(casadi_re
 static const casadi_int casadi_s0[3] = {2, 1, 1};
 static const casadi_int casadi_s1[3] = {1, 1, 1};
 static const casadi_int casadi_s2[3] = {15, 1, 1};
+static const casadi_int casadi_s3[3] = {5, 1, 1};
+static const casadi_int casadi_s4[3] = {20, 1, 1};
 
-/* double_pendulum_paper_kernel_step:(q[2],dq[2],xd[2],dt,state)->(tau[2],state_next,diag[15]) */
+/* double_pendulum_paper_kernel_step:(q[2],dq[2],xd[2],dt,params[15],state[5])->(tau[2],state_next[5],diag[20]) */
 static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
   casadi_real a24, a25, a26, a27, a28, a29, a30, a31, a32, a33, a34, a35;
   casadi_real a36, a37, a38, a39, a40, a41, a42, a43, a44, a45, a46, a47;
-  casadi_real a48;
+  casadi_real a48, a49;
   a00=0.;
-  a01=2.0000000000000000e-03;
-  a02=arg[0]? arg[0][0] : 0;
-  a03=sin(a02);
-  a04=arg[0]? arg[0][1] : 0;
-  a05=cos(a04);
-  a06=(a03*a05);
-  a02=cos(a02);
-  a04=sin(a04);
-  a07=(a02*a04);
-  a08=(a06+a07);
-  a09=(a03+a08);
-  a10=2.5000000000000000e-01;
-  a11=(a10*a04);
-  a12=-5.0000000000000000e-01;
-  a12=(a12*a04);
-  a11=(a11*a12);
-  a12=5.0000000000000000e-01;
-  a13=1.;
-  a14=(a12*a05);
-  a15=(a13+a14);
-  a16=(a12*a15);
-  a10=(a10+a16);
-  a16=-2.;
-  a16=(a16*a10);
-  a10=(a10*a16);
-  a11=(a11+a10);
-  a10=1.6666666666666666e-01;
-  a15=(a12-a15);
-  a15=casadi_sq(a15);
-  a16=(a12*a04);
+  a01=arg[4]? arg[4][13] : 0;
+  a02=(2.*a01);
+  a03=arg[0]? arg[0][0] : 0;
+  a04=sin(a03);
+  a05=arg[0]? arg[0][1] : 0;
+  a06=cos(a05);
+  a07=(a04*a06);
+  a03=cos(a03);
+  a05=sin(a05);
+  a08=(a03*a05);
+  a09=(a07+a08);
+  a10=(a04+a09);
+  a11=2.5000000000000000e-01;
+  a12=(a11*a05);
+  a13=-5.0000000000000000e-01;
+  a13=(a13*a05);
+  a12=(a12*a13);
+  a13=5.0000000000000000e-01;
+  a14=1.;
+  a15=(a13*a06);
+  a16=(a14+a15);
+  a17=(a13*a16);
+  a11=(a11+a17);
+  a17=-2.;
+  a17=(a17*a11);
+  a11=(a11*a17);
+  a12=(a12+a11);
+  a11=1.6666666666666666e-01;
+  a16=(a13-a16);
   a16=casadi_sq(a16);
-  a15=(a15+a16);
-  a15=(a12*a15);
-  a10=(a10+a15);
-  a11=(a11-a10);
-  a10=(-a11);
-  a10=sqrt(a10);
-  a15=(a09/a10);
-  a16=-3.3333333333333331e-01;
-  a16=(a16-a14);
-  a14=(a16/a10);
-  a17=(a14*a15);
-  a17=(a08+a17);
-  a18=3.3333333333333331e-01;
-  a19=casadi_sq(a14);
-  a19=(a18-a19);
-  a19=sqrt(a19);
-  a17=(a17/a19);
-  a17=(a17/a19);
-  a20=(a14*a17);
+  a17=(a13*a05);
+  a17=casadi_sq(a17);
+  a16=(a16+a17);
+  a16=(a13*a16);
+  a11=(a11+a16);
+  a12=(a12-a11);
+  a11=(-a12);
+  a11=sqrt(a11);
+  a16=(a10/a11);
+  a17=-3.3333333333333331e-01;
+  a17=(a17-a15);
+  a15=(a17/a11);
+  a18=(a15*a16);
+  a18=(a09+a18);
+  a19=3.3333333333333331e-01;
+  a20=casadi_sq(a15);
+  a20=(a19-a20);
+  a20=sqrt(a20);
+  a18=(a18/a20);
+  a18=(a18/a20);
+  a21=(a15*a18);
+  a16=(a16+a21);
+  a16=(a16/a11);
+  a21=(a16*a10);
+  a22=(a18*a09);
+  a21=(a21+a22);
+  a22=1.0000000000000000e-300;
+  a23=casadi_fmax(a21,a22);
+  a23=(a21/a23);
+  a24=7.0710678118654757e-01;
+  a25=(a03*a06);
+  a26=(a04*a05);
+  a25=(a25-a26);
+  a26=(a03+a25);
+  a27=(a24*a26);
+  a28=(a24*a10);
+  a29=(a27-a28);
+  a30=(a29/a11);
+  a31=(a24*a25);
+  a24=(a24*a09);
+  a31=(a31-a24);
+  a24=(a15*a30);
+  a24=(a31+a24);
+  a24=(a24/a20);
+  a24=(a24/a20);
+  a15=(a15*a24);
+  a30=(a30+a15);
+  a30=(a30/a11);
+  a11=(a30*a29);
+  a15=(a24*a31);
+  a11=(a11+a15);
+  a15=(a30*a10);
+  a20=(a24*a09);
   a15=(a15+a20);
-  a15=(a15/a10);
-  a20=(a15*a09);
-  a21=(a17*a08);
-  a20=(a20+a21);
-  a21=1.0000000000000000e-300;
-  a22=casadi_fmax(a20,a21);
+  a20=(a16*a29);
+  a32=(a18*a31);
+  a20=(a20+a32);
+  a15=(a15+a20);
+  a15=(a13*a15);
+  a20=sqrt(a21);
+  a32=(1./a20);
+  a32=(a32/a20);
+  a15=(a15*a32);
+  a20=(a15*a21);
+  a20=(a20*a15);
+  a20=(a11-a20);
+  a22=casadi_fmax(a11,a22);
   a22=(a20/a22);
-  a23=7.0710678118654757e-01;
-  a24=(a02*a05);
-  a25=(a03*a04);
-  a24=(a24-a25);
-  a25=(a02+a24);
-  a26=(a23*a25);
-  a27=(a23*a09);
-  a28=(a26-a27);
-  a29=(a28/a10);
-  a30=(a23*a24);
-  a23=(a23*a08);
-  a30=(a30-a23);
-  a23=(a14*a29);
-  a23=(a30+a23);
-  a23=(a23/a19);
-  a23=(a23/a19);
-  a14=(a14*a23);
-  a29=(a29+a14);
-  a29=(a29/a10);
-  a10=(a29*a28);
-  a14=(a23*a30);
-  a10=(a10+a14);
-  a14=(a29*a09);
-  a19=(a23*a08);
-  a14=(a14+a19);
-  a19=(a15*a28);
-  a31=(a17*a30);
-  a19=(a19+a31);
-  a14=(a14+a19);
-  a14=(a12*a14);
-  a19=sqrt(a20);
-  a31=(1./a19);
-  a31=(a31/a19);
-  a14=(a14*a31);
-  a19=(a14*a20);
-  a19=(a19*a14);
-  a19=(a10-a19);
-  a21=casadi_fmax(a10,a21);
-  a21=(a19/a21);
-  a22=casadi_fmin(a22,a21);
-  a01=(a01<=a22);
-  a21=(a01?a13:0);
-  a01=(!a01);
-  a32=1.0000000000000000e-03;
-  a33=(a32<a22);
+  a23=casadi_fmin(a23,a22);
+  a02=(a02<=a23);
+  a22=(a02?a14:0);
+  a02=(!a02);
+  a33=(a01<a23);
   a34=3.1415926535897931e+00;
-  a35=(a22-a32);
+  a35=(a23-a01);
   a35=(a34*a35);
-  a35=(a35/a32);
+  a35=(a35/a01);
   a35=cos(a35);
-  a35=(a13-a35);
-  a35=(a12*a35);
+  a35=(a14-a35);
+  a35=(a13*a35);
   a33=(a33?a35:0);
-  a01=(a01?a33:0);
-  a21=(a21+a01);
-  a01=(a00<a21);
+  a02=(a02?a33:0);
+  a22=(a22+a02);
+  a02=(a00<a22);
   a33=4.9050000000000002e+00;
-  a33=(a33*a02);
+  a33=(a33*a03);
   a35=9.8100000000000005e+00;
-  a32=(a35*a02);
-  a36=(a05*a32);
-  a35=(a35*a03);
-  a37=(a04*a35);
+  a01=(a35*a03);
+  a36=(a06*a01);
+  a35=(a35*a04);
+  a37=(a05*a35);
   a36=(a36-a37);
-  a37=(a12*a36);
+  a37=(a13*a36);
+  a35=(a06*a35);
+  a01=(a05*a01);
+  a35=(a35+a01);
   a35=(a05*a35);
-  a32=(a04*a32);
-  a35=(a35+a32);
-  a35=(a04*a35);
-  a36=(a05*a36);
+  a36=(a06*a36);
   a35=(a35+a36);
   a35=(a37+a35);
   a33=(a33+a35);
-  a19=sqrt(a19);
-  a35=(1./a19);
-  a35=(a35/a19);
-  a19=arg[1]? arg[1][0] : 0;
-  a04=(a04*a19);
-  a36=(a08*a04);
-  a05=(a05*a19);
-  a32=(a24*a05);
-  a36=(a36+a32);
-  a32=arg[1]? arg[1][1] : 0;
-  a38=(a32+a19);
-  a39=(a02*a38);
+  a20=sqrt(a20);
+  a35=(1./a20);
+  a35=(a35/a20);
+  a20=arg[1]? arg[1][0] : 0;
+  a05=(a05*a20);
+  a36=(a09*a05);
+  a06=(a06*a20);
+  a01=(a25*a06);
+  a36=(a36+a01);
+  a01=arg[1]? arg[1][1] : 0;
+  a38=(a01+a20);
+  a39=(a03*a38);
   a39=(a36-a39);
-  a40=(a12*a39);
-  a41=(a12*a24);
-  a41=(a02+a41);
-  a42=(a12*a38);
+  a40=(a13*a39);
+  a41=(a13*a25);
+  a41=(a03+a41);
+  a42=(a13*a38);
   a43=(a41*a42);
   a43=(a40+a43);
   a44=(a41*a38);
   a44=(a39+a44);
-  a44=(a12*a44);
+  a44=(a13*a44);
   a45=(a43+a44);
-  a46=(a03*a45);
-  a47=(a12*a08);
-  a47=(a03+a47);
+  a46=(a04*a45);
+  a47=(a13*a09);
+  a47=(a04+a47);
   a42=(a47*a42);
-  a24=(a24*a04);
-  a07=(a07+a06);
-  a07=(a07*a05);
-  a24=(a24-a07);
-  a07=(a03*a38);
-  a07=(a24+a07);
-  a05=(a12*a07);
-  a42=(a42-a05);
-  a06=(a47*a38);
-  a07=(a07-a06);
-  a07=(a12*a07);
-  a06=(a42-a07);
-  a04=(a02*a06);
-  a46=(a46-a04);
-  a04=(a05*a41);
-  a48=(a40*a47);
-  a04=(a04+a48);
-  a05=(a41*a05);
-  a40=(a47*a40);
-  a05=(a05+a40);
-  a04=(a04+a05);
-  a46=(a46-a04);
-  a46=(a17*a46);
-  a05=(a15*a04);
+  a25=(a25*a05);
+  a08=(a08+a07);
+  a08=(a08*a06);
+  a25=(a25-a08);
+  a08=(a04*a38);
+  a08=(a25+a08);
+  a06=(a13*a08);
+  a42=(a42-a06);
+  a07=(a47*a38);
+  a08=(a08-a07);
+  a08=(a13*a08);
+  a07=(a42-a08);
+  a05=(a03*a07);
   a46=(a46-a05);
-  a38=(a38*a25);
+  a05=(a06*a41);
+  a48=(a40*a47);
+  a05=(a05+a48);
+  a06=(a41*a06);
+  a40=(a47*a40);
+  a06=(a06+a40);
+  a05=(a05+a06);
+  a46=(a46-a05);
+  a46=(a18*a46);
+  a06=(a16*a05);
+  a46=(a46-a06);
+  a38=(a38*a26);
   a39=(a39+a38);
   a46=(a46+a39);
-  a29=(a46*a29);
+  a30=(a46*a30);
   a47=(a47*a36);
-  a41=(a41*a24);
+  a41=(a41*a25);
   a47=(a47+a41);
   a43=(a43-a44);
-  a43=(a43*a03);
-  a42=(a42+a07);
-  a42=(a42*a02);
+  a43=(a43*a04);
+  a42=(a42+a08);
+  a42=(a42*a03);
   a43=(a43-a42);
-  a43=(a43-a04);
+  a43=(a43-a05);
   a47=(a47+a43);
-  a43=(a15*a47);
+  a43=(a16*a47);
   a45=(a36-a45);
-  a03=(a03*a45);
-  a24=(a24+a06);
-  a02=(a02*a24);
-  a03=(a03+a02);
-  a03=(a03-a47);
-  a03=(a17*a03);
-  a43=(a43-a03);
+  a04=(a04*a45);
+  a25=(a25+a07);
+  a03=(a03*a25);
+  a04=(a04+a03);
+  a04=(a04-a47);
+  a04=(a18*a04);
+  a43=(a43-a04);
   a36=(a36-a39);
   a43=(a43-a36);
-  a23=(a43*a23);
-  a29=(a29+a23);
-  a46=(a46*a15);
-  a43=(a43*a17);
+  a24=(a43*a24);
+  a30=(a30+a24);
+  a46=(a46*a16);
+  a43=(a43*a18);
   a46=(a46+a43);
-  a46=(a14*a46);
-  a29=(a29-a46);
-  a46=(a09*a19);
-  a43=(a08*a32);
+  a46=(a15*a46);
+  a30=(a30-a46);
+  a46=(a10*a20);
+  a43=(a09*a01);
   a46=(a46+a43);
-  a43=(a31*a46);
-  a43=(a29*a43);
-  a43=(a35*a43);
-  a17=(a28*a43);
-  a15=(a28*a19);
-  a23=(a30*a32);
-  a15=(a15+a23);
-  a23=(a14*a46);
-  a23=(a15-a23);
-  a35=(a35*a23);
-  a29=(a29*a35);
-  a31=(a31*a29);
-  a29=(a14*a43);
-  a31=(a31+a29);
-  a29=(a09*a31);
-  a17=(a17-a29);
-  a17=(a21*a17);
-  a17=(a33+a17);
-  a29=2.7386127875258307e+01;
-  a35=1.8000000000000000e+00;
-  a36=arg[3]? arg[3][0] : 0;
-  a20=(a29*a20);
-  a20=casadi_fabs(a20);
-  a20=(a36*a20);
-  a39=(a35<a20);
-  a20=(a35/a20);
-  a20=(a39?a20:0);
-  a39=(!a39);
-  a39=(a39?a13:0);
-  a20=(a20+a39);
-  a29=(a29*a20);
-  a29=(a29*a46);
-  a46=750.;
-  a39=arg[2]? arg[2][0] : 0;
-  a25=(a25-a39);
-  a46=(a46*a25);
-  a29=(a29-a46);
-  a39=(a09*a29);
-  a03=200.;
-  a26=(a26+a27);
-  a27=arg[2]? arg[2][1] : 0;
-  a26=(a26-a27);
-  a03=(a03*a26);
-  a27=1.4142135623730951e+01;
-  a10=(a27*a10);
-  a10=casadi_fabs(a10);
-  a10=(a36*a10);
-  a47=(a35<a10);
-  a35=(a35/a10);
-  a35=(a47?a35:0);
-  a47=(!a47);
-  a47=(a47?a13:0);
-  a35=(a35+a47);
-  a27=(a27*a35);
-  a27=(a27*a15);
-  a27=(a03+a27);
-  a28=(a28*a27);
-  a39=(a39+a28);
-  a17=(a17-a39);
-  a15=(a15-a23);
-  a15=(a15*a27);
-  a23=(-a15);
-  a23=(a23<a00);
-  a47=arg[4]? arg[4][0] : 0;
-  a10=(a47<=a13);
-  a10=(!a10);
-  a02=1.0029999999999999e+00;
-  a02=(a47<a02);
-  a24=(a47-a13);
-  a34=(a34*a24);
-  a06=3.0000000000000001e-03;
-  a34=(a34/a06);
-  a34=cos(a34);
-  a34=(a13-a34);
-  a34=(a12*a34);
-  a34=(a02?a34:0);
-  a02=(!a02);
-  a02=(a02?a13:0);
-  a34=(a34+a02);
-  a34=(a21*a34);
-  a02=(a34*a15);
-  a02=(a36*a02);
-  a02=(-a02);
-  a02=(a10?a02:0);
-  a02=(a47+a02);
-  a02=(a02<a13);
-  a02=(a23&&a02);
-  a06=(a36*a15);
-  a06=(a23?a06:0);
-  a23=(!a23);
-  a23=(a23?a13:0);
-  a06=(a06+a23);
-  a24=(a24/a06);
-  a24=casadi_fmax(a24,a00);
-  a10=(a10?a34:0);
-  a24=casadi_fmin(a24,a10);
-  a24=(a02?a24:0);
-  a02=(!a02);
-  a02=(a02?a10:0);
-  a24=(a24+a02);
-  a14=(a14*a27);
-  a14=(a29-a14);
-  a09=(a09*a14);
-  a09=(a09+a28);
-  a09=(a39-a09);
-  a09=(a24*a09);
-  a09=(a01?a09:0);
-  a17=(a17+a09);
-  a17=(a01?a17:0);
-  a09=(!a01);
-  a33=(a33-a39);
-  a33=(a09?a33:0);
-  a17=(a17+a33);
-  if (res[0]!=0) res[0][0]=a17;
+  a43=(a32*a46);
   a43=(a30*a43);
-  a31=(a08*a31);
-  a43=(a43-a31);
-  a43=(a21*a43);
+  a43=(a35*a43);
+  a18=(a29*a43);
+  a16=(a29*a20);
+  a24=(a31*a01);
+  a16=(a16+a24);
+  a24=(a15*a46);
+  a24=(a16-a24);
+  a35=(a35*a24);
+  a30=(a30*a35);
+  a32=(a32*a30);
+  a30=(a15*a43);
+  a32=(a32+a30);
+  a30=(a10*a32);
+  a18=(a18-a30);
+  a18=(a22*a18);
+  a18=(a33+a18);
+  a30=arg[4]? arg[4][14] : 0;
+  a35=(a00<a30);
+  a36=arg[3]? arg[3][0] : 0;
+  a39=arg[4]? arg[4][1] : 0;
+  a21=(a21*a39);
+  a21=casadi_fabs(a21);
+  a21=(a36*a21);
+  a04=(a30<a21);
+  a04=(a35&&a04);
+  a21=(a30/a21);
+  a21=(a04?a21:0);
+  a04=(!a04);
+  a04=(a04?a14:0);
+  a21=(a21+a04);
+  a39=(a21*a39);
+  a39=(a39*a46);
+  a04=arg[5]? arg[5][1] : 0;
+  a47=arg[4]? arg[4][3] : 0;
+  a03=(a47<=a00);
+  a25=arg[4]? arg[4][4] : 0;
+  a07=(a25<=a00);
+  a03=(a03&&a07);
+  a07=arg[2]? arg[2][0] : 0;
+  a45=(a03?a07:0);
+  a03=(!a03);
+  a05=arg[5]? arg[5][3] : 0;
+  a42=(a00<a47);
+  a47=(a47*a36);
+  a08=(a00<a25);
+  a25=(a25+a36);
+  a25=(a36/a25);
+  a25=(a08?a25:0);
+  a08=(!a08);
+  a08=(a08?a14:0);
+  a25=(a25+a08);
+  a07=(a07-a05);
+  a25=(a25*a07);
+  a07=casadi_fabs(a25);
+  a08=(a47<a07);
+  a42=(a42&&a08);
+  a08=(a00<a07);
+  a07=(a08?a07:0);
+  a08=(!a08);
+  a08=(a08?a14:0);
+  a07=(a07+a08);
+  a47=(a47/a07);
+  a47=(a42?a47:0);
+  a42=(!a42);
+  a42=(a42?a14:0);
+  a47=(a47+a42);
+  a47=(a47*a25);
+  a05=(a05+a47);
+  a03=(a03?a05:0);
+  a45=(a45+a03);
+  a26=(a26-a45);
+  a03=arg[4]? arg[4][0] : 0;
+  a05=(a03*a26);
+  a05=(a26*a05);
+  a05=(a13*a05);
+  a27=(a27+a28);
+  a28=arg[4]? arg[4][8] : 0;
+  a47=(a28<=a00);
+  a25=arg[4]? arg[4][9] : 0;
+  a42=(a25<=a00);
+  a47=(a47&&a42);
+  a42=arg[2]? arg[2][1] : 0;
+  a07=(a47?a42:0);
+  a47=(!a47);
+  a08=arg[5]? arg[5][4] : 0;
+  a44=(a00<a28);
+  a28=(a28*a36);
+  a41=(a00<a25);
+  a25=(a25+a36);
+  a25=(a36/a25);
+  a25=(a41?a25:0);
+  a41=(!a41);
+  a41=(a41?a14:0);
+  a25=(a25+a41);
+  a42=(a42-a08);
+  a25=(a25*a42);
+  a42=casadi_fabs(a25);
+  a41=(a28<a42);
+  a44=(a44&&a41);
+  a41=(a00<a42);
+  a42=(a41?a42:0);
+  a41=(!a41);
+  a41=(a41?a14:0);
+  a42=(a42+a41);
+  a28=(a28/a42);
+  a28=(a44?a28:0);
+  a44=(!a44);
+  a44=(a44?a14:0);
+  a28=(a28+a44);
+  a28=(a28*a25);
+  a08=(a08+a28);
+  a47=(a47?a08:0);
+  a07=(a07+a47);
+  a27=(a27-a07);
+  a47=arg[4]? arg[4][5] : 0;
+  a08=(a47*a27);
+  a08=(a27*a08);
+  a08=(a13*a08);
+  a05=(a05+a08);
+  a08=(a04*a26);
+  a08=(a26*a08);
+  a08=(a13*a08);
+  a28=arg[5]? arg[5][2] : 0;
+  a25=(a28*a27);
+  a25=(a27*a25);
+  a25=(a13*a25);
+  a08=(a08+a25);
+  a05=(a05-a08);
+  a08=arg[5]? arg[5][0] : 0;
+  a25=arg[4]? arg[4][10] : 0;
+  a44=(a08-a25);
+  a44=casadi_fmax(a44,a00);
+  a42=(a05<=a44);
+  a41=(a42?a14:0);
+  a38=(!a42);
+  a06=(a38?a05:0);
+  a06=(a41+a06);
+  a06=(a44/a06);
+  a06=(a38?a06:0);
+  a41=(a41+a06);
+  a03=(a03-a04);
+  a03=(a41*a03);
+  a04=(a04+a03);
+  a03=(a04*a26);
+  a06=(a39-a03);
+  a40=(a10*a06);
+  a47=(a47-a28);
+  a47=(a41*a47);
+  a28=(a28+a47);
+  a47=(a28*a27);
+  a48=arg[4]? arg[4][6] : 0;
+  a11=(a11*a48);
+  a11=casadi_fabs(a11);
+  a11=(a36*a11);
+  a49=(a30<a11);
+  a35=(a35&&a49);
+  a30=(a30/a11);
+  a30=(a35?a30:0);
+  a35=(!a35);
+  a35=(a35?a14:0);
+  a30=(a30+a35);
+  a48=(a30*a48);
+  a48=(a48*a16);
+  a35=(a47+a48);
+  a29=(a29*a35);
+  a40=(a40+a29);
+  a18=(a18-a40);
+  a24=(a16-a24);
+  a24=(a24*a35);
+  a11=(-a24);
+  a11=(a11<a00);
+  a49=(a25<=a08);
+  a42=(a42?a05:0);
+  a38=(a38?a44:0);
+  a42=(a42+a38);
+  a38=(a42<a00);
+  a42=(a08-a42);
+  a44=arg[4]? arg[4][11] : 0;
+  a08=casadi_fmax(a08,a44);
+  a08=casadi_fmin(a42,a08);
+  a08=(a38?a08:0);
+  a38=(!a38);
+  a38=(a38?a42:0);
+  a08=(a08+a38);
+  a38=casadi_fmax(a08,a25);
+  a38=(a49?a38:0);
+  a49=(!a49);
+  a49=(a49?a08:0);
+  a38=(a38+a49);
+  a49=arg[4]? arg[4][2] : 0;
+  a46=(a46*a39);
+  a49=(a49*a46);
+  a46=arg[4]? arg[4][7] : 0;
+  a16=(a16*a48);
+  a46=(a46*a16);
+  a49=(a49+a46);
+  a46=(a38<=a25);
+  a46=(!a46);
+  a16=arg[4]? arg[4][12] : 0;
+  a48=(a25+a16);
+  a48=(a38<a48);
+  a39=(a38-a25);
+  a34=(a34*a39);
+  a34=(a34/a16);
+  a34=cos(a34);
+  a34=(a14-a34);
+  a34=(a13*a34);
+  a34=(a48?a34:0);
+  a48=(!a48);
+  a48=(a48?a14:0);
+  a34=(a34+a48);
+  a34=(a22*a34);
+  a48=(a34*a24);
+  a48=(-a48);
+  a48=(a46?a48:0);
+  a48=(a49+a48);
+  a48=(a36*a48);
+  a48=(a38+a48);
+  a48=(a48<a25);
+  a48=(a11&&a48);
+  a16=(a36*a49);
+  a39=(a39+a16);
+  a16=(a36*a24);
+  a16=(a11?a16:0);
+  a11=(!a11);
+  a11=(a11?a14:0);
+  a16=(a16+a11);
+  a39=(a39/a16);
+  a39=casadi_fmax(a39,a00);
+  a46=(a46?a34:0);
+  a39=casadi_fmin(a39,a46);
+  a39=(a48?a39:0);
+  a48=(!a48);
+  a48=(a48?a46:0);
+  a39=(a39+a48);
+  a15=(a15*a35);
+  a15=(a06-a15);
+  a10=(a10*a15);
+  a10=(a10+a29);
+  a10=(a40-a10);
+  a10=(a39*a10);
+  a10=(a02?a10:0);
+  a18=(a18+a10);
+  a18=(a02?a18:0);
+  a10=(!a02);
+  a33=(a33-a40);
+  a33=(a10?a33:0);
+  a18=(a18+a33);
+  if (res[0]!=0) res[0][0]=a18;
+  a43=(a31*a43);
+  a32=(a09*a32);
+  a43=(a43-a32);
+  a43=(a22*a43);
   a43=(a37+a43);
-  a29=(a08*a29);
-  a30=(a30*a27);
-  a29=(a29+a30);
-  a43=(a43-a29);
-  a08=(a08*a14);
-  a08=(a08+a30);
-  a08=(a29-a08);
-  a08=(a24*a08);
-  a08=(a01?a08:0);
-  a43=(a43+a08);
-  a43=(a01?a43:0);
-  a37=(a37-a29);
-  a09=(a09?a37:0);
+  a06=(a09*a06);
+  a31=(a31*a35);
+  a06=(a06+a31);
+  a43=(a43-a06);
+  a09=(a09*a15);
+  a09=(a09+a31);
+  a09=(a06-a09);
+  a09=(a39*a09);
+  a09=(a02?a09:0);
   a43=(a43+a09);
+  a43=(a02?a43:0);
+  a37=(a37-a06);
+  a37=(a10?a37:0);
+  a43=(a43+a37);
   if (res[0]!=0) res[0][1]=a43;
-  a43=(a13<=a47);
-  a09=30.;
-  a09=(a09<=a47);
-  a15=(a24*a15);
-  a37=(-a15);
-  a29=(a01?a37:0);
-  a29=(a01?a29:0);
-  a29=(a00<a29);
-  a09=(a09&&a29);
-  a09=(!a09);
-  a36=(a36*a15);
-  a36=(-a36);
-  a36=(a09?a36:0);
-  a36=(a01?a36:0);
-  a36=(a01?a36:0);
-  a36=(a47+a36);
-  a15=casadi_fmax(a36,a13);
-  a15=(a43?a15:0);
+  a43=(a25<=a38);
+  a44=(a44<=a38);
+  a24=(a39*a24);
+  a24=(-a24);
+  a24=(a02?a24:0);
+  a24=(a49+a24);
+  a24=(a02?a24:0);
+  a10=(a10?a49:0);
+  a24=(a24+a10);
+  a10=(a00<a24);
+  a44=(a44&&a10);
+  a44=(!a44);
+  a36=(a36*a24);
+  a36=(a44?a36:0);
+  a36=(a38+a36);
+  a25=casadi_fmax(a36,a25);
+  a25=(a43?a25:0);
   a43=(!a43);
   a43=(a43?a36:0);
-  a15=(a15+a43);
-  if (res[1]!=0) res[1][0]=a15;
-  a18=(a18*a32);
-  a15=(a16*a19);
-  a18=(a18-a15);
-  a18=(a32*a18);
-  a11=(a11*a19);
-  a16=(a16*a32);
-  a11=(a11+a16);
-  a19=(a19*a11);
-  a18=(a18-a19);
-  a18=(a12*a18);
-  a46=(a25*a46);
-  a46=(a12*a46);
+  a25=(a25+a43);
+  if (res[1]!=0) res[1][0]=a25;
+  if (res[1]!=0) res[1][1]=a04;
+  if (res[1]!=0) res[1][2]=a28;
+  if (res[1]!=0) res[1][3]=a45;
+  if (res[1]!=0) res[1][4]=a07;
+  a19=(a19*a01);
+  a25=(a17*a20);
+  a19=(a19-a25);
+  a19=(a01*a19);
+  a12=(a12*a20);
+  a17=(a17*a01);
+  a12=(a12+a17);
+  a20=(a20*a12);
+  a19=(a19-a20);
+  a19=(a13*a19);
   a03=(a26*a03);
-  a12=(a12*a03);
-  a03=(a46+a12);
-  a19=(a18+a03);
-  a19=(a19+a47);
-  if (res[2]!=0) res[2][0]=a19;
-  if (res[2]!=0) res[2][1]=a18;
-  if (res[2]!=0) res[2][2]=a03;
-  if (res[2]!=0) res[2][3]=a47;
-  a24=(a01?a24:0);
-  if (res[2]!=0) res[2][4]=a24;
-  a13=(a09?a13:0);
-  if (res[2]!=0) res[2][5]=a13;
-  a09=(a09?a37:0);
-  a09=(a01?a09:0);
-  a01=(a01?a09:0);
-  if (res[2]!=0) res[2][6]=a01;
-  a22=casadi_fmax(a22,a00);
-  if (res[2]!=0) res[2][7]=a22;
-  if (res[2]!=0) res[2][8]=a21;
-  if (res[2]!=0) res[2][9]=a46;
-  if (res[2]!=0) res[2][10]=a12;
-  if (res[2]!=0) res[2][11]=a20;
-  if (res[2]!=0) res[2][12]=a35;
-  if (res[2]!=0) res[2][13]=a25;
-  if (res[2]!=0) res[2][14]=a26;
+  a03=(a13*a03);
+  a47=(a27*a47);
+  a13=(a13*a47);
+  a47=(a03+a13);
+  a20=(a19+a47);
+  a20=(a20+a38);
+  if (res[2]!=0) res[2][0]=a20;
+  if (res[2]!=0) res[2][1]=a19;
+  if (res[2]!=0) res[2][2]=a47;
+  if (res[2]!=0) res[2][3]=a38;
+  a02=(a02?a39:0);
+  if (res[2]!=0) res[2][4]=a02;
+  a14=(a44?a14:0);
+  if (res[2]!=0) res[2][5]=a14;
+  a44=(a44?a24:0);
+  if (res[2]!=0) res[2][6]=a44;
+  a23=casadi_fmax(a23,a00);
+  if (res[2]!=0) res[2][7]=a23;
+  if (res[2]!=0) res[2][8]=a22;
+  if (res[2]!=0) res[2][9]=a03;
+  if (res[2]!=0) res[2][10]=a13;
+  if (res[2]!=0) res[2][11]=a21;
+  if (res[2]!=0) res[2][12]=a30;
+  if (res[2]!=0) res[2][13]=a26;
+  if (res[2]!=0) res[2][14]=a27;
+  if (res[2]!=0) res[2][15]=a04;
+  if (res[2]!=0) res[2][16]=a28;
+  if (res[2]!=0) res[2][17]=a41;
+  if (res[2]!=0) res[2][18]=a45;
+  if (res[2]!=0) res[2][19]=a07;
   return 0;
 }
 
@@ -517,7 +664,7 @@ void double_pendulum_paper_kernel_step_incref(void) {
 void double_pendulum_paper_kernel_step_decref(void) {
 }
 
-casadi_int double_pendulum_paper_kernel_step_n_in(void) { return 5;}
+casadi_int double_pendulum_paper_kernel_step_n_in(void) { return 6;}
 
 casadi_int double_pendulum_paper_kernel_step_n_out(void) { return 3;}
 
@@ -533,7 +680,8 @@ const char* double_pendulum_paper_kernel_step_name_in(casadi_int i) {
     case 1: return "dq";
     case 2: return "xd";
     case 3: return "dt";
-    case 4: return "state";
+    case 4: return "params";
+    case 5: return "state";
     default: return 0;
   }
 }
@@ -553,7 +701,8 @@ const casadi_int* double_pendulum_paper_kernel_step_sparsity_in(casadi_int i) {
     case 1: return casadi_s0;
     case 2: return casadi_s0;
     case 3: return casadi_s1;
-    case 4: return casadi_s1;
+    case 4: return casadi_s2;
+    case 5: return casadi_s3;
     default: return 0;
   }
 }
@@ -561,14 +710,14 @@ const casadi_int* double_pendulum_paper_kernel_step_sparsity_in(casadi_int i) {
 const casadi_int* double_pendulum_paper_kernel_step_sparsity_out(casadi_int i) {
   switch (i) {
     case 0: return casadi_s0;
-    case 1: return casadi_s1;
-    case 2: return casadi_s2;
+    case 1: return casadi_s3;
+    case 2: return casadi_s4;
     default: return 0;
   }
 }
 
 int double_pendulum_paper_kernel_step_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  if (sz_arg) *sz_arg = 5;
+  if (sz_arg) *sz_arg = 6;
   if (sz_res) *sz_res = 3;
   if (sz_iw) *sz_iw = 0;
   if (sz_w) *sz_w = 0;
@@ -576,18 +725,42 @@ int double_pendulum_paper_kernel_step_work(casadi_int *sz_arg, casadi_int* sz_re
 }
 
 int double_pendulum_paper_kernel_step_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  if (sz_arg) *sz_arg = 5*sizeof(const casadi_real*);
+  if (sz_arg) *sz_arg = 6*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 3*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
   if (sz_w) *sz_w = 0*sizeof(casadi_real);
   return 0;
 }
 
-/* double_pendulum_paper_kernel_init:(q0[2])->(state0) */
+/* double_pendulum_paper_kernel_init:(q0[2])->(state0[5]) */
 static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  casadi_real a0;
+  casadi_real a0, a1, a2, a3, a4, a5;
   a0=15.;
   if (res[0]!=0) res[0][0]=a0;
+  a0=750.;
+  if (res[0]!=0) res[0][1]=a0;
+  a0=200.;
+  if (res[0]!=0) res[0][2]=a0;
+  a0=arg[0]? arg[0][0] : 0;
+  a1=cos(a0);
+  a2=arg[0]? arg[0][1] : 0;
+  a3=cos(a2);
+  a4=(a1*a3);
+  a0=sin(a0);
+  a2=sin(a2);
+  a5=(a0*a2);
+  a4=(a4-a5);
+  a4=(a1+a4);
+  if (res[0]!=0) res[0][3]=a4;
+  a5=7.0710678118654757e-01;
+  a4=(a5*a4);
+  a3=(a0*a3);
+  a1=(a1*a2);
+  a3=(a3+a1);
+  a0=(a0+a3);
+  a5=(a5*a0);
+  a4=(a4+a5);
+  if (res[0]!=0) res[0][4]=a4;
   return 0;
 }
 
@@ -641,7 +814,7 @@ const casadi_int* double_pendulum_paper_kernel_init_sparsity_in(casadi_int i) {
 
 const casadi_int* double_pendulum_paper_kernel_init_sparsity_out(casadi_int i) {
   switch (i) {
-    case 0: return casadi_s1;
+    case 0: return casadi_s3;
     default: return 0;
   }
 }
@@ -890,13 +1063,103 @@ static void double_pendulum_paper_fallback(const double *q, double *tau) {
   for (i = 0; i < DOUBLE_PENDULUM_PAPER_NQ; ++i) tau[i] = 0.0;
 }
 
+static const double double_pendulum_paper_defaults[DOUBLE_PENDULUM_PAPER_NPARAMS] = {750.0, 27.386127875258307, 0.0, 0.0, 0.0, 200.0, 14.142135623730951, 0.0, 0.0, 0.0, 1.0, 30.0, 0.003, 0.001, 1.8};
+
+void double_pendulum_paper_default_params(double *params) {
+  int i;
+  for (i = 0; i < DOUBLE_PENDULUM_PAPER_NPARAMS; ++i) params[i] = double_pendulum_paper_defaults[i];
+}
+
+/* a (row-major m x m, m <= 9) symmetric to rounding and positive definite (Cholesky). */
+static int double_pendulum_paper_spd(const double *a, int m) {
+  double L[81];
+  int i, j, k;
+  for (i = 0; i < m; ++i)
+    for (j = 0; j < i; ++j)
+      if (fabs(a[i * m + j] - a[j * m + i]) > 1e-12 * (fabs(a[i * m + j]) + fabs(a[j * m + i]))) return 0;
+  for (j = 0; j < m; ++j) {
+    double s = a[j * m + j];
+    for (k = 0; k < j; ++k) s -= L[j * m + k] * L[j * m + k];
+    if (!(s > 0.0)) return 0;
+    L[j * m + j] = sqrt(s);
+    for (i = j + 1; i < m; ++i) {
+      double t = a[i * m + j];
+      for (k = 0; k < j; ++k) t -= L[i * m + k] * L[j * m + k];
+      L[i * m + j] = t / L[j * m + j];
+    }
+  }
+  return 1;
+}
+
+int double_pendulum_paper_check_params(const double *params) {
+  int i;
+  if (params == 0) return 0;
+  for (i = 0; i < DOUBLE_PENDULUM_PAPER_NPARAMS; ++i)
+    if (!isfinite(params[i])) break;
+  if (i < DOUBLE_PENDULUM_PAPER_NPARAMS) {
+    if (i < 1) return 1;
+    if (i < 2) return 2;
+    if (i < 3) return 3;
+    if (i < 4) return 4;
+    if (i < 5) return 5;
+    if (i < 6) return 6;
+    if (i < 7) return 7;
+    if (i < 8) return 8;
+    if (i < 9) return 9;
+    if (i < 10) return 10;
+    if (i < 11) return 11;
+    if (i < 12) return 12;
+    if (i < 13) return 13;
+    if (i < 14) return 14;
+    if (i < 15) return 15;
+  }
+  if (!(params[0] > 0.0)) return 1;  /* K_x1 */
+  if (!double_pendulum_paper_spd(params + 1, 1)) return 2;  /* D_x1 */
+  if (!(params[2] >= 0.0 && params[2] <= 1.0)) return 3;  /* beta_x1 */
+  if (!(params[3] >= 0.0)) return 4;  /* rate_limit_x1 */
+  if (!(params[4] >= 0.0)) return 5;  /* time_constant_x1 */
+  if (!(params[5] > 0.0)) return 6;  /* K_x2 */
+  if (!double_pendulum_paper_spd(params + 6, 1)) return 7;  /* D_x2 */
+  if (!(params[7] >= 0.0 && params[7] <= 1.0)) return 8;  /* beta_x2 */
+  if (!(params[8] >= 0.0)) return 9;  /* rate_limit_x2 */
+  if (!(params[9] >= 0.0)) return 10;  /* time_constant_x2 */
+  if (!(params[10] > 0.0)) return 11;  /* E_min */
+  if (!(params[11] > params[10])) return 12;  /* E_max */
+  if (!(params[12] >= 0.0)) return 13;  /* delta_alpha */
+  if (!(params[13] > 0.0 && params[13] < 0.5)) return 14;  /* singular_threshold */
+  if (!(params[14] == 0.0 || (params[14] > 0.0 && params[14] < 2.0))) return 15;  /* damping_limit */
+  return 0;
+}
+
+const char *double_pendulum_paper_params_error(int code) {
+  switch (code) {
+    case 0: return "ok";
+    case 1: return "K_x1: every entry > 0";
+    case 2: return "D_x1: symmetric positive definite (row-major m x m)";
+    case 3: return "beta_x1: in [0, 1]";
+    case 4: return "rate_limit_x1: every entry >= 0";
+    case 5: return "time_constant_x1: every entry >= 0";
+    case 6: return "K_x2: every entry > 0";
+    case 7: return "D_x2: symmetric positive definite (row-major m x m)";
+    case 8: return "beta_x2: in [0, 1]";
+    case 9: return "rate_limit_x2: every entry >= 0";
+    case 10: return "time_constant_x2: every entry >= 0";
+    case 11: return "E_min: every entry > 0";
+    case 12: return "E_max: > E_min";
+    case 13: return "delta_alpha: every entry >= 0";
+    case 14: return "singular_threshold: in (0, 0.5)";
+    case 15: return "damping_limit: in (0, 2), or 0 (off)";
+    default: return "unknown parameter code";
+  }
+}
+
 static int double_pendulum_paper_check_inputs(const double *q, const double *dq, const double *xd, double dt,
-                            const double *state) {
+                            const double *params, const double *state) {
   if (!double_pendulum_paper_all_finite(q, DOUBLE_PENDULUM_PAPER_NQ) || !double_pendulum_paper_all_finite(dq, DOUBLE_PENDULUM_PAPER_NQ) ||
       !double_pendulum_paper_all_finite(xd, DOUBLE_PENDULUM_PAPER_NXD) || !double_pendulum_paper_all_finite(state, DOUBLE_PENDULUM_PAPER_NSTATE))
     return DOUBLE_PENDULUM_PAPER_ERR_NONFINITE_INPUT;
   if (!(dt > 0.0) || !isfinite(dt)) return DOUBLE_PENDULUM_PAPER_ERR_BAD_DT;
-  if (!(state[0] >= 1.0)) return DOUBLE_PENDULUM_PAPER_ERR_BAD_STATE;
+  if (!(state[0] >= params[10])) return DOUBLE_PENDULUM_PAPER_ERR_BAD_STATE;
   return DOUBLE_PENDULUM_PAPER_OK;
 }
 
@@ -904,7 +1167,7 @@ int double_pendulum_paper_init(const double *q0, double *state) {
   const casadi_real *arg[1];
   casadi_real *res[1];
   casadi_int iw[1];
-  casadi_real w[1];
+  casadi_real w[6];
   if (q0 == 0 || state == 0) return DOUBLE_PENDULUM_PAPER_ERR_NULL;
   if (!double_pendulum_paper_all_finite(q0, DOUBLE_PENDULUM_PAPER_NQ)) return DOUBLE_PENDULUM_PAPER_ERR_NONFINITE_INPUT;
   arg[0] = q0;
@@ -927,11 +1190,11 @@ int double_pendulum_paper_task_values(const double *q, double *xd) {
 }
 
 int double_pendulum_paper_step(const double *q, const double *dq, const double *xd, double dt,
-             double *state, double *tau, double *diag) {
-  const casadi_real *arg[5];
+             const double *params, double *state, double *tau, double *diag) {
+  const casadi_real *arg[6];
   casadi_real *res[3];
   casadi_int iw[1];
-  casadi_real w[49];
+  casadi_real w[50];
   double tau_new[DOUBLE_PENDULUM_PAPER_NQ], state_new[DOUBLE_PENDULUM_PAPER_NSTATE], diag_new[DOUBLE_PENDULUM_PAPER_NDIAG];
   int i, status;
   if (tau == 0) return DOUBLE_PENDULUM_PAPER_ERR_NULL;
@@ -940,12 +1203,18 @@ int double_pendulum_paper_step(const double *q, const double *dq, const double *
     status = DOUBLE_PENDULUM_PAPER_ERR_NULL;
     goto fail;
   }
-  status = double_pendulum_paper_check_inputs(q, dq, xd, dt, state);
+  if (params == 0) params = double_pendulum_paper_defaults;
+  else if (double_pendulum_paper_check_params(params) != 0) {
+    double_pendulum_paper_fallback(q, tau);
+    status = DOUBLE_PENDULUM_PAPER_ERR_BAD_PARAMS;
+    goto fail;
+  }
+  status = double_pendulum_paper_check_inputs(q, dq, xd, dt, params, state);
   if (status != DOUBLE_PENDULUM_PAPER_OK) {
     double_pendulum_paper_fallback(q, tau);
     goto fail;
   }
-  arg[0] = q; arg[1] = dq; arg[2] = xd; arg[3] = &dt; arg[4] = state;
+  arg[0] = q; arg[1] = dq; arg[2] = xd; arg[3] = &dt; arg[4] = params; arg[5] = state;
   res[0] = tau_new; res[1] = state_new; res[2] = diag_new;
   double_pendulum_paper_kernel_step(arg, res, iw, w, 0);
   if (!double_pendulum_paper_all_finite(tau_new, DOUBLE_PENDULUM_PAPER_NQ) || !double_pendulum_paper_all_finite(state_new, DOUBLE_PENDULUM_PAPER_NSTATE) ||
@@ -974,6 +1243,7 @@ const char *double_pendulum_paper_status_string(int status) {
     case 4: return "the tank energy state[0] is below E_min (or negative)";
     case 5: return "the control law produced NaN or Inf";
     case 6: return "warning: near-singular task hierarchy, hierarchy (partly) ceded; tau and state are valid";
+    case 7: return "the parameter vector fails double_pendulum_paper_check_params (its code names the first bad entry)";
     default: return "unknown status";
   }
 }

@@ -25,12 +25,13 @@ extern "C" {
 
 #define DOUBLE_PENDULUM_PAPER_NQ 2         /* joints (q, dq, tau) */
 #define DOUBLE_PENDULUM_PAPER_NXD 2        /* desired-value vector xd */
-#define DOUBLE_PENDULUM_PAPER_NSTATE 1     /* controller state */
-#define DOUBLE_PENDULUM_PAPER_NDIAG 15      /* diagnostics */
+#define DOUBLE_PENDULUM_PAPER_NSTATE 5     /* controller state */
+#define DOUBLE_PENDULUM_PAPER_NDIAG 20      /* diagnostics */
+#define DOUBLE_PENDULUM_PAPER_NPARAMS 15    /* runtime parameters */
 #define DOUBLE_PENDULUM_PAPER_METHOD "proposed"
 #define DOUBLE_PENDULUM_PAPER_SPEC_SHA256 "5b8cb27842a2246c9be6904be6293dda541c4a662005ff07e9bb5280928b8e84"
 
-/* Status codes returned by double_pendulum_paper_init and double_pendulum_paper_step. Codes 1-5 are errors (fallback
+/* Status codes returned by double_pendulum_paper_init and double_pendulum_paper_step. Codes 1-5 and 7 are errors (fallback
  * torque, state untouched); DOUBLE_PENDULUM_PAPER_WARN_SINGULAR is a warning: tau and state were written
  * and are valid (see diag conditioning / hierarchy_valve). */
 #define DOUBLE_PENDULUM_PAPER_OK 0  /* ok */
@@ -40,6 +41,24 @@ extern "C" {
 #define DOUBLE_PENDULUM_PAPER_ERR_BAD_STATE 4  /* the tank energy state[0] is below E_min (or negative) */
 #define DOUBLE_PENDULUM_PAPER_ERR_NONFINITE_OUTPUT 5  /* the control law produced NaN or Inf */
 #define DOUBLE_PENDULUM_PAPER_WARN_SINGULAR 6  /* warning: near-singular task hierarchy, hierarchy (partly) ceded; tau and state are valid */
+#define DOUBLE_PENDULUM_PAPER_ERR_BAD_PARAMS 7  /* the parameter vector fails double_pendulum_paper_check_params (its code names the first bad entry) */
+
+/* PARAM layout (offset, size, unit): */
+#define DOUBLE_PENDULUM_PAPER_PARAM_K_X1 0  /* [1] N/m: stiffness of task x1: K, row-major */
+#define DOUBLE_PENDULUM_PAPER_PARAM_D_X1 1  /* [1] Ns/m: damping of task x1, row-major */
+#define DOUBLE_PENDULUM_PAPER_PARAM_BETA_X1 2  /* [1] 1: damping refill of task x1 */
+#define DOUBLE_PENDULUM_PAPER_PARAM_RATE_LIMIT_X1 3  /* [1] m/s or rad/s: set-point rate limit of task x1 (0: off) */
+#define DOUBLE_PENDULUM_PAPER_PARAM_TIME_CONSTANT_X1 4  /* [1] s: set-point filter time constant of task x1 (0: off) */
+#define DOUBLE_PENDULUM_PAPER_PARAM_K_X2 5  /* [1] N/m: stiffness of task x2: K, row-major */
+#define DOUBLE_PENDULUM_PAPER_PARAM_D_X2 6  /* [1] Ns/m: damping of task x2, row-major */
+#define DOUBLE_PENDULUM_PAPER_PARAM_BETA_X2 7  /* [1] 1: damping refill of task x2 */
+#define DOUBLE_PENDULUM_PAPER_PARAM_RATE_LIMIT_X2 8  /* [1] m/s or rad/s: set-point rate limit of task x2 (0: off) */
+#define DOUBLE_PENDULUM_PAPER_PARAM_TIME_CONSTANT_X2 9  /* [1] s: set-point filter time constant of task x2 (0: off) */
+#define DOUBLE_PENDULUM_PAPER_PARAM_E_MIN 10  /* [1] J: tank lower limit */
+#define DOUBLE_PENDULUM_PAPER_PARAM_E_MAX 11  /* [1] J: tank overflow level */
+#define DOUBLE_PENDULUM_PAPER_PARAM_DELTA_ALPHA 12  /* [1] J: width of the valve's smoothing layer */
+#define DOUBLE_PENDULUM_PAPER_PARAM_SINGULAR_THRESHOLD 13  /* [1] 1: epsilon of the singularity valve */
+#define DOUBLE_PENDULUM_PAPER_PARAM_DAMPING_LIMIT 14  /* [1] 1: bound on each task's sampled damper ratio (0: off) */
 
 /* XD layout (offset, size, unit): */
 #define DOUBLE_PENDULUM_PAPER_XD_X1 0  /* [1] m: position of tip along the task axes */
@@ -47,6 +66,10 @@ extern "C" {
 
 /* STATE layout (offset, size, unit): */
 #define DOUBLE_PENDULUM_PAPER_STATE_TANK_ENERGY 0  /* [1] J: tank energy E_t */
+#define DOUBLE_PENDULUM_PAPER_STATE_K_USED_X1 1  /* [1] as K: stiffness in use of task x1 (K layout) */
+#define DOUBLE_PENDULUM_PAPER_STATE_K_USED_X2 2  /* [1] as K: stiffness in use of task x2 (K layout) */
+#define DOUBLE_PENDULUM_PAPER_STATE_SETPOINT_X1 3  /* [1] as xd: shaped set-point of task x1 (xd layout) */
+#define DOUBLE_PENDULUM_PAPER_STATE_SETPOINT_X2 4  /* [1] as xd: shaped set-point of task x2 (xd layout) */
 
 /* DIAG layout (offset, size, unit): */
 #define DOUBLE_PENDULUM_PAPER_DIAG_STORAGE 0  /* [1] J: storage function S (26) at this sample */
@@ -64,13 +87,33 @@ extern "C" {
 #define DOUBLE_PENDULUM_PAPER_DIAG_DAMPING_SCALE_X2 12  /* [1] 1: factor on D of task x2 this step (1: as specified; < 1: limited for the sampled loop) */
 #define DOUBLE_PENDULUM_PAPER_DIAG_ERR_X1 13  /* [1] m: x - x_d of task x1 */
 #define DOUBLE_PENDULUM_PAPER_DIAG_ERR_X2 14  /* [1] m: x - x_d of task x2 */
+#define DOUBLE_PENDULUM_PAPER_DIAG_STIFFNESS_X1 15  /* [1] N/m or Nm/rad: mean diagonal of the stiffness in use of task x1 (tank-paid laws: moves toward the requested one) */
+#define DOUBLE_PENDULUM_PAPER_DIAG_STIFFNESS_X2 16  /* [1] N/m or Nm/rad: mean diagonal of the stiffness in use of task x2 (tank-paid laws: moves toward the requested one) */
+#define DOUBLE_PENDULUM_PAPER_DIAG_STIFFNESS_BLEND 17  /* [1] 1: fraction of the requested stiffness change made this step (1: all of it, or none requested) */
+#define DOUBLE_PENDULUM_PAPER_DIAG_SETPOINT_X1 18  /* [1] as xd: shaped set-point of task x1 used this step */
+#define DOUBLE_PENDULUM_PAPER_DIAG_SETPOINT_X2 19  /* [1] as xd: shaped set-point of task x2 used this step */
 
 /* Initialise the controller state at configuration q0 (tank at E0; previous method:
  * x_hat = x(q0)). Returns DOUBLE_PENDULUM_PAPER_OK, DOUBLE_PENDULUM_PAPER_ERR_NULL or DOUBLE_PENDULUM_PAPER_ERR_NONFINITE_INPUT. */
 int double_pendulum_paper_init(const double *q0, double *state);
 
-/* One control step. Reads q, dq, xd, dt and state; writes tau[DOUBLE_PENDULUM_PAPER_NQ], updates state in
- * place and, if diag is not NULL, writes diag[DOUBLE_PENDULUM_PAPER_NDIAG].
+/* The spec's values of the runtime parameters: params[DOUBLE_PENDULUM_PAPER_NPARAMS]. */
+void double_pendulum_paper_default_params(double *params);
+
+/* 0 if params[DOUBLE_PENDULUM_PAPER_NPARAMS] is valid, else 1 + the index (in layout order) of the first bad
+ * entry; double_pendulum_paper_params_error names it and the rule. Rules: K and D symmetric positive definite
+ * (saturated tasks: the diagonal of K > 0; orientation: k > 0, K = k I), saturation > 0,
+ * K_P >= 0, beta in [0, 1], E_min > 0, E_max > E_min, delta_alpha >= 0, rate limits and
+ * time constants >= 0 (0: off), singular_threshold in (0, 0.5), damping_limit in (0, 2) or
+ * 0 (off); every entry finite. */
+int double_pendulum_paper_check_params(const double *params);
+
+/* A static string naming the entry and the rule of a double_pendulum_paper_check_params code. */
+const char *double_pendulum_paper_params_error(int code);
+
+/* One control step. Reads q, dq, xd, dt, params (NULL: the spec's values) and state;
+ * writes tau[DOUBLE_PENDULUM_PAPER_NQ], updates state in place and, if diag is not NULL, writes diag[DOUBLE_PENDULUM_PAPER_NDIAG].
+ * params that fail double_pendulum_paper_check_params give DOUBLE_PENDULUM_PAPER_ERR_BAD_PARAMS (fallback torque, state untouched).
  * On an error status (1-5) the state is left unchanged, diag (if given) is zeroed, and
  * tau holds the fallback torque: gravity compensation g(q) when q is finite, else zeros.
  * Near a singular hierarchy (diag conditioning rho < 2 eps, eps = 0.001)
@@ -79,7 +122,7 @@ int double_pendulum_paper_init(const double *q0, double *state);
  * (Gravity compensation alone is passive: it injects no energy, so the robot coasts
  * and any damping in the stack or the environment brings it to rest.) */
 int double_pendulum_paper_step(const double *q, const double *dq, const double *xd, double dt,
-             double *state, double *tau, double *diag);
+             const double *params, double *state, double *tau, double *diag);
 
 /* The current task values at q, in the xd layout (orientation: R(q) row-major):
  * set xd to this at start-up to hold the current pose. Returns DOUBLE_PENDULUM_PAPER_OK,

@@ -27,12 +27,13 @@ extern "C" {
 
 #define PANDA_PAPER_NQ 7         /* joints (q, dq, tau) */
 #define PANDA_PAPER_NXD 13        /* desired-value vector xd */
-#define PANDA_PAPER_NSTATE 1     /* controller state */
-#define PANDA_PAPER_NDIAG 22      /* diagnostics */
+#define PANDA_PAPER_NSTATE 23     /* controller state */
+#define PANDA_PAPER_NDIAG 40      /* diagnostics */
+#define PANDA_PAPER_NPARAMS 41    /* runtime parameters */
 #define PANDA_PAPER_METHOD "proposed"
 #define PANDA_PAPER_SPEC_SHA256 "96a21e00d75871ca2d40b6c1deb71b6ad1f444bca68554dbf5ac7eb0c113eaf6"
 
-/* Status codes returned by panda_paper_init and panda_paper_step. Codes 1-5 are errors (fallback
+/* Status codes returned by panda_paper_init and panda_paper_step. Codes 1-5 and 7 are errors (fallback
  * torque, state untouched); PANDA_PAPER_WARN_SINGULAR is a warning: tau and state were written
  * and are valid (see diag conditioning / hierarchy_valve). */
 #define PANDA_PAPER_OK 0  /* ok */
@@ -42,6 +43,38 @@ extern "C" {
 #define PANDA_PAPER_ERR_BAD_STATE 4  /* the tank energy state[0] is below E_min (or negative) */
 #define PANDA_PAPER_ERR_NONFINITE_OUTPUT 5  /* the control law produced NaN or Inf */
 #define PANDA_PAPER_WARN_SINGULAR 6  /* warning: near-singular task hierarchy, hierarchy (partly) ceded; tau and state are valid */
+#define PANDA_PAPER_ERR_BAD_PARAMS 7  /* the parameter vector fails panda_paper_check_params (its code names the first bad entry) */
+
+/* PARAM layout (offset, size, unit): */
+#define PANDA_PAPER_PARAM_K_X1 0  /* [2] N/m: stiffness of task x1: diagonal of K */
+#define PANDA_PAPER_PARAM_D_X1 2  /* [4] Ns/m: damping of task x1, row-major */
+#define PANDA_PAPER_PARAM_SATURATION_X1 6  /* [1] N or Nm: bound on the elastic force of task x1 */
+#define PANDA_PAPER_PARAM_BETA_X1 7  /* [1] 1: damping refill of task x1 */
+#define PANDA_PAPER_PARAM_RATE_LIMIT_X1 8  /* [1] m/s or rad/s: set-point rate limit of task x1 (0: off) */
+#define PANDA_PAPER_PARAM_TIME_CONSTANT_X1 9  /* [1] s: set-point filter time constant of task x1 (0: off) */
+#define PANDA_PAPER_PARAM_K_X2 10  /* [1] N/m: stiffness of task x2: diagonal of K */
+#define PANDA_PAPER_PARAM_D_X2 11  /* [1] Ns/m: damping of task x2, row-major */
+#define PANDA_PAPER_PARAM_SATURATION_X2 12  /* [1] N or Nm: bound on the elastic force of task x2 */
+#define PANDA_PAPER_PARAM_BETA_X2 13  /* [1] 1: damping refill of task x2 */
+#define PANDA_PAPER_PARAM_RATE_LIMIT_X2 14  /* [1] m/s or rad/s: set-point rate limit of task x2 (0: off) */
+#define PANDA_PAPER_PARAM_TIME_CONSTANT_X2 15  /* [1] s: set-point filter time constant of task x2 (0: off) */
+#define PANDA_PAPER_PARAM_K_X3 16  /* [1] Nm/rad: stiffness of task x3: k (K = k I) */
+#define PANDA_PAPER_PARAM_D_X3 17  /* [9] Nms/rad: damping of task x3, row-major */
+#define PANDA_PAPER_PARAM_SATURATION_X3 26  /* [1] N or Nm: bound on the elastic force of task x3 */
+#define PANDA_PAPER_PARAM_BETA_X3 27  /* [1] 1: damping refill of task x3 */
+#define PANDA_PAPER_PARAM_RATE_LIMIT_X3 28  /* [1] m/s or rad/s: set-point rate limit of task x3 (0: off) */
+#define PANDA_PAPER_PARAM_TIME_CONSTANT_X3 29  /* [1] s: set-point filter time constant of task x3 (0: off) */
+#define PANDA_PAPER_PARAM_K_X4 30  /* [1] Nm/rad: stiffness of task x4: diagonal of K */
+#define PANDA_PAPER_PARAM_D_X4 31  /* [1] Nms/rad: damping of task x4, row-major */
+#define PANDA_PAPER_PARAM_SATURATION_X4 32  /* [1] N or Nm: bound on the elastic force of task x4 */
+#define PANDA_PAPER_PARAM_BETA_X4 33  /* [1] 1: damping refill of task x4 */
+#define PANDA_PAPER_PARAM_RATE_LIMIT_X4 34  /* [1] m/s or rad/s: set-point rate limit of task x4 (0: off) */
+#define PANDA_PAPER_PARAM_TIME_CONSTANT_X4 35  /* [1] s: set-point filter time constant of task x4 (0: off) */
+#define PANDA_PAPER_PARAM_E_MIN 36  /* [1] J: tank lower limit */
+#define PANDA_PAPER_PARAM_E_MAX 37  /* [1] J: tank overflow level */
+#define PANDA_PAPER_PARAM_DELTA_ALPHA 38  /* [1] J: width of the valve's smoothing layer */
+#define PANDA_PAPER_PARAM_SINGULAR_THRESHOLD 39  /* [1] 1: epsilon of the singularity valve */
+#define PANDA_PAPER_PARAM_DAMPING_LIMIT 40  /* [1] 1: bound on each task's sampled damper ratio (0: off) */
 
 /* XD layout (offset, size, unit): */
 #define PANDA_PAPER_XD_X1 0  /* [2] m: position of panda_hand_tcp along the task axes */
@@ -51,6 +84,18 @@ extern "C" {
 
 /* STATE layout (offset, size, unit): */
 #define PANDA_PAPER_STATE_TANK_ENERGY 0  /* [1] J: tank energy E_t */
+#define PANDA_PAPER_STATE_K_USED_X1 1  /* [2] as K: stiffness in use of task x1 (K layout) */
+#define PANDA_PAPER_STATE_SATURATION_USED_X1 3  /* [1] N or Nm: saturation bound in use of task x1 */
+#define PANDA_PAPER_STATE_K_USED_X2 4  /* [1] as K: stiffness in use of task x2 (K layout) */
+#define PANDA_PAPER_STATE_SATURATION_USED_X2 5  /* [1] N or Nm: saturation bound in use of task x2 */
+#define PANDA_PAPER_STATE_K_USED_X3 6  /* [1] as K: stiffness in use of task x3 (K layout) */
+#define PANDA_PAPER_STATE_SATURATION_USED_X3 7  /* [1] N or Nm: saturation bound in use of task x3 */
+#define PANDA_PAPER_STATE_K_USED_X4 8  /* [1] as K: stiffness in use of task x4 (K layout) */
+#define PANDA_PAPER_STATE_SATURATION_USED_X4 9  /* [1] N or Nm: saturation bound in use of task x4 */
+#define PANDA_PAPER_STATE_SETPOINT_X1 10  /* [2] as xd: shaped set-point of task x1 (xd layout) */
+#define PANDA_PAPER_STATE_SETPOINT_X2 12  /* [1] as xd: shaped set-point of task x2 (xd layout) */
+#define PANDA_PAPER_STATE_SETPOINT_X3 13  /* [9] as xd: shaped set-point of task x3 (xd layout) */
+#define PANDA_PAPER_STATE_SETPOINT_X4 22  /* [1] as xd: shaped set-point of task x4 (xd layout) */
 
 /* DIAG layout (offset, size, unit): */
 #define PANDA_PAPER_DIAG_STORAGE 0  /* [1] J: storage function S (26) at this sample */
@@ -74,13 +119,37 @@ extern "C" {
 #define PANDA_PAPER_DIAG_ERR_X2 19  /* [1] m: x - x_d of task x2 */
 #define PANDA_PAPER_DIAG_ERR_X3 20  /* [1] rad: rotation angle between R and R_d of x3 */
 #define PANDA_PAPER_DIAG_ERR_X4 21  /* [1] rad (or m, prismatic): x - x_d of task x4 */
+#define PANDA_PAPER_DIAG_STIFFNESS_X1 22  /* [1] N/m or Nm/rad: mean diagonal of the stiffness in use of task x1 (tank-paid laws: moves toward the requested one) */
+#define PANDA_PAPER_DIAG_STIFFNESS_X2 23  /* [1] N/m or Nm/rad: mean diagonal of the stiffness in use of task x2 (tank-paid laws: moves toward the requested one) */
+#define PANDA_PAPER_DIAG_STIFFNESS_X3 24  /* [1] N/m or Nm/rad: mean diagonal of the stiffness in use of task x3 (tank-paid laws: moves toward the requested one) */
+#define PANDA_PAPER_DIAG_STIFFNESS_X4 25  /* [1] N/m or Nm/rad: mean diagonal of the stiffness in use of task x4 (tank-paid laws: moves toward the requested one) */
+#define PANDA_PAPER_DIAG_STIFFNESS_BLEND 26  /* [1] 1: fraction of the requested stiffness change made this step (1: all of it, or none requested) */
+#define PANDA_PAPER_DIAG_SETPOINT_X1 27  /* [2] as xd: shaped set-point of task x1 used this step */
+#define PANDA_PAPER_DIAG_SETPOINT_X2 29  /* [1] as xd: shaped set-point of task x2 used this step */
+#define PANDA_PAPER_DIAG_SETPOINT_X3 30  /* [9] as xd: shaped set-point of task x3 used this step */
+#define PANDA_PAPER_DIAG_SETPOINT_X4 39  /* [1] as xd: shaped set-point of task x4 used this step */
 
 /* Initialise the controller state at configuration q0 (tank at E0; previous method:
  * x_hat = x(q0)). Returns PANDA_PAPER_OK, PANDA_PAPER_ERR_NULL or PANDA_PAPER_ERR_NONFINITE_INPUT. */
 int panda_paper_init(const double *q0, double *state);
 
-/* One control step. Reads q, dq, xd, dt and state; writes tau[PANDA_PAPER_NQ], updates state in
- * place and, if diag is not NULL, writes diag[PANDA_PAPER_NDIAG].
+/* The spec's values of the runtime parameters: params[PANDA_PAPER_NPARAMS]. */
+void panda_paper_default_params(double *params);
+
+/* 0 if params[PANDA_PAPER_NPARAMS] is valid, else 1 + the index (in layout order) of the first bad
+ * entry; panda_paper_params_error names it and the rule. Rules: K and D symmetric positive definite
+ * (saturated tasks: the diagonal of K > 0; orientation: k > 0, K = k I), saturation > 0,
+ * K_P >= 0, beta in [0, 1], E_min > 0, E_max > E_min, delta_alpha >= 0, rate limits and
+ * time constants >= 0 (0: off), singular_threshold in (0, 0.5), damping_limit in (0, 2) or
+ * 0 (off); every entry finite. */
+int panda_paper_check_params(const double *params);
+
+/* A static string naming the entry and the rule of a panda_paper_check_params code. */
+const char *panda_paper_params_error(int code);
+
+/* One control step. Reads q, dq, xd, dt, params (NULL: the spec's values) and state;
+ * writes tau[PANDA_PAPER_NQ], updates state in place and, if diag is not NULL, writes diag[PANDA_PAPER_NDIAG].
+ * params that fail panda_paper_check_params give PANDA_PAPER_ERR_BAD_PARAMS (fallback torque, state untouched).
  * On an error status (1-5) the state is left unchanged, diag (if given) is zeroed, and
  * tau holds the fallback torque: gravity compensation g(q) when q is finite, else zeros.
  * Near a singular hierarchy (diag conditioning rho < 2 eps, eps = 0.001)
@@ -89,7 +158,7 @@ int panda_paper_init(const double *q0, double *state);
  * (Gravity compensation alone is passive: it injects no energy, so the robot coasts
  * and any damping in the stack or the environment brings it to rest.) */
 int panda_paper_step(const double *q, const double *dq, const double *xd, double dt,
-             double *state, double *tau, double *diag);
+             const double *params, double *state, double *tau, double *diag);
 
 /* The current task values at q, in the xd layout (orientation: R(q) row-major):
  * set xd to this at start-up to hold the current pose. Returns PANDA_PAPER_OK,
