@@ -4,7 +4,7 @@ the check; what a failed check does; stiffness changes paid through the tank.
 
 Tolerance 1e-9 relative to the largest entry of each vector, as tests/test_equivalence.py
 (measured here: ~1e-13). The stiffness blend of saturated springs is a bisection: a
-comparison that rounds the other way in one backend would move the blend by 1/64 of the
+comparison that rounds the other way in one backend would move the blend by 1/8 of the
 rest of the change; it did not happen in these seeded samples.
 """
 
@@ -182,7 +182,7 @@ def test_raising_stiffness_is_paid_by_the_tank_and_waits_when_it_is_empty(bridge
     < 15 N): K 100 -> 400 N/m costs 1/2 * 300 * 0.03^2 = 0.135 J, paid at once from 0.8 J
     above E_min; S is unchanged by it (1e-9 J allowed: rounding of J-sized sums). Then x2 to
     4000 N/m with a 200 N bound costs 1.62 J > what is left (0.665 J): a partial blend, the
-    tank ends near E_min (the bisection stops within 1/64 of the step) and the rest waits for
+    tank ends near E_min (the bisection stops within 1/8 of the step) and the rest waits for
     the tank. Lowering the stiffness again stores the released energy."""
     spec = load_spec("panda_paper")
     gen = compiled_controller(spec)
@@ -199,7 +199,9 @@ def test_raising_stiffness_is_paid_by_the_tank_and_waits_when_it_is_empty(bridge
     _, s2, d2 = gen.step(q, dq, xd, 1e-3, s1, params=gen.params(K_x2=4000.0, saturation_x2=200.0))
     lam = _diag(spec, d2, "stiffness_blend")[0]
     assert 0.0 < lam < 1.0 and abs(d2[0] - d1[0]) < 1e-9
-    assert s2[0] - spec.tank.E_min < 0.02  # the tank paid what it had (bisection: to 1/64 of the step)
+    # the tank paid most of what it had: 3 bisection steps on [0, 0.41] leave at most 1/8 of
+    # that blend unspent (cost ~1.62 J per unit blend: < 0.09 J)
+    assert s2[0] - spec.tank.E_min < 0.09
     _, s3, d3 = gen.step(q, dq, xd, 1e-3, s2, params=gen.params(K_x2=4000.0, saturation_x2=200.0))
     assert _diag(spec, d3, "stiffness_x2")[0] < 4000.0 and s3[0] >= spec.tank.E_min
     # lowering it again releases energy into the tank (up to E_max)

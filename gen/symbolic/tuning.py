@@ -15,7 +15,7 @@ from ..spec.model import Spec, Task, params_layout, state_layout
 from .linalg import so3_exp, vex
 from .tasks import Spring, elastic
 
-BISECTIONS = 6  # saturated springs: the blend that fits the tank, to 1/64 of the rest of the step
+BISECTIONS = 3  # saturated springs: the blend that fits the tank, to 1/8 of the rest of the step (the rest carries over)
 
 
 class Params:

@@ -18,7 +18,7 @@ from tankctl.spec.model import PARAM_RULES, Spec, Tank, Task, params_layout
 from . import so3
 from . import tasks as tk
 
-BISECTIONS = 6  # as the contract fixes it
+BISECTIONS = 3  # as the contract fixes it
 
 
 @dataclass(frozen=True)
