@@ -85,8 +85,9 @@ def _orientation(spring: Spring, R: ca.SX, Rd: ca.SX) -> tuple[ca.SX, ca.SX, ca.
     # (k <= bound: never clipped, V = k (1 - c)).
     safe = ca.if_else(s > 0, s, 1.0)
     scale = ca.if_else(k * s > bound, bound / (k * safe), 1.0)
-    th_star = ca.asin(ca.fmin(bound / k, 1.0))
-    c_star = ca.cos(th_star)
+    ratio = ca.fmin(bound / k, 1.0)  # sin(theta*)
+    th_star = ca.asin(ratio)
+    c_star = ca.sqrt(ca.fmax(1.0 - ratio * ratio, 0.0))  # cos(theta*) without a cos: theta* <= pi/2
     V_mid = k * (1.0 - c_star) + bound * (theta - th_star)
     V_high = k * (1.0 - c_star) + bound * (math.pi - 2 * th_star) + k * (-c_star - c)
     V = ca.if_else(ca.logic_or(k <= bound, theta <= th_star), V_low,
