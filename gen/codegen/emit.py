@@ -175,26 +175,24 @@ const char *{p}_status_string(int status);
 
 
 def _c_check(spec: Spec) -> str:
-    """The body of NAME_check_params: one test per entry of the layout, in order."""
-    P, p = spec.name.upper(), spec.name
-    lines = [f"  for (i = 0; i < {P}_NPARAMS; ++i)", f"    if (!isfinite(params[i])) break;"]
-    lines.append(f"  if (i < {P}_NPARAMS) {{")
+    """The body of NAME_check_params: one test per entry of the layout, in order. Every
+    comparison is written so that NaN fails it, and `<= DBL_MAX` rejects +Inf."""
+    p = spec.name
     pr = params_layout(spec)
-    for k, s in enumerate(pr):
-        lines.append(f"    if (i < {s.offset + s.size}) return {k + 1};")
-    lines.append("  }")
     e_min = next((s.offset for s in pr if s.name == "E_min"), None)
+    lines = []
     for k, s in enumerate(pr):
         o = s.offset
         if s.rule == "spd":
             m = int(round(s.size ** 0.5))
             test = f"!{p}_spd(params + {o}, {m})"
         else:
-            cond = {"positive": "params[{o}] > 0.0", "nonneg": "params[{o}] >= 0.0",
+            cond = {"positive": "params[{o}] > 0.0 && params[{o}] <= DBL_MAX",
+                    "nonneg": "params[{o}] >= 0.0 && params[{o}] <= DBL_MAX",
                     "unit": "params[{o}] >= 0.0 && params[{o}] <= 1.0",
                     "half_open": "params[{o}] > 0.0 && params[{o}] < 0.5",
                     "limit_or_off": "params[{o}] == 0.0 || (params[{o}] > 0.0 && params[{o}] < 2.0)",
-                    "above_E_min": f"params[{{o}}] > params[{e_min}]"}[s.rule]
+                    "above_E_min": f"params[{{o}}] > params[{e_min}] && params[{{o}}] <= DBL_MAX"}[s.rule]
             test = " || ".join(f"!({cond.format(o=o + j)})" for j in range(s.size))
         lines.append(f"  if ({test}) return {k + 1};  /* {s.name} */")
     lines.append("  return 0;")
@@ -217,6 +215,7 @@ def _wrapper(spec: Spec, law: LawFunctions, n_q: int) -> str:
     return f"""
 /* ------------------------------------------------------------------ C API wrapper */
 
+#include <float.h>
 #include "{p}.h"
 
 static int {p}_all_finite(const double *x, int n) {{
@@ -248,29 +247,31 @@ void {p}_default_params(double *params) {{
   for (i = 0; i < {P}_NPARAMS; ++i) params[i] = {p}_defaults[i];
 }}
 
-/* a (row-major m x m, m <= 9) symmetric to rounding and positive definite (Cholesky). */
+/* a (row-major m x m, m <= 3) finite, symmetric to rounding and positive definite: the
+ * pivots of its LDL^T (no square roots) are > 0. */
 static int {p}_spd(const double *a, int m) {{
-  double L[81];
+  double L[9], d[3];
   int i, j, k;
+  for (i = 0; i < m * m; ++i)
+    if (!(fabs(a[i]) <= DBL_MAX)) return 0;
   for (i = 0; i < m; ++i)
     for (j = 0; j < i; ++j)
       if (fabs(a[i * m + j] - a[j * m + i]) > 1e-12 * (fabs(a[i * m + j]) + fabs(a[j * m + i]))) return 0;
   for (j = 0; j < m; ++j) {{
     double s = a[j * m + j];
-    for (k = 0; k < j; ++k) s -= L[j * m + k] * L[j * m + k];
+    for (k = 0; k < j; ++k) s -= L[j * m + k] * L[j * m + k] * d[k];
     if (!(s > 0.0)) return 0;
-    L[j * m + j] = sqrt(s);
+    d[j] = s;
     for (i = j + 1; i < m; ++i) {{
       double t = a[i * m + j];
-      for (k = 0; k < j; ++k) t -= L[i * m + k] * L[j * m + k];
-      L[i * m + j] = t / L[j * m + j];
+      for (k = 0; k < j; ++k) t -= L[i * m + k] * L[j * m + k] * d[k];
+      L[i * m + j] = t / s;
     }}
   }}
   return 1;
 }}
 
 int {p}_check_params(const double *params) {{
-  int i;
   if (params == 0) return 0;
 {_c_check(spec)}
 }}

@@ -1039,6 +1039,7 @@ int double_pendulum_paper_kernel_task_values_work_bytes(casadi_int *sz_arg, casa
 
 /* ------------------------------------------------------------------ C API wrapper */
 
+#include <float.h>
 #include "double_pendulum_paper.h"
 
 static int double_pendulum_paper_all_finite(const double *x, int n) {
@@ -1070,62 +1071,45 @@ void double_pendulum_paper_default_params(double *params) {
   for (i = 0; i < DOUBLE_PENDULUM_PAPER_NPARAMS; ++i) params[i] = double_pendulum_paper_defaults[i];
 }
 
-/* a (row-major m x m, m <= 9) symmetric to rounding and positive definite (Cholesky). */
+/* a (row-major m x m, m <= 3) finite, symmetric to rounding and positive definite: the
+ * pivots of its LDL^T (no square roots) are > 0. */
 static int double_pendulum_paper_spd(const double *a, int m) {
-  double L[81];
+  double L[9], d[3];
   int i, j, k;
+  for (i = 0; i < m * m; ++i)
+    if (!(fabs(a[i]) <= DBL_MAX)) return 0;
   for (i = 0; i < m; ++i)
     for (j = 0; j < i; ++j)
       if (fabs(a[i * m + j] - a[j * m + i]) > 1e-12 * (fabs(a[i * m + j]) + fabs(a[j * m + i]))) return 0;
   for (j = 0; j < m; ++j) {
     double s = a[j * m + j];
-    for (k = 0; k < j; ++k) s -= L[j * m + k] * L[j * m + k];
+    for (k = 0; k < j; ++k) s -= L[j * m + k] * L[j * m + k] * d[k];
     if (!(s > 0.0)) return 0;
-    L[j * m + j] = sqrt(s);
+    d[j] = s;
     for (i = j + 1; i < m; ++i) {
       double t = a[i * m + j];
-      for (k = 0; k < j; ++k) t -= L[i * m + k] * L[j * m + k];
-      L[i * m + j] = t / L[j * m + j];
+      for (k = 0; k < j; ++k) t -= L[i * m + k] * L[j * m + k] * d[k];
+      L[i * m + j] = t / s;
     }
   }
   return 1;
 }
 
 int double_pendulum_paper_check_params(const double *params) {
-  int i;
   if (params == 0) return 0;
-  for (i = 0; i < DOUBLE_PENDULUM_PAPER_NPARAMS; ++i)
-    if (!isfinite(params[i])) break;
-  if (i < DOUBLE_PENDULUM_PAPER_NPARAMS) {
-    if (i < 1) return 1;
-    if (i < 2) return 2;
-    if (i < 3) return 3;
-    if (i < 4) return 4;
-    if (i < 5) return 5;
-    if (i < 6) return 6;
-    if (i < 7) return 7;
-    if (i < 8) return 8;
-    if (i < 9) return 9;
-    if (i < 10) return 10;
-    if (i < 11) return 11;
-    if (i < 12) return 12;
-    if (i < 13) return 13;
-    if (i < 14) return 14;
-    if (i < 15) return 15;
-  }
-  if (!(params[0] > 0.0)) return 1;  /* K_x1 */
+  if (!(params[0] > 0.0 && params[0] <= DBL_MAX)) return 1;  /* K_x1 */
   if (!double_pendulum_paper_spd(params + 1, 1)) return 2;  /* D_x1 */
   if (!(params[2] >= 0.0 && params[2] <= 1.0)) return 3;  /* beta_x1 */
-  if (!(params[3] >= 0.0)) return 4;  /* rate_limit_x1 */
-  if (!(params[4] >= 0.0)) return 5;  /* time_constant_x1 */
-  if (!(params[5] > 0.0)) return 6;  /* K_x2 */
+  if (!(params[3] >= 0.0 && params[3] <= DBL_MAX)) return 4;  /* rate_limit_x1 */
+  if (!(params[4] >= 0.0 && params[4] <= DBL_MAX)) return 5;  /* time_constant_x1 */
+  if (!(params[5] > 0.0 && params[5] <= DBL_MAX)) return 6;  /* K_x2 */
   if (!double_pendulum_paper_spd(params + 6, 1)) return 7;  /* D_x2 */
   if (!(params[7] >= 0.0 && params[7] <= 1.0)) return 8;  /* beta_x2 */
-  if (!(params[8] >= 0.0)) return 9;  /* rate_limit_x2 */
-  if (!(params[9] >= 0.0)) return 10;  /* time_constant_x2 */
-  if (!(params[10] > 0.0)) return 11;  /* E_min */
-  if (!(params[11] > params[10])) return 12;  /* E_max */
-  if (!(params[12] >= 0.0)) return 13;  /* delta_alpha */
+  if (!(params[8] >= 0.0 && params[8] <= DBL_MAX)) return 9;  /* rate_limit_x2 */
+  if (!(params[9] >= 0.0 && params[9] <= DBL_MAX)) return 10;  /* time_constant_x2 */
+  if (!(params[10] > 0.0 && params[10] <= DBL_MAX)) return 11;  /* E_min */
+  if (!(params[11] > params[10] && params[11] <= DBL_MAX)) return 12;  /* E_max */
+  if (!(params[12] >= 0.0 && params[12] <= DBL_MAX)) return 13;  /* delta_alpha */
   if (!(params[13] > 0.0 && params[13] < 0.5)) return 14;  /* singular_threshold */
   if (!(params[14] == 0.0 || (params[14] > 0.0 && params[14] < 2.0))) return 15;  /* damping_limit */
   return 0;

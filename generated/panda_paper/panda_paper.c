@@ -13331,6 +13331,7 @@ int panda_paper_kernel_task_values_work_bytes(casadi_int *sz_arg, casadi_int* sz
 
 /* ------------------------------------------------------------------ C API wrapper */
 
+#include <float.h>
 #include "panda_paper.h"
 
 static int panda_paper_all_finite(const double *x, int n) {
@@ -13362,90 +13363,59 @@ void panda_paper_default_params(double *params) {
   for (i = 0; i < PANDA_PAPER_NPARAMS; ++i) params[i] = panda_paper_defaults[i];
 }
 
-/* a (row-major m x m, m <= 9) symmetric to rounding and positive definite (Cholesky). */
+/* a (row-major m x m, m <= 3) finite, symmetric to rounding and positive definite: the
+ * pivots of its LDL^T (no square roots) are > 0. */
 static int panda_paper_spd(const double *a, int m) {
-  double L[81];
+  double L[9], d[3];
   int i, j, k;
+  for (i = 0; i < m * m; ++i)
+    if (!(fabs(a[i]) <= DBL_MAX)) return 0;
   for (i = 0; i < m; ++i)
     for (j = 0; j < i; ++j)
       if (fabs(a[i * m + j] - a[j * m + i]) > 1e-12 * (fabs(a[i * m + j]) + fabs(a[j * m + i]))) return 0;
   for (j = 0; j < m; ++j) {
     double s = a[j * m + j];
-    for (k = 0; k < j; ++k) s -= L[j * m + k] * L[j * m + k];
+    for (k = 0; k < j; ++k) s -= L[j * m + k] * L[j * m + k] * d[k];
     if (!(s > 0.0)) return 0;
-    L[j * m + j] = sqrt(s);
+    d[j] = s;
     for (i = j + 1; i < m; ++i) {
       double t = a[i * m + j];
-      for (k = 0; k < j; ++k) t -= L[i * m + k] * L[j * m + k];
-      L[i * m + j] = t / L[j * m + j];
+      for (k = 0; k < j; ++k) t -= L[i * m + k] * L[j * m + k] * d[k];
+      L[i * m + j] = t / s;
     }
   }
   return 1;
 }
 
 int panda_paper_check_params(const double *params) {
-  int i;
   if (params == 0) return 0;
-  for (i = 0; i < PANDA_PAPER_NPARAMS; ++i)
-    if (!isfinite(params[i])) break;
-  if (i < PANDA_PAPER_NPARAMS) {
-    if (i < 2) return 1;
-    if (i < 6) return 2;
-    if (i < 7) return 3;
-    if (i < 8) return 4;
-    if (i < 9) return 5;
-    if (i < 10) return 6;
-    if (i < 11) return 7;
-    if (i < 12) return 8;
-    if (i < 13) return 9;
-    if (i < 14) return 10;
-    if (i < 15) return 11;
-    if (i < 16) return 12;
-    if (i < 17) return 13;
-    if (i < 26) return 14;
-    if (i < 27) return 15;
-    if (i < 28) return 16;
-    if (i < 29) return 17;
-    if (i < 30) return 18;
-    if (i < 31) return 19;
-    if (i < 32) return 20;
-    if (i < 33) return 21;
-    if (i < 34) return 22;
-    if (i < 35) return 23;
-    if (i < 36) return 24;
-    if (i < 37) return 25;
-    if (i < 38) return 26;
-    if (i < 39) return 27;
-    if (i < 40) return 28;
-    if (i < 41) return 29;
-  }
-  if (!(params[0] > 0.0) || !(params[1] > 0.0)) return 1;  /* K_x1 */
+  if (!(params[0] > 0.0 && params[0] <= DBL_MAX) || !(params[1] > 0.0 && params[1] <= DBL_MAX)) return 1;  /* K_x1 */
   if (!panda_paper_spd(params + 2, 2)) return 2;  /* D_x1 */
-  if (!(params[6] > 0.0)) return 3;  /* saturation_x1 */
+  if (!(params[6] > 0.0 && params[6] <= DBL_MAX)) return 3;  /* saturation_x1 */
   if (!(params[7] >= 0.0 && params[7] <= 1.0)) return 4;  /* beta_x1 */
-  if (!(params[8] >= 0.0)) return 5;  /* rate_limit_x1 */
-  if (!(params[9] >= 0.0)) return 6;  /* time_constant_x1 */
-  if (!(params[10] > 0.0)) return 7;  /* K_x2 */
+  if (!(params[8] >= 0.0 && params[8] <= DBL_MAX)) return 5;  /* rate_limit_x1 */
+  if (!(params[9] >= 0.0 && params[9] <= DBL_MAX)) return 6;  /* time_constant_x1 */
+  if (!(params[10] > 0.0 && params[10] <= DBL_MAX)) return 7;  /* K_x2 */
   if (!panda_paper_spd(params + 11, 1)) return 8;  /* D_x2 */
-  if (!(params[12] > 0.0)) return 9;  /* saturation_x2 */
+  if (!(params[12] > 0.0 && params[12] <= DBL_MAX)) return 9;  /* saturation_x2 */
   if (!(params[13] >= 0.0 && params[13] <= 1.0)) return 10;  /* beta_x2 */
-  if (!(params[14] >= 0.0)) return 11;  /* rate_limit_x2 */
-  if (!(params[15] >= 0.0)) return 12;  /* time_constant_x2 */
-  if (!(params[16] > 0.0)) return 13;  /* K_x3 */
+  if (!(params[14] >= 0.0 && params[14] <= DBL_MAX)) return 11;  /* rate_limit_x2 */
+  if (!(params[15] >= 0.0 && params[15] <= DBL_MAX)) return 12;  /* time_constant_x2 */
+  if (!(params[16] > 0.0 && params[16] <= DBL_MAX)) return 13;  /* K_x3 */
   if (!panda_paper_spd(params + 17, 3)) return 14;  /* D_x3 */
-  if (!(params[26] > 0.0)) return 15;  /* saturation_x3 */
+  if (!(params[26] > 0.0 && params[26] <= DBL_MAX)) return 15;  /* saturation_x3 */
   if (!(params[27] >= 0.0 && params[27] <= 1.0)) return 16;  /* beta_x3 */
-  if (!(params[28] >= 0.0)) return 17;  /* rate_limit_x3 */
-  if (!(params[29] >= 0.0)) return 18;  /* time_constant_x3 */
-  if (!(params[30] > 0.0)) return 19;  /* K_x4 */
+  if (!(params[28] >= 0.0 && params[28] <= DBL_MAX)) return 17;  /* rate_limit_x3 */
+  if (!(params[29] >= 0.0 && params[29] <= DBL_MAX)) return 18;  /* time_constant_x3 */
+  if (!(params[30] > 0.0 && params[30] <= DBL_MAX)) return 19;  /* K_x4 */
   if (!panda_paper_spd(params + 31, 1)) return 20;  /* D_x4 */
-  if (!(params[32] > 0.0)) return 21;  /* saturation_x4 */
+  if (!(params[32] > 0.0 && params[32] <= DBL_MAX)) return 21;  /* saturation_x4 */
   if (!(params[33] >= 0.0 && params[33] <= 1.0)) return 22;  /* beta_x4 */
-  if (!(params[34] >= 0.0)) return 23;  /* rate_limit_x4 */
-  if (!(params[35] >= 0.0)) return 24;  /* time_constant_x4 */
-  if (!(params[36] > 0.0)) return 25;  /* E_min */
-  if (!(params[37] > params[36])) return 26;  /* E_max */
-  if (!(params[38] >= 0.0)) return 27;  /* delta_alpha */
+  if (!(params[34] >= 0.0 && params[34] <= DBL_MAX)) return 23;  /* rate_limit_x4 */
+  if (!(params[35] >= 0.0 && params[35] <= DBL_MAX)) return 24;  /* time_constant_x4 */
+  if (!(params[36] > 0.0 && params[36] <= DBL_MAX)) return 25;  /* E_min */
+  if (!(params[37] > params[36] && params[37] <= DBL_MAX)) return 26;  /* E_max */
+  if (!(params[38] >= 0.0 && params[38] <= DBL_MAX)) return 27;  /* delta_alpha */
   if (!(params[39] > 0.0 && params[39] < 0.5)) return 28;  /* singular_threshold */
   if (!(params[40] == 0.0 || (params[40] > 0.0 && params[40] < 2.0))) return 29;  /* damping_limit */
   return 0;

@@ -85,13 +85,10 @@ def check(spec: Spec, p) -> tuple[int, str]:
     """(0, "ok") or (1 + index of the first bad entry, "NAME: rule"), as NAME_check_params."""
     p = np.asarray(p, dtype=float)
     slots = params_layout(spec)
-    bad_finite = next((k for k, s in enumerate(slots) if not np.all(np.isfinite(p[s.offset:s.offset + s.size]))), None)
-    if bad_finite is not None:
-        return bad_finite + 1, f"{slots[bad_finite].name}: {PARAM_RULES[slots[bad_finite].rule]}"
     v = _values(spec, p)
     E_min = float(v["E_min"][0]) if "E_min" in v else None
-    for k, s in enumerate(slots):
-        if not _rule_ok(s.rule, v[s.name], E_min):
+    for k, s in enumerate(slots):  # the first entry that is not finite or breaks its rule
+        if not np.all(np.isfinite(v[s.name])) or not _rule_ok(s.rule, v[s.name], E_min):
             return k + 1, f"{s.name}: {PARAM_RULES[s.rule]}"
     return 0, "ok"
 
