@@ -162,12 +162,6 @@ def build_law(spec: Spec, robot: Robot, prim: Primitives | None = None, prefix: 
         if spec.method != "classical":
             kept = kept + lim_kept
     rho = ca.fmax(H.conditioning, 0.0)  # NaN (exactly singular) -> 0
-    limited = _limit(spec, bar, dq, dt, tau, state, state_next) if spec.limits is not None else None
-    if limited:  # the command the robot gets, and the tank's account of the clipping
-        tau, state_next, lim_diag, lim_kept, lim_unacc, tau_command = limited
-        S = S + lim_diag[0]
-        if spec.method != "classical":
-            kept = kept + lim_kept
     stiff = [tn.mean_stiffness(t, s) for t, s in zip(tasks, springs)]
     diag = ca.vertcat(S, H.kinetic, potential, tank_energy, alpha, gamma, power, rho, sigma, *Vs, *dscales, *errs,
                       *stiff, blend, xs)
