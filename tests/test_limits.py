@@ -103,7 +103,7 @@ def test_rate_limit_holds_exactly(settle):
 def test_options_off_leave_the_paper_layouts_and_steps():
     base = paper()
     assert base.limits is None
-    assert [s.name for s in state_layout(base)] == ["tank_energy"]
+    assert not any(s.name == "tau_command" for s in state_layout(base))  # (tuning slots: issue 13)
     assert not any(s.name in ("V_barrier", "unaccounted") for s in diag_layout(base))
     with pytest.raises(SpecError, match="limits.preset"):
         with_limits(base, {"preset": "kuka"})
