@@ -106,11 +106,13 @@ class Run:
         return not bool(self.failed.any())
 
 
-def control_step(ctrl, q: np.ndarray, dq: np.ndarray, xd: np.ndarray, dt: float, state: np.ndarray):
+def control_step(ctrl, q: np.ndarray, dq: np.ndarray, xd: np.ndarray, dt: float, state: np.ndarray,
+                 params=None):
     """One controller call: (tau, state, diag, status, failed); on a ControllerStatusError the
-    error's fallback torque (else zeros), the state kept and a NaN diag."""
+    error's fallback torque (else zeros), the state kept and a NaN diag. params: None (the
+    spec's values) or a runtime parameter vector."""
     try:
-        tau, state, diag = ctrl.step(q, dq, xd, dt, state)
+        tau, state, diag = ctrl.step(q, dq, xd, dt, state, params=params)
         return tau, state, diag, getattr(ctrl, "last_status", 0), False
     except ControllerStatusError as exc:
         return getattr(exc, "fallback_tau", np.zeros(len(q))), state, np.nan, exc.status, True
@@ -148,7 +150,7 @@ def _divergence_message(what: str, spec: Spec, t_s: float, dq: np.ndarray, warni
 
 
 def run(spec: Spec, backend: str = "generated", duration: float | None = None, progress: bool = True,
-        controller=None, substeps: int = 1, plant=None) -> Run:
+        controller=None, substeps: int = 1, plant=None, params=None) -> Run:
     """Simulate spec's scenario for `duration` [s] (default scenario.duration_s).
 
     `substeps` RK4 steps of the plant per control sample (tau held over all of them): the
@@ -158,6 +160,9 @@ def run(spec: Spec, backend: str = "generated", duration: float | None = None, p
 
     Raises SimulationDiverged (with the run up to that sample) if MuJoCo reports an
     unstable state (it would silently reset it).
+
+    `params`: None (the spec's values) or a gain schedule t [s] -> runtime parameter vector
+    (layout params_layout), read at every sample.
     """
     import mujoco
 
@@ -201,7 +206,8 @@ def run(spec: Spec, backend: str = "generated", duration: float | None = None, p
     with mujoco_warnings() as warnings:
         for k in range(N):
             q[k], dq[k], states[k] = d.qpos, d.qvel, state
-            tau[k], state, diag[k], status[k], failed[k] = control_step(ctrl, q[k], dq[k], xd[k], dt, state)
+            p = None if params is None else params(t[k])
+            tau[k], state, diag[k], status[k], failed[k] = control_step(ctrl, q[k], dq[k], xd[k], dt, state, p)
             d.qfrc_applied[:] = tau[k]
             for _ in range(substeps):
                 mujoco.mj_step(m, d)

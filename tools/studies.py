@@ -207,6 +207,9 @@ def main_demo(out_dir: Path, video: bool = True) -> int:
     and (unless video=False) the side-by-side video."""
     out_dir = Path(out_dir)
     code, runs = _simulate("panda_paper", "all", "both", None, out_dir, False)
+    from .shaping_study import main as shaping
+
+    print(shaping(out_dir))  # the shaped set-point beside the paper's step
     try:
         path = render_study(runs, out_dir / "panda_filmstrip.png")
         print(f"rendered {path}")
