@@ -25,7 +25,7 @@ int main(int argc, char **argv) {
   double q0[MAC(_NQ)], q[MAC(_NQ)], dq[MAC(_NQ)], tau[MAC(_NQ)];
   double xd[MAC(_NXD)], state[MAC(_NSTATE)], diag[MAC(_NDIAG)];
   const double dt = 1e-3, pi = 3.14159265358979323846;
-  int i, k, steps, failures = 0, status;
+  int i, k, steps, failures = 0, warnings = 0, status;
   if (argc != MAC(_NQ) + 2) {
     fprintf(stderr, "usage: %s Q0[%d] STEPS\n", argv[0], MAC(_NQ));
     return 2;
@@ -49,12 +49,13 @@ int main(int argc, char **argv) {
       dq[i] = 0.1 * 2 * pi * 0.5 * c;
     }
     status = FN(_step)(q, dq, xd, dt, 0, state, tau, diag); /* params NULL: the spec's values */
-    if (status != MAC(_OK)) ++failures;
+    if (status == MAC(_WARN_SINGULAR)) ++warnings; /* outputs valid: the hierarchy is ceded */
+    else if (status != MAC(_OK)) ++failures;      /* tau is the fallback g(q), state untouched */
   }
   printf("tau");
   for (i = 0; i < MAC(_NQ); ++i) printf(" %.17g", tau[i]);
   printf("\nstate");
   for (i = 0; i < MAC(_NSTATE); ++i) printf(" %.17g", state[i]);
-  printf("\nstorage %.17g\nfailures %d\n", diag[MAC(_DIAG_STORAGE)], failures);
+  printf("\nstorage %.17g\nfailures %d\nwarnings %d\n", diag[MAC(_DIAG_STORAGE)], failures, warnings);
   return failures ? 1 : 0;
 }
