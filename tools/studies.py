@@ -149,7 +149,7 @@ def write_video(runs: dict[tuple[str, str], Run], out_dir: Path, fps: float = 25
     poster = first.setpoint_times[0] + 0.2 if first.setpoint_times else 0.5 * float(first.t[-1])
     res = video_of_runs(by_method, mjcf, Path(out_dir) / f"{spec.name}_video", fps=fps, speed=speed, poster_s=poster)
     stream.write(res.summary() + ("" if res.path.suffix == ".mp4" else " (PyAV not installed: "
-                                  "pip install 'tankctl[video]' for MP4)") + "\n")
+                                  "pip install av for MP4)") + "\n")
     stream.flush()
     return res.path
 

@@ -10,7 +10,7 @@ simulated time t = i * speed / fps (speed 1: real time; 0.25: four times slower)
 The panel is drawn once per run with matplotlib; per frame only the cursor and the readout
 are drawn (numpy, Pillow), so the cost is the MuJoCo render plus the encoder.
 
-Encoder: PyAV (the `video` extra; its wheels carry FFmpeg's libx264), H.264 MP4, yuv420p.
+Encoder: PyAV (a dependency; its wheels carry FFmpeg's libx264), H.264 MP4, yuv420p.
 Without PyAV the same frames go to an animated GIF (Pillow) and the caller is told.
 """
 
