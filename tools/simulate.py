@@ -133,9 +133,10 @@ def mujoco_warnings():
 
 
 class SimulationDiverged(TankctlError):
-    """The closed loop blew up; `run` holds the samples up to the divergence."""
+    """The closed loop blew up; `run` holds the samples up to the divergence (None where
+    the loop does not keep them, as on a plant that is not the model)."""
 
-    def __init__(self, message: str, partial: "Run"):
+    def __init__(self, message: str, partial: "Run | None"):
         super().__init__(message)
         self.run = partial
 

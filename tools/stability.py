@@ -108,12 +108,7 @@ class Report:
         return "\n".join(lines)
 
     def singular_line(self) -> str | None:
-        """Why every step at q0 returns WARN_SINGULAR, or None."""
-        if self.hierarchy_valve_q0 >= 1.0:
-            return None
-        return (f"near-singular at q0: conditioning rho = {self.conditioning_q0:.3g}, so the hierarchy is ceded "
-                f"(sigma = {self.hierarchy_valve_q0:.3g} < 1) and every step there returns WARN_SINGULAR; "
-                "choose a q0 away from the singularity or other tasks")
+        return _singular_line(self.conditioning_q0, self.hierarchy_valve_q0)
 
     def warning(self) -> str | None:
         """One line naming the task, the joints and the remedy, or None when stable."""
@@ -133,6 +128,15 @@ class Report:
                 f"{self.sample_time_s:g} s: radius {self.spectral_radius:.3f} in task {d.dominant_task!r} "
                 f"(joints {', '.join(d.dominant_joints)}); " + ("; or ".join(remedy) or "lower its gains")
                 + "; details: tankctl check")
+
+
+def _singular_line(rho: float, sigma: float) -> str | None:
+    """Why every step at q0 returns WARN_SINGULAR, or None (sigma = 1: full hierarchy)."""
+    if sigma >= 1.0:
+        return None
+    return (f"near-singular at q0: conditioning rho = {rho:.3g}, so the hierarchy is ceded "
+            f"(sigma = {sigma:.3g} < 1) and every step there returns WARN_SINGULAR; "
+            "choose a q0 away from the singularity or other tasks")
 
 
 def _fmt_dt(dt: float, dt0: float) -> str:
@@ -347,10 +351,8 @@ def quick_warning(spec: Spec, ctrl, backend: str = "generated") -> str | None:
     full analysis (with `backend`) only if that is unstable."""
     worst = max(radius(spec, ctrl, np.array(spec.q0, dtype=float), E) for _, E in _modes(spec))
     if worst <= 1 + RADIUS_TOL:
-        rho, sigma = _hierarchy_at(spec, ctrl, np.array(spec.q0, dtype=float))
-        return None if sigma >= 1.0 else Report(
-            spec.name, spec.method, spec.sample_time_s, spec.damping_limit, worst, True, None, 0.0, {},
-            conditioning_q0=rho, hierarchy_valve_q0=sigma).warning()
+        line = _singular_line(*_hierarchy_at(spec, ctrl, np.array(spec.q0, dtype=float)))
+        return None if line is None else f"warning: {spec.name} ({spec.method}): {line}"
     return check(spec, backend=backend, along_scenario=False, progress=False).warning()
 
 

@@ -58,7 +58,6 @@ def run_study(spec_name_or_path, methods, backends, duration=None, progress=True
     propagates) and the other runs go on.
     """
     from .plant.config import plant_of
-    from .plant.loop import PlantDivergedError
 
     base = load_spec(spec_name_or_path)
     overrides = dict(plant_overrides or {})
@@ -73,11 +72,11 @@ def run_study(spec_name_or_path, methods, backends, duration=None, progress=True
         for b in backends:
             try:
                 runs[(m, b)] = run(spec, b, duration=duration, progress=progress, plant=plant)
-            except (SimulationDiverged, PlantDivergedError) as exc:
+            except SimulationDiverged as exc:
                 if diverged is None:
                     raise
                 stream.write(f"tankctl: {exc}\n")
-                diverged[(m, b)] = getattr(exc, "run", None)
+                diverged[(m, b)] = exc.run
     return runs
 
 

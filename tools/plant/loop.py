@@ -31,9 +31,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tankctl.errors import TankctlError
 from tankctl.spec.model import Spec
 
+from ..simulate import SimulationDiverged
 from .config import Plant
 from .model import PlantModel, build_plant_model
 
@@ -43,12 +43,12 @@ WORKS = ("applied", "external", "coulomb", "damping", "limit", "other")
 UNSTABLE_DQ = 1e3  # |dq| above this [rad/s] is a diverged plant, not a robot
 
 
-class PlantDivergedError(TankctlError):
-    """The plant's state became non-finite or |dq| > UNSTABLE_DQ at t_s."""
+class PlantDivergedError(SimulationDiverged):
+    """The plant's state became non-finite or |dq| > UNSTABLE_DQ at t_s (no partial run)."""
 
     def __init__(self, message: str, t_s: float):
         self.t_s = t_s
-        super().__init__(message)
+        super().__init__(message, None)
 
 
 @dataclass
