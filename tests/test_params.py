@@ -3,9 +3,9 @@ the numeric reference with random parameter vectors and random stiffness-in-use 
 the check; what a failed check does; stiffness changes paid through the tank.
 
 Tolerance 1e-9 relative to the largest entry of each vector, as tests/test_equivalence.py
-(measured here: ~1e-13). The stiffness blend of saturated springs is a bisection: a
-comparison that rounds the other way in one backend would move the blend by 1/8 of the
-rest of the change; it did not happen in these seeded samples.
+(measured here: ~1e-13). The stiffness blend is a closed-form tangent step: a comparison
+that rounds the other way in one backend (full change or not) would change the blend; it
+did not happen in these seeded samples.
 """
 
 from __future__ import annotations
@@ -181,8 +181,9 @@ def test_raising_stiffness_is_paid_by_the_tank_and_waits_when_it_is_empty(bridge
     """Proposed law at rest with a 3 cm error on x2 (unsaturated there: 100 N/m * 3 cm = 3 N
     < 15 N): K 100 -> 400 N/m costs 1/2 * 300 * 0.03^2 = 0.135 J, paid at once from 0.8 J
     above E_min; S is unchanged by it (1e-9 J allowed: rounding of J-sized sums). Then x2 to
-    4000 N/m with a 200 N bound costs 1.62 J > what is left (0.665 J): a partial blend, the
-    tank ends near E_min (the bisection stops within 1/8 of the step) and the rest waits for
+    4000 N/m with a 200 N bound costs 1.62 J > what is left (0.665 J): a partial blend. Along
+    this blend the spring never clips (k e <= bound), so V is linear in the blend and the
+    tangent step is exact: the tank ends at E_min (1e-9 J: rounding) and the rest waits for
     the tank. Lowering the stiffness again stores the released energy."""
     spec = load_spec("panda_paper")
     gen = compiled_controller(spec)
@@ -199,11 +200,89 @@ def test_raising_stiffness_is_paid_by_the_tank_and_waits_when_it_is_empty(bridge
     _, s2, d2 = gen.step(q, dq, xd, 1e-3, s1, params=gen.params(K_x2=4000.0, saturation_x2=200.0))
     lam = _diag(spec, d2, "stiffness_blend")[0]
     assert 0.0 < lam < 1.0 and abs(d2[0] - d1[0]) < 1e-9
-    # the tank paid most of what it had: 3 bisection steps on [0, 0.41] leave at most 1/8 of
-    # that blend unspent (cost ~1.62 J per unit blend: < 0.09 J)
-    assert s2[0] - spec.tank.E_min < 0.09
+    assert abs(s2[0] - spec.tank.E_min) < 1e-9
     _, s3, d3 = gen.step(q, dq, xd, 1e-3, s2, params=gen.params(K_x2=4000.0, saturation_x2=200.0))
     assert _diag(spec, d3, "stiffness_x2")[0] < 4000.0 and s3[0] >= spec.tank.E_min
     # lowering it again releases energy into the tank (up to E_max)
     _, s4, d4 = gen.step(q, dq, xd, 1e-3, s3, params=gen.params(K_x2=100.0))
     assert _diag(spec, d4, "stiffness_x2")[0] == 100.0 and s4[0] > s3[0] and abs(d4[0] - d3[0]) < 1e-9
+
+
+# ------------------------------------------------- the tangent step of a stiffness change
+
+def _fd_slope(task, y, x_d, dK, dFbar, h=1e-6):
+    """Central difference of V along K + l dK, saturation + l dFbar, at l = 0."""
+    import dataclasses
+
+    from tankctl.tools.reference import tasks as tk
+
+    def V(lam):
+        sat = None if task.saturation is None else task.saturation + lam * dFbar
+        return tk.elastic(dataclasses.replace(task, K=task.K + lam * dK, saturation=sat), y, x_d)[1]
+    return (V(h) - V(-h)) / (2 * h)
+
+
+def _rot(axis, angle):
+    from tankctl.tools.reference import so3
+    return so3.exp(np.asarray(axis, float) / np.linalg.norm(axis) * angle)
+
+
+@pytest.mark.parametrize("regime", ["position free", "position clipped", "joint clipped", "orientation free",
+                                    "orientation clipped", "orientation beyond pi - theta*", "unsaturated"])
+def test_potential_slope_is_the_derivative_of_the_potential(regime):
+    """The reference's cost'(0) of a stiffness change (control-step.md, "Stiffness in use")
+    equals a central difference of its own potentials, in every regime of the saturated
+    springs (relative 1e-6: the difference's truncation and rounding with h = 1e-6)."""
+    import dataclasses
+
+    from tankctl.tools.reference import tasks as tk
+    spec = load_spec("panda_paper")
+    t = {tk_.name: tk_ for tk_ in spec.tasks}
+    if regime.startswith("position"):
+        task, x_d = t["x1"], np.zeros(2)  # K 300, bound 15: clipped beyond 5 cm
+        y = np.array([0.03, -0.01]) if regime == "position free" else np.array([0.12, -0.02])
+        dK, dF = np.diag([900.0, -100.0]), 10.0
+    elif regime == "joint clipped":
+        task, x_d, y, dK, dF = t["x4"], np.zeros(1), np.array([0.4]), np.array([[300.0]]), 5.0
+    elif regime == "unsaturated":
+        task = dataclasses.replace(t["x1"], saturation=None, K=np.array([[300.0, 20.0], [20.0, 200.0]]))
+        x_d, y, dK, dF = np.zeros(2), np.array([0.2, -0.1]), np.array([[100.0, -10.0], [-10.0, 50.0]]), 0.0
+    else:  # k 100, bound 10: theta* = 0.1002 rad
+        task, x_d = t["x3"], np.eye(3)
+        angle = {"orientation free": 0.05, "orientation clipped": 1.2, "orientation beyond pi - theta*": 3.1}[regime]
+        y, dK, dF = _rot([1.0, 2.0, -0.5], angle), 200.0 * np.eye(3), 4.0
+    slope = tk.potential_slope(task, y, x_d, dK, dF)
+    fd = _fd_slope(task, y, x_d, dK, dF)
+    assert abs(slope - fd) <= 1e-6 * max(abs(fd), 1e-3), (slope, fd)
+
+
+def test_partial_change_of_a_clipped_spring_is_affordable_and_carries_over(bridge):
+    """Panda, proposed law, at rest with a 1.2 rad orientation error (x3 clipped: k sin(1.2)
+    = 93 Nm > 10 Nm): raising k 100 -> 1000 Nm/rad and the bound 10 -> 40 Nm costs more than
+    the tank has. V is concave (not linear) along this blend, so the tangent step leaves part
+    of the energy unspent: the tank pays cost(l) <= E - E_min (1e-12 J: rounding), S is
+    unchanged (1e-9 J), and the next call carries the change on with what is left; after six
+    calls the tank is within 1e-3 J of E_min (the rest waits for a refill); the generated C
+    and the reference agree (1e-9)."""
+    spec = load_spec("panda_paper")
+    gen, num = compiled_controller(spec), NumericController(spec)
+    q, dq = spec.q0, np.zeros(spec.n)
+    xd = gen.task_values(q)
+    o = {s.name: s.offset for s in xd_layout(spec)}["x3"]
+    xd[o:o + 9] = (_rot([0.3, 1.0, 0.2], 1.2) @ xd[o:o + 9].reshape(3, 3)).reshape(-1)
+    p = gen.params(K_x3=1000.0, saturation_x3=40.0)
+    state = gen.init(q)
+    _, state, d = gen.step(q, dq, xd, 1e-3, state)  # at the spec's springs
+    blends, E_prev, S_prev = [], state[0], d[0]
+    for _ in range(6):
+        _, st_n, d_n = num.step(q, dq, xd, 1e-3, state, params=p)
+        _, nxt, d = gen.step(q, dq, xd, 1e-3, state, params=p)
+        assert _rel(nxt, st_n) < RTOL and _rel(d, d_n) < RTOL
+        paid = E_prev - nxt[0]
+        assert paid <= E_prev - spec.tank.E_min + 1e-12 and nxt[0] >= spec.tank.E_min - 1e-12
+        assert abs(d[0] - S_prev) < 1e-9
+        blends.append(_diag(spec, d, "stiffness_blend")[0])
+        state, E_prev, S_prev = nxt, nxt[0], d[0]
+    assert 0.0 < blends[0] < 1.0 and blends[1] > 0.0  # (measured: 0.021, then 1.9e-4 of the rest)
+    assert _diag(spec, d, "stiffness_x3")[0] < 1000.0  # the tank could not pay all of it
+    assert state[0] - spec.tank.E_min < 1e-3

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import casadi as ca
 
-from .linalg import chol_solve, cholesky
+from .linalg import back_solve, chol_solve, cholesky, forward_solve, gram
 
 
 @dataclass
@@ -108,9 +108,9 @@ def hierarchy(M: ca.SX, C: ca.SX, Js: list[ca.SX], dJs: list[ca.SX], dq: ca.SX) 
         k += J.shape[0]
     J, dJ = ca.vertcat(*Js), ca.vertcat(*dJs)
     LM = cholesky(M)
-    B = chol_solve(LM, J.T).T  # J M^-1
-    X = B @ J.T
-    X = 0.5 * (X + X.T)
+    G = forward_solve(LM, J.T)  # L_M^-1 J^T: X = G^T G needs only this half of M^-1 J^T
+    B = back_solve(LM, G).T  # J M^-1
+    X = gram(G)  # J M^-1 J^T
     L, _, Dinv, rho = block_ldlt(X, blocks)
     xdot = J @ dq
     kappa = _unit_lower_solve(L, xdot, blocks)

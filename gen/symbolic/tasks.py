@@ -70,13 +70,25 @@ def elastic(task: Task, y: ca.SX, yd: ca.SX, spring: Spring) -> tuple[ca.SX, ca.
     return ca.vertcat(*F), V, e
 
 
-def _orientation(spring: Spring, R: ca.SX, Rd: ca.SX) -> tuple[ca.SX, ca.SX, ca.SX]:
-    k = spring.K[0]
+def _rotation_error(R: ca.SX, Rd: ca.SX) -> tuple[ca.SX, ca.SX, ca.SX, ca.SX]:
+    """(u, c, s, theta) of R Rd^T: u = sin(theta) axis, c = cos(theta), s = |u|."""
     Re = R @ Rd.T
     u = vex(0.5 * (Re - Re.T))
     c = 0.5 * (Re[0, 0] + Re[1, 1] + Re[2, 2] - 1.0)
     s = ca.sqrt(ca.dot(u, u))
-    theta = ca.atan2(s, c)
+    return u, c, s, ca.atan2(s, c)
+
+
+def _clip_angle(k: ca.SX, bound: ca.SX) -> tuple[ca.SX, ca.SX, ca.SX]:
+    """(sin, theta, cos) of the angle theta* where k sin(theta*) = bound (pi/2 if k <= bound)."""
+    ratio = ca.fmin(bound / k, 1.0)
+    # cos(theta*) without a cos: theta* <= pi/2
+    return ratio, ca.asin(ratio), ca.sqrt(ca.fmax(1.0 - ratio * ratio, 0.0))
+
+
+def _orientation(spring: Spring, R: ca.SX, Rd: ca.SX) -> tuple[ca.SX, ca.SX, ca.SX]:
+    k = spring.K[0]
+    u, c, s, theta = _rotation_error(R, Rd)
     bound = spring.bound
     V_low = k * (1.0 - c)
     if bound is None:
@@ -85,14 +97,40 @@ def _orientation(spring: Spring, R: ca.SX, Rd: ca.SX) -> tuple[ca.SX, ca.SX, ca.
     # (k <= bound: never clipped, V = k (1 - c)).
     safe = ca.if_else(s > 0, s, 1.0)
     scale = ca.if_else(k * s > bound, bound / (k * safe), 1.0)
-    ratio = ca.fmin(bound / k, 1.0)  # sin(theta*)
-    th_star = ca.asin(ratio)
-    c_star = ca.sqrt(ca.fmax(1.0 - ratio * ratio, 0.0))  # cos(theta*) without a cos: theta* <= pi/2
+    _, th_star, c_star = _clip_angle(k, bound)
     V_mid = k * (1.0 - c_star) + bound * (theta - th_star)
     V_high = k * (1.0 - c_star) + bound * (math.pi - 2 * th_star) + k * (-c_star - c)
     V = ca.if_else(ca.logic_or(k <= bound, theta <= th_star), V_low,
                    ca.if_else(theta <= math.pi - th_star, V_mid, V_high))
     return -k * scale * u, V, theta
+
+
+def potential_slope(task: Task, y: ca.SX, yd: ca.SX, spring: Spring, dK: ca.SX, dbound: ca.SX | None) -> ca.SX:
+    """dV/dl at l = 0 along spring(l) = (K + l dK, bound + l dbound), V at point y.
+
+    V is linear in K for an unsaturated spring; a saturated one is V = int_0^|e| min(k s, b) ds
+    per element (orientation: int_0^theta min(k sin t, b) dt), whose derivative in k is the
+    integral of s (sin t) where the spring is not clipped and in b the length where it is.
+    """
+    if spring.bound is None:
+        return elastic(task, y, yd, Spring(dK, None))[1]  # V(dK): V is linear in K
+    b, db = spring.bound, dbound
+    if task.type == "orientation":
+        k, dk = spring.K[0], dK[0]
+        _, c, _, theta = _rotation_error(y, yd)
+        _, th_star, c_star = _clip_angle(k, b)
+        low = (1.0 - c) * dk
+        mid = (1.0 - c_star) * dk + (theta - th_star) * db
+        high = (1.0 - 2 * c_star - c) * dk + (math.pi - 2 * th_star) * db
+        return ca.if_else(ca.logic_or(k <= b, theta <= th_star), low, ca.if_else(theta <= math.pi - th_star, mid, high))
+    e = y - yd
+    rate = 0
+    for j in range(task.dim):
+        k = spring.K[j]
+        free = 0.5 * e[j] ** 2 * dK[j]
+        clipped = 0.5 * (b / k) ** 2 * dK[j] + (ca.fabs(e[j]) - b / k) * db
+        rate += ca.if_else(ca.fabs(k * e[j]) <= b, free, clipped)
+    return rate
 
 
 def desired_slice(task: Task, xd: ca.SX, offset: int) -> ca.SX:

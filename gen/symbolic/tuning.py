@@ -13,10 +13,7 @@ import casadi as ca
 
 from ..spec.model import Spec, Task, params_layout, state_layout
 from .linalg import so3_exp, vex
-from .tasks import Spring, elastic
-
-BISECTIONS = 3  # saturated springs: the blend that fits the tank, to 1/8 of the rest of the step (the rest carries over)
-
+from .tasks import Spring, elastic, potential_slope
 
 class Params:
     """Named views into the SX parameter vector."""
@@ -66,41 +63,28 @@ def stiffness_change(tasks, points, yd, used: list[Spring], requested: list[Spri
                      E: ca.SX, E_min: ca.SX, E_max: ca.SX) -> StiffnessChange:
     """Move the springs from `used` toward `requested` as far as the tank pays.
 
-    cost(l) = sum_i V_i(y_i; blend l) - V_i(y_i; used) at the spring points y_i. l = 1 if
-    cost(1) <= E - E_min; else the closed form l = (E - E_min) / cost(1) (exact when V is
-    linear in the blend: unsaturated springs); saturated springs check it and otherwise
-    bisect [0, l] with BISECTIONS steps, keeping the largest affordable l found. Energy a
-    change releases (cost < 0) is stored up to E_max, the rest discarded.
+    cost(l) = sum_i V_i(y_i; blend l) - V_i(y_i; used) at the spring points y_i is concave
+    in l (linear for unsaturated springs), so its tangent at 0 bounds it from above. l = 1 if
+    cost(1) <= E - E_min; else l = (E - E_min) / cost'(0): affordable by concavity, exact for
+    unsaturated springs, and the rest of the change carries over to later samples. The tank
+    pays cost(l), evaluated. Energy a change releases (cost < 0) is stored up to E_max.
     """
     def V(springs):
         return sum((elastic(t, y, d, s)[1] for t, y, d, s in zip(tasks, points, yd, springs)), ca.SX(0.0))
 
     V0 = V(used)
-
-    def cost(lam):
-        return V([_blend(u, r, lam) for u, r in zip(used, requested)]) - V0
-
     avail = ca.fmax(E - E_min, 0.0)
-    c1 = cost(1.0)
-    full = c1 <= avail
-    lam_lin = ca.if_else(full, 1.0, avail / ca.if_else(full, 1.0, c1))
-    if any(s.bound is not None for s in requested):
-        c_lin = cost(lam_lin)
-        lo, c_lo, hi = ca.SX(0.0), ca.SX(0.0), lam_lin
-        for _ in range(BISECTIONS):
-            mid = 0.5 * (lo + hi)
-            c_mid = cost(mid)
-            ok = c_mid <= avail
-            lo, c_lo, hi = ca.if_else(ok, mid, lo), ca.if_else(ok, c_mid, c_lo), ca.if_else(ok, hi, mid)
-        lin_ok = c_lin <= avail
-        lam = ca.if_else(full, 1.0, ca.if_else(lin_ok, lam_lin, lo))
-        paid = ca.if_else(full, c1, ca.if_else(lin_ok, c_lin, c_lo))
-    else:
-        lam, paid = lam_lin, ca.if_else(full, c1, avail)
+    full = V(requested) - V0 <= avail
+    slope = sum((potential_slope(t, y, d, u, r.K - u.K, None if u.bound is None else r.bound - u.bound)
+                 for t, y, d, u, r in zip(tasks, points, yd, used, requested)), ca.SX(0.0))
+    part = slope > avail  # else cost(1) <= cost'(0) <= avail: only rounding made `full` false
+    lam = ca.if_else(full, 1.0, ca.if_else(part, avail / ca.if_else(part, slope, 1.0), 1.0))
+    springs = [_blend(u, r, lam) for u, r in zip(used, requested)]
+    paid = V(springs) - V0
     E_new = E - paid
     E_new = ca.if_else(paid < 0, ca.fmin(E_new, ca.fmax(E, E_max)), E_new)  # store up to E_max
     E_new = ca.if_else(E >= E_min, ca.fmax(E_new, E_min), E_new)  # rounding only
-    return StiffnessChange([_blend(u, r, lam) for u, r in zip(used, requested)], lam, E_new)
+    return StiffnessChange(springs, lam, E_new)
 
 
 def shaped_setpoint(t: Task, xs: ca.SX, xd: ca.SX, dt: ca.SX, rate: ca.SX, tc: ca.SX) -> ca.SX:

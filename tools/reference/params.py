@@ -18,9 +18,6 @@ from tankctl.spec.model import PARAM_RULES, Spec, Tank, Task, params_layout
 from . import so3
 from . import tasks as tk
 
-BISECTIONS = 3  # as the contract fixes it
-
-
 @dataclass(frozen=True)
 class Tuning:
     """The parameter vector as the reference's inputs: tasks with their runtime gains
@@ -129,43 +126,27 @@ class Change:
 
 def stiffness_change(used: tuple[Task, ...], requested: tuple[Task, ...], points, xd, E: float,
                      tank: Tank) -> Change:
-    """Blend l in [0, 1] toward the requested springs that the tank pays above E_min."""
+    """Blend l in [0, 1] toward the requested springs that the tank pays above E_min: all of
+    it if it can, else the tangent step avail / cost'(0) (cost is concave in l)."""
     def potential(ts):
         return sum(tk.elastic(t, y, d)[1] for t, y, d in zip(ts, points, xd))
 
     V0 = potential(used)
-
-    def cost(lam):
-        return potential([_mix(u, r, lam) for u, r in zip(used, requested)]) - V0
-
     avail = max(E - tank.E_min, 0.0)
-    c1 = cost(1.0)
-    if c1 <= avail:
-        lam, paid = 1.0, c1
-    else:
-        lam = avail / c1
-        if any(t.saturation is not None for t in requested):
-            c_lin = cost(lam)
-            if c_lin <= avail:
-                paid = c_lin
-            else:  # bisect [0, lam], keeping the largest affordable blend
-                lo, c_lo, hi = 0.0, 0.0, lam
-                for _ in range(BISECTIONS):
-                    mid = 0.5 * (lo + hi)
-                    c_mid = cost(mid)
-                    if c_mid <= avail:
-                        lo, c_lo = mid, c_mid
-                    else:
-                        hi = mid
-                lam, paid = lo, c_lo
-        else:
-            paid = avail
+    lam = 1.0
+    if potential(requested) - V0 > avail:
+        slope = sum(tk.potential_slope(u, y, d, r.K - u.K, (r.saturation or 0.0) - (u.saturation or 0.0))
+                    for u, r, y, d in zip(used, requested, points, xd))
+        if slope > avail:
+            lam = avail / slope
+    springs = tuple(_mix(u, r, lam) for u, r in zip(used, requested))
+    paid = potential(springs) - V0
     E_new = E - paid
     if paid < 0:  # released energy is stored up to E_max, the rest discarded
         E_new = min(E_new, max(E, tank.E_max))
     if E >= tank.E_min:
         E_new = max(E_new, tank.E_min)
-    return Change(tuple(_mix(u, r, lam) for u, r in zip(used, requested)), lam, E_new)
+    return Change(springs, lam, E_new)
 
 
 def mean_stiffness(t: Task) -> float:

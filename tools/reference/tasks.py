@@ -12,6 +12,7 @@ Every (F_K, V) pair here satisfies dV/dt = -F_K^T dy/dt exactly.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -66,6 +67,34 @@ def elastic(task: Task, y, x_d) -> tuple[np.ndarray, float]:
     if task.type == "orientation":
         return _orientation_spring(task, np.asarray(y), np.asarray(x_d))
     return _linear_spring(task, np.asarray(y, dtype=float) - np.asarray(x_d, dtype=float))
+
+
+def potential_slope(task: Task, y, x_d, dK: np.ndarray, dFbar: float) -> float:
+    """dV/dl at l = 0 when K -> K + l dK and the saturation Fbar -> Fbar + l dFbar, at y.
+
+    V = int min(k s, Fbar) ds over the error (orientation: min(k sin t, Fbar) dt over the
+    angle): its k-derivative integrates s (sin t) where the spring is not clipped, its
+    Fbar-derivative is the length of the clipped part. Unsaturated: V is linear in K.
+    """
+    Fbar = task.saturation
+    if Fbar is None:
+        return elastic(dataclasses.replace(task, K=dK), y, x_d)[1]
+    if task.type == "orientation":
+        k, dk = float(task.K[0, 0]), float(dK[0, 0])
+        u, c = so3.sin_axis_and_cos(np.asarray(y) @ np.asarray(x_d).T)
+        theta = math.atan2(float(np.linalg.norm(u)), c)
+        if k <= Fbar:
+            return (1.0 - c) * dk
+        th_s = math.asin(Fbar / k)
+        clipped = max(0.0, min(theta, math.pi - th_s) - th_s)
+        free = 1.0 - math.cos(min(theta, th_s))
+        if theta > math.pi - th_s:
+            free += -math.cos(th_s) - c
+        return free * dk + clipped * dFbar
+    e = np.abs(np.asarray(y, dtype=float) - np.asarray(x_d, dtype=float))
+    k, dk = np.diag(task.K), np.diag(dK)
+    knee = Fbar / k  # error where the spring starts to clip
+    return float(np.sum(0.5 * np.minimum(e, knee) ** 2 * dk + np.maximum(e - knee, 0.0) * dFbar))
 
 
 def error(task: Task, x, x_d) -> np.ndarray:
