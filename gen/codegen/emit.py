@@ -373,6 +373,27 @@ const char *{p}_status_string(int status) {{
 """
 
 
+def _internal_helpers(kernels: str) -> str:
+    """CasADi's scalar helpers (casadi_sq, casadi_fmax, ...) with internal linkage.
+
+    CasADi defines them as global functions; built with -fPIC a global function may be
+    interposed at load time, so the compiler calls it instead of inlining it: ~200 calls
+    per step, each spilling the live registers. Static, they inline, and the library
+    exports only the C API.
+    """
+    kernels = re.sub(r"^(casadi_real|casadi_int|void|int) (casadi_\w+\()", r"static \1 \2", kernels, flags=re.M)
+    # libm's fmax/fmin are calls too: the same NaN rule (a NaN operand yields the other one;
+    # the law relies on it, e.g. rho = fmax(NaN, 0) = 0) as a comparison, which inlines.
+    for name, op in (("fmax", ">="), ("fmin", "<=")):
+        kernels, k = re.subn(
+            rf"static casadi_real casadi_{name}\(casadi_real x, casadi_real y\) \{{.*?\n\}}\n",
+            f"static casadi_real casadi_{name}(casadi_real x, casadi_real y) {{ return (x {op} y || y != y) ? x : y; }}\n",
+            kernels, flags=re.S)
+        if k > 1:
+            raise AssertionError(f"CasADi emitted casadi_{name} {k} times")
+    return kernels
+
+
 def generate_c(spec: Spec, law: LawFunctions, n_q: int) -> GeneratedC:
     p = spec.name
     cg = ca.CodeGenerator(f"{p}.c", {"with_header": False, "with_export": False, "include_math": True})
@@ -380,7 +401,7 @@ def generate_c(spec: Spec, law: LawFunctions, n_q: int) -> GeneratedC:
         if not fn.name().startswith(f"{p}_kernel_"):
             raise ValueError(f"build the law with prefix='{p}_kernel_' (got {fn.name()!r})")
         cg.add(fn)
-    kernels = cg.dump()
+    kernels = _internal_helpers(cg.dump())
     c_source = (
         banner(spec, f"{p}.c: {spec.method} controller '{p}' (CasADi kernels + C API wrapper)")
         + kernels

@@ -13,7 +13,8 @@ Substituting dM/dt = C + C^T into mu = Lambda (Jbar M^-1 C - dJbar/dt) Jbar^-1 g
 mu = Y - blkdiag(Y + Y^T) - strictlower(Y + Y^T) with Y = L^-1 (B C - dJ/dt) B^T L^-T,
 so the part of mu that tau_mu uses needs no time derivative of L, D or M at all:
 
-    mu - blkdiag(mu) = U - U^T,  U = strictly-upper blocks of Y,
+    mu - blkdiag(mu) = U - U^T,  U = strictly-upper blocks of Y = (Bt C - dJt) Bt^T,
+    Bt = L^-1 B, dJt = L^-1 dJ,
     tau_mu = J^T L^-T D^-1 (U - U^T) D^-1 kappa.
 
 Only m_i x m_i inverses, one Cholesky of M, and n x n products.
@@ -114,18 +115,21 @@ def hierarchy(M: ca.SX, C: ca.SX, Js: list[ca.SX], dJs: list[ca.SX], dq: ca.SX) 
     L, _, Dinv, rho = block_ldlt(X, blocks)
     xdot = J @ dq
     kappa = _unit_lower_solve(L, xdot, blocks)
-    W = (B @ C - dJ) @ B.T
-    Y = _unit_lower_solve(L, _unit_lower_solve(L, W, blocks).T, blocks).T  # L^-1 W L^-T
-    # (U - U^T) D^-1 kappa with U the strictly upper blocks of Y.
+    # Y = L^-1 (B C - dJ) B^T L^-T = (Bt C - dJt) Bt^T with Bt = L^-1 B, dJt = L^-1 dJ; only
+    # its strictly upper blocks U are used, so only those are formed.
+    Bt, dJt = _unit_lower_solve(L, B, blocks), _unit_lower_solve(L, dJ, blocks)
+    P = [Bt[b, :] @ C - dJt[b, :] for b in blocks[:-1]]  # block rows of Bt C - dJt
+    U = {(i, j): P[i] @ Bt[bj, :].T for i in range(len(P)) for j, bj in enumerate(blocks) if j > i}
+    # (U - U^T) D^-1 kappa
     Dk = [Dinv[i] @ kappa[b] for i, b in enumerate(blocks)]
     y = []
     for i, bi in enumerate(blocks):
         acc = ca.SX.zeros(bi.stop - bi.start)
-        for j, bj in enumerate(blocks):
+        for j in range(len(blocks)):
             if j > i:
-                acc += Y[bi, bj] @ Dk[j]
+                acc += U[i, j] @ Dk[j]
             elif j < i:
-                acc -= Y[bj, bi].T @ Dk[j]
+                acc -= U[j, i].T @ Dk[j]
         y.append(Dinv[i] @ acc)
     tau_mu = J.T @ _unit_lower_solve_T(L, ca.vertcat(*y), blocks)
     return Hierarchy(blocks, [kappa[b] for b in blocks], tau_mu, 0.5 * ca.dot(dq, M @ dq), rho,
