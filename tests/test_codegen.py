@@ -134,6 +134,9 @@ def test_exported_symbols_prefixed_no_heap_no_mutable_statics(name, bridge):
     out = subprocess.run([nm, "-D", "--defined-only", str(lib)], capture_output=True, text=True, check=True).stdout
     symbols = [line.split()[-1] for line in out.splitlines() if len(line.split()) == 3]
     assert symbols and all(s.startswith(f"{name}_") for s in symbols), [s for s in symbols if not s.startswith(name)]
+    # CasADi's scalar helpers are internal (built -fPIC, an exported one is called, not inlined)
+    helpers = [s for s in symbols if re.fullmatch(rf"{name}_(sq|fmax|fmin|fabs|sign|copy|clear|fill)", s)]
+    assert helpers == [], helpers
     data = subprocess.run([nm, "--defined-only", str(lib)], capture_output=True, text=True, check=True).stdout
     writable = [line for line in data.splitlines() if line.split()[1:2] and line.split()[1] in ("D", "d", "B", "b")
                 and not line.split()[-1].startswith(("__", "_DYNAMIC", "_GLOBAL_OFFSET_TABLE_", "completed.", "_edata", "_end"))]
