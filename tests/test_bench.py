@@ -7,7 +7,7 @@ import json
 import subprocess
 import sys
 
-KEYS = ["c_step_median_us", "c_step_p99_us", "python_step_median_us", "numeric_step_median_us",
+KEYS = ["c_step_median_us", "c_step_p99_us", "c_step_general_median_us", "python_step_median_us", "numeric_step_median_us",
         "peer_cpp_step_median_us", "build_s", "compile_s", "instructions"]
 
 

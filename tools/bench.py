@@ -2,7 +2,8 @@
 
 A benchmark, not a test: it prints a table and writes JSON; nothing here fails on a slow
 machine. Every figure comes from one run on one machine:
-  (a) NAME_step in a C loop (tools/c/bench_step.c), median and p99 per call;
+  (a) NAME_step in a C loop (tools/c/bench_step.c), median and p99 per call, on its fast
+      path (the spec's gains, no shaping) and built without it (the general path);
   (b) the same call through the Python runtime (ctypes);
   (c) the numeric reference (numpy + Pinocchio), per step;
   (d) the hand-written C++ peer on Pinocchio + Eigen (tools/peer), same -O2;
@@ -52,13 +53,18 @@ def _write_samples(path: Path, samples) -> None:
     path.write_text(f"{len(rows)}\n" + "\n".join(" ".join(repr(float(x)) for x in r) for r in rows) + "\n")
 
 
-def c_loop(spec: Spec, gen, samples, calls: int, work: Path) -> dict:
-    """(a): compile bench_step.c with the runtime's flags against the generated C."""
+def c_loop(spec: Spec, gen, samples, calls: int, work: Path, general: bool = False) -> dict:
+    """(a): compile bench_step.c with the runtime's flags against the generated C.
+
+    The samples hold the spec's springs in use and no shaping, so the step takes its fast
+    path (control-step.md, "Fast path"); general=True builds with -DNAME_NO_FAST_PATH.
+    """
     for fname, text in gen.files().items():
         (work / fname).write_text(text)
     src = Path(str(resources.files("tankctl.tools") / "c" / "bench_step.c"))
-    exe = work / "bench_step"
-    cmd = [c_compiler(), *CFLAGS, f"-DCTRL_NAME={spec.name}", f"-DCTRL_PREFIX={spec.name.upper()}",
+    exe = work / ("bench_step_general" if general else "bench_step")
+    flags = (f"-D{spec.name.upper()}_NO_FAST_PATH",) if general else ()
+    cmd = [c_compiler(), *CFLAGS, *flags, f"-DCTRL_NAME={spec.name}", f"-DCTRL_PREFIX={spec.name.upper()}",
            f'-DCTRL_HEADER="{spec.name}.h"', f"-I{work}", str(src), str(work / f"{spec.name}.c"), "-o", str(exe), "-lm"]
     proc = subprocess.run(cmd, capture_output=True, text=True)
     if proc.returncode:
@@ -189,8 +195,9 @@ def run_bench(spec: Spec, calls: int = 100_000, with_peer: bool = True, progress
     samples = sample_inputs(spec, ctrl)
     gen, _, _ = generate_sources(spec)
     with tempfile.TemporaryDirectory(prefix="tankctl-bench-") as tmp:
-        progress(f"[2/5] C loop: {calls} calls of {spec.name}_step")
+        progress(f"[2/5] C loop: {calls} calls of {spec.name}_step, fast path and general")
         c = c_loop(spec, gen, samples, calls, Path(tmp))
+        c_general = c_loop(spec, gen, samples, calls, Path(tmp), general=True)
     progress(f"[3/5] Python runtime: {calls} calls through ctypes")
     py = python_runtime(ctrl, samples, calls)
     progress("[4/5] numeric reference: 2000 steps")
@@ -202,6 +209,7 @@ def run_bench(spec: Spec, calls: int = 100_000, with_peer: bool = True, progress
     return {
         "spec": spec.name, "method": spec.method, "n": spec.n, "tasks": len(spec.tasks),
         "c_step_median_us": c["median_us"], "c_step_p99_us": c["p99_us"],
+        "c_step_general_median_us": c_general["median_us"], "c_step_general_p99_us": c_general["p99_us"],
         "timer_overhead_us": c["timer_overhead_us"],
         "python_step_median_us": py["median_us"], "python_step_p99_us": py["p99_us"],
         "python_step_raw_median_us": py["raw_median_us"],
@@ -223,7 +231,9 @@ def table(r: dict) -> str:
         return "n/a" if x is None else f"{x:.2f} {unit}"
 
     rows = [
-        ("(a) generated C, C loop: median / p99", f"{f(r['c_step_median_us'])} / {f(r['c_step_p99_us'])}"),
+        ("(a) generated C, C loop: median / p99", f"{f(r['c_step_median_us'])} / {f(r['c_step_p99_us'])} "
+         f"(general path, as when gains change or shaping is on: {f(r['c_step_general_median_us'])} / "
+         f"{f(r['c_step_general_p99_us'])})"),
         ("(b) generated C via Python runtime: median", f"{f(r['python_step_median_us'])} bound buffers incl. copies in "
          f"(step_raw {f(r['python_step_raw_median_us'])}, checked step() {f(r['python_convenience_step_median_us'])})"),
         ("(c) numeric reference (numpy + Pinocchio)", f(r["numeric_step_median_us"])),

@@ -17,7 +17,8 @@ import casadi as ca
 
 from .. import __version__
 from ..paper import CITATION_SHORT
-from ..spec.model import PARAM_RULES, Slot, Spec, diag_layout, layout_size, params_layout, state_layout, xd_layout
+from ..spec.model import (PARAM_RULES, Slot, Spec, diag_layout, layout_size, params_layout, pays_stiffness,
+                          state_layout, xd_layout)
 from ..symbolic.laws import LawFunctions
 from .header_doc import comment_safe, joint_lines, task_lines
 
@@ -199,6 +200,29 @@ def _c_check(spec: Spec) -> str:
     return "\n".join(lines)
 
 
+def _steady_test(spec: Spec) -> str:
+    """C lines of NAME_steady: return 0 if a task's shaping is on or a spring in use differs
+    from the requested one (exact comparison: the fast path must be bit for bit the general)."""
+    pr = {s.name: s for s in params_layout(spec)}
+    st = {s.name: s for s in state_layout(spec)}
+    lines = []
+    for t in spec.tasks:
+        r, c = pr[f"rate_limit_{t.name}"].offset, pr[f"time_constant_{t.name}"].offset
+        lines.append(f"  if (params[{r}] > 0.0 || params[{c}] > 0.0) return 0;  /* shaping {t.name} */")
+    if pays_stiffness(spec):
+        for t in spec.tasks:
+            for kind in ("K", "saturation"):
+                used = st.get(f"{kind}_used_{t.name}")
+                if used is None:
+                    continue
+                req = pr[f"{kind}_{t.name}"]
+                lines.append(f"  for (i = 0; i < {used.size}; ++i) if (state[{used.offset} + i] != params[{req.offset} + i]) "
+                             f"return 0;  /* {kind}_used_{t.name} */")
+    if any("for (i" in line for line in lines):
+        lines.insert(0, "  int i;")
+    return "\n".join(lines)
+
+
 def _wrapper(spec: Spec, law: LawFunctions, n_q: int) -> str:
     P, p = spec.name.upper(), spec.name
     pr = params_layout(spec)
@@ -210,8 +234,9 @@ def _wrapper(spec: Spec, law: LawFunctions, n_q: int) -> str:
         f"  if (!(state[0] >= params[{e_min}])) return {P}_ERR_BAD_STATE;\n" if e_min is not None else ""
     )
     cases = "\n".join(f'    case {k}: return "{doc.replace("NAME", p)}";' for k, (_, doc) in enumerate(STATUS))
-    iw = lambda f: max(1, f.sz_iw())  # noqa: E731
-    w = lambda f: max(1, f.sz_w())  # noqa: E731
+    iw = lambda f: max(1, f.sz_iw(), law.step_steady.sz_iw() if f is step else 0)  # noqa: E731
+    w = lambda f: max(1, f.sz_w(), law.step_steady.sz_w() if f is step else 0)  # noqa: E731
+    steady = _steady_test(spec)
     return f"""
 /* ------------------------------------------------------------------ C API wrapper */
 
@@ -284,6 +309,18 @@ const char *{p}_params_error(int code) {{
   }}
 }}
 
+/* 1 when this call's shaping is off and the springs in use are the requested ones: then
+ * {p}_kernel_step_steady, which leaves that code out, gives the general kernel's result
+ * bit for bit (control-step.md, "Fast path"). */
+static int {p}_steady(const double *params, const double *state) {{
+#ifdef {P}_NO_FAST_PATH
+  return 0;
+#else
+{steady}
+  return 1;
+#endif
+}}
+
 static int {p}_check_inputs(const double *q, const double *dq, const double *xd, double dt,
                             const double *params, const double *state) {{
   if (!{p}_all_finite(q, {P}_NQ) || !{p}_all_finite(dq, {P}_NQ) ||
@@ -346,7 +383,8 @@ int {p}_step(const double *q, const double *dq, const double *xd, double dt,
   }}
   arg[0] = q; arg[1] = dq; arg[2] = xd; arg[3] = &dt; arg[4] = params; arg[5] = state;
   res[0] = tau_new; res[1] = state_new; res[2] = diag_new;
-  {p}_kernel_step(arg, res, iw, w, 0);
+  if ({p}_steady(params, state)) {p}_kernel_step_steady(arg, res, iw, w, 0);
+  else {p}_kernel_step(arg, res, iw, w, 0);
   if (!{p}_all_finite(tau_new, {P}_NQ) || !{p}_all_finite(state_new, {P}_NSTATE) ||
       !{p}_all_finite(diag_new, {P}_NDIAG)) {{
     {p}_fallback(q, tau);
@@ -397,7 +435,7 @@ def _internal_helpers(kernels: str) -> str:
 def generate_c(spec: Spec, law: LawFunctions, n_q: int) -> GeneratedC:
     p = spec.name
     cg = ca.CodeGenerator(f"{p}.c", {"with_header": False, "with_export": False, "include_math": True})
-    for fn in (law.step, law.init, law.gravity, law.task_values):
+    for fn in (law.step, law.step_steady, law.init, law.gravity, law.task_values):
         if not fn.name().startswith(f"{p}_kernel_"):
             raise ValueError(f"build the law with prefix='{p}_kernel_' (got {fn.name()!r})")
         cg.add(fn)

@@ -28,6 +28,7 @@ from .tasks import desired_slice, elastic, task_kinematics
 @dataclass
 class LawFunctions:
     step: ca.Function  # (q, dq, xd, dt, params, state) -> (tau, state_next, diag)
+    step_steady: ca.Function  # the same where shaping is off and the springs in use are requested (see _step)
     init: ca.Function  # (q0) -> state0
     gravity: ca.Function  # (q) -> g, the fallback torque
     task_values: ca.Function  # (q) -> x(q) in the xd layout (to hold the current pose)
@@ -55,13 +56,16 @@ def _qf(D: ca.SX, a: ca.SX) -> ca.SX:
     return ca.dot(a, D @ a)
 
 
-def build_law(spec: Spec, robot: Robot, prim: Primitives | None = None, prefix: str = "") -> LawFunctions:
-    """The law's CasADi Functions, named `{prefix}step`, `{prefix}init`, `{prefix}gravity`,
-    `{prefix}task_values`."""
+def _step(spec: Spec, robot: Robot, prim: Primitives, name: str, steady: bool) -> ca.Function:
+    """The step (q, dq, xd, dt, params, state) -> (tau, state_next, diag).
+
+    steady: the same step where shaping is off and the springs in use are the requested
+    ones (the C wrapper checks both): the set-point is xd and the stiffness change is the
+    identity, so the shaping and stiffness-change code is left out. Bit for bit the general
+    step's result there: blend u + 1 (r - u) = r and paid V(r) - V(u) = 0 exactly when r = u.
+    """
     n = robot.nv
     tasks = spec.tasks
-    extra = st.gravity_frames(robot) if settles(spec) else []
-    prim = prim or robot_primitives(robot, sorted({t.frame for t in tasks if t.frame} | set(extra)))
     nxd, ns, nd = (layout_size(f(spec)) for f in (xd_layout, state_layout, diag_layout))
     q, dq = ca.SX.sym("q", n), ca.SX.sym("dq", n)
     xd, dt, state = ca.SX.sym("xd", nxd), ca.SX.sym("dt"), ca.SX.sym("state", ns)
@@ -77,9 +81,9 @@ def build_law(spec: Spec, robot: Robot, prim: Primitives | None = None, prefix: 
     xdot = [J @ dq for J in Js]
     offs = [s.offset for s in xd_layout(spec)]
     # Set-point shaping: the law uses the shaped set-point xs+ (state setpoint_*).
-    xs = ca.vertcat(*(tn.shaped_setpoint(t, tn.state_part(spec, state, f"setpoint_{t.name}"),
-                                         xd[o : o + t.xd_size], dt, par[f"rate_limit_{t.name}"],
-                                         par[f"time_constant_{t.name}"]) for t, o in zip(tasks, offs)))
+    xs = xd if steady else ca.vertcat(*(
+        tn.shaped_setpoint(t, tn.state_part(spec, state, f"setpoint_{t.name}"), xd[o : o + t.xd_size], dt,
+                           par[f"rate_limit_{t.name}"], par[f"time_constant_{t.name}"]) for t, o in zip(tasks, offs)))
     yd = [desired_slice(t, xs, o) for t, o in zip(tasks, offs)]
     requested = [par.spring(t) for t in tasks]
     E_min = par.get("E_min")
@@ -94,7 +98,9 @@ def build_law(spec: Spec, robot: Robot, prim: Primitives | None = None, prefix: 
     state_in = settler.law_state(paid.E) if settler else state
     E = state_in[0]
     blend = ca.SX(1.0)
-    if paying:  # move the springs toward the requested ones as far as the tank pays
+    if paying and steady:  # the springs in use are the requested ones: nothing to pay
+        springs = requested
+    elif paying:  # move the springs toward the requested ones as far as the tank pays
         points = [k.x for k in kin]
         if spec.method == "previous":
             points = points[:1] + [_hat(t, state_in, slot[f"{t.name}_hat"]) for t in tasks[1:]]
@@ -180,9 +186,22 @@ def build_law(spec: Spec, robot: Robot, prim: Primitives | None = None, prefix: 
     assert diag.shape[0] == nd and state_next.shape[0] == ns, (diag.shape, nd, state_next.shape, ns)
 
     step = ca.Function(
-        f"{prefix}step", [q, dq, xd, dt, p_sym, state], [tau, state_next, diag],
+        name, [q, dq, xd, dt, p_sym, state], [tau, state_next, diag],
         ["q", "dq", "xd", "dt", "params", "state"], ["tau", "state_next", "diag"], {"cse": True},
     )
+    return step
+
+
+def build_law(spec: Spec, robot: Robot, prim: Primitives | None = None, prefix: str = "") -> LawFunctions:
+    """The law's CasADi Functions, named `{prefix}step`, `{prefix}init`, `{prefix}gravity`,
+    `{prefix}task_values`."""
+    n = robot.nv
+    tasks = spec.tasks
+    nxd = layout_size(xd_layout(spec))
+    extra = st.gravity_frames(robot) if settles(spec) else []
+    prim = prim or robot_primitives(robot, sorted({t.frame for t in tasks if t.frame} | set(extra)))
+    step = _step(spec, robot, prim, f"{prefix}step", steady=False)
+    steady = _step(spec, robot, prim, f"{prefix}step_steady", steady=True)
     # init: E0, and x_hat_i = x_i(q0) for the previous method.
     q0 = ca.SX.sym("q0", n)
     kin0 = [task_kinematics(t, robot, prim, q0, ca.SX.zeros(n)) for t in tasks]
@@ -199,12 +218,12 @@ def build_law(spec: Spec, robot: Robot, prim: Primitives | None = None, prefix: 
     if spec.limits is not None and spec.limits.torque_rate is not None:  # at rest at q0: holding gravity
         parts.append(lm.initial_command(spec, prim.g(q0)))
     init = ca.Function(f"{prefix}init", [q0], [ca.vertcat(*parts)], ["q0"], ["state0"], {"cse": True})
-    gravity = ca.Function(f"{prefix}gravity", [q], [g], ["q"], ["g"], {"cse": True})
+    gravity = ca.Function(f"{prefix}gravity", [q0], [prim.g(q0)], ["q"], ["g"], {"cse": True})
     task_values = ca.Function(
         f"{prefix}task_values", [q0], [ca.vertcat(*(_flat(t, k.x) for t, k in zip(tasks, kin0)))],
         ["q"], ["x"], {"cse": True},
     )
-    return LawFunctions(step, init, gravity, task_values)
+    return LawFunctions(step, steady, init, gravity, task_values)
 
 
 def _limit(spec: Spec, bar, dq, dt, tau_law, state, state_next):

@@ -27,6 +27,7 @@
 #define casadi_f1 CASADI_PREFIX(f1)
 #define casadi_f2 CASADI_PREFIX(f2)
 #define casadi_f3 CASADI_PREFIX(f3)
+#define casadi_f4 CASADI_PREFIX(f4)
 #define casadi_fabs CASADI_PREFIX(fabs)
 #define casadi_fmax CASADI_PREFIX(fmax)
 #define casadi_fmin CASADI_PREFIX(fmin)
@@ -729,8 +730,538 @@ int double_pendulum_paper_kernel_step_work_bytes(casadi_int *sz_arg, casadi_int*
   return 0;
 }
 
-/* double_pendulum_paper_kernel_init:(q0[2])->(state0[5]) */
+/* double_pendulum_paper_kernel_step_steady:(q[2],dq[2],xd[2],dt,params[15],state[5])->(tau[2],state_next[5],diag[20]) */
 static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+  casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
+  casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
+  casadi_real a24, a25, a26, a27, a28, a29, a30, a31, a32, a33, a34, a35;
+  casadi_real a36, a37, a38, a39, a40, a41, a42, a43, a44, a45, a46, a47;
+  casadi_real a48, a49, a50, a51;
+  a00=0.;
+  a01=arg[4]? arg[4][13] : 0;
+  a02=(2.*a01);
+  a03=arg[0]? arg[0][0] : 0;
+  a04=sin(a03);
+  a05=arg[0]? arg[0][1] : 0;
+  a06=cos(a05);
+  a07=(a04*a06);
+  a03=cos(a03);
+  a05=sin(a05);
+  a08=(a03*a05);
+  a09=(a07+a08);
+  a10=(a04+a09);
+  a11=2.;
+  a12=2.5000000000000000e-01;
+  a13=(a12*a05);
+  a14=-5.0000000000000000e-01;
+  a14=(a14*a05);
+  a13=(a13*a14);
+  a14=5.0000000000000000e-01;
+  a15=1.;
+  a16=(a14*a06);
+  a17=(a15+a16);
+  a18=(a14*a17);
+  a12=(a12+a18);
+  a18=-2.;
+  a18=(a18*a12);
+  a12=(a12*a18);
+  a13=(a13+a12);
+  a12=1.6666666666666666e-01;
+  a17=(a14-a17);
+  a17=casadi_sq(a17);
+  a18=(a14*a05);
+  a18=casadi_sq(a18);
+  a17=(a17+a18);
+  a17=(a14*a17);
+  a12=(a12+a17);
+  a13=(a13-a12);
+  a12=(-a13);
+  a12=sqrt(a12);
+  a12=(2.*a12);
+  a12=(a11/a12);
+  a17=(a10*a12);
+  a18=casadi_sq(a17);
+  a19=-3.3333333333333331e-01;
+  a19=(a19-a16);
+  a16=(a19*a12);
+  a20=(a16*a17);
+  a20=(a09+a20);
+  a21=3.3333333333333331e-01;
+  a22=casadi_sq(a16);
+  a22=(a21-a22);
+  a22=sqrt(a22);
+  a22=(2.*a22);
+  a22=(a11/a22);
+  a20=(a20*a22);
+  a23=casadi_sq(a20);
+  a18=(a18+a23);
+  a23=1.0000000000000000e-300;
+  a24=casadi_fmax(a18,a23);
+  a24=(a18/a24);
+  a25=7.0710678118654757e-01;
+  a26=(a03*a06);
+  a27=(a04*a05);
+  a26=(a26-a27);
+  a27=(a03+a26);
+  a28=(a25*a27);
+  a29=(a25*a10);
+  a30=(a28-a29);
+  a31=(a30*a12);
+  a32=casadi_sq(a31);
+  a33=(a25*a26);
+  a25=(a25*a09);
+  a33=(a33-a25);
+  a25=(a16*a31);
+  a25=(a33+a25);
+  a25=(a25*a22);
+  a34=casadi_sq(a25);
+  a32=(a32+a34);
+  a34=(a31*a17);
+  a35=(a25*a20);
+  a34=(a34+a35);
+  a35=sqrt(a18);
+  a35=(2.*a35);
+  a35=(a11/a35);
+  a35=casadi_sq(a35);
+  a34=(a34*a35);
+  a36=(a34*a18);
+  a36=(a36*a34);
+  a36=(a32-a36);
+  a23=casadi_fmax(a32,a23);
+  a23=(a36/a23);
+  a24=casadi_fmin(a24,a23);
+  a02=(a02<=a24);
+  a23=(a02?a15:0);
+  a02=(!a02);
+  a37=(a01<a24);
+  a38=3.1415926535897931e+00;
+  a39=(a24-a01);
+  a39=(a38*a39);
+  a39=(a39/a01);
+  a39=cos(a39);
+  a39=(a15-a39);
+  a39=(a14*a39);
+  a37=(a37?a39:0);
+  a02=(a02?a37:0);
+  a23=(a23+a02);
+  a02=(a00<a23);
+  a37=4.9050000000000002e+00;
+  a37=(a37*a03);
+  a39=9.8100000000000005e+00;
+  a01=(a39*a03);
+  a40=(a06*a01);
+  a39=(a39*a04);
+  a41=(a05*a39);
+  a40=(a40-a41);
+  a41=(a14*a40);
+  a39=(a06*a39);
+  a01=(a05*a01);
+  a39=(a39+a01);
+  a39=(a05*a39);
+  a40=(a06*a40);
+  a39=(a39+a40);
+  a39=(a41+a39);
+  a37=(a37+a39);
+  a36=sqrt(a36);
+  a36=(2.*a36);
+  a11=(a11/a36);
+  a11=casadi_sq(a11);
+  a20=(a20*a22);
+  a36=arg[1]? arg[1][0] : 0;
+  a05=(a05*a36);
+  a39=(a09*a05);
+  a06=(a06*a36);
+  a40=(a26*a06);
+  a39=(a39+a40);
+  a40=arg[1]? arg[1][1] : 0;
+  a01=(a40+a36);
+  a42=(a03*a01);
+  a42=(a39-a42);
+  a43=(a14*a42);
+  a44=(a14*a26);
+  a44=(a03+a44);
+  a45=(a14*a01);
+  a46=(a44*a45);
+  a46=(a43+a46);
+  a47=(a44*a01);
+  a47=(a42+a47);
+  a47=(a14*a47);
+  a48=(a46+a47);
+  a49=(a04*a48);
+  a50=(a14*a09);
+  a50=(a04+a50);
+  a45=(a50*a45);
+  a26=(a26*a05);
+  a08=(a08+a07);
+  a08=(a08*a06);
+  a26=(a26-a08);
+  a08=(a04*a01);
+  a08=(a26+a08);
+  a06=(a14*a08);
+  a45=(a45-a06);
+  a07=(a50*a01);
+  a08=(a08-a07);
+  a08=(a14*a08);
+  a07=(a45-a08);
+  a05=(a03*a07);
+  a49=(a49-a05);
+  a05=(a06*a44);
+  a51=(a43*a50);
+  a05=(a05+a51);
+  a06=(a44*a06);
+  a43=(a50*a43);
+  a06=(a06+a43);
+  a05=(a05+a06);
+  a49=(a49-a05);
+  a49=(a20*a49);
+  a06=(a16*a20);
+  a17=(a17+a06);
+  a17=(a17*a12);
+  a06=(a17*a05);
+  a49=(a49-a06);
+  a01=(a01*a27);
+  a42=(a42+a01);
+  a49=(a49+a42);
+  a25=(a25*a22);
+  a16=(a16*a25);
+  a31=(a31+a16);
+  a31=(a31*a12);
+  a12=(a34*a17);
+  a31=(a31-a12);
+  a49=(a49*a31);
+  a50=(a50*a39);
+  a44=(a44*a26);
+  a50=(a50+a44);
+  a46=(a46-a47);
+  a46=(a46*a04);
+  a45=(a45+a08);
+  a45=(a45*a03);
+  a46=(a46-a45);
+  a46=(a46-a05);
+  a50=(a50+a46);
+  a17=(a17*a50);
+  a48=(a39-a48);
+  a04=(a04*a48);
+  a26=(a26+a07);
+  a03=(a03*a26);
+  a04=(a04+a03);
+  a04=(a04-a50);
+  a04=(a20*a04);
+  a17=(a17-a04);
+  a39=(a39-a42);
+  a17=(a17-a39);
+  a20=(a34*a20);
+  a25=(a25-a20);
+  a17=(a17*a25);
+  a49=(a49+a17);
+  a17=(a10*a36);
+  a25=(a09*a40);
+  a17=(a17+a25);
+  a25=(a35*a17);
+  a25=(a49*a25);
+  a25=(a11*a25);
+  a20=(a30*a25);
+  a39=(a30*a36);
+  a42=(a33*a40);
+  a39=(a39+a42);
+  a42=(a34*a17);
+  a42=(a39-a42);
+  a11=(a11*a42);
+  a49=(a49*a11);
+  a35=(a35*a49);
+  a49=(a34*a25);
+  a35=(a35+a49);
+  a49=(a10*a35);
+  a20=(a20-a49);
+  a20=(a23*a20);
+  a20=(a37+a20);
+  a49=arg[4]? arg[4][14] : 0;
+  a11=(a00<a49);
+  a04=arg[3]? arg[3][0] : 0;
+  a50=arg[4]? arg[4][1] : 0;
+  a18=(a18*a50);
+  a18=casadi_fabs(a18);
+  a18=(a04*a18);
+  a03=(a49<a18);
+  a03=(a11&&a03);
+  a18=(a49/a18);
+  a18=(a03?a18:0);
+  a03=(!a03);
+  a03=(a03?a15:0);
+  a18=(a18+a03);
+  a50=(a18*a50);
+  a50=(a50*a17);
+  a03=arg[4]? arg[4][0] : 0;
+  a26=arg[2]? arg[2][0] : 0;
+  a27=(a27-a26);
+  a07=(a03*a27);
+  a48=(a50-a07);
+  a46=(a10*a48);
+  a05=arg[4]? arg[4][5] : 0;
+  a28=(a28+a29);
+  a29=arg[2]? arg[2][1] : 0;
+  a28=(a28-a29);
+  a45=(a05*a28);
+  a08=arg[4]? arg[4][6] : 0;
+  a32=(a32*a08);
+  a32=casadi_fabs(a32);
+  a32=(a04*a32);
+  a47=(a49<a32);
+  a11=(a11&&a47);
+  a49=(a49/a32);
+  a49=(a11?a49:0);
+  a11=(!a11);
+  a11=(a11?a15:0);
+  a49=(a49+a11);
+  a08=(a49*a08);
+  a08=(a08*a39);
+  a11=(a45+a08);
+  a30=(a30*a11);
+  a46=(a46+a30);
+  a20=(a20-a46);
+  a42=(a39-a42);
+  a42=(a42*a11);
+  a32=(-a42);
+  a32=(a32<a00);
+  a47=arg[5]? arg[5][0] : 0;
+  a44=arg[4]? arg[4][2] : 0;
+  a17=(a17*a50);
+  a44=(a44*a17);
+  a17=arg[4]? arg[4][7] : 0;
+  a39=(a39*a08);
+  a17=(a17*a39);
+  a44=(a44+a17);
+  a17=arg[4]? arg[4][10] : 0;
+  a39=(a47<=a17);
+  a39=(!a39);
+  a08=arg[4]? arg[4][12] : 0;
+  a50=(a17+a08);
+  a50=(a47<a50);
+  a31=(a47-a17);
+  a38=(a38*a31);
+  a38=(a38/a08);
+  a38=cos(a38);
+  a38=(a15-a38);
+  a38=(a14*a38);
+  a38=(a50?a38:0);
+  a50=(!a50);
+  a50=(a50?a15:0);
+  a38=(a38+a50);
+  a38=(a23*a38);
+  a50=(a38*a42);
+  a50=(-a50);
+  a50=(a39?a50:0);
+  a50=(a44+a50);
+  a50=(a04*a50);
+  a50=(a47+a50);
+  a50=(a50<a17);
+  a50=(a32&&a50);
+  a08=(a04*a44);
+  a31=(a31+a08);
+  a08=(a04*a42);
+  a08=(a32?a08:0);
+  a32=(!a32);
+  a32=(a32?a15:0);
+  a08=(a08+a32);
+  a31=(a31/a08);
+  a31=casadi_fmax(a31,a00);
+  a39=(a39?a38:0);
+  a31=casadi_fmin(a31,a39);
+  a31=(a50?a31:0);
+  a50=(!a50);
+  a50=(a50?a39:0);
+  a31=(a31+a50);
+  a34=(a34*a11);
+  a34=(a48-a34);
+  a10=(a10*a34);
+  a10=(a10+a30);
+  a10=(a46-a10);
+  a10=(a31*a10);
+  a10=(a02?a10:0);
+  a20=(a20+a10);
+  a20=(a02?a20:0);
+  a10=(!a02);
+  a37=(a37-a46);
+  a37=(a10?a37:0);
+  a20=(a20+a37);
+  if (res[0]!=0) res[0][0]=a20;
+  a25=(a33*a25);
+  a35=(a09*a35);
+  a25=(a25-a35);
+  a25=(a23*a25);
+  a25=(a41+a25);
+  a48=(a09*a48);
+  a33=(a33*a11);
+  a48=(a48+a33);
+  a25=(a25-a48);
+  a09=(a09*a34);
+  a09=(a09+a33);
+  a09=(a48-a09);
+  a09=(a31*a09);
+  a09=(a02?a09:0);
+  a25=(a25+a09);
+  a25=(a02?a25:0);
+  a41=(a41-a48);
+  a41=(a10?a41:0);
+  a25=(a25+a41);
+  if (res[0]!=0) res[0][1]=a25;
+  a25=(a17<=a47);
+  a41=arg[4]? arg[4][11] : 0;
+  a41=(a41<=a47);
+  a42=(a31*a42);
+  a42=(-a42);
+  a42=(a02?a42:0);
+  a42=(a44+a42);
+  a42=(a02?a42:0);
+  a10=(a10?a44:0);
+  a42=(a42+a10);
+  a10=(a00<a42);
+  a41=(a41&&a10);
+  a41=(!a41);
+  a04=(a04*a42);
+  a04=(a41?a04:0);
+  a04=(a47+a04);
+  a17=casadi_fmax(a04,a17);
+  a17=(a25?a17:0);
+  a25=(!a25);
+  a25=(a25?a04:0);
+  a17=(a17+a25);
+  if (res[1]!=0) res[1][0]=a17;
+  if (res[1]!=0) res[1][1]=a03;
+  if (res[1]!=0) res[1][2]=a05;
+  if (res[1]!=0) res[1][3]=a26;
+  if (res[1]!=0) res[1][4]=a29;
+  a21=(a21*a40);
+  a17=(a19*a36);
+  a21=(a21-a17);
+  a21=(a40*a21);
+  a13=(a13*a36);
+  a19=(a19*a40);
+  a13=(a13+a19);
+  a36=(a36*a13);
+  a21=(a21-a36);
+  a21=(a14*a21);
+  a07=(a27*a07);
+  a07=(a14*a07);
+  a45=(a28*a45);
+  a14=(a14*a45);
+  a45=(a07+a14);
+  a36=(a21+a45);
+  a36=(a36+a47);
+  if (res[2]!=0) res[2][0]=a36;
+  if (res[2]!=0) res[2][1]=a21;
+  if (res[2]!=0) res[2][2]=a45;
+  if (res[2]!=0) res[2][3]=a47;
+  a02=(a02?a31:0);
+  if (res[2]!=0) res[2][4]=a02;
+  a02=(a41?a15:0);
+  if (res[2]!=0) res[2][5]=a02;
+  a41=(a41?a42:0);
+  if (res[2]!=0) res[2][6]=a41;
+  a24=casadi_fmax(a24,a00);
+  if (res[2]!=0) res[2][7]=a24;
+  if (res[2]!=0) res[2][8]=a23;
+  if (res[2]!=0) res[2][9]=a07;
+  if (res[2]!=0) res[2][10]=a14;
+  if (res[2]!=0) res[2][11]=a18;
+  if (res[2]!=0) res[2][12]=a49;
+  if (res[2]!=0) res[2][13]=a27;
+  if (res[2]!=0) res[2][14]=a28;
+  if (res[2]!=0) res[2][15]=a03;
+  if (res[2]!=0) res[2][16]=a05;
+  if (res[2]!=0) res[2][17]=a15;
+  if (res[2]!=0) res[2][18]=a26;
+  if (res[2]!=0) res[2][19]=a29;
+  return 0;
+}
+
+int double_pendulum_paper_kernel_step_steady(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
+  return casadi_f1(arg, res, iw, w, mem);
+}
+
+int double_pendulum_paper_kernel_step_steady_checkout(void) {
+  return 0;
+}
+
+void double_pendulum_paper_kernel_step_steady_release(int mem) {
+}
+
+void double_pendulum_paper_kernel_step_steady_incref(void) {
+}
+
+void double_pendulum_paper_kernel_step_steady_decref(void) {
+}
+
+casadi_int double_pendulum_paper_kernel_step_steady_n_in(void) { return 6;}
+
+casadi_int double_pendulum_paper_kernel_step_steady_n_out(void) { return 3;}
+
+casadi_real double_pendulum_paper_kernel_step_steady_default_in(casadi_int i) {
+  switch (i) {
+    default: return 0;
+  }
+}
+
+const char* double_pendulum_paper_kernel_step_steady_name_in(casadi_int i) {
+  switch (i) {
+    case 0: return "q";
+    case 1: return "dq";
+    case 2: return "xd";
+    case 3: return "dt";
+    case 4: return "params";
+    case 5: return "state";
+    default: return 0;
+  }
+}
+
+const char* double_pendulum_paper_kernel_step_steady_name_out(casadi_int i) {
+  switch (i) {
+    case 0: return "tau";
+    case 1: return "state_next";
+    case 2: return "diag";
+    default: return 0;
+  }
+}
+
+const casadi_int* double_pendulum_paper_kernel_step_steady_sparsity_in(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s0;
+    case 1: return casadi_s0;
+    case 2: return casadi_s0;
+    case 3: return casadi_s1;
+    case 4: return casadi_s2;
+    case 5: return casadi_s3;
+    default: return 0;
+  }
+}
+
+const casadi_int* double_pendulum_paper_kernel_step_steady_sparsity_out(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s0;
+    case 1: return casadi_s3;
+    case 2: return casadi_s4;
+    default: return 0;
+  }
+}
+
+int double_pendulum_paper_kernel_step_steady_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 6;
+  if (sz_res) *sz_res = 3;
+  if (sz_iw) *sz_iw = 0;
+  if (sz_w) *sz_w = 0;
+  return 0;
+}
+
+int double_pendulum_paper_kernel_step_steady_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 6*sizeof(const casadi_real*);
+  if (sz_res) *sz_res = 3*sizeof(casadi_real*);
+  if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
+  if (sz_w) *sz_w = 0*sizeof(casadi_real);
+  return 0;
+}
+
+/* double_pendulum_paper_kernel_init:(q0[2])->(state0[5]) */
+static int casadi_f2(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3, a4, a5;
   a0=15.;
   if (res[0]!=0) res[0][0]=a0;
@@ -762,7 +1293,7 @@ static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 int double_pendulum_paper_kernel_init(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  return casadi_f1(arg, res, iw, w, mem);
+  return casadi_f2(arg, res, iw, w, mem);
 }
 
 int double_pendulum_paper_kernel_init_checkout(void) {
@@ -833,7 +1364,7 @@ int double_pendulum_paper_kernel_init_work_bytes(casadi_int *sz_arg, casadi_int*
 }
 
 /* double_pendulum_paper_kernel_gravity:(q[2])->(g[2]) */
-static int casadi_f2(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static int casadi_f3(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3, a4, a5, a6, a7;
   a0=4.9050000000000002e+00;
   a1=arg[0]? arg[0][0] : 0;
@@ -865,7 +1396,7 @@ static int casadi_f2(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 int double_pendulum_paper_kernel_gravity(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  return casadi_f2(arg, res, iw, w, mem);
+  return casadi_f3(arg, res, iw, w, mem);
 }
 
 int double_pendulum_paper_kernel_gravity_checkout(void) {
@@ -936,7 +1467,7 @@ int double_pendulum_paper_kernel_gravity_work_bytes(casadi_int *sz_arg, casadi_i
 }
 
 /* double_pendulum_paper_kernel_task_values:(q[2])->(x[2]) */
-static int casadi_f3(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static int casadi_f4(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3, a4, a5;
   a0=arg[0]? arg[0][0] : 0;
   a1=cos(a0);
@@ -962,7 +1493,7 @@ static int casadi_f3(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 int double_pendulum_paper_kernel_task_values(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  return casadi_f3(arg, res, iw, w, mem);
+  return casadi_f4(arg, res, iw, w, mem);
 }
 
 int double_pendulum_paper_kernel_task_values_checkout(void) {
@@ -1134,6 +1665,22 @@ const char *double_pendulum_paper_params_error(int code) {
   }
 }
 
+/* 1 when this call's shaping is off and the springs in use are the requested ones: then
+ * double_pendulum_paper_kernel_step_steady, which leaves that code out, gives the general kernel's result
+ * bit for bit (control-step.md, "Fast path"). */
+static int double_pendulum_paper_steady(const double *params, const double *state) {
+#ifdef DOUBLE_PENDULUM_PAPER_NO_FAST_PATH
+  return 0;
+#else
+  int i;
+  if (params[3] > 0.0 || params[4] > 0.0) return 0;  /* shaping x1 */
+  if (params[8] > 0.0 || params[9] > 0.0) return 0;  /* shaping x2 */
+  for (i = 0; i < 1; ++i) if (state[1 + i] != params[0 + i]) return 0;  /* K_used_x1 */
+  for (i = 0; i < 1; ++i) if (state[2 + i] != params[5 + i]) return 0;  /* K_used_x2 */
+  return 1;
+#endif
+}
+
 static int double_pendulum_paper_check_inputs(const double *q, const double *dq, const double *xd, double dt,
                             const double *params, const double *state) {
   if (!double_pendulum_paper_all_finite(q, DOUBLE_PENDULUM_PAPER_NQ) || !double_pendulum_paper_all_finite(dq, DOUBLE_PENDULUM_PAPER_NQ) ||
@@ -1197,7 +1744,8 @@ int double_pendulum_paper_step(const double *q, const double *dq, const double *
   }
   arg[0] = q; arg[1] = dq; arg[2] = xd; arg[3] = &dt; arg[4] = params; arg[5] = state;
   res[0] = tau_new; res[1] = state_new; res[2] = diag_new;
-  double_pendulum_paper_kernel_step(arg, res, iw, w, 0);
+  if (double_pendulum_paper_steady(params, state)) double_pendulum_paper_kernel_step_steady(arg, res, iw, w, 0);
+  else double_pendulum_paper_kernel_step(arg, res, iw, w, 0);
   if (!double_pendulum_paper_all_finite(tau_new, DOUBLE_PENDULUM_PAPER_NQ) || !double_pendulum_paper_all_finite(state_new, DOUBLE_PENDULUM_PAPER_NSTATE) ||
       !double_pendulum_paper_all_finite(diag_new, DOUBLE_PENDULUM_PAPER_NDIAG)) {
     double_pendulum_paper_fallback(q, tau);
