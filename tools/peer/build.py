@@ -6,6 +6,10 @@ and casadi versions, the compiler, the source and the flags. Flags: -O2 as for t
 generated C, plus -std=c++17, -DNDEBUG (a release build: without it Eigen's and
 Pinocchio's debug assertions, e.g. `model.check(data)` in every algorithm, run in the
 step) and Pinocchio's required defines. Units as in the C API: q [rad], tau [Nm], E [J].
+
+The peer's step takes the runtime parameter vector in the generated C's layout
+(`params_layout`): the config carries the spec's values (the peer's defaults, its step's
+NULL) and the layout's size, which the peer checks against the layout it builds itself.
 """
 
 from __future__ import annotations
@@ -21,14 +25,15 @@ import numpy as np
 from tankctl.bridge.build import DEFINES, compiler_version, cache_key, cache_root, compile_cached, toolchain
 from tankctl.errors import TankctlError
 from tankctl.spec.load import robot_for
-from tankctl.spec.model import Spec, diag_layout, layout_size, settles, state_layout, xd_layout
+from tankctl.spec.model import (Spec, default_params, diag_layout, layout_size, params_layout, settles, state_layout,
+                                xd_layout)
 
 CXXFLAGS = ("-std=c++17", "-O2", "-DNDEBUG", "-w")
 # Heap allocations inside the step are counted (and must be 0): malloc & co. of this
 # translation unit are wrapped, operator new is replaced in peer.cpp.
 LDFLAGS = ("-Wl,--wrap=malloc,--wrap=calloc,--wrap=realloc",)
 
-Sample = tuple  # (q, dq, xd, dt, state)
+Sample = tuple  # (q, dq, xd, dt, state) or (q, dq, xd, dt, state, params)
 
 
 def peer_source() -> Path:
@@ -96,7 +101,11 @@ def peer_config(spec: Spec) -> str:
         lines.append(f"  saturation {'none' if task.saturation is None else repr(float(task.saturation))}")
         lines.append(f"  beta {float(task.beta)!r}")
         lines.append(f"  kp {'none' if task.K_P is None else repr(float(task.K_P))}")
+        lines.append(f"  rate_limit {float(task.rate_limit)!r}")
+        lines.append(f"  time_constant {float(task.time_constant)!r}")
         lines.append("end")
+    # the peer builds the parameter layout itself; its size is checked against the spec's
+    lines.append(f"nparams {layout_size(params_layout(spec))}")
     return "\n".join(lines) + "\n"
 
 
@@ -104,23 +113,32 @@ def _sizes(spec: Spec) -> tuple[int, int, int, int]:
     return spec.n, layout_size(xd_layout(spec)), layout_size(state_layout(spec)), layout_size(diag_layout(spec))
 
 
-def _write_inputs(spec: Spec, samples: Sequence[Sample], folder: Path) -> tuple[Path, Path, Path]:
+def _write_inputs(spec: Spec, samples: Sequence[Sample], folder: Path,
+                  with_params: bool = False) -> tuple[Path, Path, Path]:
+    """Model, config and samples files. Rows carry a params vector when a sample gives one
+    or `with_params` (then 5-tuples get the spec's values, NAME_default_params); else the
+    peer's step gets NULL, its own defaults from the config."""
     n, nxd, ns, _ = _sizes(spec)
     model = folder / "model.txt"
     model.write_text(robot_for(spec.robot).model.saveToString())
     config = folder / "config.txt"
     config.write_text(peer_config(spec))
+    with_params = with_params or any(len(s) == 6 for s in samples)
+    defaults = default_params(spec)
+    npar = defaults.size if with_params else 0
     rows = []
-    for q, dq, xd, dt, state in samples:
+    for s in samples:
+        q, dq, xd, dt, state = s[:5]
+        params = (s[5] if len(s) == 6 else defaults) if with_params else np.zeros(0)
         row = np.concatenate([np.asarray(q, float).reshape(-1), np.asarray(dq, float).reshape(-1),
                               np.asarray(xd, float).reshape(-1), [float(dt)],
-                              np.asarray(state, float).reshape(-1)])
-        if row.shape != (2 * n + nxd + 1 + ns,):
-            raise ValueError(f"sample has {row.shape[0]} values, expected {2 * n + nxd + 1 + ns}")
+                              np.asarray(params, float).reshape(-1), np.asarray(state, float).reshape(-1)])
+        if row.shape != (2 * n + nxd + 1 + npar + ns,):
+            raise ValueError(f"sample has {row.shape[0]} values, expected {2 * n + nxd + 1 + npar + ns}")
         rows.append(row)
     path = folder / "samples.txt"
     with path.open("w") as f:
-        f.write(f"{len(rows)}\n")
+        f.write(f"{len(rows)} {npar}\n")
         np.savetxt(f, np.array(rows), fmt="%.17g")
     return model, config, path
 
@@ -132,8 +150,12 @@ def _run(args: list[str]) -> str:
     return proc.stdout
 
 
-def run_peer_check(spec: Spec, samples: Sequence[Sample], with_diag: bool = False) -> list[tuple]:
-    """One peer step per sample: [(tau, state_next)] (or (tau, state_next, diag))."""
+def run_peer_check(spec: Spec, samples: Sequence[Sample], with_diag: bool = False,
+                   with_status: bool = False) -> list[tuple]:
+    """One peer step per sample: [(tau, state_next)] (or (tau, state_next, diag)), then the
+    status if `with_status` (the generated C's codes: 0, 6 near-singular, 7 bad params, ...).
+    A sample (q, dq, xd, dt, state, params) passes a parameter vector; without it the peer
+    runs the spec's values."""
     exe = build_peer()
     n, _, ns, nd = _sizes(spec)
     with tempfile.TemporaryDirectory(prefix="tankctl-peer-") as d:
@@ -145,22 +167,25 @@ def run_peer_check(spec: Spec, samples: Sequence[Sample], with_diag: bool = Fals
     if tail[0] != "allocations" or int(tail[1]) != 0:
         raise TankctlError(f"the peer allocated on the heap inside the step: {lines[-1]}")
     vals = np.array([[float(x) for x in line.split()] for line in lines[:-1]])
-    if vals.shape != (len(samples), n + ns + nd):
-        raise TankctlError(f"peer output has shape {vals.shape}, expected {(len(samples), n + ns + nd)}")
+    if vals.shape != (len(samples), 1 + n + ns + nd):
+        raise TankctlError(f"peer output has shape {vals.shape}, expected {(len(samples), 1 + n + ns + nd)}")
     res = []
     for row in vals:
-        tau, st, dg = row[:n], row[n:n + ns], row[n + ns:]
-        res.append((tau, st, dg) if with_diag else (tau, st))
+        status, tau, st, dg = int(row[0]), row[1:1 + n], row[1 + n:1 + n + ns], row[1 + n + ns:]
+        out = (tau, st, dg) if with_diag else (tau, st)
+        res.append(out + (status,) if with_status else out)
     return res
 
 
 def run_peer_bench(spec: Spec, samples: Sequence[Sample], calls: int = 100_000) -> dict:
     """Time single peer steps cycling over `samples` (state reset before each call, as
     tools/c/bench_step.c): median_us, p99_us, min_us, timer_overhead_us, and
-    pinocchio_median_us (the Pinocchio calls of a step alone)."""
+    pinocchio_median_us (the Pinocchio calls of a step alone). Each call gets a parameter
+    vector (the spec's values unless a sample gives one), checked and read in the step,
+    as bench_step.c passes one to the generated C."""
     exe = build_peer()
     with tempfile.TemporaryDirectory(prefix="tankctl-peer-") as d:
-        model, config, path = _write_inputs(spec, samples, Path(d))
+        model, config, path = _write_inputs(spec, samples, Path(d), with_params=True)
         out = _run([str(exe), "bench", str(model), str(config), str(path), str(int(calls))])
     vals = dict(line.split(None, 1) for line in out.splitlines() if line.strip())
     if int(vals["allocations"]) != 0:

@@ -10,10 +10,12 @@
 //
 // MODEL: pinocchio::Model text serialization (Python: model.saveToString()).
 // CONFIG: the task config written by tools/peer/build.py (peer_config).
-// SAMPLES: the sample count, then per sample q[n] dq[n] xd[nxd] dt state[nstate]
-//   (the format of tools/c/bench_step.c). OUT: one line per sample,
-//   tau[n] state_next[nstate] diag[ndiag], then a line "allocations K" (heap allocations
-//   seen inside the step calls; must be 0).
+// SAMPLES: the sample count and P (0, or the size of the parameter vector), then per
+//   sample q[n] dq[n] xd[nxd] dt params[P] state[nstate] (P = 0: the step gets NULL, the
+//   spec's values from CONFIG). OUT: one line per sample, status tau[n] state_next[nstate]
+//   diag[ndiag] (status as the generated C's: 0, 6 near-singular, or an error with the
+//   fallback torque, the state unchanged and diag zero), then a line "allocations K"
+//   (heap allocations seen inside the step calls; must be 0).
 // Bench timing follows tools/c/bench_step.c: the state is reset from the sample before
 // each call, each call is timed alone with CLOCK_MONOTONIC, warm-up = calls/10 + 1.
 //
@@ -197,13 +199,23 @@ namespace
     double beta = 0.0;
     double kp = 0.0;  // previous method drift gain [1/s]
     bool has_kp = false;
+    double rate_limit = 0.0, time_constant = 0.0;  // set-point shaping (0: off)
     // derived layout offsets
     int row = 0;  // first row in the stacked J
     int xd_off = 0, xd_size = 0;
     int state_off = -1, state_size = 0;  // previous: x_hat slot
     int slot = -1;  // index of the frame slot (unique frames)
-    // orientation saturation constants
-    double th_s = 0.0, cos_th_s = 1.0;
+    // offsets in the parameter vector (-1: not in the layout) and its K entries
+    int p_K = -1, p_D = -1, p_sat = -1, p_kp = -1, p_beta = -1, p_rate = -1, p_tc = -1, nK = 0;
+    int s_K = -1, s_sat = -1;  // state offsets of K_used and saturation_used (tank laws)
+  };
+
+  // A task spring's runtime values: K in the parameter layout (orientation k; saturated:
+  // the diagonal; else row-major m x m) and the saturation bound (unsaturated: unused).
+  struct Spring
+  {
+    double K[9] = {0, 0, 0, 0, 0, 0, 0, 0, 0};
+    double Fbar = 0.0;
   };
 
   struct Config
@@ -226,9 +238,13 @@ namespace
     std::vector<TaskConfig> tasks;
     std::vector<int> frames;  // unique frame ids of the tasks (TaskConfig::slot indexes it)
     int nxd = 0, nstate = 0, ndiag = 0;
-    // Runtime parameters (control-step.md): this peer runs the spec's values only. Its
-    // state keeps the stiffness in use (constant here) and the shaped set-point (= xd with
-    // shaping off); diag reports them.
+    // Runtime parameters (control-step.md, "Runtime parameters"): the step reads every gain
+    // and option from a vector in the generated C's params layout (built here from the
+    // config, independently; build.py checks its size); NULL = `defaults`, the spec's values
+    // from the config. The state keeps the springs in use (tank-paid laws) and the shaped
+    // set-points; diag reports them. The limits' values stay the config's (spec constants).
+    int p_E_min = -1, p_E_max = -1, p_delta_alpha = -1, p_eps = -1, p_dlim = -1, nparams = 0;
+    std::vector<double> defaults;
     int setpoint_off = -1, nerr = 0;
   };
 
@@ -314,12 +330,14 @@ namespace
   //   tasks R
   //   task position|orientation|joint          then keys, in any order after dim:
   //     dim m | frame ID | joint_v IDX | axes (m*3) | K (m*m) | D (m*m)
-  //     saturation F|none | beta B | kp KP|none
+  //     saturation F|none | beta B | kp KP|none | rate_limit R | time_constant T
   //   end
+  //   nparams P                                (optional: checked against the layout built here)
   Config parse_config(const std::string & text, const Model & model)
   {
     Tokens tk(text);
     Config cfg;
+    int nparams_given = -1;
     if (tk.next("header") != "tankctl-peer-config" || tk.integer("version") != 1)
       throw std::runtime_error("config: expected header 'tankctl-peer-config 1'");
     int ntasks = -1;
@@ -350,6 +368,8 @@ namespace
       }
       else if (key == "tasks")
         ntasks = tk.integer("tasks");
+      else if (key == "nparams")
+        nparams_given = tk.integer("nparams");
       else if (key == "damping_limit")
       {
         const std::string v = tk.next("damping_limit");
@@ -427,6 +447,10 @@ namespace
           }
           else if (k == "beta")
             t.beta = tk.number("beta");
+          else if (k == "rate_limit")
+            t.rate_limit = tk.number("rate_limit");
+          else if (k == "time_constant")
+            t.time_constant = tk.number("time_constant");
           else if (k == "kp")
           {
             const std::string s = tk.next("kp");
@@ -499,23 +523,68 @@ namespace
         if (it == cfg.frames.end())
           cfg.frames.push_back(t.frame);
       }
-      if (t.type == ORIENTATION && t.saturated)
-      {
-        const double k = t.K(0, 0);
-        if (k > t.Fbar)
-        {
-          t.th_s = std::asin(t.Fbar / k);
-          t.cos_th_s = std::cos(t.th_s);
-        }
-      }
     }
     if (row != model.nv)
       throw std::runtime_error("config: task dimensions must sum to nv");
     if (cfg.settle && cfg.method == CLASSICAL)
       throw std::runtime_error("config: settle needs a tank (proposed, previous)");
+    // the parameter vector (gen/spec/model.py, params_layout) and its defaults
+    std::vector<double> & dp = cfg.defaults;
+    for (std::size_t i = 0; i < cfg.tasks.size(); ++i)
+    {
+      TaskConfig & t = cfg.tasks[i];
+      t.nK = t.type == ORIENTATION ? 1 : (t.saturated ? t.m : t.m * t.m);
+      t.p_K = static_cast<int>(dp.size());
+      for (int j = 0; j < t.nK; ++j)
+        dp.push_back(t.type == ORIENTATION ? t.K(0, 0) : (t.saturated ? t.K(j, j) : t.K(j / t.m, j % t.m)));
+      t.p_D = static_cast<int>(dp.size());
+      for (int j = 0; j < t.m * t.m; ++j)
+        dp.push_back(t.D(j / t.m, j % t.m));
+      if (t.saturated)
+      {
+        t.p_sat = static_cast<int>(dp.size());
+        dp.push_back(t.Fbar);
+      }
+      if (cfg.method == PREVIOUS && i > 0)
+      {
+        t.p_kp = static_cast<int>(dp.size());
+        dp.push_back(t.kp);
+      }
+      if (cfg.method != CLASSICAL)
+      {
+        t.p_beta = static_cast<int>(dp.size());
+        dp.push_back(t.beta);
+      }
+      t.p_rate = static_cast<int>(dp.size());
+      dp.push_back(t.rate_limit);
+      t.p_tc = static_cast<int>(dp.size());
+      dp.push_back(t.time_constant);
+    }
+    if (cfg.method != CLASSICAL)
+    {
+      cfg.p_E_min = static_cast<int>(dp.size());
+      dp.push_back(cfg.E_min);
+      cfg.p_E_max = cfg.p_E_min + 1;
+      dp.push_back(cfg.E_max);
+      cfg.p_delta_alpha = cfg.p_E_min + 2;
+      dp.push_back(cfg.delta_alpha);
+    }
+    cfg.p_eps = static_cast<int>(dp.size());
+    dp.push_back(cfg.eps);
+    cfg.p_dlim = cfg.p_eps + 1;
+    dp.push_back(cfg.has_damping_limit ? cfg.damping_limit : 0.0);
+    cfg.nparams = static_cast<int>(dp.size());
+    if (nparams_given >= 0 && nparams_given != cfg.nparams)
+      throw std::runtime_error("config: nparams " + std::to_string(nparams_given) + " does not match the layout ("
+                               + std::to_string(cfg.nparams) + ")");
     if (cfg.method != CLASSICAL)  // K_used (parameter layout) and saturation_used per task
-      for (const TaskConfig & t : cfg.tasks)
-        st += (t.type == ORIENTATION ? 1 : (t.saturated ? t.m : t.m * t.m)) + (t.saturated ? 1 : 0);
+      for (TaskConfig & t : cfg.tasks)
+      {
+        t.s_K = st;
+        st += t.nK;
+        if (t.saturated)
+          t.s_sat = st++;
+      }
     cfg.setpoint_off = st;
     st += xd;
     cfg.nxd = xd;
@@ -587,34 +656,57 @@ namespace
     return Mat3::Identity() + a * P + b * (P * P);
   }
 
-  // Orientation spring at R_y against R_d: F_K (world torque) and V; also the angle.
-  inline double orientation_spring(
-    const TaskConfig & t, const Mat3 & Ry, const Mat3 & Rd, double * FK, double * theta_out)
+  // The geometry of a spring point against its set-point, computed once per step and
+  // shared by every spring evaluated there (the stiffness change's candidates, the law).
+  struct Geom
   {
-    const Mat3 Re = Ry * Rd.transpose();
-    const Vec3 u = vex_of(Re);
-    const double c = 0.5 * (Re.trace() - 1.0);
-    const double nu = u.norm();
-    const double theta = std::atan2(nu, c);
-    const double k = t.K(0, 0);
-    if (theta_out)
-      *theta_out = theta;
-    double scale = 1.0;
-    if (t.saturated)
-      scale = nu == 0.0 ? 0.0 : std::min(1.0, t.Fbar / (k * nu));
-    for (int j = 0; j < 3; ++j)
-      FK[j] = -k * u[j] * scale;
-    if (!t.saturated || k <= t.Fbar || theta <= t.th_s)
-      return k * (1.0 - c);
-    const double base = k * (1.0 - t.cos_th_s);
-    if (theta <= M_PI - t.th_s)
-      return base + t.Fbar * (theta - t.th_s);
-    return base + t.Fbar * (M_PI - 2.0 * t.th_s) + k * (-t.cos_th_s - c);
+    double e[3] = {0, 0, 0};  // position / joint: y - y_d
+    Vec3 u = Vec3::Zero();  // orientation: vex of R_y R_d^T (= sin(theta) axis)
+    double nu = 0.0, c = 1.0, theta = 0.0;  // |u|, cos(theta), theta
+  };
+
+  inline Geom geometry(const TaskConfig & t, const double * y, const Mat3 * yR, const double * yd)
+  {
+    Geom g;
+    if (t.type == ORIENTATION)
+    {
+      const Mat3 Re = *yR * row_major3(yd).transpose();
+      g.u = vex_of(Re);
+      g.c = 0.5 * (Re.trace() - 1.0);
+      g.nu = g.u.norm();
+      g.theta = std::atan2(g.nu, g.c);
+    }
+    else
+      for (int j = 0; j < t.m; ++j)
+        g.e[j] = y[j] - yd[j];
+    return g;
   }
 
-  // Linear (position / joint) spring at error e (m values): F_K and V.
-  inline double linear_spring(const TaskConfig & t, const double * e, double * FK)
+  // Saturated orientation: sin(theta*) = min(F/k, 1), theta*, cos(theta*) (no cos: theta* <= pi/2).
+  inline void orientation_knee(double k, double F, double * th_s, double * c_s)
   {
+    const double ratio = std::min(F / k, 1.0);
+    *th_s = std::asin(ratio);
+    *c_s = std::sqrt(std::max(1.0 - ratio * ratio, 0.0));
+  }
+
+  // V of the task's spring s at geometry g [J] (control-step.md, "Tasks").
+  inline double potential(const TaskConfig & t, const Spring & s, const Geom & g)
+  {
+    if (t.type == ORIENTATION)
+    {
+      const double k = s.K[0];
+      if (!t.saturated || k <= s.Fbar)
+        return k * (1.0 - g.c);
+      double th_s, c_s;
+      orientation_knee(k, s.Fbar, &th_s, &c_s);
+      if (g.theta <= th_s)
+        return k * (1.0 - g.c);
+      const double base = k * (1.0 - c_s);
+      if (g.theta <= M_PI - th_s)
+        return base + s.Fbar * (g.theta - th_s);
+      return base + s.Fbar * (M_PI - 2.0 * th_s) + k * (-c_s - g.c);
+    }
     const int m = t.m;
     double V = 0.0;
     if (!t.saturated)
@@ -623,19 +715,85 @@ namespace
       {
         double f = 0.0;
         for (int j = 0; j < m; ++j)
-          f += t.K(i, j) * e[j];
-        FK[i] = -f;
-        V += 0.5 * e[i] * f;
+          f += s.K[i * m + j] * g.e[j];
+        V += 0.5 * g.e[i] * f;
       }
       return V;
     }
+    const double F = s.Fbar;
     for (int j = 0; j < m; ++j)
     {
-      const double k = t.K(j, j), ke = k * e[j];
-      FK[j] = -std::min(std::max(ke, -t.Fbar), t.Fbar);
-      V += std::abs(ke) <= t.Fbar ? 0.5 * ke * e[j] : t.Fbar * std::abs(e[j]) - t.Fbar * t.Fbar / (2.0 * k);
+      const double k = s.K[j], ke = k * g.e[j];
+      V += std::abs(ke) <= F ? 0.5 * ke * g.e[j] : F * std::abs(g.e[j]) - F * F / (2.0 * k);
     }
     return V;
+  }
+
+  // F_K of the task's spring s at geometry g (orientation: world torque).
+  inline void force(const TaskConfig & t, const Spring & s, const Geom & g, double * FK)
+  {
+    if (t.type == ORIENTATION)
+    {
+      const double k = s.K[0];
+      double scale = 1.0;
+      if (t.saturated && k * g.nu > s.Fbar)
+        scale = s.Fbar / (k * g.nu);
+      for (int j = 0; j < 3; ++j)
+        FK[j] = -k * g.u[j] * scale;
+      return;
+    }
+    const int m = t.m;
+    for (int i = 0; i < m; ++i)
+    {
+      if (t.saturated)
+      {
+        const double ke = s.K[i] * g.e[i];
+        FK[i] = -std::min(std::max(ke, -s.Fbar), s.Fbar);
+        continue;
+      }
+      double f = 0.0;
+      for (int j = 0; j < m; ++j)
+        f += s.K[i * m + j] * g.e[j];
+      FK[i] = -f;
+    }
+  }
+
+  // d/dl of V(y; u + l (r - u)) at l = 0, in the regime of the spring u in use
+  // (control-step.md, "Stiffness in use"): the tangent of the stiffness change's cost.
+  inline double potential_slope(const TaskConfig & t, const Spring & u, const Spring & r, const Geom & g)
+  {
+    if (!t.saturated)  // V is linear in K
+      return potential(t, r, g) - potential(t, u, g);
+    const double b = u.Fbar, db = r.Fbar - u.Fbar;
+    if (t.type == ORIENTATION)
+    {
+      const double k = u.K[0], dk = r.K[0] - u.K[0];
+      double th_s, c_s;
+      orientation_knee(k, b, &th_s, &c_s);
+      if (k <= b || g.theta <= th_s)
+        return (1.0 - g.c) * dk;
+      if (g.theta <= M_PI - th_s)
+        return (1.0 - c_s) * dk + (g.theta - th_s) * db;
+      return (1.0 - 2.0 * c_s - g.c) * dk + (M_PI - 2.0 * th_s) * db;
+    }
+    double d = 0.0;
+    for (int j = 0; j < t.m; ++j)
+    {
+      const double k = u.K[j], dk = r.K[j] - u.K[j], e = g.e[j];
+      if (std::abs(k * e) <= b)
+        d += 0.5 * e * e * dk;
+      else
+        d += 0.5 * (b / k) * (b / k) * dk + (std::abs(e) - b / k) * db;
+    }
+    return d;
+  }
+
+  // u + l (r - u), K entries and bound.
+  inline void blend_springs(const TaskConfig & t, const Spring & u, const Spring & r, double l, Spring & out)
+  {
+    for (int j = 0; j < t.nK; ++j)
+      out.K[j] = u.K[j] + l * (r.K[j] - u.K[j]);
+    out.Fbar = t.saturated ? u.Fbar + l * (r.Fbar - u.Fbar) : 0.0;
   }
 
   inline double quad_form(const SmallMat & D, const double * x, int m)
@@ -654,11 +812,15 @@ namespace
     virtual ~StepIO()
     {
     }
-    virtual void step(
+    // Returns the generated C's status: 0 ok, 6 near-singular (valid outputs), or an error
+    // (2 non-finite input, 3 bad dt, 4 tank below E_min, 7 bad params) with the fallback
+    // torque g(q), state_next = state and diag zero. params NULL: the spec's values.
+    virtual int step(
       const double * q,
       const double * dq,
       const double * xd,
       double dt,
+      const double * params,
       const double * state,
       double * tau,
       double * state_next,
@@ -695,6 +857,13 @@ namespace
     double law_P = 0.0, law_gamma = 1.0;  // this call's tank power before gamma, and gamma
     VecN tau_law;  // law + barrier, before the torque and rate limits
     double Vb = 0.0;  // barrier potential at this q [J]
+    // this call's runtime parameters (the vector given, or cfg.defaults)
+    const double * par = nullptr;
+    double E_min = 0.0, E_max = 0.0, delta_alpha = 0.0, eps = 1e-3, dlim = 0.0;
+    std::vector<Spring> sp_used, sp_req, sp_in;  // springs in use before, requested, in use now
+    std::vector<Geom> geo;  // per task: the law's spring point against the shaped set-point
+    std::vector<double> xs;  // shaped set-points (xd layout)
+    double blend = 1.0;  // fraction of the requested stiffness change made this call
     double lim_kept = 0.0, lim_unacc = 0.0;  // the limits' dissipation and unaccounted energy [J]
 
     Peer(const Model & model_, const Config & cfg_)
@@ -728,6 +897,11 @@ namespace
       for (const TaskConfig & t : cfg.tasks)
         Dused.push_back(t.D);
       state_in.assign(cfg.nstate, 0.0);  // sized here: the step must not allocate
+      sp_used.assign(cfg.tasks.size(), Spring());
+      sp_req.assign(cfg.tasks.size(), Spring());
+      sp_in.assign(cfg.tasks.size(), Spring());
+      geo.assign(cfg.tasks.size(), Geom());
+      xs.assign(cfg.nxd, 0.0);
     }
 
     // The sampled-damping limit: r_i = dt sqrt(tr((X_ii D_i)^2)), X_ii the diagonal block
@@ -738,7 +912,8 @@ namespace
       {
         const TaskConfig & t = cfg.tasks[i];
         double f = 1.0;
-        if (cfg.has_damping_limit)
+        const double * D = par + t.p_D;  // row-major m x m
+        if (dlim > 0.0)
         {
           double A[3][3], tr = 0.0;
           for (int j = 0; j < t.m; ++j)
@@ -746,20 +921,20 @@ namespace
             {
               double s = 0.0;
               for (int k = 0; k < t.m; ++k)
-                s += Phi(t.row + j, t.row + k) * t.D(k, l);
+                s += Phi(t.row + j, t.row + k) * D[k * t.m + l];
               A[j][l] = s;
             }
           for (int j = 0; j < t.m; ++j)
             for (int l = 0; l < t.m; ++l)
               tr += A[j][l] * A[l][j];
           const double ratio = dt * std::sqrt(tr);
-          if (ratio > cfg.damping_limit)
-            f = cfg.damping_limit / ratio;
+          if (ratio > dlim)
+            f = dlim / ratio;
         }
         dscale[i] = f;
         for (int j = 0; j < t.m; ++j)
           for (int l = 0; l < t.m; ++l)
-            Dused[i](j, l) = f * t.D(j, l);
+            Dused[i](j, l) = f * D[j * t.m + l];
       }
     }
 
@@ -879,7 +1054,6 @@ namespace
       B.noalias() = Li * J.transpose();  // L_M^-1 J^T
       Phi.noalias() = B.transpose() * B;  // J M^-1 J^T
       rho = cholesky(Phi, R);
-      const double eps = cfg.eps;
       sigma = rho >= 2 * eps ? 1.0 : rho > eps ? 0.5 * (1.0 - std::cos(M_PI * (rho - eps) / eps)) : 0.0;
       if (sigma == 0.0)
         return;
@@ -932,28 +1106,22 @@ namespace
       return 0.5 * dqv.dot(Mdq);
     }
 
-    // Elastic force and potential of task i at spring point y (x values or x_hat), into
-    // FK[0..m) and V[i]; *err_out (if given) receives the error entries of y.
-    void spring(std::size_t i, const double * yvec, const Mat3 * yR, const double * xd, double * FK,
-                double ** err_out)
+    // Elastic force and potential of task i's spring sp at point y (x values or x_hat),
+    // into FK[0..m) and V[i]; *err_out (if given) receives the error entries of y.
+    void spring(std::size_t i, const Spring & sp, const double * yvec, const Mat3 * yR, const double * xd,
+                double * FK, double ** err_out)
     {
       const TaskConfig & t = cfg.tasks[i];
-      if (t.type == ORIENTATION)
+      const Geom g = geometry(t, yvec, yR, xd + t.xd_off);
+      V[i] = potential(t, sp, g);
+      force(t, sp, g, FK);
+      if (err_out)
       {
-        double theta;
-        V[i] = orientation_spring(t, *yR, row_major3(xd + t.xd_off), FK, &theta);
-        if (err_out)
-          *(*err_out)++ = theta;
-      }
-      else
-      {
-        double e[3];
-        for (int j = 0; j < t.m; ++j)
-          e[j] = yvec[j] - xd[t.xd_off + j];
-        V[i] = linear_spring(t, e, FK);
-        if (err_out)
+        if (t.type == ORIENTATION)
+          *(*err_out)++ = g.theta;
+        else
           for (int j = 0; j < t.m; ++j)
-            *(*err_out)++ = e[j];
+            *(*err_out)++ = g.e[j];
       }
     }
 
@@ -965,7 +1133,7 @@ namespace
       {
         const TaskConfig & t = cfg.tasks[i];
         double FK[3];
-        spring(i, xval[i].data(), &Rval[i], xd, FK, &err_out);
+        spring(i, sp_in[i], xval[i].data(), &Rval[i], xd, FK, &err_out);
         for (int j = 0; j < t.m; ++j)
         {
           double d = 0.0;
@@ -980,10 +1148,10 @@ namespace
 
     double valve(double E) const
     {
-      if (E <= cfg.E_min)
+      if (E <= E_min)
         return 0.0;
-      if (E < cfg.E_min + cfg.delta_alpha)
-        return 0.5 * (1.0 - std::cos(M_PI * (E - cfg.E_min) / cfg.delta_alpha));
+      if (E < E_min + delta_alpha)
+        return 0.5 * (1.0 - std::cos(M_PI * (E - E_min) / delta_alpha));
       return 1.0;
     }
 
@@ -1013,35 +1181,269 @@ namespace
       robot_terms(q, dq);
     }
 
-    void step(
+    static bool finite_all(const double * v, int k)
+    {
+      for (int i = 0; i < k; ++i)
+        if (!std::isfinite(v[i]))
+          return false;
+      return true;
+    }
+
+    // Row-major m x m (m <= 3): finite, symmetric to rounding, positive LDL^T pivots.
+    static bool spd(const double * a, int m)
+    {
+      double L[9], d[3];
+      for (int i = 0; i < m * m; ++i)
+        if (!std::isfinite(a[i]))
+          return false;
+      for (int i = 0; i < m; ++i)
+        for (int j = 0; j < i; ++j)
+          if (std::abs(a[i * m + j] - a[j * m + i]) > 1e-12 * (std::abs(a[i * m + j]) + std::abs(a[j * m + i])))
+            return false;
+      for (int j = 0; j < m; ++j)
+      {
+        double s = a[j * m + j];
+        for (int k = 0; k < j; ++k)
+          s -= L[j * m + k] * L[j * m + k] * d[k];
+        if (!(s > 0.0))
+          return false;
+        d[j] = s;
+        for (int i = j + 1; i < m; ++i)
+        {
+          double v = a[i * m + j];
+          for (int k = 0; k < j; ++k)
+            v -= L[i * m + k] * L[j * m + k] * d[k];
+          L[i * m + j] = v / s;
+        }
+      }
+      return true;
+    }
+
+    // The check of the parameter vector (rules of NAME_check_params, c-api.md).
+    bool params_ok(const double * p) const
+    {
+      auto positive = [](double v) { return v > 0.0 && std::isfinite(v); };
+      auto nonneg = [](double v) { return v >= 0.0 && std::isfinite(v); };
+      for (const TaskConfig & t : cfg.tasks)
+      {
+        if (t.nK == t.m * t.m && t.m > 1)
+        {
+          if (!spd(p + t.p_K, t.m))
+            return false;
+        }
+        else
+          for (int j = 0; j < t.nK; ++j)
+            if (!positive(p[t.p_K + j]))
+              return false;
+        if (!spd(p + t.p_D, t.m))
+          return false;
+        if (t.p_sat >= 0 && !positive(p[t.p_sat]))
+          return false;
+        if (t.p_kp >= 0 && !nonneg(p[t.p_kp]))
+          return false;
+        if (t.p_beta >= 0 && !(p[t.p_beta] >= 0.0 && p[t.p_beta] <= 1.0))
+          return false;
+        if (!nonneg(p[t.p_rate]) || !nonneg(p[t.p_tc]))
+          return false;
+      }
+      if (cfg.p_E_min >= 0 && (!positive(p[cfg.p_E_min]) || !(p[cfg.p_E_max] > p[cfg.p_E_min] && std::isfinite(p[cfg.p_E_max]))
+                               || !nonneg(p[cfg.p_delta_alpha])))
+        return false;
+      const double e = p[cfg.p_eps], c = p[cfg.p_dlim];
+      return e > 0.0 && e < 0.5 && (c == 0.0 || (c > 0.0 && c < 2.0));
+    }
+
+    // Set-point shaping (control-step.md, "Set-point shaping"): xs from the state's
+    // setpoint slots toward xd, first-order filter then rate limit (orientation: geodesic).
+    void shape_setpoints(const double * xd, double dt, const double * state)
+    {
+      for (const TaskConfig & t : cfg.tasks)
+      {
+        const double * prev = state + cfg.setpoint_off + t.xd_off;
+        const double * want = xd + t.xd_off;
+        double * out = xs.data() + t.xd_off;
+        const double rate = par[t.p_rate], tc = par[t.p_tc];
+        if (rate <= 0.0 && tc <= 0.0)
+        {
+          for (int k = 0; k < t.xd_size; ++k)
+            out[k] = want[k];
+          continue;
+        }
+        const double a = tc > 0.0 ? dt / (tc + dt) : 1.0;
+        double step[3];
+        Mat3 Rs;
+        if (t.type == ORIENTATION)
+        {
+          Rs = row_major3(prev);
+          const Mat3 Re = row_major3(want) * Rs.transpose();
+          const Vec3 u = vex_of(Re);
+          const double sn = u.norm(), th = std::atan2(sn, 0.5 * (Re.trace() - 1.0));
+          const double f = sn > 0.0 ? th / sn : 1.0;  // log(R_d R_s^T) = theta axis
+          for (int j = 0; j < 3; ++j)
+            step[j] = a * (f * u[j]);
+        }
+        else
+          for (int j = 0; j < t.m; ++j)
+            step[j] = a * (want[j] - prev[j]);
+        double size = 0.0;
+        for (int j = 0; j < t.m; ++j)
+          size += step[j] * step[j];
+        size = std::sqrt(size);
+        const double lim = rate * dt;
+        if (rate > 0.0 && size > lim)
+        {
+          const double f = lim / size;
+          for (int j = 0; j < t.m; ++j)
+            step[j] *= f;
+        }
+        if (t.type == ORIENTATION)
+          store_row_major3(so3_exp(Vec3(step[0], step[1], step[2])) * Rs, out);
+        else
+          for (int j = 0; j < t.m; ++j)
+            out[j] = prev[j] + step[j];
+      }
+    }
+
+    // The requested springs (params) and those in use at the previous call (state K_used_*,
+    // saturation_used_*; classical: the requested ones, applied directly).
+    void load_springs(const double * state)
+    {
+      for (std::size_t i = 0; i < cfg.tasks.size(); ++i)
+      {
+        const TaskConfig & t = cfg.tasks[i];
+        Spring & r = sp_req[i];
+        Spring & u = sp_used[i];
+        for (int j = 0; j < t.nK; ++j)
+        {
+          r.K[j] = par[t.p_K + j];
+          u.K[j] = t.s_K >= 0 ? state[t.s_K + j] : r.K[j];
+        }
+        r.Fbar = t.saturated ? par[t.p_sat] : 0.0;
+        u.Fbar = t.saturated ? (t.s_sat >= 0 ? state[t.s_sat] : r.Fbar) : 0.0;
+        sp_in[i] = r;
+      }
+    }
+
+    // Stiffness change paid through the tank (control-step.md, "Stiffness in use"): the
+    // blend l toward the requested springs by one tangent step of the cost at l = 0 (the
+    // potentials are concave in the blend, so the tangent never underestimates the cost),
+    // at the law's spring points (previous: x_hat for tasks 2..r). Sets sp_in and blend;
+    // returns the tank energy after paying or storing the change.
+    double change_stiffness(double E, const double * state)
+    {
+      double V0 = 0.0, V1 = 0.0, slope = 0.0;
+      for (std::size_t i = 0; i < cfg.tasks.size(); ++i)
+      {
+        const TaskConfig & t = cfg.tasks[i];
+        if (cfg.method == PREVIOUS && i > 0)
+        {
+          const double * xh = state + t.state_off;
+          const Mat3 Rh = t.type == ORIENTATION ? row_major3(xh) : Mat3::Identity();
+          geo[i] = geometry(t, xh, &Rh, xs.data() + t.xd_off);
+        }
+        else
+          geo[i] = geometry(t, xval[i].data(), &Rval[i], xs.data() + t.xd_off);
+        V0 += potential(t, sp_used[i], geo[i]);
+        V1 += potential(t, sp_req[i], geo[i]);
+        slope += potential_slope(t, sp_used[i], sp_req[i], geo[i]);
+      }
+      const double c1 = V1 - V0, avail = std::max(E - E_min, 0.0);
+      blend = c1 <= avail ? 1.0 : (slope > avail ? avail / slope : 1.0);
+      double Vl = 0.0;
+      for (std::size_t i = 0; i < cfg.tasks.size(); ++i)
+      {
+        blend_springs(cfg.tasks[i], sp_used[i], sp_req[i], blend, sp_in[i]);
+        Vl += potential(cfg.tasks[i], sp_in[i], geo[i]);
+      }
+      const double paid = Vl - V0;
+      double E_new = E - paid;
+      if (paid < 0.0)  // released energy is stored up to E_max, the rest discarded
+        E_new = std::min(E_new, std::max(E, E_max));
+      if (E >= E_min)
+        E_new = std::max(E_new, E_min);  // rounding only
+      return E_new;
+    }
+
+    // Error statuses: the generated C's fallback (g(q), or 0 if q or g is not finite),
+    // state untouched, diag zero.
+    int fail(int status, const double * q, const double * state, double * tau, double * state_next, double * diag)
+    {
+      bool ok = finite_all(q, n);
+      if (ok)
+      {
+        for (int i = 0; i < n; ++i)
+          qv[i] = q[i];
+        pinocchio::computeGeneralizedGravity(model, data, qv);
+        for (int i = 0; i < n; ++i)
+          tau[i] = data.g[i];
+        ok = finite_all(tau, n);
+      }
+      if (!ok)
+        for (int i = 0; i < n; ++i)
+          tau[i] = 0.0;
+      for (int k = 0; k < cfg.nstate; ++k)
+        state_next[k] = state[k];
+      for (int k = 0; k < cfg.ndiag; ++k)
+        diag[k] = 0.0;
+      return status;
+    }
+
+    int step(
       const double * q,
       const double * dq,
       const double * xd,
       double dt,
+      const double * params,
       const double * state,
       double * tau,
       double * state_next,
       double * diag) override
     {
+      const bool tank = cfg.method != CLASSICAL;
+      par = params ? params : cfg.defaults.data();
+      if (params && !params_ok(params))
+        return fail(7, q, state, tau, state_next, diag);
+      if (!finite_all(q, n) || !finite_all(dq, n) || !finite_all(xd, cfg.nxd) || !finite_all(state, cfg.nstate))
+        return fail(2, q, state, tau, state_next, diag);
+      if (!(dt > 0.0) || !std::isfinite(dt))
+        return fail(3, q, state, tau, state_next, diag);
+      if (tank && !(state[0] >= par[cfg.p_E_min]))
+        return fail(4, q, state, tau, state_next, diag);
+      if (tank)
+      {
+        E_min = par[cfg.p_E_min];
+        E_max = par[cfg.p_E_max];
+        delta_alpha = par[cfg.p_delta_alpha];
+      }
+      eps = par[cfg.p_eps];
+      dlim = par[cfg.p_dlim];
       robot_terms(q, dq);
       hierarchy();
       limit_damping(dt);
       Vb = cfg.bar_k.empty() ? 0.0 : barrier_potential(q);
+      for (int k = 0; k < cfg.nstate; ++k)
+        state_in[k] = state[k];
+      load_springs(state);
+      shape_setpoints(xd, dt, state);
       double settled = 0.0, unsettled = 0.0, U = 0.0;
       if (cfg.settle)
       {
         U = potential_energy();
         settle_previous(q, state, U, &settled, &unsettled);
-        state = state_in.data();
       }
+      state = state_in.data();
+      blend = 1.0;
+      if (tank)  // the springs move toward the requested ones as far as the tank pays
+        state_in[0] = change_stiffness(state_in[0], state);
       for (int k = 0; k < cfg.nstate; ++k)
         state_next[k] = state[k];
       const int r = static_cast<int>(cfg.tasks.size());
       double * err = diag + 9 + 2 * r;
       const double T = kinetic();
+      const double * x_s = xs.data();
       if (cfg.method == CLASSICAL)
       {
-        const double Vsum = springs_at_x(xd, err);
+        const double Vsum = springs_at_x(x_s, err);
         if (sigma == 0.0)
           z = F;
         else
@@ -1052,13 +1454,14 @@ namespace
       else if (cfg.method == PROPOSED)
       {
         const double E = state[0];
-        const double Vsum = springs_at_x(xd, err);
+        const double Vsum = springs_at_x(x_s, err);
         double P_D = 0.0;
         for (std::size_t i = 0; i < cfg.tasks.size(); ++i)
         {
           const TaskConfig & t = cfg.tasks[i];
-          if (t.beta != 0.0)
-            P_D += t.beta * quad_form(Dused[i], xdot.data() + t.row, t.m);
+          const double beta = par[t.p_beta];
+          if (beta != 0.0)
+            P_D += beta * quad_form(Dused[i], xdot.data() + t.row, t.m);
         }
         double alpha = 0.0, P = P_D;
         if (sigma == 0.0)
@@ -1070,23 +1473,23 @@ namespace
           for (int k = cfg.tasks[0].m; k < n; ++k)
             P_w += (xdot[k] - kappa[k]) * F[k];
           alpha = alpha0;
-          if (P_w < 0.0 && E + dt * (P_D + alpha0 * P_w) < cfg.E_min)
-            alpha = std::min(std::max((E - cfg.E_min + dt * P_D) / (-dt * P_w), 0.0), alpha0);
+          if (P_w < 0.0 && E + dt * (P_D + alpha0 * P_w) < E_min)
+            alpha = std::min(std::max((E - E_min + dt * P_D) / (-dt * P_w), 0.0), alpha0);
           P = P_D + alpha * P_w;
           set_z(sigma, alpha);
         }
         finish_tau(tau);
-        const double gamma = (E >= cfg.E_max && P > 0.0) ? 0.0 : 1.0;
+        const double gamma = (E >= E_max && P > 0.0) ? 0.0 : 1.0;
         double E_next = E + dt * gamma * P;
-        if (E >= cfg.E_min)
-          E_next = std::max(E_next, cfg.E_min);
+        if (E >= E_min)
+          E_next = std::max(E_next, E_min);
         state_next[0] = E_next;
         law_P = P;
         law_gamma = gamma;
         head(diag, T, Vsum, E, alpha, gamma, gamma * P);
       }
       else
-        step_previous(xd, dt, state, tau, state_next, diag, T, err);
+        step_previous(x_s, dt, state, tau, state_next, diag, T, err);
       for (int i = 0; i < r; ++i)
       {
         diag[9 + i] = V[i];
@@ -1096,22 +1499,31 @@ namespace
       for (int i = 0; i < r; ++i)
       {
         const TaskConfig & t = cfg.tasks[i];
+        const Spring & s = sp_in[i];
         double k = 0.0;
         for (int j = 0; j < t.m; ++j)
-          k += t.K(j, j);
-        tune[i] = k / t.m;
+          k += t.nK == t.m * t.m ? s.K[j * t.m + j] : (t.type == ORIENTATION ? s.K[0] : s.K[j]);
+        tune[i] = t.type == ORIENTATION ? s.K[0] : k / t.m;
+        if (tank)
+        {
+          for (int j = 0; j < t.nK; ++j)
+            state_next[t.s_K + j] = s.K[j];
+          if (t.saturated)
+            state_next[t.s_sat] = s.Fbar;
+        }
       }
-      tune[r] = 1.0;
+      tune[r] = blend;
       for (int k = 0; k < cfg.nxd; ++k)
       {
-        tune[r + 1 + k] = xd[k];
-        state_next[cfg.setpoint_off + k] = xd[k];
+        tune[r + 1 + k] = x_s[k];
+        state_next[cfg.setpoint_off + k] = x_s[k];
       }
       lim_kept = lim_unacc = 0.0;
       if (cfg.limits)
         apply_limits(q, dq, dt, state, tau, state_next, diag);
       if (cfg.settle)
-        record(q, xd, dt, state, tau, state_next, diag, U, settled, unsettled);
+        record(q, x_s, dt, state, tau, state_next, diag, U, settled, unsettled);
+      return sigma < 1.0 ? 6 : 0;
     }
 
     // A joint with a barrier: a finite limit and a stiffness or damping.
@@ -1156,7 +1568,7 @@ namespace
           penetrations(j, q[j], &p_lo, &p_hi);
           const bool inside = p_lo > 0.0 || p_hi > 0.0;
           double d = cfg.bar_d[j];
-          if (cfg.has_damping_limit && d > 0.0)
+          if (cfg.has_damping_limit && d > 0.0)  // the spec's limit: the limits are spec constants
           {
             double minv = 0.0;  // (M^-1)_jj = sum_i (L_M^-1)_ij^2
             for (int i = j; i < n; ++i)
@@ -1234,15 +1646,16 @@ namespace
       return U;
     }
 
-    // Sum of V_i(x_i; xd_i) over the tasks with springs at the true x_i (previous: task 1).
-    // Uses spring(), which writes V[i]: called before the law's springs overwrite it.
+    // Sum of V_i(x_i; xd_i) over the tasks with springs at the true x_i (previous: task 1),
+    // with the springs in use at the previous call. Uses spring(), which writes V[i]:
+    // called before the law's springs overwrite it.
     double springs_true(const double * xd)
     {
       const std::size_t r = cfg.method == PREVIOUS ? 1 : cfg.tasks.size();
       double Vs = 0.0, FK[3];
       for (std::size_t i = 0; i < r; ++i)
       {
-        spring(i, xval[i].data(), &Rval[i], xd, FK, nullptr);
+        spring(i, sp_used[i], xval[i].data(), &Rval[i], xd, FK, nullptr);
         Vs += V[i];
       }
       return Vs;
@@ -1252,16 +1665,14 @@ namespace
     void settle_previous(const double * q, const double * state, double U, double * settled,
                          double * unsettled)
     {
-      const int o = cfg.settle_off;
-      for (int k = 0; k < cfg.nstate; ++k)
-        state_in[k] = state[k];
+      const int o = cfg.settle_off;  // state_in holds a copy of state
       if (state[o] != 1.0)
         return;
       double r = -U + springs_true(state + o + 2 + n) + Vb - state[o + 1];
       for (int i = 0; i < n; ++i)
         r += state[o + 2 + i] * q[i];
       const double E = state[0];
-      const double paid = r <= 0.0 ? r : std::min(r, std::max(E - cfg.E_min, 0.0));
+      const double paid = r <= 0.0 ? r : std::min(r, std::max(E - E_min, 0.0));
       state_in[0] = E - paid;
       *settled = paid;
       *unsettled = r - paid;
@@ -1279,7 +1690,7 @@ namespace
         for (int i = 0; i < r; ++i)
         {
           const TaskConfig & t = cfg.tasks[i];
-          kept += (1.0 - t.beta) * quad_form(Dused[i], xdot.data() + t.row, t.m);
+          kept += (1.0 - par[t.p_beta]) * quad_form(Dused[i], xdot.data() + t.row, t.m);
         }
       else if (ready)
       {
@@ -1287,7 +1698,7 @@ namespace
         for (int i = 1; i < r; ++i)
         {
           const TaskConfig & t = cfg.tasks[i];
-          kept += (1.0 - t.beta) * quad_form(Dused[i], xhat_rate.data() + t.row, t.m);
+          kept += (1.0 - par[t.p_beta]) * quad_form(Dused[i], xhat_rate.data() + t.row, t.m);
         }
       }
       for (int i = 0; i < (cfg.method == PREVIOUS ? 1 : r); ++i)
@@ -1300,7 +1711,7 @@ namespace
           const TaskConfig & t = cfg.tasks[i];
           const double V_now = V[i];
           const Mat3 Rn = t.type == ORIENTATION ? row_major3(state_next + t.state_off) : Mat3::Identity();
-          spring(i, state_next + t.state_off, &Rn, xd, FK, nullptr);
+          spring(i, sp_in[i], state_next + t.state_off, &Rn, xd, FK, nullptr);
           hats += V[i] - V_now;
           V[i] = V_now;
         }
@@ -1345,7 +1756,7 @@ namespace
           const double * xh = state + t.state_off;
           if (t.type == ORIENTATION)
             Rh[i] = row_major3(xh);
-          spring(i, xh, &Rh[i], xd, FKall, nullptr);
+          spring(i, sp_in[i], xh, &Rh[i], xd, FKall, nullptr);
         }
         double Vsum = 0.0;
         for (int i = 0; i < r; ++i)
@@ -1364,7 +1775,7 @@ namespace
         double * FK = FKall + 3 * i;
         if (i == 0)
         {
-          spring(0, xval[0].data(), &Rval[0], xd, FK, &err);
+          spring(0, sp_in[0], xval[0].data(), &Rval[0], xd, FK, &err);
           for (int j = 0; j < t.m; ++j)
             rate[t.row + j] = xdot[t.row + j];
         }
@@ -1383,16 +1794,16 @@ namespace
           if (t.type == ORIENTATION)
           {
             Rh[i] = row_major3(xh);
-            spring(i, xh, &Rh[i], xd, FK, nullptr);
+            spring(i, sp_in[i], xh, &Rh[i], xd, FK, nullptr);
             const Vec3 drift = vex_of(Rval[i] * Rh[i].transpose());
             for (int j = 0; j < 3; ++j)
-              rate[t.row + j] = xdot[t.row + j] + t.kp * drift[j];
+              rate[t.row + j] = xdot[t.row + j] + par[t.p_kp] * drift[j];
           }
           else
           {
-            spring(i, xh, nullptr, xd, FK, nullptr);
+            spring(i, sp_in[i], xh, nullptr, xd, FK, nullptr);
             for (int j = 0; j < t.m; ++j)
-              rate[t.row + j] = xdot[t.row + j] + t.kp * (xval[i][j] - xh[j]);
+              rate[t.row + j] = xdot[t.row + j] + par[t.p_kp] * (xval[i][j] - xh[j]);
           }
         }
         for (int j = 0; j < t.m; ++j)
@@ -1406,11 +1817,11 @@ namespace
         {
           for (int k = t.row; k < t.row + t.m; ++k)
             P_act += (rate[k] - kappa[k]) * F[k];
-          if (t.beta != 0.0)
-            P_act += t.beta * quad_form(Dused[i], rate.data() + t.row, t.m);
+          if (par[t.p_beta] != 0.0)
+            P_act += par[t.p_beta] * quad_form(Dused[i], rate.data() + t.row, t.m);
         }
       }
-      const bool active = E >= cfg.E_min && E + dt * P_act >= cfg.E_min;
+      const bool active = E >= E_min && E + dt * P_act >= E_min;
       double P = P_act;
       if (!active)
       {
@@ -1427,11 +1838,11 @@ namespace
               d += Dused[i](j, l) * kappa[t.row + l];
             F[t.row + j] = FK[j] - d;
           }
-          if (t.beta != 0.0)
-            P += t.beta * quad_form(Dused[i], kappa.data() + t.row, t.m);
+          if (par[t.p_beta] != 0.0)
+            P += par[t.p_beta] * quad_form(Dused[i], kappa.data() + t.row, t.m);
         }
       }
-      const double gamma = (E >= cfg.E_max && P > 0.0) ? 0.0 : 1.0;
+      const double gamma = (E >= E_max && P > 0.0) ? 0.0 : 1.0;
       for (int i = 1; i < r; ++i)  // x_hat integration
       {
         const TaskConfig & t = cfg.tasks[i];
@@ -1449,8 +1860,8 @@ namespace
       set_z(1.0, 1.0);  // g + tau_mu + J_1^T F_1 + sum_{i>=2} N_i J_i^T F_i (no blend)
       finish_tau(tau);
       double E_next = E + dt * gamma * P;
-      if (E >= cfg.E_min)
-        E_next = std::max(E_next, cfg.E_min);
+      if (E >= E_min)
+        E_next = std::max(E_next, E_min);
       state_next[0] = E_next;
       law_P = P;
       law_gamma = gamma;
@@ -1487,6 +1898,7 @@ namespace
   {
     long count = 0;
     int stride = 0;
+    bool has_params = false;  // rows carry a params vector after dt (else: NULL, the spec's values)
     std::vector<double> data;
   };
 
@@ -1496,13 +1908,25 @@ namespace
     if (!in)
       throw std::runtime_error("cannot read " + path);
     Samples s;
-    if (!(in >> s.count) || s.count <= 0)
-      throw std::runtime_error("samples: expected a positive count first");
-    s.stride = 2 * cfg.nv + cfg.nxd + 1 + cfg.nstate;
+    int np = -1;
+    if (!(in >> s.count >> np) || s.count <= 0)
+      throw std::runtime_error("samples: expected a positive count and the params size first");
+    if (np != 0 && np != cfg.nparams)
+      throw std::runtime_error("samples: params size " + std::to_string(np) + ", the layout has "
+                               + std::to_string(cfg.nparams));
+    s.has_params = np != 0;
+    s.stride = 2 * cfg.nv + cfg.nxd + 1 + np + cfg.nstate;
     s.data.resize(static_cast<std::size_t>(s.count) * s.stride);
+    std::string tok;  // strtod, not operator>>: it reads nan and inf (bad inputs the step must refuse)
     for (double & v : s.data)
-      if (!(in >> v))
-        throw std::runtime_error("samples: fewer numbers than count * (2 nv + nxd + 1 + nstate)");
+    {
+      char * end = nullptr;
+      if (!(in >> tok))
+        throw std::runtime_error("samples: fewer numbers than count * (2 nv + nxd + 1 + nparams + nstate)");
+      v = std::strtod(tok.c_str(), &end);
+      if (end == tok.c_str() || *end != '\0')
+        throw std::runtime_error("samples: not a number: '" + tok + "'");
+    }
     return s;
   }
 
@@ -1531,7 +1955,7 @@ int main(int argc, char ** argv)
     const Config cfg = parse_config(read_file(argv[3]), model);
     const Samples smp = read_samples(argv[4], cfg);
     std::unique_ptr<StepIO> peer = make_peer(model, cfg);
-    const int n = cfg.nv, nxd = cfg.nxd, ns = cfg.nstate;
+    const int n = cfg.nv, nxd = cfg.nxd, ns = cfg.nstate, np = smp.has_params ? cfg.nparams : 0;
     std::vector<double> tau(n), state(ns), state_next(ns), diag(cfg.ndiag);
 
     if (std::strcmp(argv[1], "check") == 0)
@@ -1543,12 +1967,14 @@ int main(int argc, char ** argv)
       for (long k = 0; k < smp.count; ++k)
       {
         const double * s = smp.data.data() + k * smp.stride;
+        const double * params = np ? s + 2 * n + nxd + 1 : nullptr;
         g_allocs = 0;
         g_count_allocs = true;
-        peer->step(s, s + n, s + 2 * n, s[2 * n + nxd], s + 2 * n + nxd + 1, tau.data(),
-                   state_next.data(), diag.data());
+        const int status = peer->step(s, s + n, s + 2 * n, s[2 * n + nxd], params, s + 2 * n + nxd + 1 + np,
+                                      tau.data(), state_next.data(), diag.data());
         g_count_allocs = false;
         allocs += g_allocs;
+        std::fprintf(out, "%d ", status);
         for (double v : tau)
           std::fprintf(out, "%.17g ", v);
         for (double v : state_next)
@@ -1579,12 +2005,12 @@ int main(int argc, char ** argv)
     for (long k = -warm; k < calls; ++k)
     {
       const double * s = smp.data.data() + (((k % smp.count) + smp.count) % smp.count) * smp.stride;
-      std::memcpy(state.data(), s + 2 * n + nxd + 1, sizeof(double) * ns);
+      std::memcpy(state.data(), s + 2 * n + nxd + 1 + np, sizeof(double) * ns);
       t0 = now_ns();
-      peer->step(s, s + n, s + 2 * n, s[2 * n + nxd], state.data(), tau.data(),
-                 state_next.data(), diag.data());
+      const int status = peer->step(s, s + n, s + 2 * n, s[2 * n + nxd], np ? s + 2 * n + nxd + 1 : nullptr,
+                                    state.data(), tau.data(), state_next.data(), diag.data());
       t1 = now_ns();
-      sink += tau[0];
+      sink += tau[0] + status;
       if (k >= 0)
         times[k] = (t1 - t0) * 1e-3;
     }
