@@ -4,6 +4,10 @@
 // usual robot sizes (n = 2, 6, 7; any other n uses preallocated dynamic ones), everything
 // allocated once at setup, one Cholesky factor of M, and a closed form of the
 // decoupling term tau_mu that needs no explicit projector, J_bar or dJ_bar/dt.
+// Like the generated step it takes the runtime parameter vector (control-step.md,
+// "Runtime parameters": gains, bounds, betas, shaping, tank bounds, options), checks it
+// and reads it every call, shapes the set-points and pays stiffness changes through the
+// tank by the tangent step; the layout is rebuilt here from the config, not shared.
 //
 //   peer check MODEL CONFIG SAMPLES OUT     one step per sample: tau, state_next, diag
 //   peer bench MODEL CONFIG SAMPLES CALLS   median / p99 of single-step wall times
