@@ -270,3 +270,27 @@ def test_peer_refuses_bad_params_like_generated(case, bridge, peer):
         np.testing.assert_array_equal(st_p, state)
         np.testing.assert_array_equal(st_g, state)
         assert _rel(tau_p, tau_g) < 1e-12 and not d_p.any() and not d_g.any()
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_peer_null_params_are_the_spec(method, bridge, peer):
+    """The peer's step with NULL (its defaults, built from the config) and with the spec's
+    vector (NAME_default_params, as the bench passes it) computes bit-identical steps; the
+    spec shapes two set-points, so every kind of default is in the vector."""
+    from tankctl.spec.load import parse_spec
+
+    raw = load_spec(SPECS["ur5_mixed"]).with_method(method).raw
+    tasks = [{**raw["tasks"][0], "shaping": {"rate_limit": 0.2, "time_constant": 0.05}},
+             {**raw["tasks"][1], "shaping": {"rate_limit": 0.5}}, *raw["tasks"][2:]]
+    spec = parse_spec({**raw, "tasks": tasks}, source="ur5_mixed shaped")
+    gen, num = compiled_controller(spec), NumericController(spec)
+    np.testing.assert_array_equal(gen.default_params(), default_params(spec))
+    rng = np.random.default_rng([19, METHODS.index(method)])
+    samples = [random_inputs(spec, gen, num, rng) for _ in range(30)]
+    null = run_peer_check(spec, samples, with_diag=True, with_status=True)
+    given = run_peer_check(spec, [s + (default_params(spec),) for s in samples], with_diag=True, with_status=True)
+    for a, b in zip(null, given):
+        for x, y in zip(a, b):
+            np.testing.assert_array_equal(x, y)
+    worst = _worst_vs_generated(spec, gen, samples)  # and both are the generated step
+    assert max(worst.values()) < RTOL, worst
