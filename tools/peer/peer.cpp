@@ -866,6 +866,7 @@ namespace
     double E_min = 0.0, E_max = 0.0, delta_alpha = 0.0, eps = 1e-3, dlim = 0.0;
     std::vector<Spring> sp_used, sp_req, sp_in;  // springs in use before, requested, in use now
     std::vector<Geom> geo;  // per task: the law's spring point against the shaped set-point
+    std::vector<double> V_in;  // per task: V of the spring in use there (change_stiffness)
     std::vector<double> xs;  // shaped set-points (xd layout)
     double blend = 1.0;  // fraction of the requested stiffness change made this call
     double lim_kept = 0.0, lim_unacc = 0.0;  // the limits' dissipation and unaccounted energy [J]
@@ -905,6 +906,7 @@ namespace
       sp_req.assign(cfg.tasks.size(), Spring());
       sp_in.assign(cfg.tasks.size(), Spring());
       geo.assign(cfg.tasks.size(), Geom());
+      V_in.assign(cfg.tasks.size(), 0.0);
       xs.assign(cfg.nxd, 0.0);
     }
 
@@ -1129,15 +1131,29 @@ namespace
       }
     }
 
-    // F_K and V at the true x; F = F_K - D xdot; errors to diag. Returns sum V.
-    double springs_at_x(const double * xd, double * err_out)
+    // F_K and V at the true x; F = F_K - D xdot; errors to diag. Returns sum V. With
+    // `changed` (proposed law: the stiffness change's points are the true x), the geometry
+    // and V of the springs in use come from change_stiffness.
+    double springs_at_x(const double * xd, double * err_out, bool changed = false)
     {
       double Vsum = 0.0;
       for (std::size_t i = 0; i < cfg.tasks.size(); ++i)
       {
         const TaskConfig & t = cfg.tasks[i];
         double FK[3];
-        spring(i, sp_in[i], xval[i].data(), &Rval[i], xd, FK, &err_out);
+        if (changed)
+        {
+          const Geom & g = geo[i];
+          V[i] = V_in[i];
+          force(t, sp_in[i], g, FK);
+          if (t.type == ORIENTATION)
+            *err_out++ = g.theta;
+          else
+            for (int j = 0; j < t.m; ++j)
+              *err_out++ = g.e[j];
+        }
+        else
+          spring(i, sp_in[i], xval[i].data(), &Rval[i], xd, FK, &err_out);
         for (int j = 0; j < t.m; ++j)
         {
           double d = 0.0;
@@ -1357,7 +1373,8 @@ namespace
       for (std::size_t i = 0; i < cfg.tasks.size(); ++i)
       {
         blend_springs(cfg.tasks[i], sp_used[i], sp_req[i], blend, sp_in[i]);
-        Vl += potential(cfg.tasks[i], sp_in[i], geo[i]);
+        V_in[i] = potential(cfg.tasks[i], sp_in[i], geo[i]);
+        Vl += V_in[i];
       }
       const double paid = Vl - V0;
       double E_new = E - paid;
@@ -1458,7 +1475,7 @@ namespace
       else if (cfg.method == PROPOSED)
       {
         const double E = state[0];
-        const double Vsum = springs_at_x(x_s, err);
+        const double Vsum = springs_at_x(x_s, err, true);
         double P_D = 0.0;
         for (std::size_t i = 0; i < cfg.tasks.size(); ++i)
         {
