@@ -294,3 +294,31 @@ def test_peer_null_params_are_the_spec(method, bridge, peer):
             np.testing.assert_array_equal(x, y)
     worst = _worst_vs_generated(spec, gen, samples)  # and both are the generated step
     assert max(worst.values()) < RTOL, worst
+
+
+@pytest.mark.parametrize("method", ["previous", "proposed"])
+def test_peer_fast_path_is_the_general_step_bit_for_bit(method, bridge, peer, monkeypatch):
+    """With the requested springs in use the peer skips the stiffness change (as the
+    generated C's fast path); forced through it (TANKCTL_PEER_NO_FAST_PATH) every output is
+    the same bit for bit: spec values, and random vectors whose springs are already in use."""
+    spec = load_spec(SPECS["ur5_mixed"]).with_method(method)
+    gen, num = compiled_controller(spec), NumericController(spec)
+    rng = np.random.default_rng([23, METHODS.index(method)])
+    st, pr = state_layout(spec), params_layout(spec)
+    samples = []
+    for k in range(40):
+        s = random_tuned_sample(spec, gen, num, rng)
+        state, p = s[4], s[5]
+        for t in spec.tasks:  # the requested springs are in use already
+            state[_slot(st, f"K_used_{t.name}")] = p[_slot(pr, f"K_{t.name}")]
+            if t.saturation is not None:
+                state[_slot(st, f"saturation_used_{t.name}")] = p[_slot(pr, f"saturation_{t.name}")]
+        samples.append(s if k % 2 else random_inputs(spec, gen, num, rng))
+    fast = run_peer_check(spec, samples, with_diag=True, with_status=True)
+    monkeypatch.setenv("TANKCTL_PEER_NO_FAST_PATH", "1")
+    general = run_peer_check(spec, samples, with_diag=True, with_status=True)
+    for a, b in zip(fast, general):
+        for x, y in zip(a, b):
+            np.testing.assert_array_equal(x, y)
+    worst = _worst_vs_generated(spec, gen, samples)
+    assert max(worst.values()) < RTOL, worst

@@ -813,6 +813,7 @@ namespace
 
   struct StepIO
   {
+    bool fast_path = true;  // skip the stiffness change when it is the identity
     virtual ~StepIO()
     {
     }
@@ -1385,6 +1386,22 @@ namespace
       return E_new;
     }
 
+    // Whether every spring in use equals the requested one exactly (K entries and bound).
+    bool springs_unchanged() const
+    {
+      for (std::size_t i = 0; i < cfg.tasks.size(); ++i)
+      {
+        const Spring & u = sp_used[i];
+        const Spring & r = sp_req[i];
+        for (int j = 0; j < cfg.tasks[i].nK; ++j)
+          if (u.K[j] != r.K[j])
+            return false;
+        if (u.Fbar != r.Fbar)
+          return false;
+      }
+      return true;
+    }
+
     // Error statuses: the generated C's fallback (g(q), or 0 if q or g is not finite),
     // state untouched, diag zero.
     int fail(int status, const double * q, const double * state, double * tau, double * state_next, double * diag)
@@ -1454,8 +1471,16 @@ namespace
       }
       state = state_in.data();
       blend = 1.0;
-      if (tank)  // the springs move toward the requested ones as far as the tank pays
+      // The springs move toward the requested ones as far as the tank pays. Fast path
+      // (control-step.md, "Fast path"): with the requested springs in use already the change
+      // is the identity bit for bit (cost 0, K_u + 1 (K_r - K_u) = K_r, E >= E_min), so it is
+      // skipped; TANKCTL_PEER_NO_FAST_PATH=1 always runs it.
+      bool changed = false;
+      if (tank && (!fast_path || !springs_unchanged()))
+      {
         state_in[0] = change_stiffness(state_in[0], state);
+        changed = true;
+      }
       for (int k = 0; k < cfg.nstate; ++k)
         state_next[k] = state[k];
       const int r = static_cast<int>(cfg.tasks.size());
@@ -1475,7 +1500,7 @@ namespace
       else if (cfg.method == PROPOSED)
       {
         const double E = state[0];
-        const double Vsum = springs_at_x(x_s, err, true);
+        const double Vsum = springs_at_x(x_s, err, changed);
         double P_D = 0.0;
         for (std::size_t i = 0; i < cfg.tasks.size(); ++i)
         {
@@ -1893,12 +1918,17 @@ namespace
     }
   };
 
-  std::unique_ptr<StepIO> make_peer(const Model & model, const Config & cfg)
+  inline bool env_on(const char * name)
+  {
+    const char * v = std::getenv(name);
+    return v && *v && std::strcmp(v, "0") != 0;
+  }
+
+  std::unique_ptr<StepIO> make_sized_peer(const Model & model, const Config & cfg)
   {
     if (cfg.tasks.size() > 16)
       throw std::runtime_error("at most 16 tasks");
-    const char * dyn = std::getenv("TANKCTL_PEER_DYNAMIC");  // tests: force the fallback
-    if (dyn && *dyn && std::strcmp(dyn, "0") != 0)
+    if (env_on("TANKCTL_PEER_DYNAMIC"))  // tests: force the fallback
       return std::unique_ptr<StepIO>(new Peer<Eigen::Dynamic>(model, cfg));
     switch (model.nv)
     {
@@ -1911,6 +1941,13 @@ namespace
     default:
       return std::unique_ptr<StepIO>(new Peer<Eigen::Dynamic>(model, cfg));
     }
+  }
+
+  std::unique_ptr<StepIO> make_peer(const Model & model, const Config & cfg)
+  {
+    std::unique_ptr<StepIO> peer = make_sized_peer(model, cfg);
+    peer->fast_path = !env_on("TANKCTL_PEER_NO_FAST_PATH");  // tests: the general path every call
+    return peer;
   }
 
   // ---------------------------------------------------------------- samples, timing
