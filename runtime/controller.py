@@ -82,19 +82,34 @@ class CompiledController:
         p = self.default_params() if base is None else self._vec(base, self.nparams, "params").copy()
         for name, value in values.items():
             if name not in self.param_slots:
-                raise TankctlError(f"params: unknown parameter {name!r}; valid: {', '.join(self.param_slots)}")
+                hint = ""
+                if name.startswith("saturation_") and f"K_{name[len('saturation_'):]}" in self.param_slots:
+                    hint = " (that task is not saturated: whether a task saturates is fixed at generation)"
+                raise TankctlError(f"params: unknown parameter {name!r}{hint}; valid: {', '.join(self.param_slots)}")
             off, size = self.param_slots[name]
-            v = np.asarray(value, dtype=np.float64).reshape(-1)
+            try:
+                v = np.asarray(value, dtype=np.float64).reshape(-1)
+            except (TypeError, ValueError):
+                raise TankctlError(f"params: {name} = {value!r} is not a number or an array of numbers") from None
             if v.size != size:
-                raise TankctlError(f"params: {name} takes {size} values, got {v.size}")
+                shape = f" ({int(round(size ** 0.5))} x {int(round(size ** 0.5))}, row-major)" if size > 1 and \
+                    int(round(size ** 0.5)) ** 2 == size and name.startswith(("K_", "D_")) else ""
+                raise TankctlError(f"params: {name} takes {size} value{'s' if size > 1 else ''}{shape}, got {v.size}")
             p[off:off + size] = v
         code, msg = self.check_params(p)
         if code:
-            raise TankctlError(f"params: {msg}")
+            name = msg.split(":", 1)[0]
+            got = ""
+            if name in self.param_slots:
+                off, size = self.param_slots[name]
+                vals = p[off:off + size]
+                got = f" (got {float(vals[0])!r})" if size == 1 else f" (got {np.array2string(vals, separator=', ')})"
+            raise TankctlError(f"params: {msg}{got}")
         return p
 
     def check_params(self, params) -> tuple[int, str]:
-        """(0, "ok") or (1 + index of the first bad entry, "NAME: rule")."""
+        """(0, "ok") or (1 + the number of the first bad slot in layout order (not an array
+        offset), "NAME: rule")."""
         p = self._vec(params, self.nparams, "params")
         code = int(self._check_params(p.ctypes.data))
         return code, self._params_error(code).decode()

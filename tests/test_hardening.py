@@ -206,6 +206,28 @@ def test_task_names_differing_in_case_are_refused(panda_raw):
                 "ignoring case", "'x1' is taken")
 
 
+def _renamed(raw, names, method):
+    def edit(r):
+        old = [t["name"] for t in r["tasks"]]
+        r["method"] = method
+        for t, n in zip(r["tasks"], names):
+            t["name"] = n
+        for step in r["scenario"]["steps"]:
+            step["task"] = names[old.index(step["task"])]
+    return _edited(raw, edit)
+
+
+@pytest.mark.parametrize("names, method, fragments", [
+    (["x1", "r", "p_r", "x4"], "previous", ["PANDA_PAPER_PARAM_K_P_R", "K_P_r (drift gain of task r)",
+                                              "K_p_r (stiffness of task p_r", "rename a task"]),
+    (["x1", "x2", "x3", "blend"], "proposed", ["PANDA_PAPER_DIAG_STIFFNESS_BLEND", "task blend", "rename a task"]),
+])
+def test_task_names_whose_c_macros_collide_are_refused(names, method, fragments, panda_raw):
+    """Task names can make two layout entries one C macro (the later #define would win
+    silently): K_P of task r and K of task p_r; the stiffness of task `blend` and the blend."""
+    _spec_error(_renamed(panda_raw, names, method), "tasks[].name", *fragments)
+
+
 @pytest.mark.parametrize("R", [[2, 0, 0, 0, 2, 0, 0, 0, 2], [0.0] * 9, [1, 0, 0, 0, 1, 0, 0, 0, -1]])
 def test_orientation_setpoints_must_be_rotations(R, panda_raw):
     _spec_error(_edited(panda_raw, lambda r: r["scenario"]["steps"].append({"t": 3.0, "task": "x3", "value": R})),

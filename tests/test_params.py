@@ -286,3 +286,48 @@ def test_partial_change_of_a_clipped_spring_is_affordable_and_carries_over(bridg
     assert 0.0 < blends[0] < 1.0 and blends[1] > 0.0  # (measured: 0.021, then 1.9e-4 of the rest)
     assert _diag(spec, d, "stiffness_x3")[0] < 1000.0  # the tank could not pay all of it
     assert state[0] - spec.tank.E_min < 1e-3
+
+
+@pytest.mark.parametrize("spec_key", ["panda_paper", "ur5_mixed"])
+def test_a_raise_at_zero_error_completes_with_the_tank_at_E_min(spec_key, bridge):
+    """At the set-point (xd = x(q)) every potential is exactly 0, the orientation's too
+    (1 - cos computed as sin^2 / (1 + cos), not with the rounding of cos): a stiffness raise
+    costs nothing and completes at once even with the tank at E_min (proposed law)."""
+    spec = load_spec(SPECS[spec_key]).with_method("proposed")
+    gen, num = compiled_controller(spec), NumericController(spec)
+    q, dq = spec.q0, np.zeros(spec.n)
+    state = gen.init(q)
+    state[0] = spec.tank.E_min
+    p = default_params(spec)
+    for s in params_layout(spec):  # every stiffness x 5
+        if s.name.startswith("K_") and not s.name.startswith("K_P_"):
+            p[s.offset:s.offset + s.size] *= 5.0
+    for ctrl, xd in ((gen, gen.task_values(q)), (num, num.desired_at_q(q))):  # each its own x(q)
+        _, st, d = ctrl.step(q, dq, xd, 1e-3, state, params=p)
+        assert _diag(spec, d, "stiffness_blend")[0] == 1.0
+        assert all(_diag(spec, d, f"V_{t.name}")[0] == 0.0 for t in spec.tasks)
+        assert st[0] == spec.tank.E_min
+
+
+@pytest.mark.parametrize("values, fragments", [
+    ({"E_max": 0.5}, ["E_max: > E_min", "(got 0.5)"]),
+    ({"beta_x3": float("nan")}, ["beta_x3: in [0, 1]", "(got nan)"]),
+    ({"K_x2": "abc"}, ["K_x2 = 'abc' is not a number"]),
+    ({"D_x3": [1.0, 2.0]}, ["D_x3 takes 9 values (3 x 3, row-major), got 2"]),
+    ({"rate_limit_x1": [0.1, 0.2]}, ["rate_limit_x1 takes 1 value, got 2"]),
+    ({"K_nope": 1.0}, ["unknown parameter 'K_nope'", "valid: K_x1"]),
+])
+def test_params_by_name_refuse_bad_values_in_one_line(values, fragments, bridge):
+    from tankctl.errors import TankctlError
+    gen = compiled_controller(load_spec("panda_paper"))
+    with pytest.raises(TankctlError) as info:
+        gen.params(**values)
+    text = str(info.value)
+    assert "\n" not in text and all(f in text for f in fragments), text
+
+
+def test_saturation_of_an_unsaturated_task_says_it_is_fixed_at_generation(bridge):
+    from tankctl.errors import TankctlError
+    gen = compiled_controller(load_spec(SPECS["ur5_mixed"]))
+    with pytest.raises(TankctlError, match="not saturated: whether a task saturates is fixed at generation"):
+        gen.params(saturation_j=10.0)

@@ -2,7 +2,7 @@
 
 The Panda study (IV-B) with the shaping of tankctl.tools.shaping_study (x1, x2: rate limit
 0.1 m/s, first-order filter 50 ms): the largest torque change per 1 ms sample falls below
-libfranka's 1 Nm (measured 0.042 Nm for every law, against 10.4 / 24.7 / 10.4 Nm for the
+libfranka's 1 Nm (measured 0.042 Nm for every law, against 10.4 / 24.6 / 10.4 Nm for the
 paper's step), and every law converges (final errors below 1e-4 m / rad; measured < 1e-6;
 the previous law, which stalls after the paper's step with its tank empty, converges too).
 Also: the shaped set-point follows the contract (rate and filter) step by step.

@@ -206,6 +206,8 @@ def run_bench(spec: Spec, calls: int = 100_000, with_peer: bool = True, progress
     if with_peer:
         progress(f"[5/5] C++ peer (Pinocchio + Eigen): check against generated, then {calls} calls")
         peer_res = peer(spec, samples, calls, ctrl)
+    else:
+        progress("[5/5] C++ peer: skipped (--no-peer)")
     return {
         "spec": spec.name, "method": spec.method, "n": spec.n, "tasks": len(spec.tasks),
         "c_step_median_us": c["median_us"], "c_step_p99_us": c["p99_us"],
@@ -232,7 +234,7 @@ def table(r: dict) -> str:
 
     rows = [
         ("(a) generated C, C loop: median / p99", f"{f(r['c_step_median_us'])} / {f(r['c_step_p99_us'])} "
-         f"(general path, as when gains change or shaping is on: {f(r['c_step_general_median_us'])} / "
+         f"(general path, -DNAME_NO_FAST_PATH: {f(r['c_step_general_median_us'])} / "
          f"{f(r['c_step_general_p99_us'])})"),
         ("(b) generated C via Python runtime: median", f"{f(r['python_step_median_us'])} bound buffers incl. copies in "
          f"(step_raw {f(r['python_step_raw_median_us'])}, checked step() {f(r['python_convenience_step_median_us'])})"),

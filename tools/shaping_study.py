@@ -1,7 +1,7 @@
 """Set-point shaping on the Panda study (IV-B): the torque rate at the set-point step.
 
 The paper's step moves x1 by 10 cm and x2 by 5 cm in one sample: the commanded torque then
-jumps by up to 10.4 Nm (classical, proposed) and 24.7 Nm (previous) within 1 ms, while a
+jumps by up to 10.4 Nm (classical, proposed) and 24.6 Nm (previous, 0.1 s after the step) within 1 ms, while a
 Franka accepts at most 1000 Nm/s (1 Nm per sample). With the step's shaping (rate limit
 and first-order filter, runtime parameters of each task) the same scenario is run and
 compared: max |tau_k+1 - tau_k| per sample, S, and the final task errors.

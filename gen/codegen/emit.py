@@ -17,7 +17,7 @@ import casadi as ca
 
 from .. import __version__
 from ..paper import CITATION_SHORT
-from ..spec.model import (PARAM_RULES, Slot, Spec, diag_layout, layout_size, params_layout, pays_stiffness,
+from ..spec.model import (PARAM_RULES, Slot, Spec, c_macro, diag_layout, layout_size, params_layout, pays_stiffness,
                           state_layout, xd_layout)
 from ..symbolic.laws import LawFunctions
 from .header_doc import comment_safe, joint_lines, task_lines
@@ -63,14 +63,10 @@ def banner(spec: Spec, what: str) -> str:
     )
 
 
-def _macro(name: str) -> str:
-    return re.sub(r"[^A-Za-z0-9]", "_", name).upper()
-
-
 def _layout_doc(prefix: str, kind: str, slots: tuple[Slot, ...]) -> str:
     lines = [f"/* {kind} layout (offset, size, unit): */"]
     for s in slots:
-        lines.append(f"#define {prefix}_{kind}_{_macro(s.name)} {s.offset}  /* [{s.size}] {s.unit}: {comment_safe(s.doc)} */")
+        lines.append(f"#define {prefix}_{kind}_{c_macro(s.name)} {s.offset}  /* [{s.size}] {s.unit}: {comment_safe(s.doc)} */")
     return "\n".join(lines)
 
 
@@ -81,8 +77,8 @@ def _header(spec: Spec, n_q: int) -> str:
     status = "\n".join(f"#define {P}_{code} {k}  /* {doc.replace('NAME', p)} */" for k, (code, doc) in enumerate(STATUS))
     tank = spec.tank
     tank_doc = (
-        f" * Tank: E0 = {tank.E0} J, E_min = {tank.E_min} J, E_max = {tank.E_max} J, "
-        f"delta_alpha = {tank.delta_alpha} J.\n" if tank and spec.method != "classical" else ""
+        f" * Tank: E0 = {tank.E0} J; defaults of the runtime parameters E_min = {tank.E_min} J, "
+        f"E_max = {tank.E_max} J, delta_alpha = {tank.delta_alpha} J.\n" if tank and spec.method != "classical" else ""
     )
     return f"""{banner(spec, f"{p}.h: C API of the {spec.method} controller '{p}'")}
 #ifndef {P}_H
@@ -96,7 +92,7 @@ extern "C" {{
  * Method: {spec.method}, sample time {spec.sample_time_s:g} s.
  * Joints, in the order of q, dq and tau (index: name (type, unit of q)):
 {chr(10).join(f" *   {line}" for line in joint_lines(spec))}
- * Tasks, highest priority first, with the gains this code was generated with:
+ * Tasks, highest priority first, with the spec's gains (the defaults of the runtime parameters):
 {chr(10).join(f" *   {line}" for line in task_lines(spec))}
 {tank_doc} *
  * Units: q [rad] (prismatic joints [m]), dq [rad/s] ([m/s]), tau [Nm] ([N]), dt [s];
@@ -104,7 +100,7 @@ extern "C" {{
  * Equation numbers (n) refer to {CITATION_SHORT}.
  * Thread safety: no globals are written; each call uses only its arguments and the
  * stack, so controllers (or threads) with their own state never interfere.
- * No heap allocation in either call.
+ * No heap allocation in any call.
  */
 
 #define {P}_NQ {n_q}         /* joints (q, dq, tau) */
@@ -149,9 +145,13 @@ const char *{p}_params_error(int code);
 /* One control step. Reads q, dq, xd, dt, params (NULL: the spec's values) and state;
  * writes tau[{P}_NQ], updates state in place and, if diag is not NULL, writes diag[{P}_NDIAG].
  * params that fail {p}_check_params give {P}_ERR_BAD_PARAMS (fallback torque, state untouched).
- * On an error status (1-5) the state is left unchanged, diag (if given) is zeroed, and
+ * On an error status (1-5, 7) the state is left unchanged, diag (if given) is zeroed, and
  * tau holds the fallback torque: gravity compensation g(q) when q is finite, else zeros.
- * Near a singular hierarchy (diag conditioning rho < 2 eps, eps = {spec.singular_threshold:g})
+ * Calls with no shaping (every rate_limit and time_constant 0) and the requested springs
+ * already in use run a fast path, bit for bit the same result; compile with
+ * -D{P}_NO_FAST_PATH for the same work every call.
+ * Near a singular hierarchy (diag conditioning rho < 2 eps, eps = params' singular_threshold,
+ * {spec.singular_threshold:g} by default)
  * the hierarchy is ceded smoothly towards the passive, bounded g + sum J_i^T F_i and the
  * step returns {P}_WARN_SINGULAR with valid outputs.
  * (Gravity compensation alone is passive: it injects no energy, so the robot coasts

@@ -23,6 +23,8 @@ from .model import (
     Spec,
     Tank,
     Task,
+    c_macro,
+    macro_collision,
 )
 from .limits import parse_limits
 from .schema import NAME_MAX_LEN, SCHEMA
@@ -455,5 +457,12 @@ def parse_spec(raw: Any, source: str = "<spec>") -> Spec:
         if not (0.0 < damping_limit < 2.0):
             raise SpecError("damping_limit", raw["damping_limit"], "a number in (0, 2), or null to turn the limit off")
     limits = parse_limits(raw.get("limits"), robot, q0)
-    return Spec(raw["name"], robot_spec, method, sample_time, tank, tasks, q0, scenario, eps, damping_limit, raw,
+    spec = Spec(raw["name"], robot_spec, method, sample_time, tank, tasks, q0, scenario, eps, damping_limit, raw,
                 limits)
+    clash = macro_collision(spec)
+    if clash:
+        kind, a, b = clash
+        raise SpecError("tasks[].name", ", ".join(t.name for t in tasks),
+                        f"task names whose C macros differ: {spec.name.upper()}_{kind}_{c_macro(b.name)} would name "
+                        f"both {a.name} ({a.doc}) and {b.name} ({b.doc}); rename a task")
+    return spec

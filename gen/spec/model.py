@@ -6,6 +6,7 @@ layouts are the contract between the generated C, its header and every caller.
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -394,3 +395,21 @@ def params_layout(spec: Spec) -> tuple[ParamSlot, ...]:
 def default_params(spec: Spec) -> np.ndarray:
     """The spec's values in the parameter layout."""
     return np.array([v for s in params_layout(spec) for v in s.default], dtype=float)
+
+
+def c_macro(name: str) -> str:
+    """The C macro suffix of a layout entry (`NAME_PARAM_<this>`, `NAME_DIAG_<this>`, ...)."""
+    return re.sub(r"[^A-Za-z0-9]", "_", name).upper()
+
+
+def macro_collision(spec: Spec) -> tuple[str, Slot, Slot] | None:
+    """(layout, slot a, slot b): the first two entries of one layout whose C macros are the
+    same (task names can make them so: K_P of task `r` and K of task `p_r`), else None."""
+    for kind, layout in (("XD", xd_layout), ("STATE", state_layout), ("DIAG", diag_layout), ("PARAM", params_layout)):
+        seen: dict[str, Slot] = {}
+        for s in layout(spec):
+            m = c_macro(s.name)
+            if m in seen:
+                return kind, seen[m], s
+            seen[m] = s
+    return None

@@ -79,6 +79,13 @@ def _rotation_error(R: ca.SX, Rd: ca.SX) -> tuple[ca.SX, ca.SX, ca.SX, ca.SX]:
     return u, c, s, ca.atan2(s, c)
 
 
+def _versine(c: ca.SX, s: ca.SX) -> ca.SX:
+    """1 - cos(theta) from c = cos(theta), s = sin(theta): s^2 / (1 + c) for c >= 0, exactly 0
+    at theta = 0, where 1 - c keeps the rounding of c (a potential the tank would have to pay
+    for before any stiffness raise at zero error)."""
+    return ca.if_else(c >= 0, s * s / ca.if_else(c >= 0, 1.0 + c, 1.0), 1.0 - c)
+
+
 def _clip_angle(k: ca.SX, bound: ca.SX) -> tuple[ca.SX, ca.SX, ca.SX]:
     """(sin, theta, cos) of the angle theta* where k sin(theta*) = bound (pi/2 if k <= bound)."""
     ratio = ca.fmin(bound / k, 1.0)
@@ -90,7 +97,7 @@ def _orientation(spring: Spring, R: ca.SX, Rd: ca.SX) -> tuple[ca.SX, ca.SX, ca.
     k = spring.K[0]
     u, c, s, theta = _rotation_error(R, Rd)
     bound = spring.bound
-    V_low = k * (1.0 - c)
+    V_low = k * _versine(c, s)
     if bound is None:
         return -k * u, V_low, theta
     # Norm-clipped spring: the gradient of V(theta) = int_0^theta min(k sin t, bound) dt
@@ -117,9 +124,9 @@ def potential_slope(task: Task, y: ca.SX, yd: ca.SX, spring: Spring, dK: ca.SX, 
     b, db = spring.bound, dbound
     if task.type == "orientation":
         k, dk = spring.K[0], dK[0]
-        _, c, _, theta = _rotation_error(y, yd)
+        _, c, s, theta = _rotation_error(y, yd)
         _, th_star, c_star = _clip_angle(k, b)
-        low = (1.0 - c) * dk
+        low = _versine(c, s) * dk
         mid = (1.0 - c_star) * dk + (theta - th_star) * db
         high = (1.0 - 2 * c_star - c) * dk + (math.pi - 2 * th_star) * db
         return ca.if_else(ca.logic_or(k <= b, theta <= th_star), low, ca.if_else(theta <= math.pi - th_star, mid, high))

@@ -16,21 +16,21 @@ extern "C" {
  * Joints, in the order of q, dq and tau (index: name (type, unit of q)):
  *   0: joint1 (revolute, rad)
  *   1: joint2 (revolute, rad)
- * Tasks, highest priority first, with the gains this code was generated with:
+ * Tasks, highest priority first, with the spec's gains (the defaults of the runtime parameters):
  *   1. x1: position (tip), m = 1
  *        axes (rows, world frame): (1, 0, 0)
  *        K = 750 N/m, D = 27.386127875258307 Ns/m
  *   2. x2: position (tip), m = 1
  *        axes (rows, world frame): (0.7071067811865476, 0, 0.7071067811865476)
  *        K = 200 N/m, D = 14.142135623730951 Ns/m
- * Tank: E0 = 15.0 J, E_min = 1.0 J, E_max = 30.0 J, delta_alpha = 0.003 J.
+ * Tank: E0 = 15.0 J; defaults of the runtime parameters E_min = 1.0 J, E_max = 30.0 J, delta_alpha = 0.003 J.
  *
  * Units: q [rad] (prismatic joints [m]), dq [rad/s] ([m/s]), tau [Nm] ([N]), dt [s];
  * lengths [m], energies [J].
  * Equation numbers (n) refer to E. Tveter et al., IEEE Robotics and Automation Letters, 2025 (doi:10.1109/LRA.2025.3588045).
  * Thread safety: no globals are written; each call uses only its arguments and the
  * stack, so controllers (or threads) with their own state never interfere.
- * No heap allocation in either call.
+ * No heap allocation in any call.
  */
 
 #define DOUBLE_PENDULUM_PAPER_NQ 2         /* joints (q, dq, tau) */
@@ -124,9 +124,13 @@ const char *double_pendulum_paper_params_error(int code);
 /* One control step. Reads q, dq, xd, dt, params (NULL: the spec's values) and state;
  * writes tau[DOUBLE_PENDULUM_PAPER_NQ], updates state in place and, if diag is not NULL, writes diag[DOUBLE_PENDULUM_PAPER_NDIAG].
  * params that fail double_pendulum_paper_check_params give DOUBLE_PENDULUM_PAPER_ERR_BAD_PARAMS (fallback torque, state untouched).
- * On an error status (1-5) the state is left unchanged, diag (if given) is zeroed, and
+ * On an error status (1-5, 7) the state is left unchanged, diag (if given) is zeroed, and
  * tau holds the fallback torque: gravity compensation g(q) when q is finite, else zeros.
- * Near a singular hierarchy (diag conditioning rho < 2 eps, eps = 0.001)
+ * Calls with no shaping (every rate_limit and time_constant 0) and the requested springs
+ * already in use run a fast path, bit for bit the same result; compile with
+ * -DDOUBLE_PENDULUM_PAPER_NO_FAST_PATH for the same work every call.
+ * Near a singular hierarchy (diag conditioning rho < 2 eps, eps = params' singular_threshold,
+ * 0.001 by default)
  * the hierarchy is ceded smoothly towards the passive, bounded g + sum J_i^T F_i and the
  * step returns DOUBLE_PENDULUM_PAPER_WARN_SINGULAR with valid outputs.
  * (Gravity compensation alone is passive: it injects no energy, so the robot coasts

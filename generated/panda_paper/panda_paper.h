@@ -21,7 +21,7 @@ extern "C" {
  *   4: panda_joint5 (revolute, rad)
  *   5: panda_joint6 (revolute, rad)
  *   6: panda_joint7 (revolute, rad)
- * Tasks, highest priority first, with the gains this code was generated with:
+ * Tasks, highest priority first, with the spec's gains (the defaults of the runtime parameters):
  *   1. x1: position (panda_hand_tcp), m = 2
  *        axes (rows, world frame): (0.7071067811865476, 0, -0.7071067811865475); (0, 1, 0)
  *        K = 300 N/m, D = 34.64101615137755 Ns/m, saturation = 15 N
@@ -32,14 +32,14 @@ extern "C" {
  *        K = 100 Nm/rad, D = 10 Nms/rad, saturation = 10 Nm
  *   4. x4: joint (panda_joint1), m = 1
  *        K = 100 Nm/rad, D = 5 Nms/rad, saturation = 10 Nm
- * Tank: E0 = 1.8 J, E_min = 1.0 J, E_max = 10.0 J, delta_alpha = 0.05 J.
+ * Tank: E0 = 1.8 J; defaults of the runtime parameters E_min = 1.0 J, E_max = 10.0 J, delta_alpha = 0.05 J.
  *
  * Units: q [rad] (prismatic joints [m]), dq [rad/s] ([m/s]), tau [Nm] ([N]), dt [s];
  * lengths [m], energies [J].
  * Equation numbers (n) refer to E. Tveter et al., IEEE Robotics and Automation Letters, 2025 (doi:10.1109/LRA.2025.3588045).
  * Thread safety: no globals are written; each call uses only its arguments and the
  * stack, so controllers (or threads) with their own state never interfere.
- * No heap allocation in either call.
+ * No heap allocation in any call.
  */
 
 #define PANDA_PAPER_NQ 7         /* joints (q, dq, tau) */
@@ -167,9 +167,13 @@ const char *panda_paper_params_error(int code);
 /* One control step. Reads q, dq, xd, dt, params (NULL: the spec's values) and state;
  * writes tau[PANDA_PAPER_NQ], updates state in place and, if diag is not NULL, writes diag[PANDA_PAPER_NDIAG].
  * params that fail panda_paper_check_params give PANDA_PAPER_ERR_BAD_PARAMS (fallback torque, state untouched).
- * On an error status (1-5) the state is left unchanged, diag (if given) is zeroed, and
+ * On an error status (1-5, 7) the state is left unchanged, diag (if given) is zeroed, and
  * tau holds the fallback torque: gravity compensation g(q) when q is finite, else zeros.
- * Near a singular hierarchy (diag conditioning rho < 2 eps, eps = 0.001)
+ * Calls with no shaping (every rate_limit and time_constant 0) and the requested springs
+ * already in use run a fast path, bit for bit the same result; compile with
+ * -DPANDA_PAPER_NO_FAST_PATH for the same work every call.
+ * Near a singular hierarchy (diag conditioning rho < 2 eps, eps = params' singular_threshold,
+ * 0.001 by default)
  * the hierarchy is ceded smoothly towards the passive, bounded g + sum J_i^T F_i and the
  * step returns PANDA_PAPER_WARN_SINGULAR with valid outputs.
  * (Gravity compensation alone is passive: it injects no energy, so the robot coasts

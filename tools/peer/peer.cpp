@@ -667,6 +667,7 @@ namespace
     double e[3] = {0, 0, 0};  // position / joint: y - y_d
     Vec3 u = Vec3::Zero();  // orientation: vex of R_y R_d^T (= sin(theta) axis)
     double nu = 0.0, c = 1.0, theta = 0.0;  // |u|, cos(theta), theta
+    double vers = 0.0;  // 1 - cos(theta), without cancellation for small theta
   };
 
   inline Geom geometry(const TaskConfig & t, const double * y, const Mat3 * yR, const double * yd)
@@ -679,6 +680,9 @@ namespace
       g.c = 0.5 * (Re.trace() - 1.0);
       g.nu = g.u.norm();
       g.theta = std::atan2(g.nu, g.c);
+      // 1 - c = sin^2 / (1 + c): exactly 0 at R_y = R_d (1 - c would leave rounding, a
+      // potential the tank would have to pay for before any stiffness raise)
+      g.vers = g.c >= 0.0 ? g.nu * g.nu / (1.0 + g.c) : 1.0 - g.c;
     }
     else
       for (int j = 0; j < t.m; ++j)
@@ -701,11 +705,11 @@ namespace
     {
       const double k = s.K[0];
       if (!t.saturated || k <= s.Fbar)
-        return k * (1.0 - g.c);
+        return k * g.vers;
       double th_s, c_s;
       orientation_knee(k, s.Fbar, &th_s, &c_s);
       if (g.theta <= th_s)
-        return k * (1.0 - g.c);
+        return k * g.vers;
       const double base = k * (1.0 - c_s);
       if (g.theta <= M_PI - th_s)
         return base + s.Fbar * (g.theta - th_s);
@@ -775,7 +779,7 @@ namespace
       double th_s, c_s;
       orientation_knee(k, b, &th_s, &c_s);
       if (k <= b || g.theta <= th_s)
-        return (1.0 - g.c) * dk;
+        return g.vers * dk;
       if (g.theta <= M_PI - th_s)
         return (1.0 - c_s) * dk + (g.theta - th_s) * db;
       return (1.0 - 2.0 * c_s - g.c) * dk + (M_PI - 2.0 * th_s) * db;

@@ -34,13 +34,19 @@ def _linear_spring(task: Task, e: np.ndarray) -> tuple[np.ndarray, float]:
     return F, float(V.sum())
 
 
-def _orientation_potential(k: float, Fbar: float | None, c: float, theta: float) -> float:
+def _versine(nu: float, c: float) -> float:
+    """1 - cos(theta) from sin(theta) = nu and c = cos(theta): nu^2 / (1 + c) for c >= 0, which
+    is exactly 0 at theta = 0 (1 - c keeps the rounding of c there)."""
+    return nu * nu / (1.0 + c) if c >= 0.0 else 1.0 - c
+
+
+def _orientation_potential(k: float, Fbar: float | None, nu: float, c: float, theta: float) -> float:
     """V(theta) = int_0^theta min(k sin t, Fbar) dt, written with c = cos(theta) where exact."""
     if Fbar is None or k <= Fbar:
-        return k * (1.0 - c)
+        return k * _versine(nu, c)
     th_s = math.asin(Fbar / k)
     if theta <= th_s:
-        return k * (1.0 - c)
+        return k * _versine(nu, c)
     base = k * (1.0 - math.cos(th_s))
     if theta <= math.pi - th_s:
         return base + Fbar * (theta - th_s)
@@ -59,7 +65,7 @@ def _orientation_spring(task: Task, R_y: np.ndarray, R_d: np.ndarray) -> tuple[n
         F = np.zeros(3)
     else:
         F = -k * u * min(1.0, Fbar / (k * nu))
-    return F, _orientation_potential(k, Fbar, c, theta)
+    return F, _orientation_potential(k, Fbar, nu, c, theta)
 
 
 def elastic(task: Task, y, x_d) -> tuple[np.ndarray, float]:
@@ -82,12 +88,13 @@ def potential_slope(task: Task, y, x_d, dK: np.ndarray, dFbar: float) -> float:
     if task.type == "orientation":
         k, dk = float(task.K[0, 0]), float(dK[0, 0])
         u, c = so3.sin_axis_and_cos(np.asarray(y) @ np.asarray(x_d).T)
-        theta = math.atan2(float(np.linalg.norm(u)), c)
+        nu = float(np.linalg.norm(u))
+        theta = math.atan2(nu, c)
         if k <= Fbar:
-            return (1.0 - c) * dk
+            return _versine(nu, c) * dk
         th_s = math.asin(Fbar / k)
         clipped = max(0.0, min(theta, math.pi - th_s) - th_s)
-        free = 1.0 - math.cos(min(theta, th_s))
+        free = _versine(nu, c) if theta <= th_s else 1.0 - math.cos(th_s)
         if theta > math.pi - th_s:
             free += -math.cos(th_s) - c
         return free * dk + clipped * dFbar
