@@ -45,6 +45,8 @@ tasks:
     saturation: 15             # [N] per element of the spring force (optional)
     K_P: 3                     # [1/s] drift gain, used by method: previous
     beta: 0                    # share of damping energy refilling the tank, in [0, 1]
+    # Set-point shaping inside the step (defaults of runtime parameters; 0 = off):
+    # shaping: {rate_limit: 0.1, time_constant: 0.05}   # [m/s or rad/s], [s]
   - name: x2
     type: position
     frame: panda_hand_tcp
