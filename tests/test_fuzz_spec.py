@@ -28,10 +28,9 @@ from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
 from tankctl.cli import EXIT_BAD_INPUT, EXIT_OK, main
-from tankctl.codegen.emit import _macro
 from tankctl.errors import TankctlError
 from tankctl.spec.load import load_spec, parse_spec, resolve_spec_path, robot_for
-from tankctl.spec.model import Spec, diag_layout, state_layout, xd_layout
+from tankctl.spec.model import Spec, c_macro, diag_layout, params_layout, state_layout, xd_layout
 
 HERE = Path(__file__).parent
 SCALE = int(os.environ.get("TANKCTL_FUZZ_EXAMPLES", "100")) / 100
@@ -193,8 +192,8 @@ def _check_valid(spec: Spec) -> None:
         assert spec.tank.E_min <= spec.tank.E0 <= spec.tank.E_max
     assert all(math.isfinite(x) for x in numbers_)
     assert spec.sample_time_s <= spec.scenario.duration_s
-    for layout in (xd_layout, state_layout, diag_layout):  # the header's macros must not collide
-        macros = [_macro(s.name) for s in layout(spec)]
+    for layout in (xd_layout, state_layout, diag_layout, params_layout):  # the header's macros must not collide
+        macros = [c_macro(s.name) for s in layout(spec)]
         assert len(macros) == len(set(macros)), macros
 
 
