@@ -38,6 +38,10 @@ exit status:
 EXIT_OK, EXIT_INTERNAL, EXIT_BAD_INPUT, EXIT_CHECK_FAILED = 0, 1, 2, 3
 
 
+def _method_override(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--method", choices=("classical", "previous", "proposed"), help="override the spec's method")
+
+
 def _spec_arg(p: argparse.ArgumentParser) -> None:
     from .spec.load import shipped_specs
 
@@ -274,7 +278,7 @@ def parser() -> argparse.ArgumentParser:
                        "CMakeLists.txt into the output folder, and compile libNAME.so there.")
     _spec_arg(p)
     p.add_argument("-o", "--output", metavar="DIR", help="output folder (default: generated/NAME)")
-    p.add_argument("--method", choices=("classical", "previous", "proposed"), help="override the spec's method")
+    _method_override(p)
     p.add_argument("--no-compile", action="store_true", help="write the C files only")
     p.set_defaults(func=cmd_generate)
 
@@ -284,7 +288,7 @@ def parser() -> argparse.ArgumentParser:
                        "the spectral radius, the dominant mode (task, joints), the largest stable sample time and "
                        "per task the D and K scales that stay stable. Exit 0 stable, 3 unstable, 2 bad input.")
     _spec_arg(p)
-    p.add_argument("--method", choices=("classical", "previous", "proposed"), help="override the spec's method")
+    _method_override(p)
     p.add_argument("--sample-time", type=float, default=None, metavar="SECONDS", help="override the spec's sample time")
     p.add_argument("--backend", choices=("generated", "numeric"), default="generated",
                    help="controller in the loop (default: generated; gain scales always use the numeric reference)")
@@ -374,7 +378,7 @@ def parser() -> argparse.ArgumentParser:
                        "to push it; the top-left panel shows E_t, alpha, S and the task errors. Keys: N next set-point, "
                        "L next law, Home reset. Needs a display; --still renders the scene offscreen instead.")
     _spec_arg(p)
-    p.add_argument("--method", choices=("classical", "previous", "proposed"), help="override the spec's method")
+    _method_override(p)
     p.add_argument("--backend", default="generated", choices=("generated", "numeric"),
                    help="controller in the loop (default: generated)")
     p.add_argument("--still", metavar="PNG", help="instead: push the TCP headless for 0.3 s and render the scene")
@@ -385,7 +389,7 @@ def parser() -> argparse.ArgumentParser:
                        "numeric reference, a hand-written Pinocchio/Eigen C++ peer, and the spec -> library build. "
                        "Prints a table; --json writes the figures.")
     _spec_arg(p)
-    p.add_argument("--method", choices=("classical", "previous", "proposed"), help="override the spec's method")
+    _method_override(p)
     p.add_argument("--json", metavar="FILE", help="also write the results as JSON")
     p.add_argument("--calls", type=int, default=100_000, help="timed calls per measurement (default 100000)")
     p.add_argument("--no-peer", action="store_true", help="skip the C++ peer (it needs a one-time C++ build)")

@@ -6,6 +6,7 @@ Only the shared library and its spec-independent C ABI are needed: no CasADi at 
 from __future__ import annotations
 
 import ctypes
+import math
 from pathlib import Path
 
 import numpy as np
@@ -92,8 +93,8 @@ class CompiledController:
             except (TypeError, ValueError):
                 raise TankctlError(f"params: {name} = {value!r} is not a number or an array of numbers") from None
             if v.size != size:
-                shape = f" ({int(round(size ** 0.5))} x {int(round(size ** 0.5))}, row-major)" if size > 1 and \
-                    int(round(size ** 0.5)) ** 2 == size and name.startswith(("K_", "D_")) else ""
+                m = math.isqrt(size)  # K and D matrices are m x m, row-major
+                shape = f" ({m} x {m}, row-major)" if size > 1 and m * m == size and name.startswith(("K_", "D_")) else ""
                 raise TankctlError(f"params: {name} takes {size} value{'s' if size > 1 else ''}{shape}, got {v.size}")
             p[off:off + size] = v
         code, msg = self.check_params(p)

@@ -209,18 +209,13 @@ def _steady_test(spec: Spec) -> str:
     for t in spec.tasks:
         r, c = pr[f"rate_limit_{t.name}"].offset, pr[f"time_constant_{t.name}"].offset
         lines.append(f"  if (params[{r}] > 0.0 || params[{c}] > 0.0) return 0;  /* shaping {t.name} */")
-    if pays_stiffness(spec):
-        for t in spec.tasks:
-            for kind in ("K", "saturation"):
-                used = st.get(f"{kind}_used_{t.name}")
-                if used is None:
-                    continue
-                req = pr[f"{kind}_{t.name}"]
-                lines.append(f"  for (i = 0; i < {used.size}; ++i) if (state[{used.offset} + i] != params[{req.offset} + i]) "
-                             f"return 0;  /* {kind}_used_{t.name} */")
-    if any("for (i" in line for line in lines):
-        lines.insert(0, "  int i;")
-    return "\n".join(lines)
+    used = [st[n] for t in spec.tasks for n in (f"K_used_{t.name}", f"saturation_used_{t.name}") if n in st] \
+        if pays_stiffness(spec) else []
+    for u in used:
+        req = pr[u.name.replace("_used_", "_", 1)].offset
+        lines.append(f"  for (i = 0; i < {u.size}; ++i) if (state[{u.offset} + i] != params[{req} + i]) return 0;  "
+                     f"/* {u.name} */")
+    return "\n".join((["  int i;"] if used else []) + lines)
 
 
 def _wrapper(spec: Spec, law: LawFunctions, n_q: int) -> str:
