@@ -139,14 +139,16 @@ def test_saturating_push_is_accounted_exactly_with_settled_samples(method):
     assert it.max_rise(mg) <= 1e-10, f"S - W_ext - unaccounted rose by {it.max_rise(mg):.3g} J"
 
 
-def test_saturating_push_estimate_is_second_order():
-    """Without settling the clipping's work is booked as dt dq^T (tau - tau_law): the margin's
-    rise is that estimate's O(dt^2) error (proposed law, wrist saturated by the pulses)."""
+def test_saturating_push_estimate_shrinks_with_dt():
+    """Without settling the clipping's work is booked as dt dq^T (tau - tau_law) and paid from
+    the sample's dissipation, the tank and the springs: the margin's rise is the estimate's
+    discretisation error (proposed law, wrist saturated by the pulses; measured 3.7e-4,
+    1.4e-4, 6.0e-5 J at dt, dt/2, dt/4: x2.7 then x2.3 per halving)."""
     coarse, fine = pulse("proposed", False), pulse("proposed", False, 5e-4)
     assert (coarse.run.col("saturated") > 0).sum() > 20
     rise = [it.max_rise(unaccounted_margin(ir)) for ir in (coarse, fine)]
-    assert rise[0] < 1e-3  # measured 1.6e-4 J: 1e-3 J is ~6x
-    assert rise[0] / rise[1] > 3.0, f"rise {rise} does not shrink as dt^2"
+    assert rise[0] < 1e-3  # measured 3.7e-4 J
+    assert rise[0] / rise[1] > 2.0, f"rise {rise} does not shrink with dt"
 
 
 def barrier_scene(spec):
@@ -184,10 +186,13 @@ def test_barrier_keeps_the_joint_inside_its_limit(settle):
     assert q1 < upper, f"joint 1 reached {q1:.4f} rad, its limit is {upper}"
     assert upper - r.q[-1, 0] > 0.1 - 10.0 / 500.0 - 2e-3  # rest: p = tau_load / k (2e-3: settling)
     mg = unaccounted_margin(ir)
-    # Settled: rounding. Explicit: the O(dt^2) error of the held barrier spring and of the
-    # clipping estimate while the rate limit ramps the first commands up against the barrier
-    # (measured 1.15e-3 J at t = 33 ms; 3.2e-4 J at dt/2, 8.3e-5 J at dt/4): 3e-3 J.
-    tol = 1e-10 if settle else 3e-3
+    # Settled: the plant's own RK4 error, which the sample's dissipation no longer hides once
+    # the clipping has used all of it (measured 2.8e-10 J over the push at t = 1 s, where the
+    # clipping draws 0.03 J per sample; tests/test_settle.py measures that error directly).
+    # Explicit: the O(dt^2) error of the held barrier spring and of the clipping estimate
+    # while the rate limit ramps the first commands up against the barrier (measured 1.15e-3
+    # J at t = 33 ms; 3.2e-4 J at dt/2, 8.3e-5 J at dt/4): 3e-3 J.
+    tol = 1e-9 if settle else 3e-3
     assert it.max_rise(mg) <= tol, f"S - W_ext - unaccounted rose by {it.max_rise(mg):.3g} J"
     # Without the barrier the same run passes the limit: the test can fail.
     assert near_limit(False, settle).run.q[:, 0].max() > upper + 0.1

@@ -155,11 +155,13 @@ def test_settle_must_be_a_boolean():
 
 @pytest.mark.parametrize("method", METHODS)
 def test_first_call_settles_nothing_and_empty_tank_reports(method, bridge):
-    """After init nothing is settled; with the tank at E_min a positive settlement is
-    reported as unsettled (E stays at E_min) and a negative one is refunded."""
+    """After init nothing is settled; with the tank at E_min a positive settlement beyond the
+    sample's own dissipation is paid by softening the springs (E stays at E_min, K_used
+    drops, nothing unsettled while the springs hold energy) and a negative one is refunded."""
     spec = settled(load_spec("panda_paper").with_method(method))
     gen, num = controller("panda_paper", method, True), NumericController(spec)
     slots = {s.name: s.offset for s in state_layout(spec)}
+    k_used = [slots[f"K_used_{t.name}"] for t in spec.tasks]
     q, dq = spec.q0.copy(), np.zeros(spec.n)
     xd = num.desired_at_q(spec.q0 + 0.05)
     _, state, diag = gen.step(q, dq, xd, 1e-3, gen.init(q))
@@ -172,10 +174,11 @@ def test_first_call_settles_nothing_and_empty_tank_reports(method, bridge):
         _, st1, d = gen.step(q1, dq, xd, 1e-3, st)
         settled_J, unsettled_J = d[-3], d[-2]
         E_used = d[3]  # diag tank_energy: the settled E of this call
-        if unsettled_J > 0.0:
-            assert settled_J == 0.0 and E_used == spec.tank.E_min
-            seen.add("unsettled")
-        elif settled_J < 0.0:
+        assert unsettled_J == pytest.approx(0.0, abs=1e-15)  # the springs hold ~0.1 J: they pay
+        if settled_J < 0.0:
             assert E_used == pytest.approx(spec.tank.E_min - settled_J, abs=1e-15)
             seen.add("refund")
-    assert seen == {"unsettled", "refund"}
+        elif np.any(st1[k_used] < st[k_used]):
+            assert settled_J == 0.0 and E_used == spec.tank.E_min
+            seen.add("springs")
+    assert seen == {"springs", "refund"}

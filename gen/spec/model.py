@@ -235,6 +235,7 @@ def _settle_state(spec: Spec) -> list[tuple[str, int, str, str]]:
     return [
         ("settle_ready", 1, "1", "1 if the previous call's sample can be settled, else 0"),
         ("settle_base", 1, "J", "tau_k^T q_k - U(q_k) + V(x_k; xd_k) - dissipation - booked tank change of call k"),
+        ("settle_dissipation", 1, "J", "Delta_k: the dissipation call k meant for its sample (covers its settlement first)"),
         ("tau_prev", spec.n, "Nm", "torque of the previous call, held over the sample"),
         ("xd_prev", layout_size(xd_layout(spec)), "as xd", "xd of the previous call (xd layout)"),
     ]

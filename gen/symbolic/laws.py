@@ -93,7 +93,7 @@ def _step(spec: Spec, robot: Robot, prim: Primitives, name: str, steady: bool) -
     bar = lm.barrier(spec, M, q, dq, dt) if spec.limits is not None and spec.limits.barrier is not None else None
     settler = st.Settler(spec, robot, prim, q, [k.x for k in kin], state,
                          bar.V if bar else None) if settles(spec) else None
-    paid = settler.settle(used, E_min) if settler else None
+    paid = settler.settle(used, E_min, par["E_max"]) if settler else None
     # the law's own slots (settled E first); tuning, settle and limit slots follow them
     state_in = settler.law_state(paid.E) if settler else state
     E = state_in[0]
@@ -109,12 +109,27 @@ def _step(spec: Spec, robot: Robot, prim: Primitives, name: str, steady: bool) -
         state_in = ca.vertcat(E, state_in[1:])
     else:  # classical: changes apply directly (not passive)
         springs = requested
+    springs_pre, soft_u, unsettled = springs, None, ca.SX(0.0)
+    if settler:  # the settled sample's shortfall beyond its own dissipation: the springs pay it now
+        points = [k.x for k in kin]
+        if spec.method == "previous":
+            points = points[:1] + [_hat(t, state_in, slot[f"{t.name}_hat"]) for t in tasks[1:]]
+        V_pre = [elastic(t, y, d, s)[1] for t, y, d, s in zip(tasks, points, yd, springs)]
+        short = ca.fmax(paid.unsettled - settler.dissipation(), 0.0)
+        soft_u = _soften(tasks, springs, V_pre, short, requested)
+        # diag unsettled: the tank's shortfall less what the springs paid, so that exactly
+        # S_k+1 - S_k - W_ext,k = -Delta_k + unsettled (S rises only beyond Delta_k)
+        springs, unsettled = soft_u.springs, paid.unsettled - (short - soft_u.rest)
+    springs_law = springs  # the springs this call's torque uses (the settled potential)
     alpha, gamma, power = ca.SX(1.0), ca.SX(0.0), ca.SX(0.0)
     state_next = ca.SX(state[:law_n])
     # Springs at the true task values: the errors reported, and the forces of the
     # classical and proposed laws (the previous law re-evaluates them at x_hat).
-    FKs, Vs, errs = (list(c) for c in zip(*(elastic(t, k.x, yd[i], springs[i])
+    FKs, Vs, errs = (list(c) for c in zip(*(elastic(t, k.x, yd[i], springs_pre[i])
                                                for i, (t, k) in enumerate(zip(tasks, kin)))))
+    if soft_u is not None:  # V(lambda spring) = lambda V, F likewise: scale rather than re-evaluate
+        FKs = [f * lam for f, lam in zip(FKs, soft_u.factors)]
+        Vs = [v * lam for v, lam in zip(Vs, soft_u.factors)]
     # The damping in use: D_i, limited where the sampled damper would not be stable at dt.
     Ds, dscales = limited_damping([par.damping(t) for t in tasks], H.mobility, dt, par["damping_limit"])
     Fs = [FKs[i] - Ds[i] @ xdot[i] for i in range(len(tasks))]
@@ -131,12 +146,12 @@ def _step(spec: Spec, robot: Robot, prim: Primitives, name: str, steady: bool) -
         tau = ca.if_else(hier_ok, g + H.tau_mu + tau_prev, g + direct)
         state_next = ca.if_else(hier_ok, state_prev, state_in[:law_n])
         ready = ca.if_else(hier_ok, 1.0, 0.0)
-        hat_change = st.hat_change(spec, *zip(*hats), yd, springs) if hats else 0.0
         # Fully ceded, the state is held and this sample is not settled (control-step.md):
         # nothing is booked for it.
-        kept, hat_change = ca.if_else(hier_ok, kept, 0.0), ca.if_else(hier_ok, hat_change, 0.0)
+        kept = ca.if_else(hier_ok, kept, 0.0)
         alpha, gamma, power = (ca.if_else(hier_ok, a, b) for a, b in ((alpha, 0.0), (gamma, 1.0), (power, 0.0)))
     elif spec.method == "classical":
+        kept = ca.SX(0.0)  # no tank: nothing is booked
         tau = ca.if_else(hier_ok, g + sigma * (H.tau_mu + H.projected(Fs)) + (1 - sigma) * direct, g + direct)
     else:
         betas = [par[f"beta_{t.name}"] for t in tasks]
@@ -161,26 +176,32 @@ def _step(spec: Spec, robot: Robot, prim: Primitives, name: str, steady: bool) -
     potential = sum(Vs)
     tank_energy = ca.SX(0.0) if spec.method == "classical" else E
     S = H.kinetic + potential + tank_energy
-    limited = _limit(spec, bar, dq, dt, tau, state, state_next) if spec.limits is not None else None
-    if limited:  # the command the robot gets, and the tank's account of the clipping
-        tau, state_next, lim_diag, lim_kept, lim_unacc, tau_command = limited
+    limited = _limit(spec, par, bar, dq, dt, tau, state, state_next, dt * kept) if spec.limits is not None else None
+    clip_short = ca.SX(0.0)
+    if limited:  # the command the robot gets, and the account of the clipping
+        tau, state_next, lim_diag, lim_kept, clip_short, tau_command = limited
         S = S + lim_diag[0]
         if spec.method != "classical":
             kept = kept + lim_kept
+    unaccounted = clip_short
+    if paying and limited:  # what the dissipation and the tank could not pay, the springs pay
+        soft = _soften(tasks, springs, Vs, clip_short, requested)
+        springs, unaccounted = soft.springs, soft.rest
     rho = ca.fmax(H.conditioning, 0.0)  # NaN (exactly singular) -> 0
-    stiff = [tn.mean_stiffness(t, s) for t, s in zip(tasks, springs)]
+    stiff = [tn.mean_stiffness(t, s) for t, s in zip(tasks, springs_law)]
     diag = ca.vertcat(S, H.kinetic, potential, tank_energy, alpha, gamma, power, rho, sigma, *Vs, *dscales, *errs,
                       *stiff, blend, xs)
     if paying:
         state_next = ca.vertcat(state_next, *(v for s in springs for v in ((s.K,) if s.bound is None else (s.K, s.bound))))
     state_next = ca.vertcat(state_next, xs)
     if settler:  # keep what the next call needs to settle this sample (the commanded torque)
-        unacc = lim_unacc if limited else 0.0
-        state_next = ca.vertcat(state_next, settler.record(tau, xs, springs, state_next[0] - E, dt * kept,
-                                                           hat_change, ready, unacc))
-        diag = ca.vertcat(diag, paid.settled, paid.unsettled, dt * kept)
+        if spec.method == "previous":  # x_hat_i -> x_hat_i+, and the springs there softened (exact)
+            hat_change = ca.if_else(hier_ok, st.hat_change(spec, *zip(*hats), yd, springs_law, springs), 0.0)
+        state_next = ca.vertcat(state_next, settler.record(tau, xs, springs_law, state_next[0] - E, dt * kept,
+                                                           hat_change, ready, unaccounted))
+        diag = ca.vertcat(diag, paid.settled, unsettled, dt * kept)
     if limited:
-        diag = ca.vertcat(diag, lim_diag)
+        diag = ca.vertcat(diag, lim_diag[:-1], unaccounted)
         if tau_command is not None:
             state_next = ca.vertcat(state_next, tau_command)
     assert diag.shape[0] == nd and state_next.shape[0] == ns, (diag.shape, nd, state_next.shape, ns)
@@ -214,7 +235,7 @@ def build_law(spec: Spec, robot: Robot, prim: Primitives | None = None, prefix: 
                   if s.name.startswith(("K_", "saturation_")) and not s.name.startswith("K_P_")]
     parts += [_flat(t, k.x) for t, k in zip(tasks, kin0)]  # shaped set-points start at x(q0)
     if settles(spec):  # nothing to settle before the first call
-        parts.append(ca.SX.zeros(2 + n + nxd))
+        parts.append(ca.SX.zeros(3 + n + nxd))
     if spec.limits is not None and spec.limits.torque_rate is not None:  # at rest at q0: holding gravity
         parts.append(lm.initial_command(spec, prim.g(q0)))
     init = ca.Function(f"{prefix}init", [q0], [ca.vertcat(*parts)], ["q0"], ["state0"], {"cse": True})
@@ -226,12 +247,14 @@ def build_law(spec: Spec, robot: Robot, prim: Primitives | None = None, prefix: 
     return LawFunctions(step, steady, init, gravity, task_values)
 
 
-def _limit(spec: Spec, bar, dq, dt, tau_law, state, state_next):
-    """Barrier on top of the law, then the torque and rate limits; the tank pays the clipping.
+def _limit(spec: Spec, par, bar, dq, dt, tau_law, state, state_next, dissipation):
+    """Barrier on top of the law, then the torque and rate limits; the clipping paid by the
+    sample's dissipation [J] and the tank (control-step.md, "Who pays the clipping").
 
-    Returns the commanded torque, the law's next state with the tank paid, the limits' diag,
-    the dissipation they add to the law's intent [W], the unaccounted energy [J] and the
-    torque to keep for the rate limit (None without it).
+    Returns the commanded torque, the law's next state with the tank paid, the limits' diag
+    (its last entry a placeholder for `unaccounted`), the change of the intended dissipation
+    [W] (barrier damping, discarded energy, less what the clipping used), the shortfall [J]
+    and the torque to keep for the rate limit (None without it).
     """
     n = dq.shape[0]
     V_b, P_b, active = ca.SX(0.0), ca.SX(0.0), ca.SX(0.0)
@@ -241,12 +264,20 @@ def _limit(spec: Spec, bar, dq, dt, tau_law, state, state_next):
     tau_last = state[slot.offset : slot.offset + n] if slot else None
     cmd = lm.command(spec, tau_law, tau_last, dt)
     tank = spec.method != "classical"
-    acc = lm.account(spec, state_next[0] if tank else None, dq, cmd.tau, tau_law, dt)
     if tank:
-        rest = [state_next[k] for k in range(1, state_next.shape[0])]
-        state_next = ca.vertcat(acc.E, *rest)
-    diag = ca.vertcat(V_b, active, cmd.saturated, cmd.rate_limited, acc.energy, acc.unaccounted)
-    return cmd.tau, state_next, diag, P_b + acc.discarded / dt, acc.unaccounted, cmd.tau if slot else None
+        acc = lm.account(spec, state_next[0], dq, cmd.tau, tau_law, dt, dissipation + dt * P_b,
+                         par["E_min"], par["E_max"])
+        state_next = ca.vertcat(acc.E, *(state_next[k] for k in range(1, state_next.shape[0])))
+    else:
+        acc = lm.account(spec, None, dq, cmd.tau, tau_law, dt, ca.SX(0.0))
+    diag = ca.vertcat(V_b, active, cmd.saturated, cmd.rate_limited, acc.energy, acc.shortfall)
+    return (cmd.tau, state_next, diag, P_b + (acc.discarded - acc.used) / dt, acc.shortfall,
+            cmd.tau if slot else None)
+
+
+def _soften(tasks, springs, V, shortfall, requested) -> lm.Softening:
+    return lm.soften(springs, V, shortfall, [tn.mean_stiffness(t, s) for t, s in zip(tasks, springs)],
+                     [tn.mean_stiffness(t, s) for t, s in zip(tasks, requested)])
 
 
 def _hat(t: Task, state: ca.SX, sl) -> ca.SX:

@@ -1,13 +1,14 @@
 """Limits inside the step, on SX (tools/docs/control-step.md, "Limits").
 
 - Joint-limit barrier: per joint with limits lo < hi, penetrations of the layer
-  p_lo = max(0, m - (q - lo)), p_hi = max(0, m - (hi - q)), potential V = 1/2 k (p_lo^2 + p_hi^2),
-  force k (p_lo - p_hi) (exactly -dV/dq) and damping -f d dq inside the layer, with f the
-  sampled-damping factor against the joint's own mobility (M^-1)_jj. Added to the law's
-  torque outside the hierarchy.
+  p_lo = max(0, m - (q - lo)), p_hi = max(0, m - (hi - q)), per side the force k min(p, m)
+  (bounded past the limit, where p > m) and its potential v(p) (1/2 k p^2, then linear),
+  damping -f d dq inside the layer and beyond, with f the sampled-damping factor against the
+  joint's own mobility (M^-1)_jj. Added to the law's torque outside the hierarchy.
 - Command: tau = clip(rate(clip(tau_law, +-tau_max)), +-tau_max), rate = clip around the
-  previous command by +-rate dt. The clipping's work dt dq^T (tau - tau_law) is drawn from
-  the tank (stored when negative, up to E_max); what the tank cannot pay is reported.
+  previous command by +-rate dt. The clipping's work w = dt dq^T (tau - tau_law) is paid by
+  the sample's dissipation, then the tank, then by softening the springs (`soften`); when
+  negative it is stored in the tank up to E_max.
 Compile-time constants from the spec (they can join a runtime parameter vector as they are).
 """
 
@@ -20,6 +21,7 @@ import numpy as np
 
 from ..spec.model import Spec
 from .linalg import cholesky
+from .tasks import Spring
 
 
 @dataclass
@@ -47,6 +49,11 @@ def _inverse_diagonal(M: ca.SX) -> ca.SX:
     return ca.sum1(Y * Y).T
 
 
+def _side_potential(k: float, m: float, p: ca.SX) -> ca.SX:
+    """v(p) = integral of k min(s, m) ds: 1/2 k p^2 in the layer, k m p - 1/2 k m^2 past the limit [J]."""
+    return ca.if_else(p <= m, 0.5 * k * p * p, k * m * p - 0.5 * k * m * m)
+
+
 def barrier(spec: Spec, M: ca.SX, q: ca.SX, dq: ca.SX, dt: ca.SX) -> BarrierTerms:
     n, b = q.shape[0], spec.limits.barrier
     joints = [j for j in range(n) if (np.isfinite(b.lower[j]) or np.isfinite(b.upper[j]))
@@ -62,13 +69,13 @@ def barrier(spec: Spec, M: ca.SX, q: ca.SX, dq: ca.SX, dt: ca.SX) -> BarrierTerm
         p_lo = ca.fmax(0.0, m - (q[j] - float(b.lower[j]))) if np.isfinite(b.lower[j]) else ca.SX(0.0)
         p_hi = ca.fmax(0.0, m - (float(b.upper[j]) - q[j])) if np.isfinite(b.upper[j]) else ca.SX(0.0)
         inside = ca.logic_or(p_lo > 0, p_hi > 0)
-        V += 0.5 * k * (p_lo * p_lo + p_hi * p_hi)
+        V += _side_potential(k, m, p_lo) + _side_potential(k, m, p_hi)
         d_used = ca.SX(d)
         if mobility is not None and d > 0:
             ratio = dt * d * mobility[j]
             d_used = ca.if_else(ratio > spec.damping_limit, spec.damping_limit / ratio * d, d)
         damp = ca.if_else(inside, d_used, 0.0)
-        tau[j] = k * (p_lo - p_hi) - damp * dq[j]
+        tau[j] = k * (ca.fmin(p_lo, m) - ca.fmin(p_hi, m)) - damp * dq[j]
         P += damp * dq[j] * dq[j]
         active += ca.if_else(inside, 1.0, 0.0)
     return BarrierTerms(tau, V, P, active)
@@ -109,19 +116,58 @@ def initial_command(spec: Spec, g0: ca.SX) -> ca.SX:
 @dataclass
 class ClipAccount:
     E: ca.SX  # tank energy after paying / storing the clipping's work [J]
-    energy: ca.SX  # dt dq^T (tau - tau_law) [J]
-    unaccounted: ca.SX  # what the tank could not pay above E_min [J]
+    energy: ca.SX  # w = dt dq^T (tau - tau_law) [J]
+    used: ca.SX  # the part of w paid by the sample's dissipation [J]
+    shortfall: ca.SX  # the part of w neither the dissipation nor the tank could pay [J]
     discarded: ca.SX  # what the clipping took out beyond E_max (dissipated) [J]
 
 
-def account(spec: Spec, E: ca.SX | None, dq: ca.SX, tau: ca.SX, tau_law: ca.SX, dt: ca.SX) -> ClipAccount:
-    """The tank pays the clipping's booked work (E None: no tank, nothing can pay)."""
-    draw = dt * ca.dot(dq, tau - tau_law)
+def account(spec: Spec, E: ca.SX | None, dq: ca.SX, tau: ca.SX, tau_law: ca.SX, dt: ca.SX,
+            dissipation: ca.SX, E_min: ca.SX | None = None, E_max: ca.SX | None = None) -> ClipAccount:
+    """Who pays the clipping's booked work w (control-step.md, "Who pays the clipping"):
+    w > 0 first from the sample's intended dissipation [J], then the tank above E_min; w < 0
+    is stored up to E_max. E None (classical): nothing pays, the whole w > 0 is short."""
+    w = dt * ca.dot(dq, tau - tau_law)
     if E is None:
-        return ClipAccount(ca.SX(0.0), draw, ca.fmax(draw, 0.0), ca.fmax(-draw, 0.0))
-    tank = spec.tank
-    paid = ca.fmin(draw, ca.fmax(E - tank.E_min, 0.0))
-    stored = ca.fmin(-draw, ca.fmax(tank.E_max - E, 0.0))
-    pos = draw > 0
-    return ClipAccount(ca.if_else(pos, E - paid, E + stored), draw,
-                       ca.if_else(pos, draw - paid, 0.0), ca.if_else(pos, 0.0, -draw - stored))
+        return ClipAccount(ca.SX(0.0), w, ca.SX(0.0), ca.fmax(w, 0.0), ca.fmax(-w, 0.0))
+    pos = w > 0
+    used = ca.if_else(pos, ca.fmin(w, ca.fmax(dissipation, 0.0)), 0.0)
+    paid = ca.if_else(pos, ca.fmin(w - used, ca.fmax(E - E_min, 0.0)), 0.0)
+    stored = ca.if_else(pos, 0.0, ca.fmin(-w, ca.fmax(E_max - E, 0.0)))
+    return ClipAccount(E - paid + stored, w, used, ca.if_else(pos, w - used - paid, 0.0),
+                       ca.if_else(pos, 0.0, -w - stored))
+
+
+SOFTEST = 1e-9  # softening floor, relative to the requested spring: formulas stay finite (k = 0 is 0/0)
+
+
+@dataclass
+class Softening:
+    springs: list  # the springs after softening (Spring)
+    factors: list  # lambda_i per task (1: unchanged)
+    released: ca.SX  # energy the springs released to pay [J]
+    rest: ca.SX  # what they could not pay [J]
+
+
+def soften(springs: list, V: list, shortfall: ca.SX, stiffness: list, requested_stiffness: list) -> Softening:
+    """Pay `shortfall` [J] by scaling springs, lowest priority first (control-step.md,
+    "Who pays the clipping"): K and the saturation bound scaled together scale the potential
+    exactly, V(lambda k, lambda bound) = lambda V, so task i releases (1 - lambda_i) V_i.
+    lambda_i >= min(1, SOFTEST kr_i / ku_i) with k the mean stiffness of the spring in use
+    and of the requested one: never below SOFTEST of the requested spring. No shortfall:
+    lambda = 1 exactly, the springs unchanged bit for bit."""
+    out, rest, released = list(springs), ca.fmax(shortfall, 0.0), ca.SX(0.0)
+    factors = [ca.SX(1.0)] * len(springs)
+    for i in reversed(range(len(springs))):
+        Vi = V[i]
+        has = Vi > 0
+        take = ca.fmin(rest, ca.fmax(Vi, 0.0))
+        floor = ca.fmin(1.0, SOFTEST * requested_stiffness[i] / stiffness[i])
+        lam = ca.if_else(has, ca.fmax(1.0 - take / ca.if_else(has, Vi, 1.0), floor), 1.0)
+        s = springs[i]
+        out[i] = Spring(lam * s.K, None if s.bound is None else lam * s.bound)
+        factors[i] = lam
+        gave = ca.if_else(has, (1.0 - lam) * Vi, 0.0)
+        released += gave
+        rest = ca.fmax(rest - gave, 0.0)
+    return Softening(out, factors, released, rest)

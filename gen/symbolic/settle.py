@@ -88,15 +88,21 @@ class Settler:
         return sum((elastic(t, self.x[i], desired_slice(t, xd, self.offs[i]), springs[i])[1]
                     for i, t in enumerate(tasks)), self.barrier_V)
 
-    def settle(self, springs_prev: list, E_min: ca.SX) -> Settlement:
-        """r = tau_k^T q - U(q) + V(x; xd_k) - settle_base, paid by the tank down to E_min
-        (springs_prev: the springs call k used)."""
+    def settle(self, springs_prev: list, E_min: ca.SX, E_max: ca.SX) -> Settlement:
+        """r = tau_k^T q - U(q) + V(x; xd_k) - settle_base, paid by the tank down to E_min; a
+        refund (r < 0) lifts E at most to max(E, E_max), the rest is discarded (springs_prev:
+        the springs the state holds)."""
         E = self.state[0]
         r = ca.dot(self._part("tau_prev"), self.q) - self.U + self.springs(self._part("xd_prev"), springs_prev) \
             - self._part("settle_base")
         r = ca.if_else(self._part("settle_ready") == 1.0, r, 0.0)
-        paid = ca.if_else(r <= 0.0, r, ca.fmin(r, ca.fmax(E - E_min, 0.0)))
-        return Settlement(E - paid, paid, r - paid)
+        refund = ca.fmax(ca.fmin(-r, ca.fmax(E, E_max) - E), 0.0)
+        paid = ca.if_else(r <= 0.0, -refund, ca.fmin(r, ca.fmax(E - E_min, 0.0)))
+        return Settlement(E - paid, paid, ca.fmax(r - paid, 0.0))
+
+    def dissipation(self) -> ca.SX:
+        """Delta_k, the dissipation the previous call meant for the sample just settled [J]."""
+        return ca.if_else(self._part("settle_ready") == 1.0, self._part("settle_dissipation"), 0.0)
 
     def law_state(self, E: ca.SX) -> ca.SX:
         """The law's state slots with the settled tank energy."""
@@ -104,15 +110,17 @@ class Settler:
 
     def record(self, tau: ca.SX, xd: ca.SX, springs: list, booked: ca.SX, dissipation: ca.SX,
                hat_change: ca.SX, ready: ca.SX, unaccounted=0.0) -> ca.SX:
-        """settle_ready, settle_base, tau_prev, xd_prev for the next call; tau is the commanded
+        """settle_ready, settle_base, settle_dissipation, tau_prev, xd_prev for the next call; tau is the commanded
         torque (after the limits), xd the shaped set-point and springs the springs this call
         used, `unaccounted` what this call already reported [J]."""
         base = ca.dot(tau, self.q) - self.U + self.springs(xd, springs) - hat_change - booked - dissipation \
             + unaccounted
-        return ca.vertcat(ready, base, tau, xd)
+        return ca.vertcat(ready, base, dissipation, tau, xd)
 
 
-def hat_change(spec: Spec, xhat: list, xhat_next: list, yd: list, springs: list) -> ca.SX:
-    """Previous law: sum_{i>=2} V_i(x_hat_i+; xd_i) - V_i(x_hat_i; xd_i) [J], exact at this call."""
-    return sum((elastic(t, xn, d, s)[1] - elastic(t, xh, d, s)[1]
-                for t, xh, xn, d, s in zip(spec.tasks[1:], xhat, xhat_next, yd[1:], springs[1:])), ca.SX(0.0))
+def hat_change(spec: Spec, xhat: list, xhat_next: list, yd: list, springs: list, springs_next: list) -> ca.SX:
+    """Previous law: sum_{i>=2} V_i(x_hat_i+; xd_i; springs_next) - V_i(x_hat_i; xd_i; springs) [J],
+    exact at this call (springs_next: what the state keeps, softened where the springs paid)."""
+    return sum((elastic(t, xn, d, sn)[1] - elastic(t, xh, d, s)[1]
+                for t, xh, xn, d, s, sn in zip(spec.tasks[1:], xhat, xhat_next, yd[1:], springs[1:],
+                                                springs_next[1:])), ca.SX(0.0))

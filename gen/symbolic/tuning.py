@@ -61,30 +61,41 @@ class StiffnessChange:
 
 def stiffness_change(tasks, points, yd, used: list[Spring], requested: list[Spring],
                      E: ca.SX, E_min: ca.SX, E_max: ca.SX) -> StiffnessChange:
-    """Move the springs from `used` toward `requested` as far as the tank pays.
+    """Move each task's spring from `used` toward `requested` as far as the tank pays.
 
-    cost(l) = sum_i V_i(y_i; blend l) - V_i(y_i; used) at the spring points y_i is concave
-    in l (linear for unsaturated springs), so its tangent at 0 bounds it from above. l = 1 if
-    cost(1) <= E - E_min; else l = (E - E_min) / cost'(0): affordable by concavity, exact for
-    unsaturated springs, and the rest of the change carries over to later samples. The tank
-    pays cost(l), evaluated. Energy a change releases (cost < 0) is stored up to E_max.
+    Per task, cost_i(l) = V_i(y_i; blend l) - V_i(y_i; used) at the spring point y_i is
+    concave in l (linear for unsaturated springs), so its tangent at 0 bounds it from above.
+    Releases first: a task with cost_i(1) <= 0 changes fully and its release joins the
+    budget. Raises then in priority order from what is left: l_i = 1 if cost_i(1) <= avail,
+    else avail / cost_i'(0) (affordable by concavity); the tank pays sum_i cost_i(l_i),
+    evaluated, and stores a net release up to E_max. blend = min_i l_i.
     """
-    def V(springs):
-        return sum((elastic(t, y, d, s)[1] for t, y, d, s in zip(tasks, points, yd, springs)), ca.SX(0.0))
+    def V(t, y, d, s):
+        return elastic(t, y, d, s)[1]
 
-    V0 = V(used)
-    avail = ca.fmax(E - E_min, 0.0)
-    full = V(requested) - V0 <= avail
-    slope = sum((potential_slope(t, y, d, u, r.K - u.K, None if u.bound is None else r.bound - u.bound)
-                 for t, y, d, u, r in zip(tasks, points, yd, used, requested)), ca.SX(0.0))
-    part = slope > avail  # else cost(1) <= cost'(0) <= avail: only rounding made `full` false
-    lam = ca.if_else(full, 1.0, ca.if_else(part, avail / ca.if_else(part, slope, 1.0), 1.0))
-    springs = [_blend(u, r, lam) for u, r in zip(used, requested)]
-    paid = V(springs) - V0
+    V0 = [V(t, y, d, u) for t, y, d, u in zip(tasks, points, yd, used)]
+    full = [V(t, y, d, r) - v0 for t, y, d, r, v0 in zip(tasks, points, yd, requested, V0)]  # cost_i(1)
+    releases = [c <= 0 for c in full]
+    avail = ca.fmax(E - E_min, 0.0) - sum((ca.if_else(rel, c, 0.0) for rel, c in zip(releases, full)), ca.SX(0.0))
+    lams, springs, paid = [], [], ca.SX(0.0)
+    for t, y, d, u, r, c1, rel, v0 in zip(tasks, points, yd, used, requested, full, releases, V0):
+        slope = potential_slope(t, y, d, u, r.K - u.K, None if u.bound is None else r.bound - u.bound)
+        part = ca.logic_and(c1 > avail, slope > avail)  # else cost(1) <= cost'(0) <= avail: rounding only
+        lam = ca.if_else(ca.logic_or(rel, c1 <= avail), 1.0,
+                         ca.if_else(part, ca.fmax(avail, 0.0) / ca.if_else(part, slope, 1.0), 1.0))
+        s = _blend(u, r, lam)
+        cost = V(t, y, d, s) - v0
+        avail = ca.if_else(rel, avail, avail - cost)
+        lams.append(lam)
+        springs.append(s)
+        paid += cost
     E_new = E - paid
     E_new = ca.if_else(paid < 0, ca.fmin(E_new, ca.fmax(E, E_max)), E_new)  # store up to E_max
     E_new = ca.if_else(E >= E_min, ca.fmax(E_new, E_min), E_new)  # rounding only
-    return StiffnessChange(springs, lam, E_new)
+    blend = lams[0]
+    for lam in lams[1:]:
+        blend = ca.fmin(blend, lam)
+    return StiffnessChange(springs, blend, E_new)
 
 
 def shaped_setpoint(t: Task, xs: ca.SX, xd: ca.SX, dt: ca.SX, rate: ca.SX, tc: ca.SX) -> ca.SX:

@@ -110,7 +110,7 @@ class NumericController:
             parts += [a for t in self.tasks for a in pm.to_state(t)]
         parts += [tk.to_flat(t, v) for t, v in zip(self.tasks, self.kin.values(q0))]  # shaped set-points
         if self.settler is not None:  # nothing to settle before the first call
-            parts.append(np.zeros(2 + self.nq + self.nxd))
+            parts.append(np.zeros(3 + self.nq + self.nxd))
         if self.limits is not None and self.limits.torque_rate is not None:  # at rest at q0, holding gravity
             parts.append(limits.initial_command(self.limits, self.kin.evaluate(q0, np.zeros(self.nq)).g))
         state = np.concatenate(parts)
@@ -167,7 +167,7 @@ class NumericController:
         if settling:  # settle the previous sample first: the law starts from the settled E
             paid = self.settler.settle(used, E, state[self._at("settle_ready")], state[self._at("settle_base")],
                                        self._part(state, "tau_prev"), self.unpack_xd(self._part(state, "xd_prev")),
-                                       q, snap.x, tune.tank.E_min)
+                                       q, snap.x, tune.tank.E_min, tune.tank.E_max)
             E = paid.E
         blend, in_use = 1.0, tune.tasks
         if paying:  # the springs move toward the requested ones as far as the tank pays
@@ -176,6 +176,17 @@ class NumericController:
                 points = points[:1] + list(self.unpack_xhat(state))
             change = pm.stiffness_change(used, tune.tasks, points, xs, E, tune.tank)
             in_use, blend, E = change.tasks, change.blend, change.E
+        unsettled = 0.0
+        if settling:  # the settled sample's shortfall beyond the dissipation it meant: the springs pay it now
+            short = 0.0
+            if state[self._at("settle_ready")] == 1.0:
+                short = max(paid.unsettled - float(state[self._at("settle_dissipation")]), 0.0)
+            points = list(snap.x)
+            if self.method == "previous":
+                points = points[:1] + list(self.unpack_xhat(state))
+            V_now = [tk.elastic(t, y, d)[1] for t, y, d in zip(in_use, points, xs)]
+            in_use, _, rest = limits.soften(in_use, V_now, short, tune.tasks)
+            unsettled = paid.unsettled - (short - rest)  # S_k+1 - S_k - W_ext,k = -Delta_k + unsettled
         scales = damping.damping_scales(in_use, snap.J, snap.M, dt, tune.damping_limit)
         sample = laws.Sample(damping.with_damping(in_use, scales), snap, hier, xs, dq, dt, sigma)
         if method == "classical":
@@ -193,31 +204,37 @@ class NumericController:
                 next_state[slot.offset:slot.offset + slot.size] = tk.to_flat(t, xh)
         else:
             raise ValueError(f"method: {method!r} is not one of classical, previous, proposed")
+        for t, v in zip(self.tasks, xs):
+            self._part(next_state, f"setpoint_{t.name}")[:] = tk.to_flat(t, v)
+        diag = self._diag(sample, law, E_diag, rho, scales, in_use, blend, xs_flat)
+        tau, tau_law, kept, short = law.tau, None, dt * law.dissipation, 0.0
+        if self.limits is not None:  # barrier on top of the law, then the command limits
+            tau, tau_law, extra, short, tail = self._limit(q, dq, dt, snap.M, law.tau, state, next_state,
+                                                           method != "classical", tune.tank, kept)
+            kept += extra
+            diag[0] += tail[0]  # S gains V_barrier
+            diag[-len(tail):] = tail
+        unaccounted, kept_springs = short, in_use
+        if paying and self.limits is not None:  # the springs pay what the dissipation and the tank could not
+            kept_springs, _, unaccounted = limits.soften(in_use, law.V, short, tune.tasks)
+        if self.limits is not None:
+            diag[-1] = unaccounted
         if paying:
-            for t in in_use:
+            for t in kept_springs:
                 vals = pm.to_state(t)
                 self._part(next_state, f"K_used_{t.name}")[:] = vals[0]
                 if t.saturation is not None:
                     self._part(next_state, f"saturation_used_{t.name}")[:] = vals[1]
-        for t, v in zip(self.tasks, xs):
-            self._part(next_state, f"setpoint_{t.name}")[:] = tk.to_flat(t, v)
-        diag = self._diag(sample, law, E_diag, rho, scales, in_use, blend, xs_flat)
-        tau, tau_law, kept, unaccounted = law.tau, None, dt * law.dissipation, 0.0
-        if self.limits is not None:  # barrier on top of the law, then the command limits
-            tau, tau_law, extra, unaccounted, tail = self._limit(q, dq, dt, snap.M, law.tau, state, next_state,
-                                                                 method != "classical")
-            kept += extra
-            diag[0] += tail[0]  # S gains V_barrier
-            diag[-len(tail):] = tail
         if settling:
-            self._record(next_state, sample, law, tau, kept, unaccounted, E, q, xs_flat, state, in_use)
+            self._record(next_state, sample, law, tau, kept, unaccounted, E, q, xs_flat, state, in_use,
+                         kept_springs)
             at = self._dslot["settled"]
-            diag[at:at + 3] = paid.settled, paid.unsettled, kept
+            diag[at:at + 3] = paid.settled, unsettled, kept
         return StepDetails(tau, next_state, diag, sample, law, tau_law)
-    def _limit(self, q, dq, dt, M, tau, state, next_state, tank: bool):
-        """Barrier, torque and rate limits; the tank pays the clipping's work (next_state[0]).
-        Returns tau, tau_law, the energy they dissipate this sample [J], the unaccounted
-        energy [J] and the limits' diag entries."""
+    def _limit(self, q, dq, dt, M, tau, state, next_state, tank: bool, tuned_tank, dissipation: float):
+        """Barrier, torque and rate limits; the clipping's work paid by the sample's
+        dissipation [J] and the tank (next_state[0]). Returns tau, tau_law, the change of the
+        sample's dissipation [J], the shortfall [J] and the limits' diag entries."""
         lim, V_b, P_b, active = self.limits, 0.0, 0.0, 0
         tau_law = tau
         if lim.barrier is not None:
@@ -225,13 +242,14 @@ class NumericController:
             tau_law, V_b, P_b, active = tau + b.tau, b.V, b.dissipation, b.active
         last = self._part(state, "tau_command") if lim.torque_rate is not None else None
         cmd = limits.command(lim, tau_law, last, dt)
-        acc = limits.account(self.spec.tank if tank else None, float(next_state[0]), dq, cmd.tau, tau_law, dt)
+        acc = limits.account(tuned_tank if tank else None, float(next_state[0]), dq, cmd.tau, tau_law, dt,
+                             dissipation + dt * P_b)
         if tank:
             next_state[0] = acc.E
         if last is not None:
             self._part(next_state, "tau_command")[:] = cmd.tau
-        tail = (V_b, active, cmd.saturated, cmd.rate_limited, acc.energy, acc.unaccounted)
-        return cmd.tau, tau_law, dt * P_b + acc.discarded, acc.unaccounted, tail
+        tail = (V_b, active, cmd.saturated, cmd.rate_limited, acc.energy, acc.short)
+        return cmd.tau, tau_law, dt * P_b + acc.discarded - acc.used, acc.short, tail
 
     def _at(self, name: str) -> int:
         return self._slot[name].offset
@@ -241,15 +259,16 @@ class NumericController:
         return vec[sl.offset:sl.offset + sl.size]
 
     def _record(self, next_state, s: laws.Sample, law: laws.LawResult, tau, kept: float, unaccounted: float,
-                E: float, q, xd, state, in_use) -> None:
+                E: float, q, xd, state, in_use, kept_springs) -> None:
         """What the next call needs to settle this sample (state slots settle_*, tau_prev, xd_prev)."""
         ceded_previous = self.method == "previous" and s.sigma == 0.0  # state held: not settled
         hats = 0.0
         if self.method == "previous" and not ceded_previous:
-            hats = settle.hat_change(in_use, self.unpack_xhat(state), law.xhat_next, s.xd)
+            hats = settle.hat_change(in_use, self.unpack_xhat(state), law.xhat_next, s.xd, kept_springs)
         base = self.settler.base(in_use, tau, q, s.snap.x, s.xd, next_state[0] - E, kept, hats, unaccounted)
         next_state[self._at("settle_ready")] = 0.0 if ceded_previous else 1.0
         next_state[self._at("settle_base")] = base
+        next_state[self._at("settle_dissipation")] = kept
         self._part(next_state, "tau_prev")[:] = tau  # the commanded torque: its work is what is settled
         self._part(next_state, "xd_prev")[:] = xd
 

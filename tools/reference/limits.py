@@ -1,10 +1,11 @@
 """Limits inside the step, numerically (tools/docs/control-step.md, "Limits").
 
 Written from the contract, independently of tankctl.symbolic: the joint-limit barrier
-(V = 1/2 k p^2 with p the penetration of the layer of width `margin` inside a limit, its
-force -dV/dq and damping inside the layer, limited against the joint's mobility (M^-1)_jj
-like any sampled damper), the torque and rate clip of the command, and the tank's account
-of the clipping's work. Units: q [rad], tau [Nm], E [J], P [W], dt [s].
+(force k min(p, m) with p the penetration of the layer of width m = `margin` inside a
+limit, so bounded past the limit, its potential, and damping inside the layer and beyond,
+limited against the joint's mobility (M^-1)_jj like any sampled damper), the torque and
+rate clip of the command, and who pays the clipping's work: the sample's dissipation, the
+tank, then the springs, softened lowest priority first. Units: q [rad], tau [Nm], E [J], P [W], dt [s].
 """
 
 from __future__ import annotations
@@ -33,10 +34,16 @@ def _penetrations(lim: Limits, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return p_lo, p_hi
 
 
+def _side(k: np.ndarray, m: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """Per joint, the integral of k min(s, m) ds from 0 to p [J]."""
+    return np.where(p <= m, 0.5 * k * p ** 2, k * m * (p - 0.5 * m))
+
+
 def barrier_potential(lim: Limits, q: np.ndarray) -> float:
     """V_barrier(q) [J]."""
+    b = lim.barrier
     p_lo, p_hi = _penetrations(lim, q)
-    return float(0.5 * np.sum(lim.barrier.stiffness * (p_lo ** 2 + p_hi ** 2)))
+    return float(np.sum(_side(b.stiffness, b.margin, p_lo) + _side(b.stiffness, b.margin, p_hi)))
 
 
 def barrier(lim: Limits, q: np.ndarray, dq: np.ndarray, M: np.ndarray, dt: float,
@@ -49,7 +56,7 @@ def barrier(lim: Limits, q: np.ndarray, dq: np.ndarray, M: np.ndarray, dt: float
         ratio = dt * d * np.diag(np.linalg.inv(M))
         d = np.where(ratio > damping_limit, damping_limit / np.where(ratio > 0, ratio, 1.0) * d, d)
     d = np.where(inside, d, 0.0)
-    tau = b.stiffness * (p_lo - p_hi) - d * dq
+    tau = b.stiffness * (np.minimum(p_lo, b.margin) - np.minimum(p_hi, b.margin)) - d * dq
     return BarrierResult(tau, barrier_potential(lim, q), float(np.sum(d * dq * dq)), int(np.sum(inside)))
 
 
@@ -82,19 +89,49 @@ def initial_command(lim: Limits, g0: np.ndarray) -> np.ndarray:
 @dataclass(frozen=True)
 class Account:
     E: float  # tank energy after the clipping's work [J]
-    energy: float  # dt dq^T (tau - tau_law) [J]
-    unaccounted: float  # the tank could not pay it above E_min [J]
+    energy: float  # w = dt dq^T (tau - tau_law) [J]
+    used: float  # part of w the sample's dissipation paid [J]
+    short: float  # part of w neither the dissipation nor the tank paid [J]
     discarded: float  # taken out beyond E_max: dissipated [J]
 
 
 def account(tank: Tank | None, E: float, dq: np.ndarray, tau: np.ndarray, tau_law: np.ndarray,
-            dt: float) -> Account:
-    """Draw the clipping's booked work from the tank; store what it takes out, up to E_max."""
+            dt: float, dissipation: float = 0.0) -> Account:
+    """Pay the clipping's booked work w > 0 from the sample's dissipation [J], then the tank
+    above E_min; store w < 0 up to E_max. No tank (classical): all of w > 0 is short."""
     w = dt * float(dq @ (tau - tau_law))
-    if tank is None:  # classical: no tank to pay
-        return Account(E, w, max(w, 0.0), max(-w, 0.0))
+    if tank is None:
+        return Account(E, w, 0.0, max(w, 0.0), max(-w, 0.0))
     if w > 0.0:
-        paid = min(w, max(E - tank.E_min, 0.0))
-        return Account(E - paid, w, w - paid, 0.0)
+        used = min(w, max(dissipation, 0.0))
+        paid = min(w - used, max(E - tank.E_min, 0.0))
+        return Account(E - paid, w, used, w - used - paid, 0.0)
     stored = min(-w, max(tank.E_max - E, 0.0))
-    return Account(E + stored, w, 0.0, -w - stored)
+    return Account(E + stored, w, 0.0, 0.0, -w - stored)
+
+
+FLOOR = 1e-9  # no spring is softened below this fraction of the requested one (formulas stay finite)
+
+
+def _mean_k(t) -> float:
+    return float(t.K[0, 0]) if t.type == "orientation" else float(np.trace(t.K)) / t.K.shape[0]
+
+
+def soften(tasks: tuple, potentials, short: float, requested: tuple) -> tuple[tuple, float, float]:
+    """Pay `short` [J] by scaling springs from the lowest priority up: K and the saturation
+    bound scaled by f scale the potential by f (f >= FLOOR k_requested / k_in_use, in mean
+    stiffness). Returns the tasks with the softened springs, the energy released [J] and
+    what they could not pay [J]."""
+    import dataclasses
+
+    out, rest, released = list(tasks), max(short, 0.0), 0.0
+    for i in range(len(tasks) - 1, -1, -1):
+        V = float(potentials[i])
+        if V <= 0.0 or rest <= 0.0:
+            continue
+        f = max(1.0 - min(rest, V) / V, min(1.0, FLOOR * _mean_k(requested[i]) / _mean_k(tasks[i])))
+        t = tasks[i]
+        out[i] = dataclasses.replace(t, K=f * t.K, saturation=None if t.saturation is None else f * t.saturation)
+        released += (1.0 - f) * V
+        rest = max(rest - (1.0 - f) * V, 0.0)
+    return tuple(out), released, rest

@@ -126,27 +126,36 @@ class Change:
 
 def stiffness_change(used: tuple[Task, ...], requested: tuple[Task, ...], points, xd, E: float,
                      tank: Tank) -> Change:
-    """Blend l in [0, 1] toward the requested springs that the tank pays above E_min: all of
-    it if it can, else the tangent step avail / cost'(0) (cost is concave in l)."""
-    def potential(ts):
-        return sum(tk.elastic(t, y, d)[1] for t, y, d in zip(ts, points, xd))
+    """Each task's spring toward the requested one, paid by the tank above E_min: changes
+    that release energy at this error go through whatever the tank holds and add their
+    release to the budget; raises then take, task 1 first, all of their change if the rest of
+    the budget pays it, else the tangent step budget / cost'(0) (cost is concave in l)."""
+    def V(t, y, d):
+        return tk.elastic(t, y, d)[1]
 
-    V0 = potential(used)
-    avail = max(E - tank.E_min, 0.0)
-    lam = 1.0
-    if potential(requested) - V0 > avail:
-        slope = sum(tk.potential_slope(u, y, d, r.K - u.K, (r.saturation or 0.0) - (u.saturation or 0.0))
-                    for u, r, y, d in zip(used, requested, points, xd))
-        if slope > avail:
-            lam = avail / slope
-    springs = tuple(_mix(u, r, lam) for u, r in zip(used, requested))
-    paid = potential(springs) - V0
+    V0 = [V(u, y, d) for u, y, d in zip(used, points, xd)]
+    full = [V(r, y, d) - v for r, y, d, v in zip(requested, points, xd, V0)]
+    avail = max(E - tank.E_min, 0.0) - sum(c for c in full if c <= 0.0)
+    springs, lams, paid = [], [], 0.0
+    for u, r, y, d, v, c in zip(used, requested, points, xd, V0, full):
+        lam = 1.0
+        if c > 0.0 and c > avail:
+            slope = tk.potential_slope(u, y, d, r.K - u.K, (r.saturation or 0.0) - (u.saturation or 0.0))
+            if slope > avail:
+                lam = max(avail, 0.0) / slope
+        s = _mix(u, r, lam)
+        cost = V(s, y, d) - v
+        if c > 0.0:
+            avail -= cost
+        springs.append(s)
+        lams.append(lam)
+        paid += cost
     E_new = E - paid
     if paid < 0:  # released energy is stored up to E_max, the rest discarded
         E_new = min(E_new, max(E, tank.E_max))
     if E >= tank.E_min:
         E_new = max(E_new, tank.E_min)
-    return Change(springs, lam, E_new)
+    return Change(tuple(springs), min(lams), E_new)
 
 
 def mean_stiffness(t: Task) -> float:

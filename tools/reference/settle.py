@@ -45,14 +45,14 @@ class Settler:
         return sum(tk.elastic(t, xi, di)[1] for t, xi, di in list(zip(tasks, x, xd))[: self.true_x_tasks])
 
     def settle(self, tasks: tuple, E_booked: float, ready: float, base: float, tau_prev: np.ndarray,
-               xd_prev: tuple, q: np.ndarray, x: tuple, E_min: float) -> Settlement:
+               xd_prev: tuple, q: np.ndarray, x: tuple, E_min: float, E_max: float) -> Settlement:
         """Settle the previous sample: r = tau_k^T q - U(q) + V(x; xd_k) - base_k (tasks: the
         springs call k used)."""
         if ready != 1.0:
             return Settlement(E_booked, 0.0, 0.0)
         r = float(tau_prev @ q) - self.potential(q) + self.spring_energy(tasks, x, xd_prev) \
             + self.barrier_potential(q) - base
-        return pay(r, E_booked, E_min)
+        return pay(r, E_booked, E_min, E_max)
 
     def base(self, tasks: tuple, tau: np.ndarray, q: np.ndarray, x: tuple, xd: tuple, booked: float,
              dissipation: float, hat_change: float, unaccounted: float = 0.0) -> float:
@@ -63,13 +63,18 @@ class Settler:
                 - hat_change - booked - dissipation + unaccounted)
 
 
-def pay(r: float, E: float, E_min: float) -> Settlement:
-    """The tank pays r (refunds -r) but never goes below E_min; the rest is unsettled."""
-    paid = r if r <= 0.0 else min(r, max(E - E_min, 0.0))
+def pay(r: float, E: float, E_min: float, E_max: float) -> Settlement:
+    """The tank pays r but never goes below E_min (the rest is unsettled); a refund -r
+    fills it at most to max(E, E_max), the rest is discarded."""
+    if r <= 0.0:
+        refund = max(min(-r, max(E, E_max) - E), 0.0)
+        return Settlement(E + refund, -refund, 0.0)
+    paid = min(r, max(E - E_min, 0.0))
     return Settlement(E - paid, paid, r - paid)
 
 
-def hat_change(tasks: tuple, xhat: tuple, xhat_next: tuple, xd: tuple) -> float:
-    """Previous law: sum_{i>=2} V_i(x_hat_i+; xd_i) - V_i(x_hat_i; xd_i), exact at this call [J]."""
-    return sum(tk.elastic(t, xn, d)[1] - tk.elastic(t, xh, d)[1]
-               for t, xh, xn, d in zip(tasks[1:], xhat, xhat_next, xd[1:]))
+def hat_change(tasks: tuple, xhat: tuple, xhat_next: tuple, xd: tuple, tasks_next: tuple) -> float:
+    """Previous law: sum_{i>=2} V_i(x_hat_i+; xd_i) - V_i(x_hat_i; xd_i), exact at this call [J]
+    (the first with the springs the state keeps, tasks_next: softened where they paid)."""
+    return sum(tk.elastic(tn, xn, d)[1] - tk.elastic(t, xh, d)[1]
+               for t, tn, xh, xn, d in zip(tasks[1:], tasks_next[1:], xhat, xhat_next, xd[1:]))
