@@ -89,7 +89,8 @@ class Settler:
                     for i, t in enumerate(tasks)), self.barrier_V)
 
     def settle(self, springs_prev: list, E_min: ca.SX, E_max: ca.SX) -> Settlement:
-        """r = tau_k^T q - U(q) + V(x; xd_k) - settle_base, paid by the tank down to E_min; a
+        """r = tau_k^T q - U(q) + V(x; xd_k) - settle_base: what exceeds the sample's intended
+        dissipation is paid by the tank down to E_min (unsettled: r less the tank's part); a
         refund (r < 0) lifts E at most to max(E, E_max), the rest is discarded (springs_prev:
         the springs the state holds)."""
         E = self.state[0]
@@ -97,7 +98,9 @@ class Settler:
             - self._part("settle_base")
         r = ca.if_else(self._part("settle_ready") == 1.0, r, 0.0)
         refund = ca.fmax(ca.fmin(-r, ca.fmax(E, E_max) - E), 0.0)
-        paid = ca.if_else(r <= 0.0, -refund, ca.fmin(r, ca.fmax(E - E_min, 0.0)))
+        # the sample's own intended dissipation covers r first: the tank pays only beyond it
+        covered = ca.fmin(ca.fmax(r, 0.0), self.dissipation())
+        paid = ca.if_else(r <= 0.0, -refund, ca.fmin(r - covered, ca.fmax(E - E_min, 0.0)))
         return Settlement(E - paid, paid, ca.fmax(r - paid, 0.0))
 
     def dissipation(self) -> ca.SX:

@@ -167,7 +167,8 @@ class NumericController:
         if settling:  # settle the previous sample first: the law starts from the settled E
             paid = self.settler.settle(used, E, state[self._at("settle_ready")], state[self._at("settle_base")],
                                        self._part(state, "tau_prev"), self.unpack_xd(self._part(state, "xd_prev")),
-                                       q, snap.x, tune.tank.E_min, tune.tank.E_max)
+                                       q, snap.x, tune.tank.E_min, tune.tank.E_max,
+                                       float(state[self._at("settle_dissipation")]))
             E = paid.E
         blend, in_use = 1.0, tune.tasks
         if paying:  # the springs move toward the requested ones as far as the tank pays

@@ -45,14 +45,15 @@ class Settler:
         return sum(tk.elastic(t, xi, di)[1] for t, xi, di in list(zip(tasks, x, xd))[: self.true_x_tasks])
 
     def settle(self, tasks: tuple, E_booked: float, ready: float, base: float, tau_prev: np.ndarray,
-               xd_prev: tuple, q: np.ndarray, x: tuple, E_min: float, E_max: float) -> Settlement:
+               xd_prev: tuple, q: np.ndarray, x: tuple, E_min: float, E_max: float,
+               dissipation: float = 0.0) -> Settlement:
         """Settle the previous sample: r = tau_k^T q - U(q) + V(x; xd_k) - base_k (tasks: the
         springs call k used)."""
         if ready != 1.0:
             return Settlement(E_booked, 0.0, 0.0)
         r = float(tau_prev @ q) - self.potential(q) + self.spring_energy(tasks, x, xd_prev) \
             + self.barrier_potential(q) - base
-        return pay(r, E_booked, E_min, E_max)
+        return pay(r, E_booked, E_min, E_max, dissipation)
 
     def base(self, tasks: tuple, tau: np.ndarray, q: np.ndarray, x: tuple, xd: tuple, booked: float,
              dissipation: float, hat_change: float, unaccounted: float = 0.0) -> float:
@@ -63,13 +64,14 @@ class Settler:
                 - hat_change - booked - dissipation + unaccounted)
 
 
-def pay(r: float, E: float, E_min: float, E_max: float) -> Settlement:
-    """The tank pays r but never goes below E_min (the rest is unsettled); a refund -r
-    fills it at most to max(E, E_max), the rest is discarded."""
+def pay(r: float, E: float, E_min: float, E_max: float, dissipation: float = 0.0) -> Settlement:
+    """The tank pays what r exceeds the sample's intended dissipation [J] by, never going
+    below E_min (r less the tank's part is unsettled); a refund -r fills it at most to
+    max(E, E_max), the rest is discarded."""
     if r <= 0.0:
         refund = max(min(-r, max(E, E_max) - E), 0.0)
         return Settlement(E + refund, -refund, 0.0)
-    paid = min(r, max(E - E_min, 0.0))
+    paid = min(r - min(r, max(dissipation, 0.0)), max(E - E_min, 0.0))
     return Settlement(E - paid, paid, r - paid)
 
 
