@@ -217,3 +217,28 @@ def test_barrier_force_is_the_potential_gradient():
         assert np.allclose(b.tau, -grad, atol=1e-6), (b.tau, -grad)
         inside += b.active
     assert inside > 20  # the layers are hit
+
+
+def test_check_linearises_with_the_barrier_inside_its_layer(bridge):
+    """tankctl check at a hold inside a barrier layer (joint 1 at 2.85 rad, 0.047 rad into the
+    0.1 rad layer of its 2.8973 rad limit, Franka's 1 Nm-per-sample rate limit): the
+    command is first brought to the hold's own torque (g + k p = 23.6 Nm on joint 1), so
+    the loop's Jacobian carries the barrier's spring: d(dq_1+)/dq_1 changes with the
+    barrier's stiffness as -dt k (M^-1)_11 does, instead of being clipped to the rate bound."""
+    from tankctl.tools import stability as sb
+    from tankctl.tools.reference.kinematics import Kinematics
+
+    q0 = list(paper().q0)
+    q0[0] = 2.85
+    blocks = {}
+    for k in (500.0, 1000.0):
+        barrier = {"margin": 0.1, "stiffness": [k, 500, 500, 500, 100, 100, 100]}
+        spec = with_limits(paper(), {"preset": "franka", "barrier": barrier}, q0=q0)
+        ctrl = compiled_controller(spec)
+        q = np.array(q0)
+        xd, state = sb._hold_inputs(spec, ctrl, q, None)
+        blocks[k] = sb._Loop(spec, ctrl, spec.sample_time_s).jacobian(q, xd, state)[spec.n, 0]
+    robot = robot_for(paper().robot)
+    Minv11 = np.linalg.inv(Kinematics(robot, paper().tasks).evaluate(np.array(q0), np.zeros(7)).M)[0, 0]
+    expected = -1e-3 * 500.0 * Minv11  # the extra 500 Nm/rad, held over one 1 ms sample
+    assert blocks[1000.0] - blocks[500.0] == pytest.approx(expected, rel=0.05)

@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from tankctl.spec.load import parse_spec, robot_for
-from tankctl.spec.model import Spec
+from tankctl.spec.model import Spec, state_layout
 
 # Central differences with these steps give the Jacobian to ~1e-9 on the paper's robots;
 # a radius within RADIUS_TOL of 1 counts as stable (neutral to this precision).
@@ -191,12 +191,29 @@ class _Loop:
         return A
 
 
-def _hold_inputs(ctrl, q: np.ndarray, E: float | None):
-    """xd = x(q) and the controller state of a hold at q (tank at E)."""
+HOLD_COMMAND_SAMPLES = 1000  # steps of a hold to let the rate-limited command reach its own torque
+
+
+def _hold_inputs(spec: Spec, ctrl, q: np.ndarray, E: float | None):
+    """xd = x(q) and the controller state of a hold at q (tank at E).
+
+    With a torque-rate limit the command starts at g(q) (init); inside a barrier layer the
+    hold's torque is g + k p, and a command held at g would clip every perturbation to the
+    rate bound, hiding the barrier's spring from the linearisation. So the command slot is
+    brought to the hold's own torque first (calls at dq = 0, only that slot carried over)."""
     xd = ctrl.task_values(q) if hasattr(ctrl, "task_values") else ctrl.desired_at_q(q)
     state = np.array(ctrl.init(q), dtype=float)
     if E is not None:
         state[0] = E
+    slot = {s.name: s for s in state_layout(spec)}.get("tau_command")
+    if slot is not None:
+        at = slice(slot.offset, slot.offset + slot.size)
+        dt = spec.sample_time_s
+        for _ in range(HOLD_COMMAND_SAMPLES):
+            tau, nxt, _ = ctrl.step(q, np.zeros(q.shape[0]), xd, dt, state)
+            if np.array_equal(nxt[at], state[at]):
+                break
+            state[at] = nxt[at]
     return xd, state
 
 
@@ -228,7 +245,7 @@ def _analyse(spec: Spec, A: np.ndarray, q: np.ndarray, label: str) -> ModeResult
 def radius(spec: Spec, ctrl, q: np.ndarray, E: float | None, dt: float | None = None) -> float:
     """Spectral radius of the hold at q (tank at E) with sample time dt (default the spec's)."""
     loop = _Loop(spec, ctrl, spec.sample_time_s if dt is None else dt)
-    xd, state = _hold_inputs(ctrl, q, E)
+    xd, state = _hold_inputs(spec, ctrl, q, E)
     return float(np.max(np.abs(np.linalg.eigvals(loop.jacobian(q, xd, state)))))
 
 
@@ -308,7 +325,7 @@ def check(spec: Spec, backend: str = "generated", along_scenario: bool = True, p
     for i, q in enumerate(qs):
         where = "q0" if i == 0 else f"end of scenario segment {i}"
         for label, E in _modes(spec):
-            xd, state = _hold_inputs(ctrl, q, E)
+            xd, state = _hold_inputs(spec, ctrl, q, E)
             A = loop.jacobian(q, xd, state)
             results.append(_analyse(spec, A, q, f"hold at {where}" + (f", {label}" if label else "")))
     worst = max(results, key=lambda m: m.spectral_radius)
@@ -340,7 +357,7 @@ def _hierarchy_at(spec: Spec, ctrl, q: np.ndarray) -> tuple[float, float]:
     """(rho, sigma) of one step of the hold at q (diag slots conditioning, hierarchy_valve)."""
     from tankctl.spec.model import diag_layout
 
-    xd, state = _hold_inputs(ctrl, q, None)
+    xd, state = _hold_inputs(spec, ctrl, q, None)
     _, _, diag = ctrl.step(q, np.zeros(spec.n), xd, spec.sample_time_s, state)
     at = {s.name: s.offset for s in diag_layout(spec)}
     return float(diag[at["conditioning"]]), float(diag[at["hierarchy_valve"]])
