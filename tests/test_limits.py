@@ -194,8 +194,9 @@ def test_barrier_keeps_the_joint_inside_its_limit(settle):
     # J at t = 33 ms; 3.2e-4 J at dt/2, 8.3e-5 J at dt/4): 3e-3 J.
     tol = 1e-9 if settle else 3e-3
     assert it.max_rise(mg) <= tol, f"S - W_ext - unaccounted rose by {it.max_rise(mg):.3g} J"
-    # Without the barrier the same run passes the limit: the test can fail.
-    assert near_limit(False, settle).run.q[:, 0].max() > upper + 0.1
+    # Without the barrier the same run passes the limit (by 0.09 rad settled: the joint spring,
+    # stepped 0.4 rad past it, softens once it has paid the clipping): the test can fail.
+    assert near_limit(False, settle).run.q[:, 0].max() > upper + 0.05
 
 
 def test_barrier_force_is_the_potential_gradient():
@@ -242,3 +243,41 @@ def test_check_linearises_with_the_barrier_inside_its_layer(bridge):
     Minv11 = np.linalg.inv(Kinematics(robot, paper().tasks).evaluate(np.array(q0), np.zeros(7)).M)[0, 0]
     expected = -1e-3 * 500.0 * Minv11  # the extra 500 Nm/rad, held over one 1 ms sample
     assert blocks[1000.0] - blocks[500.0] == pytest.approx(expected, rel=0.05)
+
+
+@pytest.mark.parametrize("method", ["previous", "proposed"])
+def test_command_fits_what_the_stores_hold(method, bridge):
+    """Tank at E_min and springs nearly spent (K_used at 1e-6 of the spec's): where the clipped
+    torque's work exceeds what the tank and the springs hold, the command is the box's torque
+    nearest tau_law along -dq that fits (or the box's corner); generated = numeric there too."""
+    spec = with_limits(paper(), ACTING, method)
+    gen, num = compiled_controller(spec), NumericController(spec)
+    slots = state_layout(spec)
+    rng = np.random.default_rng(22)
+    projected = worst = 0
+    for _ in range(60):
+        q = spec.q0 + rng.uniform(-0.4, 0.4, spec.n)
+        dq = rng.normal(0.0, 1.5, spec.n)
+        xd = num.desired_at_q(spec.q0 + rng.uniform(-0.3, 0.3, spec.n))
+        state = gen.init(spec.q0)
+        state[0] = spec.tank.E_min
+        for s in slots:
+            if s.name.startswith(("K_used_", "saturation_used_")):
+                state[s.offset:s.offset + s.size] *= 1e-6
+        state[slots[-1].offset:] += rng.normal(0.0, 3.0, spec.n)
+        a, b = gen.step(q, dq, xd, 1e-3, state), num.step(q, dq, xd, 1e-3, state)
+        for x, y in zip(a, b):
+            worst = max(worst, np.abs(x - y).max() / max(np.abs(y).max(), 1e-12))
+        d = num.details(q, dq, xd, 1e-3, state)
+        from tankctl.tools.reference import limits as rl
+        plain = rl.command(spec.limits, d.tau_law, state[slots[-1].offset:], 1e-3).tau
+        if not np.array_equal(plain, d.tau):
+            projected += 1
+            budget = max(d.law.E_next - spec.tank.E_min, 0.0) + sum(max(v, 0.0) for v in d.law.V)
+            w = 1e-3 * float(dq @ (d.tau - d.tau_law))
+            lo, hi = rl.command_box(spec.limits, state[slots[-1].offset:], 1e-3, spec.n)
+            corner = np.where(dq > 0, lo, np.where(dq < 0, hi, np.clip(d.tau_law, lo, hi)))
+            assert w <= budget + 1e-9 or np.allclose(d.tau, corner), (w, budget)
+            assert np.all(d.tau >= lo - 1e-12) and np.all(d.tau <= hi + 1e-12)
+    assert worst <= RTOL, f"generated vs numeric: {worst:.3g} relative"
+    assert projected >= 10, projected

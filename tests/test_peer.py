@@ -9,6 +9,10 @@ betas, tank bounds, shaping; springs in use that differ from the requested ones,
 and near E_min, so that stiffness changes are partial). Tolerance 1e-9 relative to the
 largest entry of each vector: the two evaluate the same formulas in a different order, so
 they differ by rounding only (measured ~1e-13); a wrong branch or term is O(1).
+Cases built so that the new accounting acts (control-step.md, "Limits" and "Stiffness in
+use"): a clipping the springs pay by softening (and, where they are spent, the command fitted
+to what is left and the rest unaccounted), a settlement shortfall the springs pay before the
+law, and per-task stiffness changes where a release pays raises at an empty tank.
 Also checked: the peer never allocates on the heap inside the step (it counts and
 reports), and it refuses a bad parameter vector like the generated C (status, fallback
 torque, state untouched). The peer is compiled once per environment (~3-6 min, ~4 GB
@@ -161,6 +165,42 @@ def test_peer_equals_generated_settled(spec_key, method, bridge, peer):
     assert worst < RTOL, f"{spec_key}/{method}: worst relative error {worst:.3g}"
 
 
+@pytest.mark.parametrize("method", ["previous", "proposed"])
+def test_peer_equals_generated_when_the_springs_pay_a_settlement(method, bridge, peer):
+    """control-step.md, "When the tank cannot pay": the previous call ran at a q 0.02 rad
+    away from the one its torque reached (a sample the model did not predict), the tank is at
+    E_min, so the settlement's shortfall exceeds the sample's dissipation (settle_dissipation)
+    and the springs the law is about to use soften to pay the excess, lowest priority first,
+    before the law. Same step as generated; the law's springs (diag stiffness_*) are softer
+    than the state's in many samples, and the state keeps them."""
+    from tankctl.spec.load import parse_spec
+
+    raw = load_spec(SPECS["panda_paper"]).with_method(method).raw
+    spec = parse_spec({**raw, "tank": {**raw["tank"], "settle": True}}, source="panda_paper settled")
+    gen, num = compiled_controller(spec), NumericController(spec)
+    rng = np.random.default_rng([37, METHODS.index(method)])
+    st, dl = state_layout(spec), diag_layout(spec)
+    samples = []
+    for k in range(60):
+        q, dq, xd, dt, state = random_inputs(spec, gen, num, rng)
+        _, state, _ = gen.step(q - dt * dq + rng.normal(0.0, 0.02, spec.n), dq, xd, dt, state)
+        state[0] = spec.tank.E_min
+        samples.append((q, dq, xd, dt, state))
+    worst = _worst_vs_generated(spec, gen, samples)
+    assert max(worst.values()) < RTOL, f"{method}: worst relative errors {worst}"
+    softened = 0
+    for s, (tau, st_p, d_p) in zip(samples, run_peer_check(spec, samples, with_diag=True)):
+        law = [d_p[_slot(dl, f"stiffness_{t.name}")][0] for t in spec.tasks]
+        before = [s[4][_slot(st, f"K_used_{t.name}")].mean() for t in spec.tasks]
+        kept = [st_p[_slot(st, f"K_used_{t.name}")].mean() for t in spec.tasks]
+        assert all(a <= b * (1 + 1e-12) for a, b in zip(law, before)), (law, before)  # empty tank: no raise
+        assert all(a <= b * (1 + 1e-12) for a, b in zip(kept, law)), (kept, law)
+        softened += any(a < b * (1 - 1e-9) for a, b in zip(law, before))
+        assert d_p[_slot(dl, "unsettled")][0] >= 0.0
+    print(f"{method}: worst {worst}, law's springs softened in {softened} of {len(samples)}")
+    assert softened >= 10, softened
+
+
 @pytest.mark.parametrize("method,settle", [("classical", False), ("previous", True), ("proposed", False),
                                            ("proposed", True)])
 def test_peer_equals_generated_with_limits_acting(method, settle, bridge, peer):
@@ -188,6 +228,90 @@ def test_peer_equals_generated_with_limits_acting(method, settle, bridge, peer):
         samples.append((q, dq, xd, 1e-3, state) if p is None else (q, dq, xd, 1e-3, state, p))
     worst = _worst_vs_generated(spec, gen, samples)
     assert max(worst.values()) < RTOL, f"limits/{method}: worst relative errors {worst}"
+
+
+@pytest.mark.parametrize("method,settle", [("previous", False), ("previous", True), ("proposed", False),
+                                           ("proposed", True)])
+def test_peer_equals_generated_when_the_springs_pay_the_clip(method, settle, bridge, peer):
+    """control-step.md, "Who pays the clipping": an empty tank and a previous command 40 Nm
+    ahead of the law's torque in the direction of motion, so that the rate limit holds the
+    torque near it and the clipping puts in far more than the sample's dissipation; the tank
+    cannot pay (E_min), so the springs soften, lowest priority first, K and the saturation
+    bound by one factor per task. Set-points at the joint task's q (V = 0: the task above
+    pays) and near every task's x (V ~ 1e-8 J: every spring drops to the floor, the command
+    is fitted to what is left, "When nothing is left", and what even the box's corner cannot
+    avoid is unaccounted) too. Same step as generated, and all these cases happen."""
+    from tests.test_limits import ACTING, paper, with_limits
+
+    spec = with_limits(paper(), ACTING, method, settle)
+    gen, num = compiled_controller(spec), NumericController(spec)
+    rng = np.random.default_rng([29, METHODS.index(method), int(settle)])
+    st, dl, pr = state_layout(spec), diag_layout(spec), params_layout(spec)
+    bound = np.asarray(spec.limits.torque)
+    samples, kinds, plain = [], [], []
+    for k in range(80):
+        q = spec.q0 + rng.uniform(-0.3, 0.3, spec.n)
+        dq = rng.normal(0.0, 1.0, spec.n)
+        kind = ("far", "joint_at_q", "spent", "spent_mixed")[k % 4]
+        # spent: every spring within ~1e-4 of its set-point holds ~1e-8 J, far below what the clip puts in
+        # (not exactly at it: V = 0 there, and a rounding-level V > 0 would pay by dropping to the floor)
+        near = q + rng.normal(0.0, 1e-4, spec.n)
+        spent = kind.startswith("spent")
+        xd = num.desired_at_q(near if spent else spec.q0 + rng.uniform(-0.3, 0.3, spec.n))
+        if kind == "joint_at_q":
+            xd[-1] = q[0]  # x4: joint 1
+        state = gen.init(spec.q0)
+        if settle:  # a real previous call at a nearby q
+            _, state, _ = gen.step(q - 1e-3 * dq, dq, xd, 1e-3, state)
+        if kind == "joint_at_q" and method == "previous":  # x4 springs from x_hat
+            state[_slot(st, "x4_hat")] = xd[-1]
+        if spent and method == "previous":  # the x_hat springs near their set-points too
+            x = num.desired_at_q(q)
+            for t, xs in zip(spec.tasks[1:], xd_layout(spec)[1:]):
+                state[_slot(st, f"{t.name}_hat")] = x[xs.offset:xs.offset + xs.size]
+        state[0] = spec.tank.E_min
+        tau_law = num.details(q, dq, xd, 1e-3, state).tau_law
+        push = np.sign(dq) * (rng.choice([-1.0, 1.0], spec.n) if kind == "spent_mixed" else 1.0)
+        last = np.clip(tau_law + 40.0 * push, -bound, bound)
+        state[_slot(st, "tau_command")] = last
+        samples.append((q, dq, xd, 1e-3, state))
+        kinds.append(kind)
+        step = 1e-3 * np.asarray(spec.limits.torque_rate)  # the plain clip of the command
+        plain.append(np.clip(np.clip(np.clip(tau_law, -bound, bound), last - step, last + step), -bound, bound))
+    worst = _worst_vs_generated(spec, gen, samples)
+    assert max(worst.values()) < RTOL, f"{method}/settle={settle}: worst relative errors {worst}"
+    requested = default_params(spec)
+    softened, unaccounted = {kind: 0 for kind in set(kinds)}, {kind: 0 for kind in set(kinds)}
+    fitted, fitted_inside = {kind: 0 for kind in set(kinds)}, 0
+    for s, kind, clip, (tau, st_p, d_p) in zip(samples, kinds, plain,
+                                                run_peer_check(spec, samples, with_diag=True)):
+        # "When nothing is left": the command is fitted to what the tank and the springs hold
+        fit = np.abs(tau - clip).max() > 1e-9
+        fitted[kind] += fit
+        if kind == "spent_mixed" and fit and d_p[_slot(dl, "unaccounted")][0] <= 1e-9:  # a torque that fits
+            fitted_inside += 1
+        lam = []
+        for t in spec.tasks:  # one factor per task on K and the bound (the empty tank changes no spring)
+            f = st_p[_slot(st, f"K_used_{t.name}")] / s[4][_slot(st, f"K_used_{t.name}")]
+            f_sat = st_p[_slot(st, f"saturation_used_{t.name}")] / s[4][_slot(st, f"saturation_used_{t.name}")]
+            assert np.allclose(f, f_sat[0], rtol=1e-12, atol=0) and f_sat[0] <= 1.0, (t.name, f, f_sat)
+            lam.append(f_sat[0])
+        softened[kind] += min(lam) < 1.0
+        if kind == "joint_at_q":  # x4 holds nothing to pay with
+            assert lam[-1] == 1.0, lam
+        unpaid = d_p[_slot(dl, "unaccounted")][0] > 1e-9  # (else a rounding residue of the springs' payment)
+        unaccounted[kind] += unpaid
+        if spent and unpaid:  # every spring gave all it had: at the floor, 1e-9 of the requested
+            for t in spec.tasks:  # spring (mean stiffness), unless it held < 1 nJ (it then pays nothing)
+                k = st_p[_slot(st, f"K_used_{t.name}")].mean() / requested[_slot(pr, f"K_{t.name}")].mean()
+                held = d_p[_slot(dl, f"V_{t.name}")][0]
+                assert k == pytest.approx(1e-9, rel=1e-9) or (k == 1.0 and held <= 1e-9), (t.name, k, held)
+    print(f"{method}/settle={settle}: worst {worst}, softened {softened}, unaccounted {unaccounted}, "
+          f"command fitted {fitted} ({fitted_inside} inside the box's corner)")
+    assert softened["far"] >= 5 and softened["joint_at_q"] >= 5, softened
+    assert unaccounted["spent"] >= 5 and unaccounted["far"] == 0, unaccounted
+    assert fitted["spent"] >= 5 and fitted["far"] == 0 and fitted["joint_at_q"] == 0, fitted
+    assert fitted_inside >= 3, fitted_inside
 
 
 def _worst_vs_generated(spec, gen, samples) -> dict:
@@ -244,6 +368,57 @@ def test_peer_equals_generated_with_random_params(spec_key, method, bridge, peer
     blends = [gen.step(*s[:5], params=s[5])[2][blend] for s in samples]
     if method != "classical":  # partial blends and full changes both happen
         assert sum(b < 1.0 for b in blends) >= 10 and max(blends) == 1.0, blends
+
+
+@pytest.mark.parametrize("method", ["previous", "proposed"])
+def test_peer_per_task_blends_a_release_pays_raises_at_an_empty_tank(method, bridge, peer):
+    """control-step.md, "Stiffness in use": at a tank at E_min one task's spring is asked to
+    halve (a release: it changes fully whatever the tank holds) while the others double (raises,
+    served in priority order from the release only). The decrease completes, the first raise
+    moves as far as the release pays (partly), and the same raises without the release do
+    not move at all (blend 0). UR5: saturated position, saturated orientation, joint task."""
+    spec = load_spec(SPECS["ur5_mixed"]).with_method(method)
+    gen, num = compiled_controller(spec), NumericController(spec)
+    rng = np.random.default_rng([31, METHODS.index(method)])
+    st, pr, dl = state_layout(spec), params_layout(spec), diag_layout(spec)
+    r = len(spec.tasks)
+    samples, cases = [], []
+    for k in range(60):
+        q, dq, xd, dt, _ = random_inputs(spec, gen, num, rng)
+        state = gen.init(spec.q0 + rng.uniform(-0.3, 0.3, spec.n))  # previous: x_hat apart from x
+        p = default_params(spec)
+        down = k % r  # the task asked to soften; every other one raises
+        for with_release in (True, False):
+            st_k = state.copy()
+            for i, t in enumerate(spec.tasks):
+                f = (2.0 if with_release else 1.0) if i == down else 0.5  # K_used = f K_requested
+                st_k[_slot(st, f"K_used_{t.name}")] = f * p[_slot(pr, f"K_{t.name}")]
+                if t.saturation is not None:
+                    st_k[_slot(st, f"saturation_used_{t.name}")] = f * p[_slot(pr, f"saturation_{t.name}")]
+            st_k[0] = p[_slot(pr, "E_min")][0]
+            samples.append((q, dq, xd, dt, st_k, p))
+            cases.append((down, with_release))
+    worst = _worst_vs_generated(spec, gen, samples)
+    assert max(worst.values()) < RTOL, f"{method}: worst relative errors {worst}"
+    partial = 0
+    for s, (down, with_release), (tau, st_p, d_p) in zip(samples, cases, run_peer_check(spec, samples,
+                                                                                          with_diag=True)):
+        lam = []
+        for t in spec.tasks:  # the blend each task made, from its first K entry
+            u, want = s[4][_slot(st, f"K_used_{t.name}")][0], s[5][_slot(pr, f"K_{t.name}")][0]
+            lam.append(1.0 if want == u else (st_p[_slot(st, f"K_used_{t.name}")][0] - u) / (want - u))
+        blend = d_p[_slot(dl, "stiffness_blend")][0]
+        first_up = 1 if down == 0 else 0
+        assert d_p[_slot(dl, "tank_energy")][0] >= s[5][_slot(pr, "E_min")][0], d_p[_slot(dl, "tank_energy")]
+        if with_release:
+            assert abs(lam[down] - 1.0) < 1e-12 and lam[first_up] > 0.0, lam
+            assert blend == pytest.approx(min(lam), rel=1e-9, abs=1e-15), (blend, lam)
+            partial += lam[first_up] < 1.0
+        else:  # nothing to pay with: no raise moves, bit for bit
+            others = [i for i in range(r) if i != down]
+            assert all(lam[i] == 0.0 for i in others) and blend == 0.0, (lam, blend)
+    print(f"{method}: worst {worst}, partial first raises {partial} of {len(samples) // 2}")
+    assert partial >= 10, partial
 
 
 @pytest.mark.parametrize("case", list(BAD))

@@ -108,6 +108,17 @@ def main(out_dir: Path = Path("out/limits")) -> int:
     (out_dir / "limits_table.md").write_text(text + "\n")
     print(text)
     print(f"wrote {figure(rs, out_dir / 'limits_panda.png')}")
+    from .audit.limits import study_figure
+
+    path, rows = study_figure(out_dir / "limits_hard_push.png")
+    lines = ["| push | largest rise of S − W_ext [J] | E − E_min min [J] | max T [J] | joint 7 past its limit [rad] "
+             "| unaccounted [J] |", "|---|---|---|---|---|---|"]
+    for label, a in rows:
+        lines.append(f"| {label} | {a.max_window_rise_J:.2g} | {a.min_E_minus_E_min_J:.2g} | {a.max_kinetic_J:.3g} "
+                     f"| {max(a.max_past_limit_rad, 0.0):.3g} | {a.unaccounted_J:.2g} |")
+    (out_dir / "limits_push_table.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+    print(f"wrote {path}")
     return 0
 
 

@@ -139,6 +139,7 @@ def account(spec: Spec, E: ca.SX | None, dq: ca.SX, tau: ca.SX, tau_law: ca.SX, 
 
 
 SOFTEST = 1e-9  # softening floor, relative to the requested spring: formulas stay finite (k = 0 is 0/0)
+SOFTEN_MIN_J = 1e-9  # a spring holding less pays nothing: it would drop to the floor for a rounding
 
 
 @dataclass
@@ -160,7 +161,7 @@ def soften(springs: list, V: list, shortfall: ca.SX, stiffness: list, requested_
     factors = [ca.SX(1.0)] * len(springs)
     for i in reversed(range(len(springs))):
         Vi = V[i]
-        has = Vi > 0
+        has = Vi > SOFTEN_MIN_J
         take = ca.fmin(rest, ca.fmax(Vi, 0.0))
         floor = ca.fmin(1.0, SOFTEST * requested_stiffness[i] / stiffness[i])
         lam = ca.if_else(has, ca.fmax(1.0 - take / ca.if_else(has, Vi, 1.0), floor), 1.0)
@@ -171,3 +172,61 @@ def soften(springs: list, V: list, shortfall: ca.SX, stiffness: list, requested_
         released += gave
         rest = ca.fmax(rest - gave, 0.0)
     return Softening(out, factors, released, rest)
+
+
+BIG = 1e300  # "no breakpoint": above every multiplier that can occur
+
+
+def box(spec: Spec, tau_last: ca.SX | None, dt: ca.SX, n: int) -> tuple[ca.SX, ca.SX]:
+    """(lo, hi): the box `command` clips into, |tau| <= tau_max intersected with the rate box
+    around the last command (saturation wins where they do not meet) [Nm]."""
+    lim = spec.limits
+    lo, hi = -BIG * ca.SX.ones(n), BIG * ca.SX.ones(n)
+    if lim.torque_rate is not None:
+        step = dt * _dm(lim.torque_rate)
+        lo, hi = tau_last - step, tau_last + step
+    if lim.torque is not None:
+        t = _dm(lim.torque)
+        lo = ca.fmin(ca.fmax(ca.fmax(lo, -t), -t), t)
+        hi = ca.fmin(ca.fmax(ca.fmin(hi, t), -t), t)
+    return lo, hi
+
+
+def project(tau_law: ca.SX, lo: ca.SX, hi: ca.SX, dq: ca.SX, dt: ca.SX, budget: ca.SX) -> tuple[ca.SX, ca.SX]:
+    """The torque in the box nearest tau_law whose clipping work fits the budget [J]:
+    tau(mu) = clip(tau_law - mu dq, lo, hi) with the least mu >= 0 such that
+    w(mu) = dt dq^T (tau(mu) - tau_law) <= budget (control-step.md, "When nothing is left").
+
+    w is piecewise linear and nonincreasing in mu, with breakpoints where a joint enters or
+    leaves the box; the root lies between the largest breakpoint still above the budget and
+    the smallest one below it, where w is linear. No breakpoint below it: the corner (every
+    moving joint at the bound that opposes its motion), the least work the box allows.
+    Returns (tau, w(tau)).
+    """
+    n = dq.shape[0]
+
+    def tau_at(mu):
+        return ca.fmin(ca.fmax(tau_law - mu * dq, lo), hi)
+
+    def work(mu):
+        return dt * ca.dot(dq, tau_at(mu) - tau_law)
+
+    moving = [dq[j] != 0 for j in range(n)]
+    cands = []
+    for j in range(n):
+        d = ca.if_else(moving[j], dq[j], 1.0)
+        for b in (lo[j], hi[j]):
+            cands.append(ca.if_else(moving[j], ca.fmax((tau_law[j] - b) / d, 0.0), 0.0))
+    mu_lo, mu_hi, mu_max = ca.SX(0.0), ca.SX(BIG), ca.SX(0.0)
+    for c in cands:
+        above = work(c) > budget
+        mu_lo = ca.fmax(mu_lo, ca.if_else(above, c, 0.0))
+        mu_hi = ca.fmin(mu_hi, ca.if_else(above, BIG, c))
+        mu_max = ca.fmax(mu_max, c)
+    feasible = mu_hi < BIG
+    w_lo, w_hi = work(mu_lo), work(ca.if_else(feasible, mu_hi, mu_lo))
+    gap = w_lo - w_hi
+    frac = ca.if_else(gap > 0, (w_lo - budget) / ca.if_else(gap > 0, gap, 1.0), 0.0)
+    mu = ca.if_else(feasible, mu_lo + ca.fmin(ca.fmax(frac, 0.0), 1.0) * (mu_hi - mu_lo), mu_max)
+    tau = tau_at(mu)
+    return tau, dt * ca.dot(dq, tau - tau_law)

@@ -52,6 +52,9 @@ def _blend(a: Spring, b: Spring, lam: ca.SX) -> Spring:
     return Spring(a.K + lam * (b.K - a.K), None if a.bound is None else a.bound + lam * (b.bound - a.bound))
 
 
+RELEASE_TOL = 1e-12  # relative: |cost_i(1)| below this share of the potentials is rounding
+
+
 @dataclass
 class StiffnessChange:
     springs: list[Spring]  # in use this step
@@ -74,8 +77,10 @@ def stiffness_change(tasks, points, yd, used: list[Spring], requested: list[Spri
         return elastic(t, y, d, s)[1]
 
     V0 = [V(t, y, d, u) for t, y, d, u in zip(tasks, points, yd, used)]
-    full = [V(t, y, d, r) - v0 for t, y, d, r, v0 in zip(tasks, points, yd, requested, V0)]  # cost_i(1)
-    releases = [c <= 0 for c in full]
+    Vr = [V(t, y, d, r) for t, y, d, r in zip(tasks, points, yd, requested)]
+    full = [vr - v0 for vr, v0 in zip(Vr, V0)]  # cost_i(1)
+    # a cost at rounding level is a release: a spring one ulp from the requested one lands on it
+    releases = [c <= RELEASE_TOL * (ca.fabs(vr) + ca.fabs(v0)) for c, vr, v0 in zip(full, Vr, V0)]
     avail = ca.fmax(E - E_min, 0.0) - sum((ca.if_else(rel, c, 0.0) for rel, c in zip(releases, full)), ca.SX(0.0))
     lams, springs, paid = [], [], ca.SX(0.0)
     for t, y, d, u, r, c1, rel, v0 in zip(tasks, points, yd, used, requested, full, releases, V0):
@@ -85,7 +90,8 @@ def stiffness_change(tasks, points, yd, used: list[Spring], requested: list[Spri
                          ca.if_else(part, ca.fmax(avail, 0.0) / ca.if_else(part, slope, 1.0), 1.0))
         s = _blend(u, r, lam)
         cost = V(t, y, d, s) - v0
-        avail = ca.if_else(rel, avail, avail - cost)
+        # a partial raise spends the budget: lower raises wait (what it leaves is rounding-level)
+        avail = ca.if_else(rel, avail, ca.if_else(lam < 1.0, 0.0, avail - cost))
         lams.append(lam)
         springs.append(s)
         paid += cost

@@ -7,7 +7,11 @@
 // Like the generated step it takes the runtime parameter vector (control-step.md,
 // "Runtime parameters": gains, bounds, betas, shaping, tank bounds, options), checks it
 // and reads it every call, shapes the set-points and pays stiffness changes through the
-// tank by the tangent step; the layout is rebuilt here from the config, not shared.
+// tank by the tangent step, per task (releases first, raises in priority order); the layout
+// is rebuilt here from the config, not shared. With limits, the clipping's work is paid by
+// the sample's dissipation, the tank, then by softening the springs (lowest priority first),
+// and a command whose work nothing can pay is fitted into the box; with settled samples the
+// settlement is covered by the sample's dissipation first and its excess paid the same way.
 //
 //   peer check MODEL CONFIG SAMPLES OUT     one step per sample: tau, state_next, diag
 //   peer bench MODEL CONFIG SAMPLES CALLS   median / p99 of single-step wall times
@@ -184,6 +188,9 @@ namespace
     JOINT
   };
 
+  const double kNoBound = 1e300;  // the command box's "no bound" (above every multiplier that occurs)
+  const int kMaxJoints = 64;  // stack scratch of the command fit (checked at setup)
+
   typedef Eigen::Matrix3d Mat3;
   typedef Eigen::Vector3d Vec3;
   typedef Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor, 3, 3> SmallMat;
@@ -229,7 +236,7 @@ namespace
     double E0 = 0, E_min = 0, E_max = 0, delta_alpha = 0;
     bool has_tank = false;
     bool settle = false;  // settled samples (control-step.md): state/diag tails below
-    int settle_off = -1;  // state offset of settle_ready, settle_base, tau_prev, xd_prev
+    int settle_off = -1;  // state offset of settle_ready, settle_base, settle_dissipation, tau_prev, xd_prev
     double eps = 1e-3;  // singular_threshold of the singularity valve
     bool has_damping_limit = false;
     double damping_limit = 0.0;  // bound on dt |X_ii D_i|_F (the sampled-damping limit)
@@ -600,7 +607,7 @@ namespace
     if (cfg.settle)
     {
       cfg.settle_off = st;
-      cfg.nstate += 2 + model.nv + xd;
+      cfg.nstate += 3 + model.nv + xd;  // settle_ready, settle_base, settle_dissipation, tau_prev, xd_prev
       cfg.settle_diag = cfg.ndiag;
       cfg.ndiag += 3;
     }
@@ -677,8 +684,9 @@ namespace
     {
       const Mat3 Re = *yR * row_major3(yd).transpose();
       g.u = vex_of(Re);
-      g.c = 0.5 * (Re.trace() - 1.0);
-      g.nu = g.u.norm();
+      // sums in the generated C's order (the stiffness change takes differences of potentials)
+      g.c = 0.5 * (Re(0, 0) + Re(1, 1) + Re(2, 2) - 1.0);
+      g.nu = std::sqrt(g.u[0] * g.u[0] + g.u[1] * g.u[1] + g.u[2] * g.u[2]);
       g.theta = std::atan2(g.nu, g.c);
       // 1 - c = sin^2 / (1 + c): exactly 0 at R_y = R_d (1 - c would leave rounding, a
       // potential the tank would have to pay for before any stiffness raise)
@@ -698,7 +706,10 @@ namespace
     *c_s = std::sqrt(std::max(1.0 - ratio * ratio, 0.0));
   }
 
-  // V of the task's spring s at geometry g [J] (control-step.md, "Tasks").
+  // V of the task's spring s at geometry g [J] (control-step.md, "Tasks"). The products
+  // are in the generated C's order: the stiffness change budgets lower tasks with what is
+  // left of the higher ones' costs, differences of potentials, so the same rounding keeps
+  // the peer's blends on the generated ones where that leftover is small.
   inline double potential(const TaskConfig & t, const Spring & s, const Geom & g)
   {
     if (t.type == ORIENTATION)
@@ -717,22 +728,22 @@ namespace
     }
     const int m = t.m;
     double V = 0.0;
-    if (!t.saturated)
+    if (!t.saturated)  // 1/2 e^T (K e)
     {
       for (int i = 0; i < m; ++i)
       {
         double f = 0.0;
         for (int j = 0; j < m; ++j)
           f += s.K[i * m + j] * g.e[j];
-        V += 0.5 * g.e[i] * f;
+        V += g.e[i] * f;
       }
-      return V;
+      return 0.5 * V;
     }
     const double F = s.Fbar;
     for (int j = 0; j < m; ++j)
     {
-      const double k = s.K[j], ke = k * g.e[j];
-      V += std::abs(ke) <= F ? 0.5 * ke * g.e[j] : F * std::abs(g.e[j]) - F * F / (2.0 * k);
+      const double k = s.K[j], e = g.e[j];
+      V += std::abs(k * e) <= F ? 0.5 * k * (e * e) : F * std::abs(e) - F * F / (2.0 * k);
     }
     return V;
   }
@@ -770,8 +781,13 @@ namespace
   // (control-step.md, "Stiffness in use"): the tangent of the stiffness change's cost.
   inline double potential_slope(const TaskConfig & t, const Spring & u, const Spring & r, const Geom & g)
   {
-    if (!t.saturated)  // V is linear in K
-      return potential(t, r, g) - potential(t, u, g);
+    if (!t.saturated)  // V is linear in K: V at K_r - K_u
+    {
+      Spring d;
+      for (int j = 0; j < t.nK; ++j)
+        d.K[j] = r.K[j] - u.K[j];
+      return potential(t, d, g);
+    }
     const double b = u.Fbar, db = r.Fbar - u.Fbar;
     if (t.type == ORIENTATION)
     {
@@ -789,7 +805,7 @@ namespace
     {
       const double k = u.K[j], dk = r.K[j] - u.K[j], e = g.e[j];
       if (std::abs(k * e) <= b)
-        d += 0.5 * e * e * dk;
+        d += 0.5 * (e * e) * dk;
       else
         d += 0.5 * (b / k) * (b / k) * dk + (std::abs(e) - b / k) * db;
     }
@@ -802,6 +818,20 @@ namespace
     for (int j = 0; j < t.nK; ++j)
       out.K[j] = u.K[j] + l * (r.K[j] - u.K[j]);
     out.Fbar = t.saturated ? u.Fbar + l * (r.Fbar - u.Fbar) : 0.0;
+  }
+
+  // x^T (D y), m x m.
+  inline double bilinear(const SmallMat & D, const double * x, const double * y, int m)
+  {
+    double s = 0.0;
+    for (int i = 0; i < m; ++i)
+    {
+      double d = 0.0;
+      for (int j = 0; j < m; ++j)
+        d += D(i, j) * y[j];
+      s += x[i] * d;
+    }
+    return s;
   }
 
   inline double quad_form(const SmallMat & D, const double * x, int m)
@@ -854,6 +884,8 @@ namespace
     Eigen::VectorXd qv, vv;  // Pinocchio inputs
     MatN M, C, J, dJ, LM, Li, B, G, Phi, R, Ri, T1, H, Ht;
     VecN g, dqv, xdot, a, b, kappa, F, z, tmp, xhat_rate, Mdq;
+    VecN cdq, dqm, xm, km, dJdq, drifts, rstart;  // previous law: the mid-sample rates (midpoint)
+    std::vector<double> damp;  // previous law: per task its damping power d_i this sample [W]
     double rho = 1.0, sigma = 1.0;  // conditioning of the hierarchy and singularity valve
     std::vector<int> blk_end;  // per row: one past the last row of its task block
     // per task scratch (x values, rates)
@@ -872,9 +904,19 @@ namespace
     std::vector<Spring> sp_used, sp_req, sp_in;  // springs in use before, requested, in use now
     std::vector<Geom> geo;  // per task: the law's spring point against the shaped set-point
     std::vector<double> V_in;  // per task: V of the spring in use there (change_stiffness)
+    std::vector<double> V0_in, cost1;  // per task: V of the spring in use before, cost of the full change
+    std::vector<char> is_release;  // per task: the full change releases energy (or costs only rounding)
     std::vector<double> xs;  // shaped set-points (xd layout)
+    // Softening (control-step.md, "Who pays the clipping"): sp_pre the springs after the
+    // stiffness change, sp_in those the law uses (softened by fac where the springs paid the
+    // settled sample's shortfall: soft_law), sp_out those the state keeps (softened again
+    // where they paid the clipping).
+    std::vector<Spring> sp_pre, sp_out;
+    std::vector<double> fac, fac_out;
+    bool soft_law = false, have_geo = false;
+    double law_kept = 0.0;  // the law's intended dissipation [W] (damping not refilled, discarded overflow)
     double blend = 1.0;  // fraction of the requested stiffness change made this call
-    double lim_kept = 0.0, lim_unacc = 0.0;  // the limits' dissipation and unaccounted energy [J]
+    double lim_kept = 0.0, lim_short = 0.0;  // the limits' change of the dissipation [W], the clip's shortfall [J]
 
     Peer(const Model & model_, const Config & cfg_)
     : model(model_)
@@ -889,7 +931,8 @@ namespace
       MatN * mats[] = {&M, &C, &J, &dJ, &LM, &Li, &B, &G, &Phi, &R, &Ri, &T1, &H, &Ht};
       for (MatN * p : mats)
         p->setZero(n, n);
-      VecN * vecs[] = {&g, &dqv, &xdot, &a, &b, &kappa, &F, &z, &tmp, &xhat_rate, &Mdq, &tau_law};
+      VecN * vecs[] = {&g, &dqv, &xdot, &a, &b, &kappa, &F, &z, &tmp, &xhat_rate, &Mdq, &tau_law, &cdq, &dqm, &xm,
+                       &km, &dJdq, &drifts, &rstart};
       for (VecN * p : vecs)
         p->setZero(n);
       blk_end.assign(n, 0);
@@ -910,8 +953,16 @@ namespace
       sp_used.assign(cfg.tasks.size(), Spring());
       sp_req.assign(cfg.tasks.size(), Spring());
       sp_in.assign(cfg.tasks.size(), Spring());
+      sp_pre.assign(cfg.tasks.size(), Spring());
+      sp_out.assign(cfg.tasks.size(), Spring());
+      fac.assign(cfg.tasks.size(), 1.0);
+      fac_out.assign(cfg.tasks.size(), 1.0);
       geo.assign(cfg.tasks.size(), Geom());
       V_in.assign(cfg.tasks.size(), 0.0);
+      V0_in.assign(cfg.tasks.size(), 0.0);
+      damp.assign(cfg.tasks.size(), 0.0);
+      cost1.assign(cfg.tasks.size(), 0.0);
+      is_release.assign(cfg.tasks.size(), 0);
       xs.assign(cfg.nxd, 0.0);
     }
 
@@ -1111,6 +1162,30 @@ namespace
         z += (1.0 - s) * F;
     }
 
+    // The branch's predicted mid-sample velocity dq_m = dq + dt/2 M^-1 (tau - g - C dq), with
+    // tau - g = J^T z (z of the branch: tau_mu and the projected task forces): xm = J dq_m and
+    // km = kappa at dq_m (Delta R^-1 J dq_m, as in hierarchy()).
+    void midpoint(double dt)
+    {
+      tmp.noalias() = J.transpose() * z;
+      cdq.noalias() = C * dqv;
+      tmp -= cdq;
+      cdq.noalias() = Li * tmp;  // M^-1 = L_M^-T L_M^-1
+      dqm.noalias() = Li.transpose() * cdq;
+      dqm *= 0.5 * dt;
+      dqm += dqv;
+      xm.noalias() = J * dqm;
+      cdq.noalias() = Ri * xm;
+      for (const TaskConfig & t : cfg.tasks)
+        for (int k = t.row; k < t.row + t.m; ++k)
+        {
+          double s = 0.0;
+          for (int l = t.row; l <= k; ++l)
+            s += R(k, l) * cdq[l];
+          km[k] = s;
+        }
+    }
+
     double kinetic()
     {
       Mdq.noalias() = M * dqv;  // into preallocated storage (a temporary allocates for dynamic n)
@@ -1138,19 +1213,21 @@ namespace
 
     // F_K and V at the true x; F = F_K - D xdot; errors to diag. Returns sum V. With
     // `changed` (proposed law: the stiffness change's points are the true x), the geometry
-    // and V of the springs in use come from change_stiffness.
+    // and V of the springs in use come from change_stiffness. Springs softened before the
+    // law (soft_law): F_K and V of the spring before, scaled by its factor (V(l k, l F) = l V).
     double springs_at_x(const double * xd, double * err_out, bool changed = false)
     {
       double Vsum = 0.0;
       for (std::size_t i = 0; i < cfg.tasks.size(); ++i)
       {
         const TaskConfig & t = cfg.tasks[i];
+        const Spring & sp = soft_law ? sp_pre[i] : sp_in[i];
         double FK[3];
         if (changed)
         {
           const Geom & g = geo[i];
           V[i] = V_in[i];
-          force(t, sp_in[i], g, FK);
+          force(t, sp, g, FK);
           if (t.type == ORIENTATION)
             *err_out++ = g.theta;
           else
@@ -1158,7 +1235,9 @@ namespace
               *err_out++ = g.e[j];
         }
         else
-          spring(i, sp_in[i], xval[i].data(), &Rval[i], xd, FK, &err_out);
+          spring(i, sp, xval[i].data(), &Rval[i], xd, FK, &err_out);
+        if (soft_law)
+          scale_spring(i, FK);
         for (int j = 0; j < t.m; ++j)
         {
           double d = 0.0;
@@ -1169,6 +1248,14 @@ namespace
         Vsum += V[i];
       }
       return Vsum;
+    }
+
+    // F_K and V[i] of task i's spring before softening, scaled to the softened one.
+    void scale_spring(std::size_t i, double * FK)
+    {
+      for (int j = 0; j < cfg.tasks[i].m; ++j)
+        FK[j] *= fac[i];
+      V[i] *= fac[i];
     }
 
     double valve(double E) const
@@ -1349,14 +1436,10 @@ namespace
       }
     }
 
-    // Stiffness change paid through the tank (control-step.md, "Stiffness in use"): the
-    // blend l toward the requested springs by one tangent step of the cost at l = 0 (the
-    // potentials are concave in the blend, so the tangent never underestimates the cost),
-    // at the law's spring points (previous: x_hat for tasks 2..r). Sets sp_in and blend;
-    // returns the tank energy after paying or storing the change.
-    double change_stiffness(double E, const double * state)
+    // The law's spring points against the shaped set-points (x_i; previous: x_hat_i for
+    // i >= 2), into geo: shared by the stiffness change, the softening and the law.
+    void law_geometry(const double * state)
     {
-      double V0 = 0.0, V1 = 0.0, slope = 0.0;
       for (std::size_t i = 0; i < cfg.tasks.size(); ++i)
       {
         const TaskConfig & t = cfg.tasks[i];
@@ -1368,22 +1451,56 @@ namespace
         }
         else
           geo[i] = geometry(t, xval[i].data(), &Rval[i], xs.data() + t.xd_off);
-        V0 += potential(t, sp_used[i], geo[i]);
-        V1 += potential(t, sp_req[i], geo[i]);
-        slope += potential_slope(t, sp_used[i], sp_req[i], geo[i]);
       }
-      const double c1 = V1 - V0, avail = std::max(E - E_min, 0.0);
-      blend = c1 <= avail ? 1.0 : (slope > avail ? avail / slope : 1.0);
-      double Vl = 0.0;
-      for (std::size_t i = 0; i < cfg.tasks.size(); ++i)
+    }
+
+    // Stiffness change paid through the tank (control-step.md, "Stiffness in use"), per
+    // task along its own blend l_i toward the requested spring, at the law's spring points
+    // (geo). Releases first: a task with cost_i(1) <= 0 changes fully, whatever the tank
+    // holds, and its release joins the budget; then the raises in priority order, each from
+    // what is left: l_i = 1 if cost_i(1) fits, else one tangent step avail / cost_i'(0) (the
+    // potential is concave in the blend, so the tangent never underestimates the cost).
+    // Sets sp_in, V_in and blend = min_i l_i; returns the tank energy after paying or
+    // storing the sum of the costs.
+    double change_stiffness(double E)
+    {
+      const std::size_t r = cfg.tasks.size();
+      double released = 0.0;
+      for (std::size_t i = 0; i < r; ++i)  // cost_i(1), and the releases' budget
       {
-        blend_springs(cfg.tasks[i], sp_used[i], sp_req[i], blend, sp_in[i]);
-        V_in[i] = potential(cfg.tasks[i], sp_in[i], geo[i]);
-        Vl += V_in[i];
+        const TaskConfig & t = cfg.tasks[i];
+        V0_in[i] = potential(t, sp_used[i], geo[i]);
+        const double Vr = potential(t, sp_req[i], geo[i]);
+        cost1[i] = Vr - V0_in[i];
+        // a cost at rounding level (1e-12 of the potentials) counts as a release
+        is_release[i] = cost1[i] <= 1e-12 * (std::fabs(Vr) + std::fabs(V0_in[i]));
+        if (is_release[i])
+          released += cost1[i];
       }
-      const double paid = Vl - V0;
+      double avail = std::max(E - E_min, 0.0) - released;
+      double paid = 0.0;
+      blend = 1.0;
+      for (std::size_t i = 0; i < r; ++i)
+      {
+        const TaskConfig & t = cfg.tasks[i];
+        const bool release = is_release[i];
+        double l = 1.0;
+        if (!release && cost1[i] > avail)
+        {
+          const double slope = potential_slope(t, sp_used[i], sp_req[i], geo[i]);
+          if (slope > avail)  // else cost(1) <= cost'(0) <= avail: only rounding gets here
+            l = std::max(avail, 0.0) / slope;
+        }
+        blend_springs(t, sp_used[i], sp_req[i], l, sp_in[i]);
+        V_in[i] = potential(t, sp_in[i], geo[i]);
+        const double cost = V_in[i] - V0_in[i];
+        if (!release)  // a partial raise spends the budget: the raises below it wait
+          avail = l < 1.0 ? 0.0 : avail - cost;
+        paid += cost;
+        blend = std::min(blend, l);
+      }
       double E_new = E - paid;
-      if (paid < 0.0)  // released energy is stored up to E_max, the rest discarded
+      if (paid < 0.0)  // a net release is stored up to E_max, the rest discarded
         E_new = std::min(E_new, std::max(E, E_max));
       if (E >= E_min)
         E_new = std::max(E_new, E_min);  // rounding only
@@ -1480,10 +1597,45 @@ namespace
       // is the identity bit for bit (cost 0, K_u + 1 (K_r - K_u) = K_r, E >= E_min), so it is
       // skipped; TANKCTL_PEER_NO_FAST_PATH=1 always runs it.
       bool changed = false;
+      have_geo = false;
       if (tank && (!fast_path || !springs_unchanged()))
       {
-        state_in[0] = change_stiffness(state_in[0], state);
+        law_geometry(state);
+        have_geo = true;
+        state_in[0] = change_stiffness(state_in[0]);
         changed = true;
+      }
+      // The settled sample's shortfall beyond the dissipation it meant is paid now by
+      // softening the springs the law is about to use (control-step.md, "When the tank
+      // cannot pay"); what they cannot pay stays `unsettled`.
+      soft_law = false;
+      double unsettled_rest = 0.0;
+      if (cfg.settle)
+      {
+        const int o = cfg.settle_off;
+        const double covered = state[o] == 1.0 ? state[o + 2] : 0.0;
+        const double short_u = std::max(unsettled - covered, 0.0);
+        if (short_u > 0.0)
+        {
+          if (!have_geo)
+          {
+            law_geometry(state);
+            have_geo = true;
+            for (std::size_t i = 0; i < cfg.tasks.size(); ++i)
+              V_in[i] = potential(cfg.tasks[i], sp_in[i], geo[i]);
+            changed = true;  // springs_at_x takes geo and V_in
+          }
+          for (std::size_t i = 0; i < cfg.tasks.size(); ++i)
+            sp_pre[i] = sp_in[i];
+          // the law's spring points: V_in (proposed: the true x; previous: x_hat for i >= 2)
+          const double rest = soften(V_in.data(), short_u, sp_in, fac);
+          soft_law = true;
+          // diag unsettled: the tank's shortfall less what the springs released, so that
+          // S_k+1 - S_k - W_ext,k = -Delta_k + unsettled exactly
+          unsettled_rest = unsettled - (short_u - rest);
+        }
+        else
+          unsettled_rest = unsettled;
       }
       for (int k = 0; k < cfg.nstate; ++k)
         state_next[k] = state[k];
@@ -1540,6 +1692,7 @@ namespace
       }
       else
         step_previous(x_s, dt, state, tau, state_next, diag, T, err);
+      law_kept = law_dissipation();
       for (int i = 0; i < r; ++i)
       {
         diag[9 + i] = V[i];
@@ -1548,19 +1701,8 @@ namespace
       double * tune = diag + 9 + 2 * r + cfg.nerr;  // stiffness in use, blend, shaped set-points
       for (int i = 0; i < r; ++i)
       {
-        const TaskConfig & t = cfg.tasks[i];
-        const Spring & s = sp_in[i];
-        double k = 0.0;
-        for (int j = 0; j < t.m; ++j)
-          k += t.nK == t.m * t.m ? s.K[j * t.m + j] : (t.type == ORIENTATION ? s.K[0] : s.K[j]);
-        tune[i] = t.type == ORIENTATION ? s.K[0] : k / t.m;
-        if (tank)
-        {
-          for (int j = 0; j < t.nK; ++j)
-            state_next[t.s_K + j] = s.K[j];
-          if (t.saturated)
-            state_next[t.s_sat] = s.Fbar;
-        }
+        tune[i] = mean_stiffness(cfg.tasks[i], sp_in[i]);
+        sp_out[i] = sp_in[i];
       }
       tune[r] = blend;
       for (int k = 0; k < cfg.nxd; ++k)
@@ -1568,12 +1710,94 @@ namespace
         tune[r + 1 + k] = x_s[k];
         state_next[cfg.setpoint_off + k] = x_s[k];
       }
-      lim_kept = lim_unacc = 0.0;
+      lim_kept = lim_short = 0.0;
+      double unaccounted = 0.0;
       if (cfg.limits)
-        apply_limits(q, dq, dt, state, tau, state_next, diag);
+      {
+        double springs_V = 0.0;  // what the springs could pay at most
+        for (int i = 0; i < r; ++i)
+          springs_V += V[i] > 1e-9 ? V[i] : 0.0;
+        apply_limits(q, dq, dt, state, tau, state_next, diag, dt * law_kept, springs_V);
+        // what the dissipation and the tank could not pay, the springs pay (lowest priority first)
+        unaccounted = tank && lim_short > 0.0 ? soften(V.data(), lim_short, sp_out, fac_out) : lim_short;
+        diag[cfg.limits_diag + 5] = unaccounted;
+      }
+      if (tank)  // the springs the state keeps
+        for (int i = 0; i < r; ++i)
+        {
+          const TaskConfig & t = cfg.tasks[i];
+          for (int j = 0; j < t.nK; ++j)
+            state_next[t.s_K + j] = sp_out[i].K[j];
+          if (t.saturated)
+            state_next[t.s_sat] = sp_out[i].Fbar;
+        }
       if (cfg.settle)
-        record(q, x_s, dt, state, tau, state_next, diag, U, settled, unsettled);
+        record(q, x_s, dt, state, tau, state_next, diag, U, settled, unsettled_rest, unaccounted);
       return sigma < 1.0 ? 6 : 0;
+    }
+
+    // diag stiffness_NAME: the mean diagonal of K (orientation: k; saturated: of its diagonal).
+    static double mean_stiffness(const TaskConfig & t, const Spring & s)
+    {
+      if (t.type == ORIENTATION)
+        return s.K[0];
+      double k = 0.0;
+      for (int j = 0; j < t.m; ++j)
+        k += t.nK == t.m * t.m ? s.K[j * t.m + j] : s.K[j];
+      return k / t.m;
+    }
+
+    // Pay `shortfall` [J] by softening the springs `sp` (in place) from the lowest priority
+    // up (control-step.md, "Who pays the clipping"): with V_i the potential of task i's spring
+    // at the law's spring point, take_i = min(rest, V_i) and K, F_bar scaled together by
+    // l_i = max(1 - take_i / V_i, floor_i) (1 where V_i <= 0), which scales the potential by
+    // l_i exactly; floor_i = min(1, 1e-9 k_requested / k_in_use) in mean stiffness, so no
+    // spring drops below 1e-9 of the requested one. Factors into f; returns what the springs
+    // could not pay [J].
+    double soften(const double * Vs, double shortfall, std::vector<Spring> & sp, std::vector<double> & f) const
+    {
+      double rest = std::max(shortfall, 0.0);
+      for (int i = static_cast<int>(cfg.tasks.size()) - 1; i >= 0; --i)
+      {
+        const TaskConfig & t = cfg.tasks[i];
+        const double Vi = Vs[i];
+        f[i] = 1.0;
+        if (!(Vi > 1e-9) || !(rest > 0.0))  // a spring holding < 1 nJ pays nothing
+          continue;
+        const double take = std::min(rest, Vi);
+        const double floor = std::min(1.0, 1e-9 * mean_stiffness(t, sp_req[i]) / mean_stiffness(t, sp[i]));
+        const double l = std::max(1.0 - take / Vi, floor);
+        for (int j = 0; j < t.nK; ++j)
+          sp[i].K[j] *= l;
+        sp[i].Fbar *= l;
+        f[i] = l;
+        rest = std::max(rest - (1.0 - l) * Vi, 0.0);
+      }
+      return rest;
+    }
+
+    // The dissipation the law means over this sample [W] (control-step.md, "Settled
+    // samples"): the damping not refilled through beta and what the overflow valve discards
+    // (previous law fully ceded: nothing, the state is held).
+    double law_dissipation() const
+    {
+      const int r = static_cast<int>(cfg.tasks.size());
+      if (cfg.method == CLASSICAL)
+        return 0.0;
+      double kept = (1.0 - law_gamma) * law_P;
+      if (cfg.method == PROPOSED)
+        for (int i = 0; i < r; ++i)
+        {
+          const TaskConfig & t = cfg.tasks[i];
+          kept += (1.0 - par[t.p_beta]) * quad_form(Dused[i], xdot.data() + t.row, t.m);
+        }
+      else if (sigma != 0.0)
+      {
+        kept += quad_form(Dused[0], xdot.data(), cfg.tasks[0].m);
+        for (int i = 1; i < r; ++i)  // the branch's damping powers d_i (step_previous)
+          kept += (1.0 - par[cfg.tasks[i].p_beta]) * damp[i];
+      }
+      return kept;
     }
 
     // A joint with a barrier: a finite limit and a stiffness or damping.
@@ -1589,6 +1813,13 @@ namespace
       *p_hi = std::isfinite(cfg.bar_hi[j]) ? std::max(0.0, cfg.bar_margin[j] - (cfg.bar_hi[j] - qj)) : 0.0;
     }
 
+    // One side's potential v(p) = integral of k min(s, m) ds: 1/2 k p^2 in the layer (p <= m),
+    // k m p - 1/2 k m^2 past the limit (the force stays k m there).
+    static double side_potential(double k, double m, double p)
+    {
+      return p <= m ? 0.5 * k * p * p : k * m * p - 0.5 * k * m * m;
+    }
+
     double barrier_potential(const double * q) const
     {
       double V_b = 0.0, p_lo, p_hi;
@@ -1596,15 +1827,21 @@ namespace
         if (has_barrier(j))
         {
           penetrations(j, q[j], &p_lo, &p_hi);
-          V_b += 0.5 * cfg.bar_k[j] * (p_lo * p_lo + p_hi * p_hi);
+          V_b += side_potential(cfg.bar_k[j], cfg.bar_margin[j], p_lo)
+                 + side_potential(cfg.bar_k[j], cfg.bar_margin[j], p_hi);
         }
       return V_b;
     }
 
-    // Barrier on top of the law's tau, then |tau| and rate clips; the tank pays the
-    // clipping's booked work dt dq^T (tau - tau_law) (state_next[0]); the six diag entries.
+    // Barrier on top of the law's tau, then |tau| and rate clips; the clipping's booked work
+    // w = dt dq^T (tau - tau_law) (control-step.md, "Who pays the clipping"): w > 0 paid by
+    // the sample's dissipation (the law's `dissipation` [J] and the barrier's damping), then
+    // the tank above E_min (state_next[0]); the rest is lim_short, for the springs. w < 0 is
+    // stored up to E_max, the rest discarded. Sets lim_kept [W], the change of the sample's
+    // dissipation (barrier damping, discarded, less what the clip used); the six diag
+    // entries (the last, unaccounted, is the caller's).
     void apply_limits(const double * q, const double * dq, double dt, const double * state, double * tau,
-                      double * state_next, double * diag)
+                      double * state_next, double * diag, double dissipation, double springs_V)
     {
       double P_b = 0.0, active = 0.0, sat = 0.0, rated = 0.0;
       for (int j = 0; j < n; ++j)
@@ -1628,7 +1865,8 @@ namespace
               d = cfg.damping_limit / ratio * d;
           }
           const double damp = inside ? d : 0.0;
-          tau_law[j] += cfg.bar_k[j] * (p_lo - p_hi) - damp * dq[j];
+          const double m = cfg.bar_margin[j];  // the force is bounded past the limit: k min(p, m)
+          tau_law[j] += cfg.bar_k[j] * (std::min(p_lo, m) - std::min(p_hi, m)) - damp * dq[j];
           P_b += damp * dq[j] * dq[j];
           active += inside ? 1.0 : 0.0;
         }
@@ -1657,26 +1895,46 @@ namespace
       for (int j = 0; j < n; ++j)
         w += dq[j] * (tau[j] - tau_law[j]);
       w *= dt;
-      double unacc = 0.0, discarded = 0.0;
-      if (cfg.method == CLASSICAL)
+      if (cfg.method != CLASSICAL)
       {
-        unacc = std::max(w, 0.0);
+        // When nothing is left: the command may do beyond the law only what the tank above
+        // E_min and the springs' potentials hold (the dissipation still pays first, below,
+        // but is not budgeted here); a clipping whose work exceeds that is replaced by the
+        // torque in the box nearest tau_law whose work fits
+        const double budget = std::max(state_next[0] - E_min, 0.0) + springs_V;
+        if (!(w <= budget))
+        {
+          fit_command(dq, dt, budget, state, tau);
+          if (!cfg.torque_rate.empty())
+            for (int j = 0; j < n; ++j)
+              state_next[cfg.tau_command_off + j] = tau[j];
+          w = 0.0;
+          for (int j = 0; j < n; ++j)
+            w += dq[j] * (tau[j] - tau_law[j]);
+          w *= dt;
+        }
+      }
+      double shortfall = 0.0, discarded = 0.0, used = 0.0;
+      if (cfg.method == CLASSICAL)  // no tank, nothing to pay with
+      {
+        shortfall = std::max(w, 0.0);
         discarded = std::max(-w, 0.0);
       }
       else if (w > 0.0)
       {
-        const double paid = std::min(w, std::max(state_next[0] - cfg.E_min, 0.0));
+        used = std::min(w, std::max(dissipation + dt * P_b, 0.0));
+        const double paid = std::min(w - used, std::max(state_next[0] - E_min, 0.0));
         state_next[0] -= paid;
-        unacc = w - paid;
+        shortfall = w - used - paid;
       }
       else
       {
-        const double stored = std::min(-w, std::max(cfg.E_max - state_next[0], 0.0));
+        const double stored = std::min(-w, std::max(E_max - state_next[0], 0.0));
         state_next[0] += stored;
         discarded = -w - stored;
       }
-      lim_kept = dt * P_b + discarded;
-      lim_unacc = unacc;
+      lim_kept = P_b + (discarded - used) / dt;
+      lim_short = shortfall;
       diag[0] += Vb;
       double * o = diag + cfg.limits_diag;
       o[0] = Vb;
@@ -1684,7 +1942,74 @@ namespace
       o[2] = sat;
       o[3] = rated;
       o[4] = w;
-      o[5] = unacc;
+      o[5] = shortfall;
+    }
+
+    // The box the command clips into: |tau| <= tau_max intersected with the rate box around
+    // the last command (the bound wins where they do not meet); 1e300: no bound.
+    void command_box(int j, double dt, const double * state, double * lo, double * hi) const
+    {
+      *lo = -kNoBound;
+      *hi = kNoBound;
+      if (!cfg.torque_rate.empty())
+      {
+        const double step = dt * cfg.torque_rate[j], last = state[cfg.tau_command_off + j];
+        *lo = last - step;
+        *hi = last + step;
+      }
+      if (!cfg.torque_max.empty())
+      {
+        const double t = cfg.torque_max[j];
+        *lo = std::min(std::max(std::max(*lo, -t), -t), t);
+        *hi = std::min(std::max(std::min(*hi, t), -t), t);
+      }
+    }
+
+    // w(mu) = dt dq^T (clip(tau_law - mu dq, lo, hi) - tau_law), into tau.
+    double fit_work(const double * dq, double dt, double mu, const double * lo, const double * hi,
+                    double * tau) const
+    {
+      double w = 0.0;
+      for (int j = 0; j < n; ++j)
+      {
+        tau[j] = std::min(std::max(tau_law[j] - mu * dq[j], lo[j]), hi[j]);
+        w += dq[j] * (tau[j] - tau_law[j]);
+      }
+      return dt * w;
+    }
+
+    // control-step.md, "When nothing is left": tau = clip(tau_law - mu dq, lo, hi) with the
+    // least mu >= 0 whose work fits the budget. w is piecewise linear and nonincreasing in mu,
+    // with breakpoints where a joint enters or leaves the box: the root lies between the
+    // largest breakpoint still above the budget and the smallest one at or below it, where w
+    // is linear; none at or below it: the largest breakpoint (the corner).
+    void fit_command(const double * dq, double dt, double budget, const double * state, double * tau) const
+    {
+      double lo[kMaxJoints], hi[kMaxJoints];
+      for (int j = 0; j < n; ++j)
+        command_box(j, dt, state, lo + j, hi + j);
+      double mu_lo = 0.0, mu_hi = kNoBound, mu_max = 0.0;
+      for (int j = 0; j < n; ++j)
+        for (int side = 0; side < 2; ++side)
+        {
+          const double b = side ? hi[j] : lo[j];
+          const double c = dq[j] != 0.0 ? std::max((tau_law[j] - b) / dq[j], 0.0) : 0.0;
+          if (fit_work(dq, dt, c, lo, hi, tau) > budget)
+            mu_lo = std::max(mu_lo, c);
+          else
+            mu_hi = std::min(mu_hi, c);
+          mu_max = std::max(mu_max, c);
+        }
+      const bool feasible = mu_hi < kNoBound;
+      double mu = mu_max;
+      if (feasible)
+      {
+        const double w_lo = fit_work(dq, dt, mu_lo, lo, hi, tau), w_hi = fit_work(dq, dt, mu_hi, lo, hi, tau);
+        const double gap = w_lo - w_hi;
+        const double frac = gap > 0.0 ? (w_lo - budget) / gap : 0.0;
+        mu = mu_lo + std::min(std::max(frac, 0.0), 1.0) * (mu_hi - mu_lo);
+      }
+      fit_work(dq, dt, mu, lo, hi, tau);
     }
 
     // U(q) = -sum_j m_j g0^T c_j (world COM of body j) from data.oMi (computeCoriolisMatrix).
@@ -1711,46 +2036,41 @@ namespace
       return Vs;
     }
 
-    // r = tau_k^T q - U(q) + V(x; xd_k) - settle_base, paid by the tank down to E_min.
+    // r = tau_k^T q - U(q) + V(x; xd_k) - settle_base (control-step.md, "Who pays the
+    // settlement"): beyond the sample's intended dissipation paid by the tank down to E_min
+    // (r less the tank's part: *unsettled), refunded up to max(E, E_max).
     void settle_previous(const double * q, const double * state, double U, double * settled,
                          double * unsettled)
     {
       const int o = cfg.settle_off;  // state_in holds a copy of state
       if (state[o] != 1.0)
         return;
-      double r = -U + springs_true(state + o + 2 + n) + Vb - state[o + 1];
+      double r = -U + springs_true(state + o + 3 + n) + Vb - state[o + 1];
       for (int i = 0; i < n; ++i)
-        r += state[o + 2 + i] * q[i];
+        r += state[o + 3 + i] * q[i];
       const double E = state[0];
-      const double paid = r <= 0.0 ? r : std::min(r, std::max(E - E_min, 0.0));
+      // r > 0 is covered first by the sample's own intended dissipation (settle_dissipation):
+      // the tank pays only beyond it; a refund lifts E at most to max(E, E_max), the rest is
+      // discarded
+      const double covered = std::min(std::max(r, 0.0), state[o + 2]);
+      const double paid = r <= 0.0 ? -std::max(std::min(-r, std::max(E, E_max) - E), 0.0)
+                                   : std::min(r - covered, std::max(E - E_min, 0.0));
       state_in[0] = E - paid;
       *settled = paid;
-      *unsettled = r - paid;
+      *unsettled = std::max(r - paid, 0.0);
     }
 
-    // settle_* slots for the next call and the three diag entries.
+    // settle_* slots for the next call and the three diag entries: the settled potential is
+    // that of the springs the law used (sp_in), the change of V(x_hat) ends on the springs
+    // the state keeps (sp_out), the dissipation is the law's and the limits' (less what the
+    // clipping used), and what this call reported as unaccounted is not settled again.
     void record(const double * q, const double * xd, double dt, const double * state, const double * tau,
-                double * state_next, double * diag, double U, double settled, double unsettled)
+                double * state_next, double * diag, double U, double settled, double unsettled, double unaccounted)
     {
       const int o = cfg.settle_off, r = static_cast<int>(cfg.tasks.size());
-      // the dissipation the law means over this sample, and the exact change of V(x_hat)
-      double kept = (1.0 - law_gamma) * law_P, hats = 0.0, Vx = 0.0;
       const bool ready = !(cfg.method == PREVIOUS && sigma == 0.0);
-      if (cfg.method == PROPOSED)
-        for (int i = 0; i < r; ++i)
-        {
-          const TaskConfig & t = cfg.tasks[i];
-          kept += (1.0 - par[t.p_beta]) * quad_form(Dused[i], xdot.data() + t.row, t.m);
-        }
-      else if (ready)
-      {
-        kept += quad_form(Dused[0], xdot.data(), cfg.tasks[0].m);
-        for (int i = 1; i < r; ++i)
-        {
-          const TaskConfig & t = cfg.tasks[i];
-          kept += (1.0 - par[t.p_beta]) * quad_form(Dused[i], xhat_rate.data() + t.row, t.m);
-        }
-      }
+      const double delta = dt * (cfg.limits ? law_kept + lim_kept : law_kept);
+      double hats = 0.0, Vx = 0.0;
       for (int i = 0; i < (cfg.method == PREVIOUS ? 1 : r); ++i)
         Vx += V[i];
       if (cfg.method == PREVIOUS && ready)
@@ -1761,23 +2081,24 @@ namespace
           const TaskConfig & t = cfg.tasks[i];
           const double V_now = V[i];
           const Mat3 Rn = t.type == ORIENTATION ? row_major3(state_next + t.state_off) : Mat3::Identity();
-          spring(i, sp_in[i], state_next + t.state_off, &Rn, xd, FK, nullptr);
+          spring(i, sp_out[i], state_next + t.state_off, &Rn, xd, FK, nullptr);
           hats += V[i] - V_now;
           V[i] = V_now;
         }
       }
-      double base = -U + Vx + Vb - hats - (state_next[0] - state[0]) - dt * kept - lim_kept + lim_unacc;
+      double base = -U + Vx + Vb - hats - (state_next[0] - state[0]) - delta + unaccounted;
       for (int i = 0; i < n; ++i)
         base += tau[i] * q[i];
       state_next[o] = ready ? 1.0 : 0.0;
       state_next[o + 1] = base;
+      state_next[o + 2] = delta;
       for (int i = 0; i < n; ++i)
-        state_next[o + 2 + i] = tau[i];
+        state_next[o + 3 + i] = tau[i];
       for (int k = 0; k < cfg.nxd; ++k)
-        state_next[o + 2 + n + k] = xd[k];
+        state_next[o + 3 + n + k] = xd[k];
       diag[cfg.settle_diag] = settled;
       diag[cfg.settle_diag + 1] = unsettled;
-      diag[cfg.settle_diag + 2] = dt * kept + lim_kept;
+      diag[cfg.settle_diag + 2] = delta;
     }
 
     void step_previous(
@@ -1818,14 +2139,20 @@ namespace
         head(diag, T, Vsum, E, 0.0, 1.0, 0.0);
         return;
       }
-      double P_act = 0.0;
+      // The forces use the rates at the start of the sample: task 1 its x_dot, tasks i >= 2
+      // x_dot + K_P drift (active) or kappa (inactive). x_hat's increment and the tank's
+      // power use the predicted mid-sample velocity of the branch's own torque (control-step.md,
+      // "Previous"): dq_m = dq + dt/2 M^-1 (tau - g - C dq), the rates at dq_m (active:
+      // J dq_m + dt/2 dJ dq + K_P drift; inactive: kappa at dq_m).
       for (int i = 0; i < r; ++i)
       {
         const TaskConfig & t = cfg.tasks[i];
         double * FK = FKall + 3 * i;
         if (i == 0)
         {
-          spring(0, sp_in[0], xval[0].data(), &Rval[0], xd, FK, &err);
+          spring(0, soft_law ? sp_pre[0] : sp_in[0], xval[0].data(), &Rval[0], xd, FK, &err);
+          if (soft_law)
+            scale_spring(0, FK);
           for (int j = 0; j < t.m; ++j)
             rate[t.row + j] = xdot[t.row + j];
         }
@@ -1847,14 +2174,16 @@ namespace
             spring(i, sp_in[i], xh, &Rh[i], xd, FK, nullptr);
             const Vec3 drift = vex_of(Rval[i] * Rh[i].transpose());
             for (int j = 0; j < 3; ++j)
-              rate[t.row + j] = xdot[t.row + j] + par[t.p_kp] * drift[j];
+              drifts[t.row + j] = par[t.p_kp] * drift[j];
           }
           else
           {
             spring(i, sp_in[i], xh, nullptr, xd, FK, nullptr);
             for (int j = 0; j < t.m; ++j)
-              rate[t.row + j] = xdot[t.row + j] + par[t.p_kp] * (xval[i][j] - xh[j]);
+              drifts[t.row + j] = par[t.p_kp] * (xval[i][j] - xh[j]);
           }
+          for (int j = 0; j < t.m; ++j)
+            rate[t.row + j] = xdot[t.row + j] + drifts[t.row + j];
         }
         for (int j = 0; j < t.m; ++j)
         {
@@ -1863,33 +2192,51 @@ namespace
             d += Dused[i](j, l) * rate[t.row + l];
           F[t.row + j] = FK[j] - d;
         }
-        if (i > 0)
-        {
-          for (int k = t.row; k < t.row + t.m; ++k)
-            P_act += (rate[k] - kappa[k]) * F[k];
-          if (par[t.p_beta] != 0.0)
-            P_act += par[t.p_beta] * quad_form(Dused[i], rate.data() + t.row, t.m);
-        }
+      }
+      rstart = rate;  // the start-of-sample rates the held damper forces use
+      dJdq.noalias() = dJ * dqv;
+      set_z(1.0, 1.0);  // the active branch: g + tau_mu + J_1^T F_1 + sum_{i>=2} N_i J_i^T F_i
+      midpoint(dt);
+      // the damping power d_i = max(r_m,i^T D_i r_i, 0): the held damper force along the
+      // mid-sample rate
+      double P_act = 0.0;
+      for (int i = 1; i < r; ++i)
+      {
+        const TaskConfig & t = cfg.tasks[i];
+        for (int k = t.row; k < t.row + t.m; ++k)
+          rate[k] = xm[k] + 0.5 * dt * dJdq[k] + drifts[k];
+        damp[i] = std::max(bilinear(Dused[i], rate.data() + t.row, rstart.data() + t.row, t.m), 0.0);
+        double w = 0.0;
+        for (int k = t.row; k < t.row + t.m; ++k)
+          w += (rate[k] - km[k]) * F[k];
+        P_act += w + par[t.p_beta] * damp[i];
       }
       const bool active = E >= E_min && E + dt * P_act >= E_min;
       double P = P_act;
       if (!active)
       {
-        P = 0.0;
-        for (int i = 1; i < r; ++i)
+        for (int i = 1; i < r; ++i)  // the forces with the start-of-sample kappa
         {
           const TaskConfig & t = cfg.tasks[i];
           const double * FK = FKall + 3 * i;
           for (int j = 0; j < t.m; ++j)
           {
-            rate[t.row + j] = kappa[t.row + j];
             double d = 0.0;
             for (int l = 0; l < t.m; ++l)
               d += Dused[i](j, l) * kappa[t.row + l];
             F[t.row + j] = FK[j] - d;
           }
-          if (par[t.p_beta] != 0.0)
-            P += par[t.p_beta] * quad_form(Dused[i], kappa.data() + t.row, t.m);
+        }
+        set_z(1.0, 1.0);
+        midpoint(dt);
+        P = 0.0;
+        for (int i = 1; i < r; ++i)
+        {
+          const TaskConfig & t = cfg.tasks[i];
+          for (int k = t.row; k < t.row + t.m; ++k)
+            rate[k] = km[k];
+          damp[i] = std::max(bilinear(Dused[i], rate.data() + t.row, kappa.data() + t.row, t.m), 0.0);
+          P += par[t.p_beta] * damp[i];
         }
       }
       const double gamma = (E >= E_max && P > 0.0) ? 0.0 : 1.0;
@@ -1907,8 +2254,7 @@ namespace
           for (int j = 0; j < t.m; ++j)
             out[j] = xh[j] + dt * rate[t.row + j];
       }
-      set_z(1.0, 1.0);  // g + tau_mu + J_1^T F_1 + sum_{i>=2} N_i J_i^T F_i (no blend)
-      finish_tau(tau);
+      finish_tau(tau);  // z of the branch taken (no blend)
       double E_next = E + dt * gamma * P;
       if (E >= E_min)
         E_next = std::max(E_next, E_min);
@@ -1932,6 +2278,8 @@ namespace
   {
     if (cfg.tasks.size() > 16)
       throw std::runtime_error("at most 16 tasks");
+    if (model.nv > kMaxJoints)
+      throw std::runtime_error("at most 64 joints");
     if (env_on("TANKCTL_PEER_DYNAMIC"))  // tests: force the fallback
       return std::unique_ptr<StepIO>(new Peer<Eigen::Dynamic>(model, cfg));
     switch (model.nv)

@@ -211,7 +211,8 @@ class NumericController:
         tau, tau_law, kept, short = law.tau, None, dt * law.dissipation, 0.0
         if self.limits is not None:  # barrier on top of the law, then the command limits
             tau, tau_law, extra, short, tail = self._limit(q, dq, dt, snap.M, law.tau, state, next_state,
-                                                           method != "classical", tune.tank, kept)
+                                                           method != "classical", tune.tank, kept,
+                                                           sum(v for v in law.V if v > limits.MIN_PAYING_J))
             kept += extra
             diag[0] += tail[0]  # S gains V_barrier
             diag[-len(tail):] = tail
@@ -232,10 +233,13 @@ class NumericController:
             at = self._dslot["settled"]
             diag[at:at + 3] = paid.settled, unsettled, kept
         return StepDetails(tau, next_state, diag, sample, law, tau_law)
-    def _limit(self, q, dq, dt, M, tau, state, next_state, tank: bool, tuned_tank, dissipation: float):
+    def _limit(self, q, dq, dt, M, tau, state, next_state, tank: bool, tuned_tank, dissipation: float,
+               springs_V: float):
         """Barrier, torque and rate limits; the clipping's work paid by the sample's
-        dissipation [J] and the tank (next_state[0]). Returns tau, tau_law, the change of the
-        sample's dissipation [J], the shortfall [J] and the limits' diag entries."""
+        dissipation [J] and the tank (next_state[0]); a clipping that even the springs'
+        potentials (springs_V [J]) could not pay is replaced by the nearest torque that fits.
+        Returns tau, tau_law, the change of the sample's dissipation [J], the shortfall [J]
+        and the limits' diag entries."""
         lim, V_b, P_b, active = self.limits, 0.0, 0.0, 0
         tau_law = tau
         if lim.barrier is not None:
@@ -243,6 +247,11 @@ class NumericController:
             tau_law, V_b, P_b, active = tau + b.tau, b.V, b.dissipation, b.active
         last = self._part(state, "tau_command") if lim.torque_rate is not None else None
         cmd = limits.command(lim, tau_law, last, dt)
+        if tank:
+            budget = max(float(next_state[0]) - tuned_tank.E_min, 0.0) + springs_V  # not the dissipation
+            if dt * float(dq @ (cmd.tau - tau_law)) > budget:
+                lo, hi = limits.command_box(lim, last, dt, self.nq)
+                cmd = limits.Command(limits.fit(tau_law, lo, hi, dq, dt, budget), cmd.saturated, cmd.rate_limited)
         acc = limits.account(tuned_tank if tank else None, float(next_state[0]), dq, cmd.tau, tau_law, dt,
                              dissipation + dt * P_b)
         if tank:

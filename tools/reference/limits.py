@@ -111,6 +111,7 @@ def account(tank: Tank | None, E: float, dq: np.ndarray, tau: np.ndarray, tau_la
 
 
 FLOOR = 1e-9  # no spring is softened below this fraction of the requested one (formulas stay finite)
+MIN_PAYING_J = 1e-9  # a spring holding less than this pays nothing (it would be floored for a rounding)
 
 
 def _mean_k(t) -> float:
@@ -127,7 +128,7 @@ def soften(tasks: tuple, potentials, short: float, requested: tuple) -> tuple[tu
     out, rest, released = list(tasks), max(short, 0.0), 0.0
     for i in range(len(tasks) - 1, -1, -1):
         V = float(potentials[i])
-        if V <= 0.0 or rest <= 0.0:
+        if V <= MIN_PAYING_J or rest <= 0.0:
             continue
         f = max(1.0 - min(rest, V) / V, min(1.0, FLOOR * _mean_k(requested[i]) / _mean_k(tasks[i])))
         t = tasks[i]
@@ -135,3 +136,41 @@ def soften(tasks: tuple, potentials, short: float, requested: tuple) -> tuple[tu
         released += (1.0 - f) * V
         rest = max(rest - (1.0 - f) * V, 0.0)
     return tuple(out), released, rest
+
+
+def command_box(lim: Limits, tau_last: np.ndarray | None, dt: float, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """(lo, hi) [Nm]: the set `command` maps into (the torque bound wins where the rate box
+    lies outside it)."""
+    lo, hi = np.full(n, -np.inf), np.full(n, np.inf)
+    if lim.torque_rate is not None:
+        lo, hi = tau_last - dt * lim.torque_rate, tau_last + dt * lim.torque_rate
+    if lim.torque is not None:
+        lo = np.clip(np.maximum(lo, -lim.torque), -lim.torque, lim.torque)
+        hi = np.clip(np.minimum(hi, lim.torque), -lim.torque, lim.torque)
+    return lo, hi
+
+
+def fit(tau_law: np.ndarray, lo: np.ndarray, hi: np.ndarray, dq: np.ndarray, dt: float,
+        budget: float) -> np.ndarray:
+    """The torque clip(tau_law - mu dq, lo, hi) with the least mu >= 0 whose work
+    dt dq^T (tau - tau_law) is at most `budget` [J]; the corner when none is.
+
+    Walks the sorted breakpoints of the piecewise linear work (a joint enters or leaves the
+    box) and solves the linear piece that crosses the budget."""
+    def work(mu: float) -> float:
+        return dt * float(dq @ (np.clip(tau_law - mu * dq, lo, hi) - tau_law))
+
+    moving = dq != 0.0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        points = np.concatenate([(tau_law - lo)[moving] / dq[moving], (tau_law - hi)[moving] / dq[moving]])
+    points = np.unique(np.concatenate([[0.0], np.maximum(points[np.isfinite(points)], 0.0)]))
+    prev_mu, prev_w = 0.0, work(0.0)
+    if prev_w <= budget:
+        return np.clip(tau_law, lo, hi)
+    for mu in points[1:]:
+        w = work(mu)
+        if w <= budget:  # the root is on this piece, where w is linear in mu
+            mu_star = prev_mu + (prev_w - budget) / (prev_w - w) * (mu - prev_mu)
+            return np.clip(tau_law - mu_star * dq, lo, hi)
+        prev_mu, prev_w = mu, w
+    return np.clip(tau_law - points[-1] * dq, lo, hi)  # beyond every breakpoint: the corner

@@ -134,19 +134,22 @@ def stiffness_change(used: tuple[Task, ...], requested: tuple[Task, ...], points
         return tk.elastic(t, y, d)[1]
 
     V0 = [V(u, y, d) for u, y, d in zip(used, points, xd)]
-    full = [V(r, y, d) - v for r, y, d, v in zip(requested, points, xd, V0)]
-    avail = max(E - tank.E_min, 0.0) - sum(c for c in full if c <= 0.0)
+    Vr = [V(r, y, d) for r, y, d in zip(requested, points, xd)]
+    full = [a - b for a, b in zip(Vr, V0)]
+    # a cost at rounding level (|cost| <= 1e-12 of the potentials) counts as a release
+    release = [c <= 1e-12 * (abs(a) + abs(b)) for c, a, b in zip(full, Vr, V0)]
+    avail = max(E - tank.E_min, 0.0) - sum(c for c, rel in zip(full, release) if rel)
     springs, lams, paid = [], [], 0.0
-    for u, r, y, d, v, c in zip(used, requested, points, xd, V0, full):
+    for u, r, y, d, v, c, rel in zip(used, requested, points, xd, V0, full, release):
         lam = 1.0
-        if c > 0.0 and c > avail:
+        if not rel and c > avail:
             slope = tk.potential_slope(u, y, d, r.K - u.K, (r.saturation or 0.0) - (u.saturation or 0.0))
             if slope > avail:
                 lam = max(avail, 0.0) / slope
         s = _mix(u, r, lam)
         cost = V(s, y, d) - v
-        if c > 0.0:
-            avail -= cost
+        if not rel:  # a partial raise spends the budget: the raises below it wait
+            avail = 0.0 if lam < 1.0 else avail - cost
         springs.append(s)
         lams.append(lam)
         paid += cost

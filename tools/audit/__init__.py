@@ -1,0 +1,1 @@
+"""Independent energy audits of the generated controllers (tankctl.tools.audit.energy)."""
