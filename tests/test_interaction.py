@@ -30,16 +30,17 @@ PASSIVE = ("previous", "proposed")
 
 # Allowed rise of margin for the passive laws at dt = 1 ms [J] (it.PASSIVE_TOL_J). Measured,
 # largest over the three scenes, of max_margin / max_rise:
-#   previous: 3.08e-6 / 2.28e-5 J. max_margin is the one step after the set-point step
-#     (3.08e-6 in every scene, 7.70e-7 at dt/2, 1.93e-7 at dt/4: x4.0, O(dt^2) per step);
-#     max_rise is an accumulation of ~2e-7 J steps over ~20 ms while the law is inactive and
-#     q passes a velocity reversal (little damping): pulse 2.28e-5, 7.99e-6, 2.81e-6 J at dt,
-#     dt/2, dt/4 (x2.85 per halving); wall 8.8e-6, 7.7e-7 J.
+#   previous: 1.50e-8 / 1.18e-7 J. max_margin is the one step after the set-point step
+#     (1.50e-8 in the wall and spring scenes, 9.35e-10 at dt/2, 5.85e-11 at dt/4: x16, O(dt^4)
+#     per step with x_hat and the tank at the mid-sample velocity; the explicit update gave
+#     3.08e-6, x4 per halving); max_rise is the first step of the second pulse (t = 4 s, law
+#     inactive: the prediction of dq_m does not see tau_ext): 1.18e-7, 1.10e-8, 9.2e-14 J at
+#     dt, dt/2, dt/4 (the explicit update: 2.28e-5 J, an accumulation over ~20 ms).
 #   proposed: 6.28e-9 / 6.28e-9 J, the first step of the pulse at t = 1 s from rest (the held
 #     torque does not see the acceleration: O(dt^4), 3.9e-10 at dt/2, 2.5e-11 at dt/4); in the
 #     other scenes max_margin = 0 and max_rise <= 2.1e-10 J (spring, shrinking x2.4 per halving).
-# Tolerances: previous 5e-5 J (2.2x), proposed 2e-8 J (3.2x); the classical law's violations
-# below are >= 760x / 1.9e6x larger.
+# Tolerances: previous 3e-7 J (2.5x), proposed 2e-8 J (3.2x); the classical law's violations
+# below are >= 1.2e5x / 1.9e6x larger.
 PASSIVE_TOL_J = it.PASSIVE_TOL_J
 # The classical law's max_margin must exceed these [J]. Measured (dt-independent to 1.2 %:
 # dt/2 and dt/4 give 0.438/0.436, 0.0371/0.0366, 0.995/0.992 J): wall 0.443 J at t = 2.12 s,
@@ -161,15 +162,15 @@ def test_passive_laws_pass_the_audit(runs, scene, method):
 
 
 def test_audit_residue_is_discretisation(runs):
-    """Halving dt shrinks the passive laws' residue (measured: previous max_rise x2.85 (pulse),
-    max_margin x4.0 (wall); proposed max_margin x16 (pulse)); the classical violation is the
+    """Halving dt shrinks the passive laws' residue (measured: previous max_rise x10.7 (pulse),
+    max_margin x16 (wall); proposed max_margin x16 (pulse)); the classical violation is the
     law's (max_margin -0.5 % pulse, -1.1 % wall)."""
     def ratio(scene, method, what):
         coarse, fine = (getattr(it.audit(runs(scene, method, dt)), what) for dt in (None, 5e-4))
         return coarse / max(fine, 1e-300)
 
-    assert ratio("pulse", "previous", "max_rise") > 2.0
-    assert ratio("wall", "previous", "max_margin") > 3.0
+    assert ratio("pulse", "previous", "max_rise") > 5.0
+    assert ratio("wall", "previous", "max_margin") > 8.0
     assert ratio("pulse", "proposed", "max_margin") > 4.0
     assert abs(ratio("pulse", "classical", "max_margin") - 1.0) < 0.05
 

@@ -47,7 +47,7 @@ SPRING_K, SPRING_D = 500.0, 10.0  # [N/m, Ns/m]
 PULSE_N, PULSE_S, PULSE_T0 = 20.0, 0.3, (1.0, 4.0)  # [N, s, s]
 # Discretisation allowance of the audit for the passive laws at dt = 1 ms [J] (about 2-3x
 # the largest rise measured over all scenes; it shrinks with dt: tests/test_interaction.py).
-PASSIVE_TOL_J = {"previous": 5e-5, "proposed": 2e-8}
+PASSIVE_TOL_J = {"previous": 3e-7, "proposed": 2e-8}
 
 
 @dataclass(frozen=True)

@@ -142,7 +142,7 @@ def _step(spec: Spec, robot: Robot, prim: Primitives, name: str, steady: bool) -
 
     if spec.method == "previous":
         tau_prev, Vs, state_prev, alpha, gamma, power, kept, hats = _previous(
-            spec, par, kin, xdot, H, yd, state_in, dt, Fs[0], Vs[0], Ds, springs)
+            spec, par, kin, xdot, H, yd, state_in, dt, Fs[0], Vs[0], Ds, springs, M, C, dq)
         tau = ca.if_else(hier_ok, g + H.tau_mu + tau_prev, g + direct)
         state_next = ca.if_else(hier_ok, state_prev, state_in[:law_n])
         ready = ca.if_else(hier_ok, 1.0, 0.0)
@@ -286,36 +286,60 @@ def _hat(t: Task, state: ca.SX, sl) -> ca.SX:
     return ca.reshape(raw, 3, 3).T if t.type == "orientation" else raw
 
 
-def _previous(spec: Spec, par, kin, xdot, H, yd, state, dt, F1, V1, Ds, springs):
+def _previous(spec: Spec, par, kin, xdot, H, yd, state, dt, F1, V1, Ds, springs, M, C, dq):
     """The paper's ref. [11]: x_hat_i for i >= 2, one global tank paying exactly the activity.
 
     Task 1 uses x_1 itself (its force F1 and potential V1 come in); every lower task
     springs from x_hat_i, whose rate is the active or the inactive one for all at once.
+    Returns the torque beyond g + tau_mu. The forces use the rates r_i at the start of the
+    sample; x_hat's increment and the tank's power use the mid-sample rates r_m,i of
+    dq_m = dq + dt/2 M^-1 (tau - g - C dq), tau the branch's own torque, and the damping
+    power max(r_m,i^T D_i r_i, 0) (control-step.md, "Previous").
     """
+    from .hierarchy import _unit_lower_solve
+    from .linalg import chol_solve, cholesky
+
     tasks = spec.tasks
+    r = len(tasks)
     E, E_min = state[0], par["E_min"]
     layout = state_layout(spec)
-    Vs, y_hats, rates_a, rates_i, F_a, F_i, hats = [V1], [], [], [], [], [], []
-    P_act, P_inact = ca.SX(0.0), ca.SX(0.0)
-    for i in range(1, len(tasks)):
+    LM = cholesky(M)  # the hierarchy's factor (the same expression: shared by the CSE)
+    accel = H.tau_mu - C @ dq  # tau - g - C dq less the task torques
+
+    def midpoint(Fs):
+        """The branch's task torque sum_i N_i J_i^T F_i, and kappa_i and J_i dq (i >= 2) at dq_m."""
+        proj = H.projected(Fs)
+        dq_m = dq + 0.5 * dt * chol_solve(LM, accel + proj)
+        kappa = _unit_lower_solve(H._L, H._J @ dq_m, H.blocks)
+        return proj, [kappa[b] for b in H.blocks[1:]], [k.J @ dq_m for k in kin[1:]]
+
+    Vs, y_hats, drifts, rates_s, F_a, F_i = [V1], [], [], [], [F1], [F1]
+    for i in range(1, r):
         t, k = tasks[i], kin[i]
         y_hat = _hat(t, state, layout[i])
         if t.type == "orientation":
             drift = vex(0.5 * (k.x @ y_hat.T - y_hat @ k.x.T))
         else:
             drift = k.x - y_hat
+        drift = par[f"K_P_{t.name}"] * drift
         FK, V, _ = elastic(t, y_hat, yd[i], springs[i])
-        beta = par[f"beta_{t.name}"]
-        ra, ri = xdot[i] + par[f"K_P_{t.name}"] * drift, H.kappa[i]
-        fa, fi = FK - Ds[i] @ ra, FK - Ds[i] @ ri
-        P_act += ca.dot(ra - H.kappa[i], fa) + beta * _qf(Ds[i], ra)
-        P_inact += beta * _qf(Ds[i], ri)
+        rates_s.append(xdot[i] + drift)
+        F_a.append(FK - Ds[i] @ rates_s[-1])
+        F_i.append(FK - Ds[i] @ H.kappa[i])
         Vs.append(V)
         y_hats.append(y_hat)
-        rates_a.append(ra)
-        rates_i.append(ri)
-        F_a.append(fa)
-        F_i.append(fi)
+        drifts.append(drift)
+    proj_a, kappa_a, xdot_a = midpoint(F_a)
+    proj_i, kappa_i, _ = midpoint(F_i)
+    rates_a = [xdot_a[j] + 0.5 * dt * (kin[j + 1].dJ @ dq) + drifts[j] for j in range(r - 1)]
+    # the held damper force's power along the mid-sample rate, active and inactive
+    damp_a = [ca.fmax(ca.dot(rates_a[j], Ds[j + 1] @ rates_s[j]), 0.0) for j in range(r - 1)]
+    damp_i = [ca.fmax(ca.dot(kappa_i[j], Ds[j + 1] @ H.kappa[j + 1]), 0.0) for j in range(r - 1)]
+    P_act, P_inact = ca.SX(0.0), ca.SX(0.0)
+    for j, t in enumerate(tasks[1:]):
+        beta = par[f"beta_{t.name}"]
+        P_act += ca.dot(rates_a[j] - kappa_a[j], F_a[j + 1]) + beta * damp_a[j]
+        P_inact += beta * damp_i[j]
     # The guard: a step that would overdraw the tank is taken inactive.
     active = ca.logic_and(E >= E_min, E + dt * P_act >= E_min)
     power_raw = ca.if_else(active, P_act, P_inact)
@@ -324,14 +348,13 @@ def _previous(spec: Spec, par, kin, xdot, H, yd, state, dt, F1, V1, Ds, springs)
     E_next = E + dt * power
     # Rounding only: the guard already keeps E_next >= E_min.
     next_parts = [ca.if_else(E >= E_min, ca.fmax(E_next, E_min), E_next)]
-    Fs = [F1]
     kept = _qf(Ds[0], xdot[0]) + (1 - gamma) * power_raw  # the dissipation meant (settled samples)
+    hats = []
     for j, t in enumerate(tasks[1:]):
-        rate = ca.if_else(active, rates_a[j], rates_i[j])
-        kept += (1 - par[f"beta_{t.name}"]) * _qf(Ds[j + 1], rate)
-        Fs.append(ca.if_else(active, F_a[j], F_i[j]))
+        rate = ca.if_else(active, rates_a[j], kappa_i[j])
+        kept += (1 - par[f"beta_{t.name}"]) * ca.if_else(active, damp_a[j], damp_i[j])
         nxt = so3_exp(rate * dt) @ y_hats[j] if t.type == "orientation" else y_hats[j] + dt * rate
         next_parts.append(_flat(t, nxt))
         hats.append((y_hats[j], nxt))
     alpha = ca.if_else(active, 1.0, 0.0)
-    return H.projected(Fs), Vs, ca.vertcat(*next_parts), alpha, gamma, power, kept, hats
+    return ca.if_else(active, proj_a, proj_i), Vs, ca.vertcat(*next_parts), alpha, gamma, power, kept, hats

@@ -121,45 +121,64 @@ def proposed(s: Sample, tank: Tank, E: float) -> LawResult:
 def previous(s: Sample, tank: Tank, E: float, xhat: tuple) -> LawResult:
     """The paper's ref. [11]: x_hat_i (i >= 2) with drift compensation, one global tank.
 
-    `xhat` holds x_hat_i for tasks 2..r (vector or R_hat).
+    `xhat` holds x_hat_i for tasks 2..r (vector or R_hat). The forces use the rates r_i at
+    the start of the sample; x_hat's increment and the tank's power use the mid-sample rates
+    r_m,i of dq_m = dq + dt/2 M^-1 (tau - g - C dq), tau the branch's own torque, and the
+    damping power d_i = max(r_m,i^T D_i r_i, 0) (control-step.md, "Previous").
     """
-    tasks, h, dt, xdot = s.tasks, s.hier, s.dt, s.xdot
+    tasks, h, dt, xdot, sn, dq = s.tasks, s.hier, s.dt, s.xdot, s.snap, s.dq
     if s.sigma == 0.0:  # fully ceded: passive g + sum J_i^T F_i(x_i), state held
         _, V_true, F_true = _springs(s)
         V_hat = [tk.elastic(t, xh, xd)[1] for t, xh, xd in zip(tasks[1:], xhat, s.xd[1:])]
-        return LawResult(s.snap.g + s.direct(F_true), E, tuple(xhat), tuple(F_true),
+        return LawResult(sn.g + s.direct(F_true), E, tuple(xhat), tuple(F_true),
                          (V_true[0], *V_hat), 0.0, 1.0, 0.0, 0.0)
     t1 = tasks[0]
-    fk1, V1 = tk.elastic(t1, s.snap.x[0], s.xd[0])
+    fk1, V1 = tk.elastic(t1, sn.x[0], s.xd[0])
     F1 = fk1 - t1.D @ xdot[0]
-    FK, V, rate_act, F_act = [], [], [], []
-    P_act = 0.0
+    base = sn.g + h.tau_mu + sn.J[0].T @ F1  # sigma < 1 does not blend this law
+    bias = sn.C @ dq
+
+    def branch(F):
+        """The branch's torque, and kappa_i at its mid-sample velocity dq_m (i >= 2)."""
+        tau = base
+        for i in range(1, len(tasks)):
+            tau = tau + h.projected(i, sn.J[i], F[i - 1])
+        dq_m = dq + 0.5 * dt * np.linalg.solve(sn.M, tau - sn.g - bias)
+        return tau, dq_m, [sn.J[i] @ (h.N[i].T @ dq_m) for i in range(1, len(tasks))]
+
+    def damping(rates_m, rates):
+        """d_i = max(r_m,i^T D_i r_i, 0): the held damper force's power along x_hat."""
+        return [max(float(rm @ t.D @ r), 0.0) for t, rm, r in zip(tasks[1:], rates_m, rates)]
+
+    FK, V, drift, rate_act, F_act = [], [], [], [], []
     for i in range(1, len(tasks)):
         t = tasks[i]
         fk, v = tk.elastic(t, xhat[i - 1], s.xd[i])
-        rate = xdot[i] + t.K_P * tk.drift(t, s.snap.x[i], xhat[i - 1])
-        f = fk - t.D @ rate
-        P_act += float((rate - h.kappa[i]) @ f) + t.beta * float(rate @ t.D @ rate)
+        d = t.K_P * tk.drift(t, sn.x[i], xhat[i - 1])
         FK.append(fk)
         V.append(v)
-        rate_act.append(rate)
-        F_act.append(f)
+        drift.append(d)
+        rate_act.append(xdot[i] + d)
+        F_act.append(fk - t.D @ rate_act[-1])
+    tau, dq_m, kappa_m = branch(F_act)
+    rates = [sn.J[i] @ dq_m + 0.5 * dt * (sn.dJ[i] @ dq) + drift[i - 1] for i in range(1, len(tasks))]
+    damp = damping(rates, rate_act)
+    P_act = sum(float((r - k) @ f) + t.beta * d for t, r, k, f, d in zip(tasks[1:], rates, kappa_m, F_act, damp))
     active = E >= tank.E_min and E + dt * P_act >= tank.E_min
     if active:
-        rates, F, P = rate_act, F_act, P_act
+        F, P = F_act, P_act
     else:
-        rates = [h.kappa[i] for i in range(1, len(tasks))]
-        F = [fk - t.D @ r for fk, t, r in zip(FK, tasks[1:], rates)]
-        P = sum(t.beta * float(r @ t.D @ r) for t, r in zip(tasks[1:], rates))
+        kappa = [h.kappa[i] for i in range(1, len(tasks))]
+        F = [fk - t.D @ k for fk, t, k in zip(FK, tasks[1:], kappa)]
+        tau, dq_m, rates = branch(F)
+        damp = damping(rates, kappa)
+        P = sum(t.beta * d for t, d in zip(tasks[1:], damp))
     gamma = _overflow(E, P, tank)
-    tau = s.snap.g + h.tau_mu + s.snap.J[0].T @ F1  # sigma < 1 does not blend this law
-    for i in range(1, len(tasks)):
-        tau = tau + h.projected(i, s.snap.J[i], F[i - 1])
     xhat_next = tuple(tk.integrate(t, xh, r, dt) for t, xh, r in zip(tasks[1:], xhat, rates))
     E_next = E + dt * gamma * P
     if E >= tank.E_min:  # rounding only: the guard already keeps E_next >= E_min
         E_next = max(E_next, tank.E_min)
     kept = float(xdot[0] @ t1.D @ xdot[0]) + (1.0 - gamma) * P
-    kept += sum((1.0 - t.beta) * float(r @ t.D @ r) for t, r in zip(tasks[1:], rates))
+    kept += sum((1.0 - t.beta) * d for t, d in zip(tasks[1:], damp))
     return LawResult(tau, E_next, xhat_next, (F1, *F), (V1, *V), 1.0 if active else 0.0,
                      gamma, gamma * P, P, kept)
