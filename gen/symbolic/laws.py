@@ -176,7 +176,9 @@ def _step(spec: Spec, robot: Robot, prim: Primitives, name: str, steady: bool) -
     potential = sum(Vs)
     tank_energy = ca.SX(0.0) if spec.method == "classical" else E
     S = H.kinetic + potential + tank_energy
-    limited = _limit(spec, par, bar, dq, dt, tau, state, state_next, dt * kept) if spec.limits is not None else None
+    limited = (_limit(spec, par, bar, dq, dt, tau, state, state_next, dt * kept,
+                     sum((ca.if_else(v > lm.SOFTEN_MIN_J, v, 0.0) for v in Vs), ca.SX(0.0)))
+               if spec.limits is not None else None)
     clip_short = ca.SX(0.0)
     if limited:  # the command the robot gets, and the account of the clipping
         tau, state_next, lim_diag, lim_kept, clip_short, tau_command = limited
@@ -247,9 +249,11 @@ def build_law(spec: Spec, robot: Robot, prim: Primitives | None = None, prefix: 
     return LawFunctions(step, steady, init, gravity, task_values)
 
 
-def _limit(spec: Spec, par, bar, dq, dt, tau_law, state, state_next, dissipation):
+def _limit(spec: Spec, par, bar, dq, dt, tau_law, state, state_next, dissipation, springs_V):
     """Barrier on top of the law, then the torque and rate limits; the clipping paid by the
-    sample's dissipation [J] and the tank (control-step.md, "Who pays the clipping").
+    sample's dissipation [J] and the tank (control-step.md, "Who pays the clipping"). Where
+    even the springs' potentials (springs_V [J]) could not pay it, the command is the
+    projection of tau_law that fits all of them (lm.project).
 
     Returns the commanded torque, the law's next state with the tank paid, the limits' diag
     (its last entry a placeholder for `unaccounted`), the change of the intended dissipation
@@ -265,6 +269,14 @@ def _limit(spec: Spec, par, bar, dq, dt, tau_law, state, state_next, dissipation
     cmd = lm.command(spec, tau_law, tau_last, dt)
     tank = spec.method != "classical"
     if tank:
+        # What the command may do beyond the law: only what the tank and the springs hold (the
+        # dissipation still pays first, but a torque paid by damping the drive cannot deliver
+        # would keep pushing other joints along their motion, which a rate bound cannot undo)
+        budget = ca.fmax(state_next[0] - par["E_min"], 0.0) + springs_V
+        lo, hi = lm.box(spec, tau_last, dt, n)
+        tau_fit, _ = lm.project(tau_law, lo, hi, dq, dt, budget)
+        fits = dt * ca.dot(dq, cmd.tau - tau_law) <= budget
+        cmd = lm.Command(ca.if_else(fits, cmd.tau, tau_fit), cmd.saturated, cmd.rate_limited)
         acc = lm.account(spec, state_next[0], dq, cmd.tau, tau_law, dt, dissipation + dt * P_b,
                          par["E_min"], par["E_max"])
         state_next = ca.vertcat(acc.E, *(state_next[k] for k in range(1, state_next.shape[0])))
