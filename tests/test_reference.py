@@ -8,8 +8,8 @@ Error measure `_rel(a, b)` = max |a - b| / max |b| (or / a stated scale). Tolera
 - algebraic identities (skew blocks, no work of tau_mu, basis invariance, strict
   priority): 1e-10 relative (measured <= 1.2e-13);
 - law identities that hold to rounding (alpha = 1 vs classical, empty tank): 1e-12;
-- previous-method storage bookkeeping over a 1e-6 s step: 1e-4 relative (O(dt) terms,
-  measured <= 3.6e-6).
+- previous-method storage bookkeeping over a 1e-8 s step: 1e-4 relative (O(dt) terms,
+  measured <= 2.6e-6).
 """
 
 from __future__ import annotations
@@ -383,13 +383,15 @@ def _hat_state(c: NumericController, E: float, q_hat) -> np.ndarray:
 
 @pytest.mark.parametrize("name", SPECS)
 def test_j_previous_tank_and_storage_bookkeeping(name):
-    """E+ - E = dt gamma P exactly, and over a short step (dt = 1e-6)
+    """E+ - E = dt gamma P exactly, and over a short step (dt = 1e-8)
     [sum_{i>=2} (V_i(x_hat+) - V_i(x_hat)) + (E+ - E)] / dt
     = sum_{i>=2} [-(1 - beta_i) r_i^T D_i r_i - dq^T N_i J_i^T F_i] + O(dt),
     r_i the x_hat rate (active: J_i dq + K_P drift; inactive: kappa_i). Tolerance 1e-4
-    relative to the sum of the terms' magnitudes (measured ~1e-6)."""
+    relative to the sum of the terms' magnitudes (measured 2.6e-6: the law moves x_hat and
+    books the tank at the mid-sample velocity, O(dt) from the start-of-sample rates used here;
+    at dt = 1e-6 that is 2.6e-4, as the states' accelerations reach ~4e3 |dq| per second)."""
     c = _previous(name)
-    tank, dt = c.spec.tank, 1e-6
+    tank, dt = c.spec.tank, 1e-8
     rng = np.random.default_rng(13)
     seen = set()
     for q, dq in _states(c, seed=13, n=20):

@@ -107,11 +107,12 @@ def test_interaction_scenes_settle_exactly(name, method, bridge):
 
 @pytest.mark.parametrize("method", METHODS)
 def test_large_step_rise_is_gone(method, bridge):
-    """Without settling S rises by ~1e-4 J right after the step; settled it never rises
+    """Without settling S rises right after the step, by 3.6e-4 J (proposed) and 3.3e-6 J
+    (previous, whose x_hat follows the mid-sample velocity); settled it never rises
     beyond the plant's integration error (measured: 0 J, tolerance ~1e-10 J)."""
     before = storage_increments(study("panda_large_step", method, on=False)).max()
     after, tol = check_balance(study("panda_large_step", method))
-    assert before > 1e5 * tol, f"before {before:.3g} J, tolerance {tol:.3g} J"
+    assert before > 1e4 * tol, f"before {before:.3g} J, tolerance {tol:.3g} J"
     assert after.max() <= tol
 
 
