@@ -20,8 +20,8 @@ from . import limits as lm
 from . import settle as st
 from . import tuning as tn
 from .damping import limited_damping
-from .hierarchy import hierarchy
-from .linalg import so3_exp, vex
+from .hierarchy import _unit_lower_solve, hierarchy
+from .linalg import chol_solve, cholesky, so3_exp, vex
 from .tasks import desired_slice, elastic, task_kinematics
 
 
@@ -274,7 +274,7 @@ def _limit(spec: Spec, par, bar, dq, dt, tau_law, state, state_next, dissipation
         # would keep pushing other joints along their motion, which a rate bound cannot undo)
         budget = ca.fmax(state_next[0] - par["E_min"], 0.0) + springs_V
         lo, hi = lm.box(spec, tau_last, dt, n)
-        tau_fit, _ = lm.project(tau_law, lo, hi, dq, dt, budget)
+        tau_fit = lm.project(tau_law, lo, hi, dq, dt, budget)
         fits = dt * ca.dot(dq, cmd.tau - tau_law) <= budget
         cmd = lm.Command(ca.if_else(fits, cmd.tau, tau_fit), cmd.saturated, cmd.rate_limited)
         acc = lm.account(spec, state_next[0], dq, cmd.tau, tau_law, dt, dissipation + dt * P_b,
@@ -308,9 +308,6 @@ def _previous(spec: Spec, par, kin, xdot, H, yd, state, dt, F1, V1, Ds, springs,
     dq_m = dq + dt/2 M^-1 (tau - g - C dq), tau the branch's own torque, and the damping
     power max(r_m,i^T D_i r_i, 0) (control-step.md, "Previous").
     """
-    from .hierarchy import _unit_lower_solve
-    from .linalg import chol_solve, cholesky
-
     tasks = spec.tasks
     r = len(tasks)
     E, E_min = state[0], par["E_min"]

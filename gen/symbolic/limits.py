@@ -146,7 +146,6 @@ SOFTEN_MIN_J = 1e-9  # a spring holding less pays nothing: it would drop to the 
 class Softening:
     springs: list  # the springs after softening (Spring)
     factors: list  # lambda_i per task (1: unchanged)
-    released: ca.SX  # energy the springs released to pay [J]
     rest: ca.SX  # what they could not pay [J]
 
 
@@ -157,7 +156,7 @@ def soften(springs: list, V: list, shortfall: ca.SX, stiffness: list, requested_
     lambda_i >= min(1, SOFTEST kr_i / ku_i) with k the mean stiffness of the spring in use
     and of the requested one: never below SOFTEST of the requested spring. No shortfall:
     lambda = 1 exactly, the springs unchanged bit for bit."""
-    out, rest, released = list(springs), ca.fmax(shortfall, 0.0), ca.SX(0.0)
+    out, rest = list(springs), ca.fmax(shortfall, 0.0)
     factors = [ca.SX(1.0)] * len(springs)
     for i in reversed(range(len(springs))):
         Vi = V[i]
@@ -169,9 +168,8 @@ def soften(springs: list, V: list, shortfall: ca.SX, stiffness: list, requested_
         out[i] = Spring(lam * s.K, None if s.bound is None else lam * s.bound)
         factors[i] = lam
         gave = ca.if_else(has, (1.0 - lam) * Vi, 0.0)
-        released += gave
         rest = ca.fmax(rest - gave, 0.0)
-    return Softening(out, factors, released, rest)
+    return Softening(out, factors, rest)
 
 
 BIG = 1e300  # "no breakpoint": above every multiplier that can occur
@@ -192,7 +190,7 @@ def box(spec: Spec, tau_last: ca.SX | None, dt: ca.SX, n: int) -> tuple[ca.SX, c
     return lo, hi
 
 
-def project(tau_law: ca.SX, lo: ca.SX, hi: ca.SX, dq: ca.SX, dt: ca.SX, budget: ca.SX) -> tuple[ca.SX, ca.SX]:
+def project(tau_law: ca.SX, lo: ca.SX, hi: ca.SX, dq: ca.SX, dt: ca.SX, budget: ca.SX) -> ca.SX:
     """The torque in the box nearest tau_law whose clipping work fits the budget [J]:
     tau(mu) = clip(tau_law - mu dq, lo, hi) with the least mu >= 0 such that
     w(mu) = dt dq^T (tau(mu) - tau_law) <= budget (control-step.md, "When nothing is left").
@@ -201,7 +199,6 @@ def project(tau_law: ca.SX, lo: ca.SX, hi: ca.SX, dq: ca.SX, dt: ca.SX, budget: 
     leaves the box; the root lies between the largest breakpoint still above the budget and
     the smallest one below it, where w is linear. No breakpoint below it: the corner (every
     moving joint at the bound that opposes its motion), the least work the box allows.
-    Returns (tau, w(tau)).
     """
     n = dq.shape[0]
 
@@ -228,5 +225,4 @@ def project(tau_law: ca.SX, lo: ca.SX, hi: ca.SX, dq: ca.SX, dt: ca.SX, budget: 
     gap = w_lo - w_hi
     frac = ca.if_else(gap > 0, (w_lo - budget) / ca.if_else(gap > 0, gap, 1.0), 0.0)
     mu = ca.if_else(feasible, mu_lo + ca.fmin(ca.fmax(frac, 0.0), 1.0) * (mu_hi - mu_lo), mu_max)
-    tau = tau_at(mu)
-    return tau, dt * ca.dot(dq, tau - tau_law)
+    return tau_at(mu)

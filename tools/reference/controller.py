@@ -186,7 +186,7 @@ class NumericController:
             if self.method == "previous":
                 points = points[:1] + list(self.unpack_xhat(state))
             V_now = [tk.elastic(t, y, d)[1] for t, y, d in zip(in_use, points, xs)]
-            in_use, _, rest = limits.soften(in_use, V_now, short, tune.tasks)
+            in_use, rest = limits.soften(in_use, V_now, short, tune.tasks)
             unsettled = paid.unsettled - (short - rest)  # S_k+1 - S_k - W_ext,k = -Delta_k + unsettled
         scales = damping.damping_scales(in_use, snap.J, snap.M, dt, tune.damping_limit)
         sample = laws.Sample(damping.with_damping(in_use, scales), snap, hier, xs, dq, dt, sigma)
@@ -218,7 +218,7 @@ class NumericController:
             diag[-len(tail):] = tail
         unaccounted, kept_springs = short, in_use
         if paying and self.limits is not None:  # the springs pay what the dissipation and the tank could not
-            kept_springs, _, unaccounted = limits.soften(in_use, law.V, short, tune.tasks)
+            kept_springs, unaccounted = limits.soften(in_use, law.V, short, tune.tasks)
         if self.limits is not None:
             diag[-1] = unaccounted
         if paying:

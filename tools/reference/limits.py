@@ -10,6 +10,7 @@ tank, then the springs, softened lowest priority first. Units: q [rad], tau [Nm]
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -121,11 +122,8 @@ def _mean_k(t) -> float:
 def soften(tasks: tuple, potentials, short: float, requested: tuple) -> tuple[tuple, float, float]:
     """Pay `short` [J] by scaling springs from the lowest priority up: K and the saturation
     bound scaled by f scale the potential by f (f >= FLOOR k_requested / k_in_use, in mean
-    stiffness). Returns the tasks with the softened springs, the energy released [J] and
-    what they could not pay [J]."""
-    import dataclasses
-
-    out, rest, released = list(tasks), max(short, 0.0), 0.0
+    stiffness). Returns the tasks with the softened springs and what they could not pay [J]."""
+    out, rest = list(tasks), max(short, 0.0)
     for i in range(len(tasks) - 1, -1, -1):
         V = float(potentials[i])
         if V <= MIN_PAYING_J or rest <= 0.0:
@@ -133,9 +131,8 @@ def soften(tasks: tuple, potentials, short: float, requested: tuple) -> tuple[tu
         f = max(1.0 - min(rest, V) / V, min(1.0, FLOOR * _mean_k(requested[i]) / _mean_k(tasks[i])))
         t = tasks[i]
         out[i] = dataclasses.replace(t, K=f * t.K, saturation=None if t.saturation is None else f * t.saturation)
-        released += (1.0 - f) * V
         rest = max(rest - (1.0 - f) * V, 0.0)
-    return tuple(out), released, rest
+    return tuple(out), rest
 
 
 def command_box(lim: Limits, tau_last: np.ndarray | None, dt: float, n: int) -> tuple[np.ndarray, np.ndarray]:
