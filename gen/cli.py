@@ -79,7 +79,7 @@ def cmd_generate(args) -> int:
     print(f"build time: symbolic {res.symbolic_s:.2f} s, C emission {res.codegen_s:.2f} s{compiled}")
     if res.library:
         from tankctl.runtime.controller import CompiledController
-        from tankctl.tools.stability import quick_warning
+        from tankctl.tools.check.stability import quick_warning
 
         line = quick_warning(spec, CompiledController.from_spec(res.library, spec))
         if line:
@@ -90,8 +90,9 @@ def cmd_generate(args) -> int:
 def cmd_check(args) -> int:
     import json
 
+    from tankctl.tools.check.stability import check
+
     from .spec.load import load_spec
-    from tankctl.tools.stability import check
 
     spec = load_spec(args.spec)
     if args.method:
@@ -122,10 +123,10 @@ def cmd_simulate(args) -> int:
                                "--method and --duration do not apply to it")
         if _plant_overrides(args):
             raise TankctlError("--interaction runs the scenes on the exact model; the plant flags are not valid with it")
-        from tankctl.tools.interaction import main_interaction
+        from tankctl.tools.studies.interaction import main_interaction
 
         return main_interaction(Path(args.out), spec_name=args.spec or "panda_paper", frame=args.frame)
-    from tankctl.tools.studies import main_simulate
+    from tankctl.tools.studies.simulate import main_simulate
 
     return main_simulate(args.spec, args.method, args.backend, args.duration, Path(args.out), _plant_overrides(args),
                          args.video, args.fps, args.video_speed)
@@ -188,7 +189,7 @@ def cmd_franka(args) -> int:
 
 
 def cmd_demo(args) -> int:
-    from tankctl.tools.studies import main_demo
+    from tankctl.tools.studies.demo import main_demo
 
     output_dir(args.out, "--out")
     return main_demo(Path(args.out), video=not args.no_video)
@@ -201,7 +202,7 @@ def cmd_view(args) -> int:
     if args.method:
         spec = spec.with_method(args.method)
     if args.still:
-        from tankctl.tools.viewer import still
+        from tankctl.tools.see.viewer import still
 
         path, audit = still(spec, Path(args.still), backend=args.backend)
         print(f"rendered {path}: {spec.method}, TCP pushed 20 N down for 0.3 s; W_ext = {audit.W_ext:.4g} J, "
@@ -212,13 +213,13 @@ def cmd_view(args) -> int:
         import os
 
         os.environ["MUJOCO_GL"] = "glfw"
-    from tankctl.tools.viewer import view
+    from tankctl.tools.see.viewer import view
 
     return view(spec, args.backend)
 
 
 def cmd_bench(args) -> int:
-    from tankctl.tools.bench import main_bench
+    from tankctl.tools.bench.main import main_bench
 
     if args.scale and (args.spec or args.method):
         raise TankctlError("--scale benchmarks its own built-in specs (2-15 DoF, 2-7 tasks); "

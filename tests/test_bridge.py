@@ -12,7 +12,7 @@ import pytest
 
 from tankctl.bridge.primitives import robot_primitives
 from tankctl.robots import ExtraFrame, load_robot
-from tankctl.tools.mjmodel import mjcf_from_model
+from tankctl.tools.sim.mjmodel import mjcf_from_model
 
 from .conftest import PANDA_LOCK
 

@@ -5,7 +5,7 @@ and the tank empties in the transient) and panda_paper (IV-B). Every tolerance b
 measured (numbers in the comments: generated backend, this machine; the numeric backend
 gave the same digits) and is stated with its margin; none was tuned to make a test pass.
 
-Storage numbers exclude the jump of S at a set-point change (tankctl.tools.metrics): that
+Storage numbers exclude the jump of S at a set-point change (tankctl.tools.sim.metrics): that
 energy comes from the user moving the set-point, not from the controller.
 
 Cost: 12 closed-loop runs (generated ~0.2-0.5 s each, numeric ~1.5 s pendulum / ~5 s Panda),
@@ -22,8 +22,9 @@ import pinocchio as pin
 import pytest
 
 from tankctl.spec.load import load_spec, parse_spec, robot_for
-from tankctl.tools import metrics as mt
-from tankctl.tools.simulate import make_controller, run
+from tankctl.tools.sim import metrics as mt
+from tankctl.tools.sim.controller import make_controller
+from tankctl.tools.sim.loop import run
 
 STUDIES = ("double_pendulum_paper", "panda_paper")
 PASSIVE = ("previous", "proposed")

@@ -57,13 +57,13 @@ def test_banner(name):
 
 @pytest.mark.parametrize("method", ["classical", "previous", "proposed"])
 def test_c_control_loop_program(method, bridge, tmp_path):
-    """tools/c/control_loop.c, compiled against the generated controller, runs 2000 steps;
+    """tools/examples/control_loop.c, compiled against the generated controller, runs 2000 steps;
     its final tau and state equal the Python runtime's replay of the same calls (1e-12)."""
     spec = load_spec("panda_paper").with_method(method)
     gen, _, _ = generate_sources(spec)
     (tmp_path / f"{spec.name}.c").write_text(gen.c_source)
     (tmp_path / f"{spec.name}.h").write_text(gen.header)
-    loop = Path(str(resources.files("tankctl.tools") / "c" / "control_loop.c"))
+    loop = Path(str(resources.files("tankctl.tools") / "examples" / "control_loop.c"))
     exe = tmp_path / "control_loop"
     cmd = [c_compiler(), "-O2", "-std=c99", "-Wall", "-Werror", "-Wno-unused-variable", "-Wno-unused-but-set-variable",
            f"-DCTRL_NAME={spec.name}", f"-DCTRL_PREFIX={spec.name.upper()}", f'-DCTRL_HEADER="{spec.name}.h"',

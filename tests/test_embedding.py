@@ -57,7 +57,7 @@ def test_pkg_config_links_the_controller(tmp_path, bridge):
     command = documented.replace("path/to/generated/", "").replace("pkg-config", shlex.quote(_tool("pkgconf")))
     flags = subprocess.run(["bash", "-c", command], cwd=tmp_path, capture_output=True, text=True,
                            check=True).stdout.split()
-    loop = Path(str(resources.files("tankctl.tools") / "c" / "control_loop.c"))
+    loop = Path(str(resources.files("tankctl.tools") / "examples" / "control_loop.c"))
     exe = tmp_path / "loop"
     _run(["gcc", "-O2", f"-DCTRL_NAME={spec.name}", f"-DCTRL_PREFIX={spec.name.upper()}",
           f'-DCTRL_HEADER="{spec.name}.h"', str(loop), "-o", str(exe), *flags], cwd=tmp_path)

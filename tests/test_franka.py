@@ -21,7 +21,7 @@ from tankctl.spec.load import load_spec, resolve_spec_path
 from tankctl.tools.franka.loop import FR3_TAU_MAX_NM, UNMATCHED, run_torque_loop
 from tankctl.tools.franka.plant import simulate_on_franky_plant, write_franky_plant
 from tankctl.tools.franka.server import ROBOT_PORT, _port_free, sim_server
-from tankctl.tools.metrics import final_errors
+from tankctl.tools.sim.metrics import final_errors
 
 LAWS = ("classical", "previous", "proposed")
 DURATION_S = 4.0  # the whole fr3_paper scenario: 1 s hold, step, 3 s to settle
@@ -219,7 +219,7 @@ def test_fr3_paper_is_stable_at_1khz_because_of_the_armature(bridge):
     armature in the model (as fr3_paper has it), the hold at q0 is stable."""
     from tankctl.pipeline import compiled_controller
     from tankctl.spec.load import parse_spec
-    from tankctl.tools.stability import RADIUS_TOL, radius, without_damping_limit
+    from tankctl.tools.check.stability import RADIUS_TOL, radius, without_damping_limit
 
     spec = without_damping_limit(load_spec("fr3_paper"))
     q0 = np.array(spec.q0)

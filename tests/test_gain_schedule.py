@@ -1,4 +1,4 @@
-"""Random gain schedules on the Panda in contact (tools/interaction.py's scenes and energy
+"""Random gain schedules on the Panda in contact (tools/sim/interaction.py's scenes and energy
 audit): stiffness changes are paid through the tank, so S - W_ext does not rise; the
 classical law, which applies them directly, injects energy under the same schedule.
 
@@ -25,7 +25,7 @@ import pytest
 
 from tankctl.spec.load import load_spec, parse_spec
 from tankctl.spec.model import default_params, params_layout
-from tankctl.tools import interaction as it
+from tankctl.tools.sim import interaction as it
 
 PERIOD_S = 0.25
 UNSETTLED_TOL_J = 6e-5

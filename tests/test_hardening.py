@@ -192,7 +192,7 @@ def test_simulate_duration(duration, fragment, tmp_path, capsys):
 
 
 def test_run_refuses_a_run_without_a_step():
-    from tankctl.tools.simulate import run
+    from tankctl.tools.sim.loop import run
 
     with pytest.raises(TankctlError, match=r"duration 0.0 is not valid; expected a finite duration >= the sample time"):
         run(load_spec("double_pendulum_paper"), "numeric", duration=0.0, progress=False)
@@ -374,7 +374,7 @@ def test_cli_reference_matches_the_parser(request):
 
 def test_results_table_escapes_pipes_in_cells():
     """GitHub splits a table cell at an unescaped |: every row has as many cells as the header."""
-    from tankctl.tools.metrics import results_markdown
+    from tankctl.tools.sim.metrics import results_markdown
 
     text = results_markdown(load_spec("panda_paper"), [])
     rows = [line for line in text.splitlines() if line.startswith("|")]
@@ -420,7 +420,7 @@ def test_header_comments_cannot_be_closed_by_names():
 
 def test_interaction_acts_on_the_top_position_task_frame():
     from tankctl.errors import UnknownNameError
-    from tankctl.tools.interaction import interaction_frame, scenes, simulate
+    from tankctl.tools.sim.interaction import interaction_frame, scenes, simulate
 
     pendulum = load_spec("double_pendulum_paper")
     assert interaction_frame(pendulum) == "tip" and interaction_frame(load_spec("panda_paper")) == "panda_hand_tcp"

@@ -1,5 +1,5 @@
 """Passivity in contact: the Panda study (IV-B) against a wall, a spring-damper and force
-pulses (tankctl.tools.interaction), audited with the exact work of the environment; and the
+pulses (tankctl.tools.sim.interaction), audited with the exact work of the environment; and the
 tank floor E_t >= E_min in every run, including the paper studies.
 
 margin(t) = S(t) - S(0) - W_ext(t), S the controller's own storage (diag), the set-point
@@ -22,8 +22,8 @@ import pinocchio as pin
 import pytest
 
 from tankctl.spec.load import load_spec, robot_for
-from tankctl.tools import interaction as it
-from tankctl.tools.simulate import run
+from tankctl.tools.sim import interaction as it
+from tankctl.tools.sim.loop import run
 
 SCENES = ("wall", "spring", "pulse")
 PASSIVE = ("previous", "proposed")
@@ -73,7 +73,7 @@ def test_site_jacobian_is_the_controllers():
     one of the same frame. Measured max difference 4.4e-16 (q0) and 5.6e-16 (random q)."""
     import mujoco
 
-    from tankctl.tools.mjmodel import mujoco_model, site_ids
+    from tankctl.tools.sim.mjmodel import mujoco_model, site_ids
 
     spec = load_spec("panda_paper")
     robot = robot_for(spec.robot)
@@ -98,7 +98,7 @@ def test_controller_kinetic_energy_is_the_plants(runs):
     1/2 dq^T M dq (MuJoCo's M). Measured relative difference <= 3.9e-15 (wall, proposed)."""
     import mujoco
 
-    from tankctl.tools.mjmodel import mujoco_model
+    from tankctl.tools.sim.mjmodel import mujoco_model
 
     ir = runs("wall", "proposed")
     r = ir.run

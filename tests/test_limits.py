@@ -29,9 +29,9 @@ from tankctl.errors import SpecError
 from tankctl.pipeline import compiled_controller
 from tankctl.spec.load import load_spec, parse_spec, robot_for
 from tankctl.spec.model import diag_layout, settles, state_layout
-from tankctl.tools import interaction as it
 from tankctl.tools.reference import NumericController
-from tankctl.tools.simulate import run
+from tankctl.tools.sim import interaction as it
+from tankctl.tools.sim.loop import run
 
 RTOL = 1e-9
 # Limits that all act on random inputs near q0: low wrist bounds, a slow rate and a wide
@@ -226,7 +226,7 @@ def test_check_linearises_with_the_barrier_inside_its_layer(bridge):
     command is first brought to the hold's own torque (g + k p = 23.6 Nm on joint 1), so
     the loop's Jacobian carries the barrier's spring: d(dq_1+)/dq_1 changes with the
     barrier's stiffness as -dt k (M^-1)_11 does, instead of being clipped to the rate bound."""
-    from tankctl.tools import stability as sb
+    from tankctl.tools.check import stability as sb
     from tankctl.tools.reference.kinematics import Kinematics
 
     q0 = list(paper().q0)

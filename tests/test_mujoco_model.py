@@ -1,4 +1,4 @@
-"""The MJCF written by tankctl.tools.mjmodel simulates Pinocchio's dynamics.
+"""The MJCF written by tankctl.tools.sim.mjmodel simulates Pinocchio's dynamics.
 
 Tolerance: every comparison uses `_close`, i.e. max |mujoco - pinocchio| <= TOL * max(1,
 max |pinocchio|): absolute 1e-9 for quantities of order one or smaller, relative to the
@@ -16,7 +16,7 @@ import pytest
 
 from tankctl.errors import TankctlError
 from tankctl.robots import load_robot
-from tankctl.tools.mjmodel import mjcf_from_model, mujoco_model, site_ids
+from tankctl.tools.sim.mjmodel import mjcf_from_model, mujoco_model, site_ids
 
 TOL = 1e-9
 N_STATES = 50

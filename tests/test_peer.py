@@ -1,4 +1,4 @@
-"""The benchmark's C++ peer (tools/peer) against the generated controller, step by step.
+"""The benchmark's C++ peer (tools/bench/peer) against the generated controller, step by step.
 
 The peer is the same law written by hand on Pinocchio's numeric algorithms; the benchmark
 compares the two, so they must compute the same step. 200 seeded random samples per spec
@@ -28,13 +28,13 @@ import pytest
 
 from tankctl.pipeline import compiled_controller
 from tankctl.spec.load import load_spec
-from tankctl.tools.peer import build_peer, run_peer_bench, run_peer_check
-
-from .conftest import uncaptured
 from tankctl.spec.model import default_params, diag_layout, params_layout, state_layout, xd_layout
+from tankctl.tools.bench.peer import build_peer, run_peer_bench, run_peer_check
 from tankctl.tools.reference import NumericController
 from tests.test_equivalence import SPECS, random_inputs
 from tests.test_params import BAD, random_params
+
+from .conftest import uncaptured
 
 N_SAMPLES = 200
 RTOL = 1e-9

@@ -1,4 +1,4 @@
-"""Closed loop on a plant that is not the model (tankctl.tools.plant): each feature does
+"""Closed loop on a plant that is not the model (tankctl.tools.sim.plant): each feature does
 what it says, the energy accounting closes, the exact model is unchanged.
 
 Runs are short (0.3-2.3 s of the Panda (IV-B) or the double pendulum (IV-A), generated
@@ -13,13 +13,14 @@ import pytest
 from tankctl.cli import main
 from tankctl.errors import SpecError, TankctlError
 from tankctl.spec.load import load_spec, parse_spec, robot_for
-from tankctl.tools.metrics import max_rise
-from tankctl.tools.mjmodel import mjcf_from_model
-from tankctl.tools.plant import accounting as ac
-from tankctl.tools.plant.config import plant_of
-from tankctl.tools.plant.loop import run_on_plant
-from tankctl.tools.plant.perturb import perturbed_model
-from tankctl.tools.simulate import make_controller, run
+from tankctl.tools.sim.controller import make_controller
+from tankctl.tools.sim.loop import run
+from tankctl.tools.sim.metrics import max_rise
+from tankctl.tools.sim.mjmodel import mjcf_from_model
+from tankctl.tools.sim.plant import accounting as ac
+from tankctl.tools.sim.plant.config import plant_of
+from tankctl.tools.sim.plant.loop import run_on_plant
+from tankctl.tools.sim.plant.perturb import perturbed_model
 
 # The plant's own energy balance closes up to the RK4 error, relative to the energy that
 # flowed (sum over steps of |work| of every force). Measured over 2.3 s of the Panda:

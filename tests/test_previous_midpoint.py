@@ -30,8 +30,8 @@ import pinocchio as pin
 import pytest
 
 from tankctl.spec.load import load_spec, parse_spec, robot_for
-from tankctl.tools import interaction as it
-from tankctl.tools.simulate import make_controller
+from tankctl.tools.sim import interaction as it
+from tankctl.tools.sim.controller import make_controller
 
 SPECS = Path(__file__).parent / "specs"
 T_STEP, DURATION = 0.02, 0.03  # [s]

@@ -18,14 +18,12 @@ import dataclasses
 import math
 
 import numpy as np
-
-from tankctl.spec.model import DIAG_HEAD
 import pytest
 
 from tankctl.errors import TankctlError
 from tankctl.spec.load import load_spec, parse_spec
-from tankctl.tools.reference import NumericController
-from tankctl.tools.reference import so3
+from tankctl.spec.model import DIAG_HEAD
+from tankctl.tools.reference import NumericController, so3
 from tankctl.tools.reference import tasks as tk
 from tankctl.tools.reference.hierarchy import blkdiag, hierarchy
 from tankctl.tools.reference.laws import valve

@@ -23,7 +23,7 @@ from tankctl.robots import (
     unbounded_joints,
 )
 from tankctl.spec.load import parse_spec
-from tankctl.tools.mjmodel import mjcf_from_model
+from tankctl.tools.sim.mjmodel import mjcf_from_model
 
 # Every fixed-base arm (or arm-like chain) example-robot-data 6.0.0 ships, by the name a spec
 # uses. Mobile manipulators load with their base joints (wheels, torso lift) as joints.

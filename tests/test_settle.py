@@ -27,10 +27,10 @@ from tankctl.errors import SpecError
 from tankctl.pipeline import compiled_controller
 from tankctl.spec.load import load_spec, parse_spec, robot_for
 from tankctl.spec.model import state_layout
-from tankctl.tools import interaction as it
-from tankctl.tools.metrics import setpoint_change_samples, storage_increments
 from tankctl.tools.reference import NumericController
-from tankctl.tools.simulate import run
+from tankctl.tools.sim import interaction as it
+from tankctl.tools.sim.loop import run
+from tankctl.tools.sim.metrics import setpoint_change_samples, storage_increments
 
 SPECS = Path(__file__).parent / "specs"
 STUDIES = {"panda_paper": "panda_paper", "double_pendulum_paper": "double_pendulum_paper",

@@ -1,6 +1,6 @@
 """Set-point shaping in the step (tools/docs/control-step.md, "Set-point shaping").
 
-The Panda study (IV-B) with the shaping of tankctl.tools.shaping_study (x1, x2: rate limit
+The Panda study (IV-B) with the shaping of tankctl.tools.studies.shaping (x1, x2: rate limit
 0.1 m/s, first-order filter 50 ms): the largest torque change per 1 ms sample falls below
 libfranka's 1 Nm (measured 0.042 Nm for every law, against 10.4 / 24.6 / 10.4 Nm for the
 paper's step), and every law converges (final errors below 1e-4 m / rad; measured < 1e-6;
@@ -16,8 +16,8 @@ import pytest
 from tankctl.pipeline import compiled_controller
 from tankctl.spec.load import load_spec
 from tankctl.spec.model import METHODS, diag_layout, xd_layout
-from tankctl.tools import shaping_study as ss
-from tankctl.tools.simulate import run
+from tankctl.tools.sim.loop import run
+from tankctl.tools.studies import shaping as ss
 
 CONVERGED = 1e-4  # [m, rad] final error of every task (the unshaped proposed law: < 1e-9)
 

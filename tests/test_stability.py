@@ -16,9 +16,10 @@ import pytest
 from tankctl.cli import main
 from tankctl.pipeline import compiled_controller
 from tankctl.spec.load import load_spec, parse_spec
+from tankctl.tools.check.stability import RADIUS_TOL, check, radius, without_damping_limit
 from tankctl.tools.reference import NumericController
-from tankctl.tools.simulate import SimulationDiverged, run
-from tankctl.tools.stability import RADIUS_TOL, check, radius, without_damping_limit
+from tankctl.tools.sim.loop import run
+from tankctl.tools.sim.record import SimulationDiverged
 
 SPECS = Path(__file__).parent / "specs"
 UR10 = str(SPECS / "ur10_light_wrist.yaml")
@@ -152,7 +153,7 @@ def test_check_names_the_cause_of_an_unstable_loop(bridge, tmp_path, capsys):
     # The reported scales bracket the boundary: 10 % below is stable, 10 % above is not.
     spec = load_spec(str(spec_file))
     for factor, stable in ((0.9, True), (1.1, False)):
-        from tankctl.tools.stability import _scaled
+        from tankctl.tools.check.stability import _scaled
 
         s = _scaled(spec, 1, "D", s_D * factor)
         r = max(radius(s, NumericController(s), spec.q0, E) for E in (s.tank.E0, s.tank.E_min))
@@ -197,7 +198,7 @@ def test_armature_enters_M_everywhere(bridge):
     import mujoco
 
     from tankctl.spec.load import robot_for
-    from tankctl.tools.mjmodel import mujoco_model
+    from tankctl.tools.sim.mjmodel import mujoco_model
 
     base = load_spec("panda_paper")
     arm = [0.3, 0.3, 0.3, 0.3, 0.11, 0.11, 0.11]

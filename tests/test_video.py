@@ -1,4 +1,4 @@
-"""Videos of runs (tankctl.tools.video): an MP4 that decodes to the expected frame count
+"""Videos of runs (tankctl.tools.see.video): an MP4 that decodes to the expected frame count
 and size, a GIF fallback, the overlay cursor moving with time, and clear errors."""
 
 from __future__ import annotations
@@ -12,9 +12,9 @@ from PIL import Image
 
 from tankctl.errors import TankctlError
 from tankctl.spec.load import load_spec, robot_for
-from tankctl.tools.simulate import run
-from tankctl.tools.video import HEADER_H, PANEL_H, frame_times, video_of_runs
-from tankctl.tools.visuals import robot_mjcf
+from tankctl.tools.see.video import HEADER_H, PANEL_H, frame_times, video_of_runs
+from tankctl.tools.see.visuals import robot_mjcf
+from tankctl.tools.sim.loop import run
 
 DURATION_S, FPS = 0.4, 10.0  # short runs: 0.4 s of the double pendulum study, 5 frames
 

@@ -1,4 +1,4 @@
-"""The live viewer's loop (tankctl.tools.viewer.LiveLoop) run headless: pushes applied by
+"""The live viewer's loop (tankctl.tools.see.viewer.LiveLoop) run headless: pushes applied by
 the test through xfrc_applied, the interaction energy audit holding for the passive laws,
 the same trajectory as the interaction module's pulse scene, and the `view` command's
 one-line message where no display is available."""
@@ -10,8 +10,8 @@ import pytest
 
 from tankctl.cli import main
 from tankctl.spec.load import load_spec
-from tankctl.tools import interaction as it
-from tankctl.tools.viewer import KEY_NEXT_LAW, KEY_NEXT_SETPOINT, KEY_RESET, LiveLoop, still, tcp_push
+from tankctl.tools.see.viewer import KEY_NEXT_LAW, KEY_NEXT_SETPOINT, KEY_RESET, LiveLoop, still, tcp_push
+from tankctl.tools.sim import interaction as it
 
 PUSH_N, T0, T1 = 20.0, 0.2, 0.5  # 20 N down at the TCP for 0.3 s from t = 0.2 s
 STEPS = 700  # 0.7 s at 1 ms: the push and 0.2 s after it

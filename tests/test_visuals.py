@@ -1,4 +1,4 @@
-"""The robot's own geometry in the MuJoCo model (tankctl.tools.visuals): which geometry
+"""The robot's own geometry in the MuJoCo model (tankctl.tools.see.visuals): which geometry
 each link gets, the mesh geom count against the URDF, physics bit-for-bit unchanged, and
 a render that differs from the capsule one."""
 
@@ -12,8 +12,8 @@ import pytest
 
 from tankctl.robots import load_robot
 from tankctl.spec.load import load_spec, robot_for
-from tankctl.tools.mjmodel import mjcf_from_model, mujoco_model
-from tankctl.tools.visuals import robot_mjcf, robot_visuals
+from tankctl.tools.see.visuals import robot_mjcf, robot_visuals
+from tankctl.tools.sim.mjmodel import mjcf_from_model, mujoco_model
 
 PANDA_LOCK = ("panda_finger_joint1", "panda_finger_joint2")
 
@@ -80,7 +80,7 @@ def test_physics_bit_for_bit_unchanged(name, locked):
 def test_mesh_render_differs_from_capsules():
     """Same pose, same camera: the mesh render differs from the capsule one in a large part
     of the image (measured: ~9 % of the pixels by more than 30/255; threshold 3 %)."""
-    from tankctl.tools.render import render_frames
+    from tankctl.tools.see.render import render_frames
 
     spec = load_spec("panda_paper")
     robot = robot_for(spec.robot)

@@ -20,7 +20,7 @@ _per_joint = {
     "anyOf": [{"type": "number"}, {"type": "array", "items": {"type": "number"}, "minItems": 1}],
 }
 
-# The simulated plant (tankctl.tools.plant): what differs from the controller's model.
+# The simulated plant (tankctl.tools.sim.plant): what differs from the controller's model.
 # Read only by the simulation; the controller and its generated C do not depend on it.
 PLANT_SCHEMA: dict = {
     "type": "object",

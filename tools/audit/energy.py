@@ -5,7 +5,7 @@ Closed loop. The generated controller (compiled C, `tankctl.pipeline.compiled_co
 is called once per sample at dt (default 1 ms) and its torque tau_k is held over the
 sample (zero-order hold), together with the environment's generalised force
 tau_ext,k = J_lin^T F + J_ang^T M (world-aligned site Jacobians at q_k, the wrench computed
-from the state at t_k). The plant is the MuJoCo model of `tankctl.tools.mjmodel`
+from the state at t_k). The plant is the MuJoCo model of `tankctl.tools.sim.mjmodel`
 (`mujoco_model`: the controller's own rigid-body model, contacts off), integrated by RK4.
 Two plants:
 - `hard_stops=False`: joint ranges not enforced (the model's default); MuJoCo's mj_step
@@ -70,7 +70,7 @@ from tankctl.spec.load import robot_for
 from tankctl.spec.model import Spec, default_params, diag_layout, params_layout, state_layout
 
 PROBE_DT_S = 1e-15  # the probe call's sample time: its own booking is dt' * P, ~1e-12 J at P = 1 kW
-DIVERGED_DQ_RAD_S = 1e3  # |dq| above this: the plant has run away (as tankctl.tools.plant.loop)
+DIVERGED_DQ_RAD_S = 1e3  # |dq| above this: the plant has run away (as tankctl.tools.sim.plant.loop)
 RK4_B = (1.0 / 6.0, 1.0 / 3.0, 1.0 / 3.0, 1.0 / 6.0)
 RK4_C = (0.5, 0.5, 1.0)
 SITE = "panda_hand_tcp"
@@ -143,7 +143,7 @@ class Push:
 
 @dataclass(frozen=True)
 class Wall:
-    """Penalty half-space n.(p - point) < 0 (as tankctl.tools.interaction.Wall): pushes along n."""
+    """Penalty half-space n.(p - point) < 0 (as tankctl.tools.sim.interaction.Wall): pushes along n."""
 
     point: tuple[float, float, float]
     normal: tuple[float, float, float]
@@ -258,9 +258,8 @@ class Trace:
 
 
 def _plant(spec: Spec, frames: tuple[str, ...], hard_stops: bool, dt: float):
-    import mujoco
 
-    from tankctl.tools.mjmodel import mujoco_model
+    from tankctl.tools.sim.mjmodel import mujoco_model
 
     m = mujoco_model(robot_for(spec.robot).model, sites=frames, name=spec.name)
     if hard_stops:  # the URDF's range as MuJoCo limit constraints (hinges: joint j = dof j = qpos j)
@@ -283,7 +282,7 @@ def simulate(spec: Spec, scene: Scene, controller=None, hard_stops: bool = False
     import mujoco
 
     from tankctl.pipeline import compiled_controller
-    from tankctl.tools.simulate import mujoco_warnings
+    from tankctl.tools.sim.controller import mujoco_warnings
 
     ctrl = controller if controller is not None else compiled_controller(spec)
     n = spec.n

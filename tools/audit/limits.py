@@ -184,50 +184,6 @@ def table(audits: list[en.EnergyAudit]) -> str:
     return "\n".join(lines) + "\n"
 
 
-STUDY = {"mild: 40 N + 15 Nm into walls": Case("wall", "franka", True, 0.0, False),
-         "hard: 15 Nm twist past the 12 Nm wrist, then 100 N / 60 N": Case("hard_push", "franka", True, 0.0, False)}
-
-
-def study_figure(path, controllers: dict | None = None):
-    """The README's limits figure: the mild and the hard push on the Franka preset (settled,
-    beta = 0, plant without hard stops): tank, joint 7's torque against its bound, joint 7
-    against its limit, and the audit's S - S(0) - W_ext."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    ctrls = controllers if controllers is not None else {}
-    fig, ax = plt.subplots(2, 2, figsize=(11, 6.4), constrained_layout=True)
-    rows = []
-    for (label, case), colour in zip(STUDY.items(), ("tab:blue", "tab:red")):
-        tr, a = run_case(case, ctrls)
-        st = en.storage(tr)
-        R = st["S"] - st["S"][0] - en.external_work(tr)
-        upper = en.model_limits(tr.spec)[1][JOINT]
-        ax[0, 0].plot(tr.t, st["E"], color=colour, lw=1.2, label=label)
-        ax[0, 1].plot(tr.t, np.abs(tr.tau[:, JOINT]), color=colour, lw=1.0, label=label)
-        ax[1, 0].plot(tr.t, tr.q[: tr.N, JOINT] - upper, color=colour, lw=1.2, label=label)
-        ax[1, 1].plot(tr.t, R, color=colour, lw=1.2, label=f"{label} (largest rise {a.max_window_rise_J:.1e} J)")
-        rows.append((label, a))
-    ax[0, 0].axhline(STUDY_TANK_E_MIN_J, color="k", lw=0.8, ls=":", label="E_min")
-    ax[0, 0].set(xlabel="time [s]", ylabel="tank energy E [J]", title="tank")
-    ax[0, 1].axhline(FRANKA_TORQUE_NM[JOINT], color="k", lw=0.8, label="bound 12 Nm")
-    ax[0, 1].set(xlabel="time [s]", ylabel="|τ7| [Nm]", title="joint 7 torque against its bound")
-    ax[1, 0].axhline(0.0, color="k", lw=0.8, label="URDF limit")
-    ax[1, 0].set(xlabel="time [s]", ylabel="q7 − q7,max [rad]", title="joint 7 against its limit (plant without stops)")
-    ax[1, 1].set(xlabel="time [s]", ylabel="S − S(0) − W_ext [J]", title="energy audit (S from the plant, ≤ 0: passive)")
-    for x in ax.flat:
-        x.grid(alpha=0.3)
-        x.legend(fontsize=7)
-    fig.savefig(path, dpi=130)
-    plt.close(fig)
-    return path, rows
-
-
-STUDY_TANK_E_MIN_J = 1.0  # panda_paper's E_min
-
-
 def main(argv=None) -> int:
     """python -m tankctl.tools.audit.limits [--previous]: the table of every case on stdout."""
     import sys

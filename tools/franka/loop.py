@@ -31,9 +31,9 @@ import numpy as np
 from tankctl.errors import ControllerStatusError, TankctlError
 from tankctl.spec.load import robot_for
 from tankctl.spec.model import Spec
-
-from ..scenario import schedule
-from ..simulate import Run, make_controller
+from tankctl.tools.sim.controller import make_controller
+from tankctl.tools.sim.record import Run
+from tankctl.tools.sim.scenario import schedule
 
 # FR3 joint torque limits [Nm] (Franka's datasheet; the same as the Panda's).
 FR3_TAU_MAX_NM = np.array([87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0])

@@ -23,8 +23,7 @@ import numpy as np
 
 from tankctl.errors import TankctlError
 from tankctl.spec.model import Spec
-
-from ..simulate import Run
+from tankctl.tools.sim.record import Run
 
 
 def _franky_mjcf_path():
@@ -63,8 +62,8 @@ def write_franky_plant(path: Path) -> Path:
 def simulate_on_franky_plant(spec: Spec, mjcf: Path, duration: float | None = None, progress: bool = False) -> Run:
     """`tankctl simulate SPEC --plant-mjcf MJCF` for one law: the controller's torque applied
     directly to the plant (RK4 at the sample time), no protocol."""
-    from ..plant.config import plant_of
-    from ..simulate import run
+    from tankctl.tools.sim.loop import run
+    from tankctl.tools.sim.plant.config import plant_of
 
     return run(spec, "generated", duration, progress, plant=plant_of(spec, {"mjcf": str(mjcf)}))
 
@@ -72,7 +71,7 @@ def simulate_on_franky_plant(spec: Spec, mjcf: Path, duration: float | None = No
 def compare(protocol: Run, simulated: Run) -> dict[str, object]:
     """How a protocol run and the simulate run of the same law differ: max |dq| per joint
     [rad] over the common samples and the final task errors of both."""
-    from ..metrics import final_errors
+    from tankctl.tools.sim.metrics import final_errors
 
     n = min(len(protocol.t), len(simulated.t))
     return {"max_abs_dq": np.abs(protocol.q[:n] - simulated.q[:n]).max(axis=0),
@@ -80,7 +79,7 @@ def compare(protocol: Run, simulated: Run) -> dict[str, object]:
 
 
 def comparison_markdown(spec: Spec, rows: dict[str, dict], command: str) -> str:
-    from ..metrics import _fmt_error
+    from tankctl.tools.sim.metrics import _fmt_error
 
     head = ["method", "max abs q difference [rad]"] + [f"final error {t.name}: protocol / simulate" for t in spec.tasks]
     lines = [f"## {spec.name}: protocol run vs `tankctl simulate` on the same MJCF", "",

@@ -13,8 +13,10 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from ..plots import COLORS, LABELS  # noqa: E402
-from ..simulate import Run, log_stem  # noqa: E402
+from tankctl.tools.see.plots import COLORS, LABELS  # noqa: E402
+from tankctl.tools.sim.logs import log_stem  # noqa: E402
+from tankctl.tools.sim.record import Run
+
 from .loop import FR3_TAU_RATE_MAX_NM_S, UNMATCHED, ProtocolTrace  # noqa: E402
 
 

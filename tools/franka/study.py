@@ -12,9 +12,9 @@ from pathlib import Path
 
 from tankctl.errors import TankctlError
 from tankctl.spec.load import load_spec
+from tankctl.tools.sim.record import Run
+from tankctl.tools.studies.simulate import check_duration, methods_of, report
 
-from ..simulate import Run
-from ..studies import _methods, check_duration, report
 from .loop import FR3_TAU_RATE_MAX_NM_S, ProtocolTrace, run_torque_loop
 from .report import protocol_figures, protocol_markdown, summarize_protocol, write_trace
 from .server import sim_server
@@ -74,7 +74,7 @@ def main_franka(spec_name_or_path, method: str, duration: float | None, sim: boo
     """Run, log, plot and tabulate; exit code 1 if any controller step failed. `compare`: also
     `simulate` each law on franky-sim's MJCF without the protocol and tabulate the difference.
     `max_torque_rate` [Nm/s]: default off with `sim`, libfranka's 1000 on a real arm."""
-    methods = _methods(method)
+    methods = methods_of(method)
     check_duration(load_spec(spec_name_or_path), duration)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)

@@ -82,7 +82,7 @@ def sweep_figure(spec, records: list[dict], path: Path) -> Path:
     import matplotlib.pyplot as plt
     import numpy as np
 
-    from ..plots import COLORS, LABELS
+    from tankctl.tools.see.plots import COLORS, LABELS
 
     methods = list(dict.fromkeys(r["method"] for r in records))
     k = len(spec.tasks)
@@ -114,13 +114,12 @@ def main_sweep(spec_name_or_path: str | None, plants: int, perturb: float, metho
                out_dir: Path, workers: int | None = None, scheduler: str | None = None,
                duration: float | None = None, plant_overrides: dict | None = None, stream=None) -> int:
     from tankctl.spec.load import load_spec, parse_spec
-
-    from ..plant.config import plant_of
-    from ..studies import _methods, check_duration
+    from tankctl.tools.sim.plant.config import plant_of
+    from tankctl.tools.studies.simulate import check_duration, methods_of
 
     spec = load_spec(spec_name_or_path)
     check_duration(spec, duration)
-    methods = _methods(method)
+    methods = methods_of(method)
     overrides = {k: v for k, v in (plant_overrides or {}).items() if k != "exact"}
     if (plant_overrides or {}).get("exact"):  # ignore the spec's plant section
         spec = parse_spec({k: v for k, v in spec.raw.items() if k != "plant"}, source=spec.name)

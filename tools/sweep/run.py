@@ -70,9 +70,9 @@ def run_job(job: Job) -> dict:
     """One run of the sweep (in a worker): its record (see the module docstring)."""
     import json
 
-    from tankctl.tools.plant.accounting import net_max_rise
-    from tankctl.tools.plant.config import plant_of
-    from tankctl.tools.plant.loop import PlantDivergedError, run_on_plant
+    from tankctl.tools.sim.plant.accounting import net_max_rise
+    from tankctl.tools.sim.plant.config import plant_of
+    from tankctl.tools.sim.plant.loop import PlantDivergedError, run_on_plant
 
     spec, ctrl = _controller(json.dumps(job.raw, sort_keys=True))
     plant = plant_of(spec, job.overrides)

@@ -40,7 +40,7 @@ tasks:
 # rho >= 0.022, far from the singularity valve). Rejected: the former x2-only +0.5 m step
 # (the tank never empties), x1 steps of 0.4 m or less (drain < 14 J or no visible rise of
 # the classical S), targets near |tip| = 2 m (stretched-arm singularity).
-# Numbers: tests/test_closed_loop.py (tankctl.tools.studies.main_simulate reproduces them).
+# Numbers: tests/test_closed_loop.py (tankctl.tools.studies.simulate.main_simulate reproduces them).
 scenario:
   duration: 5.0
   steps:

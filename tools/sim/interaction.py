@@ -1,0 +1,258 @@
+"""The Panda study (IV-B) meeting a passive environment, and an energy audit of each run.
+
+Scenes (`scenes(spec)`; p0: the interaction frame at q0, world frame — by default the frame
+of the spec's highest-priority position task, `panda_hand_tcp` for the paper's Panda), each with the spec's
+scenario (the IV-B set-point step at t = 2 s moves the TCP by (-9.1, 0, +5) cm):
+- `wall`: half-space x < x_w = p0_x - 3 cm, penalty force F = max(0, k_w pen - d_w v_x) e_x
+  while pen = x_w - p_x > 0, k_w = 1e4 N/m, d_w = 20 Ns/m: the step drives the TCP into it.
+- `spring`: a 3-D spring-damper to the fixed anchor p0, F = -k (p - p0) - d v, k = 500 N/m,
+  d = 10 Ns/m: at rest at t = 0, stretched by the step.
+- `pulse`: free space, 20 N along -z for 0.3 s at t = 1 s (tanks full) and at t = 4 s
+  (after the step: the proposed law's tank is empty, the previous law inactive).
+
+The environment acts only through `qfrc_applied` (the model and options of
+tankctl.tools.sim.loop, contacts disabled, plus a TCP site): the wrench (F, M) of step k is
+computed from the state at its start and mapped with the site's world-aligned Jacobians
+(mj_jacSite = Pinocchio's LOCAL_WORLD_ALIGNED), tau_ext = J_lin^T F + J_ang^T M, held over
+the RK4 step with the controller's torque: its work is exactly tau_ext,k^T (q_{k+1} - q_k).
+
+Audit, with the controller's own S (diag `storage`): W_ext(t_k) = sum_{j<k} tau_ext,j^T
+(q_{j+1} - q_j), margin(t) = S(t) - S(0) - W_ext(t) without the jumps of S at set-point
+changes (energy from the user: S at the new minus S at the old set-point, same q, dq and
+state, one extra controller call). Passive: margin(t) <= 0, and margin never rises over
+any interval (`max_rise`), up to discretisation (PASSIVE_TOL_J, tests/test_interaction.py).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+
+from tankctl.errors import ControllerStatusError, TankctlError
+from tankctl.spec.load import robot_for
+from tankctl.spec.model import Spec
+
+from .controller import make_controller
+from .record import Run
+from .scenario import schedule
+
+SITE = "panda_hand_tcp"  # the paper's Panda TCP (what interaction_frame picks for panda_paper)
+
+
+_Z = np.zeros(3)
+
+
+WALL_OFFSET_M, WALL_K, WALL_D = 0.03, 1e4, 20.0  # wall 3 cm behind p0 (world -x) [m, N/m, Ns/m]
+
+
+SPRING_K, SPRING_D = 500.0, 10.0  # [N/m, Ns/m]
+
+
+PULSE_N, PULSE_S, PULSE_T0 = 20.0, 0.3, (1.0, 4.0)  # [N, s, s]
+
+
+# Discretisation allowance of the audit for the passive laws at dt = 1 ms [J] (about 2-3x
+# the largest rise measured over all scenes; it shrinks with dt: tests/test_interaction.py).
+PASSIVE_TOL_J = {"previous": 3e-7, "proposed": 2e-8}
+
+
+@dataclass(frozen=True)
+class Wall:
+    """Half-space n.(p - point) < 0 (n: unit, out of the wall); pushes along n only."""
+
+    point: np.ndarray  # [m]
+    normal: np.ndarray
+    k: float  # [N/m]
+    d: float  # [Ns/m]
+
+    def wrench(self, t, p, v):
+        pen = -float(self.normal @ (p - self.point))
+        f = max(0.0, self.k * pen - self.d * float(self.normal @ v)) if pen > 0.0 else 0.0
+        return f * self.normal, _Z
+
+
+@dataclass(frozen=True)
+class Spring:
+    """Spring-damper from the TCP to a fixed anchor [m], k [N/m], d [Ns/m]."""
+
+    anchor: np.ndarray
+    k: float
+    d: float
+
+    def wrench(self, t, p, v):
+        return -self.k * (p - self.anchor) - self.d * v, _Z
+
+
+@dataclass(frozen=True)
+class Pulse:
+    """A constant force [N] and moment [Nm] (world frame) at the TCP for t0 <= t < t0 + duration [s]."""
+
+    force: np.ndarray
+    moment: np.ndarray
+    t0: float
+    duration: float
+
+    def wrench(self, t, p, v):
+        on = self.t0 <= t + 1e-9 < self.t0 + self.duration
+        return (self.force, self.moment) if on else (_Z, _Z)
+
+
+@dataclass(frozen=True)
+class Scene:
+    name: str
+    title: str
+    elements: tuple  # of Wall, Spring, Pulse: wrench(t, p, v) -> (F, M), world frame
+    marks: tuple[tuple[float, float], ...] = ()  # time intervals to shade in the figure [s]
+    frame: str = SITE  # the robot frame the environment acts on
+
+    def wrench(self, t, p, v):
+        parts = [e.wrench(t, p, v) for e in self.elements]
+        return sum((f for f, _ in parts), np.zeros(3)), sum((m for _, m in parts), np.zeros(3))
+
+
+def interaction_frame(spec: Spec, frame: str | None = None) -> str:
+    """`frame` (checked), else the frame of the highest-priority position (then orientation) task."""
+    if frame is not None:
+        robot_for(spec.robot).frame_id(frame, "--frame")
+        return frame
+    for kind in ("position", "orientation"):
+        for t in spec.tasks:
+            if t.type == kind:
+                return t.frame
+    raise TankctlError(f"spec {spec.name!r} has no position or orientation task to take the interaction frame "
+                       "from; name one with --frame")
+
+
+def scenes(spec: Spec, free: bool = False, frame: str | None = None) -> dict[str, Scene]:
+    """The scenes of the module docstring (with `free`, also "free": no environment), acting on
+    `frame` (default: interaction_frame(spec))."""
+    robot = robot_for(spec.robot)
+    frame = interaction_frame(spec, frame)
+    data = robot.model.createData()
+    pin.framesForwardKinematics(robot.model, data, spec.q0)
+    p0 = np.asarray(data.oMf[robot.frame_id(frame)].translation).copy()
+    xw, down = p0[0] - WALL_OFFSET_M, np.array([0.0, 0.0, -PULSE_N])
+    out = {"free": Scene("free", "free space (reference)", (), frame=frame)} if free else {}
+    out["wall"] = Scene("wall", f"wall x < {xw:.4f} m (k_w = {WALL_K:g} N/m, d_w = {WALL_D:g} Ns/m)",
+                        (Wall(np.array([xw, 0.0, 0.0]), np.array([1.0, 0.0, 0.0]), WALL_K, WALL_D),), frame=frame)
+    out["spring"] = Scene("spring", f"spring-damper to p(q0) (k = {SPRING_K:g} N/m, d = {SPRING_D:g} Ns/m)",
+                          (Spring(p0, SPRING_K, SPRING_D),), frame=frame)
+    pulses = tuple(Pulse(down, _Z, t0, PULSE_S) for t0 in PULSE_T0)
+    out["pulse"] = Scene("pulse", f"{PULSE_N:g} N along -z for {PULSE_S:g} s at t = "
+                         + ", ".join(f"{t0:g}" for t0 in PULSE_T0) + " s, free space",
+                         pulses, marks=tuple((t0, t0 + PULSE_S) for t0 in PULSE_T0), frame=frame)
+    return out
+
+
+@dataclass
+class InteractionRun:
+    run: Run  # the controller's log (t, q, dq, xd, tau, diag, state per sample)
+    scene: Scene
+    tau_ext: np.ndarray  # (N, n) generalized force of the environment over step k [Nm]
+    wrench: np.ndarray  # (N, 6) (F, M) at the TCP, world frame [N, Nm]
+    p: np.ndarray  # (N, 3) TCP position [m]
+    s_jump: np.ndarray  # (N,) jump of S at sample k caused by a set-point change [J]
+    tank_end: float  # tank energy after the last step [J] (0 for classical)
+
+
+def simulate(spec: Spec, scene: Scene, backend: str = "generated", controller=None, dt: float | None = None,
+             duration: float | None = None, params=None) -> InteractionRun:
+    """Spec's scenario (set-point schedule, q0, dq0) with `scene` acting on the TCP. `dt`
+    (default spec.sample_time_s): MuJoCo's and the controller's. An error status raises.
+    `params`: None (the spec's values) or a gain schedule t [s] -> runtime parameter vector."""
+    import mujoco
+
+    from .controller import mujoco_warnings
+    from .mjmodel import mujoco_model, site_ids
+
+    ctrl = controller if controller is not None else make_controller(spec, backend)
+    m = mujoco_model(robot_for(spec.robot).model, sites=(scene.frame,), name=spec.name)
+    sid = site_ids(m, (scene.frame,))[0]
+    dt = spec.sample_time_s if dt is None else float(dt)
+    m.opt.timestep = dt
+    d, xd_of = mujoco.MjData(m), schedule(spec)
+    d.qpos[:], d.qvel[:] = spec.q0, spec.scenario.dq0
+    N, n = int(round((spec.scenario.duration_s if duration is None else float(duration)) / dt)), spec.n
+    t = np.arange(N) * dt
+    xd = np.array([xd_of(tk) for tk in t]).reshape(N, ctrl.nxd)
+    q, dq, tau, tau_ext = (np.empty((N, n)) for _ in range(4))
+    diag, states, status = np.empty((N, ctrl.ndiag)), np.empty((N, ctrl.nstate)), np.zeros(N, dtype=int)
+    wrench, p, s_jump = np.empty((N, 6)), np.empty((N, 3)), np.zeros(N)
+    jacp, jacr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
+    state = ctrl.init(spec.q0)
+    what, wall0 = f"{spec.name} {spec.method} in scene {scene.name}", time.perf_counter()
+    with mujoco_warnings() as warnings:
+        for k in range(N):
+            q[k], dq[k], states[k] = d.qpos, d.qvel, state
+            try:
+                pk = None if params is None else params(t[k])
+                tau[k], state, diag[k] = ctrl.step(q[k], dq[k], xd[k], dt, state, params=pk)
+                status[k] = getattr(ctrl, "last_status", 0)  # WARN_SINGULAR: outputs valid
+                if k > 0 and np.any(xd[k] != xd[k - 1]):
+                    _, _, old = ctrl.step(q[k], dq[k], xd[k - 1], dt, states[k], params=pk)
+                    s_jump[k] = diag[k, 0] - old[0]
+            except ControllerStatusError as exc:
+                raise TankctlError(f"{what}: controller status {exc.status} at t = {t[k]:.4f} s") from None
+            mujoco.mj_kinematics(m, d)
+            mujoco.mj_comPos(m, d)
+            mujoco.mj_jacSite(m, d, jacp, jacr, sid)
+            p[k] = d.site_xpos[sid]
+            F, M = scene.wrench(t[k], p[k], jacp @ dq[k])
+            wrench[k, :3], wrench[k, 3:] = F, M
+            tau_ext[k] = jacp.T @ F + jacr.T @ M
+            d.qfrc_applied[:] = tau[k] + tau_ext[k]
+            mujoco.mj_step(m, d)
+            if warnings or not np.all(np.isfinite(d.qpos)):
+                why = " ".join(warnings) or "non-finite q"
+                raise TankctlError(f"{what} became unstable at t = {t[k]:.4f} s: {why}")
+    r = Run(spec, backend if controller is None else "custom", t, q, dq, xd, tau, diag, status,
+            np.zeros(N, dtype=bool), states, time.perf_counter() - wall0, xd_of.change_times)
+    return InteractionRun(r, scene, tau_ext, wrench, p, s_jump, float(state[0]))
+
+
+def external_work(ir: InteractionRun) -> np.ndarray:
+    """(N,) W_ext(t_k) = sum_{j<k} tau_ext,j^T (q_{j+1} - q_j) [J]."""
+    dq = np.diff(ir.run.q, axis=0)
+    return np.concatenate([[0.0], np.cumsum(np.einsum("ij,ij->i", ir.tau_ext[:-1], dq))])
+
+
+def margin(ir: InteractionRun) -> np.ndarray:
+    """(N,) S(t) - S(0) - W_ext(t) [J], set-point jumps of S removed: <= 0 if passive."""
+    S = ir.run.col("storage")
+    return S - S[0] - np.cumsum(ir.s_jump) - external_work(ir)
+
+
+def max_rise(x: np.ndarray) -> float:
+    """max over j >= i of x[j] - x[i] (>= 0)."""
+    return float(np.max(x - np.minimum.accumulate(x)))
+
+
+@dataclass(frozen=True)
+class Audit:
+    scene: str
+    method: str
+    dS: float  # S(T) - S(0), set-point jumps removed [J]
+    jump: float  # sum of the set-point jumps of S [J]
+    W_ext: float  # work of the environment on the robot over the run [J]
+    margin_T: float  # dS - W_ext [J]
+    max_margin: float  # max_t margin(t) (>= 0: margin(0) = 0) [J]
+    t_max_margin: float  # where [s]
+    max_rise: float  # largest rise of margin over any interval [J]
+    min_tank: float | None  # min over the samples and the final state of E_t - E_min [J]
+    min_sigma: float  # smallest singularity valve sigma (1: never near a singularity)
+    errors: tuple[float, ...]  # final task errors [m or rad]
+
+
+def audit(ir: InteractionRun) -> Audit:
+    r, mg, W = ir.run, margin(ir), external_work(ir)
+    k = int(np.argmax(mg))
+    min_tank = None
+    if r.spec.tank is not None:
+        min_tank = float(min(r.col("tank_energy").min(), ir.tank_end) - r.spec.tank.E_min)
+    errors = tuple(float(r.task_error(j)[-1]) for j in range(len(r.spec.tasks)))
+    return Audit(ir.scene.name, r.method, float(mg[-1] + W[-1]), float(ir.s_jump.sum()), float(W[-1]),
+                 float(mg[-1]), float(mg[k]), float(r.t[k]), max_rise(mg), min_tank,
+                 float(r.col("hierarchy_valve").min()), errors)

@@ -1,0 +1,109 @@
+"""Closed-loop simulation of a spec's scenario in MuJoCo, and the run log.
+
+One controller call per `mj_step` (zero-order hold of tau over the four RK4 stages), at
+`spec.sample_time_s`, from `spec.q0` and `scenario.dq0`, with xd(t) from
+`tankctl.tools.sim.scenario`. Sample k (t_k = k dt) logs what the controller saw and did:
+q_k, dq_k, xd_k, tau_k, diag_k (at this sample, layout `diag_layout`) and the status.
+
+Backends: "generated" (the compiled C, `tankctl.pipeline.compiled_controller`) and
+"numeric" (`tankctl.tools.reference.NumericController`); anything else with the same
+`init(q0)` / `step(q, dq, xd, dt, state)` API can be passed as `controller=`.
+Status per sample: the controller's return code (0 ok; the generated controller's
+warning WARN_SINGULAR, outputs valid, comes from `last_status`). On a ControllerStatusError
+the step's fallback torque (if the error carries one, else zeros) is applied, the state is
+kept, diag is NaN, the status is logged and the sample is marked `failed`.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from tankctl.errors import TankctlError
+from tankctl.spec.load import robot_for
+from tankctl.spec.model import Spec
+
+from .controller import control_step, make_controller, mujoco_warnings
+from .record import Run, SimulationDiverged, divergence_message
+from .scenario import Schedule, schedule
+
+
+def run(spec: Spec, backend: str = "generated", duration: float | None = None, progress: bool = True,
+        controller=None, substeps: int = 1, plant=None, params=None) -> Run:
+    """Simulate spec's scenario for `duration` [s] (default scenario.duration_s).
+
+    `substeps` RK4 steps of the plant per control sample (tau held over all of them): the
+    controller is unchanged, only the plant's integration error shrinks.
+    `plant`: a tankctl.tools.sim.plant.Plant that differs from the model (tankctl.tools.sim.plant.loop
+    runs it); None or an exact plant: the controller's own model, as below.
+
+    Raises SimulationDiverged (with the run up to that sample) if MuJoCo reports an
+    unstable state (it would silently reset it).
+
+    `params`: None (the spec's values) or a gain schedule t [s] -> runtime parameter vector
+    (layout params_layout), read at every sample.
+    """
+    import mujoco
+
+    from .mjmodel import mujoco_model
+
+    if plant is not None and not plant.exact:
+        from tankctl.tools.sim.plant.loop import run_on_plant
+
+        if substeps != 1:
+            raise TankctlError("substeps: a plant that is not the model runs one RK4 step per sample")
+
+        return run_on_plant(spec, plant, backend, duration, progress, controller)
+    ctrl = controller if controller is not None else make_controller(spec, backend)
+    robot = robot_for(spec.robot)
+    m = mujoco_model(robot.model, name=spec.name)
+    dt = spec.sample_time_s
+    if not (isinstance(substeps, int) and substeps >= 1):
+        raise TankctlError(f"substeps: expected an integer >= 1, got {substeps!r}")
+    m.opt.timestep = dt / substeps
+    d = mujoco.MjData(m)
+    d.qpos[:] = spec.q0
+    d.qvel[:] = spec.scenario.dq0
+    xd_of: Schedule = schedule(spec)
+    T = spec.scenario.duration_s if duration is None else float(duration)
+    if not (math.isfinite(T) and T >= dt):
+        raise TankctlError(f"duration {T!r} is not valid; expected a finite duration >= the sample time {dt} s")
+    N = int(round(T / dt))
+    n, nxd, ndiag = spec.n, ctrl.nxd, ctrl.ndiag
+    t, q, dq = np.arange(N) * dt, np.empty((N, n)), np.empty((N, n))
+    xd = np.array([xd_of(tk) for tk in t]).reshape(N, nxd)
+    tau, diag, states = np.empty((N, n)), np.empty((N, ndiag)), np.empty((N, ctrl.nstate))
+    status, failed = np.zeros(N, dtype=int), np.zeros(N, dtype=bool)
+    state = ctrl.init(spec.q0)
+    what = f"{spec.name} {spec.method} ({backend})"
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=N, desc=what, unit="step", leave=False, mininterval=0.5)
+    wall0 = time.perf_counter()
+    with mujoco_warnings() as warnings:
+        for k in range(N):
+            q[k], dq[k], states[k] = d.qpos, d.qvel, state
+            p = None if params is None else params(t[k])
+            tau[k], state, diag[k], status[k], failed[k] = control_step(ctrl, q[k], dq[k], xd[k], dt, state, p)
+            d.qfrc_applied[:] = tau[k]
+            for _ in range(substeps):
+                mujoco.mj_step(m, d)
+            if warnings or not np.all(np.isfinite(d.qpos)):
+                if bar is not None:
+                    bar.close()
+                keep = slice(0, k + 1)
+                partial = Run(spec, backend, t[keep], q[keep], dq[keep], xd[keep], tau[keep], diag[keep],
+                              status[keep], failed[keep], states[keep], time.perf_counter() - wall0,
+                              xd_of.change_times)
+                raise SimulationDiverged(divergence_message(what, spec, t[k], dq[k], warnings), partial)
+            if bar is not None and k % 100 == 99:
+                bar.update(100)
+    if bar is not None:
+        bar.update(N - bar.n)
+        bar.close()
+    return Run(spec, backend, t, q, dq, xd, tau, diag, status, failed, states, time.perf_counter() - wall0,
+               xd_of.change_times)

@@ -1,0 +1,156 @@
+"""Numbers that summarise a closed-loop Run: errors, energy rises, tank emptying, torques.
+
+Every S-based number ignores the jumps of S at the samples where the set-point changes
+(a set-point step changes the potentials V_i instantly: that is energy the user put in,
+not energy the controller generated).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .record import Run
+
+TANK_EMPTY_TOL_J = 1e-6  # E_t within this of E_min counts as empty [J]
+
+
+def setpoint_change_samples(r: Run) -> np.ndarray:
+    """Samples k >= 1 whose xd differs from sample k - 1."""
+    return np.nonzero(np.any(r.xd[1:] != r.xd[:-1], axis=1))[0] + 1
+
+
+def storage_increments(r: Run) -> np.ndarray:
+    """(N-1,) S(k+1) - S(k) [J], zero across set-point changes."""
+    inc = np.diff(r.col("storage"))
+    inc[setpoint_change_samples(r) - 1] = 0.0
+    return inc
+
+
+def storage_without_jumps(r: Run) -> np.ndarray:
+    """S(t) [J] with the set-point jumps removed (S(0) + cumulated increments)."""
+    S = r.col("storage")
+    return S[0] + np.concatenate([[0.0], np.cumsum(storage_increments(r))])
+
+
+def energy_generated(r: Run) -> float:
+    """Sum of the increases of S over the run [J] (jumps at set-point changes excluded)."""
+    return float(np.maximum(storage_increments(r), 0.0).sum())
+
+
+def max_step_rise(r: Run) -> float:
+    """Largest single-step increase S(k+1) - S(k) [J] (0 if S never rises)."""
+    inc = storage_increments(r)
+    return float(max(inc.max(initial=0.0), 0.0))
+
+
+def max_rise(r: Run) -> float:
+    """Largest rise of S over any interval, max_{j>=i} S(j) - S(i) [J] (jumps excluded)."""
+    S = storage_without_jumps(r)
+    return float(np.max(S - np.minimum.accumulate(S)))
+
+
+def rise_above_step(r: Run) -> float:
+    """max S(t) - S(t_s) over t >= t_s, t_s the sample of the last set-point change [J]."""
+    S = r.col("storage")
+    ks = setpoint_change_samples(r)
+    k0 = int(ks[-1]) if len(ks) else 0
+    return float(S[k0:].max() - S[k0])
+
+
+def tank_empty_time(r: Run) -> float | None:
+    """First t [s] where the tank closes the valve (alpha below the singularity valve sigma,
+    which alone would scale it) or E_t is within 1e-6 J of E_min; None if never (or classical).
+    A hierarchy ceded near a singularity (alpha = sigma < 1) is not an empty tank."""
+    if r.spec.tank is None:
+        return None
+    valve_closed = r.col("alpha") < r.col("hierarchy_valve") * (1.0 - 1e-12)
+    empty = valve_closed | (np.abs(r.col("tank_energy") - r.spec.tank.E_min) <= TANK_EMPTY_TOL_J)
+    k = np.nonzero(empty)[0]
+    return float(r.t[k[0]]) if len(k) else None
+
+
+def final_errors(r: Run) -> list[float]:
+    """Per task, |x - x_d| at the last sample [m or rad] (orientation: the angle)."""
+    return [float(r.task_error(k)[-1]) for k in range(len(r.spec.tasks))]
+
+
+def max_abs_tau(r: Run) -> np.ndarray:
+    """(n,) max over the run of |tau_j| [Nm]."""
+    return np.abs(r.tau).max(axis=0)
+
+
+def max_q_difference(a: Run, b: Run) -> float:
+    """max_k,j |q_a - q_b| [rad] over the common samples."""
+    n = min(len(a.t), len(b.t))
+    return float(np.abs(a.q[:n] - b.q[:n]).max())
+
+
+@dataclass(frozen=True)
+class Summary:
+    method: str
+    backend: str
+    final_errors: list[float]  # per task [m or rad]
+    energy_generated_J: float
+    max_rise_J: float
+    max_step_rise_J: float
+    tank_empty_s: float | None
+    max_abs_tau_Nm: np.ndarray
+    wall_s: float
+    failed_steps: int  # steps that raised (fallback torque applied)
+    ceded_steps: int  # steps with the singularity valve sigma < 1 (hierarchy partly ceded)
+
+
+def ceded_steps(r: Run) -> int:
+    """Samples where the singularity valve sigma < 1 (0 if the diag has no such slot)."""
+    if "hierarchy_valve" not in r.diag_columns:
+        return 0
+    return int(np.count_nonzero(r.col("hierarchy_valve") < 1.0))
+
+
+def summarize(r: Run) -> Summary:
+    return Summary(r.method, r.backend, final_errors(r), energy_generated(r), max_rise(r), max_step_rise(r),
+                   tank_empty_time(r), max_abs_tau(r), r.wall_s, int(np.count_nonzero(r.failed)),
+                   ceded_steps(r))
+
+
+def _fmt_error(task, value: float) -> str:
+    if task.type == "orientation":
+        return f"{math.degrees(value):.3g}°"
+    unit = "rad" if task.type == "joint" else "m"
+    return f"{value:.3g} {unit}"
+
+
+def _row(cells) -> str:
+    """A markdown table row; a literal | in a cell is escaped, or GitHub splits the cell there."""
+    return "| " + " | ".join(str(c).replace("|", "\\|") for c in cells) + " |"
+
+
+def results_markdown(spec, summaries: list[Summary], agreement: dict[str, float] | None = None) -> str:
+    """The results table (and the backend agreement, if given) as markdown."""
+    tasks = spec.tasks
+    head = ["method", "backend"] + [f"final error {t.name}" for t in tasks] + [
+        "S increases summed [J]", "largest rise of S [J]", "largest one-step rise [J]",
+        "tank empty at [s]", "max |tau| per joint [Nm]", "wall [s]"]
+    lines = [f"## {spec.name}: closed-loop results", "",
+             "Final error = |x - x_d| at the last sample (orientation: rotation angle). "
+             "S increases exclude the jumps at set-point changes. Tank empty = first sample with "
+             f"alpha < 1 or E_t within {TANK_EMPTY_TOL_J:g} J of E_min.", "",
+             _row(head), "|" + "---|" * len(head)]
+    for s in summaries:
+        row = [s.method, s.backend] + [_fmt_error(t, e) for t, e in zip(tasks, s.final_errors)]
+        row += [f"{s.energy_generated_J:.4g}", f"{s.max_rise_J:.4g}", f"{s.max_step_rise_J:.3g}",
+                "—" if s.tank_empty_s is None else f"{s.tank_empty_s:.3f}",
+                "[" + ", ".join(f"{x:.3g}" for x in s.max_abs_tau_Nm) + "]", f"{s.wall_s:.2f}"]
+        if s.failed_steps:
+            row[1] += f" ({s.failed_steps} failed steps)"
+        if s.ceded_steps:
+            row[1] += f" ({s.ceded_steps} steps near-singular, hierarchy ceded)"
+        lines.append(_row(row))
+    if agreement:
+        lines += ["", "Backend agreement in closed loop, max over the run of |q_generated - q_numeric|:", "",
+                  "| method | max abs q difference [rad] |", "|---|---|"]
+        lines += [f"| {m} | {d:.3g} |" for m, d in agreement.items()]
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,16 @@
+"""The simulated plant when it is not the controller's model.
+
+- `config`: the spec's `plant:` section (friction, armature, damping, joint and torque
+  limits, noise, quantisation, delay, inertia perturbation, an external MJCF) -> `Plant`;
+- `perturb`: seeded, physically consistent inertia perturbations of a Pinocchio model;
+- `model`: the plant's compiled MuJoCo model (`records.PlantModel`); `external`: an
+  independent MJCF as the plant;
+- `loop`: the closed loop on the plant with the work of every force logged;
+- `accounting`: where the energy went, and S net of the accounted flows;
+Its figures (tank energy, valve and torques against their limits) are in
+tankctl.tools.see.plant_figures.
+"""
+
+from .config import Plant, plant_of
+
+__all__ = ["Plant", "plant_of"]

@@ -1,0 +1,82 @@
+"""`tankctl simulate --interaction`: every scene of tankctl.tools.sim.interaction x the three
+methods, the audit table (`interaction.md`) and one margin figure per scene."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from tankctl.spec.load import load_spec
+from tankctl.spec.model import METHODS, Spec
+from tankctl.tools.sim.interaction import PASSIVE_TOL_J, Audit, InteractionRun, audit, margin, scenes, simulate
+
+
+def _fmt_errors(spec: Spec, errors) -> str:
+    return ", ".join(f"{np.degrees(e):.3g} deg" if t.type in ("orientation", "joint") else f"{1e3 * e:.3g} mm"
+                     for t, e in zip(spec.tasks, errors))
+
+
+def table(spec: Spec, audits: list[Audit]) -> str:
+    cols = ("scene", "method", "S(T)-S(0) [J]", "set-point jump [J]", "W_ext [J]", "S(T)-S(0)-W_ext [J]",
+            "max_t margin [J] (t [s])", "max rise of margin [J]", "min E_t-E_min [J]", "min sigma",
+            f"final errors ({', '.join(t.name for t in spec.tasks)})")
+    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    for a in audits:
+        tank = "-" if a.min_tank is None else f"{a.min_tank:.3g}"
+        lines.append(f"| {a.scene} | {a.method} | {a.dS:.4g} | {a.jump:.4g} | {a.W_ext:.4g} | {a.margin_T:.4g} "
+                     f"| {a.max_margin:.3g} ({a.t_max_margin:.3f}) | {a.max_rise:.3g} | {tank} | {a.min_sigma:.3g} "
+                     f"| {_fmt_errors(spec, a.errors)} |")
+    return "\n".join(lines) + "\n"
+
+
+def figure(runs: dict[str, InteractionRun], path: Path) -> Path:
+    from tankctl.tools.see.plots import COLORS, LABELS, STYLES, plt  # matplotlib with the Agg backend
+
+    first = next(iter(runs.values()))
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    for m, ir in runs.items():
+        ax.plot(ir.run.t, margin(ir), STYLES.get(m, "-"), color=COLORS.get(m), label=LABELS.get(m, m), lw=1.2)
+    for t_s in first.run.setpoint_times:
+        ax.axvline(t_s, color="k", ls=":", lw=0.8)
+    for a, b in first.scene.marks:
+        ax.axvspan(a, b, color="tab:orange", alpha=0.15, lw=0)
+    ax.axhline(0.0, color="k", lw=0.6)
+    ax.set(xlabel="t [s]", ylabel="S(t) - S(0) - W_ext(t) [J]")
+    ax.set_title(f"{first.run.spec.name}, {first.scene.title}\nenergy margin (passive: <= 0)", fontsize=10)
+    ax.grid(alpha=0.3), ax.legend(), fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def main_interaction(out_dir: Path, spec_name: str = "panda_paper", stream=None, frame: str | None = None) -> int:
+    """Free space and every scene x the three methods (generated backend): `interaction.md`
+    (printed too) and `interaction_<scene>.png` in out_dir. Exit code 3 if a passive law's
+    margin rises by more than PASSIVE_TOL_J or its tank goes below E_min."""
+    stream = sys.stdout if stream is None else stream  # bound at call time: sys streams may be replaced
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    base = load_spec(spec_name)
+    audits, files, bad = [], [], []
+    for scene in scenes(base, free=True, frame=frame).values():
+        runs = {}
+        for method in METHODS:
+            spec = base if base.method == method else base.with_method(method)
+            runs[method] = simulate(spec, scene)
+            audits.append(a := audit(runs[method]))
+            if method in PASSIVE_TOL_J and (a.max_rise > PASSIVE_TOL_J[method] or a.min_tank < 0.0):
+                bad.append(f"{scene.name} {method}")
+        files.append(figure(runs, out_dir / f"interaction_{scene.name}.png"))
+    text = (f"# Energy audit in contact: {base.name}, generated backend, dt = {base.sample_time_s} s\n\n"
+            "margin(t) = S(t) - S(0) - W_ext(t), set-point jumps of S removed; passive: margin never rises "
+            "by more than " + ", ".join(f"{v:g} J ({m})" for m, v in PASSIVE_TOL_J.items())
+            + " (discretisation)\n\n" + table(base, audits))
+    (out_dir / "interaction.md").write_text(text)
+    stream.write(text)
+    stream.write(f"wrote to {out_dir}: interaction.md, {', '.join(p.name for p in files)}\n")
+    for b in bad:
+        stream.write(f"tankctl: {b}: the energy audit failed\n")
+    stream.flush()
+    return 3 if bad else 0
