@@ -91,3 +91,42 @@ def test_fast_path_with_the_default_params_and_settled_samples(bridge, tmp_path)
         tau_g, s_g, d_g = general.step(q, dq, xd, 1e-3, s_g)
         assert np.array_equal(tau_f, tau_g) and np.array_equal(s_f, s_g) and np.array_equal(d_f, d_g)
         q = q + 1e-3 * dq
+
+
+@pytest.mark.parametrize("method", ["previous", "proposed"])
+def test_fitted_command_kernel_is_the_single_pass_step_bit_for_bit(method, bridge, tmp_path):
+    """With limits on a tank law the wrapper runs the step without the command's projection
+    and, where its `refit` flag says the clipped command does not fit, the step with it
+    (control-step.md, "Fast path"). -DNAME_NO_FAST_PATH runs the fitted step every call: the
+    two builds agree bit for bit on samples that need the fit (tank at E_min, springs nearly
+    spent, fast joints against a tight rate box) and on samples that do not."""
+    from tests.test_limits import ACTING, paper, with_limits
+
+    spec = with_limits(paper(), ACTING, method, settle=True)
+    fast, general = _both(spec, tmp_path)
+    num = NumericController(spec)
+    slots = state_layout(spec)
+    tau_slot = _slot(slots, "tau_command")
+    rng = np.random.default_rng(31)
+    fitted = plain = 0
+    from tankctl.tools.reference import limits as rl
+
+    for k in range(N_SAMPLES):
+        q = spec.q0 + rng.uniform(-0.4, 0.4, spec.n)
+        dq = rng.normal(0.0, 1.5, spec.n)
+        xd = num.desired_at_q(spec.q0 + rng.uniform(-0.3, 0.3, spec.n))
+        state = fast.init(spec.q0)
+        if k % 2 == 0:  # the stores spent: the clipped command often does not fit
+            state[0] = spec.tank.E_min
+            for s in slots:
+                if s.name.startswith(("K_used_", "saturation_used_")):
+                    state[s.offset:s.offset + s.size] *= 1e-6
+        state[tau_slot] += rng.normal(0.0, 3.0, spec.n)
+        a = fast.step(q, dq, xd, 1e-3, state)
+        b = general.step(q, dq, xd, 1e-3, state)
+        for x, y in zip(a, b):
+            assert np.array_equal(x, y), (k, np.abs(np.asarray(x) - np.asarray(y)).max())
+        d = num.details(q, dq, xd, 1e-3, state)
+        clipped = rl.command(spec.limits, d.tau_law, state[tau_slot], 1e-3).tau
+        fitted, plain = fitted + (not np.array_equal(clipped, d.tau)), plain + np.array_equal(clipped, d.tau)
+    assert fitted >= 5 and plain >= 5, (fitted, plain)

@@ -19,7 +19,7 @@ from .. import __version__
 from ..paper import CITATION_SHORT
 from ..spec.model import (PARAM_RULES, Slot, Spec, c_macro, diag_layout, layout_size, params_layout, pays_stiffness,
                           state_layout, xd_layout)
-from ..symbolic.laws import LawFunctions
+from ..symbolic.laws import LawFunctions, fits_command
 from .header_doc import comment_safe, joint_lines, task_lines
 
 STATUS = (
@@ -75,6 +75,9 @@ def _header(spec: Spec, n_q: int) -> str:
     p = spec.name
     xd, st, dg, pr = xd_layout(spec), state_layout(spec), diag_layout(spec), params_layout(spec)
     status = "\n".join(f"#define {P}_{code} {k}  /* {doc.replace('NAME', p)} */" for k, (code, doc) in enumerate(STATUS))
+    fit_note = (f"\n * With limits: a call whose clipped command does not fit what the tank and the springs\n"
+                f" * hold also runs the fitted step (one more kernel); -D{P}_NO_FAST_PATH runs that one every call."
+                if fits_command(spec) else "")
     tank = spec.tank
     tank_doc = (
         f" * Tank: E0 = {tank.E0} J; defaults of the runtime parameters E_min = {tank.E_min} J, "
@@ -149,7 +152,7 @@ const char *{p}_params_error(int code);
  * tau holds the fallback torque: gravity compensation g(q) when q is finite, else zeros.
  * Calls with no shaping (every rate_limit and time_constant 0) and the requested springs
  * already in use run a fast path, bit for bit the same result; compile with
- * -D{P}_NO_FAST_PATH for the same work every call.
+ * -D{P}_NO_FAST_PATH for the same work every call.{fit_note}
  * Near a singular hierarchy (diag conditioning rho < 2 eps, eps = params' singular_threshold,
  * {spec.singular_threshold:g} by default)
  * the hierarchy is ceded smoothly towards the passive, bounded g + sum J_i^T F_i and the
@@ -229,8 +232,23 @@ def _wrapper(spec: Spec, law: LawFunctions, n_q: int) -> str:
         f"  if (!(state[0] >= params[{e_min}])) return {P}_ERR_BAD_STATE;\n" if e_min is not None else ""
     )
     cases = "\n".join(f'    case {k}: return "{doc.replace("NAME", p)}";' for k, (_, doc) in enumerate(STATUS))
-    iw = lambda f: max(1, f.sz_iw(), law.step_steady.sz_iw() if f is step else 0)  # noqa: E731
-    w = lambda f: max(1, f.sz_w(), law.step_steady.sz_w() if f is step else 0)  # noqa: E731
+    steps = [f for f in (law.step, law.step_steady, law.step_fit) if f is not None]
+    iw = lambda f: max(1, *(g.sz_iw() for g in (steps if f is step else [f])))  # noqa: E731
+    w = lambda f: max(1, *(g.sz_w() for g in (steps if f is step else [f])))  # noqa: E731
+    refit_decl = "" if law.step_fit is None else "\n  double refit = 0.0;"
+    if law.step_fit is None:
+        run = (f"  if ({p}_steady(params, state)) {p}_kernel_step_steady(arg, res, iw, w, 0);\n"
+               f"  else {p}_kernel_step(arg, res, iw, w, 0);")
+    else:  # the projection of the command only where the clipped command does not fit
+        run = (f"#ifdef {P}_NO_FAST_PATH\n"
+               f"  {p}_kernel_step_fit(arg, res, iw, w, 0);  /* the same work every call */\n"
+               f"  (void)refit;\n"
+               f"#else\n"
+               f"  res[3] = &refit;\n"
+               f"  if ({p}_steady(params, state)) {p}_kernel_step_steady(arg, res, iw, w, 0);\n"
+               f"  else {p}_kernel_step(arg, res, iw, w, 0);\n"
+               f"  if (refit != 0.0) {p}_kernel_step_fit(arg, res, iw, w, 0);\n"
+               f"#endif")
     steady = _steady_test(spec)
     return f"""
 /* ------------------------------------------------------------------ C API wrapper */
@@ -354,10 +372,10 @@ int {p}_task_values(const double *q, double *xd) {{
 int {p}_step(const double *q, const double *dq, const double *xd, double dt,
              const double *params, double *state, double *tau, double *diag) {{
   const casadi_real *arg[6];
-  casadi_real *res[3];
+  casadi_real *res[4];
   casadi_int iw[{iw(step)}];
   casadi_real w[{w(step)}];
-  double tau_new[{P}_NQ], state_new[{P}_NSTATE], diag_new[{P}_NDIAG];
+  double tau_new[{P}_NQ], state_new[{P}_NSTATE], diag_new[{P}_NDIAG];{refit_decl}
   int i, status;
   if (tau == 0) return {P}_ERR_NULL;
   if (q == 0 || dq == 0 || xd == 0 || state == 0) {{
@@ -378,8 +396,7 @@ int {p}_step(const double *q, const double *dq, const double *xd, double dt,
   }}
   arg[0] = q; arg[1] = dq; arg[2] = xd; arg[3] = &dt; arg[4] = params; arg[5] = state;
   res[0] = tau_new; res[1] = state_new; res[2] = diag_new;
-  if ({p}_steady(params, state)) {p}_kernel_step_steady(arg, res, iw, w, 0);
-  else {p}_kernel_step(arg, res, iw, w, 0);
+{run}
   if (!{p}_all_finite(tau_new, {P}_NQ) || !{p}_all_finite(state_new, {P}_NSTATE) ||
       !{p}_all_finite(diag_new, {P}_NDIAG)) {{
     {p}_fallback(q, tau);
@@ -430,7 +447,9 @@ def _internal_helpers(kernels: str) -> str:
 def generate_c(spec: Spec, law: LawFunctions, n_q: int) -> GeneratedC:
     p = spec.name
     cg = ca.CodeGenerator(f"{p}.c", {"with_header": False, "with_export": False, "include_math": True})
-    for fn in (law.step, law.step_steady, law.init, law.gravity, law.task_values):
+    for fn in (law.step, law.step_steady, law.step_fit, law.init, law.gravity, law.task_values):
+        if fn is None:
+            continue
         if not fn.name().startswith(f"{p}_kernel_"):
             raise ValueError(f"build the law with prefix='{p}_kernel_' (got {fn.name()!r})")
         cg.add(fn)

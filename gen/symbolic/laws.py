@@ -32,6 +32,9 @@ class LawFunctions:
     init: ca.Function  # (q0) -> state0
     gravity: ca.Function  # (q) -> g, the fallback torque
     task_values: ca.Function  # (q) -> x(q) in the xd layout (to hold the current pose)
+    # With limits on a tank law: step and step_steady also return `refit`, and this kernel
+    # (the step with the command fitted) is run instead where refit is 1; else None.
+    step_fit: ca.Function | None = None
 
 
 def _valve(E: ca.SX, E_min: ca.SX, delta: ca.SX) -> ca.SX:
@@ -56,8 +59,14 @@ def _qf(D: ca.SX, a: ca.SX) -> ca.SX:
     return ca.dot(a, D @ a)
 
 
-def _step(spec: Spec, robot: Robot, prim: Primitives, name: str, steady: bool) -> ca.Function:
+def _step(spec: Spec, robot: Robot, prim: Primitives, name: str, steady: bool, fit: bool = True) -> ca.Function:
     """The step (q, dq, xd, dt, params, state) -> (tau, state_next, diag).
+
+    fit=False (only where `fits_command(spec)`): the command is the clipped torque even where
+    its work exceeds what the tank and springs hold, and a fourth output `refit` is 1 there:
+    the C wrapper then runs the fit=True kernel instead, which is this step with the fitted
+    command (lm.project). Where refit is 0 both give the same result bit for bit (the fit
+    kernel selects the clipped torque there), so the common sample skips the projection.
 
     steady: the same step where shaping is off and the springs in use are the requested
     ones (the C wrapper checks both): the set-point is xd and the stiffness change is the
@@ -177,11 +186,11 @@ def _step(spec: Spec, robot: Robot, prim: Primitives, name: str, steady: bool) -
     tank_energy = ca.SX(0.0) if spec.method == "classical" else E
     S = H.kinetic + potential + tank_energy
     limited = (_limit(spec, par, bar, dq, dt, tau, state, state_next, dt * kept,
-                     sum((ca.if_else(v > lm.SOFTEN_MIN_J, v, 0.0) for v in Vs), ca.SX(0.0)))
+                     sum((ca.if_else(v > lm.SOFTEN_MIN_J, v, 0.0) for v in Vs), ca.SX(0.0)), fit)
                if spec.limits is not None else None)
-    clip_short = ca.SX(0.0)
+    clip_short, refit = ca.SX(0.0), None
     if limited:  # the command the robot gets, and the account of the clipping
-        tau, state_next, lim_diag, lim_kept, clip_short, tau_command = limited
+        tau, state_next, lim_diag, lim_kept, clip_short, tau_command, refit = limited
         S = S + lim_diag[0]
         if spec.method != "classical":
             kept = kept + lim_kept
@@ -208,11 +217,19 @@ def _step(spec: Spec, robot: Robot, prim: Primitives, name: str, steady: bool) -
             state_next = ca.vertcat(state_next, tau_command)
     assert diag.shape[0] == nd and state_next.shape[0] == ns, (diag.shape, nd, state_next.shape, ns)
 
+    outputs, names = [tau, state_next, diag], ["tau", "state_next", "diag"]
+    if not fit:
+        assert refit is not None, "fit=False only where the command may need fitting (fits_command)"
+        outputs, names = outputs + [refit], names + ["refit"]
     step = ca.Function(
-        name, [q, dq, xd, dt, p_sym, state], [tau, state_next, diag],
-        ["q", "dq", "xd", "dt", "params", "state"], ["tau", "state_next", "diag"], {"cse": True},
+        name, [q, dq, xd, dt, p_sym, state], outputs, ["q", "dq", "xd", "dt", "params", "state"], names, {"cse": True},
     )
     return step
+
+
+def fits_command(spec: Spec) -> bool:
+    """The command may have to be fitted to the tank and springs (limits on a tank law)."""
+    return spec.limits is not None and spec.method != "classical"
 
 
 def build_law(spec: Spec, robot: Robot, prim: Primitives | None = None, prefix: str = "") -> LawFunctions:
@@ -223,8 +240,12 @@ def build_law(spec: Spec, robot: Robot, prim: Primitives | None = None, prefix: 
     nxd = layout_size(xd_layout(spec))
     extra = st.gravity_frames(robot) if settles(spec) else []
     prim = prim or robot_primitives(robot, sorted({t.frame for t in tasks if t.frame} | set(extra)))
-    step = _step(spec, robot, prim, f"{prefix}step", steady=False)
-    steady = _step(spec, robot, prim, f"{prefix}step_steady", steady=True)
+    # Where the command may need fitting, the two kernels the wrapper runs first leave the
+    # projection out and say when it is needed; a third kernel has it (see _step).
+    two_pass = fits_command(spec)
+    step = _step(spec, robot, prim, f"{prefix}step", steady=False, fit=not two_pass)
+    steady = _step(spec, robot, prim, f"{prefix}step_steady", steady=True, fit=not two_pass)
+    step_fit = _step(spec, robot, prim, f"{prefix}step_fit", steady=False, fit=True) if two_pass else None
     # init: E0, and x_hat_i = x_i(q0) for the previous method.
     q0 = ca.SX.sym("q0", n)
     kin0 = [task_kinematics(t, robot, prim, q0, ca.SX.zeros(n)) for t in tasks]
@@ -246,10 +267,10 @@ def build_law(spec: Spec, robot: Robot, prim: Primitives | None = None, prefix: 
         f"{prefix}task_values", [q0], [ca.vertcat(*(_flat(t, k.x) for t, k in zip(tasks, kin0)))],
         ["q"], ["x"], {"cse": True},
     )
-    return LawFunctions(step, steady, init, gravity, task_values)
+    return LawFunctions(step, steady, init, gravity, task_values, step_fit)
 
 
-def _limit(spec: Spec, par, bar, dq, dt, tau_law, state, state_next, dissipation, springs_V):
+def _limit(spec: Spec, par, bar, dq, dt, tau_law, state, state_next, dissipation, springs_V, fit: bool = True):
     """Barrier on top of the law, then the torque and rate limits; the clipping paid by the
     sample's dissipation [J] and the tank (control-step.md, "Who pays the clipping"). Where
     even the springs' potentials (springs_V [J]) could not pay it, the command is the
@@ -257,8 +278,10 @@ def _limit(spec: Spec, par, bar, dq, dt, tau_law, state, state_next, dissipation
 
     Returns the commanded torque, the law's next state with the tank paid, the limits' diag
     (its last entry a placeholder for `unaccounted`), the change of the intended dissipation
-    [W] (barrier damping, discarded energy, less what the clipping used), the shortfall [J]
-    and the torque to keep for the rate limit (None without it).
+    [W] (barrier damping, discarded energy, less what the clipping used), the shortfall [J],
+    the torque to keep for the rate limit (None without it) and `refit` (1 where the clipped
+    command does not fit; None on the classical law). fit=False: the clipped command kept
+    even where it does not fit (see _step).
     """
     n = dq.shape[0]
     V_b, P_b, active = ca.SX(0.0), ca.SX(0.0), ca.SX(0.0)
@@ -273,18 +296,20 @@ def _limit(spec: Spec, par, bar, dq, dt, tau_law, state, state_next, dissipation
         # dissipation still pays first, but a torque paid by damping the drive cannot deliver
         # would keep pushing other joints along their motion, which a rate bound cannot undo)
         budget = ca.fmax(state_next[0] - par["E_min"], 0.0) + springs_V
-        lo, hi = lm.box(spec, tau_last, dt, n)
-        tau_fit = lm.project(tau_law, lo, hi, dq, dt, budget)
         fits = dt * ca.dot(dq, cmd.tau - tau_law) <= budget
-        cmd = lm.Command(ca.if_else(fits, cmd.tau, tau_fit), cmd.saturated, cmd.rate_limited)
+        refit = ca.if_else(fits, 0.0, 1.0)
+        if fit:
+            lo, hi = lm.box(spec, tau_last, dt, n)
+            tau_fit = lm.project(tau_law, lo, hi, dq, dt, budget)
+            cmd = lm.Command(ca.if_else(fits, cmd.tau, tau_fit), cmd.saturated, cmd.rate_limited)
         acc = lm.account(spec, state_next[0], dq, cmd.tau, tau_law, dt, dissipation + dt * P_b,
                          par["E_min"], par["E_max"])
         state_next = ca.vertcat(acc.E, *(state_next[k] for k in range(1, state_next.shape[0])))
     else:
-        acc = lm.account(spec, None, dq, cmd.tau, tau_law, dt, ca.SX(0.0))
+        acc, refit = lm.account(spec, None, dq, cmd.tau, tau_law, dt, ca.SX(0.0)), None
     diag = ca.vertcat(V_b, active, cmd.saturated, cmd.rate_limited, acc.energy, acc.shortfall)
     return (cmd.tau, state_next, diag, P_b + (acc.discarded - acc.used) / dt, acc.shortfall,
-            cmd.tau if slot else None)
+            cmd.tau if slot else None, refit)
 
 
 def _soften(tasks, springs, V, shortfall, requested) -> lm.Softening:
