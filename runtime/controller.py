@@ -14,7 +14,6 @@ import numpy as np
 from tankctl.errors import ControllerStatusError, TankctlError
 
 
-
 class CompiledController:
     """`NAME_init` / `NAME_step` of a generated controller.
 
@@ -58,6 +57,11 @@ class CompiledController:
         self._params_error.restype = ctypes.c_char_p
         self._status.argtypes = [ctypes.c_int]
         self._status.restype = ctypes.c_char_p
+
+    @property
+    def step_address(self) -> int:
+        """The address of NAME_step, for C that calls the controller itself (a compiled loop)."""
+        return ctypes.cast(self._step, ctypes.c_void_p).value
 
     @classmethod
     def from_spec(cls, library: Path, spec) -> "CompiledController":

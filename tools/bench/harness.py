@@ -146,6 +146,37 @@ def numeric_reference(spec: Spec, samples, calls: int) -> dict:
     return _timed(num.step, samples, calls)
 
 
+def closed_loop(spec: Spec, ctrl, repeats: int = 3) -> dict:
+    """(h): the spec's scenario closed in MuJoCo (tankctl.tools.sim.loop.run): the compiled
+    loop and the Python loop, against the same number of `mj_step` calls alone (one C call,
+    `nstep`), best of `repeats` each; samples per second."""
+    import mujoco
+
+    from tankctl.spec.load import robot_for
+    from tankctl.tools.sim.loop import run
+    from tankctl.tools.sim.mjmodel import mujoco_model
+
+    def best(fn):
+        return min(fn() for _ in range(repeats))
+
+    native = best(lambda: run(spec, controller=ctrl, progress=False, native=True).wall_s)
+    python = best(lambda: run(spec, controller=ctrl, progress=False, native=False).wall_s)
+    N = int(round(spec.scenario.duration_s / spec.sample_time_s))
+    m = mujoco_model(robot_for(spec.robot).model, name=spec.name)
+    m.opt.timestep = spec.sample_time_s
+
+    def mj_alone():
+        d = mujoco.MjData(m)
+        d.qpos[:] = spec.q0
+        t0 = time.perf_counter()
+        mujoco.mj_step(m, d, nstep=N)
+        return time.perf_counter() - t0
+
+    alone = best(mj_alone)
+    return {"samples": N, "native_s": native, "python_s": python, "mj_step_s": alone,
+            "native_per_s": N / native, "python_per_s": N / python, "mj_step_per_s": N / alone}
+
+
 def peer(spec: Spec, samples, calls: int, gen_ctrl) -> dict:
     """(d): the hand-written C++ controller, checked equal to the generated one first."""
     from .peer import run_peer_bench, run_peer_check

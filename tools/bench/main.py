@@ -8,7 +8,9 @@ machine. Every figure comes from one run on one machine:
   (c) the numeric reference (numpy + Pinocchio), per step;
   (d) the hand-written C++ peer on Pinocchio + Eigen (tools/bench/peer), same -O2;
   (e) spec -> shared library: symbolic build, C emission, compilation;
-  (f) instruction count and C size; (g) peak memory of the build.
+  (f) instruction count and C size; (g) peak memory of the build;
+  (h) the spec's scenario closed in MuJoCo, samples per second: the compiled loop
+      (tankctl.tools.sim.native), the Python loop, and mj_step alone.
 """
 
 from __future__ import annotations
@@ -21,31 +23,33 @@ from pathlib import Path
 from tankctl.errors import TankctlError
 from tankctl.spec.model import Spec
 
-from .harness import build_timings, c_loop, machine, numeric_reference, peer, python_runtime, sample_inputs
+from .harness import build_timings, c_loop, closed_loop, machine, numeric_reference, peer, python_runtime, sample_inputs
 
 
 def run_bench(spec: Spec, calls: int = 100_000, with_peer: bool = True, progress=print) -> dict:
     from tankctl.pipeline import compiled_controller, generate_sources
 
-    progress(f"[1/5] build: spec -> library for {spec.name} ({spec.method}), fresh, in a child process")
+    progress(f"[1/6] build: spec -> library for {spec.name} ({spec.method}), fresh, in a child process")
     build = build_timings(spec)
     ctrl = compiled_controller(spec)
     samples = sample_inputs(spec, ctrl)
     gen, _, _ = generate_sources(spec)
     with tempfile.TemporaryDirectory(prefix="tankctl-bench-") as tmp:
-        progress(f"[2/5] C loop: {calls} calls of {spec.name}_step, fast path and general")
+        progress(f"[2/6] C loop: {calls} calls of {spec.name}_step, fast path and general")
         c = c_loop(spec, gen, samples, calls, Path(tmp))
         c_general = c_loop(spec, gen, samples, calls, Path(tmp), general=True)
-    progress(f"[3/5] Python runtime: {calls} calls through ctypes")
+    progress(f"[3/6] Python runtime: {calls} calls through ctypes")
     py = python_runtime(ctrl, samples, calls)
-    progress("[4/5] numeric reference: 2000 steps")
+    progress("[4/6] numeric reference: 2000 steps")
     num = numeric_reference(spec, samples, 2000)
     peer_res = None
     if with_peer:
-        progress(f"[5/5] C++ peer (Pinocchio + Eigen): check against generated, then {calls} calls")
+        progress(f"[5/6] C++ peer (Pinocchio + Eigen): check against generated, then {calls} calls")
         peer_res = peer(spec, samples, calls, ctrl)
     else:
-        progress("[5/5] C++ peer: skipped (--no-peer)")
+        progress("[5/6] C++ peer: skipped (--no-peer)")
+    progress("[6/6] closed loop in MuJoCo: the scenario, compiled loop and Python loop, against mj_step alone")
+    loop = closed_loop(spec, ctrl)
     return {
         "spec": spec.name, "method": spec.method, "n": spec.n, "tasks": len(spec.tasks),
         "c_step_median_us": c["median_us"], "c_step_p99_us": c["p99_us"],
@@ -62,6 +66,8 @@ def run_bench(spec: Spec, calls: int = 100_000, with_peer: bool = True, progress
         "symbolic_s": build["symbolic_s"], "codegen_s": build["codegen_s"],
         "instructions": build["instructions"], "c_bytes": build["c_bytes"],
         "peak_rss_python_mb": build["peak_rss_python_mb"], "peak_rss_compiler_mb": build["peak_rss_compiler_mb"],
+        "closed_loop_samples": loop["samples"], "closed_loop_per_s": loop["native_per_s"],
+        "closed_loop_python_per_s": loop["python_per_s"], "mj_step_alone_per_s": loop["mj_step_per_s"],
         "calls": calls, "machine": machine(),
     }
 
@@ -81,6 +87,10 @@ def table(r: dict) -> str:
         ("(e) spec -> library: symbolic + C / compile / total", f"{r['build_s']:.2f} s / {r['compile_s']:.2f} s / {r['spec_to_library_s']:.2f} s"),
         ("(f) instructions / C size", f"{r['instructions']} / {r['c_bytes'] / 1024:.0f} KiB"),
         ("(g) peak memory: generator / compiler", f"{r['peak_rss_python_mb']:.0f} MB / {r['peak_rss_compiler_mb']:.0f} MB"),
+        ("(h) closed loop in MuJoCo, samples/s", f"{r['closed_loop_per_s']:.0f} compiled loop, "
+         f"{r['closed_loop_python_per_s']:.0f} Python loop; mj_step alone {r['mj_step_alone_per_s']:.0f} "
+         f"(compiled loop {r['mj_step_alone_per_s'] / r['closed_loop_per_s']:.2f}x its time, "
+         f"{r['closed_loop_samples']} samples)"),
     ]
     w = max(len(a) for a, _ in rows)
     head = f"{r['spec']} ({r['method']}, n = {r['n']}, {r['tasks']} tasks) on {r['machine']['cpu']}, {r['machine']['cores']} cores"

@@ -31,7 +31,7 @@ from .scenario import Schedule, schedule
 
 
 def run(spec: Spec, backend: str = "generated", duration: float | None = None, progress: bool = True,
-        controller=None, substeps: int = 1, plant=None, params=None) -> Run:
+        controller=None, substeps: int = 1, plant=None, params=None, native: bool | None = None) -> Run:
     """Simulate spec's scenario for `duration` [s] (default scenario.duration_s).
 
     `substeps` RK4 steps of the plant per control sample (tau held over all of them): the
@@ -44,6 +44,10 @@ def run(spec: Spec, backend: str = "generated", duration: float | None = None, p
 
     `params`: None (the spec's values) or a gain schedule t [s] -> runtime parameter vector
     (layout params_layout), read at every sample.
+
+    `native`: run the loop in C (tankctl.tools.sim.native: the same calls on the same values,
+    the same Run bit for bit) — None: whenever the controller is a compiled one, False: the
+    Python loop, True: the C loop or an error.
     """
     import mujoco
 
@@ -78,6 +82,7 @@ def run(spec: Spec, backend: str = "generated", duration: float | None = None, p
     status, failed = np.zeros(N, dtype=int), np.zeros(N, dtype=bool)
     state = ctrl.init(spec.q0)
     what = f"{spec.name} {spec.method} ({backend})"
+    loop = _native(ctrl, m, n, native)
     bar = None
     if progress:
         from tqdm import tqdm
@@ -85,25 +90,84 @@ def run(spec: Spec, backend: str = "generated", duration: float | None = None, p
         bar = tqdm(total=N, desc=what, unit="step", leave=False, mininterval=0.5)
     wall0 = time.perf_counter()
     with mujoco_warnings() as warnings:
-        for k in range(N):
-            q[k], dq[k], states[k] = d.qpos, d.qvel, state
-            p = None if params is None else params(t[k])
-            tau[k], state, diag[k], status[k], failed[k] = control_step(ctrl, q[k], dq[k], xd[k], dt, state, p)
-            d.qfrc_applied[:] = tau[k]
-            for _ in range(substeps):
-                mujoco.mj_step(m, d)
-            if warnings or not np.all(np.isfinite(d.qpos)):
-                if bar is not None:
-                    bar.close()
-                keep = slice(0, k + 1)
-                partial = Run(spec, backend, t[keep], q[keep], dq[keep], xd[keep], tau[keep], diag[keep],
-                              status[keep], failed[keep], states[keep], time.perf_counter() - wall0,
-                              xd_of.change_times)
-                raise SimulationDiverged(divergence_message(what, spec, t[k], dq[k], warnings), partial)
-            if bar is not None and k % 100 == 99:
-                bar.update(100)
+        if loop is not None:
+            k_bad = _run_native(loop, ctrl, m, d, substeps, dt, t, xd, params, state, q, dq, states, tau, diag,
+                                status, failed, bar)
+        else:
+            k_bad = _run_python(ctrl, m, d, substeps, dt, t, xd, params, state, q, dq, states, tau, diag,
+                                status, failed, bar, warnings)
+        if k_bad is not None:
+            if bar is not None:
+                bar.close()
+            keep = slice(0, k_bad + 1)
+            partial = Run(spec, backend, t[keep], q[keep], dq[keep], xd[keep], tau[keep], diag[keep],
+                          status[keep], failed[keep], states[keep], time.perf_counter() - wall0,
+                          xd_of.change_times)
+            raise SimulationDiverged(divergence_message(what, spec, t[k_bad], dq[k_bad], warnings), partial)
     if bar is not None:
         bar.update(N - bar.n)
         bar.close()
     return Run(spec, backend, t, q, dq, xd, tau, diag, status, failed, states, time.perf_counter() - wall0,
                xd_of.change_times)
+
+
+def _native(ctrl, m, n: int, native: bool | None):
+    """The compiled loop if it applies (a compiled controller on a model whose q and dq are
+    the robot's joints), else None; native=True makes "does not apply" an error."""
+    from tankctl.runtime.controller import CompiledController
+
+    if native is False:
+        return None
+    applies = isinstance(ctrl, CompiledController) and m.nq == n and m.nv == n
+    if not applies:
+        if native:
+            raise TankctlError("native=True: the compiled loop needs a compiled controller (backend generated) "
+                               f"on a model with nq = nv = {n}")
+        return None
+    from .native import native_loop
+
+    return native_loop()
+
+
+CHUNK = 1000  # samples per call of the compiled loop: the progress bar moves between calls
+
+
+def _run_native(loop, ctrl, m, d, substeps, dt, t, xd, params, state, q, dq, states, tau, diag, status, failed, bar):
+    """The loop in C, CHUNK samples per call; the index of the diverged sample or None."""
+    N = len(t)
+    p_all = None if params is None else np.ascontiguousarray([params(tk) for tk in t], dtype=np.float64)
+    st = np.ascontiguousarray(state, dtype=np.float64)
+    stat, fail = np.zeros(N, dtype=np.intc), np.zeros(N, dtype=np.uint8)
+    addr, warn = ctrl.step_address, ctrl.WARN_SINGULAR
+    k = 0
+    try:
+        while k < N:
+            k1 = min(k + CHUNK, N)
+            end = loop.run(m, d, addr, warn, k, k1, substeps, dt, xd, p_all, st, q, dq, states, tau, diag, stat, fail)
+            if end < k1:
+                return end
+            if bar is not None:
+                bar.update(k1 - k)
+            k = k1
+        return None
+    finally:
+        status[:], failed[:] = stat, fail.astype(bool)
+
+
+def _run_python(ctrl, m, d, substeps, dt, t, xd, params, state, q, dq, states, tau, diag, status, failed, bar,
+                warnings):
+    """The loop in Python, for any controller with the step API; the diverged sample or None."""
+    import mujoco
+
+    for k in range(len(t)):
+        q[k], dq[k], states[k] = d.qpos, d.qvel, state
+        p = None if params is None else params(t[k])
+        tau[k], state, diag[k], status[k], failed[k] = control_step(ctrl, q[k], dq[k], xd[k], dt, state, p)
+        d.qfrc_applied[:] = tau[k]
+        for _ in range(substeps):
+            mujoco.mj_step(m, d)
+        if warnings or not np.all(np.isfinite(d.qpos)):
+            return k
+        if bar is not None and k % 100 == 99:
+            bar.update(100)
+    return None

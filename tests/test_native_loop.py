@@ -1,0 +1,97 @@
+"""The compiled closed loop (tankctl.tools.sim.native) is the Python loop, bit for bit: the
+same Run (every array, exact equality) for each law, with substeps, a runtime gain schedule
+that also sends invalid parameters (error statuses: fallback torque, NaN diag, state kept),
+limits whose command is fitted, and a divergence (the same partial run and message)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tankctl.pipeline import compiled_controller
+from tankctl.spec.load import load_spec, parse_spec
+from tankctl.spec.model import default_params, params_layout
+from tankctl.tools.check.stability import without_damping_limit
+from tankctl.tools.sim.loop import run
+from tankctl.tools.sim.record import SimulationDiverged
+
+FIELDS = ("t", "q", "dq", "xd", "tau", "diag", "status", "failed", "state", "setpoint_times")
+SPECS = Path(__file__).parent / "specs"
+
+
+def _short(spec, duration):
+    return parse_spec({**spec.raw, "scenario": {**spec.raw["scenario"], "duration": duration}}, source=spec.name)
+
+
+def _same(a, b):
+    for f in FIELDS:
+        x, y = np.asarray(getattr(a, f)), np.asarray(getattr(b, f))
+        assert x.shape == y.shape and np.array_equal(x, y, equal_nan=True), f
+
+
+@pytest.mark.parametrize("method", ["classical", "previous", "proposed"])
+def test_native_is_the_python_loop(method, bridge):
+    spec = _short(load_spec("panda_paper").with_method(method), 2.6)  # the set-point step at 2 s
+    ctrl = compiled_controller(spec)
+    _same(run(spec, controller=ctrl, progress=False, native=False),
+          run(spec, controller=ctrl, progress=False, native=True))
+
+
+def test_native_with_substeps_and_a_schedule_with_bad_parameters(bridge):
+    """Every 97th sample's parameter vector has a negative stiffness: the step refuses it
+    (ERR_BAD_PARAMS), writes its fallback torque and keeps the state; both loops log that."""
+    spec = _short(load_spec("double_pendulum_paper"), 1.5)
+    ctrl = compiled_controller(spec)
+    base = default_params(spec)
+    k_slot = next(s for s in params_layout(spec) if s.name.startswith("K_"))
+    rng = np.random.default_rng(5)
+    table = []
+    for _ in range(1500):  # the first stiffness varied by +-20 % every sample
+        p = base.copy()
+        p[k_slot.offset:k_slot.offset + k_slot.size] *= rng.uniform(0.8, 1.2, k_slot.size)
+        table.append(p)
+    for k in range(0, 1500, 97):
+        table[k] = table[k].copy()
+        table[k][k_slot.offset] = -1.0
+
+    def schedule(t_s):
+        return table[int(round(t_s / spec.sample_time_s))]
+
+    a = run(spec, controller=ctrl, progress=False, native=False, substeps=2, params=schedule)
+    b = run(spec, controller=ctrl, progress=False, native=True, substeps=2, params=schedule)
+    _same(a, b)
+    assert b.failed.sum() == len(range(0, 1500, 97)) and np.isnan(b.diag[b.failed]).all()
+
+
+def test_native_with_limits_and_fitted_commands(bridge):
+    from tests.test_limits import ACTING, paper, with_limits
+
+    spec = _short(with_limits(paper(), ACTING, "proposed", settle=True), 2.5)
+    ctrl = compiled_controller(spec)
+    a = run(spec, controller=ctrl, progress=False, native=False)
+    b = run(spec, controller=ctrl, progress=False, native=True)
+    _same(a, b)
+    assert b.col("rate_limited").sum() > 0
+
+
+def test_native_divergence_is_the_python_one(bridge):
+    spec = without_damping_limit(load_spec(str(SPECS / "ur10_light_wrist.yaml")))
+    ctrl = compiled_controller(spec)
+    errors = []
+    for native in (False, True):
+        with pytest.raises(SimulationDiverged) as exc:
+            run(spec, controller=ctrl, progress=False, native=native)
+        errors.append(exc.value)
+    _same(errors[0].run, errors[1].run)
+    assert str(errors[0]) == str(errors[1])
+
+
+def test_native_refuses_what_it_cannot_run(bridge):
+    from tankctl.errors import TankctlError
+    from tankctl.tools.reference import NumericController
+
+    spec = _short(load_spec("double_pendulum_paper"), 0.01)
+    with pytest.raises(TankctlError, match="native=True"):
+        run(spec, controller=NumericController(spec), progress=False, native=True)

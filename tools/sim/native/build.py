@@ -1,0 +1,87 @@
+"""Build and load tools/sim/native/loop.c.
+
+The library links MuJoCo's own libmujoco from the installed wheel (the one the Python
+bindings already loaded, so both see the same mjModel / mjData) and is cached under
+`cache_root()/sim-loop/<key>`, the key hashing the source, the compiler, its flags and the
+MuJoCo version. It is loaded with ctypes.PyDLL: the GIL stays held during the loop, because
+MuJoCo may call the bindings' warning callback (Python) from inside mj_step.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import functools
+import sys
+from importlib import metadata
+from pathlib import Path
+
+import numpy as np
+
+from tankctl.bridge.build import cache_key, cache_root, compile_cached
+from tankctl.errors import TankctlError
+from tankctl.runtime.compile import CFLAGS, c_compiler
+
+SOURCE = Path(__file__).with_name("loop.c")
+_vp, _int, _dbl = ctypes.c_void_p, ctypes.c_int, ctypes.c_double
+
+
+def _mujoco_dirs() -> tuple[Path, Path]:
+    """(include dir, libmujoco.so.*) of the installed mujoco wheel."""
+    import mujoco
+
+    root = Path(mujoco.__file__).parent
+    libs = sorted(root.glob("libmujoco.so*"))
+    if not (root / "include" / "mujoco" / "mujoco.h").is_file() or not libs:
+        raise TankctlError(f"the mujoco package at {root} ships no C headers or libmujoco; the compiled loop needs both")
+    return root / "include", libs[0]
+
+
+def library_path(stream=None) -> Path:
+    """The compiled loop, built if the cache has none for this environment."""
+    include, lib = _mujoco_dirs()
+    cc = c_compiler()
+    flags = (*CFLAGS, f"-I{include}")
+    key = cache_key(cc, SOURCE.read_text(), " ".join(flags), metadata.version("mujoco"))
+    out = cache_root() / "sim-loop" / key / "libtankctl_loop.so"
+    if out.is_file():
+        return out
+
+    def cmd_for(tmp: Path) -> list[str]:
+        return [cc, *flags, "-shared", str(SOURCE), "-o", str(tmp), str(lib), f"-Wl,-rpath,{lib.parent}", "-lm"]
+
+    compile_cached(cmd_for, out, "the compiled closed loop", "building the compiled closed loop (once per MuJoCo "
+                   "version, ~1 s)", sys.stderr if stream is None else stream)
+    return out
+
+
+class NativeLoop:
+    """`run(...)`: samples k0..k1-1 of a closed loop in C (see loop.c for the arrays)."""
+
+    def __init__(self, path: Path):
+        self.lib = ctypes.PyDLL(str(path))
+        fn = self.lib.tankctl_closed_loop
+        fn.restype = _int
+        fn.argtypes = [_vp, _vp, _vp, _int, *([_int] * 8), _dbl, *([_vp] * 10)]
+        self._fn = fn
+
+    def run(self, model, data, step_address: int, warn_singular: int, k0: int, k1: int, substeps: int, dt: float,
+            xd: np.ndarray, params: np.ndarray | None, state: np.ndarray, q: np.ndarray, dq: np.ndarray,
+            states: np.ndarray, tau: np.ndarray, diag: np.ndarray, status: np.ndarray, failed: np.ndarray) -> int:
+        """Returns k1, or the sample after whose plant step MuJoCo diverged."""
+        arrays = (xd, state, q, dq, states, tau, diag)
+        if any(a.dtype != np.float64 or not a.flags.c_contiguous for a in arrays) or (
+                params is not None and (params.dtype != np.float64 or not params.flags.c_contiguous)):
+            raise AssertionError("the compiled loop takes C-contiguous float64 arrays")
+        if status.dtype != np.intc or failed.dtype != np.uint8:
+            raise AssertionError("status: intc, failed: uint8")
+        n, nxd, nstate, ndiag = q.shape[1], xd.shape[1], state.shape[0], diag.shape[1]
+        nparams = 0 if params is None else params.shape[1]
+        return self._fn(model._address, data._address, step_address, warn_singular, n, nxd, nparams, nstate, ndiag,
+                        k0, k1, substeps, dt, xd.ctypes.data, None if params is None else params.ctypes.data,
+                        state.ctypes.data, q.ctypes.data, dq.ctypes.data, states.ctypes.data, tau.ctypes.data,
+                        diag.ctypes.data, status.ctypes.data, failed.ctypes.data)
+
+
+@functools.lru_cache(maxsize=1)
+def native_loop() -> NativeLoop:
+    return NativeLoop(library_path())
