@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import functools
+import hashlib
 import os
 import shutil
 import sys
 import time
 from dataclasses import dataclass
+from importlib import metadata
 from pathlib import Path
 
 from .codegen.emit import GeneratedC, generate_c, write_c
@@ -58,18 +61,25 @@ def compiled_controller(spec: Spec, stream=None):
     """A loaded CompiledController for `spec`.
 
     The library is cached by the hash of the generated C itself, so a change anywhere in
-    the generator (or the spec) recompiles, and nothing stale is ever reused.
+    the generator (or the spec) recompiles, and nothing stale is ever reused. In front of
+    that cache an index maps `controller_key(spec)` (the generator's own files, the
+    controller part of the spec and the robot's model) to the library, so a controller
+    already built is loaded without building the law again.
     """
     stream = sys.stderr if stream is None else stream  # bound at call time: sys streams may be replaced
-    import hashlib
-
     from tankctl.bridge.build import cache_root
     from tankctl.runtime.compile import compile_shared
     from tankctl.runtime.controller import CompiledController
 
+    root = cache_root() / "controllers"
+    index = root / "index" / controller_key(spec)
+    if index.is_file():
+        lib = root / index.read_text().strip() / f"lib{spec.name}.so"
+        if lib.is_file():
+            return CompiledController.from_spec(lib, spec)
     gen, _, _ = generate_sources(spec)
     key = hashlib.sha256((gen.c_source + gen.header).encode()).hexdigest()[:20]
-    folder = cache_root() / "controllers" / f"{spec.name}-{key}"
+    folder = root / f"{spec.name}-{key}"
     lib = folder / f"lib{spec.name}.so"
     if not lib.is_file():
         tmp = folder.with_name(folder.name + f".tmp{os.getpid()}")
@@ -80,4 +90,40 @@ def compiled_controller(spec: Spec, stream=None):
         compile_shared(files[0])
         shutil.rmtree(folder, ignore_errors=True)
         os.replace(tmp, folder)
+    index.parent.mkdir(parents=True, exist_ok=True)
+    tmp_index = index.with_name(index.name + f".tmp{os.getpid()}")
+    tmp_index.write_text(folder.name + "\n")
+    os.replace(tmp_index, index)
     return CompiledController.from_spec(lib, spec)
+
+
+@functools.lru_cache(maxsize=1)
+def generator_fingerprint() -> str:
+    """Hash of every file the generated C depends on: this package without tankctl.tools
+    (spec handling, robots and their data, the bridge's source, the laws, the emitter), the
+    runtime (its compiler flags), and the casadi and pin versions."""
+    import tankctl
+    import tankctl.runtime
+
+    h = hashlib.sha256()
+    for part in (metadata.version("casadi"), metadata.version("pin"), sys.platform):
+        h.update(part.encode() + b"\0")
+    for top in (Path(tankctl.__file__).parent, Path(tankctl.runtime.__file__).parent):
+        for path in sorted(top.rglob("*")):
+            rel = path.relative_to(top)
+            if rel.parts[0] in ("tools", "runtime") and top == Path(tankctl.__file__).parent:
+                continue  # tools never feed the generator; the runtime is hashed as its own top
+            if path.is_file() and "__pycache__" not in rel.parts and path.suffix != ".pyc":
+                h.update(str(rel).encode() + b"\0" + path.read_bytes() + b"\0")
+    return h.hexdigest()
+
+
+def controller_key(spec: Spec) -> str:
+    """What the generated C of `spec` is a function of: the generator, the spec without its
+    plant section, and the robot's model as Pinocchio holds it (any URDF, MJCF or package
+    file it came from, with its locked joints, extra frames and armature)."""
+    model = robot_for(spec.robot).model.saveToString()
+    h = hashlib.sha256()
+    for part in (generator_fingerprint(), spec.controller_sha256, model):
+        h.update(part.encode() + b"\0")
+    return h.hexdigest()[:24]

@@ -140,6 +140,18 @@ class Spec:
         return hashlib.sha256(canonical.encode()).hexdigest()
 
     @property
+    def controller_sha256(self) -> str:
+        """Hash of what the controller is made of: the spec without its `plant:` section (which
+        only the simulator reads), so a plant-only change neither changes nor recompiles the C.
+        Equal to `sha256` for a spec without one."""
+        import hashlib
+        import json
+
+        raw = {k: v for k, v in self.raw.items() if k != "plant"}
+        canonical = json.dumps(raw, sort_keys=True, separators=(",", ":"))
+        return hashlib.sha256(canonical.encode()).hexdigest()
+
+    @property
     def n(self) -> int:
         return int(self.q0.shape[0])
 

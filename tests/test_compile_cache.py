@@ -1,0 +1,54 @@
+"""The controller cache (tankctl.pipeline.compiled_controller): a controller built once is
+loaded again without building the law (the index keyed by the generator, the controller
+part of the spec and the robot model); a plant-only change of the spec is the same
+controller; anything the C depends on is a different key."""
+
+from __future__ import annotations
+
+import pytest
+
+from tankctl import pipeline
+from tankctl.spec.load import load_spec, parse_spec
+
+
+def _no_build(*_args, **_kw):
+    raise AssertionError("the law was built again")
+
+
+def test_second_load_builds_nothing(bridge, monkeypatch):
+    spec = load_spec("double_pendulum_paper")
+    first = pipeline.compiled_controller(spec)
+    monkeypatch.setattr(pipeline, "generate_sources", _no_build)
+    again = pipeline.compiled_controller(spec)
+    assert again.library == first.library
+
+
+def test_plant_only_change_is_the_same_controller(bridge, monkeypatch):
+    spec = load_spec("panda_real_plant")
+    other = parse_spec({**spec.raw, "plant": {**spec.raw["plant"], "seed": spec.raw["plant"].get("seed", 0) + 1}})
+    assert other.sha256 != spec.sha256 and other.controller_sha256 == spec.controller_sha256
+    assert pipeline.controller_key(other) == pipeline.controller_key(spec)
+    first = pipeline.compiled_controller(spec)
+    monkeypatch.setattr(pipeline, "generate_sources", _no_build)
+    assert pipeline.compiled_controller(other).library == first.library
+
+
+@pytest.mark.parametrize("change", [{"method": "classical"}, {"sample_time": 0.002}, {"name": "dp_other"}])
+def test_what_the_controller_depends_on_changes_the_key(change):
+    spec = load_spec("double_pendulum_paper")
+    assert pipeline.controller_key(parse_spec({**spec.raw, **change})) != pipeline.controller_key(spec)
+
+
+def test_robot_model_is_in_the_key():
+    spec = load_spec("double_pendulum_paper")
+    raw = {**spec.raw, "robot": {**spec.raw["robot"], "armature": 0.01}} if isinstance(spec.raw["robot"], dict) \
+        else {**spec.raw, "robot": {"name": spec.raw["robot"], "armature": 0.01}}
+    assert pipeline.controller_key(parse_spec(raw)) != pipeline.controller_key(spec)
+
+
+def test_a_stale_index_rebuilds(bridge):
+    """The index points at a library that is gone: the controller is built again, not failed."""
+    spec = load_spec("double_pendulum_paper").with_method("previous")
+    first = pipeline.compiled_controller(spec)
+    first.library.unlink()
+    assert pipeline.compiled_controller(spec).library.is_file()
