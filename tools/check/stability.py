@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from tankctl.spec.load import parse_spec, robot_for
-from tankctl.spec.model import Spec, state_layout
+from tankctl.spec.model import Spec, default_params, params_layout, state_layout
 
 # Central differences with these steps give the Jacobian to ~1e-9 on the paper's robots;
 # a radius within RADIUS_TOL of 1 counts as stable (neutral to this precision).
@@ -293,6 +293,36 @@ def _scaled(spec: Spec, task: int, key: str, s: float) -> Spec:
     return dataclasses.replace(spec, tasks=spec.tasks[:task] + (new,) + spec.tasks[task + 1:])
 
 
+class _ScaledGains:
+    """`ctrl` with task i's K or D multiplied by s through its runtime parameters, the springs
+    in use starting at the scaled ones: the controller of `_scaled(spec, i, key, s)` (runtime
+    parameters are the recompiled spec's values, control-step.md) without building it."""
+
+    def __init__(self, spec: Spec, ctrl, task: int, key: str, s: float):
+        name = spec.tasks[task].name
+        slots = {p.name: p for p in params_layout(spec)}
+        self.params = np.array(default_params(spec), dtype=float)
+        k = slots[f"{key}_{name}"]
+        self.params[k.offset:k.offset + k.size] *= s
+        used = {st.name: st for st in state_layout(spec)}.get(f"K_used_{name}") if key == "K" else None
+        self._used = None if used is None else (slice(used.offset, used.offset + used.size),
+                                                self.params[k.offset:k.offset + k.size].copy())
+        self.ctrl = ctrl
+
+    def init(self, q) -> np.ndarray:
+        state = np.array(self.ctrl.init(q), dtype=float)
+        if self._used is not None:
+            state[self._used[0]] = self._used[1]
+        return state
+
+    def task_values(self, q) -> np.ndarray:
+        c = self.ctrl
+        return c.task_values(q) if hasattr(c, "task_values") else c.desired_at_q(q)
+
+    def step(self, q, dq, xd, dt, state, params=None):
+        return self.ctrl.step(q, dq, xd, dt, state, params=self.params)
+
+
 def configurations(spec: Spec, ctrl, progress: bool = False) -> list[np.ndarray]:
     """q0 and the configuration at the end of each scenario segment (from a run of the
     scenario on the exact model), where the run stays finite."""
@@ -313,7 +343,6 @@ def configurations(spec: Spec, ctrl, progress: bool = False) -> list[np.ndarray]
 
 def check(spec: Spec, backend: str = "generated", along_scenario: bool = True, progress: bool = True) -> Report:
     """The stability report of spec's sampled loop (see the module docstring)."""
-    from tankctl.tools.reference import NumericController
     from tankctl.tools.sim.controller import make_controller
 
     wall0 = time.perf_counter()
@@ -331,7 +360,7 @@ def check(spec: Spec, backend: str = "generated", along_scenario: bool = True, p
     points = [(worst.q, E) for _, E in _modes(spec)]
     dt0 = spec.sample_time_s
     dt_max = dt0 * _largest_stable(lambda s: _worst_radius(spec, ctrl, points, s * dt0), *DT_RANGE)
-    # Gain scales with the numeric reference (gains are constants of the generated C).
+    # Gain scales: the same controller with scaled gains in its runtime parameters.
     tasks = {}
     from tankctl.tools.reference.damping import damper_ratio
     from tankctl.tools.reference.kinematics import Kinematics
@@ -341,8 +370,7 @@ def check(spec: Spec, backend: str = "generated", along_scenario: bool = True, p
         entry = {}
         for key in ("D", "K"):
             def f(s, key=key, i=i):
-                sp = _scaled(spec, i, key, s)
-                return _worst_radius(sp, NumericController(sp), points)
+                return _worst_radius(spec, _ScaledGains(spec, ctrl, i, key, s), points)
             entry[f"max_stable_{key}_scale"] = _largest_stable(f, *SCALE_RANGE)
         entry["damper_ratio"] = damper_ratio(snap.J[i], snap.M, t.D, dt0)
         tasks[t.name] = entry
