@@ -95,3 +95,32 @@ def test_native_refuses_what_it_cannot_run(bridge):
     spec = _short(load_spec("double_pendulum_paper"), 0.01)
     with pytest.raises(TankctlError, match="native=True"):
         run(spec, controller=NumericController(spec), progress=False, native=True)
+
+
+PLANT_FIELDS = ("q_plant", "dq_plant", "tau_cmd", "tau_applied", "rate_clipped", "torque_clipped", "work_clip",
+                "energy", "limit_active")
+
+
+@pytest.mark.parametrize("extra", [{}, {"noise": {"q": 1e-5, "dq": 1e-3}, "quantisation": {"q": 1e-6, "dq": 1e-4},
+                                        "delay": 2, "torque_rate_limit": 1000, "perturbation": 10, "seed": 3}])
+def test_native_plant_loop_is_the_python_one(extra, bridge):
+    """The plant that is not the model (friction, armature, damping, joint limits, torque limit;
+    then noise, quantisation, delay, a rate limit and perturbed inertias on top): the same Run
+    and the same PlantLog, every work of every force included, exactly."""
+    from tankctl.tools.sim.plant.config import plant_of
+    from tankctl.tools.sim.plant.loop import run_on_plant
+
+    base = load_spec("panda_real_plant")
+    spec = _short(parse_spec({**base.raw, "plant": {**base.raw["plant"], **extra}}), 2.5)
+    ctrl, plant = compiled_controller(spec), plant_of(spec)
+    a = run_on_plant(spec, plant, controller=ctrl, progress=False, native=False)
+    b = run_on_plant(spec, plant, controller=ctrl, progress=False, native=True)
+    _same(a, b)
+    for f in PLANT_FIELDS:
+        assert np.array_equal(getattr(a.plant, f), getattr(b.plant, f)), f
+    assert a.plant.work.keys() == b.plant.work.keys()
+    for name in a.plant.work:
+        assert np.array_equal(a.plant.work[name], b.plant.work[name]), name
+    assert b.plant.work["coulomb"].any() and b.plant.work["damping"].any()  # the plant's forces act
+    if extra:
+        assert b.plant.rate_clipped.any() and not np.array_equal(b.q, b.plant.q_plant)  # and the sensor

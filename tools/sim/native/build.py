@@ -40,7 +40,7 @@ def library_path(stream=None) -> Path:
     """The compiled loop, built if the cache has none for this environment."""
     include, lib = _mujoco_dirs()
     cc = c_compiler()
-    flags = (*CFLAGS, f"-I{include}")
+    flags = (*CFLAGS, "-ffp-contract=off", f"-I{include}")  # no fused multiply-add: the Python loops' rounding
     key = cache_key(cc, SOURCE.read_text(), " ".join(flags), metadata.version("mujoco"))
     out = cache_root() / "sim-loop" / key / "libtankctl_loop.so"
     if out.is_file():
@@ -54,8 +54,21 @@ def library_path(stream=None) -> Path:
     return out
 
 
+class PlantConfig(ctypes.Structure):
+    """loop.c's tankctl_plant: the sensor and actuator of a Plant, as pointers into arrays the
+    caller keeps alive."""
+
+    _fields_ = [("dof", _vp), ("qadr", _vp), ("noise_q", _vp), ("noise_dq", _vp), ("quant_q", _vp),
+                ("quant_dq", _vp), ("torque_limit", _vp), ("rate_step", _dbl), ("delay", _int)]
+
+
+def _addr(a: np.ndarray | None):
+    return None if a is None else a.ctypes.data
+
+
 class NativeLoop:
-    """`run(...)`: samples k0..k1-1 of a closed loop in C (see loop.c for the arrays)."""
+    """`run(...)`: samples k0..k1-1 of a closed loop in C; `run_plant(...)` the same on a plant
+    that is not the model (see loop.c for the arrays)."""
 
     def __init__(self, path: Path):
         self.lib = ctypes.PyDLL(str(path))
@@ -63,6 +76,29 @@ class NativeLoop:
         fn.restype = _int
         fn.argtypes = [_vp, _vp, _vp, _int, *([_int] * 8), _dbl, *([_vp] * 10)]
         self._fn = fn
+        pf = self.lib.tankctl_plant_loop
+        pf.restype = _int
+        pf.argtypes = [_vp, _vp, _vp, _int, ctypes.POINTER(PlantConfig), *([_int] * 6), _dbl, _dbl,
+                       *([_vp] * 20), _int]
+        self._plant_fn = pf
+
+    def run_plant(self, model, data, step_address: int, warn_singular: int, config: PlantConfig, k0: int, k1: int,
+                  dt: float, unstable_dq: float, arrays: dict, scratch: np.ndarray) -> int:
+        """Samples k0..k1-1 on the plant; `arrays` holds loop.c's arrays by name (float64 or
+        uint8/intc as there). Returns k1, or the sample after which the plant diverged."""
+        a = arrays
+        n, nxd, nstate, ndiag = a["q"].shape[1], a["xd"].shape[1], a["state"].shape[0], a["diag"].shape[1]
+        names = ("xd", "state", "q", "dq", "states", "tau", "diag", "status", "failed", "q_plant", "dq_plant",
+                 "tau_applied", "rate_hit", "limit_hit", "works", "work_clip", "energy", "lim_active", "history")
+        for name in names:
+            if not a[name].flags.c_contiguous:
+                raise AssertionError(f"{name}: C-contiguous arrays only")
+        end = self._plant_fn(model._address, data._address, step_address, warn_singular, ctypes.byref(config),
+                             n, nxd, nstate, ndiag, k0, k1, dt, unstable_dq, *(a[name].ctypes.data for name in names),
+                             scratch.ctypes.data, scratch.shape[0])
+        if end < 0:
+            raise AssertionError("the compiled plant loop refused its inputs (scratch size, nq != nv)")
+        return end
 
     def run(self, model, data, step_address: int, warn_singular: int, k0: int, k1: int, substeps: int, dt: float,
             xd: np.ndarray, params: np.ndarray | None, state: np.ndarray, q: np.ndarray, dq: np.ndarray,

@@ -192,11 +192,16 @@ class PlantStepper:
 
 
 def run_on_plant(spec: Spec, plant: Plant, backend: str = "generated", duration: float | None = None,
-                 progress: bool = True, controller=None, external=None):
+                 progress: bool = True, controller=None, external=None, native: bool | None = None):
     """tankctl.tools.sim.loop.run on `plant`: a Run whose q, dq are what the controller
     measured and whose `plant` is the PlantLog. `external(t, q, dq) -> (n,)` joint torque
     [Nm] of an environment, booked as the `external` work. PlantDivergedError if the
-    plant diverges."""
+    plant diverges.
+
+    `native`: the loop in C (tankctl.tools.sim.native, loop.c's tankctl_plant_loop: the same
+    trajectory bit for bit; the works' sums over a stage's joints may differ from numpy's in
+    the last bit) — None: whenever the controller is compiled, there is no `external` and the
+    plant's nq = nv; False: this Python loop; True: the C loop or an error."""
     from tankctl.tools.sim.controller import control_step, make_controller, mujoco_warnings
     from tankctl.tools.sim.record import Run
     from tankctl.tools.sim.scenario import schedule
@@ -225,10 +230,22 @@ def run_on_plant(spec: Spec, plant: Plant, backend: str = "generated", duration:
         from tqdm import tqdm
 
         bar = tqdm(total=N, desc=what, unit="step", leave=False, mininterval=0.5)
+    loop = _native(ctrl, pm, external, native)
     wall0 = time.perf_counter()
     try:
         with mujoco_warnings() as warnings:
-            for k in range(N):
+            if loop is not None:
+                arrays = dict(xd=np.ascontiguousarray(xd), q=q, dq=dq, states=states, tau=tau, diag=diag,
+                              q_plant=qp, dq_plant=dqp, tau_applied=tau_app, works=works, work_clip=w_clip,
+                              energy=energy)
+                k_bad = _run_native(loop, ctrl, stepper, plant, spec, arrays, state, status, failed, rate_hit,
+                                    limit_hit, lim_active, bar)
+                if k_bad is not None:
+                    dq_now = stepper.dq
+                    raise PlantDivergedError(
+                        f"the simulation of {what} became unstable at t = {t[k_bad]:.4f} s with dt = {dt} s: "
+                        f"{' '.join(warnings) or f'|dq| = {np.abs(dq_now).max():.3g} rad/s'}", float(t[k_bad]))
+            for k in range(0 if loop is None else N, N):
                 qp[k], dqp[k] = stepper.q, stepper.dq
                 q[k], dq[k] = sensor.measure(qp[k], dqp[k])
                 states[k] = state
@@ -253,3 +270,68 @@ def run_on_plant(spec: Spec, plant: Plant, backend: str = "generated", duration:
                    plant.torque_limit_Nm)
     return Run(spec, backend, t, q, dq, xd, tau, diag, status, failed, states, time.perf_counter() - wall0,
                xd_of.change_times, plant=log)
+
+
+def _native(ctrl, pm: PlantModel, external, native: bool | None):
+    from tankctl.errors import TankctlError
+    from tankctl.runtime.controller import CompiledController
+
+    if native is False:
+        return None
+    applies = isinstance(ctrl, CompiledController) and external is None and pm.model.nq == pm.model.nv
+    if not applies:
+        if native:
+            raise TankctlError("native=True: the compiled plant loop needs a compiled controller, no external "
+                               "torque and a plant model with nq = nv")
+        return None
+    from tankctl.tools.sim.native import native_loop
+
+    return native_loop()
+
+
+CHUNK = 1000  # samples per call of the compiled loop: the progress bar moves between calls
+
+
+def _run_native(loop, ctrl, stepper: PlantStepper, plant: Plant, spec: Spec, arrays: dict, state, status, failed,
+                rate_hit, limit_hit, lim_active, bar):
+    """The plant loop in C; the diverged sample or None. The sensor's noise is drawn here, in
+    the order the Python Sensor draws it (q then dq, sample by sample), from the same stream."""
+    from tankctl.tools.sim.native.build import PlantConfig, _addr
+
+    N, n = arrays["q"].shape
+    rng = np.random.default_rng(plant.seeds[1])
+    noise_q = np.empty((N, n)) if plant.noise_q is not None else None
+    noise_dq = np.empty((N, n)) if plant.noise_dq is not None else None
+    for k in range(N if (noise_q is not None or noise_dq is not None) else 0):
+        if noise_q is not None:
+            noise_q[k] = rng.normal(0.0, 1.0, n) * plant.noise_q
+        if noise_dq is not None:
+            noise_dq[k] = rng.normal(0.0, 1.0, n) * plant.noise_dq
+    keep = [np.ascontiguousarray(stepper.pm.dof, dtype=np.intc), np.ascontiguousarray(stepper.pm.qadr, dtype=np.intc)]
+    f64 = [None if a is None else np.ascontiguousarray(np.broadcast_to(a, (n,)), dtype=np.float64)
+           for a in (plant.quant_q, plant.quant_dq, plant.torque_limit_Nm)]
+    rate = -1.0 if plant.torque_rate_Nm_s is None else float(plant.torque_rate_Nm_s * spec.sample_time_s)
+    config = PlantConfig(_addr(keep[0]), _addr(keep[1]), _addr(noise_q), _addr(noise_dq), _addr(f64[0]),
+                         _addr(f64[1]), _addr(f64[2]), rate, int(plant.delay))
+    flags = {"status": np.zeros(N, dtype=np.intc), **{k: np.zeros(N, dtype=np.uint8)
+                                                    for k in ("failed", "rate_hit", "limit_hit", "lim_active")}}
+    arrays = {**arrays, **flags, "state": np.ascontiguousarray(state, dtype=np.float64),
+              "history": np.zeros((plant.delay + 1, 2 * n))}
+    scratch = np.zeros(13 * stepper.m.nv)
+    k = 0
+    try:
+        while k < N:
+            k1 = min(k + CHUNK, N)
+            end = loop.run_plant(stepper.m, stepper.d, ctrl.step_address, ctrl.WARN_SINGULAR, config, k, k1,
+                                 spec.sample_time_s, UNSTABLE_DQ, arrays, scratch)
+            if end < k1:
+                return end
+            if bar is not None:
+                bar.update(k1 - k)
+            k = k1
+        return None
+    finally:
+        status[:] = flags["status"]
+        for name, out in (("failed", failed), ("rate_hit", rate_hit), ("limit_hit", limit_hit),
+                          ("lim_active", lim_active)):
+            out[:] = flags[name].astype(bool)
