@@ -372,7 +372,7 @@ int {p}_task_values(const double *q, double *xd) {{
 int {p}_step(const double *q, const double *dq, const double *xd, double dt,
              const double *params, double *state, double *tau, double *diag) {{
   const casadi_real *arg[6];
-  casadi_real *res[4];
+  casadi_real *res[{3 if law.step_fit is None else 4}];
   casadi_int iw[{iw(step)}];
   casadi_real w[{w(step)}];
   double tau_new[{P}_NQ], state_new[{P}_NSTATE], diag_new[{P}_NDIAG];{refit_decl}
