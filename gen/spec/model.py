@@ -6,6 +6,7 @@ layouts are the contract between the generated C, its header and every caller.
 
 from __future__ import annotations
 
+import functools
 import re
 from dataclasses import dataclass, field
 
@@ -188,6 +189,7 @@ def _task_unit(task: Task) -> str:
     return {"position": "m", "orientation": "1"}[task.type]
 
 
+@functools.lru_cache(maxsize=512)  # pure in the (immutable) spec; called in every step of the reference
 def xd_layout(spec: Spec) -> tuple[Slot, ...]:
     """Desired values: per task, position in task coordinates, joint value, or R_d."""
     slots = []
@@ -202,6 +204,7 @@ def xd_layout(spec: Spec) -> tuple[Slot, ...]:
     return _pack(slots)
 
 
+@functools.lru_cache(maxsize=512)  # pure in the (immutable) spec; called in every step of the reference
 def state_layout(spec: Spec) -> tuple[Slot, ...]:
     """Controller state. state[0] is the tank energy [J] (0 and unused for classical)."""
     slots = [("tank_energy", 1, "J", "tank energy E_t" if spec.method != "classical" else "unused (0)")]
@@ -283,6 +286,7 @@ DIAG_HEAD = (
 )
 
 
+@functools.lru_cache(maxsize=512)  # pure in the (immutable) spec; called in every step of the reference
 def diag_layout(spec: Spec) -> tuple[Slot, ...]:
     slots = list(DIAG_HEAD)
     for t in spec.tasks:
@@ -394,6 +398,7 @@ def _param_entries(spec: Spec) -> list[tuple[str, int, str, str, tuple[float, ..
     return out
 
 
+@functools.lru_cache(maxsize=512)  # pure in the (immutable) spec; called in every step of the reference
 def params_layout(spec: Spec) -> tuple[ParamSlot, ...]:
     """Runtime parameters: per task K, D, saturation, K_P, beta and set-point shaping; the
     tank's E_min, E_max, delta_alpha; the singularity threshold; the damping limit."""

@@ -75,6 +75,7 @@ class NumericController:
         self._slot = {sl.name: sl for sl in self.state_slots}
         self.nparams = layout_size(params_layout(spec))
         self.default_params = default_params(spec)
+        self._last_tuning = None  # (parameter vector's bytes, its Tuning)
         self._dslot = {sl.name: sl.offset for sl in self.diag_slots}
 
     # ------------------------------------------------------------ vectors <-> values
@@ -134,6 +135,17 @@ class NumericController:
             raise ValueError(f"params: expected {self.nparams} values, got shape {np.shape(params)}")
         return pm.check(self.spec, p)
 
+    def _tuning(self, p: np.ndarray) -> pm.Tuning:
+        """The checked parameter vector as the reference's inputs; the last vector's kept, since
+        a loop at fixed gains passes the same one every step."""
+        key = p.tobytes()
+        if self._last_tuning is None or self._last_tuning[0] != key:
+            code, msg = pm.check(self.spec, p)
+            if code:
+                raise ValueError(f"params: {msg}")
+            self._last_tuning = (key, pm.read(self.spec, p))
+        return self._last_tuning[1]
+
     def details(self, q, dq, xd, dt, state, method: str | None = None, params=None) -> StepDetails:
         """One step with all intermediates; `method` overrides spec.method (same layouts;
         another method than the spec's applies stiffness changes directly); params: the
@@ -143,14 +155,11 @@ class NumericController:
         xd = _vector("xd", xd, self.nxd)
         state = _vector("state", state, self.nstate)
         p = self.default_params if params is None else _vector("params", params, self.nparams)
-        code, msg = pm.check(self.spec, p)
-        if code:
-            raise ValueError(f"params: {msg}")
+        tune = self._tuning(p)
         dt = float(dt)
         if not dt > 0.0:
             raise ValueError(f"dt: expected a sample time > 0 [s], got {dt}")
         q = _vector("q", q, self.nq)
-        tune = pm.read(self.spec, p)
         snap = self.kin.evaluate(q, dq)
         rho = singular.conditioning(snap.M, snap.J)
         sigma = singular.valve(rho, tune.singular_threshold)
