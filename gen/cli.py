@@ -61,29 +61,47 @@ def cmd_build_bridge(args) -> int:
 
 
 def cmd_generate(args) -> int:
-    from .pipeline import generate
-    from .spec.load import load_spec
+    from .pipeline import generate, generate_all
+    from .spec.load import load_spec, parse_spec
+    from .spec.model import METHODS
+    from .spec.schema import NAME_MAX_LEN
 
     spec = load_spec(args.spec)
-    if args.method:
-        spec = spec.with_method(args.method)
-    out = Path(args.output) if args.output else Path("generated") / spec.name
-    names = [f"{spec.name}.c", f"{spec.name}.h", f"{spec.name}.pc", "CMakeLists.txt", f"lib{spec.name}.so"]
-    output_dir(out, "-o/--output" if args.output else "the default output folder", names)
-    res = generate(spec, out, compile=not args.no_compile)
-    for f in res.files + ((res.library,) if res.library else ()):
-        print(f"wrote {f}")
-    print(f"method: {spec.method}, n = {spec.n}, tasks: {', '.join(t.name for t in spec.tasks)}")
-    print(f"instructions: {res.instructions}")
-    compiled = f", compile {res.compile_s:.2f} s" if res.library else " (not compiled: --no-compile)"
-    print(f"build time: symbolic {res.symbolic_s:.2f} s, C emission {res.codegen_s:.2f} s{compiled}")
-    if res.library:
-        from tankctl.runtime.controller import CompiledController
-        from tankctl.tools.check.stability import quick_warning
+    if args.method == "all":  # one controller per law, NAME_METHOD, compiled side by side
+        root = Path(args.output) if args.output else Path("generated")
+        specs = []
+        for m in METHODS:
+            name = f"{spec.name}_{m}"
+            if len(name) > NAME_MAX_LEN:
+                raise TankctlError(f"--method all: the controllers are named NAME_METHOD; {spec.name!r} is too long "
+                                   f"for that (at most {NAME_MAX_LEN - len('_classical')} characters)")
+            specs.append(parse_spec({**spec.raw, "method": m, "name": name}, source=f"{spec.name} ({m})"))
+    else:
+        specs = [spec.with_method(args.method) if args.method else spec]
+        root = None
+    jobs = []
+    for s in specs:
+        out = (root / s.name) if root is not None else (Path(args.output) if args.output else Path("generated") / s.name)
+        names = [f"{s.name}.c", f"{s.name}.h", f"{s.name}.pc", "CMakeLists.txt", f"lib{s.name}.so"]
+        output_dir(out, "-o/--output" if args.output else "the default output folder", names)
+        jobs.append((s, out))
+    results = [generate(*jobs[0], compile=not args.no_compile)] if len(jobs) == 1 else \
+        generate_all(jobs, compile=not args.no_compile)
+    for res in results:
+        s = res.spec
+        for f in res.files + ((res.library,) if res.library else ()):
+            print(f"wrote {f}")
+        print(f"method: {s.method}, n = {s.n}, tasks: {', '.join(t.name for t in s.tasks)}")
+        print(f"instructions: {res.instructions}")
+        compiled = f", compile {res.compile_s:.2f} s" if res.library else " (not compiled: --no-compile)"
+        print(f"build time: symbolic {res.symbolic_s:.2f} s, C emission {res.codegen_s:.2f} s{compiled}")
+        if res.library:
+            from tankctl.runtime.controller import CompiledController
+            from tankctl.tools.check.stability import quick_warning
 
-        line = quick_warning(spec, CompiledController.from_spec(res.library, spec))
-        if line:
-            print(f"tankctl: {line}", file=sys.stderr)
+            line = quick_warning(s, CompiledController.from_spec(res.library, s))
+            if line:
+                print(f"tankctl: {line}", file=sys.stderr)
     return 0
 
 
@@ -278,8 +296,11 @@ def parser() -> argparse.ArgumentParser:
                        description="Build the control law symbolically, write NAME.c, NAME.h, NAME.pc and "
                        "CMakeLists.txt into the output folder, and compile libNAME.so there.")
     _spec_arg(p)
-    p.add_argument("-o", "--output", metavar="DIR", help="output folder (default: generated/NAME)")
-    _method_override(p)
+    p.add_argument("-o", "--output", metavar="DIR",
+                   help="output folder (default: generated/NAME; with --method all: DIR/NAME_METHOD per law)")
+    p.add_argument("--method", choices=("classical", "previous", "proposed", "all"),
+                   help="override the spec's method; all: the three laws as NAME_classical, NAME_previous and "
+                   "NAME_proposed (one program can link all three), compiled side by side")
     p.add_argument("--no-compile", action="store_true", help="write the C files only")
     p.set_defaults(func=cmd_generate)
 
@@ -292,7 +313,7 @@ def parser() -> argparse.ArgumentParser:
     _method_override(p)
     p.add_argument("--sample-time", type=float, default=None, metavar="SECONDS", help="override the spec's sample time")
     p.add_argument("--backend", choices=("generated", "numeric"), default="generated",
-                   help="controller in the loop (default: generated; gain scales always use the numeric reference)")
+                   help="controller in the loop, gain scales included (default: generated)")
     p.add_argument("--q0-only", action="store_true", help="linearise at q0 only, not along the scenario")
     p.add_argument("--json", metavar="FILE", help="also write the report as JSON")
     p.set_defaults(func=cmd_check)

@@ -57,6 +57,30 @@ def generate(spec: Spec, out_dir: Path, compile: bool = True, stream=None) -> Ge
     return GenerateResult(spec, Path(out_dir), files, library, gen.instructions, symbolic_s, codegen_s, compile_s)
 
 
+def generate_all(jobs: list[tuple[Spec, Path]], compile: bool = True, stream=None) -> list[GenerateResult]:
+    """`generate` for several (spec, folder) pairs: the symbolic builds one after the other,
+    then the compiles side by side (one compiler process each, a thread waiting on each)."""
+    stream = sys.stderr if stream is None else stream
+    from concurrent.futures import ThreadPoolExecutor
+
+    from tankctl.runtime.compile import compile_shared
+
+    built = []
+    for spec, out_dir in jobs:
+        stream.write(f"tankctl: building the {spec.method} law for '{spec.name}' symbolically\n")
+        gen, symbolic_s, codegen_s = generate_sources(spec)
+        built.append((spec, Path(out_dir), tuple(write_c(gen, Path(out_dir))), gen, symbolic_s, codegen_s))
+    libs = [None] * len(built)
+    if compile:
+        stream.write(f"tankctl: compiling {', '.join(b[2][0].name for b in built)} side by side\n")
+        stream.flush()
+        with ThreadPoolExecutor(max_workers=max(1, min(len(built), os.cpu_count() or 1))) as pool:
+            libs = list(pool.map(lambda b: compile_shared(b[2][0]), built))
+    return [GenerateResult(spec, out, files, lib.path if lib else None, gen.instructions, sym, cg,
+                           lib.seconds if lib else 0.0)
+            for (spec, out, files, gen, sym, cg), lib in zip(built, libs)]
+
+
 def compiled_controller(spec: Spec, stream=None):
     """A loaded CompiledController for `spec`.
 
