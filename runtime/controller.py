@@ -28,6 +28,9 @@ class CompiledController:
         self.library, self.name = Path(library), name
         self.nq, self.nxd, self.nstate, self.ndiag = nq, nxd, nstate, ndiag
         self.param_slots = dict(param_slots or {})  # name -> (offset, size)
+        # K_ and D_ slots -> (m, "scalar" | "diagonal" | "matrix"): the forms `params` expands
+        # like the spec does (from_spec fills it; without it, only the layout's own size).
+        self.gain_forms: dict[str, tuple[int, str]] = {}
         self.nparams = sum(size for _, size in self.param_slots.values())
         try:
             # RTLD_LOCAL: two controllers in one process keep their symbols apart.
@@ -68,8 +71,16 @@ class CompiledController:
         from tankctl.spec.model import diag_layout, layout_size, params_layout, state_layout, xd_layout
 
         slots = {s.name: (s.offset, s.size) for s in params_layout(spec)}
-        return cls(library, spec.name, spec.n, *(layout_size(f(spec)) for f in (xd_layout, state_layout, diag_layout)),
+        ctrl = cls(library, spec.name, spec.n, *(layout_size(f(spec)) for f in (xd_layout, state_layout, diag_layout)),
                    param_slots=slots)
+        # The forms the spec itself accepts for gains (a scalar, per-axis values, a matrix).
+        for t in spec.tasks:
+            m = t.dim
+            ksize = slots[f"K_{t.name}"][1]
+            ctrl.gain_forms[f"K_{t.name}"] = (m, "scalar" if t.type == "orientation" else
+                                              ("diagonal" if ksize == m and m > 1 else "matrix"))
+            ctrl.gain_forms[f"D_{t.name}"] = (m, "matrix")
+        return ctrl
 
     # ------------------------------------------------------------ runtime parameters
 
@@ -92,15 +103,7 @@ class CompiledController:
                     hint = " (that task is not saturated: whether a task saturates is fixed at generation)"
                 raise TankctlError(f"params: unknown parameter {name!r}{hint}; valid: {', '.join(self.param_slots)}")
             off, size = self.param_slots[name]
-            try:
-                v = np.asarray(value, dtype=np.float64).reshape(-1)
-            except (TypeError, ValueError):
-                raise TankctlError(f"params: {name} = {value!r} is not a number or an array of numbers") from None
-            if v.size != size:
-                m = math.isqrt(size)  # K and D matrices are m x m, row-major
-                shape = f" ({m} x {m}, row-major)" if size > 1 and m * m == size and name.startswith(("K_", "D_")) else ""
-                raise TankctlError(f"params: {name} takes {size} value{'s' if size > 1 else ''}{shape}, got {v.size}")
-            p[off:off + size] = v
+            p[off:off + size] = self._param_value(name, value, size)
         code, msg = self.check_params(p)
         if code:
             name = msg.split(":", 1)[0]
@@ -109,8 +112,50 @@ class CompiledController:
                 off, size = self.param_slots[name]
                 vals = p[off:off + size]
                 got = f" (got {float(vals[0])!r})" if size == 1 else f" (got {np.array2string(vals, separator=', ')})"
+            if name == "E_max" and "E_min" in values and "E_max" not in values:  # the entry the caller set
+                e_min = float(p[self.param_slots["E_min"][0]])
+                raise TankctlError(f"params: E_min = {e_min!r} is not below E_max = {float(vals[0])!r}; "
+                                   "valid: 0 < E_min < E_max (set E_max too to raise both)")
             raise TankctlError(f"params: {msg}{got}")
         return p
+
+    def _param_value(self, name: str, value, size: int) -> np.ndarray:
+        """`value` as the slot's `size` entries; gains in every form the spec takes."""
+        v = np.asarray(value)
+        if v.dtype.kind not in "iuf" or v.size == 0:  # no strings, booleans or objects: numbers only
+            raise TankctlError(f"params: {name} = {value!r} is not a number or an array of numbers")
+        v = v.astype(np.float64)
+        form = self.gain_forms.get(name)
+        if form is not None:
+            m, kind = form
+            if kind == "scalar" and v.size == 1:
+                return v.reshape(1)
+            if kind == "diagonal":
+                if v.size == 1:
+                    return np.full(m, float(v.reshape(-1)[0]))
+                if v.size == m:
+                    return v.reshape(m)
+                if v.size == m * m:
+                    M = v.reshape(m, m)
+                    if np.count_nonzero(M - np.diag(np.diag(M))) == 0:
+                        return np.diag(M).copy()
+                    raise TankctlError(f"params: {name} must be diagonal (the task saturates: its K is diagonal), "
+                                       f"got {M.tolist()}")
+            if kind == "matrix":
+                if v.size == 1:
+                    return (float(v.reshape(-1)[0]) * np.eye(m)).reshape(-1)
+                if v.size == m and m > 1:
+                    return np.diag(v.reshape(m)).reshape(-1)
+                if v.size == m * m:
+                    return v.reshape(-1)
+            forms = {"scalar": "a scalar", "diagonal": f"a scalar, {m} per-axis values or a diagonal {m} x {m} matrix",
+                     "matrix": f"a scalar, {m} per-axis values or a {m} x {m} matrix (row-major)"}[kind]
+            raise TankctlError(f"params: {name} takes {forms}, got {v.size} value{'s' if v.size != 1 else ''}")
+        if v.size != size:
+            m = math.isqrt(size)  # K and D matrices are m x m, row-major
+            shape = f" ({m} x {m}, row-major)" if size > 1 and m * m == size and name.startswith(("K_", "D_")) else ""
+            raise TankctlError(f"params: {name} takes {size} value{'s' if size > 1 else ''}{shape}, got {v.size}")
+        return v.reshape(-1)
 
     def check_params(self, params) -> tuple[int, str]:
         """(0, "ok") or (1 + the number of the first bad slot in layout order (not an array

@@ -159,8 +159,9 @@ def test_params_by_name_and_null_are_the_spec(bridge):
     assert p[params_layout_slot(spec, "K_x2")][0] == 200.0 and p[params_layout_slot(spec, "rate_limit_x1")][0] == 0.1
     with pytest.raises(Exception, match="unknown parameter 'K_x9'"):
         gen.params(K_x9=1.0)
-    with pytest.raises(Exception, match="D_x1 takes 4 values"):
-        gen.params(D_x1=3.0)
+    with pytest.raises(Exception, match="D_x1 takes a scalar, 2 per-axis values or a 2 x 2 matrix"):
+        gen.params(D_x1=[3.0, 1.0, 2.0])
+    assert list(gen.params(D_x1=3.0)[params_layout_slot(spec, "D_x1")]) == [3.0, 0.0, 0.0, 3.0]  # the spec's forms
     state = gen.init(spec.q0)
     xd = gen.task_values(spec.q0) + 0.01
     a = gen.step(spec.q0, np.zeros(spec.n), xd, 1e-3, state)
@@ -313,7 +314,7 @@ def test_a_raise_at_zero_error_completes_with_the_tank_at_E_min(spec_key, bridge
     ({"E_max": 0.5}, ["E_max: > E_min", "(got 0.5)"]),
     ({"beta_x3": float("nan")}, ["beta_x3: in [0, 1]", "(got nan)"]),
     ({"K_x2": "abc"}, ["K_x2 = 'abc' is not a number"]),
-    ({"D_x3": [1.0, 2.0]}, ["D_x3 takes 9 values (3 x 3, row-major), got 2"]),
+    ({"D_x3": [1.0, 2.0]}, ["D_x3 takes a scalar, 3 per-axis values or a 3 x 3 matrix (row-major), got 2"]),
     ({"rate_limit_x1": [0.1, 0.2]}, ["rate_limit_x1 takes 1 value, got 2"]),
     ({"K_nope": 1.0}, ["unknown parameter 'K_nope'", "valid: K_x1"]),
 ])
