@@ -143,6 +143,24 @@ def test_example_spec_parses_and_matches_the_paper_spec(tmp_path):
     assert mine.name == "my_robot" and [t.dim for t in mine.tasks] == [t.dim for t in paper.tasks]
 
 
+def test_example_spec_commented_plant_section_is_valid(tmp_path):
+    """Uncommented as its comment says, the example's `plant:` section is a valid plant with
+    every feature on (simulate would run it)."""
+    import yaml
+
+    from tankctl.tools.sim.plant.config import plant_of
+
+    text = subprocess.run([sys.executable, "-m", "tankctl.cli", "example-spec"], capture_output=True, text=True,
+                          timeout=60).stdout
+    block = text[text.index("# plant:"):text.index("# What `tankctl simulate`")]
+    lines = [ln[2:] for ln in block.splitlines() if ln.startswith("# ") and not ln.startswith("#   # ")]
+    raw = yaml.safe_load(text)
+    raw["plant"] = yaml.safe_load("\n".join(lines))["plant"]
+    plant = plant_of(parse_spec(raw))
+    assert not plant.exact and plant.delay == 1 and plant.torque_rate_Nm_s == 1000.0
+    assert plant.noise_q is not None and plant.quant_q is not None and plant.perturbation_pct == 5.0
+
+
 def test_every_subcommand_has_help():
     from tankctl.cli import parser
 

@@ -83,6 +83,22 @@ tasks:
 #   torque_rate: 1000          # [Nm/s]
 #   barrier: {margin: 0.1, stiffness: 500, damping: 10}   # [rad, Nm/rad, Nms/rad]
 
+# The simulated plant, where it differs from the controller's model (optional; only
+# `tankctl simulate` and `sweep` read it, the generated C does not depend on it;
+# tools/docs/plant.md). Uncomment to run the controller on a plant closer to a real arm:
+# plant:
+#   friction: {coulomb: 0.3, viscous: 0.05}   # [Nm], [Nms/rad]; scalars or one per joint
+#   armature: 0.1              # [kg m^2] motor inertia the model does not have
+#   joint_limits: true         # the URDF's limits as MuJoCo limit constraints
+#   torque_limit: urdf         # clip what reaches the plant to the URDF's effort [Nm]
+#   torque_rate_limit: 1000    # [Nm/s] (libfranka)
+#   noise: {q: 1.0e-5, dq: 1.0e-3}            # std [rad], [rad/s], seeded by `seed`
+#   quantisation: {q: 1.0e-6}  # [rad] encoder resolution
+#   delay: 1                   # samples between measurement and torque
+#   perturbation: 5            # [%] seeded errors of the link inertias
+#   seed: 0
+#   # mjcf: my_robot.xml       # or an independently written MJCF of the same robot
+
 # What `tankctl simulate` runs (the C controller itself takes xd at every call).
 scenario:
   duration: 8.0                # [s]
