@@ -97,11 +97,12 @@ def cmd_generate(args) -> int:
         print(f"build time: symbolic {res.symbolic_s:.2f} s, C emission {res.codegen_s:.2f} s{compiled}")
         if res.library:
             from tankctl.runtime.controller import CompiledController
-            from tankctl.tools.check.stability import quick_warning
+            from tankctl.tools.check.stability import damping_note, quick_warning
 
-            line = quick_warning(s, CompiledController.from_spec(res.library, s))
-            if line:
-                print(f"tankctl: {line}", file=sys.stderr)
+            ctrl = CompiledController.from_spec(res.library, s)
+            for line in (quick_warning(s, ctrl), damping_note(s, ctrl)):
+                if line:
+                    print(f"tankctl: {line}", file=sys.stderr)
     return 0
 
 

@@ -253,3 +253,29 @@ def test_armature_from_an_mjcf_file_and_bad_values(tmp_path):
         load_robot(str(xml), armature=-1.0)
     with pytest.raises(Exception, match="unknown joint 'j3'"):
         load_robot(str(xml), armature={"j3": 0.1})
+
+
+def test_the_damping_limit_is_reported_where_it_acts(bridge, tmp_path, capsys):
+    """UR10's light wrist: the limit cuts D of `rot` to ~0.19 (dt |X D| = 9.5 against 1.8);
+    check, generate and simulate each say so, per task, at q0 and at least along the run.
+    On the paper's Panda it does not act and nothing is said."""
+    from tankctl.tools.sim.metrics import results_markdown, summarize
+
+    spec = load_spec(UR10)
+    rep = check(spec, progress=False)
+    assert 0.15 < rep.damping_scale_q0["rot"] < 0.25 and rep.damping_scale_q0["pos"] == 1.0
+    assert rep.damping_scale_min["rot"] <= rep.damping_scale_q0["rot"] + 1e-12
+    assert any("damping limit: task rot: D x 0.1" in line for line in rep.summary().splitlines())
+    assert rep.to_json()["damping_scale_q0"]["rot"] == rep.damping_scale_q0["rot"]
+    assert main(["generate", UR10, "-o", str(tmp_path / "g")]) == 0
+    assert "the sampled-damping limit (damping_limit = 1.8) scales D at q0: rot x 0.1" in capsys.readouterr().err
+    text = results_markdown(spec, [summarize(run(_short(spec), "generated", progress=False))])
+    assert "- rot (proposed, generated): D x 0.1" in text
+    paper = load_spec("panda_paper")
+    assert check(paper, along_scenario=False, progress=False).damping_lines() == []
+    assert "sampled-damping limit" not in results_markdown(paper, [summarize(run(_short(paper), "generated",
+                                                                                  progress=False))])
+
+
+def _short(spec):
+    return parse_spec({**spec.raw, "scenario": {**spec.raw["scenario"], "duration": 0.3, "steps": []}})

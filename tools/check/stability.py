@@ -63,6 +63,10 @@ class Report:
     wall_s: float = 0.0
     conditioning_q0: float = 1.0  # rho of the hierarchy at q0 (control-step.md, "Near singularities")
     hierarchy_valve_q0: float = 1.0  # sigma at q0: < 1 means every step there cedes the hierarchy
+    # The sampled-damping limit's factor on each task's D (1: not acting): at the hold at q0,
+    # and the smallest along the scenario's run (None: not run, or it diverged).
+    damping_scale_q0: dict[str, float] = field(default_factory=dict)
+    damping_scale_min: dict[str, float] | None = None
 
     def to_json(self) -> dict:
         d = self.dominant
@@ -85,6 +89,8 @@ class Report:
             "wall_s": self.wall_s,
             "conditioning_q0": self.conditioning_q0,
             "hierarchy_valve_q0": self.hierarchy_valve_q0,
+            "damping_scale_q0": self.damping_scale_q0,
+            "damping_scale_min_along_scenario": self.damping_scale_min,
         }
 
     def summary(self) -> str:
@@ -101,6 +107,7 @@ class Report:
         for name, t in self.tasks.items():
             lines.append(f"  task {name}: dt |X D| = {t['damper_ratio']:.3f}, stable for D x {_fmt_scale(t['max_stable_D_scale'])}, "
                          f"K x {_fmt_scale(t['max_stable_K_scale'])} (others unchanged)")
+        lines += [f"  {line}" for line in self.damping_lines()]
         for m in self.modes:
             lines.append(f"  {m.label}: radius {m.spectral_radius:.4f}")
         if self.singular_line():
@@ -109,6 +116,19 @@ class Report:
 
     def singular_line(self) -> str | None:
         return _singular_line(self.conditioning_q0, self.hierarchy_valve_q0)
+
+    def damping_lines(self) -> list[str]:
+        """One line per task whose D the sampled-damping limit cuts, at q0 or along the run."""
+        out = []
+        for name, at_q0 in self.damping_scale_q0.items():
+            least = None if self.damping_scale_min is None else self.damping_scale_min.get(name)
+            if at_q0 >= 1.0 and (least is None or least >= 1.0):
+                continue
+            ratio = self.tasks.get(name, {}).get("damper_ratio")
+            why = f" (dt |X D| = {ratio:.3g} > {self.damping_limit:g})" if ratio is not None and at_q0 < 1.0 else ""
+            along = "" if least is None else f", x {least:.3g} at least along the scenario"
+            out.append(f"damping limit: task {name}: D x {at_q0:.3g} at q0{along}{why}")
+        return out
 
     def warning(self) -> str | None:
         """One line naming the task, the joints and the remedy, or None when stable."""
@@ -326,6 +346,11 @@ class _ScaledGains:
 def configurations(spec: Spec, ctrl, progress: bool = False) -> list[np.ndarray]:
     """q0 and the configuration at the end of each scenario segment (from a run of the
     scenario on the exact model), where the run stays finite."""
+    return _scenario(spec, ctrl, progress)[0]
+
+
+def _scenario(spec: Spec, ctrl, progress: bool = False) -> tuple[list[np.ndarray], dict[str, float] | None]:
+    """(configurations, the smallest damping-limit factor per task along the run (None if it diverged))."""
     from tankctl.errors import TankctlError
     from tankctl.tools.sim.loop import run
 
@@ -333,12 +358,34 @@ def configurations(spec: Spec, ctrl, progress: bool = False) -> list[np.ndarray]
     try:
         r = run(spec, controller=ctrl, progress=progress)
     except TankctlError:  # diverged: q0 already tells
-        return qs
+        return qs, None
     ends = [t for t in r.setpoint_times if t > 0] + [r.t[-1] + spec.sample_time_s]
     for t_end in ends:
         k = max(0, min(len(r.t) - 1, int(round(t_end / spec.sample_time_s)) - 1))
         qs.append(r.q[k].copy())
-    return qs
+    ok = ~r.failed
+    least = {t.name: float(r.col(f"damping_scale_{t.name}")[ok].min()) if ok.any() else 1.0 for t in spec.tasks}
+    return qs, least
+
+
+def damping_scales(spec: Spec, ctrl, q: np.ndarray) -> dict[str, float]:
+    """The sampled-damping limit's factor on each task's D in one step of the hold at q."""
+    from tankctl.spec.model import diag_layout
+
+    xd, state = _hold_inputs(spec, ctrl, q, None)
+    _, _, diag = ctrl.step(q, np.zeros(spec.n), xd, spec.sample_time_s, state)
+    at = {s.name: s.offset for s in diag_layout(spec)}
+    return {t.name: float(diag[at[f"damping_scale_{t.name}"]]) for t in spec.tasks}
+
+
+def damping_note(spec: Spec, ctrl) -> str | None:
+    """generate's one line when the sampled-damping limit cuts a task's D at q0."""
+    cut = {k: v for k, v in damping_scales(spec, ctrl, np.array(spec.q0, dtype=float)).items() if v < 1.0}
+    if not cut:
+        return None
+    what = ", ".join(f"{k} x {v:.3g}" for k, v in cut.items())
+    return (f"note: {spec.name} ({spec.method}): the sampled-damping limit (damping_limit = {spec.damping_limit:g}) "
+            f"scales D at q0: {what}; tankctl check reports it along the scenario")
 
 
 def check(spec: Spec, backend: str = "generated", along_scenario: bool = True, progress: bool = True) -> Report:
@@ -347,7 +394,8 @@ def check(spec: Spec, backend: str = "generated", along_scenario: bool = True, p
 
     wall0 = time.perf_counter()
     ctrl = make_controller(spec, backend)
-    qs = configurations(spec, ctrl, progress) if along_scenario else [np.array(spec.q0, dtype=float)]
+    qs, least_scales = (_scenario(spec, ctrl, progress) if along_scenario
+                        else ([np.array(spec.q0, dtype=float)], None))
     loop = _Loop(spec, ctrl, spec.sample_time_s)
     results = []
     for i, q in enumerate(qs):
@@ -377,7 +425,8 @@ def check(spec: Spec, backend: str = "generated", along_scenario: bool = True, p
     rho, sigma = _hierarchy_at(spec, ctrl, np.array(spec.q0, dtype=float))
     return Report(spec.name, spec.method, dt0, spec.damping_limit, worst.spectral_radius,
                   worst.spectral_radius <= 1 + RADIUS_TOL, worst, dt_max, tasks, results,
-                  time.perf_counter() - wall0, rho, sigma)
+                  time.perf_counter() - wall0, rho, sigma,
+                  damping_scales(spec, ctrl, np.array(spec.q0, dtype=float)), least_scales)
 
 
 def _hierarchy_at(spec: Spec, ctrl, q: np.ndarray) -> tuple[float, float]:

@@ -8,7 +8,7 @@ not energy the controller generated).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -101,6 +101,8 @@ class Summary:
     wall_s: float
     failed_steps: int  # steps that raised (fallback torque applied)
     ceded_steps: int  # steps with the singularity valve sigma < 1 (hierarchy partly ceded)
+    # task -> (the sampled-damping limit's factor on D at the first sample, its smallest over the run)
+    damping_scales: dict[str, tuple[float, float]] = field(default_factory=dict)
 
 
 def ceded_steps(r: Run) -> int:
@@ -110,10 +112,21 @@ def ceded_steps(r: Run) -> int:
     return int(np.count_nonzero(r.col("hierarchy_valve") < 1.0))
 
 
+def damping_scales(r: Run) -> dict[str, tuple[float, float]]:
+    """Per task: the damping limit's factor on D at the first sample and its smallest over
+    the run (steps that failed have no diag and are left out)."""
+    ok = ~np.asarray(r.failed, dtype=bool)
+    out = {}
+    for t in r.spec.tasks:
+        col = r.col(f"damping_scale_{t.name}")
+        out[t.name] = (float(col[0]) if ok[0] else 1.0, float(col[ok].min()) if ok.any() else 1.0)
+    return out
+
+
 def summarize(r: Run) -> Summary:
     return Summary(r.method, r.backend, final_errors(r), energy_generated(r), max_rise(r), max_step_rise(r),
                    tank_empty_time(r), max_abs_tau(r), r.wall_s, int(np.count_nonzero(r.failed)),
-                   ceded_steps(r))
+                   ceded_steps(r), damping_scales(r))
 
 
 def _fmt_error(task, value: float) -> str:
@@ -149,6 +162,11 @@ def results_markdown(spec, summaries: list[Summary], agreement: dict[str, float]
         if s.ceded_steps:
             row[1] += f" ({s.ceded_steps} steps near-singular, hierarchy ceded)"
         lines.append(_row(row))
+    acted = [(s, name, a, b) for s in summaries for name, (a, b) in s.damping_scales.items() if min(a, b) < 1.0]
+    if acted:
+        lines += ["", f"The sampled-damping limit (damping_limit = {spec.damping_limit:g}) cut these tasks' D "
+                  "(factor at t = 0, smallest over the run; `tankctl check` says why):", ""]
+        lines += [f"- {name} ({s.method}, {s.backend}): D x {a:.3g} at t = 0, x {b:.3g} at least" for s, name, a, b in acted]
     if agreement:
         lines += ["", "Backend agreement in closed loop, max over the run of |q_generated - q_numeric|:", "",
                   "| method | max abs q difference [rad] |", "|---|---|"]
