@@ -4,7 +4,6 @@ compiled side by side; each is the controller of `--method METHOD`, bit for bit.
 from __future__ import annotations
 
 import numpy as np
-import pytest
 
 from tankctl.cli import main
 from tankctl.pipeline import compiled_controller

@@ -219,3 +219,39 @@ def test_tank_never_below_E_min_in_the_paper_studies(study, method):
     assert r.ok
     E = _tank_values(r)
     assert E.min() >= r.spec.tank.E_min, f"E_t - E_min = {E.min() - r.spec.tank.E_min:.3g} J"
+
+
+def test_the_wall_stands_across_the_path_of_the_step_on_another_arm(bridge):
+    """On a UR10 spec (a 6-axis arm, its own tasks and a step at 0.5 s) the wall is placed along
+    the way the scenario moves the frame and the step drives the frame into it: the wall pushes."""
+    from pathlib import Path
+
+    spec = load_spec(str(Path(__file__).parent / "specs" / "ur10_light_wrist.yaml"))
+    scenes = it.scenes(spec, free=True)
+    ir, free = it.simulate(spec, scenes["wall"]), it.simulate(spec, scenes["free"])
+    assert np.abs(ir.wrench[:, :3]).max() > 1.0  # [N]: in contact, not a free run
+    # passive up to the sampled loop's own rise on this arm (the held torque after the step)
+    rise_free = it.audit(free).max_rise
+    assert rise_free > it.PASSIVE_TOL_J["proposed"]  # the Panda-fitted figure alone would fail it
+    assert it.audit(ir).max_rise <= it.audit_tolerance("proposed", rise_free)
+
+
+def test_a_scene_that_never_touches_is_reported(bridge, tmp_path):
+    """No set-point step (the frame never moves) and a run shorter than the first pulse: the
+    wall and the pulse never act; the report says so instead of passing free rows as contact."""
+    import io
+
+    import yaml
+
+    from tankctl.tools.studies.interaction import main_interaction
+
+    raw = load_spec("panda_paper").raw
+    raw = {**raw, "scenario": {**raw["scenario"], "duration": 0.4, "steps": []}}
+    path = tmp_path / "still.yaml"
+    path.write_text(yaml.safe_dump(raw))
+    out = io.StringIO()
+    assert main_interaction(tmp_path / "out", str(path), stream=out) == 0
+    text = out.getvalue()
+    assert "tankctl: note: scene wall never touched the arm" in text
+    assert "tankctl: note: scene pulse never touched the arm" in text
+    assert "Scene wall: the environment never acted" in (tmp_path / "out" / "interaction.md").read_text()

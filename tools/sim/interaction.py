@@ -57,6 +57,18 @@ PULSE_N, PULSE_S, PULSE_T0 = 20.0, 0.3, (1.0, 4.0)  # [N, s, s]
 # Discretisation allowance of the audit for the passive laws at dt = 1 ms [J] (about 2-3x
 # the largest rise measured over all scenes; it shrinks with dt: tests/test_interaction.py).
 PASSIVE_TOL_J = {"previous": 3e-7, "proposed": 2e-8}
+# On another robot the sampled loop's own rise in free space (the held torque's O(dt^2) after
+# a set-point step) can exceed those Panda-fitted figures (UR10 2.8e-6 J, xArm7 2.2e-6 J), and
+# contact adds discretisation of its own: a scene passes when its margin rises by at most
+# PASSIVE_TOL_J plus FREE_RISE_FACTOR times the same law's rise in free space. Measured: the
+# xArm7 light-wrist spec's spring scene under the previous law 5.2e-6 J against 2.2e-6 J free
+# (2.3x); every other scene of it, of the UR10's and of the Panda's within 1x.
+FREE_RISE_FACTOR = 3.0
+
+
+def audit_tolerance(method: str, free_rise_J: float) -> float:
+    """The allowed rise of a scene's margin [J] for a passive law, given its free-space rise."""
+    return PASSIVE_TOL_J[method] + FREE_RISE_FACTOR * max(free_rise_J, 0.0)
 
 
 @dataclass(frozen=True)
@@ -134,10 +146,15 @@ def scenes(spec: Spec, free: bool = False, frame: str | None = None) -> dict[str
     data = robot.model.createData()
     pin.framesForwardKinematics(robot.model, data, spec.q0)
     p0 = np.asarray(data.oMf[robot.frame_id(frame)].translation).copy()
-    xw, down = p0[0] - WALL_OFFSET_M, np.array([0.0, 0.0, -PULSE_N])
+    down = np.array([0.0, 0.0, -PULSE_N])
     out = {"free": Scene("free", "free space (reference)", (), frame=frame)} if free else {}
-    out["wall"] = Scene("wall", f"wall x < {xw:.4f} m (k_w = {WALL_K:g} N/m, d_w = {WALL_D:g} Ns/m)",
-                        (Wall(np.array([xw, 0.0, 0.0]), np.array([1.0, 0.0, 0.0]), WALL_K, WALL_D),), frame=frame)
+    axis, sign = wall_axis(spec, frame, p0)
+    normal = np.zeros(3)
+    normal[axis] = -sign  # out of the wall, against the step's motion
+    point = p0 + WALL_OFFSET_M * sign * np.eye(3)[axis]
+    side = f"{'xyz'[axis]} {'<' if sign < 0 else '>'} {point[axis]:.4f} m"
+    out["wall"] = Scene("wall", f"wall {side} (k_w = {WALL_K:g} N/m, d_w = {WALL_D:g} Ns/m)",
+                        (Wall(point, normal, WALL_K, WALL_D),), frame=frame)
     out["spring"] = Scene("spring", f"spring-damper to p(q0) (k = {SPRING_K:g} N/m, d = {SPRING_D:g} Ns/m)",
                           (Spring(p0, SPRING_K, SPRING_D),), frame=frame)
     pulses = tuple(Pulse(down, _Z, t0, PULSE_S) for t0 in PULSE_T0)
@@ -145,6 +162,30 @@ def scenes(spec: Spec, free: bool = False, frame: str | None = None) -> dict[str
                          + ", ".join(f"{t0:g}" for t0 in PULSE_T0) + " s, free space",
                          pulses, marks=tuple((t0, t0 + PULSE_S) for t0 in PULSE_T0), frame=frame)
     return out
+
+
+def wall_axis(spec: Spec, frame: str, p0: np.ndarray) -> tuple[int, float]:
+    """(world axis, sign) along which the scenario moves `frame`: the largest component of its
+    displacement from q0 at the end of the scenario's free run (generated backend, the exact
+    model). The wall stands 3 cm along it, so the step drives the frame into it (the paper's
+    Panda: -x, the TCP moving by (-9.1, 0, +5) cm). No motion (< 1 mm) or a run that does
+    not finish: -x, and the wall may never be touched (main_interaction says so)."""
+    from tankctl.spec.load import robot_for as _robot
+
+    from .loop import run
+
+    try:
+        r = run(spec, "generated", progress=False)
+    except TankctlError:
+        return 0, -1.0
+    robot = _robot(spec.robot)
+    data = robot.model.createData()
+    pin.framesForwardKinematics(robot.model, data, r.q[-1])
+    move = np.asarray(data.oMf[robot.frame_id(frame)].translation) - p0
+    if np.linalg.norm(move) < 1e-3:
+        return 0, -1.0
+    axis = int(np.argmax(np.abs(move)))
+    return axis, float(np.sign(move[axis]))
 
 
 @dataclass

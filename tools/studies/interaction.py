@@ -10,7 +10,8 @@ import numpy as np
 
 from tankctl.spec.load import load_spec
 from tankctl.spec.model import METHODS, Spec
-from tankctl.tools.sim.interaction import PASSIVE_TOL_J, Audit, InteractionRun, audit, margin, scenes, simulate
+from tankctl.tools.sim.interaction import (FREE_RISE_FACTOR, PASSIVE_TOL_J, Audit, InteractionRun, audit,
+                                          audit_tolerance, interaction_frame, margin, scenes, simulate)
 
 
 def _fmt_errors(spec: Spec, errors) -> str:
@@ -54,28 +55,38 @@ def figure(runs: dict[str, InteractionRun], path: Path) -> Path:
 def main_interaction(out_dir: Path, spec_name: str = "panda_paper", stream=None, frame: str | None = None) -> int:
     """Free space and every scene x the three methods (generated backend): `interaction.md`
     (printed too) and `interaction_<scene>.png` in out_dir. Exit code 3 if a passive law's
-    margin rises by more than PASSIVE_TOL_J or its tank goes below E_min."""
+    margin rises by more than audit_tolerance (PASSIVE_TOL_J plus twice the law's own rise in
+    free space) or its tank goes below E_min."""
     stream = sys.stdout if stream is None else stream  # bound at call time: sys streams may be replaced
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     base = load_spec(spec_name)
-    audits, files, bad = [], [], []
-    for scene in scenes(base, free=True, frame=frame).values():
+    audits, files, bad, untouched, free_rise = [], [], [], [], {}
+    for scene in scenes(base, free=True, frame=frame).values():  # "free" first: the yardstick
         runs = {}
         for method in METHODS:
             spec = base if base.method == method else base.with_method(method)
             runs[method] = simulate(spec, scene)
             audits.append(a := audit(runs[method]))
-            if method in PASSIVE_TOL_J and (a.max_rise > PASSIVE_TOL_J[method] or a.min_tank < 0.0):
+            if scene.name == "free":
+                free_rise[method] = a.max_rise
+            if method in PASSIVE_TOL_J and (a.max_rise > audit_tolerance(method, free_rise[method]) or a.min_tank < 0.0):
                 bad.append(f"{scene.name} {method}")
+        if scene.elements and all(not np.any(ir.wrench) for ir in runs.values()):
+            untouched.append(scene.name)  # its rows are the free rows: say so rather than let them pass for contact
         files.append(figure(runs, out_dir / f"interaction_{scene.name}.png"))
+    notes = "".join(f"\nScene {name}: the environment never acted on {frame or interaction_frame(base)} (no force "
+                    "over the whole run, every law): its rows are free-space rows.\n" for name in untouched)
     text = (f"# Energy audit in contact: {base.name}, generated backend, dt = {base.sample_time_s} s\n\n"
             "margin(t) = S(t) - S(0) - W_ext(t), set-point jumps of S removed; passive: margin never rises "
-            "by more than " + ", ".join(f"{v:g} J ({m})" for m, v in PASSIVE_TOL_J.items())
-            + " (discretisation)\n\n" + table(base, audits))
+            "by more than " + ", ".join(f"{audit_tolerance(m, free_rise[m]):.3g} J ({m})" for m in PASSIVE_TOL_J)
+            + f" (discretisation: {', '.join(f'{v:g}' for v in PASSIVE_TOL_J.values())} J plus {FREE_RISE_FACTOR:g}x "
+            "the law's rise in free space)\n\n" + table(base, audits) + notes)
     (out_dir / "interaction.md").write_text(text)
     stream.write(text)
     stream.write(f"wrote to {out_dir}: interaction.md, {', '.join(p.name for p in files)}\n")
+    for name in untouched:
+        stream.write(f"tankctl: note: scene {name} never touched the arm (no force over the run)\n")
     for b in bad:
         stream.write(f"tankctl: {b}: the energy audit failed\n")
     stream.flush()
