@@ -129,27 +129,18 @@ def _native(ctrl, m, n: int, native: bool | None):
     return native_loop()
 
 
-CHUNK = 1000  # samples per call of the compiled loop: the progress bar moves between calls
-
-
 def _run_native(loop, ctrl, m, d, substeps, dt, t, xd, params, state, q, dq, states, tau, diag, status, failed, bar):
-    """The loop in C, CHUNK samples per call; the index of the diverged sample or None."""
+    """The loop in C, a chunk of samples per call; the index of the diverged sample or None."""
     N = len(t)
     p_all = None if params is None else np.ascontiguousarray([params(tk) for tk in t], dtype=np.float64)
     st = np.ascontiguousarray(state, dtype=np.float64)
     stat, fail = np.zeros(N, dtype=np.intc), np.zeros(N, dtype=np.uint8)
     addr, warn = ctrl.step_address, ctrl.WARN_SINGULAR
-    k = 0
+    from .native import run_chunks
+
     try:
-        while k < N:
-            k1 = min(k + CHUNK, N)
-            end = loop.run(m, d, addr, warn, k, k1, substeps, dt, xd, p_all, st, q, dq, states, tau, diag, stat, fail)
-            if end < k1:
-                return end
-            if bar is not None:
-                bar.update(k1 - k)
-            k = k1
-        return None
+        return run_chunks(N, lambda k0, k1: loop.run(m, d, addr, warn, k0, k1, substeps, dt, xd, p_all, st, q, dq,
+                                                     states, tau, diag, stat, fail), bar)
     finally:
         status[:], failed[:] = stat, fail.astype(bool)
 

@@ -118,6 +118,24 @@ class NativeLoop:
                         diag.ctypes.data, status.ctypes.data, failed.ctypes.data)
 
 
+CHUNK = 1000  # samples per call of a compiled loop: the progress bar moves between calls
+
+
+def run_chunks(N: int, call, bar=None) -> int | None:
+    """`call(k0, k1) -> end` over 0..N in CHUNK-sample pieces; the sample where a piece ended
+    early (the loop diverged there), or None when all N ran."""
+    k = 0
+    while k < N:
+        k1 = min(k + CHUNK, N)
+        end = call(k, k1)
+        if end < k1:
+            return end
+        if bar is not None:
+            bar.update(k1 - k)
+        k = k1
+    return None
+
+
 @functools.lru_cache(maxsize=1)
 def native_loop() -> NativeLoop:
     return NativeLoop(library_path())

@@ -289,9 +289,6 @@ def _native(ctrl, pm: PlantModel, external, native: bool | None):
     return native_loop()
 
 
-CHUNK = 1000  # samples per call of the compiled loop: the progress bar moves between calls
-
-
 def _run_native(loop, ctrl, stepper: PlantStepper, plant: Plant, spec: Spec, arrays: dict, state, status, failed,
                 rate_hit, limit_hit, lim_active, bar):
     """The plant loop in C; the diverged sample or None. The sensor's noise is drawn here, in
@@ -318,18 +315,12 @@ def _run_native(loop, ctrl, stepper: PlantStepper, plant: Plant, spec: Spec, arr
     arrays = {**arrays, **flags, "state": np.ascontiguousarray(state, dtype=np.float64),
               "history": np.zeros((plant.delay + 1, 2 * n))}
     scratch = np.zeros(13 * stepper.m.nv)
-    k = 0
+    from tankctl.tools.sim.native import run_chunks
+
     try:
-        while k < N:
-            k1 = min(k + CHUNK, N)
-            end = loop.run_plant(stepper.m, stepper.d, ctrl.step_address, ctrl.WARN_SINGULAR, config, k, k1,
-                                 spec.sample_time_s, UNSTABLE_DQ, arrays, scratch)
-            if end < k1:
-                return end
-            if bar is not None:
-                bar.update(k1 - k)
-            k = k1
-        return None
+        return run_chunks(N, lambda k0, k1: loop.run_plant(stepper.m, stepper.d, ctrl.step_address,
+                                                           ctrl.WARN_SINGULAR, config, k0, k1, spec.sample_time_s,
+                                                           UNSTABLE_DQ, arrays, scratch), bar)
     finally:
         status[:] = flags["status"]
         for name, out in (("failed", failed), ("rate_hit", rate_hit), ("limit_hit", limit_hit),
