@@ -167,6 +167,8 @@ def _plant_overrides(args) -> dict:
            "delay": args.delay, "torque_limit": limit, "torque_rate_limit": args.torque_rate_limit,
            "armature": args.armature, "friction": friction or None, "noise": noise or None,
            "joint_limits": True if args.joint_limits else None}
+    if getattr(args, "allow_plant_mismatch", False):
+        out["allow_mismatch"] = True
     if args.exact_plant:
         out["exact"] = True
     return {k: v for k, v in out.items() if v is not None}
@@ -174,7 +176,10 @@ def _plant_overrides(args) -> dict:
 
 def _plant_args(p: argparse.ArgumentParser, perturb: bool = True) -> None:
     g = p.add_argument_group("plant (override the spec's plant: section; see tankctl spec-reference)")
-    g.add_argument("--plant-mjcf", metavar="PATH", help="an independently written MJCF of the robot as the plant")
+    g.add_argument("--plant-mjcf", metavar="PATH", help="an independently written MJCF of the robot as the plant "
+                   "(refused if measurably another robot)")
+    g.add_argument("--allow-plant-mismatch", action="store_true",
+                   help="accept a --plant-mjcf that is measurably another robot (a deliberate mismatch)")
     if perturb:
         g.add_argument("--perturb", dest="perturb_one", type=float, metavar="PERCENT",
                        help="scale each link's mass, CoM and inertia by seeded factors within +-PERCENT %%")

@@ -7,6 +7,8 @@ controller, ~2000 steps/s on a loaded 2-core machine), so the whole module takes
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -174,7 +176,7 @@ def test_external_mjcf_of_the_same_robot(panda, ctrl, tmp_path):
     path.write_text(xml)
     ext = run(panda, "generated", duration=2.3, progress=False, controller=ctrl, plant=plant_of(panda, {"mjcf": str(path)}))
     ref = run(panda, "generated", duration=2.3, progress=False, controller=ctrl, plant=plant)
-    assert ext.plant.source == str(path)
+    assert ext.plant.source.startswith(f"{path} (the model's robot: joint positions within ")  # the identity check
     assert _run(panda, ctrl, duration=0.01, delay=2, armature=0.1).plant.source == "model + armature, delay 2 samples"
     assert np.array_equal(ext.q, ref.q)
     assert np.abs(ext.q - run(panda, "generated", duration=2.3, progress=False, controller=ctrl).q).max() > 1e-4
@@ -283,3 +285,32 @@ def test_simulate_cli_on_a_plant_writes_the_accounting(bridge, tmp_path):
     text = (out / "results.md").read_text()
     assert "Energy accounting on the plant" in text and "Coulomb friction" in text
     assert (out / "plant_tank.png").is_file()
+
+
+def test_plant_mjcf_of_another_robot_is_refused_unless_meant(tmp_path, bridge, capsys):
+    """A UR5 file (the same joint names) as the plant of a UR10 spec: refused in one line
+    naming the largest difference (the joint positions, 381 mm); with --allow-plant-mismatch it
+    runs and the plant's description carries the measured mismatch. The same robot written
+    independently (Menagerie's FR3 for fr3_paper) and perturbed inertias (test above) pass."""
+    from tankctl.tools.franka.plant import write_franky_plant
+    from tankctl.tools.sim.plant.external import load_plant_mjcf
+    from tankctl.tools.sim.plant.identity import compare
+
+    ur10 = str(Path(__file__).parent / "specs" / "ur10_light_wrist.yaml")
+    raw = load_spec(ur10).raw
+    ur5 = parse_spec({**raw, "robot": {**raw["robot"], "name": "ur5"}})
+    path = tmp_path / "ur5.xml"
+    path.write_text(mjcf_from_model(robot_for(ur5.robot).model))
+    args = ["simulate", ur10, "--method", "proposed", "--duration", "0.6", "--out", str(tmp_path / "o"),
+            "--plant-mjcf", str(path)]
+    assert main(args) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "is not the spec's robot (ur10): joint wrist_3_joint is 38" in err[0]
+    assert "--allow-plant-mismatch" in err[0]
+    assert main(args + ["--allow-plant-mismatch"]) == 0
+    assert "another robot (allow_mismatch): joint positions within 38" in (tmp_path / "o" / "results.md").read_text()
+    fr3 = load_spec("fr3_paper")
+    menagerie = tmp_path / "fr3.xml"
+    write_franky_plant(menagerie)
+    same = compare(fr3, load_plant_mjcf(fr3, menagerie))
+    assert same.same_robot and same.kinematics_m < 1e-6 and same.mass_rel < 0.3

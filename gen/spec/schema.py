@@ -28,7 +28,10 @@ PLANT_SCHEMA: dict = {
     "additionalProperties": False,
     "properties": {
         "mjcf": {"type": "string", "description": "an independently written MJCF of the same robot as the plant "
-                 "(joints matched by name; its actuators disabled), instead of the model's own MuJoCo model"},
+                 "(joints matched by name; its actuators disabled), instead of the model's own MuJoCo model; "
+                 "refused if its kinematics or dynamics are not the model's (tools/docs/plant.md)"},
+        "allow_mismatch": {"type": "boolean", "description": "accept a plant MJCF that is measurably another robot "
+                           "than the model (a deliberate mismatch; the measured difference is still reported)"},
         "friction": {
             "type": "object",
             "description": "joint friction",

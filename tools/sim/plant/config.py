@@ -40,6 +40,7 @@ class Plant:
     delay: int = 0  # samples between measurement and torque
     perturbation_pct: float = 0.0  # +-p % on mass, CoM, second moments
     seed: int = 0
+    allow_mismatch: bool = False  # accept an MJCF that is measurably another robot (identity.py)
 
     @property
     def exact(self) -> bool:
@@ -158,6 +159,9 @@ def plant_of(spec: Spec, overrides: dict | None = None, base_dir: Path | None = 
     seed = raw.get("seed", 0)
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise SpecError("plant.seed", seed, "an integer >= 0")
+    allow = raw.get("allow_mismatch", False)
+    if not isinstance(allow, bool):
+        raise SpecError("plant.allow_mismatch", allow, "true or false")
     return Plant(n, mjcf, coulomb, viscous, armature, lo, hi,
                  _torque_limit(raw.get("torque_limit"), spec), None if rate is None else float(rate),
-                 noise_q, noise_dq, quant_q, quant_dq, delay, float(pct), seed)
+                 noise_q, noise_dq, quant_q, quant_dq, delay, float(pct), seed, allow)

@@ -29,6 +29,7 @@ def build_plant_model(spec: Spec, plant: Plant) -> PlantModel:
     n = spec.n
     if plant.mjcf is not None:
         pm = load_plant_mjcf(spec, plant.mjcf)
+        _check_identity(spec, plant, pm)
         add = False
     else:
         model = robot_for(spec.robot).model
@@ -55,3 +56,19 @@ def build_plant_model(spec: Spec, plant: Plant) -> PlantModel:
     if plant.features:
         pm.source += " + " + ", ".join(plant.features)
     return pm
+
+
+def _check_identity(spec: Spec, plant: Plant, pm: PlantModel) -> None:
+    """Refuse a plant MJCF that is measurably another robot (identity.py) unless
+    plant.allow_mismatch; either way the measured difference goes into the plant's source."""
+    from tankctl.errors import TankctlError
+
+    from .identity import compare
+
+    idn = compare(spec, pm)
+    if not idn.same_robot and not plant.allow_mismatch:
+        raise TankctlError(f"plant MJCF {pm.source} is not the spec's robot ({spec.robot.name}): {idn.worst()}; "
+                           f"measured: {idn.summary()}; if the mismatch is deliberate, set plant.allow_mismatch: true "
+                           "(or --allow-plant-mismatch)")
+    what = "the model's robot" if idn.same_robot else "another robot (allow_mismatch)"
+    pm.source = f"{pm.source} ({what}: {idn.summary()})"
