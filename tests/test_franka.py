@@ -12,6 +12,7 @@ import math
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -183,6 +184,7 @@ def test_franka_cli_writes_logs_table_and_protocol_figures(bridge, tmp_path):
                            "--method", "proposed", "--duration", "1.2", "--compare", "--out", str(out)],
                           capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "libfranka's model against the spec's at the arm's q: mass matrix within" in proc.stderr
     names = {p.name for p in out.iterdir()}
     for f in ("results.md", "fr3_paper_proposed_libfranka.csv", "fr3_paper_proposed_libfranka_protocol.npz",
               "fr3_paper_protocol_timing.png", "fr3_paper_proposed_protocol_torques.png", "fr3_paper_errors.png",
@@ -191,6 +193,28 @@ def test_franka_cli_writes_logs_table_and_protocol_figures(bridge, tmp_path):
     text = (out / "results.md").read_text()
     assert "libfranka protocol" in text and "| proposed | 1200 | 0 |" in text
     assert "protocol run vs `tankctl simulate`" in text
+
+
+def test_wrong_robot_is_refused_before_any_torque(bridge, tmp_path, capsys):
+    """An xArm7 spec on the FR3: its q0 outside the FR3's joint 4 range is refused before
+    connecting; moved into range, libfranka's own mass matrix (franky-sim) differs from the
+    spec's by ~300 % and the run is refused before the move; the server is stopped either way.
+    fr3_paper is accepted with the measured agreement printed (test above: exit 0)."""
+    from tankctl.cli import main
+
+    xarm = load_spec(str(Path(__file__).parent / "specs" / "xarm7_light_wrist.yaml"))
+    path = tmp_path / "xarm7.yaml"
+    path.write_text(yaml.safe_dump(xarm.raw))
+    args = ["franka", str(path), "--sim", "--method", "proposed", "--duration", "1.0", "--out", str(tmp_path / "o")]
+    assert main(args) == 2
+    assert "is outside the FR3's joint 4 range [-3.0421, -0.1518] rad" in capsys.readouterr().err
+    raw = {**xarm.raw, "q0": [0.0, 0.0, 0.0, -0.17, 0.0, 1.0, 0.0], "scenario": {**xarm.raw["scenario"], "steps": []}}
+    path.write_text(yaml.safe_dump(raw))
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert "is not the robot this talks to: the mass matrix differs by" in err and "nothing was sent" in err
+    assert not any("franka.serve" in open(f"/proc/{pid}/cmdline").read() for pid in os.listdir("/proc")
+                   if pid.isdigit() and os.path.exists(f"/proc/{pid}/cmdline"))
 
 
 @pytest.mark.parametrize("args, fragment", [

@@ -23,6 +23,7 @@ samples (k - j for the cycle j whose command state k echoes), the wall time spen
 from __future__ import annotations
 
 import math
+import sys
 import time
 from dataclasses import dataclass
 
@@ -34,6 +35,8 @@ from tankctl.spec.model import Spec
 from tankctl.tools.sim.controller import make_controller
 from tankctl.tools.sim.record import Run
 from tankctl.tools.sim.scenario import schedule
+
+from .identity import check_model, check_q0
 
 # FR3 joint torque limits [Nm] (Franka's datasheet; the same as the Panda's).
 FR3_TAU_MAX_NM = np.array([87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0])
@@ -193,7 +196,10 @@ def run_torque_loop(spec: Spec, host: str, duration: float | None = None, realti
     latency, compute = np.full(N, UNMATCHED), np.zeros(N)
     success, clipped, rate_limited = np.ones(N), np.zeros(N, dtype=bool), np.zeros(N, dtype=bool)
 
+    check_q0(spec)  # before connecting: nothing is sent for a start the arm cannot reach
     robot = connect(host, realtime)
+    identity = check_model(spec, robot)  # before the move: the spec's model is this arm's
+    sys.stderr.write(f"tankctl: {identity.summary()}\n")
     bar = None
     try:
         move_s = move_to(robot, np.asarray(spec.q0, dtype=float), tolerance_rad=q0_tolerance)
