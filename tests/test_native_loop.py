@@ -107,7 +107,7 @@ def test_native_plant_loop_is_the_python_one(extra, bridge):
     """The plant that is not the model (friction, armature, damping, joint limits, torque limit;
     then noise, quantisation, delay, a rate limit and perturbed inertias on top): the same Run
     and the same PlantLog, every work of every force included, exactly."""
-    from tankctl.tools.sim.plant.config import plant_of
+    from tankctl.spec.plant import plant_of
     from tankctl.tools.sim.plant.loop import run_on_plant
 
     base = load_spec("panda_real_plant")

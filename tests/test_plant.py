@@ -20,7 +20,7 @@ from tankctl.tools.sim.loop import run
 from tankctl.tools.sim.metrics import max_rise
 from tankctl.tools.sim.mjmodel import mjcf_from_model
 from tankctl.tools.sim.plant import accounting as ac
-from tankctl.tools.sim.plant.config import plant_of
+from tankctl.spec.plant import plant_of
 from tankctl.tools.sim.plant.loop import run_on_plant
 from tankctl.tools.sim.plant.perturb import perturbed_model
 

@@ -148,7 +148,7 @@ def test_example_spec_commented_plant_section_is_valid(tmp_path):
     every feature on (simulate would run it)."""
     import yaml
 
-    from tankctl.tools.sim.plant.config import plant_of
+    from tankctl.spec.plant import plant_of
 
     text = subprocess.run([sys.executable, "-m", "tankctl.cli", "example-spec"], capture_output=True, text=True,
                           timeout=60).stdout
@@ -171,3 +171,21 @@ def test_every_subcommand_has_help():
         for action in p._actions:
             if action.dest != "help":
                 assert action.help, f"tankctl {name} {action.dest} has no help"
+
+
+@pytest.mark.parametrize("command", ["check", "generate"])
+def test_a_bad_plant_section_fails_every_command_at_load(command, tmp_path, capsys):
+    """The plant: section is checked with the rest of the spec (one line, exit 2), not only by
+    simulate: a wrong-length per-joint list stops check and generate before any build."""
+    import yaml
+
+    from tankctl.cli import main
+
+    raw = load_spec("panda_real_plant").raw
+    path = tmp_path / "bad_plant.yaml"
+    path.write_text(yaml.safe_dump({**raw, "plant": {**raw["plant"], "armature": [0.1, 0.2]}}))
+    args = [command, str(path)] + (["-o", str(tmp_path / "g")] if command == "generate" else [])
+    assert main(args) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "plant.armature: [0.1, 0.2] is not valid" in err[0] and "7 values" in err[0]
+    assert not (tmp_path / "g").exists()

@@ -465,4 +465,9 @@ def parse_spec(raw: Any, source: str = "<spec>") -> Spec:
         raise SpecError("tasks[].name", ", ".join(t.name for t in tasks),
                         f"task names whose C macros differ: {spec.name.upper()}_{kind}_{c_macro(b.name)} would name "
                         f"both {a.name} ({a.doc}) and {b.name} ({b.doc}); rename a task")
+    if raw.get("plant"):  # the whole spec at load, by every command: the plant's per-joint values too
+        from .plant import plant_of
+
+        src = Path(source)
+        plant_of(spec, base_dir=src.parent if src.is_file() else None)
     return spec

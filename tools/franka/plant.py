@@ -63,7 +63,7 @@ def simulate_on_franky_plant(spec: Spec, mjcf: Path, duration: float | None = No
     """`tankctl simulate SPEC --plant-mjcf MJCF` for one law: the controller's torque applied
     directly to the plant (RK4 at the sample time), no protocol."""
     from tankctl.tools.sim.loop import run
-    from tankctl.tools.sim.plant.config import plant_of
+    from tankctl.spec.plant import plant_of
 
     return run(spec, "generated", duration, progress, plant=plant_of(spec, {"mjcf": str(mjcf)}))
 

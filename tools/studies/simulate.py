@@ -55,13 +55,13 @@ def run_study(spec_name_or_path, methods, backends, duration=None, progress=True
               plant_overrides: dict | None = None, diverged: dict | None = None,
               stream=None) -> dict[tuple[str, str], Run]:
     """{(method, backend): Run} for the spec's scenario, on the spec's plant section with
-    `plant_overrides` (tankctl.tools.sim.plant.config) on top; `{"exact": True}` ignores the section.
+    `plant_overrides` (tankctl.spec.plant) on top; `{"exact": True}` ignores the section.
 
     A run that diverges is reported in one line on `stream`; its partial run (None on a
     plant that is not the model) goes into `diverged` (if given, else the error
     propagates) and the other runs go on.
     """
-    from tankctl.tools.sim.plant.config import plant_of
+    from tankctl.spec.plant import plant_of
 
     base = load_spec(spec_name_or_path)
     overrides = dict(plant_overrides or {})

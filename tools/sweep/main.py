@@ -114,7 +114,7 @@ def main_sweep(spec_name_or_path: str | None, plants: int, perturb: float, metho
                out_dir: Path, workers: int | None = None, scheduler: str | None = None,
                duration: float | None = None, plant_overrides: dict | None = None, stream=None) -> int:
     from tankctl.spec.load import load_spec, parse_spec
-    from tankctl.tools.sim.plant.config import plant_of
+    from tankctl.spec.plant import plant_of
     from tankctl.tools.studies.simulate import check_duration, methods_of
 
     spec = load_spec(spec_name_or_path)

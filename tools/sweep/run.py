@@ -71,7 +71,7 @@ def run_job(job: Job) -> dict:
     import json
 
     from tankctl.tools.sim.plant.accounting import net_max_rise
-    from tankctl.tools.sim.plant.config import plant_of
+    from tankctl.spec.plant import plant_of
     from tankctl.tools.sim.plant.loop import PlantDivergedError, run_on_plant
 
     spec, ctrl = _controller(json.dumps(job.raw, sort_keys=True))

@@ -34,7 +34,7 @@ import numpy as np
 from tankctl.spec.model import Spec
 from tankctl.tools.sim.record import SimulationDiverged
 
-from .config import Plant
+from tankctl.spec.plant import Plant
 from .model import build_plant_model
 from .records import PlantModel
 

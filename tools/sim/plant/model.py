@@ -16,7 +16,7 @@ import numpy as np
 from tankctl.spec.load import robot_for
 from tankctl.spec.model import Spec
 
-from .config import Plant
+from tankctl.spec.plant import Plant
 from .records import PlantModel
 
 
