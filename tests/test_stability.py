@@ -279,3 +279,16 @@ def test_the_damping_limit_is_reported_where_it_acts(bridge, tmp_path, capsys):
 
 def _short(spec):
     return parse_spec({**spec.raw, "scenario": {**spec.raw["scenario"], "duration": 0.3, "steps": []}})
+
+
+def test_advice_matches_the_cause_and_divergence_names_one_joint(bridge):
+    """The paper's Panda gains at 0.1 s: unstable because of the sample time, and the
+    advice says so (stable below ~15 ms), not "lower its gains". A divergence line names
+    MuJoCo's DOF by its joint, the same joint the line names as the fastest."""
+    slow = parse_spec({**load_spec("panda_paper").raw, "sample_time": 0.1, "name": "panda_slow"})
+    line = check(slow, along_scenario=False, progress=False).warning()
+    assert "sample faster than" in line and "lower its gains" not in line, line
+    with pytest.raises(SimulationDiverged) as exc:
+        run(without_damping_limit(load_spec(UR10)), "generated", progress=False)
+    text = str(exc.value)
+    assert "joint wrist_3_joint at" in text and "DOF 5 (joint wrist_3_joint)" in text, text

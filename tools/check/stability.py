@@ -36,6 +36,7 @@ FD_STEP_DQ = 1e-6  # [rad/s or m/s]
 RADIUS_TOL = 1e-6
 SCALE_RANGE = (1.0 / 64.0, 64.0)  # gain scales searched by the check
 DT_RANGE = (1.0 / 16.0, 16.0)  # sample times searched, relative to the spec's
+DT_FLOOR_S = 1e-4  # ... and down to at least this [s]: a slow spec (0.1 s) may be stable at 1 kHz
 
 
 @dataclass
@@ -159,9 +160,14 @@ def _singular_line(rho: float, sigma: float) -> str | None:
             "choose a q0 away from the singularity or other tasks")
 
 
+def _dt_range(dt0: float) -> tuple[float, float]:
+    """The sample times searched, relative to dt0: DT_RANGE, reaching down to DT_FLOOR_S."""
+    return min(DT_RANGE[0], DT_FLOOR_S / dt0), DT_RANGE[1]
+
+
 def _fmt_dt(dt: float, dt0: float) -> str:
     if dt <= 0:
-        return "none found (unstable down to 1/16 of the sample time)"
+        return f"none found (unstable down to {_dt_range(dt0)[0] * dt0 * 1e3:.3g} ms)"
     if dt >= DT_RANGE[1] * dt0 * (1 - 1e-12):
         return f">= {dt * 1e3:.3g} ms (the longest checked)"
     return f"{dt * 1e3:.3g} ms"
@@ -407,7 +413,7 @@ def check(spec: Spec, backend: str = "generated", along_scenario: bool = True, p
     worst = max(results, key=lambda m: m.spectral_radius)
     points = [(worst.q, E) for _, E in _modes(spec)]
     dt0 = spec.sample_time_s
-    dt_max = dt0 * _largest_stable(lambda s: _worst_radius(spec, ctrl, points, s * dt0), *DT_RANGE)
+    dt_max = dt0 * _largest_stable(lambda s: _worst_radius(spec, ctrl, points, s * dt0), *_dt_range(dt0))
     # Gain scales: the same controller with scaled gains in its runtime parameters.
     tasks = {}
     from tankctl.tools.reference.damping import damper_ratio

@@ -4,6 +4,7 @@ neither loop imports the other."""
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -84,6 +85,12 @@ def divergence_message(what: str, spec: Spec, t_s: float, dq: np.ndarray, warnin
     """One line: which run, when, the fastest joint (last finite sample) and where to look."""
     joints = robot_for(spec.robot).joint_names
     j = int(np.argmax(np.abs(dq)))
+
+    def named(text: str) -> str:  # MuJoCo counts DOFs from 0 in q's order: give each its joint's name
+        return re.sub(r"\bDOF (\d+)\b", lambda m: f"DOF {m.group(1)} (joint {joints[int(m.group(1))]})"
+                      if int(m.group(1)) < len(joints) else m.group(0), text)
+
+    said = "; ".join(named(w.strip()) for w in warnings) or "non-finite q"
     return (f"{what} diverged at t = {t_s:.4f} s (dt = {spec.sample_time_s:g} s): joint {joints[j]} at "
-            f"{dq[j]:.3g} rad/s before MuJoCo gave up ({'; '.join(w.strip() for w in warnings) or 'non-finite q'}); "
+            f"{dq[j]:.3g} rad/s before MuJoCo gave up ({said}); "
             "the sampled loop is likely unstable: `tankctl check` on this spec says why")
