@@ -115,3 +115,15 @@ def test_bad_sweep_arguments():
     with pytest.raises(TankctlError, match="--perturb"):
         jobs(load_spec(SPEC), 2, 150.0, ("proposed",))
     assert main(["sweep", SPEC, "--scheduler", f"tcp://127.0.0.1:{_free_port()}", "--plants", "1"]) == 2
+
+
+def test_a_run_too_short_to_settle_gets_a_hint(tmp_path, capsys):
+    """--duration just past the last set-point step: no plant comes to rest in time, and the
+    table says why instead of a bare "0 %" (the column reads "settled", not "stable")."""
+    spec = load_spec(SPEC)
+    last = max(st.t_s for st in spec.scenario.steps)
+    assert main(["sweep", SPEC, "--plants", "2", "--method", "proposed", "--workers", "1",
+                 "--duration", str(last + 0.2), "--out", str(tmp_path)]) == 0
+    text = (tmp_path / "sweep.md").read_text()
+    assert "| method | settled |" in text and "| proposed | 0% |" in text
+    assert "No run of proposed settled: the runs end 0.2 s after the last set-point step" in text

@@ -55,13 +55,13 @@ def _fmt(task, x: float) -> str:
 
 
 def sweep_markdown(spec, stats: list[MethodStats], n: int, perturb: float, seed: int, wall_s: float,
-                   executor: str) -> str:
+                   executor: str, duration: float | None = None) -> str:
     tasks = spec.tasks
-    head = ["method", "stable"] + [f"{t.name} median / p95" for t in tasks] + [
+    head = ["method", "settled"] + [f"{t.name} median / p95" for t in tasks] + [
         "largest rise of S net of flows, max / median [J]", "min tank energy [J]",
         "torque / rate clipped samples per run", "limit samples per run"]
     lines = [f"## {spec.name}: sweep over {n} plants, inertias +-{perturb:g} % (seed {seed})", "",
-             f"Stable: completed, no failed step, max |dq| < {STABLE_DQ} rad/s over the last {STABLE_WINDOW_S} s. "
+             f"Settled: completed, no failed step, max |dq| < {STABLE_DQ} rad/s over the last {STABLE_WINDOW_S} s. "
              f"Errors at the last sample over the completed runs. Wall time {wall_s:.1f} s ({executor}).", "",
              "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for s in stats:
@@ -71,6 +71,13 @@ def sweep_markdown(spec, stats: list[MethodStats], n: int, perturb: float, seed:
                 "—" if s.min_tank_energy_J is None else f"{s.min_tank_energy_J:.4g}",
                 f"{s.torque_clipped_mean:.1f} / {s.rate_clipped_mean:.1f}", f"{s.limit_samples_mean:.1f}"]
         lines.append("| " + " | ".join(row) + " |")
+    T = spec.scenario.duration_s if duration is None else float(duration)
+    last = max((st.t_s for st in spec.scenario.steps), default=0.0)
+    unsettled = [s.method for s in stats if s.stable_fraction == 0.0]
+    if unsettled and T - last < 2.0:  # a hint where the run is too short to tell
+        lines += ["", f"No run of {', '.join(unsettled)} settled: the runs end {T - last:.3g} s after the last "
+                  f"set-point step (t = {last:g} s); a longer --duration (the scenario's own is "
+                  f"{spec.scenario.duration_s:g} s) lets a stable plant come to rest."]
     return "\n".join(lines) + "\n"
 
 
@@ -133,7 +140,7 @@ def main_sweep(spec_name_or_path: str | None, plants: int, perturb: float, metho
     wall = time.perf_counter() - t0
     stats = tabulate(records)
     where = f"Dask cluster at {scheduler}" if scheduler else f"process pool of {workers or os.cpu_count()}"
-    text = sweep_markdown(spec, stats, plants, perturb, seed, wall, where)
+    text = sweep_markdown(spec, stats, plants, perturb, seed, wall, where, duration)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "sweep.md").write_text(text)
