@@ -170,6 +170,11 @@ def _plant_overrides(args) -> dict:
     if getattr(args, "allow_plant_mismatch", False):
         out["allow_mismatch"] = True
     if args.exact_plant:
+        given = [flag for flag, v in (("--plant-mjcf", args.plant_mjcf), ("--perturb", getattr(args, "perturb_one", None)),
+                                      ("--delay", args.delay), ("--armature", args.armature),
+                                      ("--torque-limit", args.torque_limit)) if v is not None]
+        if given:
+            raise TankctlError(f"--exact-plant runs on the model itself; it contradicts {', '.join(given)}")
         out["exact"] = True
     return {k: v for k, v in out.items() if v is not None}
 

@@ -121,15 +121,27 @@ class CompiledController:
 
     def _param_value(self, name: str, value, size: int) -> np.ndarray:
         """`value` as the slot's `size` entries; gains in every form the spec takes."""
-        v = np.asarray(value)
+        try:
+            v = np.asarray(value)
+        except ValueError:  # ragged nested lists
+            v = np.asarray(None)
         if v.dtype.kind not in "iuf" or v.size == 0:  # no strings, booleans or objects: numbers only
             raise TankctlError(f"params: {name} = {value!r} is not a number or an array of numbers")
         v = v.astype(np.float64)
         form = self.gain_forms.get(name)
         if form is not None:
             m, kind = form
-            if kind == "scalar" and v.size == 1:
-                return v.reshape(1)
+            if kind == "scalar":  # k I, as the spec takes it: k, m equal per-axis values, or k I itself
+                flat = v.reshape(-1)
+                if v.size == 1:
+                    return flat.copy()
+                iso = (v.size == m and np.all(flat == flat[0])) or (
+                    v.size == m * m and np.array_equal(v.reshape(m, m), flat[0] * np.eye(m)))
+                if iso:
+                    return flat[:1].copy()
+                if v.size in (m, m * m):
+                        raise TankctlError(f"params: {name} must be isotropic, k I (an orientation task's stiffness), "
+                                       f"got {v.tolist()}")
             if kind == "diagonal":
                 if v.size == 1:
                     return np.full(m, float(v.reshape(-1)[0]))
@@ -148,7 +160,7 @@ class CompiledController:
                     return np.diag(v.reshape(m)).reshape(-1)
                 if v.size == m * m:
                     return v.reshape(-1)
-            forms = {"scalar": "a scalar", "diagonal": f"a scalar, {m} per-axis values or a diagonal {m} x {m} matrix",
+            forms = {"scalar": f"a scalar (or {m} equal values, or k I)", "diagonal": f"a scalar, {m} per-axis values or a diagonal {m} x {m} matrix",
                      "matrix": f"a scalar, {m} per-axis values or a {m} x {m} matrix (row-major)"}[kind]
             raise TankctlError(f"params: {name} takes {forms}, got {v.size} value{'s' if v.size != 1 else ''}")
         if v.size != size:

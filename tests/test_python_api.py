@@ -26,7 +26,7 @@ def test_the_readme_python_snippets_run_as_shown(bridge):
 
 
 def test_api_names():
-    assert {"load_spec", "parse_spec", "compiled_controller", "generate"} <= set(tankctl.__all__)
+    assert {"load_spec", "parse_spec", "compiled_controller", "generate"} <= set(tankctl.__all__) & set(dir(tankctl))
     with pytest.raises(AttributeError):
         tankctl.no_such_thing  # noqa: B018
 
@@ -48,13 +48,17 @@ def test_gain_forms_expand_like_the_spec(ctrl):
     assert np.array_equal(_slot(ctrl, ctrl.params(D_x1=[60, 50]), "D_x1"), [60.0, 0.0, 0.0, 50.0])
     assert np.array_equal(_slot(ctrl, ctrl.params(D_x3=40), "D_x3"), (40.0 * np.eye(3)).reshape(-1))
     assert np.array_equal(_slot(ctrl, ctrl.params(D_x3=np.eye(3) * 30), "D_x3"), (30.0 * np.eye(3)).reshape(-1))
+    assert _slot(ctrl, ctrl.params(K_x3=[50, 50, 50]), "K_x3")[0] == 50.0  # isotropic, as the spec takes it
+    assert _slot(ctrl, ctrl.params(K_x3=50 * np.eye(3)), "K_x3")[0] == 50.0
 
 
 @pytest.mark.parametrize("values, fragments", [
     ({"K_x2": "30"}, ["K_x2 = '30' is not a number"]),
     ({"K_x2": True}, ["K_x2 = True is not a number"]),
     ({"K_x1": [[800, 1], [1, 700]]}, ["K_x1 must be diagonal"]),
-    ({"K_x3": [1.0, 2.0]}, ["K_x3 takes a scalar, got 2 values"]),
+    ({"K_x3": [1.0, 2.0]}, ["K_x3 takes a scalar (or 3 equal values, or k I), got 2 values"]),
+    ({"K_x3": [1.0, 2.0, 2.0]}, ["K_x3 must be isotropic, k I"]),
+    ({"K_x1": [[1.0], [1.0, 2.0]]}, ["K_x1 = [[1.0], [1.0, 2.0]] is not a number"]),
     ({"D_x3": [1.0, 2.0]}, ["D_x3 takes a scalar, 3 per-axis values or a 3 x 3 matrix", "got 2 values"]),
     ({"E_min": 20.0}, ["E_min = 20.0 is not below E_max", "valid: 0 < E_min < E_max"]),
 ])

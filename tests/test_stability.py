@@ -265,12 +265,12 @@ def test_the_damping_limit_is_reported_where_it_acts(bridge, tmp_path, capsys):
     rep = check(spec, progress=False)
     assert 0.15 < rep.damping_scale_q0["rot"] < 0.25 and rep.damping_scale_q0["pos"] == 1.0
     assert rep.damping_scale_min["rot"] <= rep.damping_scale_q0["rot"] + 1e-12
-    assert any("damping limit: task rot: D x 0.1" in line for line in rep.summary().splitlines())
+    assert any("damping limit: the step scales task rot's D by 0.1" in line for line in rep.summary().splitlines())
     assert rep.to_json()["damping_scale_q0"]["rot"] == rep.damping_scale_q0["rot"]
     assert main(["generate", UR10, "-o", str(tmp_path / "g")]) == 0
     assert "the sampled-damping limit (damping_limit = 1.8) scales D at q0: rot x 0.1" in capsys.readouterr().err
     text = results_markdown(spec, [summarize(run(_short(spec), "generated", progress=False))])
-    assert "- rot (proposed, generated): D x 0.1" in text
+    assert "- rot (proposed, generated): D scaled by 0.1" in text
     paper = load_spec("panda_paper")
     assert check(paper, along_scenario=False, progress=False).damping_lines() == []
     assert "sampled-damping limit" not in results_markdown(paper, [summarize(run(_short(paper), "generated",

@@ -127,8 +127,8 @@ class Report:
                 continue
             ratio = self.tasks.get(name, {}).get("damper_ratio")
             why = f" (dt |X D| = {ratio:.3g} > {self.damping_limit:g})" if ratio is not None and at_q0 < 1.0 else ""
-            along = "" if least is None else f", x {least:.3g} at least along the scenario"
-            out.append(f"damping limit: task {name}: D x {at_q0:.3g} at q0{along}{why}")
+            along = "" if least is None else f", smallest factor along the scenario {least:.3g}"
+            out.append(f"damping limit: the step scales task {name}'s D by {at_q0:.3g} at q0{along}{why}")
         return out
 
     def warning(self) -> str | None:

@@ -148,10 +148,10 @@ def scenes(spec: Spec, free: bool = False, frame: str | None = None) -> dict[str
     p0 = np.asarray(data.oMf[robot.frame_id(frame)].translation).copy()
     down = np.array([0.0, 0.0, -PULSE_N])
     out = {"free": Scene("free", "free space (reference)", (), frame=frame)} if free else {}
-    axis, sign = wall_axis(spec, frame, p0)
+    axis, sign, reach = wall_axis(spec, frame, p0)
     normal = np.zeros(3)
     normal[axis] = -sign  # out of the wall, against the step's motion
-    point = p0 + WALL_OFFSET_M * sign * np.eye(3)[axis]
+    point = p0 + min(WALL_OFFSET_M, 0.5 * reach) * sign * np.eye(3)[axis]  # halfway at most: the step hits it
     side = f"{'xyz'[axis]} {'<' if sign < 0 else '>'} {point[axis]:.4f} m"
     out["wall"] = Scene("wall", f"wall {side} (k_w = {WALL_K:g} N/m, d_w = {WALL_D:g} Ns/m)",
                         (Wall(point, normal, WALL_K, WALL_D),), frame=frame)
@@ -164,12 +164,13 @@ def scenes(spec: Spec, free: bool = False, frame: str | None = None) -> dict[str
     return out
 
 
-def wall_axis(spec: Spec, frame: str, p0: np.ndarray) -> tuple[int, float]:
-    """(world axis, sign) along which the scenario moves `frame`: the largest component of its
-    displacement from q0 at the end of the scenario's free run (generated backend, the exact
-    model). The wall stands 3 cm along it, so the step drives the frame into it (the paper's
-    Panda: -x, the TCP moving by (-9.1, 0, +5) cm). No motion (< 1 mm) or a run that does
-    not finish: -x, and the wall may never be touched (main_interaction says so)."""
+def wall_axis(spec: Spec, frame: str, p0: np.ndarray) -> tuple[int, float, float]:
+    """(world axis, sign, distance [m]) along which the scenario moves `frame`: the largest
+    component of its displacement from q0 at the end of the scenario's free run (generated
+    backend, the exact model). The wall stands 3 cm along it, or halfway for a shorter move,
+    so the step drives the frame into it (the paper's Panda: -x, the TCP moving by (-9.1, 0,
+    +5) cm, the wall 3 cm out). No motion (< 1 mm) or a run that does not finish: -x at 3 cm,
+    and the wall may never be touched (main_interaction says so)."""
     from tankctl.spec.load import robot_for as _robot
 
     from .loop import run
@@ -177,15 +178,15 @@ def wall_axis(spec: Spec, frame: str, p0: np.ndarray) -> tuple[int, float]:
     try:
         r = run(spec, "generated", progress=False)
     except TankctlError:
-        return 0, -1.0
+        return 0, -1.0, np.inf
     robot = _robot(spec.robot)
     data = robot.model.createData()
     pin.framesForwardKinematics(robot.model, data, r.q[-1])
     move = np.asarray(data.oMf[robot.frame_id(frame)].translation) - p0
     if np.linalg.norm(move) < 1e-3:
-        return 0, -1.0
+        return 0, -1.0, np.inf
     axis = int(np.argmax(np.abs(move)))
-    return axis, float(np.sign(move[axis]))
+    return axis, float(np.sign(move[axis])), float(abs(move[axis]))
 
 
 @dataclass

@@ -166,7 +166,8 @@ def results_markdown(spec, summaries: list[Summary], agreement: dict[str, float]
     if acted:
         lines += ["", f"The sampled-damping limit (damping_limit = {spec.damping_limit:g}) cut these tasks' D "
                   "(factor at t = 0, smallest over the run; `tankctl check` says why):", ""]
-        lines += [f"- {name} ({s.method}, {s.backend}): D x {a:.3g} at t = 0, x {b:.3g} at least" for s, name, a, b in acted]
+        lines += [f"- {name} ({s.method}, {s.backend}): D scaled by {a:.3g} at t = 0, smallest factor {b:.3g}"
+                  for s, name, a, b in acted]
     if agreement:
         lines += ["", "Backend agreement in closed loop, max over the run of |q_generated - q_numeric|:", "",
                   "| method | max abs q difference [rad] |", "|---|---|"]

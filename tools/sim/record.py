@@ -81,16 +81,18 @@ class SimulationDiverged(TankctlError):
         self.run = partial
 
 
-def divergence_message(what: str, spec: Spec, t_s: float, dq: np.ndarray, warnings: list[str]) -> str:
+def divergence_message(what: str, spec: Spec, t_s: float, dq: np.ndarray, warnings: list[str],
+                       fallback: str = "non-finite q") -> str:
     """One line: which run, when, the fastest joint (last finite sample) and where to look."""
     joints = robot_for(spec.robot).joint_names
+    dq = np.where(np.isfinite(dq), dq, np.inf)  # a non-finite speed is the fastest
     j = int(np.argmax(np.abs(dq)))
 
     def named(text: str) -> str:  # MuJoCo counts DOFs from 0 in q's order: give each its joint's name
         return re.sub(r"\bDOF (\d+)\b", lambda m: f"DOF {m.group(1)} (joint {joints[int(m.group(1))]})"
                       if int(m.group(1)) < len(joints) else m.group(0), text)
 
-    said = "; ".join(named(w.strip()) for w in warnings) or "non-finite q"
+    said = "; ".join(named(w.strip()) for w in warnings) or fallback
     return (f"{what} diverged at t = {t_s:.4f} s (dt = {spec.sample_time_s:g} s): joint {joints[j]} at "
-            f"{dq[j]:.3g} rad/s before MuJoCo gave up ({said}); "
+            f"{dq[j]:.3g} rad/s ({said}); "
             "the sampled loop is likely unstable: `tankctl check` on this spec says why")

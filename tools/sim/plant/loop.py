@@ -32,7 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from tankctl.spec.model import Spec
-from tankctl.tools.sim.record import SimulationDiverged
+from tankctl.tools.sim.record import SimulationDiverged, divergence_message
 
 from tankctl.spec.plant import Plant
 from .model import build_plant_model
@@ -241,10 +241,8 @@ def run_on_plant(spec: Spec, plant: Plant, backend: str = "generated", duration:
                 k_bad = _run_native(loop, ctrl, stepper, plant, spec, arrays, state, status, failed, rate_hit,
                                     limit_hit, lim_active, bar)
                 if k_bad is not None:
-                    dq_now = stepper.dq
-                    raise PlantDivergedError(
-                        f"the simulation of {what} became unstable at t = {t[k_bad]:.4f} s with dt = {dt} s: "
-                        f"{' '.join(warnings) or f'|dq| = {np.abs(dq_now).max():.3g} rad/s'}", float(t[k_bad]))
+                    raise PlantDivergedError(divergence_message(what, spec, t[k_bad], stepper.dq, warnings,
+                                                                _too_fast(stepper.dq)), float(t[k_bad]))
             for k in range(0 if loop is None else N, N):
                 qp[k], dqp[k] = stepper.q, stepper.dq
                 q[k], dq[k] = sensor.measure(qp[k], dqp[k])
@@ -257,9 +255,8 @@ def run_on_plant(spec: Spec, plant: Plant, backend: str = "generated", duration:
                 energy[k + 1] = stepper.energy()
                 dq_now = stepper.dq
                 if warnings or not np.all(np.isfinite(dq_now)) or np.abs(dq_now).max() > UNSTABLE_DQ:
-                    raise PlantDivergedError(
-                        f"the simulation of {what} became unstable at t = {t[k]:.4f} s with dt = {dt} s: "
-                        f"{' '.join(warnings) or f'|dq| = {np.abs(dq_now).max():.3g} rad/s'}", float(t[k]))
+                    raise PlantDivergedError(divergence_message(what, spec, t[k], dq_now, warnings, _too_fast(dq_now)),
+                                             float(t[k]))
                 if bar is not None and k % 100 == 99:
                     bar.update(100)
     finally:
@@ -270,6 +267,10 @@ def run_on_plant(spec: Spec, plant: Plant, backend: str = "generated", duration:
                    plant.torque_limit_Nm)
     return Run(spec, backend, t, q, dq, xd, tau, diag, status, failed, states, time.perf_counter() - wall0,
                xd_of.change_times, plant=log)
+
+
+def _too_fast(dq: np.ndarray) -> str:
+    return f"|dq| above {UNSTABLE_DQ:g} rad/s" if np.all(np.isfinite(dq)) else "non-finite dq"
 
 
 def _native(ctrl, pm: PlantModel, external, native: bool | None):
