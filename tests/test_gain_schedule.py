@@ -20,11 +20,11 @@ from __future__ import annotations
 
 import copy
 
-import numpy as np
 import pytest
 
 from tankctl.spec.load import load_spec, parse_spec
-from tankctl.spec.model import default_params, params_layout
+from tankctl.spec.model import default_params
+from tankctl.tools.audit import energy as en
 from tankctl.tools.sim import interaction as it
 
 PERIOD_S = 0.25
@@ -34,19 +34,7 @@ CLASSICAL_MIN_J = 0.2  # the classical law's max_margin must exceed this in ever
 
 def gain_schedule(spec, seed: int, period: float = PERIOD_S):
     """t [s] -> parameter vector: piecewise-constant random gains (module docstring)."""
-    base, slots = default_params(spec), {s.name: s for s in params_layout(spec)}
-    rng = np.random.default_rng(seed)
-    vecs = []
-    for _ in range(int(spec.scenario.duration_s / period) + 1):
-        p = base.copy()
-        for t in spec.tasks:
-            f = rng.uniform(0.3, 3.0)
-            for name, factor in ((f"K_{t.name}", f), (f"D_{t.name}", np.sqrt(f) * rng.uniform(0.5, 1.5))):
-                s = slots[name]
-                p[s.offset:s.offset + s.size] *= factor
-            if f"saturation_{t.name}" in slots:
-                p[slots[f"saturation_{t.name}"].offset] *= rng.uniform(0.5, 2.0)
-        vecs.append(p)
+    vecs = en.random_gains(spec, default_params(spec), period, spec.scenario.duration_s, seed)
     return lambda t: vecs[int(t / period)]
 
 

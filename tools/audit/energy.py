@@ -196,17 +196,10 @@ class Scene:
         return F, M
 
 
-def gain_schedule(spec: Spec, beta: float, period_s: float, duration_s: float, seed: int):
-    """t -> params: beta on every task; with period_s > 0 random gains per period (as
-    tests/test_gain_schedule.py: K x f, f in [0.3, 3], D x sqrt(f) x [0.5, 1.5], saturation x
-    [0.5, 2]); else constant."""
+def random_gains(spec: Spec, base: np.ndarray, period_s: float, duration_s: float, seed: int) -> list[np.ndarray]:
+    """One parameter vector per period: `base` with, per task, K x f (f in [0.3, 3]),
+    D x sqrt(f) x [0.5, 1.5] and the saturation x [0.5, 2], drawn from `seed`."""
     slots = {s.name: s for s in params_layout(spec)}
-    base = default_params(spec)
-    for t in spec.tasks:
-        if f"beta_{t.name}" in slots:
-            base[slots[f"beta_{t.name}"].offset] = beta
-    if period_s <= 0.0:
-        return lambda t: base
     rng, vecs = np.random.default_rng(seed), []
     for _ in range(int(duration_s / period_s) + 1):
         p = base.copy()
@@ -218,6 +211,20 @@ def gain_schedule(spec: Spec, beta: float, period_s: float, duration_s: float, s
             if f"saturation_{t.name}" in slots:
                 p[slots[f"saturation_{t.name}"].offset] *= rng.uniform(0.5, 2.0)
         vecs.append(p)
+    return vecs
+
+
+def gain_schedule(spec: Spec, beta: float, period_s: float, duration_s: float, seed: int):
+    """t -> params: beta on every task; with period_s > 0 random gains per period
+    (`random_gains`, as tests/test_gain_schedule.py); else constant."""
+    slots = {s.name: s for s in params_layout(spec)}
+    base = default_params(spec)
+    for t in spec.tasks:
+        if f"beta_{t.name}" in slots:
+            base[slots[f"beta_{t.name}"].offset] = beta
+    if period_s <= 0.0:
+        return lambda t: base
+    vecs = random_gains(spec, base, period_s, duration_s, seed)
     return lambda t: vecs[min(int(t / period_s + 1e-9), len(vecs) - 1)]
 
 
