@@ -5,8 +5,8 @@
   at the range silently and the run go on from the wrong pose.
 - `check_model(spec, robot)`: at the arm's current q, libfranka's own model (pylibfranka's
   `Robot.load_model()`: the mass matrix, and gravity when the robot provides it) against the
-  spec's (Pinocchio, armature included); refused beyond MASS_TOL / GRAVITY_TOL relative,
-  naming the largest difference. Measured on franky-sim (q = (0, 0, 0, -pi/2, 0, pi/2, pi/4)):
+  spec's (Pinocchio, armature included); refused beyond the MJCF check's tolerances
+  (tankctl.tools.sim.plant.identity: 50 % relative), naming the largest difference. Measured on franky-sim (q = (0, 0, 0, -pi/2, 0, pi/2, pi/4)):
   panda_paper 3.6 %, fr3_paper 16 % (its armature, which the simulator's model leaves out),
   an xArm7 spec 302 %; franky-sim returns zero gravity, which is reported as not provided.
 """
@@ -20,11 +20,10 @@ import numpy as np
 from tankctl.errors import TankctlError
 from tankctl.spec.load import robot_for
 from tankctl.spec.model import Spec
+from tankctl.tools.sim.plant.identity import GRAVITY_TOL, MASS_TOL, model_dynamics, relative_differences
 
 FR3_Q_MIN = np.array([-2.7437, -1.7837, -2.9007, -3.0421, -2.8065, 0.5445, -3.0159])  # [rad]
 FR3_Q_MAX = np.array([2.7437, 1.7837, 2.9007, -0.1518, 2.8065, 4.5169, 3.0159])
-MASS_TOL = 0.5  # ||M_robot - M_spec||_F / ||M_spec||_F
-GRAVITY_TOL = 0.5  # ||g_robot - g_spec|| / max(||g_spec||, 1 Nm)
 
 
 @dataclass(frozen=True)
@@ -52,21 +51,15 @@ def check_q0(spec: Spec) -> None:
 
 def check_model(spec: Spec, robot) -> ModelMatch:
     """libfranka's model at the current state against the spec's; raises beyond the tolerances."""
-    import pinocchio as pin
-
     state = robot.read_once()
     lf = robot.load_model()
     q = np.asarray(state.q, dtype=float)
     M_robot = np.asarray(lf.mass(state), dtype=float).reshape(7, 7)
     g_robot = np.asarray(lf.gravity(state), dtype=float)
     model = robot_for(spec.robot).model
-    data = model.createData()
-    M = pin.crba(model, data, q)
-    M = np.triu(M) + np.triu(M, 1).T + np.diag(np.asarray(model.armature, dtype=float))
-    g = pin.computeGeneralizedGravity(model, data, q)
-    mass = float(np.linalg.norm(M_robot - M) / np.linalg.norm(M))
-    grav = None if not np.any(g_robot) else float(np.linalg.norm(g_robot - g) / max(np.linalg.norm(g), 1.0))
-    match = ModelMatch(q, mass, grav)
+    mass, grav = relative_differences(M_robot, g_robot, *model_dynamics(model, model.createData(), q))
+    match = ModelMatch(q, mass, grav if np.any(g_robot) else None)  # all zeros: the robot gives no gravity
+    grav = match.gravity_rel
     if mass > MASS_TOL or (grav is not None and grav > GRAVITY_TOL):
         worst = (f"the mass matrix differs by {100 * mass:.3g} % (tolerance {100 * MASS_TOL:g} %)"
                  if grav is None or mass / MASS_TOL >= grav / GRAVITY_TOL

@@ -56,6 +56,22 @@ class Identity:
                 "gravity": f"gravity differs by {100 * self.gravity_rel:.3g} % (tolerance {100 * GRAVITY_TOL:g} %)"}[key]
 
 
+def model_dynamics(model, data, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(M(q) with the model's armature, g(q)) of a Pinocchio model: the spec's side of every
+    identity check (this file's MJCF, tools/franka/identity's libfranka model)."""
+    import pinocchio as pin
+
+    M = pin.crba(model, data, q)
+    M = np.triu(M) + np.triu(M, 1).T + np.diag(np.asarray(model.armature, float))
+    return M, pin.computeGeneralizedGravity(model, data, q)
+
+
+def relative_differences(M_other, g_other, M, g) -> tuple[float, float]:
+    """(||M_other - M||_F / ||M||_F, ||g_other - g|| / max(||g||, 1 Nm))."""
+    return (float(np.linalg.norm(M_other - M) / np.linalg.norm(M)),
+            float(np.linalg.norm(g_other - g) / max(np.linalg.norm(g), 1.0)))
+
+
 def _samples(model, q0: np.ndarray) -> list[np.ndarray]:
     rng = np.random.default_rng(IDENTITY_SEED)
     lo, hi = np.asarray(model.lowerPositionLimit, float), np.asarray(model.upperPositionLimit, float)
@@ -86,12 +102,8 @@ def compare(spec, pm) -> Identity:
         mujoco.mj_fullM(m, d, Mf)
         M_file = Mf[np.ix_(pm.dof, pm.dof)]
         g_file = d.qfrc_bias[pm.dof]
-        M_model = pin.crba(model, data, q)
-        M_model = np.triu(M_model) + np.triu(M_model, 1).T
-        M_model = M_model + np.diag(np.asarray(model.armature, float))
-        g_model = pin.computeGeneralizedGravity(model, data, q)
-        mass = max(mass, float(np.linalg.norm(M_file - M_model) / np.linalg.norm(M_model)))
-        grav = max(grav, float(np.linalg.norm(g_file - g_model) / max(np.linalg.norm(g_model), 1.0)))
+        dm, dg = relative_differences(M_file, g_file, *model_dynamics(model, data, q))
+        mass, grav = max(mass, dm), max(grav, dg)
         pin.forwardKinematics(model, data, q)
         p_model = np.array([data.oMi[j].translation for j in jid])
         p_file = np.array([d.xanchor[j] for j in pm.jnt])
