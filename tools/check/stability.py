@@ -374,14 +374,19 @@ def _scenario(spec: Spec, ctrl, progress: bool = False) -> tuple[list[np.ndarray
     return qs, least
 
 
-def damping_scales(spec: Spec, ctrl, q: np.ndarray) -> dict[str, float]:
-    """The sampled-damping limit's factor on each task's D in one step of the hold at q."""
+def _hold_diag(spec: Spec, ctrl, q: np.ndarray) -> dict[str, float]:
+    """The scalar diag entries of one step of the hold at q, by name."""
     from tankctl.spec.model import diag_layout
 
     xd, state = _hold_inputs(spec, ctrl, q, None)
     _, _, diag = ctrl.step(q, np.zeros(spec.n), xd, spec.sample_time_s, state)
-    at = {s.name: s.offset for s in diag_layout(spec)}
-    return {t.name: float(diag[at[f"damping_scale_{t.name}"]]) for t in spec.tasks}
+    return {s.name: float(diag[s.offset]) for s in diag_layout(spec) if s.size == 1}
+
+
+def damping_scales(spec: Spec, ctrl, q: np.ndarray) -> dict[str, float]:
+    """The sampled-damping limit's factor on each task's D in one step of the hold at q."""
+    at = _hold_diag(spec, ctrl, q)
+    return {t.name: at[f"damping_scale_{t.name}"] for t in spec.tasks}
 
 
 def damping_note(spec: Spec, ctrl) -> str | None:
@@ -437,12 +442,8 @@ def check(spec: Spec, backend: str = "generated", along_scenario: bool = True, p
 
 def _hierarchy_at(spec: Spec, ctrl, q: np.ndarray) -> tuple[float, float]:
     """(rho, sigma) of one step of the hold at q (diag slots conditioning, hierarchy_valve)."""
-    from tankctl.spec.model import diag_layout
-
-    xd, state = _hold_inputs(spec, ctrl, q, None)
-    _, _, diag = ctrl.step(q, np.zeros(spec.n), xd, spec.sample_time_s, state)
-    at = {s.name: s.offset for s in diag_layout(spec)}
-    return float(diag[at["conditioning"]]), float(diag[at["hierarchy_valve"]])
+    at = _hold_diag(spec, ctrl, q)
+    return at["conditioning"], at["hierarchy_valve"]
 
 
 def quick_warning(spec: Spec, ctrl, backend: str = "generated") -> str | None:

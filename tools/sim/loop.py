@@ -112,21 +112,14 @@ def run(spec: Spec, backend: str = "generated", duration: float | None = None, p
 
 
 def _native(ctrl, m, n: int, native: bool | None):
-    """The compiled loop if it applies (a compiled controller on a model whose q and dq are
-    the robot's joints), else None; native=True makes "does not apply" an error."""
+    """The compiled loop if it applies: a compiled controller on a model whose q and dq are
+    the robot's joints."""
     from tankctl.runtime.controller import CompiledController
 
-    if native is False:
-        return None
-    applies = isinstance(ctrl, CompiledController) and m.nq == n and m.nv == n
-    if not applies:
-        if native:
-            raise TankctlError("native=True: the compiled loop needs a compiled controller (backend generated) "
-                               f"on a model with nq = nv = {n}")
-        return None
-    from .native import native_loop
+    from .native import choose
 
-    return native_loop()
+    return choose(native, isinstance(ctrl, CompiledController) and m.nq == n and m.nv == n,
+                  f"a compiled controller (backend generated) on a model with nq = nv = {n}")
 
 
 def _run_native(loop, ctrl, m, d, substeps, dt, t, xd, params, state, q, dq, states, tau, diag, status, failed, bar):

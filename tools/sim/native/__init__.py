@@ -2,6 +2,6 @@
 once per MuJoCo version and compiler against the headers and library MuJoCo's wheel ships,
 cached like the bridge, and called through ctypes once per chunk of samples."""
 
-from .build import NativeLoop, native_loop, run_chunks
+from .build import NativeLoop, choose, native_loop, run_chunks
 
-__all__ = ["NativeLoop", "native_loop", "run_chunks"]
+__all__ = ["NativeLoop", "choose", "native_loop", "run_chunks"]

@@ -118,6 +118,18 @@ class NativeLoop:
                         diag.ctypes.data, status.ctypes.data, failed.ctypes.data)
 
 
+def choose(native: bool | None, applies: bool, needs: str) -> NativeLoop | None:
+    """The compiled loop when `applies` (None: whenever it applies; False: never; True: or an
+    error saying what it `needs`)."""
+    if native is False:
+        return None
+    if not applies:
+        if native:
+            raise TankctlError(f"native=True: the compiled loop needs {needs}")
+        return None
+    return native_loop()
+
+
 CHUNK = 1000  # samples per call of a compiled loop: the progress bar moves between calls
 
 

@@ -274,20 +274,11 @@ def _too_fast(dq: np.ndarray) -> str:
 
 
 def _native(ctrl, pm: PlantModel, external, native: bool | None):
-    from tankctl.errors import TankctlError
     from tankctl.runtime.controller import CompiledController
+    from tankctl.tools.sim.native import choose
 
-    if native is False:
-        return None
     applies = isinstance(ctrl, CompiledController) and external is None and pm.model.nq == pm.model.nv
-    if not applies:
-        if native:
-            raise TankctlError("native=True: the compiled plant loop needs a compiled controller, no external "
-                               "torque and a plant model with nq = nv")
-        return None
-    from tankctl.tools.sim.native import native_loop
-
-    return native_loop()
+    return choose(native, applies, "a compiled controller, no external torque and a plant model with nq = nv")
 
 
 def _run_native(loop, ctrl, stepper: PlantStepper, plant: Plant, spec: Spec, arrays: dict, state, status, failed,
