@@ -61,7 +61,7 @@ def cmd_build_bridge(args) -> int:
 
 
 def cmd_generate(args) -> int:
-    from .pipeline import generate, generate_all
+    from .pipeline import generate_all
     from .spec.load import load_spec, parse_spec
     from .spec.model import METHODS
     from .spec.schema import NAME_MAX_LEN
@@ -85,8 +85,7 @@ def cmd_generate(args) -> int:
         names = [f"{s.name}.c", f"{s.name}.h", f"{s.name}.pc", "CMakeLists.txt", f"lib{s.name}.so"]
         output_dir(out, "-o/--output" if args.output else "the default output folder", names)
         jobs.append((s, out))
-    results = [generate(*jobs[0], compile=not args.no_compile)] if len(jobs) == 1 else \
-        generate_all(jobs, compile=not args.no_compile)
+    results = generate_all(jobs, compile=not args.no_compile)
     for res in results:
         s = res.spec
         for f in res.files + ((res.library,) if res.library else ()):

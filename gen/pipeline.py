@@ -42,25 +42,13 @@ def generate_sources(spec: Spec) -> tuple[GeneratedC, float, float]:
 
 def generate(spec: Spec, out_dir: Path, compile: bool = True, stream=None) -> GenerateResult:
     """Write `out_dir/NAME.c` and `NAME.h` and (optionally) compile `out_dir/libNAME.so`."""
-    stream = sys.stderr if stream is None else stream  # bound at call time: sys streams may be replaced
-    from tankctl.runtime.compile import compile_shared
-
-    stream.write(f"tankctl: building the {spec.method} law for '{spec.name}' symbolically\n")
-    gen, symbolic_s, codegen_s = generate_sources(spec)
-    files = tuple(write_c(gen, Path(out_dir)))
-    library, compile_s = None, 0.0
-    if compile:
-        stream.write(f"tankctl: compiling {files[0].name} ({gen.instructions} instructions)\n")
-        stream.flush()
-        lib = compile_shared(files[0])
-        library, compile_s = lib.path, lib.seconds
-    return GenerateResult(spec, Path(out_dir), files, library, gen.instructions, symbolic_s, codegen_s, compile_s)
+    return generate_all([(spec, out_dir)], compile, stream)[0]
 
 
 def generate_all(jobs: list[tuple[Spec, Path]], compile: bool = True, stream=None) -> list[GenerateResult]:
     """`generate` for several (spec, folder) pairs: the symbolic builds one after the other,
     then the compiles side by side (one compiler process each, a thread waiting on each)."""
-    stream = sys.stderr if stream is None else stream
+    stream = sys.stderr if stream is None else stream  # bound at call time: sys streams may be replaced
     from concurrent.futures import ThreadPoolExecutor
 
     from tankctl.runtime.compile import compile_shared
@@ -72,7 +60,8 @@ def generate_all(jobs: list[tuple[Spec, Path]], compile: bool = True, stream=Non
         built.append((spec, Path(out_dir), tuple(write_c(gen, Path(out_dir))), gen, symbolic_s, codegen_s))
     libs = [None] * len(built)
     if compile:
-        stream.write(f"tankctl: compiling {', '.join(b[2][0].name for b in built)} side by side\n")
+        names = ", ".join(f"{b[2][0].name} ({b[3].instructions} instructions)" for b in built)
+        stream.write(f"tankctl: compiling {names}{' side by side' if len(built) > 1 else ''}\n")
         stream.flush()
         with ThreadPoolExecutor(max_workers=max(1, min(len(built), os.cpu_count() or 1))) as pool:
             libs = list(pool.map(lambda b: compile_shared(b[2][0]), built))
