@@ -130,44 +130,42 @@ class CompiledController:
         v = v.astype(np.float64)
         form = self.gain_forms.get(name)
         if form is not None:
-            m, kind = form
-            if kind == "scalar":  # k I, as the spec takes it: k, m equal per-axis values, or k I itself
-                flat = v.reshape(-1)
-                if v.size == 1:
-                    return flat.copy()
-                iso = (v.size == m and np.all(flat == flat[0])) or (
-                    v.size == m * m and np.array_equal(v.reshape(m, m), flat[0] * np.eye(m)))
-                if iso:
-                    return flat[:1].copy()
-                if v.size in (m, m * m):
-                        raise TankctlError(f"params: {name} must be isotropic, k I (an orientation task's stiffness), "
-                                       f"got {v.tolist()}")
-            if kind == "diagonal":
-                if v.size == 1:
-                    return np.full(m, float(v.reshape(-1)[0]))
-                if v.size == m:
-                    return v.reshape(m)
-                if v.size == m * m:
-                    M = v.reshape(m, m)
-                    if np.count_nonzero(M - np.diag(np.diag(M))) == 0:
-                        return np.diag(M).copy()
-                    raise TankctlError(f"params: {name} must be diagonal (the task saturates: its K is diagonal), "
-                                       f"got {M.tolist()}")
-            if kind == "matrix":
-                if v.size == 1:
-                    return (float(v.reshape(-1)[0]) * np.eye(m)).reshape(-1)
-                if v.size == m and m > 1:
-                    return np.diag(v.reshape(m)).reshape(-1)
-                if v.size == m * m:
-                    return v.reshape(-1)
-            forms = {"scalar": f"a scalar (or {m} equal values, or k I)", "diagonal": f"a scalar, {m} per-axis values or a diagonal {m} x {m} matrix",
-                     "matrix": f"a scalar, {m} per-axis values or a {m} x {m} matrix (row-major)"}[kind]
-            raise TankctlError(f"params: {name} takes {forms}, got {v.size} value{'s' if v.size != 1 else ''}")
+            return self._gain_entries(name, v, *form)
         if v.size != size:
             m = math.isqrt(size)  # K and D matrices are m x m, row-major
             shape = f" ({m} x {m}, row-major)" if size > 1 and m * m == size and name.startswith(("K_", "D_")) else ""
             raise TankctlError(f"params: {name} takes {size} value{'s' if size > 1 else ''}{shape}, got {v.size}")
         return v.reshape(-1)
+
+    @staticmethod
+    def _gain_entries(name: str, v: np.ndarray, m: int, kind: str) -> np.ndarray:
+        """A gain given as the spec takes it (a scalar: s I; m values: their diagonal; m x m)
+        as m x m first, then as its slot's entries: k of k I ("scalar", an orientation task),
+        the diagonal ("diagonal", a saturated task) or the matrix row-major."""
+        if v.size == 1:
+            if kind == "scalar":
+                return v.reshape(1).copy()  # as given: a non-finite k is NAME_check_params' to name
+            M = np.diag(np.full(m, float(v.reshape(-1)[0])))
+        elif v.size == m:
+            M = np.diag(v.reshape(m))
+        elif v.size == m * m:
+            M = v.reshape(m, m)
+        else:
+            forms = {"scalar": f"a scalar (or {m} equal values, or k I)",
+                     "diagonal": f"a scalar, {m} per-axis values or a diagonal {m} x {m} matrix",
+                     "matrix": f"a scalar, {m} per-axis values or a {m} x {m} matrix (row-major)"}[kind]
+            raise TankctlError(f"params: {name} takes {forms}, got {v.size} value{'s' if v.size != 1 else ''}")
+        if kind == "scalar":
+            if not np.array_equal(M, M[0, 0] * np.eye(m)):
+                raise TankctlError(f"params: {name} must be isotropic, k I (an orientation task's stiffness), "
+                                   f"got {v.tolist()}")
+            return M[:1, 0].copy()
+        if kind == "diagonal":
+            if np.count_nonzero(M[~np.eye(m, dtype=bool)]):
+                raise TankctlError(f"params: {name} must be diagonal (the task saturates: its K is diagonal), "
+                                   f"got {M.tolist()}")
+            return np.diag(M).copy()
+        return M.reshape(-1).copy()
 
     def check_params(self, params) -> tuple[int, str]:
         """(0, "ok") or (1 + the number of the first bad slot in layout order (not an array
