@@ -70,8 +70,9 @@ def generate_all(jobs: list[tuple[Spec, Path]], compile: bool = True, stream=Non
             for (spec, out, files, gen, sym, cg), lib in zip(built, libs)]
 
 
-def compiled_controller(spec: Spec, stream=None):
-    """A loaded CompiledController for `spec`.
+def compiled_controller(spec: Spec, stream=None, flags: tuple[str, ...] = ()):
+    """A loaded CompiledController for `spec`; `flags`: extra compiler flags (e.g.
+    -DNAME_NO_FAST_PATH), a build of its own in the cache.
 
     The library is cached by the hash of the generated C itself, so a change anywhere in
     the generator (or the spec) recompiles, and nothing stale is ever reused. In front of
@@ -85,14 +86,15 @@ def compiled_controller(spec: Spec, stream=None):
     from tankctl.runtime.controller import CompiledController
 
     root = cache_root() / "controllers"
-    index = root / "index" / controller_key(spec)
+    variant = "" if not flags else "-" + hashlib.sha256(" ".join(flags).encode()).hexdigest()[:8]
+    index = root / "index" / (controller_key(spec) + variant)
     if index.is_file():
         lib = root / index.read_text().strip() / f"lib{spec.name}.so"
         if lib.is_file():
             return CompiledController.from_spec(lib, spec)
     gen, _, _ = generate_sources(spec)
     key = hashlib.sha256((gen.c_source + gen.header).encode()).hexdigest()[:20]
-    folder = root / f"{spec.name}-{key}"
+    folder = root / f"{spec.name}-{key}{variant}"
     lib = folder / f"lib{spec.name}.so"
     if not lib.is_file():
         tmp = folder.with_name(folder.name + f".tmp{os.getpid()}")
@@ -100,7 +102,7 @@ def compiled_controller(spec: Spec, stream=None):
         files = write_c(gen, tmp)
         stream.write(f"tankctl: compiling {spec.name} ({spec.method}, {gen.instructions} instructions)\n")
         stream.flush()
-        compile_shared(files[0])
+        compile_shared(files[0], extra_flags=tuple(flags))
         shutil.rmtree(folder, ignore_errors=True)
         os.replace(tmp, folder)
     index.parent.mkdir(parents=True, exist_ok=True)

@@ -8,16 +8,11 @@ the general kernel elsewhere. The general kernel is the library built with
 
 from __future__ import annotations
 
-import os
-import shutil
 
 import numpy as np
 import pytest
 
-from tankctl.codegen.emit import write_c
-from tankctl.pipeline import compiled_controller, generate_sources
-from tankctl.runtime.compile import compile_shared
-from tankctl.runtime.controller import CompiledController
+from tankctl.pipeline import compiled_controller
 from tankctl.spec.load import load_spec
 from tankctl.spec.model import params_layout, pays_stiffness, state_layout
 from tankctl.tools.reference import NumericController
@@ -28,26 +23,9 @@ N_SAMPLES = 40
 
 
 def _both(spec, tmp_path):
-    """(the library as shipped, the same C built with -DNAME_NO_FAST_PATH). The first is the
-    controller cache's; the second is cached beside it by the hash of the C, so each spec's
-    two builds compile once per cache, not once per test."""
-    import hashlib
-
-    from tankctl.bridge.build import cache_root
-
-    fast = compiled_controller(spec)
-    gen, _, _ = generate_sources(spec)
-    key = hashlib.sha256((gen.c_source + gen.header).encode()).hexdigest()[:20]
-    general = cache_root() / "controllers-no-fast-path" / f"{spec.name}-{key}" / f"lib{spec.name}.so"
-    if not general.is_file():
-        files = write_c(gen, tmp_path)
-        built = compile_shared(files[0], tmp_path / f"lib{spec.name}_general.so",
-                               extra_flags=(f"-D{spec.name.upper()}_NO_FAST_PATH",)).path
-        general.parent.mkdir(parents=True, exist_ok=True)
-        tmp = general.with_name(general.name + f".tmp{os.getpid()}")
-        shutil.copyfile(built, tmp)
-        os.replace(tmp, general)
-    return fast, CompiledController.from_spec(general, spec)
+    """(the library as shipped, the same C built with -DNAME_NO_FAST_PATH), both from the
+    controller cache: each spec's two builds compile once per cache, not once per test."""
+    return compiled_controller(spec), compiled_controller(spec, flags=(f"-D{spec.name.upper()}_NO_FAST_PATH",))
 
 
 def _slot(layout, name):
