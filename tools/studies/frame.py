@@ -50,11 +50,8 @@ def progress_bar(items, label: str, progress=None, unit: str = "run"):
 
 
 def pyplot():
-    """matplotlib.pyplot on the Agg backend (files only, no display needed)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    """matplotlib.pyplot on the Agg backend (files only, no display needed): see/plots' own."""
+    from tankctl.tools.see.plots import plt
 
     return plt
 
