@@ -1,19 +1,22 @@
 """The robot's own geometry in the MuJoCo model (tankctl.tools.see.visuals): which geometry
-each link gets, the mesh geom count against the URDF, physics bit-for-bit unchanged, and
-a render that differs from the capsule one."""
+each link gets, the mesh geom count against the URDF, every mesh vertex where Pinocchio
+places it, physics bit-for-bit unchanged, and a render that differs from the capsule one."""
 
 from __future__ import annotations
 
 import xml.etree.ElementTree as ET
+from pathlib import Path
 
 import mujoco
 import numpy as np
+import pinocchio as pin
 import pytest
 
 from tankctl.robots import load_robot
 from tankctl.spec.load import load_spec, robot_for
 from tankctl.tools.see.visuals import robot_mjcf, robot_visuals
 from tankctl.tools.sim.mjmodel import mjcf_from_model, mujoco_model
+from tests.test_robots import ARMS
 
 PANDA_LOCK = ("panda_finger_joint1", "panda_finger_joint2")
 
@@ -29,15 +32,19 @@ def _n_mesh_geoms(m) -> int:
     return int(np.sum(m.geom_type == mujoco.mjtGeom.mjGEOM_MESH))
 
 
-def test_panda_falls_back_to_collision_meshes():
-    """Panda's visuals are DAE (MuJoCo has no decoder): every link takes its collision
-    geometry, 9 STL meshes (links 0-7, hand) and 8 boxes (fingers), as in the URDF."""
+def test_dae_visuals_go_in_as_pinocchio_loaded_them():
+    """Panda's visuals are COLLADA (MuJoCo has no decoder): every link still takes its
+    visual geometry, as the triangles Pinocchio loaded (cached STL files): 11 mesh geoms
+    (links 0-7, hand, two fingers sharing one file) and no collision geometry."""
     robot = load_robot("panda", PANDA_LOCK)
     vis = robot_visuals(robot.model, robot.source)
-    assert len(vis.kinds["collision"]) == 11 and not vis.kinds["visual"] and not vis.kinds["capsules"]
+    assert len(vis.kinds["visual"]) == 11 and not vis.kinds["collision"] and not vis.kinds["capsules"]
     m = mujoco_model(robot.model, name="panda", visuals=vis)
-    assert _n_mesh_geoms(m) == vis.n_mesh_geoms == _urdf_meshes(robot.source, "collision") == 9
-    assert "11 collision" in vis.summary("panda")
+    root = ET.parse(robot.source).getroot()
+    dae = sum(1 for link in root.iter("link") for e in link.findall("visual") for mesh in e.iter("mesh")
+              if mesh.get("filename", "").lower().endswith(".dae"))
+    assert _n_mesh_geoms(m) == vis.n_mesh_geoms == dae == 11 and m.nmesh == 10
+    assert "11 visual" in vis.summary("panda")
 
 
 def test_xarm_uses_its_visual_meshes():
@@ -46,6 +53,80 @@ def test_xarm_uses_its_visual_meshes():
     assert len(vis.kinds["visual"]) == 8 and not vis.kinds["collision"]
     m = mujoco_model(robot.model, name="xarm7", visuals=vis)
     assert _n_mesh_geoms(m) == _urdf_meshes(robot.source, "visual") == 8
+
+
+def _random_q(model: pin.Model, rng) -> np.ndarray:
+    lo, hi = model.lowerPositionLimit.copy(), model.upperPositionLimit.copy()
+    free = ~(np.isfinite(lo) & np.isfinite(hi)) | (hi - lo > 2 * np.pi)
+    lo[free], hi[free] = -np.pi, np.pi
+    return rng.uniform(lo, hi)
+
+
+def _pinocchio_geometry(robot, kind) -> dict[str, tuple]:
+    """Geometry name -> (geometry model, object index) of the meshes of one kind, read by
+    Pinocchio from the URDF."""
+    dirs = [str(p) for p in Path(robot.source).resolve().parents][:6]
+    gm = pin.buildGeomFromUrdf(robot.model, robot.source, kind, package_dirs=dirs)
+    return {obj.name: (gm, k) for k, obj in enumerate(gm.geometryObjects)
+            if hasattr(obj.geometry, "vertices") and obj.geometry.num_tris > 0}
+
+
+def _placed(robot, entry, q, rng, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """(all vertices, `n` vertices of random triangles) of `entry` in the world frame at q,
+    placed by Pinocchio (forwardKinematics + updateGeometryPlacements). The sample comes from
+    triangles: a vertex no triangle uses is not drawn by anyone."""
+    gm, k = entry
+    g = gm.geometryObjects[k].geometry
+    data, gd = robot.model.createData(), pin.GeometryData(gm)
+    pin.forwardKinematics(robot.model, data, q)
+    pin.updateGeometryPlacements(robot.model, data, gm, gd)
+    local = np.asarray(g.vertices())
+    corners = [g.tri_indices(int(t))[int(c)] for t, c in zip(rng.integers(g.num_tris, size=n), rng.integers(3, size=n))]
+    world = local @ gd.oMg[k].rotation.T + gd.oMg[k].translation
+    return world, world[corners]
+
+
+def _max_nearest(points: np.ndarray, cloud: np.ndarray) -> float:
+    """Largest distance from `points` to their nearest point of `cloud` [m]."""
+    sq = (points**2).sum(1)[:, None] + (cloud**2).sum(1)[None, :] - 2.0 * points @ cloud.T
+    return float(np.sqrt(max(sq.min(axis=1).max(), 0.0)))
+
+
+_MESHED = [n for n in ARMS if n not in ("double_pendulum_simple",)]  # the one arm with primitives only
+
+
+@pytest.mark.parametrize("name", _MESHED)
+def test_mesh_vertices_sit_where_pinocchio_places_them(name):
+    """At two random joint angles, every mesh geom's vertices in MuJoCo's world (after
+    MuJoCo re-centres and rotates each mesh to its own frame) match Pinocchio's placement of
+    the same geometry's vertices, both ways (64 sampled points each), within 10 um (float32
+    storage: ~1e-7 m at 1 m; a misplaced origin or a dropped scale is millimetres or more)."""
+    robot = load_robot(name)
+    vis = robot_visuals(robot.model, robot.source)
+    m = mujoco_model(robot.model, name=name, visuals=vis)
+    meshes = [g for g in range(m.ngeom) if m.geom_type[g] == mujoco.mjtGeom.mjGEOM_MESH]
+    assert meshes and len(meshes) == vis.n_mesh_geoms
+    d = mujoco.MjData(m)
+    rng = np.random.default_rng(11)
+    reference = _pinocchio_geometry(robot, pin.GeometryType.VISUAL)
+    names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g) for g in meshes]
+    if any(n not in reference for n in names):  # links drawn with their collision geometry
+        collision = _pinocchio_geometry(robot, pin.GeometryType.COLLISION)
+        reference |= {f"{n}_collision": e for n, e in collision.items()} | {
+            n: e for n, e in collision.items() if n not in reference}
+    worst = 0.0
+    for _ in range(2):
+        q = _random_q(robot.model, rng)
+        d.qpos[:] = q
+        mujoco.mj_kinematics(m, d)
+        for g, gname in zip(meshes, names):
+            mesh = m.geom_dataid[g]
+            start, count = m.mesh_vertadr[mesh], m.mesh_vertnum[mesh]
+            mj_world = m.mesh_vert[start:start + count].astype(float) @ d.geom_xmat[g].reshape(3, 3).T + d.geom_xpos[g]
+            pin_world, pin_sample = _placed(robot, reference[gname], q, rng, 64)
+            mj_sample = mj_world[rng.integers(len(mj_world), size=64)]
+            worst = max(worst, _max_nearest(mj_sample, pin_world), _max_nearest(pin_sample, mj_world))
+    assert worst < 1e-5, worst
 
 
 def test_robot_without_geometry_keeps_capsules():

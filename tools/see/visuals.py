@@ -8,11 +8,16 @@ body at `GeometryObject.placement` with no further transform, and locked joints
 
 Per link, the first of these that MuJoCo can draw wins, and the choice is counted in
 `Visuals.kinds` (and printed by callers):
-1. the link's visual geometry, if every piece is a mesh MuJoCo reads (STL, OBJ) or a
-   primitive (box, cylinder, sphere, capsule);
-2. else its collision geometry under the same rule (example-robot-data ships DAE visuals,
-   which MuJoCo cannot read, with STL collision meshes);
+1. the link's visual geometry, if every piece is a primitive (box, cylinder, sphere,
+   capsule) or a mesh Pinocchio loaded: a file MuJoCo reads (STL, OBJ) goes in as it is,
+   any other (example-robot-data ships COLLADA .dae visuals, which MuJoCo cannot decode) as
+   the triangles Pinocchio loaded, written to a cached STL (tankctl.tools.see.meshes);
+2. else its collision geometry under the same rule;
 3. else nothing for that link, and its body keeps mjmodel's capsules.
+
+Either way MuJoCo draws the surface Pinocchio places: tests/test_visuals.py holds mesh
+vertices in MuJoCo's world equal to Pinocchio's `updateGeometryPlacements` of the same
+vertices at random joint angles, for every arm shipped by name that has meshes.
 
 The geoms inherit mjmodel's geom defaults (contype = conaffinity = 0, group 1, mass 0, and
 the compiler's inertiafromgeom="false"): the dynamics are bit-for-bit those of the model
@@ -27,6 +32,7 @@ from xml.sax.saxutils import quoteattr
 
 import pinocchio as pin
 
+from tankctl.tools.see.meshes import cached_stl
 from tankctl.tools.sim.mjmodel import _num, _pose  # one number format and pose convention for the whole MJCF
 
 READABLE_MESHES = (".stl", ".obj")
@@ -61,20 +67,23 @@ class Visuals:
         return f"{name}: geometry per link: {', '.join(parts) or 'none (capsules)'}{why}"
 
 
-def _shape(obj) -> tuple[str, str] | None:
-    """(MJCF type + size/mesh attributes, mesh file or "") of a Pinocchio geometry object,
-    None if MuJoCo cannot draw it."""
+def _shape(obj) -> tuple[str, str, str] | None:
+    """(MJCF type + size attributes, mesh file or "", mesh scale) of a Pinocchio geometry
+    object, None if MuJoCo cannot draw it."""
     g = obj.geometry
     kind = type(g).__name__
     if kind == "Box":
-        return f'type="box" size="{_num(g.halfSide)}"', ""
+        return f'type="box" size="{_num(g.halfSide)}"', "", ""
     if kind == "Sphere":
-        return f'type="sphere" size="{_num([g.radius])}"', ""
+        return f'type="sphere" size="{_num([g.radius])}"', "", ""
     if kind in ("Cylinder", "Capsule"):
-        return f'type="{kind.lower()}" size="{_num([g.radius, g.halfLength])}"', ""
+        return f'type="{kind.lower()}" size="{_num([g.radius, g.halfLength])}"', "", ""
     path = Path(obj.meshPath)
     if obj.meshPath and path.suffix.lower() in READABLE_MESHES and path.is_file():
-        return 'type="mesh"', str(path)
+        return 'type="mesh"', str(path), _num(obj.meshScale)
+    converted = cached_stl(g)  # Pinocchio's own triangles, its scale applied
+    if converted is not None:
+        return 'type="mesh"', str(converted), _num([1.0, 1.0, 1.0])
     return None
 
 
@@ -104,6 +113,7 @@ def robot_visuals(model: pin.Model, source: str | Path) -> Visuals:
     candidates = {"visual": _geometry(model, source, pin.GeometryType.VISUAL, vis.problems),
                   "collision": _geometry(model, source, pin.GeometryType.COLLISION, vis.problems)}
     meshes: dict[tuple[str, str], str] = {}  # (file, scale) -> asset name
+    names: set[str] = set()  # geom names: Pinocchio's geometry object names
     for link in dict.fromkeys([*candidates["visual"], *candidates["collision"]]):
         for kind in ("visual", "collision"):
             objs = candidates[kind].get(link, [])
@@ -115,9 +125,9 @@ def robot_visuals(model: pin.Model, source: str | Path) -> Visuals:
             vis.capsule_joints.update(o.parentJoint for k in candidates for o in candidates[k].get(link, []))
             continue
         vis.kinds[kind].append(link)
-        for obj, (attrs, mesh_file) in zip(objs, shapes):
+        for obj, (attrs, mesh_file, scale) in zip(objs, shapes):
             if mesh_file:
-                key = (mesh_file, _num(obj.meshScale))
+                key = (mesh_file, scale)
                 if key not in meshes:
                     meshes[key] = f"mesh{len(meshes)}"
                     vis.assets.append(f'<mesh name="{meshes[key]}" file={quoteattr(mesh_file)} scale="{key[1]}"/>')
@@ -126,7 +136,10 @@ def robot_visuals(model: pin.Model, source: str | Path) -> Visuals:
             material = MATERIALS[obj.parentJoint % 2]  # rgba too: the geom default's rgba beats a material's
             rgba = _num(colour) if obj.overrideMaterial and colour not in _NO_COLOUR else material[1]
             look = f'material="{material[0]}" rgba="{rgba}"'
-            vis.geoms.setdefault(obj.parentJoint, []).append(f"<geom {attrs} {_pose(obj.placement)} {look}/>")
+            gname = obj.name if obj.name not in names else f"{obj.name}_{kind}"  # MuJoCo wants unique names
+            names.add(gname)
+            vis.geoms.setdefault(obj.parentJoint, []).append(
+                f"<geom name={quoteattr(gname)} {attrs} {_pose(obj.placement)} {look}/>")
     if vis.geoms:
         vis.assets += [f'<material name="{n}" rgba="{c}" specular="{s}" shininess="{h}"/>' for n, c, s, h in MATERIALS]
     return vis
