@@ -25,7 +25,7 @@ from tankctl.spec.load import load_spec, parse_spec
 from tankctl.spec.model import DIAG_HEAD
 from tankctl.tools.reference import NumericController, so3
 from tankctl.tools.reference import tasks as tk
-from tankctl.tools.reference.hierarchy import blkdiag, hierarchy
+from tankctl.tools.reference.hierarchy import augmented_projector, blkdiag, hierarchy, jbar_rate
 from tankctl.tools.reference.laws import valve
 
 SPECS = ["panda_paper", "double_pendulum_paper"]
@@ -98,26 +98,40 @@ def test_basis_structure(ctrl):
         assert _rel(h.Jbar[h.blocks[0]], snap.J[0]) < ALG_TOL
 
 
+def test_projectors_equal_the_augmented_definition(ctrl):
+    """The level-by-level N_i equals I - Ja^T (Ja M^-1 Ja^T)^-1 Ja M^-1 of the stacked
+    Jacobians of the levels above, and Z_i = J_i N_i^T M^-1 for i >= 2."""
+    for q, dq in _states(ctrl):
+        snap, h = ctrl.parts(q, dq)
+        for i in range(1, len(snap.J)):
+            N = augmented_projector(snap.M, np.vstack(snap.J[:i]))
+            assert _rel(h.N[i], N) < ALG_TOL
+            assert _rel(h.Z[h.blocks[i]], snap.J[i] @ N.T @ np.linalg.inv(snap.M)) < ALG_TOL
+
+
 # ------------------------------------------------------------ (a)-(c) mu
 
 
 def test_a_dLambda_equals_mu_plus_muT(ctrl):
     worst = 0.0
     for q, dq in _states(ctrl):
-        _, h = ctrl.parts(q, dq)
+        snap, h = ctrl.parts(q, dq)
         fd = (ctrl.parts(q + H * dq, dq)[1].Lambda - ctrl.parts(q - H * dq, dq)[1].Lambda) / (2 * H)
         worst = max(worst, _rel(h.mu + h.mu.T, fd))
         # and the propagated dJ_bar/dt itself
         fdJ = (ctrl.parts(q + H * dq, dq)[1].Jbar - ctrl.parts(q - H * dq, dq)[1].Jbar) / (2 * H)
-        assert _rel(h.dJbar, fdJ) < FD_TOL
+        assert _rel(jbar_rate(h, snap.M, snap.C), fdJ) < FD_TOL
     assert worst < FD_TOL, worst
 
 
 def test_mu_alternative_form(ctrl):
-    """mu = Lambda (J_bar M^-1 C - dJ_bar) J_bar^-1 equals Z C Z^T + Z M dZ^T (J_bar^-1 = Z^T)."""
+    """The paper's mu = Lambda (J_bar M^-1 C - dJ_bar) J_bar^-1, with dJ_bar/dt propagated
+    through J_bar's own formula, equals the Z C Z^T + Z M dZ^T the reference evaluates
+    (J_bar^-1 = Z^T)."""
     for q, dq in _states(ctrl):
         snap, h = ctrl.parts(q, dq)
-        assert _rel(h.Z @ snap.C @ h.Z.T + h.Z @ snap.M @ h.dZ.T, h.mu) < ALG_TOL
+        paper = h.Lambda @ (h.Jbar @ np.linalg.solve(snap.M, snap.C) - jbar_rate(h, snap.M, snap.C)) @ h.Jbar_inv
+        assert _rel(paper, h.mu) < ALG_TOL
 
 
 def test_b_offdiagonal_blocks_of_mu_are_skew(ctrl):
@@ -257,12 +271,14 @@ def test_e_basis_invariance(ctrl):
 
 
 def test_e_hierarchy_function_directly(ctrl):
-    """hierarchy() with an identity basis reproduces the default one exactly."""
+    """hierarchy() with an identity basis reproduces the default one: mu exactly, tau_mu to
+    rounding (the basis path solves for J_bar, the default uses its closed form)."""
     q, dq = next(_states(ctrl))
     snap, h = ctrl.parts(q, dq)
     ident = [(np.eye(m), np.zeros((m, m))) for m in h.dims]
-    g = hierarchy(snap.M, snap.C, snap.J, snap.dJ, dq, ident)
-    assert _rel(g.mu, h.mu) < 1e-15 and _rel(g.tau_mu, h.tau_mu) < 1e-15
+    g = hierarchy(snap.M, snap.C, snap.J, snap.dJ, dq, ident, snap.Minv)
+    assert _rel(g.mu, h.mu) < 1e-15 and _rel(g.tau_mu, h.tau_mu) < 1e-13
+    assert _rel(g.Jbar, h.Jbar) < 1e-13
     assert np.array_equal(blkdiag(h.mu, h.dims), h.blkdiag(h.mu))
 
 

@@ -14,7 +14,7 @@ import numpy as np
 
 from tankctl.robots import Robot
 from tankctl.spec.load import robot_for
-from tankctl.spec.model import (Spec, default_params, diag_layout, layout_size, params_layout, pays_stiffness,
+from tankctl.spec.model import (Spec, Task, default_params, diag_layout, layout_size, params_layout, pays_stiffness,
                                settles, state_layout, xd_layout)
 
 from . import damping, laws, limits, settle, singular
@@ -48,7 +48,7 @@ def _vector(name: str, value, size: int) -> np.ndarray:
     arr = np.asarray(value, dtype=float).reshape(-1)
     if arr.shape != (size,):
         raise ValueError(f"{name}: expected {size} values, got shape {np.shape(value)}")
-    if not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():
         raise ValueError(f"{name}: expected finite values, got {arr.tolist()}")
     return arr
 
@@ -77,6 +77,14 @@ class NumericController:
         self.default_params = default_params(spec)
         self._last_tuning = None  # (parameter vector's bytes, its Tuning)
         self._dslot = {sl.name: sl.offset for sl in self.diag_slots}
+        used = [sl for sl in self.state_slots if sl.name.startswith(("K_used_", "saturation_used_"))]
+        self._used_span = slice(min(sl.offset for sl in used), max(sl.offset + sl.size for sl in used)) if used else None
+        setpoints = [self._slot[f"setpoint_{t.name}"] for t in self.tasks]
+        self._setpoint_span = slice(setpoints[0].offset, setpoints[-1].offset + setpoints[-1].size)
+        assert self._setpoint_span.stop - self._setpoint_span.start == self.nxd
+        self._last_used = None  # (tasks object, K_used state bytes, the tasks with that stiffness)
+        self._last_entries = None  # (tasks object, their K_used state entries)
+        self._last_stiffness = None  # (tasks object, their mean stiffness for diag)
 
     # ------------------------------------------------------------ vectors <-> values
 
@@ -126,7 +134,7 @@ class NumericController:
         q = _vector("q", q, self.nq)
         dq = _vector("dq", dq, self.nq)
         snap = self.kin.evaluate(q, dq)
-        return snap, hierarchy(snap.M, snap.C, snap.J, snap.dJ, dq, basis)
+        return snap, hierarchy(snap.M, snap.C, snap.J, snap.dJ, dq, basis, snap.Minv)
 
     def check_params(self, params) -> tuple[int, str]:
         """(0, "ok") or (1 + index of the first bad entry, its name and rule)."""
@@ -146,6 +154,27 @@ class NumericController:
             self._last_tuning = (key, pm.read(self.spec, p))
         return self._last_tuning[1]
 
+    def _used(self, tasks: tuple[Task, ...], state: np.ndarray) -> tuple[Task, ...]:
+        """The tasks with the stiffness in use from the state; the last answer kept, since
+        the stiffness in use changes only when a schedule moves it."""
+        key = state[self._used_span].tobytes()
+        if self._last_used is None or self._last_used[0] is not tasks or self._last_used[1] != key:
+            self._last_used = (tasks, key, pm.used_from_state(self.spec, tasks, lambda n: self._part(state, n)))
+        return self._last_used[2]
+
+    def _used_entries(self, tasks: tuple[Task, ...]) -> np.ndarray:
+        """The state's K_used_* / saturation_used_* entries for `tasks`; the last tasks
+        object's kept, since it is the same object while no stiffness changes."""
+        if self._last_entries is None or self._last_entries[0] is not tasks:
+            span = np.empty(self._used_span.stop)
+            for t in tasks:
+                vals = pm.to_state(t)
+                self._part(span, f"K_used_{t.name}")[:] = vals[0]
+                if t.saturation is not None:
+                    self._part(span, f"saturation_used_{t.name}")[:] = vals[1]
+            self._last_entries = (tasks, span[self._used_span].copy())
+        return self._last_entries[1]
+
     def details(self, q, dq, xd, dt, state, method: str | None = None, params=None) -> StepDetails:
         """One step with all intermediates; `method` overrides spec.method (same layouts;
         another method than the spec's applies stiffness changes directly); params: the
@@ -161,15 +190,18 @@ class NumericController:
             raise ValueError(f"dt: expected a sample time > 0 [s], got {dt}")
         q = _vector("q", q, self.nq)
         snap = self.kin.evaluate(q, dq)
-        rho = singular.conditioning(snap.M, snap.J)
+        rho = singular.conditioning(snap.M, snap.J, snap.Minv)
         sigma = singular.valve(rho, tune.singular_threshold)
-        hier = hierarchy(snap.M, snap.C, snap.J, snap.dJ, dq) if sigma > 0 else None
+        hier = hierarchy(snap.M, snap.C, snap.J, snap.dJ, dq, Minv=snap.Minv) if sigma > 0 else None
         # Set-point shaping: the law uses the shaped set-point.
-        xs_prev = self._split(state, [self._slot[f"setpoint_{t.name}"] for t in self.tasks], self.tasks)
-        xs = tuple(pm.shape(t, a, b, dt) for t, a, b in zip(tune.tasks, xs_prev, self.unpack_xd(xd)))
+        if any(t.rate_limit > 0 or t.time_constant > 0 for t in tune.tasks):
+            xs_prev = self._split(state, [self._slot[f"setpoint_{t.name}"] for t in self.tasks], self.tasks)
+            xs = tuple(pm.shape(t, a, b, dt) for t, a, b in zip(tune.tasks, xs_prev, self.unpack_xd(xd)))
+        else:  # no task shapes its set-point: the law uses xd as given
+            xs = self.unpack_xd(xd)
         xs_flat = np.concatenate([tk.to_flat(t, v) for t, v in zip(self.tasks, xs)])
         paying = pays_stiffness(self.spec) and method == self.method
-        used = pm.used_from_state(self.spec, tune.tasks, lambda n: self._part(state, n)) if paying else tune.tasks
+        used = self._used(tune.tasks, state) if paying else tune.tasks
         E = float(state[0])
         next_state = state.copy()
         settling = self.settler is not None and method == self.method
@@ -197,7 +229,7 @@ class NumericController:
             V_now = [tk.elastic(t, y, d)[1] for t, y, d in zip(in_use, points, xs)]
             in_use, rest = limits.soften(in_use, V_now, short, tune.tasks)
             unsettled = paid.unsettled - (short - rest)  # S_k+1 - S_k - W_ext,k = -Delta_k + unsettled
-        scales = damping.damping_scales(in_use, snap.J, snap.M, dt, tune.damping_limit)
+        scales = damping.damping_scales(in_use, snap.J, snap.M, dt, tune.damping_limit, snap.Minv)
         sample = laws.Sample(damping.with_damping(in_use, scales), snap, hier, xs, dq, dt, sigma)
         if method == "classical":
             law = laws.classical(sample)
@@ -214,12 +246,11 @@ class NumericController:
                 next_state[slot.offset:slot.offset + slot.size] = tk.to_flat(t, xh)
         else:
             raise ValueError(f"method: {method!r} is not one of classical, previous, proposed")
-        for t, v in zip(self.tasks, xs):
-            self._part(next_state, f"setpoint_{t.name}")[:] = tk.to_flat(t, v)
+        next_state[self._setpoint_span] = xs_flat  # the set-point slots follow one another in task order
         diag = self._diag(sample, law, E_diag, rho, scales, in_use, blend, xs_flat)
         tau, tau_law, kept, short = law.tau, None, dt * law.dissipation, 0.0
         if self.limits is not None:  # barrier on top of the law, then the command limits
-            tau, tau_law, extra, short, tail = self._limit(q, dq, dt, snap.M, law.tau, state, next_state,
+            tau, tau_law, extra, short, tail = self._limit(q, dq, dt, snap.M, snap.Minv, law.tau, state, next_state,
                                                            method != "classical", tune.tank, kept,
                                                            sum(v for v in law.V if v > limits.MIN_PAYING_J))
             kept += extra
@@ -231,18 +262,14 @@ class NumericController:
         if self.limits is not None:
             diag[-1] = unaccounted
         if paying:
-            for t in kept_springs:
-                vals = pm.to_state(t)
-                self._part(next_state, f"K_used_{t.name}")[:] = vals[0]
-                if t.saturation is not None:
-                    self._part(next_state, f"saturation_used_{t.name}")[:] = vals[1]
+            next_state[self._used_span] = self._used_entries(kept_springs)
         if settling:
             self._record(next_state, sample, law, tau, kept, unaccounted, E, q, xs_flat, state, in_use,
                          kept_springs)
             at = self._dslot["settled"]
             diag[at:at + 3] = paid.settled, unsettled, kept
         return StepDetails(tau, next_state, diag, sample, law, tau_law)
-    def _limit(self, q, dq, dt, M, tau, state, next_state, tank: bool, tuned_tank, dissipation: float,
+    def _limit(self, q, dq, dt, M, Minv, tau, state, next_state, tank: bool, tuned_tank, dissipation: float,
                springs_V: float):
         """Barrier, torque and rate limits; the clipping's work paid by the sample's
         dissipation [J] and the tank (next_state[0]); a clipping that even the springs'
@@ -252,7 +279,7 @@ class NumericController:
         lim, V_b, P_b, active = self.limits, 0.0, 0.0, 0
         tau_law = tau
         if lim.barrier is not None:
-            b = limits.barrier(lim, q, dq, M, dt, self.spec.damping_limit)
+            b = limits.barrier(lim, q, dq, M, dt, self.spec.damping_limit, Minv)
             tau_law, V_b, P_b, active = tau + b.tau, b.V, b.dissipation, b.active
         last = self._part(state, "tau_command") if lim.torque_rate is not None else None
         cmd = limits.command(lim, tau_law, last, dt)
@@ -299,16 +326,18 @@ class NumericController:
 
     def _diag(self, s: laws.Sample, law: laws.LawResult, E: float, rho: float, scales, in_use, blend,
               xs_flat) -> np.ndarray:
-        kinetic = 0.5 * float(s.dq @ s.snap.M @ s.dq)
+        kinetic = 0.5 * float(s.dq.dot(s.snap.M.dot(s.dq)))
         potential = float(sum(law.V))
         head = [kinetic + potential + E, kinetic, potential, E, law.alpha, law.gamma, law.tank_power,
                 rho, s.sigma]
         errs = [tk.error(t, x, xd) for t, x, xd in zip(self.tasks, s.snap.x, s.xd)]
         tail = [np.zeros(3)] if self.settler is not None else []  # settled, unsettled, dissipation
-        stiff = [pm.mean_stiffness(t) for t in in_use]
+        if self._last_stiffness is None or self._last_stiffness[0] is not in_use:
+            self._last_stiffness = (in_use, np.array([pm.mean_stiffness(t) for t in in_use]))
+        stiff = self._last_stiffness[1]
         if self.limits is not None:
             tail.append(np.zeros(6))  # the limits' entries, filled by details()
-        diag = np.concatenate([np.array(head), np.array(law.V), np.array(scales), *errs, np.array(stiff),
+        diag = np.concatenate([np.array(head), np.array(law.V), np.array(scales), *errs, stiff,
                                np.array([blend]), xs_flat, *tail])
         assert diag.shape == (self.ndiag,)
         return diag

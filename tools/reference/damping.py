@@ -16,18 +16,24 @@ from tankctl.spec.model import Task
 
 def damper_ratio(J: np.ndarray, M: np.ndarray, D: np.ndarray, dt: float) -> float:
     """r = dt sqrt(tr((X D)^2)), X = J M^-1 J^T: an upper bound of dt lambda_max(X D) [1]."""
-    X = J @ np.linalg.solve(M, J.T)
-    A = X @ D
-    return dt * float(np.sqrt(np.trace(A @ A)))
+    return _ratio(J @ np.linalg.solve(M, J.T), D, dt)
 
 
-def damping_scales(tasks: tuple[Task, ...], Js, M: np.ndarray, dt: float, limit: float | None) -> list[float]:
-    """Per task the factor in (0, 1] on D_i used this step."""
+def _ratio(X: np.ndarray, D: np.ndarray, dt: float) -> float:
+    A = X.dot(D)
+    return dt * float(np.sqrt(np.trace(A.dot(A))))
+
+
+def damping_scales(tasks: tuple[Task, ...], Js, M: np.ndarray, dt: float, limit: float | None,
+                   Minv: np.ndarray | None = None) -> list[float]:
+    """Per task the factor in (0, 1] on D_i used this step; `Minv`: M^-1 if the caller has it."""
     if limit is None:
         return [1.0] * len(tasks)
+    if Minv is None:
+        Minv = np.linalg.inv(M)  # one inverse for every task's mobility X_ii
     out = []
     for t, J in zip(tasks, Js):
-        r = damper_ratio(J, M, t.D, dt)
+        r = _ratio(J.dot(Minv).dot(J.T), t.D, dt)
         out.append(limit / r if r > limit else 1.0)
     return out
 

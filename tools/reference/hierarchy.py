@@ -5,9 +5,14 @@ Basis: Z_1 = Lambda_1 J_1 M^-1, Z_i = J_i N_i^T M^-1 (i >= 2), optionally left-m
 by invertible T_i (with rate dT_i/dt) to test basis invariance. Then
 J_bar_i = (Z_i M Z_i^T)^-1 Z_i M, J_bar^-1 = [Z_1^T ... Z_r^T], Lambda = Z M Z^T.
 
-dJ_bar/dt is propagated analytically with the product and inverse rules through these
+dZ/dt is propagated analytically with the product and inverse rules through these
 formulas, from dM/dt = C + C^T, d(M^-1)/dt = -M^-1 dM/dt M^-1 and Pinocchio's dJ_i/dt;
-no solve is differentiated numerically. Units: task velocities [m/s, rad/s], torques [Nm].
+no solve is differentiated numerically. mu = Lambda (J_bar M^-1 C - dJ_bar/dt) J_bar^-1
+is evaluated as Z C Z^T + Z M dZ^T: with J_bar^-1 = Z^T, dJ_bar J_bar^-1 = -J_bar dZ^T and
+Lambda J_bar = Z M, the two are equal (tests/test_reference.py holds them equal with
+dJ_bar/dt from `jbar_rate`, and that rate against finite differences).
+Each m x m system is inverted once and its inverse reused for the value and the rate.
+Units: task velocities [m/s, rad/s], torques [Nm].
 """
 
 from __future__ import annotations
@@ -19,9 +24,10 @@ import numpy as np
 
 
 def _inv_times(A: np.ndarray, dA: np.ndarray, B: np.ndarray, dB: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """X = A^-1 B and dX/dt = A^-1 (dB - dA X), by solves (no explicit inverse)."""
-    X = np.linalg.solve(A, B)
-    return X, np.linalg.solve(A, dB - dA @ X)
+    """X = A^-1 B and dX/dt = A^-1 (dB - dA X), with one inverse of the small matrix A."""
+    A_inv = np.linalg.inv(A)
+    X = A_inv @ B
+    return X, A_inv @ (dB - dA @ X)
 
 
 @dataclass(frozen=True)
@@ -31,7 +37,6 @@ class Hierarchy:
     Z: np.ndarray  # (n, n) stacked Z_i rows = J_bar^-T
     dZ: np.ndarray  # (n, n) dZ/dt
     Jbar: np.ndarray  # (n, n) stacked J_bar_i
-    dJbar: np.ndarray  # (n, n) dJ_bar/dt
     Lambda: np.ndarray  # (n, n) J_bar^-T M J_bar^-1 (block diagonal up to rounding)
     mu: np.ndarray  # (n, n) Lambda (J_bar M^-1 C - dJ_bar/dt) J_bar^-1
     v: np.ndarray  # (n,) J_bar dq
@@ -70,17 +75,6 @@ def blkdiag(A: np.ndarray, dims: Sequence[int]) -> np.ndarray:
     return out
 
 
-def _augmented_projector(Minv, dMinv, Ja, dJa):
-    """N = I - Ja^T Lambda_a Ja M^-1 and dN/dt, Lambda_a = (Ja M^-1 Ja^T)^-1."""
-    n = Minv.shape[0]
-    A = Ja @ Minv @ Ja.T
-    dA = dJa @ Minv @ Ja.T + Ja @ dMinv @ Ja.T + Ja @ Minv @ dJa.T
-    B, dB = _inv_times(A, dA, Ja, dJa)  # Lambda_a Ja and its rate
-    N = np.eye(n) - Ja.T @ B @ Minv
-    dN = -(dJa.T @ B @ Minv + Ja.T @ dB @ Minv + Ja.T @ B @ dMinv)
-    return N, dN
-
-
 def hierarchy(
     M: np.ndarray,
     C: np.ndarray,
@@ -88,49 +82,79 @@ def hierarchy(
     dJs: Sequence[np.ndarray],
     dq: np.ndarray,
     basis: Sequence[tuple[np.ndarray, np.ndarray]] | None = None,
+    Minv: np.ndarray | None = None,
 ) -> Hierarchy:
     """Build the hierarchy from M, C (dM/dt = C + C^T), task Jacobians J_i and dJ_i/dt.
 
     `basis`, if given, is one (T_i, dT_i/dt) per level: Z_i is replaced by T_i Z_i.
+    `Minv`: M^-1 if the caller has it (symmetric).
+
+    Level by level with P_i = N_i^T M^-1 (symmetric; P_1 = M^-1): Z~_i = J_i P_i and
+    P_i+1 = P_i - Z~_i^T (Z~_i J_i^T)^-1 Z~_i, the block form of the augmented projector
+    N_i+1 = I - Ja^T (Ja M^-1 Ja^T)^-1 Ja M^-1 of the stacked Jacobians Ja of levels 1..i
+    (tests/test_reference.py checks N_i against that definition). Z_1 = (Z~_1 J_1^T)^-1 Z~_1
+    = Lambda_1 J_1 M^-1, Z_i = Z~_i for i >= 2; N_i = M P_i. Without a basis, J_bar_i has
+    a closed form: J_bar_1 = J_1 and J_bar_i = (Z~_i J_i^T)^-1 Z~_i M, since P_i M P_i = P_i
+    makes Z_i M Z_i^T = Z~_i J_i^T (tests/test_reference.py checks J_bar J_bar^-1 = I and
+    Lambda block diagonal; a basis takes the general solve). ndarray.dot: half the call
+    overhead of @ on matrices this small.
     """
     n = M.shape[0]
     dims = tuple(J.shape[0] for J in Js)
     if sum(dims) != n:
         raise ValueError(f"task dimensions {dims} must sum to n = {n}")
     dM = C + C.T
-    Minv = np.linalg.solve(M, np.eye(n))
-    Minv = 0.5 * (Minv + Minv.T)
-    dMinv = -Minv @ dM @ Minv
-    Ns, Zs, dZs, Jb, dJb, kap, ws = [], [], [], [], [], [], []
+    if Minv is None:
+        Minv = np.linalg.inv(M)
+        Minv = 0.5 * (Minv + Minv.T)
+    P, dP = Minv, -Minv.dot(dM).dot(Minv)  # P_1 = M^-1 and its rate
+    Z, dZ, Jbar = np.empty((n, n)), np.empty((n, n)), np.empty((n, n))
+    Ns, kap, ws, start = [], [], [], 0
     for i, (J, dJ) in enumerate(zip(Js, dJs)):
-        if i == 0:
-            N, dN = np.eye(n), np.zeros((n, n))
-            A = J @ Minv @ J.T
-            dA = dJ @ Minv @ J.T + J @ dMinv @ J.T + J @ Minv @ dJ.T
-            B, dB = _inv_times(A, dA, J, dJ)  # Lambda_1 J_1
-            Z, dZ = B @ Minv, dB @ Minv + B @ dMinv
+        rows = slice(start, start + dims[i])
+        N = np.eye(n) if i == 0 else M.dot(P)
+        Zt, dZt = J.dot(P), dJ.dot(P) + J.dot(dP)  # J_i P_i and its rate
+        A, dA = Zt.dot(J.T), dZt.dot(J.T) + Zt.dot(dJ.T)
+        B, dB = _inv_times(A, dA, Zt, dZt)  # (J_i P_i J_i^T)^-1 J_i P_i
+        Z_i, dZ_i = (B, dB) if i == 0 else (Zt, dZt)
+        kappa = J.dot(dq) if i == 0 else Zt.dot(M.dot(dq))  # J_i N_i^T dq
+        if i + 1 < len(Js):
+            P, dP = P - Zt.T.dot(B), dP - dZt.T.dot(B) - Zt.T.dot(dB)
+        if basis is None:  # J_bar_i = (Z_i M Z_i^T)^-1 Z_i M in closed form: J_1, and B M for i >= 2 (P M P = P)
+            Jbar[rows] = J if i == 0 else B.dot(M)
         else:
-            N, dN = _augmented_projector(Minv, dMinv, np.vstack(Js[:i]), np.vstack(dJs[:i]))
-            Z = J @ N.T @ Minv
-            dZ = dJ @ N.T @ Minv + J @ dN.T @ Minv + J @ N.T @ dMinv
-        if basis is not None:
             T, dT = basis[i]
-            Z, dZ = T @ Z, dT @ Z + T @ dZ
+            Z_i, dZ_i = T.dot(Z_i), dT.dot(Z_i) + T.dot(dZ_i)
+            ZM = Z_i.dot(M)
+            Jbar[rows] = np.linalg.solve(ZM.dot(Z_i.T), ZM)
+        Z[rows], dZ[rows] = Z_i, dZ_i
+        Ns.append(N)
+        kap.append(kappa)
+        ws.append(J.dot(dq) - kappa)
+        start += dims[i]
+    ZM = Z.dot(M)
+    Lambda = ZM.dot(Z.T)
+    mu = Z.dot(C).dot(Z.T) + ZM.dot(dZ.T)  # = Lambda (J_bar M^-1 C - dJ_bar/dt) J_bar^-1, see the module docstring
+    v = Jbar.dot(dq)
+    tau_mu = Jbar.T.dot((mu - blkdiag(mu, dims)).dot(v))
+    return Hierarchy(dims, tuple(Ns), Z, dZ, Jbar, Lambda, mu, v, tau_mu, tuple(kap), tuple(ws))
+
+
+def augmented_projector(M: np.ndarray, Ja: np.ndarray) -> np.ndarray:
+    """N = I - Ja^T (Ja M^-1 Ja^T)^-1 Ja M^-1 straight from its definition, for the tests."""
+    Minv = np.linalg.inv(M)
+    return np.eye(M.shape[0]) - Ja.T @ np.linalg.solve(Ja @ Minv @ Ja.T, Ja @ Minv)
+
+
+def jbar_rate(h: Hierarchy, M: np.ndarray, C: np.ndarray) -> np.ndarray:
+    """dJ_bar/dt (n x n) by the product and inverse rules through J_bar_i = G_i^-1 Z_i M,
+    G_i = Z_i M Z_i^T: for the tests, which check it against finite differences and mu's
+    first form."""
+    dM = C + C.T
+    rows = []
+    for b in h.blocks:
+        Z, dZ = h.Z[b], h.dZ[b]
         G = Z @ M @ Z.T
         dG = dZ @ M @ Z.T + Z @ dM @ Z.T + Z @ M @ dZ.T
-        Jbar_i, dJbar_i = _inv_times(G, dG, Z @ M, dZ @ M + Z @ dM)
-        kappa = J @ (N.T @ dq)
-        Ns.append(N)
-        Zs.append(Z)
-        dZs.append(dZ)
-        Jb.append(Jbar_i)
-        dJb.append(dJbar_i)
-        kap.append(kappa)
-        ws.append(J @ dq - kappa)
-    Z, dZ, Jbar, dJbar = np.vstack(Zs), np.vstack(dZs), np.vstack(Jb), np.vstack(dJb)
-    Jbar_inv = Z.T
-    Lambda = Z @ M @ Jbar_inv
-    mu = Lambda @ (Jbar @ Minv @ C - dJbar) @ Jbar_inv
-    v = Jbar @ dq
-    tau_mu = Jbar.T @ ((mu - blkdiag(mu, dims)) @ v)
-    return Hierarchy(dims, tuple(Ns), Z, dZ, Jbar, dJbar, Lambda, mu, v, tau_mu, tuple(kap), tuple(ws))
+        rows.append(_inv_times(G, dG, Z @ M, dZ @ M + Z @ dM)[1])
+    return np.vstack(rows)

@@ -26,6 +26,7 @@ class Snapshot:
     x: tuple  # per task: value (vector (m,) or R (3, 3))
     J: tuple[np.ndarray, ...]  # per task: (m, n) Jacobian, xdot = J dq
     dJ: tuple[np.ndarray, ...]  # per task: (m, n) dJ/dt along dq
+    Minv: np.ndarray  # (n, n) M^-1 (Pinocchio's computeMinverse), symmetric: every consumer uses this one
 
     @property
     def dM(self) -> np.ndarray:
@@ -43,6 +44,13 @@ class Kinematics:
         self.tasks = tasks
         self._frame = [robot.frame_id(t.frame) if t.frame is not None else None for t in tasks]
         self._joint = [robot.joint_index_v(t.joint) if t.type == "joint" else None for t in tasks]
+        self._lower = np.tril_indices(self.model.nv, -1)
+        self._joint_J = {}  # joint tasks: J = e_j^T and dJ = 0, the same every sample
+        for k, j in enumerate(self._joint):
+            if j is not None:
+                J = np.zeros((1, self.model.nv))
+                J[0, j] = 1.0
+                self._joint_J[k] = (J, np.zeros_like(J))
 
     def values(self, q: np.ndarray) -> tuple:
         """Task values x_i(q) only (position A p, joint q_j, orientation R)."""
@@ -57,23 +65,21 @@ class Kinematics:
             return np.array([q[self._joint[k]]])
         oMf = self.data.oMf[self._frame[k]]
         if task.type == "position":
-            return task.axes @ np.array(oMf.translation)
-        return np.array(oMf.rotation)
+            return task.axes.dot(oMf.translation)
+        return oMf.rotation.copy()
 
     def evaluate(self, q: np.ndarray, dq: np.ndarray) -> Snapshot:
         model, data = self.model, self.data
         q = np.asarray(q, dtype=float)
         dq = np.asarray(dq, dtype=float)
-        pin.computeJointJacobians(model, data, q)
-        pin.computeJointJacobiansTimeVariation(model, data, q, dq)
+        pin.computeJointJacobiansTimeVariation(model, data, q, dq)  # fills data.J as well as data.dJ
         pin.updateFramePlacements(model, data)
         Js, dJs = [], []
         for k, task in enumerate(self.tasks):
             if task.type == "joint":
-                J = np.zeros((1, model.nv))
-                J[0, self._joint[k]] = 1.0
+                J, dJ = self._joint_J[k]
                 Js.append(J)
-                dJs.append(np.zeros_like(J))
+                dJs.append(dJ)
                 continue
             fid = self._frame[k]
             J6 = np.array(pin.getFrameJacobian(model, data, fid, pin.LOCAL_WORLD_ALIGNED))
@@ -85,8 +91,11 @@ class Kinematics:
                 Js.append(J6[3:].copy())
                 dJs.append(dJ6[3:].copy())
         x = tuple(self._value(k, q) for k in range(len(self.tasks)))
+        lower = self._lower
         M = np.array(pin.crba(model, data, q))
-        M = np.triu(M) + np.triu(M, 1).T  # CRBA fills the upper triangle
+        M[lower] = M.T[lower]  # CRBA fills the upper triangle
         C = np.array(pin.computeCoriolisMatrix(model, data, q, dq))
         g = np.array(pin.computeGeneralizedGravity(model, data, q))
-        return Snapshot(M, C, g, x, tuple(Js), tuple(dJs))
+        Minv = np.array(pin.computeMinverse(model, data, q))  # ABA-based, armature included
+        Minv[lower] = Minv.T[lower]  # read from the upper triangle, as for M
+        return Snapshot(M, C, g, x, tuple(Js), tuple(dJs), Minv)

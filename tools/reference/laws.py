@@ -7,6 +7,7 @@ Units: tau [Nm], E [J], P [W], dt [s].
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -29,10 +30,20 @@ class Sample:
     dt: float
     sigma: float = 1.0  # singularity valve (singular.py)
 
-    @property
+    @functools.cached_property
     def xdot(self) -> list[np.ndarray]:
-        """x_i rates J_i dq (orientation: world angular velocity)."""
-        return [J @ self.dq for J in self.snap.J]
+        """x_i rates J_i dq (orientation: world angular velocity); computed once per sample."""
+        return [J.dot(self.dq) for J in self.snap.J]
+
+    @functools.cached_property
+    def damper_forces(self) -> list[np.ndarray]:
+        """D_i xdot_i [N, Nm]; computed once per sample."""
+        return [t.D.dot(v) for t, v in zip(self.tasks, self.xdot)]
+
+    @functools.cached_property
+    def damper_powers(self) -> list[float]:
+        """xdot_i^T D_i xdot_i [W] (>= 0)."""
+        return [float(v.dot(f)) for v, f in zip(self.xdot, self.damper_forces)]
 
     def base_torque(self) -> np.ndarray:
         """g + sigma tau_mu (tau_mu does no work: scaling it keeps passivity)."""
@@ -74,11 +85,11 @@ def _overflow(E: float, P: float, tank: Tank) -> float:
 def _springs(s: Sample) -> tuple[list[np.ndarray], list[float], list[np.ndarray]]:
     """F_K(x_i), V(x_i) and the full force F_i = F_K - D_i xdot_i at the true x_i."""
     FK, V, F = [], [], []
-    for t, x, xd, xdot in zip(s.tasks, s.snap.x, s.xd, s.xdot):
+    for t, x, xd, damper in zip(s.tasks, s.snap.x, s.xd, s.damper_forces):
         fk, v = tk.elastic(t, x, xd)
         FK.append(fk)
         V.append(v)
-        F.append(fk - t.D @ xdot)
+        F.append(fk - damper)
     return FK, V, F
 
 
@@ -95,26 +106,26 @@ def classical(s: Sample) -> LawResult:
 def proposed(s: Sample, tank: Tank, E: float) -> LawResult:
     """(14)-(17) with the discrete-time guard on the valve."""
     _, V, F = _springs(s)
-    xdot, h, dt = s.xdot, s.hier, s.dt
-    P_D = sum(t.beta * float(xd_ @ t.D @ xd_) for t, xd_ in zip(s.tasks, xdot))
+    h, dt = s.hier, s.dt
+    P_D = sum(t.beta * d for t, d in zip(s.tasks, s.damper_powers))
     if s.sigma == 0.0:  # hierarchy fully ceded near a singularity: alpha = 0
         alpha, P, tau = 0.0, P_D, s.snap.g + s.direct(F)
     else:
         alpha0 = s.sigma * valve(E, tank)
-        P_w = sum(float(w @ f) for w, f in zip(h.w, F))
+        P_w = sum(float(w.dot(f)) for w, f in zip(h.w, F))
         alpha = alpha0
         if P_w < 0.0 and E + dt * (P_D + alpha0 * P_w) < tank.E_min:
             alpha = min(max((E - tank.E_min + dt * P_D) / (-dt * P_w), 0.0), alpha0)
         P = P_D + alpha * P_w
         tau = s.base_torque()
-        for i, (J, f) in enumerate(zip(s.snap.J, F)):
-            JtF = J.T @ f
-            tau = tau + JtF + alpha * (h.projected(i, J, f) - JtF)
+        for N, J, f in zip(h.N, s.snap.J, F):
+            JtF = J.T.dot(f)
+            tau = tau + JtF + alpha * (N.dot(JtF) - JtF)  # alpha N_i J_i^T F_i + (1 - alpha) J_i^T F_i
     gamma = _overflow(E, P, tank)
     E_next = E + dt * gamma * P
     if E >= tank.E_min:
         E_next = max(E_next, tank.E_min)
-    kept = sum((1.0 - t.beta) * float(v @ t.D @ v) for t, v in zip(s.tasks, xdot)) + (1.0 - gamma) * P
+    kept = sum((1.0 - t.beta) * d for t, d in zip(s.tasks, s.damper_powers)) + (1.0 - gamma) * P
     return LawResult(tau, E_next, (), tuple(F), tuple(V), alpha, gamma, gamma * P, P, kept)
 
 

@@ -28,11 +28,8 @@ class BarrierResult:
 
 def _penetrations(lim: Limits, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """How far each joint is inside the layer of its lower and upper limit (0 outside) [rad]."""
-    b = lim.barrier
-    with np.errstate(invalid="ignore"):
-        p_lo = np.where(np.isfinite(b.lower), np.maximum(0.0, b.margin - (q - b.lower)), 0.0)
-        p_hi = np.where(np.isfinite(b.upper), np.maximum(0.0, b.margin - (b.upper - q)), 0.0)
-    return p_lo, p_hi
+    b = lim.barrier  # an infinite limit gives margin - inf = -inf: 0 (q and the margin are finite)
+    return np.maximum(0.0, b.margin - (q - b.lower)), np.maximum(0.0, b.margin - (b.upper - q))
 
 
 def _side(k: np.ndarray, m: np.ndarray, p: np.ndarray) -> np.ndarray:
@@ -42,23 +39,28 @@ def _side(k: np.ndarray, m: np.ndarray, p: np.ndarray) -> np.ndarray:
 
 def barrier_potential(lim: Limits, q: np.ndarray) -> float:
     """V_barrier(q) [J]."""
+    return _potential(lim, *_penetrations(lim, q))
+
+
+def _potential(lim: Limits, p_lo: np.ndarray, p_hi: np.ndarray) -> float:
     b = lim.barrier
-    p_lo, p_hi = _penetrations(lim, q)
-    return float(np.sum(_side(b.stiffness, b.margin, p_lo) + _side(b.stiffness, b.margin, p_hi)))
+    return float((_side(b.stiffness, b.margin, p_lo) + _side(b.stiffness, b.margin, p_hi)).sum())
 
 
 def barrier(lim: Limits, q: np.ndarray, dq: np.ndarray, M: np.ndarray, dt: float,
-            damping_limit: float | None) -> BarrierResult:
+            damping_limit: float | None, Minv: np.ndarray | None = None) -> BarrierResult:
+    """The barrier's torque, potential, damping power and active joints at (q, dq); `Minv`:
+    M^-1 if the caller has it."""
     b = lim.barrier
     p_lo, p_hi = _penetrations(lim, q)
     inside = ((p_lo > 0) | (p_hi > 0)) & ((b.stiffness > 0) | (b.damping > 0))  # joints with a barrier
     d = b.damping.copy()
     if damping_limit is not None:  # a sampled damper on the joint's own mobility
-        ratio = dt * d * np.diag(np.linalg.inv(M))
+        ratio = dt * d * (np.linalg.inv(M) if Minv is None else Minv).diagonal()
         d = np.where(ratio > damping_limit, damping_limit / np.where(ratio > 0, ratio, 1.0) * d, d)
     d = np.where(inside, d, 0.0)
     tau = b.stiffness * (np.minimum(p_lo, b.margin) - np.minimum(p_hi, b.margin)) - d * dq
-    return BarrierResult(tau, barrier_potential(lim, q), float(np.sum(d * dq * dq)), int(np.sum(inside)))
+    return BarrierResult(tau, _potential(lim, p_lo, p_hi), float((d * dq).dot(dq)), int(np.count_nonzero(inside)))
 
 
 @dataclass(frozen=True)
@@ -72,13 +74,13 @@ def command(lim: Limits, tau_law: np.ndarray, tau_last: np.ndarray | None, dt: f
     """|tau| <= tau_max first, then |tau - tau_last| <= rate dt, then the bound again (it wins)."""
     tau, sat, rate = tau_law.copy(), 0, 0
     if lim.torque is not None:
-        tau = np.clip(tau_law, -lim.torque, lim.torque)
-        sat = int(np.sum(tau != tau_law))
+        tau = np.minimum(np.maximum(tau_law, -lim.torque), lim.torque)
+        sat = int(np.count_nonzero(tau != tau_law))
     if lim.torque_rate is not None:
         step = dt * lim.torque_rate
         limited = np.minimum(np.maximum(tau, tau_last - step), tau_last + step)
-        rate = int(np.sum(limited != tau))
-        tau = limited if lim.torque is None else np.clip(limited, -lim.torque, lim.torque)
+        rate = int(np.count_nonzero(limited != tau))
+        tau = limited if lim.torque is None else np.minimum(np.maximum(limited, -lim.torque), lim.torque)
     return Command(tau, sat, rate)
 
 

@@ -117,6 +117,11 @@ def _mix(a: Task, b: Task, lam: float) -> Task:
     return dataclasses.replace(b, K=a.K + lam * (b.K - a.K), saturation=sat)
 
 
+def _same_spring(a: Task, b: Task) -> bool:
+    """Bit for bit the same stiffness and bound (a -0.0 against 0.0 takes the full path)."""
+    return a.saturation == b.saturation and a.K.tobytes() == b.K.tobytes()
+
+
 @dataclass(frozen=True)
 class Change:
     tasks: tuple[Task, ...]  # with the stiffness in use this step
@@ -133,6 +138,8 @@ def stiffness_change(used: tuple[Task, ...], requested: tuple[Task, ...], points
     def V(t, y, d):
         return tk.elastic(t, y, d)[1]
 
+    if all(_same_spring(u, r) for u, r in zip(used, requested)):  # nothing changes: no cost, E as it is
+        return Change(tuple(requested), 1.0, E)
     V0 = [V(u, y, d) for u, y, d in zip(used, points, xd)]
     Vr = [V(r, y, d) for r, y, d in zip(requested, points, xd)]
     full = [a - b for a, b in zip(Vr, V0)]

@@ -11,20 +11,33 @@ import math
 import numpy as np
 
 
-def conditioning(M: np.ndarray, Js) -> float:
-    """rho in [0, 1] (negative or NaN pivots give 0)."""
+def conditioning(M: np.ndarray, Js, Minv: np.ndarray | None = None) -> float:
+    """rho in [0, 1] (negative or NaN pivots give 0); `Minv`: M^-1 if the caller has it.
+
+    For a positive definite X the LDL^T pivots are the squared diagonal of its Cholesky
+    factor (LAPACK, one call); a matrix Cholesky refuses goes through the scalar LDL^T,
+    which reports where a pivot fails."""
     J = np.vstack(Js)
-    X = J @ np.linalg.solve(M, J.T)
+    X = J.dot(np.linalg.solve(M, J.T) if Minv is None else Minv.dot(J.T))
     X = 0.5 * (X + X.T)
+    try:
+        d = np.linalg.cholesky(X).diagonal() ** 2
+    except np.linalg.LinAlgError:
+        d = _ldl_pivots(X)
+    ratios = d / np.maximum(X.diagonal(), 1e-300)
+    rho = float(ratios.min())
+    return rho if rho > 0 else 0.0  # NaN compares False: 0
+
+
+def _ldl_pivots(X: np.ndarray) -> np.ndarray:
+    """Pivots d_j of the scalar LDL^T of X in row order (NaN after a zero pivot)."""
     n = X.shape[0]
     L, d = np.eye(n), np.zeros(n)
     for j in range(n):
         d[j] = X[j, j] - np.sum(L[j, :j] ** 2 * d[:j])
         for i in range(j + 1, n):
             L[i, j] = (X[i, j] - np.sum(L[i, :j] * L[j, :j] * d[:j])) / d[j] if d[j] != 0 else math.nan
-    ratios = d / np.maximum(np.diag(X), 1e-300)
-    rho = float(np.min(ratios))
-    return rho if rho > 0 else 0.0  # NaN compares False: 0
+    return d
 
 
 def valve(rho: float, eps: float) -> float:

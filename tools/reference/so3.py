@@ -30,7 +30,7 @@ def sin_axis_and_cos(R_e: np.ndarray) -> tuple[np.ndarray, float]:
 def angle(R_e: np.ndarray) -> float:
     """Rotation angle theta in [0, pi] of R_e, as atan2(|u|, c)."""
     u, c = sin_axis_and_cos(R_e)
-    return math.atan2(float(np.linalg.norm(u)), c)
+    return math.atan2(math.sqrt(float(u.dot(u))), c)
 
 
 def exp(phi: np.ndarray) -> np.ndarray:

@@ -26,12 +26,13 @@ def _linear_spring(task: Task, e: np.ndarray) -> tuple[np.ndarray, float]:
     """Position / joint spring at error e = y - x_d: (F_K, V)."""
     K, Fbar = task.K, task.saturation
     if Fbar is None:
-        return -K @ e, 0.5 * float(e @ K @ e)
-    k = np.diag(K)  # diagonal K is enforced by the spec when saturation is set
-    F = -np.clip(k * e, -Fbar, Fbar)
-    inside = k * np.abs(e) <= Fbar
-    V = np.where(inside, 0.5 * k * e**2, Fbar * np.abs(e) - Fbar**2 / (2.0 * k))
-    return F, float(V.sum())
+        F = K.dot(e)
+        return -F, 0.5 * float(e.dot(F))
+    k = K.diagonal()  # diagonal K is enforced by the spec when saturation is set
+    ke, a = k * e, np.abs(e)
+    F = -np.minimum(np.maximum(ke, -Fbar), Fbar)
+    s = np.minimum(k * a, Fbar)  # |F| per axis: V = s |e| - s^2 / 2k is k e^2 / 2 inside, Fbar |e| - Fbar^2 / 2k beyond
+    return F, float((s * a - s * s / (2.0 * k)).sum())
 
 
 def _versine(nu: float, c: float) -> float:
@@ -56,8 +57,8 @@ def _orientation_potential(k: float, Fbar: float | None, nu: float, c: float, th
 def _orientation_spring(task: Task, R_y: np.ndarray, R_d: np.ndarray) -> tuple[np.ndarray, float]:
     """Orientation spring (K = k I) at R_y against R_d: (F_K [Nm, world], V [J])."""
     k, Fbar = float(task.K[0, 0]), task.saturation
-    u, c = so3.sin_axis_and_cos(R_y @ R_d.T)
-    nu = float(np.linalg.norm(u))
+    u, c = so3.sin_axis_and_cos(R_y.dot(R_d.T))
+    nu = math.sqrt(float(u.dot(u)))
     theta = math.atan2(nu, c)
     if Fbar is None:
         F = -k * u
@@ -107,7 +108,7 @@ def potential_slope(task: Task, y, x_d, dK: np.ndarray, dFbar: float) -> float:
 def error(task: Task, x, x_d) -> np.ndarray:
     """The diag error: x - x_d, or for orientation [theta] with theta the angle of R R_d^T."""
     if task.type == "orientation":
-        return np.array([so3.angle(np.asarray(x) @ np.asarray(x_d).T)])
+        return np.array([so3.angle(np.asarray(x).dot(np.asarray(x_d).T))])
     return np.asarray(x, dtype=float) - np.asarray(x_d, dtype=float)
 
 
