@@ -127,3 +127,20 @@ def test_a_run_too_short_to_settle_gets_a_hint(tmp_path, capsys):
     text = (tmp_path / "sweep.md").read_text()
     assert "| method | settled |" in text and "| proposed | 0% |" in text
     assert "No run of proposed settled: the runs end 0.2 s after the last set-point step" in text
+
+
+def test_scaling_measurement_runs_both_executors_and_leaves_no_process(capsys):
+    """tools/sweep/scaling.py on one plant and one worker: a row per executor, the same
+    records in both (it raises otherwise), and no worker process left once it returns."""
+    import psutil
+
+    from tankctl.tools.sweep.scaling import markdown, measure
+
+    rows = measure(load_spec(SPEC), 1, 10.0, 1, DURATION)
+    assert [(r["executor"], r["workers"], r["speedup"]) for r in rows] == [
+        ("dask LocalCluster", 1, 1.0), ("process pool", 1, 1.0)]
+    assert all(r["wall_s"] > 0 for r in rows)
+    assert "results identical in every row" in markdown(rows, SPEC, 3)
+    alive = [c for c in psutil.Process().children(recursive=True) if c.is_running() and c.status() != "zombie"
+             and "multiprocessing.resource_tracker" not in " ".join(c.cmdline())]  # Python's own helper, ends with us
+    assert not alive, [c.cmdline() for c in alive]

@@ -1,7 +1,7 @@
 """How a sweep scales with workers: the same jobs on a local Dask cluster and on the local
 process pool, 1..W workers each, wall time and speed-up against one worker of the same kind.
 
-    python -m tankctl.tools.sweep.scaling [SPEC] [--plants N] [--perturb P] [--max-workers W]
+    python -m tankctl.tools.sweep.scaling [SPEC] [--plants N] [--perturb P] [--max-workers W] [--duration S]
 
 Each cluster is a `distributed.LocalCluster` of single-threaded worker processes (a control
 run holds the GIL; threads would not run in parallel) started and closed here; its start-up
@@ -54,11 +54,13 @@ def _comparable(records: list[dict]) -> str:
     return json.dumps([{k: v for k, v in r.items() if k != "wall_s"} for r in records], sort_keys=True)
 
 
-def measure(spec, plants: int, perturb: float, max_workers: int, stream=sys.stdout) -> list[dict]:
+def measure(spec, plants: int, perturb: float, max_workers: int, duration: float | None = None,
+            stream=sys.stdout) -> list[dict]:
     """Rows (executor, workers, start-up [s], wall [s], speed-up against 1 worker)."""
-    from tankctl.tools.studies.simulate import methods_of
+    from tankctl.tools.studies.simulate import check_duration, methods_of
 
-    job_list = jobs(spec, plants, perturb, methods_of("all"))
+    check_duration(spec, duration)
+    job_list = jobs(spec, plants, perturb, methods_of("all"), duration=duration)
     rows, reference = [], None
     for kind, make in (("dask LocalCluster", _dask), ("process pool", _pool)):
         base = None
@@ -96,12 +98,13 @@ def main(argv=None) -> int:
     ap.add_argument("--plants", type=int, default=10)
     ap.add_argument("--perturb", type=float, default=10.0)
     ap.add_argument("--max-workers", type=int, default=os.cpu_count() or 1)
+    ap.add_argument("--duration", type=float, default=None, help="seconds per run (default: the scenario's)")
     args = ap.parse_args(argv)
     try:
         spec = load_spec(args.spec)
         if args.max_workers < 1:
             raise TankctlError(f"--max-workers: {args.max_workers} is not valid; expected >= 1")
-        rows = measure(spec, args.plants, args.perturb, args.max_workers)
+        rows = measure(spec, args.plants, args.perturb, args.max_workers, args.duration)
     except TankctlError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
