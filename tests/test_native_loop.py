@@ -124,3 +124,36 @@ def test_native_plant_loop_is_the_python_one(extra, bridge):
     assert b.plant.work["coulomb"].any() and b.plant.work["damping"].any()  # the plant's forces act
     if extra:
         assert b.plant.rate_clipped.any() and not np.array_equal(b.q, b.plant.q_plant)  # and the sensor
+
+
+def test_a_diverging_plant_keeps_its_partial_run_in_both_loops(bridge, tmp_path, capsys):
+    """A 200 Nm/s torque-rate limit on the pendulum's step at t = 0 makes the plant diverge
+    (at 0.268 s): both loops raise with the same run up to that sample, plant log included,
+    and `tankctl simulate` writes that log for a post-mortem (exit 3)."""
+    from tankctl.cli import main
+    from tankctl.spec.plant import plant_of
+    from tankctl.tools.sim.plant.loop import PlantDivergedError, run_on_plant
+
+    raw = load_spec("double_pendulum_paper").raw
+    spec = _short(parse_spec({**raw, "plant": {"torque_rate_limit": 200.0}}), 0.5)
+    ctrl, plant = compiled_controller(spec), plant_of(spec)
+    partial = []
+    for native in (False, True):
+        with pytest.raises(PlantDivergedError) as exc:
+            run_on_plant(spec, plant, controller=ctrl, progress=False, native=native)
+        partial.append(exc.value.run)
+        assert exc.value.run.t[-1] == exc.value.t_s and 0.1 < exc.value.t_s < 0.5
+    _same(*partial)
+    for f in PLANT_FIELDS:
+        assert np.array_equal(getattr(partial[0].plant, f), getattr(partial[1].plant, f), equal_nan=True), f
+    k = len(partial[0].t)
+    assert partial[0].plant.q_plant.shape == (k, spec.n) and partial[0].plant.energy.shape == (k + 1,)
+    path = tmp_path / "dp.yaml"
+    import yaml
+
+    path.write_text(yaml.safe_dump(spec.raw))
+    assert main(["simulate", str(path), "--method", "proposed", "--backend", "generated", "--out", str(tmp_path)]) == 3
+    err = capsys.readouterr().err
+    assert "diverged" in err and "wrote the log up to the divergence" in err
+    rows = [ln for ln in (tmp_path / f"{spec.name}_proposed_generated.csv").read_text().splitlines() if not ln.startswith("#")]
+    assert len(rows) == 1 + k  # the column names, then one row per sample up to the divergence

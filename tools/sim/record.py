@@ -74,7 +74,7 @@ class Run:
 
 class SimulationDiverged(TankctlError):
     """The closed loop blew up; `run` holds the samples up to the divergence (None where
-    the loop does not keep them, as on a plant that is not the model)."""
+    the loop does not keep them)."""
 
     def __init__(self, message: str, partial: "Run | None"):
         super().__init__(message)

@@ -57,9 +57,9 @@ def run_study(spec_name_or_path, methods, backends, duration=None, progress=True
     """{(method, backend): Run} for the spec's scenario, on the spec's plant section with
     `plant_overrides` (tankctl.spec.plant) on top; `{"exact": True}` ignores the section.
 
-    A run that diverges is reported in one line on `stream`; its partial run (None on a
-    plant that is not the model) goes into `diverged` (if given, else the error
-    propagates) and the other runs go on.
+    A run that diverges is reported in one line on `stream`; its partial run (with the
+    plant's log on a plant that is not the model) goes into `diverged` (if given, else the
+    error propagates) and the other runs go on.
     """
     from tankctl.spec.plant import plant_of
 

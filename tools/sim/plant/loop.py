@@ -45,11 +45,12 @@ UNSTABLE_DQ = 1e3  # |dq| above this [rad/s] is a diverged plant, not a robot
 
 
 class PlantDivergedError(SimulationDiverged):
-    """The plant's state became non-finite or |dq| > UNSTABLE_DQ at t_s (no partial run)."""
+    """The plant's state became non-finite or |dq| > UNSTABLE_DQ at t_s; `run` holds the
+    samples up to and including that one, with their plant log (None if not kept)."""
 
-    def __init__(self, message: str, t_s: float):
+    def __init__(self, message: str, t_s: float, partial=None):
         self.t_s = t_s
-        super().__init__(message, None)
+        super().__init__(message, partial)
 
 
 @dataclass
@@ -232,6 +233,16 @@ def run_on_plant(spec: Spec, plant: Plant, backend: str = "generated", duration:
         bar = tqdm(total=N, desc=what, unit="step", leave=False, mininterval=0.5)
     loop = _native(ctrl, pm, external, native)
     wall0 = time.perf_counter()
+
+    def upto(k: int) -> Run:
+        """The run up to sample k (its works and end energy included) with its plant log."""
+        keep = slice(0, k + 1)
+        log = PlantLog(pm.source, qp[keep], dqp[keep], tau[keep], tau_app[keep], rate_hit[keep], limit_hit[keep],
+                       {name: works[keep, i] for i, name in enumerate(WORKS)}, w_clip[keep], energy[:k + 2],
+                       lim_active[keep], plant.torque_limit_Nm)
+        return Run(spec, backend, t[keep], q[keep], dq[keep], xd[keep], tau[keep], diag[keep], status[keep],
+                   failed[keep], states[keep], time.perf_counter() - wall0, xd_of.change_times, plant=log)
+
     try:
         with mujoco_warnings() as warnings:
             if loop is not None:
@@ -242,7 +253,7 @@ def run_on_plant(spec: Spec, plant: Plant, backend: str = "generated", duration:
                                     limit_hit, lim_active, bar)
                 if k_bad is not None:
                     raise PlantDivergedError(divergence_message(what, spec, t[k_bad], stepper.dq, warnings,
-                                                                _too_fast(stepper.dq)), float(t[k_bad]))
+                                                                _too_fast(stepper.dq)), float(t[k_bad]), upto(k_bad))
             for k in range(0 if loop is None else N, N):
                 qp[k], dqp[k] = stepper.q, stepper.dq
                 q[k], dq[k] = sensor.measure(qp[k], dqp[k])
@@ -256,17 +267,13 @@ def run_on_plant(spec: Spec, plant: Plant, backend: str = "generated", duration:
                 dq_now = stepper.dq
                 if warnings or not np.all(np.isfinite(dq_now)) or np.abs(dq_now).max() > UNSTABLE_DQ:
                     raise PlantDivergedError(divergence_message(what, spec, t[k], dq_now, warnings, _too_fast(dq_now)),
-                                             float(t[k]))
+                                             float(t[k]), upto(k))
                 if bar is not None and k % 100 == 99:
                     bar.update(100)
     finally:
         if bar is not None:
             bar.close()
-    log = PlantLog(pm.source, qp, dqp, tau, tau_app, rate_hit, limit_hit,
-                   {name: works[:, i] for i, name in enumerate(WORKS)}, w_clip, energy, lim_active,
-                   plant.torque_limit_Nm)
-    return Run(spec, backend, t, q, dq, xd, tau, diag, status, failed, states, time.perf_counter() - wall0,
-               xd_of.change_times, plant=log)
+    return upto(N - 1)
 
 
 def _too_fast(dq: np.ndarray) -> str:
