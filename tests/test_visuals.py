@@ -55,6 +55,29 @@ def test_xarm_uses_its_visual_meshes():
     assert _n_mesh_geoms(m) == _urdf_meshes(robot.source, "visual") == 8
 
 
+def test_links_without_a_visual_are_not_drawn_unless_the_urdf_has_no_visuals(tmp_path):
+    """TIAGo's hand_safety_box has collision geometry and no visual: drawing its box would
+    hide the hand, so it is left out (and said so). A URDF with collision geometry only is
+    drawn from it."""
+    tiago = load_robot("tiago")
+    vis = robot_visuals(tiago.model, tiago.source)
+    assert "hand_safety_box" in vis.kinds["undrawn"] and not vis.kinds["collision"]
+    assert "without a visual (not drawn)" in vis.summary("tiago")
+    ur5 = load_robot("ur5")
+    share = Path(ur5.source).parents[4]  # .../share, which holds example-robot-data/
+    root = ET.parse(ur5.source)
+    for link in root.getroot().iter("link"):
+        for v in link.findall("visual"):
+            link.remove(v)
+    for mesh in root.getroot().iter("mesh"):  # package:// paths, resolved from the file's new place
+        mesh.set("filename", mesh.get("filename").replace("package://", f"{share}/"))
+    urdf = tmp_path / "ur5_collision_only.urdf"
+    root.write(urdf)
+    only = robot_visuals(ur5.model, urdf)
+    assert only.kinds["collision"] and not only.kinds["visual"] and not only.kinds["undrawn"]
+    assert only.n_mesh_geoms == _urdf_meshes(str(urdf), "collision")
+
+
 def _random_q(model: pin.Model, rng) -> np.ndarray:
     lo, hi = model.lowerPositionLimit.copy(), model.upperPositionLimit.copy()
     free = ~(np.isfinite(lo) & np.isfinite(hi)) | (hi - lo > 2 * np.pi)

@@ -12,8 +12,11 @@ Per link, the first of these that MuJoCo can draw wins, and the choice is counte
    capsule) or a mesh Pinocchio loaded: a file MuJoCo reads (STL, OBJ) goes in as it is,
    any other (example-robot-data ships COLLADA .dae visuals, which MuJoCo cannot decode) as
    the triangles Pinocchio loaded, written to a cached STL (tankctl.tools.see.meshes);
-2. else its collision geometry under the same rule;
+2. else (a visual MuJoCo cannot draw) its collision geometry under the same rule;
 3. else nothing for that link, and its body keeps mjmodel's capsules.
+A link without any visual in a URDF that has visuals is not drawn (`undrawn`): its
+collision geometry is a safety or contact volume the author chose not to show (TIAGo's
+hand_safety_box would hide the hand). A URDF with collision geometry only is drawn from it.
 
 Either way MuJoCo draws the surface Pinocchio places: tests/test_visuals.py holds mesh
 vertices in MuJoCo's world equal to Pinocchio's `updateGeometryPlacements` of the same
@@ -36,7 +39,7 @@ from tankctl.tools.see.meshes import cached_stl
 from tankctl.tools.sim.mjmodel import _num, _pose  # one number format and pose convention for the whole MJCF
 
 READABLE_MESHES = (".stl", ".obj")
-KINDS = ("visual", "collision", "capsules")
+KINDS = ("visual", "collision", "capsules", "undrawn")
 # URDF colours that only mean "no colour given" (Pinocchio's default and plain white).
 _NO_COLOUR = ((0.9, 0.9, 0.9, 1.0), (1.0, 1.0, 1.0, 1.0))
 # Materials that read well under the renderer's lights: light links, dark every other body.
@@ -62,7 +65,8 @@ class Visuals:
 
     def summary(self, name: str) -> str:
         """One line: which links got which geometry."""
-        parts = [f"{len(v)} {k}" for k, v in self.kinds.items() if v]
+        parts = [f"{len(v)} {'without a visual (not drawn)' if k == 'undrawn' else k}"
+                 for k, v in self.kinds.items() if v]
         why = f" ({'; '.join(self.problems)})" if self.problems else ""
         return f"{name}: geometry per link: {', '.join(parts) or 'none (capsules)'}{why}"
 
@@ -114,8 +118,12 @@ def robot_visuals(model: pin.Model, source: str | Path) -> Visuals:
                   "collision": _geometry(model, source, pin.GeometryType.COLLISION, vis.problems)}
     meshes: dict[tuple[str, str], str] = {}  # (file, scale) -> asset name
     names: set[str] = set()  # geom names: Pinocchio's geometry object names
+    drawn_kinds = ("visual", "collision") if candidates["visual"] else ("collision",)
     for link in dict.fromkeys([*candidates["visual"], *candidates["collision"]]):
-        for kind in ("visual", "collision"):
+        if candidates["visual"] and link not in candidates["visual"]:  # no visual on purpose (a safety volume)
+            vis.kinds["undrawn"].append(link)
+            continue
+        for kind in drawn_kinds:
             objs = candidates[kind].get(link, [])
             shapes = [_shape(o) for o in objs]
             if objs and all(s is not None for s in shapes):
