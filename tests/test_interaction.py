@@ -237,8 +237,8 @@ def test_the_wall_stands_across_the_path_of_the_step_on_another_arm(bridge):
 
 
 def test_a_scene_that_never_touches_is_reported(bridge, tmp_path):
-    """No set-point step (the frame never moves) and a run shorter than the first pulse: the
-    wall and the pulse never act; the report says so instead of passing free rows as contact."""
+    """No set-point step (the frame never moves): the wall never acts, and the report says so
+    instead of passing free rows as contact; the pulse is placed within the short run and acts."""
     import io
 
     import yaml
@@ -253,5 +253,19 @@ def test_a_scene_that_never_touches_is_reported(bridge, tmp_path):
     assert main_interaction(tmp_path / "out", str(path), stream=out) == 0
     text = out.getvalue()
     assert "tankctl: note: scene wall never touched the arm" in text
-    assert "tankctl: note: scene pulse never touched the arm" in text
+    assert "scene pulse never touched" not in text
     assert "Scene wall: the environment never acted" in (tmp_path / "out" / "interaction.md").read_text()
+
+
+def test_pulses_are_placed_in_the_scenario_around_its_steps():
+    """The paper's IV-B keeps its pulses at 1 s and 4 s; a 1.5 s scenario with its step at
+    0.5 s gets them before and after that step, both ending within the run."""
+    from tankctl.spec.load import parse_spec
+    from tankctl.tools.sim.interaction import PULSE_S, pulse_times
+
+    paper = load_spec("panda_paper")
+    assert pulse_times(paper) == (1.0, 4.0)
+    step = {**paper.raw["scenario"]["steps"][0], "t": 0.5}
+    short = parse_spec({**paper.raw, "scenario": {"duration": 1.5, "steps": [step]}})
+    t1, t2 = pulse_times(short)
+    assert t1 + PULSE_S <= 0.5 < t2 and t2 + PULSE_S <= 1.5

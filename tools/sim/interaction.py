@@ -8,7 +8,8 @@ scenario (the IV-B set-point step at t = 2 s moves the TCP by (-9.1, 0, +5) cm):
 - `spring`: a 3-D spring-damper to the fixed anchor p0, F = -k (p - p0) - d v, k = 500 N/m,
   d = 10 Ns/m: at rest at t = 0, stretched by the step.
 - `pulse`: free space, 20 N along -z for 0.3 s at t = 1 s (tanks full) and at t = 4 s
-  (after the step: the proposed law's tank is empty, the previous law inactive).
+  (after the step: the proposed law's tank is empty, the previous law inactive); on another
+  scenario the same places relative to its set-point steps (`pulse_times`).
 
 The environment acts only through `qfrc_applied` (the model and options of
 tankctl.tools.sim.loop, contacts disabled, plus a TCP site): the wrench (F, M) of step k is
@@ -51,7 +52,22 @@ WALL_OFFSET_M, WALL_K, WALL_D = 0.03, 1e4, 20.0  # wall 3 cm behind p0 (world -x
 SPRING_K, SPRING_D = 500.0, 10.0  # [N/m, Ns/m]
 
 
-PULSE_N, PULSE_S, PULSE_T0 = 20.0, 0.3, (1.0, 4.0)  # [N, s, s]
+PULSE_N, PULSE_S = 20.0, 0.3  # [N, s]
+PULSE_LEAD_S, PULSE_AFTER_S = 1.0, 2.0  # at most this long before the first / after the last set-point step [s]
+
+
+def pulse_times(spec: Spec) -> tuple[float, ...]:
+    """When the pulses start [s]: one before the scenario's first set-point step (at t = 1 s,
+    halfway to the step, or so that it ends a quarter pulse before it, whichever is earliest:
+    tanks full), one after its last (2 s after, or halfway to the end: tanks spent); the
+    second only if it ends within the run. The paper's IV-B (step at 2 s, 8 s): 1 s and 4 s."""
+    T = spec.scenario.duration_s
+    steps = [t for t in schedule(spec).change_times if 0.0 < t < T]
+    first = steps[0] if steps else T
+    t1 = max(0.0, min(PULSE_LEAD_S, 0.5 * first, first - 1.25 * PULSE_S))
+    after = steps[-1] if steps else t1 + PULSE_S
+    t2 = after + min(PULSE_AFTER_S, max(0.0, 0.5 * (T - after - PULSE_S)))
+    return (t1,) if t2 + PULSE_S > T or t2 < t1 + PULSE_S else (t1, t2)
 
 
 # Discretisation allowance of the audit for the passive laws at dt = 1 ms [J] (about 2-3x
@@ -157,10 +173,11 @@ def scenes(spec: Spec, free: bool = False, frame: str | None = None) -> dict[str
                         (Wall(point, normal, WALL_K, WALL_D),), frame=frame)
     out["spring"] = Scene("spring", f"spring-damper to p(q0) (k = {SPRING_K:g} N/m, d = {SPRING_D:g} Ns/m)",
                           (Spring(p0, SPRING_K, SPRING_D),), frame=frame)
-    pulses = tuple(Pulse(down, _Z, t0, PULSE_S) for t0 in PULSE_T0)
+    starts = pulse_times(spec)
+    pulses = tuple(Pulse(down, _Z, t0, PULSE_S) for t0 in starts)
     out["pulse"] = Scene("pulse", f"{PULSE_N:g} N along -z for {PULSE_S:g} s at t = "
-                         + ", ".join(f"{t0:g}" for t0 in PULSE_T0) + " s, free space",
-                         pulses, marks=tuple((t0, t0 + PULSE_S) for t0 in PULSE_T0), frame=frame)
+                         + ", ".join(f"{t0:g}" for t0 in starts) + " s, free space",
+                         pulses, marks=tuple((t0, t0 + PULSE_S) for t0 in starts), frame=frame)
     return out
 
 
