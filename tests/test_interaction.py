@@ -269,3 +269,25 @@ def test_pulses_are_placed_in_the_scenario_around_its_steps():
     short = parse_spec({**paper.raw, "scenario": {"duration": 1.5, "steps": [step]}})
     t1, t2 = pulse_times(short)
     assert t1 + PULSE_S <= 0.5 < t2 and t2 + PULSE_S <= 1.5
+
+
+def test_pulse_force_follows_the_arms_mass():
+    """The paper's Panda takes the full 20 N; the SO-101's gripper (0.04 kg along z at q0)
+    gets PULSE_MAX_ACCEL times its mass, not a 500 m/s^2 kick."""
+    from tankctl.spec.load import parse_spec
+    from tankctl.tools.sim.interaction import PULSE_MAX_ACCEL, PULSE_N, pulse_force
+
+    assert pulse_force(load_spec("panda_paper"), "panda_hand_tcp") == PULSE_N
+    so101 = parse_spec({
+        "name": "so101_pulse", "robot": {"name": "so101", "lock": ["gripper"]}, "method": "proposed",
+        "sample_time": 0.001, "q0": [0.0, -0.5, 0.5, 0.5, 0.0],
+        "tank": {"E0": 1.5, "E_min": 1.0, "E_max": 10.0, "delta_alpha": 0.05},
+        "tasks": [{"name": "p", "type": "position", "frame": "gripper_frame_link", "K": 100, "D": 5},
+                  {"name": "wf", "type": "joint", "joint": "wrist_flex", "K": 2, "D": 0.1},
+                  {"name": "wr", "type": "joint", "joint": "wrist_roll", "K": 2, "D": 0.1}],
+        "scenario": {"duration": 1.5}})
+    f = pulse_force(so101, "gripper_frame_link")
+    assert 0.1 < f < 1.0 and f < PULSE_N
+    pulse = it.scenes(so101)["pulse"]  # (the scenes run the scenario once to place the wall)
+    assert pulse.elements[0].force[2] == -f and f"{f:.3g} N along -z" in pulse.title
+    assert f / PULSE_MAX_ACCEL < 0.1  # the effective mass [kg] behind that force

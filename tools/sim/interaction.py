@@ -9,7 +9,8 @@ scenario (the IV-B set-point step at t = 2 s moves the TCP by (-9.1, 0, +5) cm):
   d = 10 Ns/m: at rest at t = 0, stretched by the step.
 - `pulse`: free space, 20 N along -z for 0.3 s at t = 1 s (tanks full) and at t = 4 s
   (after the step: the proposed law's tank is empty, the previous law inactive); on another
-  scenario the same places relative to its set-point steps (`pulse_times`).
+  scenario the same places relative to its set-point steps (`pulse_times`), on a light arm
+  a smaller force (`pulse_force`: at most PULSE_MAX_ACCEL on the frame's mass along z).
 
 The environment acts only through `qfrc_applied` (the model and options of
 tankctl.tools.sim.loop, contacts disabled, plus a TCP site): the wrench (F, M) of step k is
@@ -53,7 +54,24 @@ SPRING_K, SPRING_D = 500.0, 10.0  # [N/m, Ns/m]
 
 
 PULSE_N, PULSE_S = 20.0, 0.3  # [N, s]
+# A light arm gets a smaller pulse: at most this acceleration of the frame's own effective
+# mass along z at q0, 1 / (J_z M^-1 J_z^T) (the paper's Panda: 4.0 kg, so the full 20 N;
+# the SO-101's gripper 0.04 kg: 0.24 N instead of a 500 m/s^2 kick) [m/s^2].
+PULSE_MAX_ACCEL = 6.0
 PULSE_LEAD_S, PULSE_AFTER_S = 1.0, 2.0  # at most this long before the first / after the last set-point step [s]
+
+
+def pulse_force(spec: Spec, frame: str) -> float:
+    """The pulse's force [N]: PULSE_N, or PULSE_MAX_ACCEL times the frame's effective mass
+    along z at q0 if that is less."""
+    robot = robot_for(spec.robot)
+    model, data = robot.model, robot.model.createData()
+    q0 = np.asarray(spec.q0, dtype=float)
+    J_z = pin.computeFrameJacobian(model, data, q0, robot.frame_id(frame), pin.LOCAL_WORLD_ALIGNED)[2]
+    M = pin.crba(model, data, q0)
+    M = np.triu(M) + np.triu(M, 1).T
+    mass_z = 1.0 / float(J_z @ np.linalg.solve(M, J_z))
+    return min(PULSE_N, PULSE_MAX_ACCEL * mass_z)
 
 
 def pulse_times(spec: Spec) -> tuple[float, ...]:
@@ -162,7 +180,7 @@ def scenes(spec: Spec, free: bool = False, frame: str | None = None) -> dict[str
     data = robot.model.createData()
     pin.framesForwardKinematics(robot.model, data, spec.q0)
     p0 = np.asarray(data.oMf[robot.frame_id(frame)].translation).copy()
-    down = np.array([0.0, 0.0, -PULSE_N])
+    down = np.array([0.0, 0.0, -pulse_force(spec, frame)])
     out = {"free": Scene("free", "free space (reference)", (), frame=frame)} if free else {}
     axis, sign, reach = wall_axis(spec, frame, p0)
     normal = np.zeros(3)
@@ -175,7 +193,7 @@ def scenes(spec: Spec, free: bool = False, frame: str | None = None) -> dict[str
                           (Spring(p0, SPRING_K, SPRING_D),), frame=frame)
     starts = pulse_times(spec)
     pulses = tuple(Pulse(down, _Z, t0, PULSE_S) for t0 in starts)
-    out["pulse"] = Scene("pulse", f"{PULSE_N:g} N along -z for {PULSE_S:g} s at t = "
+    out["pulse"] = Scene("pulse", f"{-down[2]:.3g} N along -z for {PULSE_S:g} s at t = "
                          + ", ".join(f"{t0:g}" for t0 in starts) + " s, free space",
                          pulses, marks=tuple((t0, t0 + PULSE_S) for t0 in starts), frame=frame)
     return out

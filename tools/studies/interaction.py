@@ -70,8 +70,11 @@ def main_interaction(out_dir: Path, spec_name: str = "panda_paper", stream=None,
             audits.append(a := audit(runs[method]))
             if scene.name == "free":
                 free_rise[method] = a.max_rise
-            if method in PASSIVE_TOL_J and (a.max_rise > audit_tolerance(method, free_rise[method]) or a.min_tank < 0.0):
-                bad.append(f"{scene.name} {method}")
+            tol = audit_tolerance(method, free_rise[method]) if method in PASSIVE_TOL_J else None
+            if tol is not None and (a.max_rise > tol or a.min_tank < 0.0):
+                why = (f"the margin S - S(0) - W_ext rose by {a.max_rise:.3g} J > {tol:.3g} J allowed"
+                       if a.max_rise > tol else f"the tank went below 0 ({a.min_tank:.3g} J)")
+                bad.append(f"{scene.name} {method}: the energy audit failed: {why}")
         if scene.elements and all(not np.any(ir.wrench) for ir in runs.values()):
             untouched.append(scene.name)  # its rows are the free rows: say so rather than let them pass for contact
         files.append(figure(runs, out_dir / f"interaction_{scene.name}.png"))
@@ -88,6 +91,6 @@ def main_interaction(out_dir: Path, spec_name: str = "panda_paper", stream=None,
     for name in untouched:
         stream.write(f"tankctl: note: scene {name} never touched the arm (no force over the run)\n")
     for b in bad:
-        stream.write(f"tankctl: {b}: the energy audit failed\n")
+        stream.write(f"tankctl: {b}\n")
     stream.flush()
     return 3 if bad else 0
