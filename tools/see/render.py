@@ -16,12 +16,16 @@ import numpy as np
 from tankctl.errors import TankctlError
 
 
-def scene_xml(mjcf: str) -> str:
-    """`mjcf` with the floor, lights and sky of every tankctl picture (visual only)."""
+def scene_xml(mjcf: str, antialias: bool = True) -> str:
+    """`mjcf` with the floor, lights and sky of every tankctl picture (visual only);
+    without `antialias` the offscreen buffer is not multisampled (MuJoCo's default is 4
+    samples): a third less time per frame on CPU Mesa, edges barely rougher at video size."""
     root = ET.fromstring(mjcf)
     visual = ET.SubElement(root, "visual")
     ET.SubElement(visual, "headlight", ambient="0.35 0.35 0.35", diffuse="0.5 0.5 0.5")
     ET.SubElement(visual, "global", offwidth="1280", offheight="960")
+    if not antialias:
+        ET.SubElement(visual, "quality", offsamples="0")
     assets = ET.SubElement(root, "asset")
     ET.SubElement(assets, "texture", name="grid", type="2d", builtin="checker", width="512", height="512",
                   rgb1="0.92 0.92 0.92", rgb2="0.82 0.82 0.85")
@@ -34,11 +38,11 @@ def scene_xml(mjcf: str) -> str:
     return ET.tostring(root, encoding="unicode")
 
 
-def _renderer(mjcf: str, width: int, height: int):
+def _renderer(mjcf: str, width: int, height: int, antialias: bool = True):
     os.environ.setdefault("MUJOCO_GL", "egl")
     import mujoco
 
-    model = mujoco.MjModel.from_xml_string(scene_xml(mjcf))
+    model = mujoco.MjModel.from_xml_string(scene_xml(mjcf, antialias))
     try:
         renderer = mujoco.Renderer(model, height, width)
     except Exception as exc:  # no GL context: say what would make it work
@@ -70,8 +74,8 @@ class Offscreen:
     """
 
     def __init__(self, mjcf: str, width: int = 480, height: int = 400, lookat=None, distance: float | None = None,
-                 azimuth: float = 100.0, elevation: float = -12.0, shadows: bool = True):
-        self.mujoco, self.model, self.renderer = _renderer(mjcf, width, height)
+                 azimuth: float = 100.0, elevation: float = -12.0, shadows: bool = True, antialias: bool = True):
+        self.mujoco, self.model, self.renderer = _renderer(mjcf, width, height, antialias)
         # Shadows read well but cost ~4x per frame on CPU Mesa (0.29 vs 0.08 s at 480 x 360).
         self.renderer.scene.flags[self.mujoco.mjtRndFlag.mjRND_SHADOW] = shadows
         self.data = self.mujoco.MjData(self.model)

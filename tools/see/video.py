@@ -200,7 +200,7 @@ def video_of_runs(runs: dict, mjcf: str, path: Path, fps: float = 25.0, speed: f
     first = next(iter(runs.values()))
     times = frame_times(float(first.t[-1]), fps, speed)
     panels = {lab: _Panel(r, width, f"{r.spec.name}: {LABELS.get(lab, lab)}") for lab, r in runs.items()}
-    view = Offscreen(mjcf, width, height, shadows=shadows)
+    view = Offscreen(mjcf, width, height, shadows=shadows, antialias=False)  # many frames: the faster buffer
     writer = _Writer(Path(path), fps, (width * len(runs), HEADER_H + height + PANEL_H), encoder)
     poster_i = None if poster_s is None else int(np.argmin(np.abs(times - poster_s)))
     render_s = encode_s = 0.0
