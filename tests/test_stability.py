@@ -266,6 +266,11 @@ def test_the_damping_limit_is_reported_where_it_acts(bridge, tmp_path, capsys):
     assert 0.15 < rep.damping_scale_q0["rot"] < 0.25 and rep.damping_scale_q0["pos"] == 1.0
     assert rep.damping_scale_min["rot"] <= rep.damping_scale_q0["rot"] + 1e-12
     assert any("damping limit: the step scales task rot's D by 0.1" in line for line in rep.summary().splitlines())
+    # a heavy cut names the sample time at which the full D passes the limit: dt |X D| <= 1.8 there
+    (line,) = [ln for ln in rep.damping_lines() if "task rot's" in ln]
+    dt_full_s = float(line.split("the full D needs dt <= ")[1].split(" ms")[0]) * 1e-3
+    ratio_there = rep.tasks["rot"]["damper_ratio"] * dt_full_s / spec.sample_time_s
+    assert 0.95 * spec.damping_limit < ratio_there <= 1.01 * spec.damping_limit
     assert rep.to_json()["damping_scale_q0"]["rot"] == rep.damping_scale_q0["rot"]
     assert main(["generate", UR10, "-o", str(tmp_path / "g")]) == 0
     assert "the sampled-damping limit (damping_limit = 1.8) scales D at q0: rot x 0.1" in capsys.readouterr().err

@@ -37,6 +37,7 @@ RADIUS_TOL = 1e-6
 SCALE_RANGE = (1.0 / 64.0, 64.0)  # gain scales searched by the check
 DT_RANGE = (1.0 / 16.0, 16.0)  # sample times searched, relative to the spec's
 DT_FLOOR_S = 1e-4  # ... and down to at least this [s]: a slow spec (0.1 s) may be stable at 1 kHz
+HEAVY_CUT = 0.5  # a damping-limit factor below this: the report says which sample time keeps the full D
 
 
 @dataclass
@@ -128,7 +129,11 @@ class Report:
             ratio = self.tasks.get(name, {}).get("damper_ratio")
             why = f" (dt |X D| = {ratio:.3g} > {self.damping_limit:g})" if ratio is not None and at_q0 < 1.0 else ""
             along = "" if least is None else f", smallest factor along the scenario {least:.3g}"
-            out.append(f"damping limit: the step scales task {name}'s D by {at_q0:.3g} at q0{along}{why}")
+            worst = min(at_q0, least if least is not None else at_q0)
+            # dt |X D| grows with dt, so the factor f at dt0 becomes 1 at dt0 * f
+            full = (f"; the full D needs dt <= {worst * self.sample_time_s * 1e3:.3g} ms (or more armature on the "
+                    "joints that move it)") if worst < HEAVY_CUT else ""
+            out.append(f"damping limit: the step scales task {name}'s D by {at_q0:.3g} at q0{along}{why}{full}")
         return out
 
     def warning(self) -> str | None:
