@@ -189,3 +189,43 @@ def test_a_bad_plant_section_fails_every_command_at_load(command, tmp_path, caps
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "plant.armature: [0.1, 0.2] is not valid" in err[0] and "7 values" in err[0]
     assert not (tmp_path / "g").exists()
+
+
+def _tiago_arm(robot: dict) -> dict:
+    return {"name": "tiago_arm", "robot": {"name": "tiago", **robot}, "method": "proposed", "sample_time": 0.001,
+            "q0": [0.2, -0.5, -1.5, 1.5, 0.0, 0.5, 0.0],
+            "tank": {"E0": 3.0, "E_min": 1.0, "E_max": 10.0, "delta_alpha": 0.05},
+            "tasks": [{"name": "p", "type": "position", "frame": "arm_tool_link", "K": 300, "D": 30},
+                      {"name": "r", "type": "orientation", "frame": "arm_tool_link", "K": 20, "D": 2},
+                      {"name": "elbow", "type": "joint", "joint": "arm_3_joint", "K": 10, "D": 1}]}
+
+
+def test_robot_keep_locks_every_other_joint():
+    """TIAGo's arm by its 7 joints instead of locking the other 41 by name: the same joints
+    and the same model as the explicit lock (others at 0, or at a given lock value)."""
+    import numpy as np
+    import pinocchio as pin
+
+    from tankctl.robots import load_robot
+    from tankctl.spec.load import robot_for
+
+    arm = [f"arm_{i}_joint" for i in range(1, 8)]
+    kept = parse_spec(_tiago_arm({"keep": arm, "lock": {"torso_lift_joint": 0.2}}))
+    others = [j for j in load_robot("tiago").joint_names if j not in arm]
+    locked = parse_spec(_tiago_arm({"lock": {**{j: 0.0 for j in others}, "torso_lift_joint": 0.2}}))
+    a, b = robot_for(kept.robot), robot_for(locked.robot)
+    assert a.joint_names == b.joint_names == arm and kept.robot.lock == locked.robot.lock
+    q = np.array(kept.q0)
+    assert np.array_equal(pin.crba(a.model, a.model.createData(), q), pin.crba(b.model, b.model.createData(), q))
+
+
+@pytest.mark.parametrize("robot,field", [
+    ({"keep": ["arm_1_joint", "elbow"]}, "robot.keep[1]"),  # not a joint
+    ({"keep": ["arm_1_joint"], "lock": ["arm_1_joint"]}, "robot.keep[0]"),  # kept and locked
+    ({"keep": ["arm_1_joint", "arm_1_joint"]}, "robot.keep"),
+    ({"keep": []}, "robot.keep"),
+])
+def test_bad_robot_keep_names_the_entry(robot, field):
+    with pytest.raises(TankctlError) as exc:
+        parse_spec(_tiago_arm(robot))
+    assert str(exc.value).startswith(field + ":")

@@ -13,6 +13,8 @@ robot:
   name: panda
   # Joints to remove from the model, fixed at 0 (or {joint: value} to fix elsewhere).
   lock: [panda_finger_joint1, panda_finger_joint2]
+  # Or name the joints to keep and lock every other one (an arm on a mobile base):
+  # keep: [arm_1_joint, arm_2_joint, arm_3_joint, arm_4_joint, arm_5_joint, arm_6_joint, arm_7_joint]
   # Extra frames, e.g. a tool centre point 10 cm beyond the flange:
   # frames:
   #   - {name: tool, parent: panda_link8, translation: [0, 0, 0.1], rpy_deg: [0, 0, 0]}

@@ -385,6 +385,22 @@ def robot_for(spec_robot: RobotSpec) -> Robot:
     return _robot_cache[key]
 
 
+def _keep(robot_name: str, keep: list[str], lock: dict[str, float]) -> dict[str, float]:
+    """robot.keep as a lock of every other joint: at its robot.lock value, else at 0 clipped
+    into the joint's limits."""
+    full = robot_for(RobotSpec(robot_name, {}, ()))
+    names = full.joint_names
+    for k, name in enumerate(keep):
+        if name not in names:
+            raise UnknownNameError("joint", name, names, f"robot.keep[{k}]")
+        if name in lock:
+            raise SpecError(f"robot.keep[{k}]", name, "a joint that robot.lock does not also fix")
+    if len(set(keep)) != len(keep):
+        raise SpecError("robot.keep", keep, "joint names without repeats")
+    lo, hi = full.model.lowerPositionLimit, full.model.upperPositionLimit
+    return {name: lock.get(name, float(np.clip(0.0, lo[j], hi[j]))) for j, name in enumerate(names) if name not in keep}
+
+
 LIMIT_TOL = 1e-9  # [rad or m]: a q0 written with rounded digits at a limit is still at it
 
 
@@ -418,6 +434,8 @@ def parse_spec(raw: Any, source: str = "<spec>") -> Spec:
     r = raw["robot"]
     lock = r.get("lock", [])
     lock = {name: 0.0 for name in lock} if isinstance(lock, list) else {k: float(v) for k, v in lock.items()}
+    if "keep" in r:
+        lock = _keep(r["name"], r["keep"], lock)
     frames = tuple(
         ExtraFrameSpec(f["name"], f["parent"], tuple(map(float, f.get("translation", (0, 0, 0)))),
                        tuple(math.radians(a) for a in f.get("rpy_deg", (0, 0, 0))))

@@ -108,6 +108,14 @@ SCHEMA: dict = {
                         {"type": "object", "additionalProperties": {"type": "number"}},
                     ],
                 },
+                "keep": {
+                    "type": "array",
+                    "items": {"type": "string"},
+                    "minItems": 1,
+                    "description": "the joints the controller moves; every other joint is locked, at its `lock` "
+                    "value if given, else at 0 (the nearest limit if 0 is outside its range). q keeps the robot "
+                    "file's joint order. For an arm on a mobile base or a humanoid",
+                },
                 "armature": {
                     "description": "reflected motor inertia added to M's diagonal [kg m^2, kg for prismatic]: "
                     "one number for all joints, a list in q order, or {joint: value}; default: the robot file's "
