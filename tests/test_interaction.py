@@ -291,3 +291,25 @@ def test_pulse_force_follows_the_arms_mass():
     pulse = it.scenes(so101)["pulse"]  # (the scenes run the scenario once to place the wall)
     assert pulse.elements[0].force[2] == -f and f"{f:.3g} N along -z" in pulse.title
     assert f / PULSE_MAX_ACCEL < 0.1  # the effective mass [kg] behind that force
+
+
+def test_pulse_on_a_frame_that_cannot_move_along_z_keeps_its_force():
+    """The base frame has no mobility along z: the pulse keeps its nominal force (it will not
+    move the frame; the scene then reports that it never acted) instead of dividing by zero."""
+    from tankctl.tools.sim.interaction import PULSE_N, pulse_force
+
+    assert pulse_force(load_spec("panda_paper"), "panda_link0") == PULSE_N
+
+
+def test_pulse_times_skip_what_does_not_fit():
+    """A step at 0.3 s leaves no room for a pulse before it: only the one after; a run shorter
+    than one pulse gets a single pulse at t = 0."""
+    from tankctl.spec.load import parse_spec
+    from tankctl.tools.sim.interaction import pulse_times
+
+    paper = load_spec("panda_paper")
+    early = parse_spec({**paper.raw, "scenario": {"duration": 2.0,
+                                                  "steps": [{**paper.raw["scenario"]["steps"][0], "t": 0.3}]}})
+    (t,) = pulse_times(early)
+    assert t > 0.3
+    assert pulse_times(parse_spec({**paper.raw, "scenario": {"duration": 0.2}})) == (0.0,)

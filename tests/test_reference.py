@@ -510,3 +510,55 @@ def test_bad_inputs():
         c.step(q, np.zeros(7), c.desired_at_q(q), 0.0, c.init(q))
     with pytest.raises(ValueError, match="xd"):
         c.step(q, np.zeros(7), np.zeros(3), 1e-3, c.init(q))
+
+
+def test_singular_inertia_raises_as_a_solve_would(tmp_path):
+    """A chain whose last link has no mass: M is singular; Pinocchio's M^-1 comes back NaN,
+    and the reference raises (as numpy's solve did) instead of stepping with NaN mobilities."""
+    inertial = '<inertial><mass value="1"/><inertia ixx="0.01" iyy="0.01" izz="0.01" ixy="0" ixz="0" iyz="0"/></inertial>'
+    urdf = tmp_path / "massless.urdf"
+    urdf.write_text(
+        f'<robot name="ml"><link name="base"/><link name="l1">{inertial}</link><link name="l2"/>'
+        '<joint name="j1" type="revolute"><parent link="base"/><child link="l1"/><axis xyz="0 0 1"/>'
+        '<limit lower="-3" upper="3" effort="1" velocity="1"/></joint>'
+        '<joint name="j2" type="revolute"><parent link="l1"/><child link="l2"/><origin xyz="0 0 0.5"/>'
+        '<axis xyz="0 1 0"/><limit lower="-3" upper="3" effort="1" velocity="1"/></joint></robot>')
+    spec = parse_spec({"name": "ml", "robot": {"name": str(urdf)}, "method": "proposed", "sample_time": 0.001,
+                       "q0": [0.3, 0.4], "tank": {"E0": 3.0, "E_min": 1.0, "E_max": 10.0, "delta_alpha": 0.05},
+                       "tasks": [{"name": "a", "type": "joint", "joint": "j1", "K": 10, "D": 1},
+                                 {"name": "b", "type": "joint", "joint": "j2", "K": 10, "D": 1}]})
+    c = NumericController(spec)
+    q = np.array(spec.q0)
+    with pytest.raises(np.linalg.LinAlgError):
+        c.step(q, np.array([0.1, 0.2]), c.desired_at_q(q), 1e-3, c.init(q))
+
+
+def test_a_reused_state_buffer_does_not_leak_into_the_next_step():
+    """The stiffness in use is read from the state once and kept while the state's bytes stay
+    the same; a caller that then overwrites its old buffer must not change what a later call
+    with another buffer (holding the original bytes) computes."""
+    spec = _load("double_pendulum_paper")
+    used, fresh = NumericController(spec), NumericController(spec)
+    q, dq = np.asarray(spec.q0, dtype=float), np.array([0.1, -0.2])
+    xd = used.desired_at_q(q) + 0.05
+    first = used.init(q)
+    second = first.copy()
+    used.step(q, dq, xd, 1e-3, first)
+    slot = used._slot[f"K_used_{spec.tasks[0].name}"]
+    first[slot.offset:slot.offset + slot.size] = 1e4  # the caller reuses its buffer
+    a, b = used.step(q, dq, xd, 1e-3, second), fresh.step(q, dq, xd, 1e-3, second)
+    assert all(np.array_equal(x, y) for x, y in zip(a, b))
+
+
+def test_saturated_spring_with_a_zero_stiffness_axis_has_a_finite_potential():
+    """A diagonal entry k = 0 (possible only in a stiffness in use, never in the spec): that
+    axis stores nothing and the others keep their potential."""
+    import dataclasses
+
+    from tankctl.tools.reference.tasks import elastic
+
+    spec = _load("panda_paper")
+    t = next(t for t in spec.tasks if t.type == "position" and t.dim == 2)
+    t = dataclasses.replace(t, K=np.diag([0.0, 300.0]), saturation=5.0)
+    F, V = elastic(t, np.array([0.1, 0.01]), np.zeros(2))
+    assert np.array_equal(F, [0.0, -3.0]) and V == pytest.approx(0.5 * 300.0 * 0.01**2, rel=1e-12)

@@ -229,3 +229,8 @@ def test_bad_robot_keep_names_the_entry(robot, field):
     with pytest.raises(TankctlError) as exc:
         parse_spec(_tiago_arm(robot))
     assert str(exc.value).startswith(field + ":")
+
+
+def test_robot_keep_with_a_misspelt_lock_is_refused():
+    with pytest.raises(UnknownNameError, match="robot.lock: unknown joint 'torso_lift_jiont'"):
+        parse_spec(_tiago_arm({"keep": [f"arm_{i}_joint" for i in range(1, 8)], "lock": {"torso_lift_jiont": 0.2}}))

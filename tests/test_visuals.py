@@ -204,3 +204,60 @@ def test_missing_meshes_fall_back_to_capsules_and_say_why(tmp_path):
     assert not vis.geoms
     line = vis.summary("ur5")
     assert line.startswith("ur5: geometry per link: none (capsules) (") and "unreadable" in line and "\n" not in line
+
+
+_FLAT_DAE = """<?xml version="1.0" encoding="utf-8"?>
+<COLLADA xmlns="http://www.collada.org/2005/11/COLLADASchema" version="1.4.1">
+  <asset><unit name="meter" meter="1"/><up_axis>Z_UP</up_axis></asset>
+  <library_geometries><geometry id="quad"><mesh>
+    <source id="pos"><float_array id="pos-a" count="12">0 0 0 0.1 0 0 0.1 0.1 0 0 0.1 0</float_array>
+      <technique_common><accessor source="#pos-a" count="4" stride="3"><param name="X" type="float"/>
+      <param name="Y" type="float"/><param name="Z" type="float"/></accessor></technique_common></source>
+    <vertices id="v"><input semantic="POSITION" source="#pos"/></vertices>
+    <triangles count="2"><input semantic="VERTEX" source="#v" offset="0"/><p>0 1 2 0 2 3</p></triangles>
+  </mesh></geometry></library_geometries>
+  <library_visual_scenes><visual_scene id="s"><node id="n"><instance_geometry url="#quad"/></node>
+  </visual_scene></library_visual_scenes>
+  <scene><instance_visual_scene url="#s"/></scene>
+</COLLADA>"""
+_INERTIAL = ('<inertial><mass value="1"/><inertia ixx="0.01" iyy="0.01" izz="0.01" ixy="0" ixz="0" iyz="0"/>'
+             '</inertial>')
+
+
+def test_flat_meshes_compile(tmp_path):
+    """A flat (zero-volume) visual, as COLLADA (converted) and as STL (as it is): MuJoCo
+    refuses such a mesh's volume unless its inertia is a shell; the geoms are massless, so
+    both compile and keep their vertices."""
+    from tankctl.tools.see.meshes import stl_bytes
+
+    (tmp_path / "flat.dae").write_text(_FLAT_DAE)
+    quad = np.array([[0, 0, 0], [0.1, 0, 0], [0.1, 0.1, 0], [0, 0.1, 0]], dtype=float)
+    (tmp_path / "flat.stl").write_bytes(stl_bytes(quad, np.array([[0, 1, 2], [0, 2, 3]])))
+    urdf = tmp_path / "flat.urdf"
+    urdf.write_text(
+        '<robot name="flat"><link name="base"/>'
+        f'<link name="l1">{_INERTIAL}<visual><geometry><mesh filename="{tmp_path}/flat.dae"/></geometry></visual></link>'
+        f'<link name="l2">{_INERTIAL}<visual><geometry><mesh filename="{tmp_path}/flat.stl"/></geometry></visual></link>'
+        '<joint name="j1" type="revolute"><parent link="base"/><child link="l1"/><axis xyz="0 0 1"/>'
+        '<limit lower="-1" upper="1" effort="1" velocity="1"/></joint>'
+        '<joint name="j2" type="revolute"><parent link="l1"/><child link="l2"/><origin xyz="0 0 0.5"/>'
+        '<axis xyz="0 1 0"/><limit lower="-1" upper="1" effort="1" velocity="1"/></joint></robot>')
+    robot = load_robot(str(urdf))
+    vis = robot_visuals(robot.model, urdf)
+    assert vis.kinds["visual"] == ["l1", "l2"]
+    m = mujoco_model(robot.model, name="flat", visuals=vis)
+    assert _n_mesh_geoms(m) == 2 and m.nmeshvert == 8
+
+
+def test_an_unwritable_mesh_cache_falls_back(tmp_path):
+    """A cache that cannot be written: no STL, the link falls back like any geometry MuJoCo
+    cannot draw, and nothing is left behind."""
+    from tankctl.tools.see.meshes import cached_stl
+
+    robot = load_robot("z1")
+    dirs = [str(p) for p in Path(robot.source).resolve().parents][:6]
+    g = pin.buildGeomFromUrdf(robot.model, robot.source, pin.GeometryType.VISUAL, package_dirs=dirs).geometryObjects[0]
+    blocked = tmp_path / "file"
+    blocked.write_text("not a folder")
+    assert cached_stl(g.geometry, blocked / "meshes") is None
+    assert cached_stl(g.geometry, tmp_path / "meshes").is_file() and not list((tmp_path / "meshes").glob("*.tmp"))

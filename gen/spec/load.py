@@ -397,6 +397,9 @@ def _keep(robot_name: str, keep: list[str], lock: dict[str, float]) -> dict[str,
             raise SpecError(f"robot.keep[{k}]", name, "a joint that robot.lock does not also fix")
     if len(set(keep)) != len(keep):
         raise SpecError("robot.keep", keep, "joint names without repeats")
+    for name in lock:
+        if name not in names:
+            raise UnknownNameError("joint", name, names, "robot.lock")
     lo, hi = full.model.lowerPositionLimit, full.model.upperPositionLimit
     return {name: lock.get(name, float(np.clip(0.0, lo[j], hi[j]))) for j, name in enumerate(names) if name not in keep}
 

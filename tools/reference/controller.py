@@ -151,7 +151,7 @@ class NumericController:
             code, msg = pm.check(self.spec, p)
             if code:
                 raise ValueError(f"params: {msg}")
-            self._last_tuning = (key, pm.read(self.spec, p))
+            self._last_tuning = (key, pm.read(self.spec, p.copy()))  # a copy: the caller may reuse p
         return self._last_tuning[1]
 
     def _used(self, tasks: tuple[Task, ...], state: np.ndarray) -> tuple[Task, ...]:
@@ -159,7 +159,8 @@ class NumericController:
         the stiffness in use changes only when a schedule moves it."""
         key = state[self._used_span].tobytes()
         if self._last_used is None or self._last_used[0] is not tasks or self._last_used[1] != key:
-            self._last_used = (tasks, key, pm.used_from_state(self.spec, tasks, lambda n: self._part(state, n)))
+            own = state.copy()  # the cached tasks must not view the caller's buffer, which it may reuse
+            self._last_used = (tasks, key, pm.used_from_state(self.spec, tasks, lambda n: self._part(own, n)))
         return self._last_used[2]
 
     def _used_entries(self, tasks: tuple[Task, ...]) -> np.ndarray:

@@ -98,4 +98,6 @@ class Kinematics:
         g = np.array(pin.computeGeneralizedGravity(model, data, q))
         Minv = np.array(pin.computeMinverse(model, data, q))  # ABA-based, armature included
         Minv[lower] = Minv.T[lower]  # read from the upper triangle, as for M
+        if not np.isfinite(Minv).all():  # a singular M (a massless chain): raise as a solve would
+            Minv = np.linalg.inv(M)
         return Snapshot(M, C, g, x, tuple(Js), tuple(dJs), Minv)

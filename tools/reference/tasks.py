@@ -32,7 +32,8 @@ def _linear_spring(task: Task, e: np.ndarray) -> tuple[np.ndarray, float]:
     ke, a = k * e, np.abs(e)
     F = -np.minimum(np.maximum(ke, -Fbar), Fbar)
     s = np.minimum(k * a, Fbar)  # |F| per axis: V = s |e| - s^2 / 2k is k e^2 / 2 inside, Fbar |e| - Fbar^2 / 2k beyond
-    return F, float((s * a - s * s / (2.0 * k)).sum())
+    knee = np.divide(s * s, 2.0 * k, out=np.zeros_like(s), where=k > 0)  # k = 0: s = 0, no spring
+    return F, float((s * a - knee).sum())
 
 
 def _versine(nu: float, c: float) -> float:

@@ -59,7 +59,8 @@ def stl_bytes(vertices: np.ndarray, faces: np.ndarray) -> bytes:
 
 def cached_stl(geometry, root: Path | None = None) -> Path | None:
     """Path of a binary STL holding `geometry`'s triangles (see the module docstring), None
-    if it has none."""
+    if it has none or the cache cannot be written (the link then falls back like any
+    geometry MuJoCo cannot draw)."""
     tris = triangles(geometry)
     if tris is None:
         return None
@@ -71,9 +72,16 @@ def cached_stl(geometry, root: Path | None = None) -> Path | None:
     path = root / f"{hashlib.sha256(data).hexdigest()[:16]}.stl"
     if path.is_file() and path.stat().st_size == len(data):
         return path
-    root.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=root, suffix=".tmp")
-    with os.fdopen(fd, "wb") as out:
-        out.write(data)
-    os.replace(tmp, path)  # another process writing the same file writes the same bytes
-    return path
+    tmp = None
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=root, suffix=".tmp")
+        with os.fdopen(fd, "wb") as out:
+            out.write(data)
+        os.chmod(tmp, 0o644)  # mkstemp's 0600 would hide the file from other users of a shared cache
+        os.replace(tmp, path)  # another process writing the same file writes the same bytes
+        return path
+    except OSError:  # a read-only or full cache
+        if tmp is not None and os.path.exists(tmp):
+            os.unlink(tmp)
+        return None

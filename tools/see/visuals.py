@@ -138,7 +138,9 @@ def robot_visuals(model: pin.Model, source: str | Path) -> Visuals:
                 key = (mesh_file, scale)
                 if key not in meshes:
                     meshes[key] = f"mesh{len(meshes)}"
-                    vis.assets.append(f'<mesh name="{meshes[key]}" file={quoteattr(mesh_file)} scale="{key[1]}"/>')
+                    # inertia="shell": MuJoCo refuses a flat or open mesh's volume, and these geoms are massless
+                    vis.assets.append(f'<mesh name="{meshes[key]}" file={quoteattr(mesh_file)} scale="{key[1]}" '
+                                      'inertia="shell"/>')
                 attrs += f' mesh="{meshes[key]}"'
             colour = tuple(round(float(c), 4) for c in obj.meshColor)
             material = MATERIALS[obj.parentJoint % 2]  # rgba too: the geom default's rgba beats a material's

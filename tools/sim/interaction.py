@@ -70,22 +70,30 @@ def pulse_force(spec: Spec, frame: str) -> float:
     J_z = pin.computeFrameJacobian(model, data, q0, robot.frame_id(frame), pin.LOCAL_WORLD_ALIGNED)[2]
     M = pin.crba(model, data, q0)
     M = np.triu(M) + np.triu(M, 1).T
-    mass_z = 1.0 / float(J_z @ np.linalg.solve(M, J_z))
-    return min(PULSE_N, PULSE_MAX_ACCEL * mass_z)
+    mobility_z = float(J_z @ np.linalg.solve(M, J_z))  # 1 / the effective mass along z [1/kg]
+    if not mobility_z > 0.0:  # the frame cannot move along z here (a base frame): nothing to scale by
+        return PULSE_N
+    return min(PULSE_N, PULSE_MAX_ACCEL / mobility_z)
 
 
 def pulse_times(spec: Spec) -> tuple[float, ...]:
     """When the pulses start [s]: one before the scenario's first set-point step (at t = 1 s,
     halfway to the step, or so that it ends a quarter pulse before it, whichever is earliest:
-    tanks full), one after its last (2 s after, or halfway to the end: tanks spent); the
-    second only if it ends within the run. The paper's IV-B (step at 2 s, 8 s): 1 s and 4 s."""
+    tanks full; none if the step comes too early for that), one after its last (2 s after, or
+    halfway to the end: tanks spent); each only if it ends within the run, and at least one
+    (at t = 0). The paper's IV-B (step at 2 s, 8 s): 1 s and 4 s."""
     T = spec.scenario.duration_s
     steps = [t for t in schedule(spec).change_times if 0.0 < t < T]
     first = steps[0] if steps else T
-    t1 = max(0.0, min(PULSE_LEAD_S, 0.5 * first, first - 1.25 * PULSE_S))
-    after = steps[-1] if steps else t1 + PULSE_S
+    out = []
+    t1 = min(PULSE_LEAD_S, 0.5 * first, first - 1.25 * PULSE_S)
+    if t1 >= 0.0 and t1 + PULSE_S <= T:
+        out.append(t1)
+    after = steps[-1] if steps else (t1 + PULSE_S if out else 0.0)
     t2 = after + min(PULSE_AFTER_S, max(0.0, 0.5 * (T - after - PULSE_S)))
-    return (t1,) if t2 + PULSE_S > T or t2 < t1 + PULSE_S else (t1, t2)
+    if t2 + PULSE_S <= T and (not out or t2 >= out[0] + PULSE_S):
+        out.append(t2)
+    return tuple(out) or (0.0,)
 
 
 # Discretisation allowance of the audit for the passive laws at dt = 1 ms [J] (about 2-3x
