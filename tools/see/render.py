@@ -54,15 +54,22 @@ def _renderer(mjcf: str, width: int, height: int, antialias: bool = True):
 
 
 def frame_camera(mujoco, model, data, cam, lookat=None, distance: float | None = None) -> None:
-    """Point the free camera `cam` at the robot's bodies and sites in `data` (after
-    kinematics), far enough to see them all; hide the floor for a robot hanging below its base."""
-    pts = np.vstack([data.xpos, data.site_xpos])  # body origins (and the base), sites
+    """Point the free camera `cam` at the robot's bodies, sites and drawn geometry in `data`
+    (after kinematics), far enough to see them all; hide the floor for a robot hanging below
+    its base. Geoms count by their bounding boxes (a head mesh reaches above its body's
+    origin); planes (the floor) do not count."""
+    floor = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "tk_floor")
+    drawn = [g for g in range(model.ngeom) if g != floor and model.geom_type[g] != mujoco.mjtGeom.mjGEOM_PLANE]
+    signs = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=float)
+    box = model.geom_aabb[drawn]  # per geom: centre and half sizes in its own frame
+    local = box[:, None, :3] + signs[None] * box[:, None, 3:]  # the 8 corners
+    corners = np.einsum("gij,gkj->gki", data.geom_xmat[drawn].reshape(-1, 3, 3), local) + data.geom_xpos[drawn][:, None]
+    pts = np.vstack([data.xpos, data.site_xpos, corners.reshape(-1, 3)])
     lo, hi = pts.min(axis=0), pts.max(axis=0)
     centre, radius = 0.5 * (lo + hi), 0.5 * float(np.linalg.norm(hi - lo))
     cam.lookat[:] = centre if lookat is None else lookat
     cam.distance = distance if distance is not None else max(0.6, 2.4 * radius + 0.4)
-    floor = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "tk_floor")
-    if lo[2] < -0.01 and floor >= 0:
+    if np.vstack([data.xpos, data.site_xpos])[:, 2].min() < -0.01 and floor >= 0:  # bodies, not meshes, below 0
         model.geom_rgba[floor, 3], model.geom_matid[floor] = 0.0, -1
 
 
