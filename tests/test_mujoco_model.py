@@ -198,3 +198,19 @@ def test_prismatic_and_unaligned_joints():
         assert _err(d.qacc, pin.aba(model, data, q, v, tau)) <= TOL
         pin.framesForwardKinematics(model, data, q)
         assert _err(d.site_xpos[0], data.oMf[model.getFrameId("end")].translation) <= TOL
+
+
+def test_capsules_and_markers_are_thinner_on_a_small_arm():
+    """2 cm on the Panda (as before), 2 % of the reach on the SO-101 (about 1 cm): a marker
+    no longer hides a small gripper."""
+    import re
+
+    from tankctl.robots import load_robot
+    from tankctl.tools.sim.mjmodel import VISUAL_RADIUS_M, mjcf_from_model, visual_radius
+
+    assert visual_radius(load_robot("panda").model) == VISUAL_RADIUS_M
+    small = load_robot("so101").model
+    r = visual_radius(small)
+    assert 0.005 < r < 0.015
+    sizes = {float(x) for x in re.findall(r'<(?:geom|site)[^>]* size="([^"]+)"', mjcf_from_model(small))}
+    assert sizes and all(abs(x - r) < 1e-12 for x in sizes)  # every capsule (no site here) has it

@@ -10,7 +10,7 @@
   (kg), fullinertia (kg m^2, about the CoM, joint-frame axes, order ixx iyy izz ixy ixz iyz);
 * every requested frame as a `<site>` on the body of its parent joint at the frame's
   placement (frames on the universe joint go on `<worldbody>`);
-* visual-only capsules (radius `VISUAL_RADIUS_M`) from each body origin to its children's
+* visual-only capsules (radius `visual_radius`: 2 cm, thinner on a small arm) from each body origin to its children's
   origins (or to its sites for leaf bodies): group 1, no collisions, mass 0, and
   `inertiafromgeom="false"`, so they never change the dynamics;
 * optionally (`visuals=`, tankctl.tools.see.visuals) the robot's own meshes in place of the
@@ -36,6 +36,16 @@ from tankctl.errors import TankctlError
 from tankctl.robots import frame_id
 
 VISUAL_RADIUS_M = 0.02
+VISUAL_RADIUS_PER_REACH = 0.02  # a smaller arm gets thinner capsules and markers: 2 % of its reach
+
+
+def visual_radius(model: pin.Model) -> float:
+    """Radius of the capsules and site markers [m]: VISUAL_RADIUS_M, or 2 % of the longest
+    chain of joint offsets from the base if that is less (the Panda keeps 2 cm)."""
+    reach = np.zeros(model.njoints)
+    for j in range(1, model.njoints):
+        reach[j] = reach[model.parents[j]] + float(np.linalg.norm(model.jointPlacements[j].translation))
+    return min(VISUAL_RADIUS_M, max(VISUAL_RADIUS_PER_REACH * float(reach.max()), 1e-3))
 _AXES = {"X": (1.0, 0.0, 0.0), "Y": (0.0, 1.0, 0.0), "Z": (0.0, 0.0, 1.0)}
 
 
@@ -104,12 +114,12 @@ def _body_name(model: pin.Model, j: int, used: set[str]) -> str:
     return model.names[j] if model.names[j] not in used else f"{model.names[j]}_body"
 
 
-def _capsules(ends: list[np.ndarray]) -> list[str]:
+def _capsules(ends: list[np.ndarray], radius: float) -> list[str]:
     geoms = []
     for end in ends:
         if np.linalg.norm(end) > 1e-9:
-            geoms.append(f'<geom type="capsule" fromto="0 0 0 {_num(end)}" size="{VISUAL_RADIUS_M}"/>')
-    return geoms or [f'<geom type="sphere" size="{VISUAL_RADIUS_M}"/>']
+            geoms.append(f'<geom type="capsule" fromto="0 0 0 {_num(end)}" size="{_num([radius])}"/>')
+    return geoms or [f'<geom type="sphere" size="{_num([radius])}"/>']
 
 
 def mjcf_from_model(model: pin.Model, sites: Sequence[str] = (), name: str = "robot", visuals=None) -> str:
@@ -137,12 +147,13 @@ def mjcf_from_model(model: pin.Model, sites: Sequence[str] = (), name: str = "ro
             "would number the degrees of freedom differently"
         )
 
+    radius = visual_radius(model)
     site_lines: dict[int, list[str]] = {j: [] for j in range(model.njoints)}
     site_ends: dict[int, list[np.ndarray]] = {j: [] for j in range(model.njoints)}
     for site in sites:
         frame = model.frames[frame_id(model, site, "MuJoCo site")]
         site_lines[frame.parentJoint].append(
-            f'<site name={quoteattr(site)} {_pose(frame.placement)} size="{VISUAL_RADIUS_M}"/>'
+            f'<site name={quoteattr(site)} {_pose(frame.placement)} size="{_num([radius])}"/>'
         )
         site_ends[frame.parentJoint].append(np.asarray(frame.placement.translation))
 
@@ -160,7 +171,7 @@ def mjcf_from_model(model: pin.Model, sites: Sequence[str] = (), name: str = "ro
         ]
         mine = visuals.geoms.get(j, []) if visuals is not None else []
         if not mine or j in visuals.capsule_joints:
-            lines += [f"{indent}  {g}" for g in _capsules(ends or site_ends[j])]
+            lines += [f"{indent}  {g}" for g in _capsules(ends or site_ends[j], radius)]
         lines += [f"{indent}  {g}" for g in mine]
         lines += [f"{indent}  {s}" for s in site_lines[j]]
         for c in children[j]:
