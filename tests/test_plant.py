@@ -314,3 +314,18 @@ def test_plant_mjcf_of_another_robot_is_refused_unless_meant(tmp_path, bridge, c
     write_franky_plant(menagerie)
     same = compare(fr3, load_plant_mjcf(fr3, menagerie))
     assert same.same_robot and same.kinematics_m < 1e-6 and same.mass_rel < 0.3
+
+
+def test_identity_counts_the_armature_once(tmp_path):
+    """fr3_paper has armature (0.195 / 0.074 kg m^2): its own MJCF (armature written in) is
+    the same robot to rounding. CRBA already holds the armature; adding it again made the
+    file look 19 % off."""
+    from tankctl.tools.sim.plant.external import load_plant_mjcf
+    from tankctl.tools.sim.plant.identity import compare
+
+    fr3 = load_spec("fr3_paper")
+    assert robot_for(fr3.robot).model.armature.max() > 0.1
+    own = tmp_path / "own.xml"
+    own.write_text(mjcf_from_model(robot_for(fr3.robot).model))
+    same = compare(fr3, load_plant_mjcf(fr3, own))
+    assert same.mass_rel < 1e-9 and same.gravity_rel < 1e-9 and same.kinematics_m < 1e-9

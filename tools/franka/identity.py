@@ -7,7 +7,7 @@
   `Robot.load_model()`: the mass matrix, and gravity when the robot provides it) against the
   spec's (Pinocchio, armature included); refused beyond the MJCF check's tolerances
   (tankctl.tools.sim.plant.identity: 50 % relative), naming the largest difference. Measured on franky-sim (q = (0, 0, 0, -pi/2, 0, pi/2, pi/4)):
-  panda_paper 3.6 %, fr3_paper 16 % (its armature, which the simulator's model leaves out),
+  panda_paper 3.6 %, fr3_paper 8.5 % (its armature, which the simulator's model leaves out),
   an xArm7 spec 302 %; franky-sim returns zero gravity, which is reported as not provided.
 """
 

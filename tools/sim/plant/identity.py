@@ -58,11 +58,12 @@ class Identity:
 
 def model_dynamics(model, data, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(M(q) with the model's armature, g(q)) of a Pinocchio model: the spec's side of every
-    identity check (this file's MJCF, tools/franka/identity's libfranka model)."""
+    identity check (this file's MJCF, tools/franka/identity's libfranka model). CRBA adds
+    model.armature to M's diagonal itself."""
     import pinocchio as pin
 
     M = pin.crba(model, data, q)
-    M = np.triu(M) + np.triu(M, 1).T + np.diag(np.asarray(model.armature, float))
+    M = np.triu(M) + np.triu(M, 1).T
     return M, pin.computeGeneralizedGravity(model, data, q)
 
 
