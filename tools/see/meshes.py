@@ -22,8 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
-# Binary STL (3D Systems' stereolithography format): 80-byte header, uint32 triangle count, then per triangle a normal, three vertices and a
-# 2-byte attribute, all little-endian.
+# Binary STL (3D Systems' stereolithography format): 80-byte header, uint32 triangle count,
+# then per triangle a normal, three vertices and a 2-byte attribute, all little-endian.
 _STL_TRIANGLE = np.dtype([("normal", "<f4", 3), ("vertices", "<f4", (3, 3)), ("attribute", "<u2")])
 _HEADER = b"tankctl: triangles of a mesh as loaded by Pinocchio".ljust(80, b" ")
 

@@ -10,9 +10,9 @@
   (kg), fullinertia (kg m^2, about the CoM, joint-frame axes, order ixx iyy izz ixy ixz iyz);
 * every requested frame as a `<site>` on the body of its parent joint at the frame's
   placement (frames on the universe joint go on `<worldbody>`);
-* visual-only capsules (radius `visual_radius`: 2 cm, thinner on a small arm) from each body origin to its children's
-  origins (or to its sites for leaf bodies): group 1, no collisions, mass 0, and
-  `inertiafromgeom="false"`, so they never change the dynamics;
+* visual-only capsules (radius `visual_radius`: 2 cm, thinner on a small arm) from each body
+  origin to its children's origins (or to its sites for leaf bodies): group 1, no
+  collisions, mass 0, and `inertiafromgeom="false"`, so they never change the dynamics;
 * optionally (`visuals=`, tankctl.tools.see.visuals) the robot's own meshes in place of the
   capsules, under the same visual-only defaults.
 
@@ -35,6 +35,7 @@ import pinocchio as pin
 from tankctl.errors import TankctlError
 from tankctl.robots import frame_id
 
+_AXES = {"X": (1.0, 0.0, 0.0), "Y": (0.0, 1.0, 0.0), "Z": (0.0, 0.0, 1.0)}
 VISUAL_RADIUS_M = 0.02
 VISUAL_RADIUS_PER_REACH = 0.02  # a smaller arm gets thinner capsules and markers: 2 % of its reach
 
@@ -46,7 +47,6 @@ def visual_radius(model: pin.Model) -> float:
     for j in range(1, model.njoints):
         reach[j] = reach[model.parents[j]] + float(np.linalg.norm(model.jointPlacements[j].translation))
     return min(VISUAL_RADIUS_M, max(VISUAL_RADIUS_PER_REACH * float(reach.max()), 1e-3))
-_AXES = {"X": (1.0, 0.0, 0.0), "Y": (0.0, 1.0, 0.0), "Z": (0.0, 0.0, 1.0)}
 
 
 def _num(values) -> str:

@@ -5,7 +5,8 @@ process pool, 1..W workers each, wall time and speed-up against one worker of th
 
 Each cluster is a `distributed.LocalCluster` of single-threaded worker processes (a control
 run holds the GIL; threads would not run in parallel) started and closed here; its start-up
-is printed apart from the sweep's wall time. The records of every run must equal those of
+is printed apart from the sweep's wall time (the pool spawns its workers at the first
+submit, so its start-up is inside its wall time and prints as 0). The records of every run must equal those of
 the first (the sweep is deterministic whatever the executor): a mismatch is an error.
 Speed-ups are ratios within one run, so they hold on a slower or busier machine, where
 the absolute seconds do not.
