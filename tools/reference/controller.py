@@ -270,6 +270,7 @@ class NumericController:
             at = self._dslot["settled"]
             diag[at:at + 3] = paid.settled, unsettled, kept
         return StepDetails(tau, next_state, diag, sample, law, tau_law)
+
     def _limit(self, q, dq, dt, M, Minv, tau, state, next_state, tank: bool, tuned_tank, dissipation: float,
                springs_V: float):
         """Barrier, torque and rate limits; the clipping's work paid by the sample's
