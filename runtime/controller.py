@@ -24,9 +24,10 @@ class CompiledController:
     WARN_SINGULAR = 6  # a warning: outputs valid (see the generated header)
 
     def __init__(self, library: Path, name: str, nq: int, nxd: int, nstate: int, ndiag: int,
-                 param_slots: dict[str, tuple[int, int]] | None = None):
+                 param_slots: dict[str, tuple[int, int]] | None = None, nxd_dot: int | None = None):
         self.library, self.name = Path(library), name
         self.nq, self.nxd, self.nstate, self.ndiag = nq, nxd, nstate, ndiag
+        self.nxd_dot = nq if nxd_dot is None else nxd_dot  # the tasks' dimensions sum to nq
         self.param_slots = dict(param_slots or {})  # name -> (offset, size)
         # K_ and D_ slots -> (m, "scalar" | "diagonal" | "matrix"): the forms `params` expands
         # like the spec does (from_spec fills it; without it, only the layout's own size).
@@ -37,6 +38,7 @@ class CompiledController:
             self._lib = ctypes.CDLL(str(self.library), mode=ctypes.RTLD_LOCAL)
             self._init = getattr(self._lib, f"{name}_init")
             self._step = getattr(self._lib, f"{name}_step")
+            self._track = getattr(self._lib, f"{name}_track")
             self._status = getattr(self._lib, f"{name}_status_string")
             self._task_values = getattr(self._lib, f"{name}_task_values")
             self._default_params = getattr(self._lib, f"{name}_default_params")
@@ -52,6 +54,8 @@ class CompiledController:
             fn.restype = ctypes.c_int
         self._step.argtypes = [vp, vp, vp, ctypes.c_double, vp, vp, vp, vp]
         self._step.restype = ctypes.c_int
+        self._track.argtypes = [vp, vp, vp, vp, ctypes.c_double, vp, vp, vp, vp]
+        self._track.restype = ctypes.c_int
         self._default_params.argtypes = [vp]
         self._default_params.restype = None
         self._check_params.argtypes = [vp]
@@ -66,13 +70,19 @@ class CompiledController:
         """The address of NAME_step, for C that calls the controller itself (a compiled loop)."""
         return ctypes.cast(self._step, ctypes.c_void_p).value
 
+    @property
+    def track_address(self) -> int:
+        """The address of NAME_track (NAME_step with set-point velocities)."""
+        return ctypes.cast(self._track, ctypes.c_void_p).value
+
     @classmethod
     def from_spec(cls, library: Path, spec) -> "CompiledController":
-        from tankctl.spec.model import diag_layout, layout_size, params_layout, state_layout, xd_layout
+        from tankctl.spec.model import (diag_layout, layout_size, params_layout, state_layout, xd_dot_layout,
+                                        xd_layout)
 
         slots = {s.name: (s.offset, s.size) for s in params_layout(spec)}
         ctrl = cls(library, spec.name, spec.n, *(layout_size(f(spec)) for f in (xd_layout, state_layout, diag_layout)),
-                   param_slots=slots)
+                   param_slots=slots, nxd_dot=layout_size(xd_dot_layout(spec)))
         # The forms the spec itself accepts for gains (a scalar, per-axis values, a matrix).
         for t in spec.tasks:
             m = t.dim
@@ -201,29 +211,35 @@ class CompiledController:
         return self._q_to_vector(self._task_values, q, self.nxd, "q")
 
     def step_raw(self, q, dq, xd, dt: float, state: np.ndarray, tau: np.ndarray, diag: np.ndarray | None,
-                 params: np.ndarray | None = None) -> int:
+                 params: np.ndarray | None = None, xd_dot: np.ndarray | None = None) -> int:
         """The C call itself: state updated in place, tau and diag written; returns the status.
 
         Arrays must be C-contiguous float64 of the right sizes (not checked: this is the
-        fast path; `step` checks). params None: the spec's values."""
-        return self._step(q.ctypes.data, dq.ctypes.data, xd.ctypes.data, dt,
-                          None if params is None else params.ctypes.data, state.ctypes.data,
-                          tau.ctypes.data, None if diag is None else diag.ctypes.data)
+        fast path; `step` checks). params None: the spec's values; xd_dot None: NAME_step
+        (set-points at rest), else NAME_track."""
+        p, d = None if params is None else params.ctypes.data, None if diag is None else diag.ctypes.data
+        if xd_dot is None:
+            return self._step(q.ctypes.data, dq.ctypes.data, xd.ctypes.data, dt, p, state.ctypes.data,
+                              tau.ctypes.data, d)
+        return self._track(q.ctypes.data, dq.ctypes.data, xd.ctypes.data, xd_dot.ctypes.data, dt, p,
+                           state.ctypes.data, tau.ctypes.data, d)
 
     def buffers(self, state: np.ndarray | None = None) -> "StepBuffers":
         """Preallocated arrays bound to this controller: the fastest loop from Python."""
         return StepBuffers(self, state)
 
-    def step(self, q, dq, xd, dt: float, state, params=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def step(self, q, dq, xd, dt: float, state, params=None, xd_dot=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(tau, next_state, diag); the given state is not modified. Raises on an error status;
         the warning WARN_SINGULAR is left in `last_status` (diag has conditioning and sigma).
-        params: a vector (see `params`) or None (the spec's values)."""
+        params: a vector (see `params`) or None (the spec's values); xd_dot: the set-points'
+        velocities (xd_dot layout) or None (at rest)."""
         q, dq = self._vec(q, self.nq, "q"), self._vec(dq, self.nq, "dq")
         xd = self._vec(xd, self.nxd, "xd")
         p = None if params is None else self._vec(params, self.nparams, "params")
+        v = None if xd_dot is None else self._vec(xd_dot, self.nxd_dot, "xd_dot")
         nxt = self._vec(state, self.nstate, "state").copy()
         tau, diag = np.zeros(self.nq), np.zeros(self.ndiag)
-        status = self.step_raw(q, dq, xd, dt, nxt, tau, diag, p)
+        status = self.step_raw(q, dq, xd, dt, nxt, tau, diag, p, v)
         self.last_status = status
         if status and status != self.WARN_SINGULAR:
             err = ControllerStatusError(status, self.status_string(status))
@@ -243,13 +259,19 @@ class StepBuffers:
         self.ctrl = ctrl
         self.q, self.dq = np.zeros(ctrl.nq), np.zeros(ctrl.nq)
         self.xd = np.zeros(ctrl.nxd)
+        self.xd_dot = np.zeros(ctrl.nxd_dot)  # read by `track`
         self.state = np.zeros(ctrl.nstate) if state is None else np.array(state, dtype=np.float64)
         self.tau, self.diag = np.zeros(ctrl.nq), np.zeros(ctrl.ndiag)
         self.params = ctrl.default_params()  # edit in place to tune (NAME_check_params runs each step)
         self._args = [a.ctypes.data for a in (self.q, self.dq, self.xd, self.params)]
         self._out = [a.ctypes.data for a in (self.state, self.tau, self.diag)]
-        self._fn = ctrl._step
+        self._fn, self._track, self._v = ctrl._step, ctrl._track, self.xd_dot.ctypes.data
 
     def step(self, dt: float) -> int:
         a, o = self._args, self._out
         return self._fn(a[0], a[1], a[2], dt, a[3], o[0], o[1], o[2])
+
+    def track(self, dt: float) -> int:
+        """NAME_track with `xd_dot` as written in place."""
+        a, o = self._args, self._out
+        return self._track(a[0], a[1], a[2], self._v, dt, a[3], o[0], o[1], o[2])

@@ -2,7 +2,8 @@
 
 For each spec and method: 200 seeded random (q, dq, xd, state, dt), including tanks in
 the valve's smoothing band and at E_min, large errors that saturate the springs, and
-steps long enough for the discrete-time guard to act. Tolerance: 1e-9 relative to the
+steps long enough for the discrete-time guard to act, every other sample with random
+set-point velocities (NAME_track). Tolerance: 1e-9 relative to the
 largest entry of each output vector (measured: ~1e-13).
 """
 
@@ -58,10 +59,12 @@ def test_generated_equals_numeric(spec_key, method, bridge):
     gen, num = compiled_controller(spec), NumericController(spec)
     rng = np.random.default_rng([list(SPECS).index(spec_key), ["classical", "previous", "proposed"].index(method)])
     worst = {"tau": 0.0, "state": 0.0, "diag": 0.0}
-    for _ in range(N_SAMPLES):
+    for k in range(N_SAMPLES):
         q, dq, xd, dt, state = random_inputs(spec, gen, num, rng)
-        tau_g, st_g, d_g = gen.step(q, dq, xd, dt, state)
-        tau_n, st_n, d_n = num.step(q, dq, xd, dt, state)
+        # every other sample with moving set-points (xd_dot: NAME_track), up to ~1 m/s
+        xd_dot = rng.normal(0.0, 0.3, gen.nxd_dot) if k % 2 else None
+        tau_g, st_g, d_g = gen.step(q, dq, xd, dt, state, xd_dot=xd_dot)
+        tau_n, st_n, d_n = num.step(q, dq, xd, dt, state, xd_dot=xd_dot)
         worst["tau"] = max(worst["tau"], _rel(tau_g, tau_n))
         worst["state"] = max(worst["state"], _rel(st_g, st_n))
         worst["diag"] = max(worst["diag"], _rel(d_g, d_n))

@@ -17,15 +17,15 @@ import casadi as ca
 
 from .. import __version__
 from ..paper import CITATION_SHORT
-from ..spec.model import (PARAM_RULES, Slot, Spec, c_macro, diag_layout, layout_size, params_layout, pays_stiffness,
-                          state_layout, xd_layout)
+from ..spec.model import (PARAM_RULES, Slot, Spec, c_macro, diag_layout, layout_size, params_layout, pays_setpoints,
+                          pays_stiffness, state_layout, xd_dot_layout, xd_layout)
 from ..symbolic.laws import LawFunctions, fits_command
 from .header_doc import comment_safe, joint_lines, task_lines
 
 STATUS = (
     ("OK", "ok"),
     ("ERR_NULL", "a required pointer argument is NULL"),
-    ("ERR_NONFINITE_INPUT", "q, dq, xd or state contains NaN or Inf"),
+    ("ERR_NONFINITE_INPUT", "q, dq, xd, xd_dot or state contains NaN or Inf"),
     ("ERR_BAD_DT", "dt is not a finite number > 0"),
     ("ERR_BAD_STATE", "the tank energy state[0] is below E_min (or negative)"),
     ("ERR_NONFINITE_OUTPUT", "the control law produced NaN or Inf"),
@@ -74,6 +74,10 @@ def _header(spec: Spec, n_q: int) -> str:
     P = spec.name.upper()
     p = spec.name
     xd, st, dg, pr = xd_layout(spec), state_layout(spec), diag_layout(spec), params_layout(spec)
+    xdd = xd_dot_layout(spec)
+    budget_note = ("\n * Energy-budget mode (tank.pays_setpoints): the tank pays every move of the set-point and\n"
+                   " * its velocity's damping work; a move it cannot pay waits (diag setpoint_advance < 1)."
+                   if pays_setpoints(spec) else "")
     status = "\n".join(f"#define {P}_{code} {k}  /* {doc.replace('NAME', p)} */" for k, (code, doc) in enumerate(STATUS))
     fit_note = (f"\n * With limits: a call whose clipped command does not fit what the tank and the springs\n"
                 f" * hold also runs the fitted step (one more kernel); -D{P}_NO_FAST_PATH runs that one every call."
@@ -108,6 +112,7 @@ extern "C" {{
 
 #define {P}_NQ {n_q}         /* joints (q, dq, tau) */
 #define {P}_NXD {layout_size(xd)}        /* desired-value vector xd */
+#define {P}_NXDDOT {layout_size(xdd)}     /* set-point velocity vector xd_dot */
 #define {P}_NSTATE {layout_size(st)}     /* controller state */
 #define {P}_NDIAG {layout_size(dg)}      /* diagnostics */
 #define {P}_NPARAMS {layout_size(pr)}    /* runtime parameters */
@@ -122,6 +127,8 @@ extern "C" {{
 {_layout_doc(P, "PARAM", pr)}
 
 {_layout_doc(P, "XD", xd)}
+
+{_layout_doc(P, "XDDOT", xdd)}
 
 {_layout_doc(P, "STATE", st)}
 
@@ -158,9 +165,19 @@ const char *{p}_params_error(int code);
  * the hierarchy is ceded smoothly towards the passive, bounded g + sum J_i^T F_i and the
  * step returns {P}_WARN_SINGULAR with valid outputs.
  * (Gravity compensation alone is passive: it injects no energy, so the robot coasts
- * and any damping in the stack or the environment brings it to rest.) */
+ * and any damping in the stack or the environment brings it to rest.)
+ * Regulation: the set-points do not move, {p}_track with xd_dot = NULL. */
 int {p}_step(const double *q, const double *dq, const double *xd, double dt,
              const double *params, double *state, double *tau, double *diag);
+
+/* One control step towards moving set-points: as {p}_step, with the set-points' velocities
+ * xd_dot[{P}_NXDDOT] (layout {P}_XDDOT_*; NULL: all zero, which is {p}_step bit for bit).
+ * The dampers act on x_dot - xd_dot, so the robot follows the motion instead of braking
+ * it. The moving set-points put energy in (diag command_power [W]): outside the
+ * energy-budget mode that is the command, as a set-point step is (control-step.md,
+ * "Moving set-points").{budget_note} */
+int {p}_track(const double *q, const double *dq, const double *xd, const double *xd_dot, double dt,
+              const double *params, double *state, double *tau, double *diag);
 
 /* The current task values at q, in the xd layout (orientation: R(q) row-major):
  * set xd to this at start-up to hold the current pose. Returns {P}_OK,
@@ -205,10 +222,17 @@ def _c_check(spec: Spec) -> str:
 
 def _steady_test(spec: Spec) -> str:
     """C lines of NAME_steady: return 0 if a task's shaping is on or a spring in use differs
-    from the requested one (exact comparison: the fast path must be bit for bit the general)."""
+    from the requested one (exact comparison: the fast path must be bit for bit the general);
+    energy-budget mode: also if a set-point moves (xd_dot != 0, or the set-point in use is not xd)."""
     pr = {s.name: s for s in params_layout(spec)}
     st = {s.name: s for s in state_layout(spec)}
     lines = []
+    if pays_setpoints(spec):
+        first = st[f"setpoint_{spec.tasks[0].name}"].offset
+        lines.append(f"  for (i = 0; i < {layout_size(xd_dot_layout(spec))}; ++i) if (xd_dot[i] != 0.0) return 0;  "
+                     f"/* a moving set-point */")
+        lines.append(f"  for (i = 0; i < {layout_size(xd_layout(spec))}; ++i) if (state[{first} + i] != xd[i]) return 0;  "
+                     f"/* the set-point in use lags xd */")
     for t in spec.tasks:
         r, c = pr[f"rate_limit_{t.name}"].offset, pr[f"time_constant_{t.name}"].offset
         lines.append(f"  if (params[{r}] > 0.0 || params[{c}] > 0.0) return 0;  /* shaping {t.name} */")
@@ -218,7 +242,7 @@ def _steady_test(spec: Spec) -> str:
         req = pr[u.name.replace("_used_", "_", 1)].offset
         lines.append(f"  for (i = 0; i < {u.size}; ++i) if (state[{u.offset} + i] != params[{req} + i]) return 0;  "
                      f"/* {u.name} */")
-    return "\n".join((["  int i;"] if used else []) + lines)
+    return "\n".join((["  int i;"] if used or pays_setpoints(spec) else []) + lines)
 
 
 def _wrapper(spec: Spec, law: LawFunctions, n_q: int) -> str:
@@ -237,7 +261,7 @@ def _wrapper(spec: Spec, law: LawFunctions, n_q: int) -> str:
     w = lambda f: max(1, *(g.sz_w() for g in (steps if f is step else [f])))  # noqa: E731
     refit_decl = "" if law.step_fit is None else "\n  double refit = 0.0;"
     if law.step_fit is None:
-        run = (f"  if ({p}_steady(params, state)) {p}_kernel_step_steady(arg, res, iw, w, 0);\n"
+        run = (f"  if ({p}_steady(xd, xd_dot, params, state)) {p}_kernel_step_steady(arg, res, iw, w, 0);\n"
                f"  else {p}_kernel_step(arg, res, iw, w, 0);")
     else:  # the projection of the command only where the clipped command does not fit
         run = (f"#ifdef {P}_NO_FAST_PATH\n"
@@ -245,7 +269,7 @@ def _wrapper(spec: Spec, law: LawFunctions, n_q: int) -> str:
                f"  (void)refit;\n"
                f"#else\n"
                f"  res[3] = &refit;\n"
-               f"  if ({p}_steady(params, state)) {p}_kernel_step_steady(arg, res, iw, w, 0);\n"
+               f"  if ({p}_steady(xd, xd_dot, params, state)) {p}_kernel_step_steady(arg, res, iw, w, 0);\n"
                f"  else {p}_kernel_step(arg, res, iw, w, 0);\n"
                f"  if (refit != 0.0) {p}_kernel_step_fit(arg, res, iw, w, 0);\n"
                f"#endif")
@@ -325,19 +349,21 @@ const char *{p}_params_error(int code) {{
 /* 1 when this call's shaping is off and the springs in use are the requested ones: then
  * {p}_kernel_step_steady, which leaves that code out, gives the general kernel's result
  * bit for bit (control-step.md, "Fast path"). */
-static int {p}_steady(const double *params, const double *state) {{
+static int {p}_steady(const double *xd, const double *xd_dot, const double *params, const double *state) {{
 #ifdef {P}_NO_FAST_PATH
+  (void)xd; (void)xd_dot; (void)params; (void)state;
   return 0;
 #else
 {steady}
+  (void)xd; (void)xd_dot;
   return 1;
 #endif
 }}
 
-static int {p}_check_inputs(const double *q, const double *dq, const double *xd, double dt,
-                            const double *params, const double *state) {{
+static int {p}_check_inputs(const double *q, const double *dq, const double *xd, const double *xd_dot,
+                            double dt, const double *params, const double *state) {{
   if (!{p}_all_finite(q, {P}_NQ) || !{p}_all_finite(dq, {P}_NQ) ||
-      !{p}_all_finite(xd, {P}_NXD) || !{p}_all_finite(state, {P}_NSTATE))
+      !{p}_all_finite(xd, {P}_NXD) || !{p}_all_finite(xd_dot, {P}_NXDDOT) || !{p}_all_finite(state, {P}_NSTATE))
     return {P}_ERR_NONFINITE_INPUT;
   if (!(dt > 0.0) || !isfinite(dt)) return {P}_ERR_BAD_DT;
 {state_check}  return {P}_OK;
@@ -369,9 +395,16 @@ int {p}_task_values(const double *q, double *xd) {{
   return {P}_OK;
 }}
 
+static const double {p}_still[{P}_NXDDOT] = {{0}};  /* xd_dot = NULL: set-points at rest */
+
 int {p}_step(const double *q, const double *dq, const double *xd, double dt,
              const double *params, double *state, double *tau, double *diag) {{
-  const casadi_real *arg[6];
+  return {p}_track(q, dq, xd, 0, dt, params, state, tau, diag);
+}}
+
+int {p}_track(const double *q, const double *dq, const double *xd, const double *xd_dot, double dt,
+              const double *params, double *state, double *tau, double *diag) {{
+  const casadi_real *arg[7];
   casadi_real *res[{3 if law.step_fit is None else 4}];
   casadi_int iw[{iw(step)}];
   casadi_real w[{w(step)}];
@@ -389,12 +422,13 @@ int {p}_step(const double *q, const double *dq, const double *xd, double dt,
     status = {P}_ERR_BAD_PARAMS;
     goto fail;
   }}
-  status = {p}_check_inputs(q, dq, xd, dt, params, state);
+  if (xd_dot == 0) xd_dot = {p}_still;
+  status = {p}_check_inputs(q, dq, xd, xd_dot, dt, params, state);
   if (status != {P}_OK) {{
     {p}_fallback(q, tau);
     goto fail;
   }}
-  arg[0] = q; arg[1] = dq; arg[2] = xd; arg[3] = &dt; arg[4] = params; arg[5] = state;
+  arg[0] = q; arg[1] = dq; arg[2] = xd; arg[3] = &dt; arg[4] = params; arg[5] = state; arg[6] = xd_dot;
   res[0] = tau_new; res[1] = state_new; res[2] = diag_new;
 {run}
   if (!{p}_all_finite(tau_new, {P}_NQ) || !{p}_all_finite(state_new, {P}_NSTATE) ||

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import re
+from collections.abc import Callable
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -28,6 +29,7 @@ from .model import (
 )
 from .limits import parse_limits
 from .schema import NAME_MAX_LEN, SCHEMA
+from .trajectory import parse_trajectories
 from .yaml_io import read_yaml_file
 
 DEFAULT_SPEC = "panda_paper"
@@ -275,7 +277,13 @@ def _parse_tank(raw: dict | None, method: str) -> Tank | None:
     settle = raw.get("settle", False)
     if not isinstance(settle, bool):
         raise SpecError("tank.settle", settle, "true or false")
-    return Tank(E0, E_min, E_max, delta, settle)
+    pays = raw.get("pays_setpoints", False)
+    if not isinstance(pays, bool):
+        raise SpecError("tank.pays_setpoints", pays, "true or false")
+    if pays and method != "proposed":
+        raise SpecError("tank.pays_setpoints", pays, f"false for method {method!r} (the energy-budget mode is "
+                        "built for the proposed law only)")
+    return Tank(E0, E_min, E_max, delta, settle, pays)
 
 
 def task_jacobians_numeric(robot: Robot, tasks: tuple[Task, ...], q: np.ndarray) -> list[np.ndarray]:
@@ -293,6 +301,25 @@ def task_jacobians_numeric(robot: Robot, tasks: tuple[Task, ...], q: np.ndarray)
             J6 = pin.getFrameJacobian(model, data, robot.frame_id(t.frame), pin.LOCAL_WORLD_ALIGNED)
             J = t.axes @ J6[:3] if t.type == "position" else J6[3:]
         out.append(J)
+    return out
+
+
+def task_values_numeric(robot: Robot, tasks: tuple[Task, ...], q: np.ndarray) -> list[np.ndarray]:
+    """Flat xd-layout entries of every task's value at q (orientation: R row-major), Pinocchio's numeric FK."""
+    model = robot.model
+    data = model.createData()
+    q = np.asarray(q, dtype=float)
+    pin.framesForwardKinematics(model, data, q)
+    out = []
+    for t in tasks:
+        if t.type == "joint":
+            out.append(np.array([q[robot.joint_index_v(t.joint)]]))
+            continue
+        oMf = data.oMf[robot.frame_id(t.frame)]
+        if t.type == "position":
+            out.append(t.axes @ np.asarray(oMf.translation))
+        else:
+            out.append(np.asarray(oMf.rotation).reshape(-1).copy())
     return out
 
 
@@ -325,7 +352,9 @@ def _rotation(value: np.ndarray, field: str) -> None:
                         f"within {ROTATION_TOL:g})")
 
 
-def _parse_scenario(raw: dict | None, tasks: tuple[Task, ...], n: int, sample_time: float) -> Scenario:
+def _parse_scenario(raw: dict | None, tasks: tuple[Task, ...], n: int, sample_time: float,
+                    task_values: Callable[[], list[np.ndarray]]) -> Scenario:
+    """`task_values()`: every task's value at q0 (the default initial set-points), computed only if needed."""
     raw = raw or {}
     index = {t.name: k for k, t in enumerate(tasks)}
     dq0 = np.asarray(raw.get("dq0", [0.0] * n), dtype=float)
@@ -366,8 +395,14 @@ def _parse_scenario(raw: dict | None, tasks: tuple[Task, ...], n: int, sample_ti
         if not 0 <= float(st["t"]) < duration:
             raise SpecError(f"{f}.t", st["t"], f"a time in [0, scenario.duration = {duration}) [s]")
         steps.append(SetpointStep(float(st["t"]), k, arr if "offset" in st else None, arr if "value" in st else None))
+
+    def setpoints_at_0() -> list[np.ndarray]:
+        return [initial.get(k, v) for k, v in enumerate(task_values())]
+
+    # before the sort: messages name steps by their place in the file
+    trajectories = parse_trajectories(raw.get("trajectories"), tasks, steps, duration, sample_time, setpoints_at_0)
     steps.sort(key=lambda s: s.t_s)
-    return Scenario(dq0, duration, tuple(steps), initial)
+    return Scenario(dq0, duration, tuple(steps), initial, trajectories=trajectories)
 
 
 _robot_cache: dict[str, Robot] = {}
@@ -468,7 +503,8 @@ def parse_spec(raw: Any, source: str = "<spec>") -> Spec:
         raise SpecError("q0", raw["q0"], f"{robot.nv} joint values for joints {robot.joint_names}")
     _check_limits(robot, q0)
     _check_hierarchy(robot, tasks, q0)
-    scenario = _parse_scenario(raw.get("scenario"), tasks, robot.nv, sample_time)
+    scenario = _parse_scenario(raw.get("scenario"), tasks, robot.nv, sample_time,
+                               lambda: task_values_numeric(robot, tasks, q0))
     eps = float(raw.get("singular_threshold", DEFAULT_SINGULAR_THRESHOLD))
     if not (0.0 < eps < 0.5):
         raise SpecError("singular_threshold", raw.get("singular_threshold"), "a number in (0, 0.5)")

@@ -76,6 +76,7 @@ class Tank:
     E_max: float  # overflow level [J] (the paper's bar E_t)
     delta_alpha: float  # width of the valve's smoothing layer (15) [J], >= 0
     settle: bool = False  # settle each sample's exact work through the tank (control-step.md)
+    pays_setpoints: bool = False  # energy-budget mode: the tank pays every set-point move (control-step.md)
 
 
 @dataclass(frozen=True, eq=False)
@@ -114,6 +115,7 @@ class Scenario:
     duration_s: float
     steps: tuple[SetpointStep, ...]
     initial: dict[int, np.ndarray] = field(default_factory=dict)  # task -> set-point at t=0
+    trajectories: tuple = ()  # moving set-points (gen/spec/trajectory.py), each on one task
 
 
 @dataclass(frozen=True, eq=False)
@@ -202,6 +204,25 @@ def xd_layout(spec: Spec) -> tuple[Slot, ...]:
             what = "position of prismatic" if t.prismatic else "angle of"
             slots.append((f"{t.name}", 1, _task_unit(t), f"{what} joint {t.joint}"))
     return _pack(slots)
+
+
+@functools.lru_cache(maxsize=512)  # pure in the (immutable) spec; called in every step of the reference
+def xd_dot_layout(spec: Spec) -> tuple[Slot, ...]:
+    """Set-point velocities: per task, the rate of its set-point in the coordinates of J_i dq."""
+    slots = []
+    for t in spec.tasks:
+        if t.type == "orientation":
+            slots.append((f"{t.name}", 3, "rad/s", f"angular velocity of R_d of {t.frame}, world frame"))
+        elif t.type == "position":
+            slots.append((f"{t.name}", t.dim, "m/s", f"velocity of the set-point of {t.frame} along the task axes"))
+        else:
+            slots.append((f"{t.name}", 1, "m/s" if t.prismatic else "rad/s", f"rate of the set-point of joint {t.joint}"))
+    return _pack(slots)
+
+
+def pays_setpoints(spec: Spec) -> bool:
+    """Energy-budget mode: the tank pays the set-point's moves and its velocity's damping work."""
+    return spec.method == "proposed" and spec.tank is not None and spec.tank.pays_setpoints
 
 
 @functools.lru_cache(maxsize=512)  # pure in the (immutable) spec; called in every step of the reference
@@ -306,6 +327,14 @@ def diag_layout(spec: Spec) -> tuple[Slot, ...]:
                   "fraction of the requested stiffness change made this step (1: all of it, or none requested)"))
     for t in spec.tasks:
         slots.append((f"setpoint_{t.name}", t.xd_size, "as xd", f"shaped set-point of task {t.name} used this step"))
+    slots.append(("command_power", 1, "W", "sum_i xd_dot_i^T F_i: the power the moving set-points put in "
+                  "(the command port; energy-budget mode: drawn from the tank)"))
+    if pays_setpoints(spec):
+        slots.append(("setpoint_advance", 1, "1", "fraction of the set-point's requested move the tank paid this step "
+                      "(1: all of it; < 1: the set-point lags)"))
+        for t in spec.tasks:
+            slots.append((f"setpoint_lag_{t.name}", 1, "m or rad",
+                          f"distance from xd to the set-point in use of task {t.name} (orientation: the angle)"))
     if settles(spec):
         slots += SETTLE_DIAG
     if spec.limits is not None:

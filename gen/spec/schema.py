@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from .trajectory import TRAJECTORY_SCHEMA
+
 _number = {"type": "number"}
 _vec3 = {"type": "array", "items": _number, "minItems": 3, "maxItems": 3}
 _gain = {
@@ -201,6 +203,9 @@ SCHEMA: dict = {
                 "delta_alpha": {**_number, "description": "valve smoothing width (15) [J], >= 0"},
                 "settle": {"type": "boolean", "description": "settle each sample's exact work through the tank "
                            "(tools/docs/control-step.md, 'Settled samples'; default false)"},
+                "pays_setpoints": {"type": "boolean", "description": "energy-budget mode: every set-point move and "
+                                   "the set-point velocity's damping work are paid by the tank, and a move the tank "
+                                   "cannot pay waits (tools/docs/control-step.md, 'Moving set-points'; default false)"},
             },
         },
         "tasks": {
@@ -284,6 +289,7 @@ SCHEMA: dict = {
                         },
                     },
                 },
+                "trajectories": TRAJECTORY_SCHEMA,
             },
         },
     },

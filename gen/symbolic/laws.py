@@ -14,8 +14,8 @@ import casadi as ca
 
 from ..bridge.primitives import Primitives, robot_primitives
 from ..robots import Robot
-from ..spec.model import (Spec, Task, diag_layout, layout_size, params_layout, pays_stiffness, settles,
-                          state_layout, xd_layout)
+from ..spec.model import (Spec, Task, diag_layout, layout_size, params_layout, pays_setpoints, pays_stiffness,
+                          settles, state_layout, xd_dot_layout, xd_layout)
 from . import limits as lm
 from . import settle as st
 from . import tuning as tn
@@ -27,7 +27,7 @@ from .tasks import desired_slice, elastic, task_kinematics
 
 @dataclass
 class LawFunctions:
-    step: ca.Function  # (q, dq, xd, dt, params, state) -> (tau, state_next, diag)
+    step: ca.Function  # (q, dq, xd, dt, params, state, xd_dot) -> (tau, state_next, diag)
     step_steady: ca.Function  # the same where shaping is off and the springs in use are requested (see _step)
     init: ca.Function  # (q0) -> state0
     gravity: ca.Function  # (q) -> g, the fallback torque
@@ -60,7 +60,10 @@ def _qf(D: ca.SX, a: ca.SX) -> ca.SX:
 
 
 def _step(spec: Spec, robot: Robot, prim: Primitives, name: str, steady: bool, fit: bool = True) -> ca.Function:
-    """The step (q, dq, xd, dt, params, state) -> (tau, state_next, diag).
+    """The step (q, dq, xd, dt, params, state, xd_dot) -> (tau, state_next, diag).
+
+    xd_dot: the set-points' velocities (xd_dot_layout); the dampers act on x_dot - xd_dot
+    (control-step.md, "Moving set-points").
 
     fit=False (only where `fits_command(spec)`): the command is the clipped torque even where
     its work exceeds what the tank and springs hold, and a fourth output `refit` is 1 there:
@@ -72,12 +75,16 @@ def _step(spec: Spec, robot: Robot, prim: Primitives, name: str, steady: bool, f
     ones (the C wrapper checks both): the set-point is xd and the stiffness change is the
     identity, so the shaping and stiffness-change code is left out. Bit for bit the general
     step's result there: blend u + 1 (r - u) = r and paid V(r) - V(u) = 0 exactly when r = u.
+    In the energy-budget mode the wrapper also requires xd_dot = 0 and the set-point in use
+    equal to xd: the advance costs 0 and moves it by 1 (xd - xs) = 0.
     """
     n = robot.nv
     tasks = spec.tasks
     nxd, ns, nd = (layout_size(f(spec)) for f in (xd_layout, state_layout, diag_layout))
     q, dq = ca.SX.sym("q", n), ca.SX.sym("dq", n)
     xd, dt, state = ca.SX.sym("xd", nxd), ca.SX.sym("dt"), ca.SX.sym("state", ns)
+    xd_dot = ca.SX.sym("xd_dot", layout_size(xd_dot_layout(spec)))
+    v_req = [xd_dot[s.offset : s.offset + s.size] for s in xd_dot_layout(spec)]
     p_sym = ca.SX.sym("params", layout_size(params_layout(spec)))
     par = tn.Params(spec, p_sym)
     slot = {s.name: s for s in state_layout(spec)}
@@ -96,6 +103,9 @@ def _step(spec: Spec, robot: Robot, prim: Primitives, name: str, steady: bool, f
     yd = [desired_slice(t, xs, o) for t, o in zip(tasks, offs)]
     requested = [par.spring(t) for t in tasks]
     E_min = par.get("E_min")
+    budget = pays_setpoints(spec)
+    # The damping in use: D_i, limited where the sampled damper would not be stable at dt.
+    Ds, dscales = limited_damping([par.damping(t) for t in tasks], H.mobility, dt, par["damping_limit"])
 
     paying = pays_stiffness(spec)
     used = tn.used_springs(spec, state) if paying else requested
@@ -106,6 +116,15 @@ def _step(spec: Spec, robot: Robot, prim: Primitives, name: str, steady: bool, f
     # the law's own slots (settled E first); tuning, settle and limit slots follow them
     state_in = settler.law_state(paid.E) if settler else state
     E = state_in[0]
+    advance, v_used = ca.SX(1.0), v_req
+    if budget and not steady:  # the set-points move as far as the tank pays (the fast path: no move)
+        anchors = [tn.state_part(spec, state, f"setpoint_{t.name}") for t in tasks]
+        targets = [xs[o : o + t.xd_size] for t, o in zip(tasks, offs)]
+        adv = tn.paid_advance(tasks, [k.x for k in kin], anchors, targets, used, Ds, xdot, v_req, dt, E, E_min)
+        xs, advance, E = ca.vertcat(*adv.setpoints), adv.fraction, adv.E
+        v_used = [advance * v for v in v_req]
+        yd = [desired_slice(t, xs, o) for t, o in zip(tasks, offs)]
+        state_in = ca.vertcat(E, state_in[1:])
     blend = ca.SX(1.0)
     if paying and steady:  # the springs in use are the requested ones: nothing to pay
         springs = requested
@@ -139,9 +158,8 @@ def _step(spec: Spec, robot: Robot, prim: Primitives, name: str, steady: bool, f
     if soft_u is not None:  # V(lambda spring) = lambda V, F likewise: scale rather than re-evaluate
         FKs = [f * lam for f, lam in zip(FKs, soft_u.factors)]
         Vs = [v * lam for v, lam in zip(Vs, soft_u.factors)]
-    # The damping in use: D_i, limited where the sampled damper would not be stable at dt.
-    Ds, dscales = limited_damping([par.damping(t) for t in tasks], H.mobility, dt, par["damping_limit"])
-    Fs = [FKs[i] - Ds[i] @ xdot[i] for i in range(len(tasks))]
+    rel = [xdot[i] - v_used[i] for i in range(len(tasks))]  # the dampers' rates, relative to the set-points
+    Fs = [FKs[i] - Ds[i] @ rel[i] for i in range(len(tasks))]
     # Near a singular hierarchy (rho < 2 eps) the hierarchy is ceded smoothly: sigma -> 0
     # leaves the passive, bounded g + sum J_i^T F_i. Every branch that may be NaN at a
     # singularity sits behind an if_else (a C ternary), never behind a product.
@@ -150,8 +168,8 @@ def _step(spec: Spec, robot: Robot, prim: Primitives, name: str, steady: bool, f
     direct = sum((Js[i].T @ Fs[i] for i in range(len(tasks))), ca.SX.zeros(n))  # sum J_i^T F_i
 
     if spec.method == "previous":
-        tau_prev, Vs, state_prev, alpha, gamma, power, kept, hats = _previous(
-            spec, par, kin, xdot, H, yd, state_in, dt, Fs[0], Vs[0], Ds, springs, M, C, dq)
+        tau_prev, Vs, state_prev, alpha, gamma, power, kept, hats, port = _previous(
+            spec, par, kin, xdot, H, yd, state_in, dt, Fs[0], Vs[0], Ds, springs, M, C, dq, v_used)
         tau = ca.if_else(hier_ok, g + H.tau_mu + tau_prev, g + direct)
         state_next = ca.if_else(hier_ok, state_prev, state_in[:law_n])
         ready = ca.if_else(hier_ok, 1.0, 0.0)
@@ -159,13 +177,17 @@ def _step(spec: Spec, robot: Robot, prim: Primitives, name: str, steady: bool, f
         # nothing is booked for it.
         kept = ca.if_else(hier_ok, kept, 0.0)
         alpha, gamma, power = (ca.if_else(hier_ok, a, b) for a, b in ((alpha, 0.0), (gamma, 1.0), (power, 0.0)))
+        port = ca.if_else(hier_ok, port, sum((ca.dot(v, f) for v, f in zip(v_used, Fs)), ca.SX(0.0)))
     elif spec.method == "classical":
         kept = ca.SX(0.0)  # no tank: nothing is booked
+        port = sum((ca.dot(v, f) for v, f in zip(v_used, Fs)), ca.SX(0.0))
         tau = ca.if_else(hier_ok, g + sigma * (H.tau_mu + H.projected(Fs)) + (1 - sigma) * direct, g + direct)
     else:
         betas = [par[f"beta_{t.name}"] for t in tasks]
         alpha0 = sigma * _valve(E, E_min, par["delta_alpha"])
-        P_D = sum((betas[i] * _qf(Ds[i], xdot[i]) for i in range(len(tasks))), ca.SX(0.0))
+        P_D = sum((betas[i] * _qf(Ds[i], rel[i]) for i in range(len(tasks))), ca.SX(0.0))
+        if budget:  # the tank pays the set-point velocity's damping work: sum_i v_i^T (-D_i rel_i)
+            P_D = P_D + sum((ca.dot(v, D @ r) for v, D, r in zip(v_used, Ds, rel)), ca.SX(0.0))
         P_w = sum((ca.dot(xdot[i] - H.kappa[i], Fs[i]) for i in range(1, len(tasks))), ca.SX(0.0))
         # Discrete-time guard: limit the valve so this step cannot overdraw the tank.
         overdraw = ca.logic_and(P_w < 0, E + dt * (P_D + alpha0 * P_w) < E_min)
@@ -175,8 +197,9 @@ def _step(spec: Spec, robot: Robot, prim: Primitives, name: str, steady: bool, f
         power_raw = ca.if_else(hier_ok, P_D + alpha * P_w, P_D)
         gamma = ca.if_else(ca.logic_and(E >= par["E_max"], power_raw > 0), 0.0, 1.0)
         power = gamma * power_raw
-        kept = sum(((1 - betas[i]) * _qf(Ds[i], xdot[i]) for i in range(len(tasks))), (1 - gamma) * power_raw)
+        kept = sum(((1 - betas[i]) * _qf(Ds[i], rel[i]) for i in range(len(tasks))), (1 - gamma) * power_raw)
         ready, hat_change = ca.SX(1.0), ca.SX(0.0)
+        port = sum((ca.dot(v, f) for v, f in zip(v_used, Fs)), ca.SX(0.0))
         E_next = E + dt * power
         state_next = ca.vertcat(ca.if_else(E >= E_min, ca.fmax(E_next, E_min), E_next))
         # sum_i J_i^T F_i + alpha (N_i - I) J_i^T F_i
@@ -201,7 +224,10 @@ def _step(spec: Spec, robot: Robot, prim: Primitives, name: str, steady: bool, f
     rho = ca.fmax(H.conditioning, 0.0)  # NaN (exactly singular) -> 0
     stiff = [tn.mean_stiffness(t, s) for t, s in zip(tasks, springs_law)]
     diag = ca.vertcat(S, H.kinetic, potential, tank_energy, alpha, gamma, power, rho, sigma, *Vs, *dscales, *errs,
-                      *stiff, blend, xs)
+                      *stiff, blend, xs, port)
+    if budget:
+        diag = ca.vertcat(diag, advance, *(_lag(t, xd[o : o + t.xd_size], xs[o : o + t.xd_size])
+                                            for t, o in zip(tasks, offs)))
     if paying:
         state_next = ca.vertcat(state_next, *(v for s in springs for v in ((s.K,) if s.bound is None else (s.K, s.bound))))
     state_next = ca.vertcat(state_next, xs)
@@ -222,7 +248,8 @@ def _step(spec: Spec, robot: Robot, prim: Primitives, name: str, steady: bool, f
         assert refit is not None, "fit=False only where the command may need fitting (fits_command)"
         outputs, names = outputs + [refit], names + ["refit"]
     step = ca.Function(
-        name, [q, dq, xd, dt, p_sym, state], outputs, ["q", "dq", "xd", "dt", "params", "state"], names, {"cse": True},
+        name, [q, dq, xd, dt, p_sym, state, xd_dot], outputs, ["q", "dq", "xd", "dt", "params", "state", "xd_dot"],
+        names, {"cse": True},
     )
     return step
 
@@ -317,13 +344,19 @@ def _soften(tasks, springs, V, shortfall, requested) -> lm.Softening:
                      [tn.mean_stiffness(t, s) for t, s in zip(tasks, requested)])
 
 
+def _lag(t: Task, xd: ca.SX, xs: ca.SX) -> ca.SX:
+    """|xd - xs| in task coordinates (orientation: the angle between R_d and R_s)."""
+    diff = tn.setpoint_difference(t, xs, xd)
+    return ca.sqrt(ca.dot(diff, diff))
+
+
 def _hat(t: Task, state: ca.SX, sl) -> ca.SX:
     """x_hat_i from its state slot (orientation: R_hat from row-major entries)."""
     raw = state[sl.offset : sl.offset + sl.size]
     return ca.reshape(raw, 3, 3).T if t.type == "orientation" else raw
 
 
-def _previous(spec: Spec, par, kin, xdot, H, yd, state, dt, F1, V1, Ds, springs, M, C, dq):
+def _previous(spec: Spec, par, kin, xdot, H, yd, state, dt, F1, V1, Ds, springs, M, C, dq, vs):
     """The paper's ref. [11]: x_hat_i for i >= 2, one global tank paying exactly the activity.
 
     Task 1 uses x_1 itself (its force F1 and potential V1 come in); every lower task
@@ -331,7 +364,8 @@ def _previous(spec: Spec, par, kin, xdot, H, yd, state, dt, F1, V1, Ds, springs,
     Returns the torque beyond g + tau_mu. The forces use the rates r_i at the start of the
     sample; x_hat's increment and the tank's power use the mid-sample rates r_m,i of
     dq_m = dq + dt/2 M^-1 (tau - g - C dq), tau the branch's own torque, and the damping
-    power max(r_m,i^T D_i r_i, 0) (control-step.md, "Previous").
+    power max(r_m,i^T D_i r_i, 0) (control-step.md, "Previous"); every rate relative to the
+    set-point's velocity vs_i. Also returns the command port's power sum_i vs_i^T F_i.
     """
     tasks = spec.tasks
     r = len(tasks)
@@ -357,9 +391,9 @@ def _previous(spec: Spec, par, kin, xdot, H, yd, state, dt, F1, V1, Ds, springs,
             drift = k.x - y_hat
         drift = par[f"K_P_{t.name}"] * drift
         FK, V, _ = elastic(t, y_hat, yd[i], springs[i])
-        rates_s.append(xdot[i] + drift)
+        rates_s.append(xdot[i] + drift - vs[i])
         F_a.append(FK - Ds[i] @ rates_s[-1])
-        F_i.append(FK - Ds[i] @ H.kappa[i])
+        F_i.append(FK - Ds[i] @ (H.kappa[i] - vs[i]))
         Vs.append(V)
         y_hats.append(y_hat)
         drifts.append(drift)
@@ -367,8 +401,9 @@ def _previous(spec: Spec, par, kin, xdot, H, yd, state, dt, F1, V1, Ds, springs,
     proj_i, kappa_i, _ = midpoint(F_i)
     rates_a = [xdot_a[j] + 0.5 * dt * (kin[j + 1].dJ @ dq) + drifts[j] for j in range(r - 1)]
     # the held damper force's power along the mid-sample rate, active and inactive
-    damp_a = [ca.fmax(ca.dot(rates_a[j], Ds[j + 1] @ rates_s[j]), 0.0) for j in range(r - 1)]
-    damp_i = [ca.fmax(ca.dot(kappa_i[j], Ds[j + 1] @ H.kappa[j + 1]), 0.0) for j in range(r - 1)]
+    damp_a = [ca.fmax(ca.dot(rates_a[j] - vs[j + 1], Ds[j + 1] @ rates_s[j]), 0.0) for j in range(r - 1)]
+    damp_i = [ca.fmax(ca.dot(kappa_i[j] - vs[j + 1], Ds[j + 1] @ (H.kappa[j + 1] - vs[j + 1])), 0.0)
+              for j in range(r - 1)]
     P_act, P_inact = ca.SX(0.0), ca.SX(0.0)
     for j, t in enumerate(tasks[1:]):
         beta = par[f"beta_{t.name}"]
@@ -382,7 +417,7 @@ def _previous(spec: Spec, par, kin, xdot, H, yd, state, dt, F1, V1, Ds, springs,
     E_next = E + dt * power
     # Rounding only: the guard already keeps E_next >= E_min.
     next_parts = [ca.if_else(E >= E_min, ca.fmax(E_next, E_min), E_next)]
-    kept = _qf(Ds[0], xdot[0]) + (1 - gamma) * power_raw  # the dissipation meant (settled samples)
+    kept = _qf(Ds[0], xdot[0] - vs[0]) + (1 - gamma) * power_raw  # the dissipation meant (settled samples)
     hats = []
     for j, t in enumerate(tasks[1:]):
         rate = ca.if_else(active, rates_a[j], kappa_i[j])
@@ -391,4 +426,7 @@ def _previous(spec: Spec, par, kin, xdot, H, yd, state, dt, F1, V1, Ds, springs,
         next_parts.append(_flat(t, nxt))
         hats.append((y_hats[j], nxt))
     alpha = ca.if_else(active, 1.0, 0.0)
-    return ca.if_else(active, proj_a, proj_i), Vs, ca.vertcat(*next_parts), alpha, gamma, power, kept, hats
+    port = ca.dot(vs[0], F1) + sum((ca.dot(v, ca.if_else(active, fa, fi)) for v, fa, fi in zip(vs[1:], F_a[1:], F_i[1:])),
+                                   ca.SX(0.0))
+    return (ca.if_else(active, proj_a, proj_i), Vs, ca.vertcat(*next_parts), alpha, gamma, power, kept, hats,
+            port)

@@ -13,7 +13,7 @@ import casadi as ca
 
 from ..spec.model import Spec, Task, params_layout, state_layout
 from .linalg import so3_exp, vex
-from .tasks import Spring, elastic, potential_slope
+from .tasks import Spring, desired_slice, elastic, potential_slope
 
 class Params:
     """Named views into the SX parameter vector."""
@@ -112,16 +112,9 @@ def shaped_setpoint(t: Task, xs: ca.SX, xd: ca.SX, dt: ca.SX, rate: ca.SX, tc: c
     norm in task coordinates; orientation: the angle along the geodesic). Off (both 0): xd.
     """
     a = ca.if_else(tc > 0, dt / (tc + dt), 1.0)
+    diff = setpoint_difference(t, xs, xd)
     if t.type == "orientation":
-        Rs, Rd = ca.reshape(xs, 3, 3).T, ca.reshape(xd, 3, 3).T
-        Re = Rd @ Rs.T
-        u = vex(0.5 * (Re - Re.T))
-        c = 0.5 * (Re[0, 0] + Re[1, 1] + Re[2, 2] - 1.0)
-        s = ca.sqrt(ca.dot(u, u))
-        theta = ca.atan2(s, c)
-        diff = ca.if_else(s > 0, theta / ca.if_else(s > 0, s, 1.0), 1.0) * u  # log(R_d R_s^T)
-    else:
-        diff = xd - xs
+        Rs = ca.reshape(xs, 3, 3).T
     step = a * diff
     size = ca.sqrt(ca.dot(step, step))
     limit = rate * dt
@@ -131,6 +124,85 @@ def shaped_setpoint(t: Task, xs: ca.SX, xd: ca.SX, dt: ca.SX, rate: ca.SX, tc: c
     else:
         nxt = xs + step
     return ca.if_else(ca.logic_and(rate <= 0, tc <= 0), xd, nxt)
+
+
+def setpoint_difference(t: Task, xs: ca.SX, xd: ca.SX) -> ca.SX:
+    """xd - xs in task coordinates (flat xd layout; orientation: log(R_d R_s^T), a world-frame
+    rotation vector)."""
+    if t.type != "orientation":
+        return xd - xs
+    Rs, Rd = ca.reshape(xs, 3, 3).T, ca.reshape(xd, 3, 3).T
+    Re = Rd @ Rs.T
+    u = vex(0.5 * (Re - Re.T))
+    c = 0.5 * (Re[0, 0] + Re[1, 1] + Re[2, 2] - 1.0)
+    s = ca.sqrt(ca.dot(u, u))
+    theta = ca.atan2(s, c)
+    return ca.if_else(s > 0, theta / ca.if_else(s > 0, s, 1.0), 1.0) * u
+
+
+def setpoint_move(t: Task, xs: ca.SX, target: ca.SX, diff: ca.SX, lam: ca.SX) -> ca.SX:
+    """The set-point lam of the way along diff = setpoint_difference(xs, target) from xs (flat
+    layout; orientation: along the geodesic); the target itself at lam = 1, exactly (so that
+    the set-point in use equals xd and the next call may take the fast path)."""
+    if t.type != "orientation":
+        moved = xs + lam * diff
+    else:
+        moved = ca.reshape((so3_exp(lam * diff) @ ca.reshape(xs, 3, 3).T).T, 9, 1)
+    return ca.if_else(lam >= 1.0, target, moved)
+
+
+ADVANCE_BISECTIONS = 20  # the paid fraction to 1e-6 of the move
+
+
+@dataclass
+class Advance:
+    setpoints: list[ca.SX]  # flat set-points in use this step
+    fraction: ca.SX  # of the requested move made (diag setpoint_advance)
+    E: ca.SX  # tank energy after paying the potentials' change [J]
+
+
+def paid_advance(tasks, points, anchors, targets, springs: list[Spring], Ds, xdot, xd_dot, dt: ca.SX,
+                 E: ca.SX, E_min: ca.SX) -> Advance:
+    """Energy-budget mode: move every set-point from its anchor toward its target, and its
+    velocity from 0 toward xd_dot, by the one fraction l the tank pays (control-step.md,
+    "Moving set-points").
+
+    cost(l) = sum_i V_i(y_i; anchor_i moved by l) - V_i(y_i; anchor_i)
+              - dt l sum_i xd_dot_i^T D_i (xdot_i - l xd_dot_i)
+    is the potentials' jump plus the set-point velocity's damping work over the sample. It is
+    0 at l = 0 and convex along the move for the position and joint springs, so the affordable
+    fractions are an interval [0, l*]: l = 1 if cost(1) <= E - E_min, else l* by bisection
+    (every candidate kept is affordable, so also an orientation spring's non-convex stretch
+    only costs range, never the budget). The potentials' jump is paid here, the damping work
+    by the law's tank power.
+    """
+    diffs = [setpoint_difference(t, a, c) for t, a, c in zip(tasks, anchors, targets)]
+
+    def V(t, y, flat, s):
+        return elastic(t, y, desired_slice(t, flat, 0), s)[1]
+
+    V0 = [V(t, y, a, s) for t, y, a, s in zip(tasks, points, anchors, springs)]
+
+    def jump(lam):
+        return sum((V(t, y, setpoint_move(t, a, c, d, lam), s) - v0
+                    for t, y, a, c, d, s, v0 in zip(tasks, points, anchors, targets, diffs, springs, V0)), ca.SX(0.0))
+
+    def cost(lam):
+        work = sum((ca.dot(v, D @ (r - lam * v)) for v, D, r in zip(xd_dot, Ds, xdot)), ca.SX(0.0))
+        return jump(lam) - dt * lam * work
+
+    budget = ca.fmax(E - E_min, 0.0)
+    lo, hi = ca.SX(0.0), ca.SX(1.0)
+    for _ in range(ADVANCE_BISECTIONS):
+        mid = 0.5 * (lo + hi)
+        ok = cost(mid) <= budget
+        lo, hi = ca.if_else(ok, mid, lo), ca.if_else(ok, hi, mid)
+    lam = ca.if_else(cost(ca.SX(1.0)) <= budget, 1.0, lo)
+    # A release is stored whole (not capped at E_max): the law's tank power may still draw
+    # the damping work the fraction was chosen with.
+    E_new = E - jump(lam)
+    E_new = ca.if_else(E >= E_min, ca.fmax(E_new, E_min), E_new)  # rounding only
+    return Advance([setpoint_move(t, a, c, d, lam) for t, a, c, d in zip(tasks, anchors, targets, diffs)], lam, E_new)
 
 
 def mean_stiffness(t: Task, s: Spring) -> ca.SX:

@@ -35,8 +35,9 @@ extern "C" {
 
 #define DOUBLE_PENDULUM_PAPER_NQ 2         /* joints (q, dq, tau) */
 #define DOUBLE_PENDULUM_PAPER_NXD 2        /* desired-value vector xd */
+#define DOUBLE_PENDULUM_PAPER_NXDDOT 2     /* set-point velocity vector xd_dot */
 #define DOUBLE_PENDULUM_PAPER_NSTATE 5     /* controller state */
-#define DOUBLE_PENDULUM_PAPER_NDIAG 20      /* diagnostics */
+#define DOUBLE_PENDULUM_PAPER_NDIAG 21      /* diagnostics */
 #define DOUBLE_PENDULUM_PAPER_NPARAMS 15    /* runtime parameters */
 #define DOUBLE_PENDULUM_PAPER_METHOD "proposed"
 #define DOUBLE_PENDULUM_PAPER_SPEC_SHA256 "5b8cb27842a2246c9be6904be6293dda541c4a662005ff07e9bb5280928b8e84"
@@ -46,7 +47,7 @@ extern "C" {
  * and are valid (see diag conditioning / hierarchy_valve). */
 #define DOUBLE_PENDULUM_PAPER_OK 0  /* ok */
 #define DOUBLE_PENDULUM_PAPER_ERR_NULL 1  /* a required pointer argument is NULL */
-#define DOUBLE_PENDULUM_PAPER_ERR_NONFINITE_INPUT 2  /* q, dq, xd or state contains NaN or Inf */
+#define DOUBLE_PENDULUM_PAPER_ERR_NONFINITE_INPUT 2  /* q, dq, xd, xd_dot or state contains NaN or Inf */
 #define DOUBLE_PENDULUM_PAPER_ERR_BAD_DT 3  /* dt is not a finite number > 0 */
 #define DOUBLE_PENDULUM_PAPER_ERR_BAD_STATE 4  /* the tank energy state[0] is below E_min (or negative) */
 #define DOUBLE_PENDULUM_PAPER_ERR_NONFINITE_OUTPUT 5  /* the control law produced NaN or Inf */
@@ -73,6 +74,10 @@ extern "C" {
 /* XD layout (offset, size, unit): */
 #define DOUBLE_PENDULUM_PAPER_XD_X1 0  /* [1] m: position of tip along the task axes */
 #define DOUBLE_PENDULUM_PAPER_XD_X2 1  /* [1] m: position of tip along the task axes */
+
+/* XDDOT layout (offset, size, unit): */
+#define DOUBLE_PENDULUM_PAPER_XDDOT_X1 0  /* [1] m/s: velocity of the set-point of tip along the task axes */
+#define DOUBLE_PENDULUM_PAPER_XDDOT_X2 1  /* [1] m/s: velocity of the set-point of tip along the task axes */
 
 /* STATE layout (offset, size, unit): */
 #define DOUBLE_PENDULUM_PAPER_STATE_TANK_ENERGY 0  /* [1] J: tank energy E_t */
@@ -102,6 +107,7 @@ extern "C" {
 #define DOUBLE_PENDULUM_PAPER_DIAG_STIFFNESS_BLEND 17  /* [1] 1: fraction of the requested stiffness change made this step (1: all of it, or none requested) */
 #define DOUBLE_PENDULUM_PAPER_DIAG_SETPOINT_X1 18  /* [1] as xd: shaped set-point of task x1 used this step */
 #define DOUBLE_PENDULUM_PAPER_DIAG_SETPOINT_X2 19  /* [1] as xd: shaped set-point of task x2 used this step */
+#define DOUBLE_PENDULUM_PAPER_DIAG_COMMAND_POWER 20  /* [1] W: sum_i xd_dot_i^T F_i: the power the moving set-points put in (the command port; energy-budget mode: drawn from the tank) */
 
 /* Initialise the controller state at configuration q0 (tank at E0; previous method:
  * x_hat = x(q0)). Returns DOUBLE_PENDULUM_PAPER_OK, DOUBLE_PENDULUM_PAPER_ERR_NULL or DOUBLE_PENDULUM_PAPER_ERR_NONFINITE_INPUT. */
@@ -134,9 +140,19 @@ const char *double_pendulum_paper_params_error(int code);
  * the hierarchy is ceded smoothly towards the passive, bounded g + sum J_i^T F_i and the
  * step returns DOUBLE_PENDULUM_PAPER_WARN_SINGULAR with valid outputs.
  * (Gravity compensation alone is passive: it injects no energy, so the robot coasts
- * and any damping in the stack or the environment brings it to rest.) */
+ * and any damping in the stack or the environment brings it to rest.)
+ * Regulation: the set-points do not move, double_pendulum_paper_track with xd_dot = NULL. */
 int double_pendulum_paper_step(const double *q, const double *dq, const double *xd, double dt,
              const double *params, double *state, double *tau, double *diag);
+
+/* One control step towards moving set-points: as double_pendulum_paper_step, with the set-points' velocities
+ * xd_dot[DOUBLE_PENDULUM_PAPER_NXDDOT] (layout DOUBLE_PENDULUM_PAPER_XDDOT_*; NULL: all zero, which is double_pendulum_paper_step bit for bit).
+ * The dampers act on x_dot - xd_dot, so the robot follows the motion instead of braking
+ * it. The moving set-points put energy in (diag command_power [W]): outside the
+ * energy-budget mode that is the command, as a set-point step is (control-step.md,
+ * "Moving set-points"). */
+int double_pendulum_paper_track(const double *q, const double *dq, const double *xd, const double *xd_dot, double dt,
+              const double *params, double *state, double *tau, double *diag);
 
 /* The current task values at q, in the xd layout (orientation: R(q) row-major):
  * set xd to this at start-up to hold the current pose. Returns DOUBLE_PENDULUM_PAPER_OK,

@@ -44,8 +44,9 @@ extern "C" {
 
 #define PANDA_PAPER_NQ 7         /* joints (q, dq, tau) */
 #define PANDA_PAPER_NXD 13        /* desired-value vector xd */
+#define PANDA_PAPER_NXDDOT 7     /* set-point velocity vector xd_dot */
 #define PANDA_PAPER_NSTATE 23     /* controller state */
-#define PANDA_PAPER_NDIAG 40      /* diagnostics */
+#define PANDA_PAPER_NDIAG 41      /* diagnostics */
 #define PANDA_PAPER_NPARAMS 41    /* runtime parameters */
 #define PANDA_PAPER_METHOD "proposed"
 #define PANDA_PAPER_SPEC_SHA256 "96a21e00d75871ca2d40b6c1deb71b6ad1f444bca68554dbf5ac7eb0c113eaf6"
@@ -55,7 +56,7 @@ extern "C" {
  * and are valid (see diag conditioning / hierarchy_valve). */
 #define PANDA_PAPER_OK 0  /* ok */
 #define PANDA_PAPER_ERR_NULL 1  /* a required pointer argument is NULL */
-#define PANDA_PAPER_ERR_NONFINITE_INPUT 2  /* q, dq, xd or state contains NaN or Inf */
+#define PANDA_PAPER_ERR_NONFINITE_INPUT 2  /* q, dq, xd, xd_dot or state contains NaN or Inf */
 #define PANDA_PAPER_ERR_BAD_DT 3  /* dt is not a finite number > 0 */
 #define PANDA_PAPER_ERR_BAD_STATE 4  /* the tank energy state[0] is below E_min (or negative) */
 #define PANDA_PAPER_ERR_NONFINITE_OUTPUT 5  /* the control law produced NaN or Inf */
@@ -98,6 +99,12 @@ extern "C" {
 #define PANDA_PAPER_XD_X2 2  /* [1] m: position of panda_hand_tcp along the task axes */
 #define PANDA_PAPER_XD_X3 3  /* [9] 1: R_d of panda_hand_tcp, world <- desired, row-major */
 #define PANDA_PAPER_XD_X4 12  /* [1] rad: angle of joint panda_joint1 */
+
+/* XDDOT layout (offset, size, unit): */
+#define PANDA_PAPER_XDDOT_X1 0  /* [2] m/s: velocity of the set-point of panda_hand_tcp along the task axes */
+#define PANDA_PAPER_XDDOT_X2 2  /* [1] m/s: velocity of the set-point of panda_hand_tcp along the task axes */
+#define PANDA_PAPER_XDDOT_X3 3  /* [3] rad/s: angular velocity of R_d of panda_hand_tcp, world frame */
+#define PANDA_PAPER_XDDOT_X4 6  /* [1] rad/s: rate of the set-point of joint panda_joint1 */
 
 /* STATE layout (offset, size, unit): */
 #define PANDA_PAPER_STATE_TANK_ENERGY 0  /* [1] J: tank energy E_t */
@@ -145,6 +152,7 @@ extern "C" {
 #define PANDA_PAPER_DIAG_SETPOINT_X2 29  /* [1] as xd: shaped set-point of task x2 used this step */
 #define PANDA_PAPER_DIAG_SETPOINT_X3 30  /* [9] as xd: shaped set-point of task x3 used this step */
 #define PANDA_PAPER_DIAG_SETPOINT_X4 39  /* [1] as xd: shaped set-point of task x4 used this step */
+#define PANDA_PAPER_DIAG_COMMAND_POWER 40  /* [1] W: sum_i xd_dot_i^T F_i: the power the moving set-points put in (the command port; energy-budget mode: drawn from the tank) */
 
 /* Initialise the controller state at configuration q0 (tank at E0; previous method:
  * x_hat = x(q0)). Returns PANDA_PAPER_OK, PANDA_PAPER_ERR_NULL or PANDA_PAPER_ERR_NONFINITE_INPUT. */
@@ -177,9 +185,19 @@ const char *panda_paper_params_error(int code);
  * the hierarchy is ceded smoothly towards the passive, bounded g + sum J_i^T F_i and the
  * step returns PANDA_PAPER_WARN_SINGULAR with valid outputs.
  * (Gravity compensation alone is passive: it injects no energy, so the robot coasts
- * and any damping in the stack or the environment brings it to rest.) */
+ * and any damping in the stack or the environment brings it to rest.)
+ * Regulation: the set-points do not move, panda_paper_track with xd_dot = NULL. */
 int panda_paper_step(const double *q, const double *dq, const double *xd, double dt,
              const double *params, double *state, double *tau, double *diag);
+
+/* One control step towards moving set-points: as panda_paper_step, with the set-points' velocities
+ * xd_dot[PANDA_PAPER_NXDDOT] (layout PANDA_PAPER_XDDOT_*; NULL: all zero, which is panda_paper_step bit for bit).
+ * The dampers act on x_dot - xd_dot, so the robot follows the motion instead of braking
+ * it. The moving set-points put energy in (diag command_power [W]): outside the
+ * energy-budget mode that is the command, as a set-point step is (control-step.md,
+ * "Moving set-points"). */
+int panda_paper_track(const double *q, const double *dq, const double *xd, const double *xd_dot, double dt,
+              const double *params, double *state, double *tau, double *diag);
 
 /* The current task values at q, in the xd layout (orientation: R(q) row-major):
  * set xd to this at start-up to hold the current pose. Returns PANDA_PAPER_OK,

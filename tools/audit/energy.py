@@ -48,8 +48,11 @@ reports it could not account for (`unaccounted`, the one rise the contract allow
 `reported`), never for S.
 
 Energy balance: W_ext(t_k) = sum_{j<k} [tau_ext,j^T (q_{j+1} - q_j) + W_stop,j] (exact for
-the held wrench: RK4's q update uses the same weights), R_k = S_k - S_0 - W_ext(t_k). No
-scene moves a set-point after t = 0 (the first call's set-point is in S_0). Passive:
+the held wrench: RK4's q update uses the same weights), R_k = S_k - S_0 - W_ext(t_k). A
+scene's set-points are held from t = 0 (the first call's set-point is in S_0), unless it moves
+them (`xd_velocity`): then V_i is at the set-point in use (state `setpoint_*`, what the
+controller's springs pull to), so R also counts the command's energy — what the energy-budget
+mode (`tank.pays_setpoints`) makes the tank pay. Passive:
 R never rises; `max_window_rise_J` = max_{k>j} R_k - R_j (O(N), running minimum). The plant's
 own balance residual (T + U change minus the work of every force, U from mj_energyPos;
 ~1e-15 J per sample without stops, up to ~1e-4 J where a stop engages inside a sample) is
@@ -187,6 +190,25 @@ class Scene:
     schedule_seed: int = 0
     tank_at_E_min: bool = False  # state[0] = E_min after init
     frame: str = SITE
+    # task index -> set-point velocity [m/s] (position tasks, task coordinates) while t < move_until_s:
+    # xd(t) = x(q0) + offset + v min(t, move_until_s), xd_dot = v (NAME_track), then held
+    xd_velocity: dict = field(default_factory=dict)
+    move_until_s: float = 0.0
+
+    def setpoint(self, spec: Spec, xd0: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray | None]:
+        """(xd, xd_dot) at time t [s]; xd_dot None for a scene whose set-points never move."""
+        if not self.xd_velocity:
+            return xd0, None
+        xd, v = xd0.copy(), np.zeros(spec.n)
+        off, voff = 0, 0
+        for i, task in enumerate(spec.tasks):
+            if i in self.xd_velocity:
+                vel = np.asarray(self.xd_velocity[i], float)
+                xd[off:off + task.xd_size] += vel * min(t, self.move_until_s)
+                if t < self.move_until_s:
+                    v[voff:voff + task.dim] = vel
+            off, voff = off + task.xd_size, voff + task.dim
+        return xd, v
 
     def wrench(self, t, p, R, v, w):
         F, M = _ZERO, _ZERO
@@ -341,10 +363,11 @@ def simulate(spec: Spec, scene: Scene, controller=None, hard_stops: bool = False
             for f, sid in sids.items():
                 site_p[f][k], site_R[f][k] = d.site_xpos[sid], d.site_xmat[sid].reshape(3, 3)
             pk = params(tk)
-            ok, _, st_probe[k], diag_probe[k] = probe(q[k], dq[k], xd, PROBE_DT_S, state, pk)  # the store at t_k
+            xd_k, v_k = scene.setpoint(spec, xd, tk)
+            ok, _, st_probe[k], diag_probe[k] = probe(q[k], dq[k], xd_k, PROBE_DT_S, state, pk, v_k)  # the store at t_k
             if not ok:
                 st_probe[k] = np.nan  # S undefined at this sample
-            ok, tau[k], st_out[k], diag[k] = call(q[k], dq[k], xd, dt, state, pk)
+            ok, tau[k], st_out[k], diag[k] = call(q[k], dq[k], xd_k, dt, state, pk, v_k)
             failures += not ok
             state = st_out[k]  # on an error the C step leaves the state untouched
             mujoco.mj_jacSite(m, d, jacp, jacr, site)
@@ -373,16 +396,21 @@ class _Caller:
         self.buf = ctrl.buffers() if hasattr(ctrl, "buffers") else None
         self.warn = getattr(ctrl, "WARN_SINGULAR", None)
 
-    def __call__(self, q, dq, xd, dt, state, params):
+    def __call__(self, q, dq, xd, dt, state, params, xd_dot=None):
         b = self.buf
         if b is None:
             try:
-                tau, nxt, dg = self.ctrl.step(q, dq, xd, dt, state, params=params)
+                extra = {} if xd_dot is None else {"xd_dot": xd_dot}
+                tau, nxt, dg = self.ctrl.step(q, dq, xd, dt, state, params=params, **extra)
                 return True, tau, nxt, dg
             except ControllerStatusError as exc:
                 return False, getattr(exc, "fallback_tau", np.zeros(len(q))), state, np.nan
         b.q[:], b.dq[:], b.xd[:], b.state[:], b.params[:] = q, dq, xd, state, params
-        status = b.step(dt)
+        if xd_dot is None:
+            status = b.step(dt)
+        else:
+            b.xd_dot[:] = xd_dot
+            status = b.track(dt)
         ok = status == 0 or status == self.warn
         return ok, b.tau.copy(), b.state.copy(), (b.diag.copy() if ok else np.nan)
 

@@ -2,7 +2,9 @@
  *
  *   cc -O2 -DCTRL_NAME=NAME -DCTRL_PREFIX=NAME_UPPER '-DCTRL_HEADER="NAME.h"' \
  *      -I DIR bench_step.c DIR/NAME.c -lm
- *   bench_step SAMPLES_FILE CALLS
+ *   bench_step SAMPLES_FILE CALLS [track]
+ *
+ * With `track`: NAME_track with every set-point velocity at 0.05 (m/s, rad/s) instead.
  *
  * SAMPLES_FILE: whitespace-separated doubles, per sample q[NQ] dq[NQ] xd[NXD] dt state[NSTATE],
  * preceded by the sample count. Calls cycle through the samples (the state is reset from
@@ -42,11 +44,13 @@ int main(int argc, char **argv) {
   FILE *f;
   long n, k, calls, warm;
   double *samples, *times, tau[NQ], state[NS], diag[MAC(_NDIAG)], params[MAC(_NPARAMS)], sink = 0, t0, t1, timer = 0;
-  int bad = 0;
-  if (argc != 3) {
-    fprintf(stderr, "usage: %s SAMPLES_FILE CALLS\n", argv[0]);
+  double xd_dot[MAC(_NXDDOT)];
+  int bad = 0, track = argc == 4 && strcmp(argv[3], "track") == 0;
+  if (argc != 3 && !track) {
+    fprintf(stderr, "usage: %s SAMPLES_FILE CALLS [track]\n", argv[0]);
     return 2;
   }
+  for (k = 0; k < MAC(_NXDDOT); ++k) xd_dot[k] = 0.05;
   f = fopen(argv[1], "r");
   if (!f || fscanf(f, "%ld", &n) != 1 || n <= 0) return 2;
   samples = malloc(sizeof(double) * n * NSAMPLE);
@@ -62,7 +66,10 @@ int main(int argc, char **argv) {
     const double *s = samples + (((k % n) + n) % n) * NSAMPLE;
     memcpy(state, s + 2 * NQ + NXD + 1, sizeof(double) * NS);
     t0 = now_ns();
-    bad |= FN(_step)(s, s + NQ, s + 2 * NQ, s[2 * NQ + NXD], params, state, tau, diag);
+    if (track)
+      bad |= FN(_track)(s, s + NQ, s + 2 * NQ, xd_dot, s[2 * NQ + NXD], params, state, tau, diag);
+    else
+      bad |= FN(_step)(s, s + NQ, s + 2 * NQ, s[2 * NQ + NXD], params, state, tau, diag);
     t1 = now_ns();
     sink += tau[0];
     if (k >= 0) times[k] = (t1 - t0) * 1e-3;

@@ -44,11 +44,12 @@ def _write_samples(path: Path, samples) -> None:
     path.write_text(f"{len(rows)}\n" + "\n".join(" ".join(repr(float(x)) for x in r) for r in rows) + "\n")
 
 
-def c_loop(spec: Spec, gen, samples, calls: int, work: Path, general: bool = False) -> dict:
+def c_loop(spec: Spec, gen, samples, calls: int, work: Path, general: bool = False, track: bool = False) -> dict:
     """(a): compile bench_step.c with the runtime's flags against the generated C.
 
     The samples hold the spec's springs in use and no shaping, so the step takes its fast
-    path (control-step.md, "Fast path"); general=True builds with -DNAME_NO_FAST_PATH.
+    path (control-step.md, "Fast path"); general=True builds with -DNAME_NO_FAST_PATH;
+    track=True times NAME_track with moving set-points (every xd_dot entry 0.05).
     """
     for fname, text in gen.files().items():
         (work / fname).write_text(text)
@@ -61,7 +62,8 @@ def c_loop(spec: Spec, gen, samples, calls: int, work: Path, general: bool = Fal
     if proc.returncode:
         raise TankctlError(f"compiling the C benchmark failed:\n$ {' '.join(cmd)}\n{proc.stderr}")
     _write_samples(work / "samples.txt", samples)
-    run = subprocess.run([str(exe), str(work / "samples.txt"), str(calls)], capture_output=True, text=True, check=True)
+    run = subprocess.run([str(exe), str(work / "samples.txt"), str(calls), *(["track"] if track else [])],
+                         capture_output=True, text=True, check=True)
     vals = dict(line.split() for line in run.stdout.splitlines())
     return {"median_us": float(vals["median_us"]), "p99_us": float(vals["p99_us"]),
             "timer_overhead_us": float(vals["timer_overhead_us"])}

@@ -35,9 +35,10 @@ def run_bench(spec: Spec, calls: int = 100_000, with_peer: bool = True, progress
     samples = sample_inputs(spec, ctrl)
     gen, _, _ = generate_sources(spec)
     with tempfile.TemporaryDirectory(prefix="tankctl-bench-") as tmp:
-        progress(f"[2/6] C loop: {calls} calls of {spec.name}_step, fast path and general")
+        progress(f"[2/6] C loop: {calls} calls of {spec.name}_step, fast path and general, and of {spec.name}_track")
         c = c_loop(spec, gen, samples, calls, Path(tmp))
         c_general = c_loop(spec, gen, samples, calls, Path(tmp), general=True)
+        c_track = c_loop(spec, gen, samples, calls, Path(tmp), track=True)
     progress(f"[3/6] Python runtime: {calls} calls through ctypes")
     py = python_runtime(ctrl, samples, calls)
     progress("[4/6] numeric reference: 2000 steps")
@@ -54,6 +55,7 @@ def run_bench(spec: Spec, calls: int = 100_000, with_peer: bool = True, progress
         "spec": spec.name, "method": spec.method, "n": spec.n, "tasks": len(spec.tasks),
         "c_step_median_us": c["median_us"], "c_step_p99_us": c["p99_us"],
         "c_step_general_median_us": c_general["median_us"], "c_step_general_p99_us": c_general["p99_us"],
+        "c_track_median_us": c_track["median_us"], "c_track_p99_us": c_track["p99_us"],
         "timer_overhead_us": c["timer_overhead_us"],
         "python_step_median_us": py["median_us"], "python_step_p99_us": py["p99_us"],
         "python_step_raw_median_us": py["raw_median_us"],
@@ -79,7 +81,8 @@ def table(r: dict) -> str:
     rows = [
         ("(a) generated C, C loop: median / p99", f"{f(r['c_step_median_us'])} / {f(r['c_step_p99_us'])} "
          f"(general path, -DNAME_NO_FAST_PATH: {f(r['c_step_general_median_us'])} / "
-         f"{f(r['c_step_general_p99_us'])})"),
+         f"{f(r['c_step_general_p99_us'])}); tracking, NAME_track with xd_dot != 0: "
+         f"{f(r['c_track_median_us'])} / {f(r['c_track_p99_us'])}"),
         ("(b) generated C via Python runtime: median", f"{f(r['python_step_median_us'])} bound buffers incl. copies in "
          f"(step_raw {f(r['python_step_raw_median_us'])}, checked step() {f(r['python_convenience_step_median_us'])})"),
         ("(c) numeric reference (numpy + Pinocchio)", f(r["numeric_step_median_us"])),

@@ -120,15 +120,21 @@ class _Stepper:
     def state(self) -> np.ndarray:
         return self.buf.state if self.buf is not None else self._state
 
-    def __call__(self, q, dq, xd, dt: float):
+    def __call__(self, q, dq, xd, dt: float, xd_dot=None):
+        """xd_dot: the set-points' velocities (a trajectory), None at rest."""
         if self.buf is not None:
             b = self.buf
             b.q[:], b.dq[:], b.xd[:] = q, dq, xd
-            status = b.step(dt)
+            if xd_dot is None:
+                status = b.step(dt)
+            else:
+                b.xd_dot[:] = xd_dot
+                status = b.track(dt)
             failed = status not in (0, self.ctrl.WARN_SINGULAR)
             return b.tau, (np.nan if failed else b.diag), status, failed
         try:
-            tau, self._state, diag = self.ctrl.step(q, dq, xd, dt, self._state)
+            moving = {} if xd_dot is None else {"xd_dot": xd_dot}
+            tau, self._state, diag = self.ctrl.step(q, dq, xd, dt, self._state, **moving)
             return tau, diag, getattr(self.ctrl, "last_status", 0), False
         except ControllerStatusError as exc:
             return getattr(exc, "fallback_tau", np.zeros(len(q))), np.nan, exc.status, True
@@ -221,7 +227,8 @@ def run_torque_loop(spec: Spec, host: str, duration: float | None = None, realti
             t[k], q[k], dq[k], states[k] = t_robot, rs.q, rs.dq, step.state
             xd[k] = xd_of(t_robot)
             tau_J_d[k], tau_J[k], success[k] = rs.tau_J_d, rs.tau_J, rs.control_command_success_rate
-            tau[k], diag[k], status[k], failed[k] = step(q[k], dq[k], xd[k], dt * max(period[k], 1))
+            v = xd_of.velocity(t_robot) if spec.scenario.trajectories else None
+            tau[k], diag[k], status[k], failed[k] = step(q[k], dq[k], xd[k], dt * max(period[k], 1), v)
             grav[k] = pin.computeGeneralizedGravity(model, pdata, q[k])
             raw = tau[k] - grav[k]
             cmd = np.clip(raw, -FR3_TAU_MAX_NM, FR3_TAU_MAX_NM)

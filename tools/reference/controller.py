@@ -14,8 +14,8 @@ import numpy as np
 
 from tankctl.robots import Robot
 from tankctl.spec.load import robot_for
-from tankctl.spec.model import (Spec, Task, default_params, diag_layout, layout_size, params_layout, pays_stiffness,
-                               settles, state_layout, xd_layout)
+from tankctl.spec.model import (Spec, Task, default_params, diag_layout, layout_size, params_layout, pays_setpoints,
+                               pays_stiffness, settles, state_layout, xd_dot_layout, xd_layout)
 
 from . import damping, laws, limits, settle, singular
 from . import params as pm
@@ -67,6 +67,9 @@ class NumericController:
         self.diag_slots = diag_layout(spec)
         self.nq = self.robot.nv
         self.nxd = layout_size(self.xd_slots)
+        self.xd_dot_slots = xd_dot_layout(spec)
+        self.nxd_dot = layout_size(self.xd_dot_slots)
+        self.budget = pays_setpoints(spec)
         self.nstate = layout_size(self.state_slots)
         self.ndiag = layout_size(self.diag_slots)
         self.limits = spec.limits
@@ -176,11 +179,16 @@ class NumericController:
             self._last_entries = (tasks, span[self._used_span].copy())
         return self._last_entries[1]
 
-    def details(self, q, dq, xd, dt, state, method: str | None = None, params=None) -> StepDetails:
+    def details(self, q, dq, xd, dt, state, method: str | None = None, params=None, xd_dot=None) -> StepDetails:
         """One step with all intermediates; `method` overrides spec.method (same layouts;
         another method than the spec's applies stiffness changes directly); params: the
-        runtime parameter vector (None: the spec's values)."""
+        runtime parameter vector (None: the spec's values); xd_dot: the set-points'
+        velocities (xd_dot layout; None: at rest)."""
         method = method or self.method
+        v = None
+        if xd_dot is not None:
+            flat = _vector("xd_dot", xd_dot, self.nxd_dot)
+            v = tuple(flat[sl.offset:sl.offset + sl.size] for sl in self.xd_dot_slots)
         dq = _vector("dq", dq, self.nq)
         xd = _vector("xd", xd, self.nxd)
         state = _vector("state", state, self.nstate)
@@ -212,6 +220,18 @@ class NumericController:
                                        q, snap.x, tune.tank.E_min, tune.tank.E_max,
                                        float(state[self._at("settle_dissipation")]))
             E = paid.E
+        advance = 1.0
+        budget = self.budget and method == self.method
+        if budget:  # the set-points move as far as the tank pays
+            scales0 = damping.damping_scales(used, snap.J, snap.M, dt, tune.damping_limit, snap.Minv)
+            anchors = self._split(state, [self._slot[f"setpoint_{t.name}"] for t in self.tasks], self.tasks)
+            adv = pm.paid_advance(damping.with_damping(used, scales0), snap.x, anchors, xs,
+                                  [J.dot(dq) for J in snap.J], v or tuple(np.zeros(t.dim) for t in self.tasks),
+                                  dt, E, tune.tank)
+            xs, advance, E = adv.setpoints, adv.fraction, adv.E
+            xs_flat = np.concatenate([tk.to_flat(t, x) for t, x in zip(self.tasks, xs)])
+            if v is not None:
+                v = tuple(advance * vi for vi in v)
         blend, in_use = 1.0, tune.tasks
         if paying:  # the springs move toward the requested ones as far as the tank pays
             points = list(snap.x)
@@ -231,7 +251,7 @@ class NumericController:
             in_use, rest = limits.soften(in_use, V_now, short, tune.tasks)
             unsettled = paid.unsettled - (short - rest)  # S_k+1 - S_k - W_ext,k = -Delta_k + unsettled
         scales = damping.damping_scales(in_use, snap.J, snap.M, dt, tune.damping_limit, snap.Minv)
-        sample = laws.Sample(damping.with_damping(in_use, scales), snap, hier, xs, dq, dt, sigma)
+        sample = laws.Sample(damping.with_damping(in_use, scales), snap, hier, xs, dq, dt, sigma, v, budget)
         if method == "classical":
             law = laws.classical(sample)
             E_diag = 0.0
@@ -248,7 +268,8 @@ class NumericController:
         else:
             raise ValueError(f"method: {method!r} is not one of classical, previous, proposed")
         next_state[self._setpoint_span] = xs_flat  # the set-point slots follow one another in task order
-        diag = self._diag(sample, law, E_diag, rho, scales, in_use, blend, xs_flat)
+        diag = self._diag(sample, law, E_diag, rho, scales, in_use, blend, xs_flat,
+                          (advance, self.unpack_xd(xd), xs) if budget else None)
         tau, tau_law, kept, short = law.tau, None, dt * law.dissipation, 0.0
         if self.limits is not None:  # barrier on top of the law, then the command limits
             tau, tau_law, extra, short, tail = self._limit(q, dq, dt, snap.M, snap.Minv, law.tau, state, next_state,
@@ -320,14 +341,14 @@ class NumericController:
         self._part(next_state, "tau_prev")[:] = tau  # the commanded torque: its work is what is settled
         self._part(next_state, "xd_prev")[:] = xd
 
-    def step(self, q, dq, xd, dt, state, params=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def step(self, q, dq, xd, dt, state, params=None, xd_dot=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """tau [Nm], next state, diag for one control step of spec.method (params: None =
-        the spec's values)."""
-        d = self.details(q, dq, xd, dt, state, params=params)
+        the spec's values; xd_dot: None = set-points at rest)."""
+        d = self.details(q, dq, xd, dt, state, params=params, xd_dot=xd_dot)
         return d.tau, d.next_state, d.diag
 
     def _diag(self, s: laws.Sample, law: laws.LawResult, E: float, rho: float, scales, in_use, blend,
-              xs_flat) -> np.ndarray:
+              xs_flat, budget=None) -> np.ndarray:
         kinetic = 0.5 * float(s.dq.dot(s.snap.M.dot(s.dq)))
         potential = float(sum(law.V))
         head = [kinetic + potential + E, kinetic, potential, E, law.alpha, law.gamma, law.tank_power,
@@ -339,7 +360,12 @@ class NumericController:
         stiff = self._last_stiffness[1]
         if self.limits is not None:
             tail.append(np.zeros(6))  # the limits' entries, filled by details()
+        moving = [np.array([law.port])]
+        if budget is not None:  # the paid fraction, and per task |xd - x_s| (orientation: the angle)
+            advance, xd, xs = budget
+            moving.append(np.array([advance] + [float(np.linalg.norm(pm.difference(t, b, a)))
+                                                for t, a, b in zip(self.tasks, xd, xs)]))
         diag = np.concatenate([np.array(head), np.array(law.V), np.array(scales), *errs, stiff,
-                               np.array([blend]), xs_flat, *tail])
+                               np.array([blend]), xs_flat, *moving, *tail])
         assert diag.shape == (self.ndiag,)
         return diag

@@ -29,6 +29,8 @@ class Sample:
     dq: np.ndarray
     dt: float
     sigma: float = 1.0  # singularity valve (singular.py)
+    v: tuple | None = None  # per task: the set-point's velocity in use (None: at rest)
+    pays_setpoints: bool = False  # energy-budget mode: the tank pays the velocity's damping work
 
     @functools.cached_property
     def xdot(self) -> list[np.ndarray]:
@@ -36,14 +38,23 @@ class Sample:
         return [J.dot(self.dq) for J in self.snap.J]
 
     @functools.cached_property
+    def rel(self) -> list[np.ndarray]:
+        """xdot_i - v_i: the rates the dampers act on."""
+        return self.xdot if self.v is None else [x - v for x, v in zip(self.xdot, self.v)]
+
+    @functools.cached_property
     def damper_forces(self) -> list[np.ndarray]:
-        """D_i xdot_i [N, Nm]; computed once per sample."""
-        return [t.D.dot(v) for t, v in zip(self.tasks, self.xdot)]
+        """D_i (xdot_i - v_i) [N, Nm]; computed once per sample."""
+        return [t.D.dot(r) for t, r in zip(self.tasks, self.rel)]
 
     @functools.cached_property
     def damper_powers(self) -> list[float]:
-        """xdot_i^T D_i xdot_i [W] (>= 0)."""
-        return [float(v.dot(f)) for v, f in zip(self.xdot, self.damper_forces)]
+        """(xdot_i - v_i)^T D_i (xdot_i - v_i) [W] (>= 0): what the dampers dissipate."""
+        return [float(r.dot(f)) for r, f in zip(self.rel, self.damper_forces)]
+
+    def port(self, F) -> float:
+        """sum_i v_i^T F_i [W]: the power the moving set-points put in (0 at rest)."""
+        return 0.0 if self.v is None else float(sum(v.dot(f) for v, f in zip(self.v, F)))
 
     def base_torque(self) -> np.ndarray:
         """g + sigma tau_mu (tau_mu does no work: scaling it keeps passivity)."""
@@ -66,6 +77,7 @@ class LawResult:
     tank_power: float  # gamma P [W]
     P: float  # the tank power before the overflow valve [W]
     dissipation: float = 0.0  # the damping power the law means to dissipate (not refilled) [W]
+    port: float = 0.0  # sum_i v_i^T F_i: the moving set-points' power [W]
 
 
 def valve(E: float, tank: Tank) -> float:
@@ -97,10 +109,10 @@ def classical(s: Sample) -> LawResult:
     """tau = g + tau_mu + sum N_i J_i^T F_i (blended towards g + sum J_i^T F_i by sigma)."""
     _, V, F = _springs(s)
     if s.sigma == 0.0:
-        return LawResult(s.snap.g + s.direct(F), 0.0, (), tuple(F), tuple(V), 1.0, 0.0, 0.0, 0.0)
+        return LawResult(s.snap.g + s.direct(F), 0.0, (), tuple(F), tuple(V), 1.0, 0.0, 0.0, 0.0, port=s.port(F))
     projected = sum(s.hier.projected(i, J, f) for i, (J, f) in enumerate(zip(s.snap.J, F)))
     tau = s.base_torque() + s.sigma * projected + (1.0 - s.sigma) * s.direct(F)
-    return LawResult(tau, 0.0, (), tuple(F), tuple(V), 1.0, 0.0, 0.0, 0.0)
+    return LawResult(tau, 0.0, (), tuple(F), tuple(V), 1.0, 0.0, 0.0, 0.0, port=s.port(F))
 
 
 def proposed(s: Sample, tank: Tank, E: float) -> LawResult:
@@ -108,6 +120,8 @@ def proposed(s: Sample, tank: Tank, E: float) -> LawResult:
     _, V, F = _springs(s)
     h, dt = s.hier, s.dt
     P_D = sum(t.beta * d for t, d in zip(s.tasks, s.damper_powers))
+    if s.pays_setpoints and s.v is not None:  # the tank pays the velocity's damping work -v_i^T D_i (xdot_i - v_i)
+        P_D += sum(float(v.dot(f)) for v, f in zip(s.v, s.damper_forces))
     if s.sigma == 0.0:  # hierarchy fully ceded near a singularity: alpha = 0
         alpha, P, tau = 0.0, P_D, s.snap.g + s.direct(F)
     else:
@@ -126,7 +140,7 @@ def proposed(s: Sample, tank: Tank, E: float) -> LawResult:
     if E >= tank.E_min:
         E_next = max(E_next, tank.E_min)
     kept = sum((1.0 - t.beta) * d for t, d in zip(s.tasks, s.damper_powers)) + (1.0 - gamma) * P
-    return LawResult(tau, E_next, (), tuple(F), tuple(V), alpha, gamma, gamma * P, P, kept)
+    return LawResult(tau, E_next, (), tuple(F), tuple(V), alpha, gamma, gamma * P, P, kept, s.port(F))
 
 
 def previous(s: Sample, tank: Tank, E: float, xhat: tuple) -> LawResult:
@@ -142,10 +156,11 @@ def previous(s: Sample, tank: Tank, E: float, xhat: tuple) -> LawResult:
         _, V_true, F_true = _springs(s)
         V_hat = [tk.elastic(t, xh, xd)[1] for t, xh, xd in zip(tasks[1:], xhat, s.xd[1:])]
         return LawResult(sn.g + s.direct(F_true), E, tuple(xhat), tuple(F_true),
-                         (V_true[0], *V_hat), 0.0, 1.0, 0.0, 0.0)
+                         (V_true[0], *V_hat), 0.0, 1.0, 0.0, 0.0, port=s.port(F_true))
+    vs = s.v if s.v is not None else tuple(np.zeros(t.dim) for t in tasks)
     t1 = tasks[0]
     fk1, V1 = tk.elastic(t1, sn.x[0], s.xd[0])
-    F1 = fk1 - t1.D @ xdot[0]
+    F1 = fk1 - t1.D @ (xdot[0] - vs[0])
     base = sn.g + h.tau_mu + sn.J[0].T @ F1  # sigma < 1 does not blend this law
     bias = sn.C @ dq
 
@@ -158,8 +173,9 @@ def previous(s: Sample, tank: Tank, E: float, xhat: tuple) -> LawResult:
         return tau, dq_m, [sn.J[i] @ (h.N[i].T @ dq_m) for i in range(1, len(tasks))]
 
     def damping(rates_m, rates):
-        """d_i = max(r_m,i^T D_i r_i, 0): the held damper force's power along x_hat."""
-        return [max(float(rm @ t.D @ r), 0.0) for t, rm, r in zip(tasks[1:], rates_m, rates)]
+        """d_i = max((r_m,i - v_i)^T D_i (r_i - v_i), 0): the held damper force's power along x_hat,
+        relative to the set-point's motion."""
+        return [max(float((rm - vi) @ t.D @ (r - vi)), 0.0) for t, rm, r, vi in zip(tasks[1:], rates_m, rates, vs[1:])]
 
     FK, V, drift, rate_act, F_act = [], [], [], [], []
     for i in range(1, len(tasks)):
@@ -170,7 +186,7 @@ def previous(s: Sample, tank: Tank, E: float, xhat: tuple) -> LawResult:
         V.append(v)
         drift.append(d)
         rate_act.append(xdot[i] + d)
-        F_act.append(fk - t.D @ rate_act[-1])
+        F_act.append(fk - t.D @ (rate_act[-1] - vs[i]))
     tau, dq_m, kappa_m = branch(F_act)
     rates = [sn.J[i] @ dq_m + 0.5 * dt * (sn.dJ[i] @ dq) + drift[i - 1] for i in range(1, len(tasks))]
     damp = damping(rates, rate_act)
@@ -180,7 +196,7 @@ def previous(s: Sample, tank: Tank, E: float, xhat: tuple) -> LawResult:
         F, P = F_act, P_act
     else:
         kappa = [h.kappa[i] for i in range(1, len(tasks))]
-        F = [fk - t.D @ k for fk, t, k in zip(FK, tasks[1:], kappa)]
+        F = [fk - t.D @ (k - vi) for fk, t, k, vi in zip(FK, tasks[1:], kappa, vs[1:])]
         tau, dq_m, rates = branch(F)
         damp = damping(rates, kappa)
         P = sum(t.beta * d for t, d in zip(tasks[1:], damp))
@@ -189,7 +205,7 @@ def previous(s: Sample, tank: Tank, E: float, xhat: tuple) -> LawResult:
     E_next = E + dt * gamma * P
     if E >= tank.E_min:  # rounding only: the guard already keeps E_next >= E_min
         E_next = max(E_next, tank.E_min)
-    kept = float(xdot[0] @ t1.D @ xdot[0]) + (1.0 - gamma) * P
+    kept = float((xdot[0] - vs[0]) @ t1.D @ (xdot[0] - vs[0])) + (1.0 - gamma) * P
     kept += sum((1.0 - t.beta) * d for t, d in zip(tasks[1:], damp))
     return LawResult(tau, E_next, xhat_next, (F1, *F), (V1, *V), 1.0 if active else 0.0,
-                     gamma, gamma * P, P, kept)
+                     gamma, gamma * P, P, kept, s.port((F1, *F)))

@@ -191,3 +191,60 @@ def shape(t: Task, xs, xd, dt: float):
     if t.rate_limit > 0 and size > t.rate_limit * dt:
         step = step * (t.rate_limit * dt / size)
     return so3.exp(step) @ xs if t.type == "orientation" else np.asarray(xs) + step
+
+
+# ------------------------------------------------------------ energy-budget mode
+
+ADVANCE_HALVINGS = 20  # control-step.md, "Moving set-points": the paid fraction to 1e-6
+
+
+def difference(t: Task, a, b) -> np.ndarray:
+    """b - a in task coordinates (orientation: log(R_b R_a^T), a world rotation vector)."""
+    return _log(b @ a.T) if t.type == "orientation" else np.asarray(b) - np.asarray(a)
+
+
+def _moved(t: Task, anchor, target, lam: float):
+    """The set-point lam of the way from anchor to target (orientation: along the geodesic);
+    the target itself at lam = 1."""
+    if lam >= 1.0:
+        return target
+    if t.type == "orientation":
+        return so3.exp(lam * _log(target @ anchor.T)) @ anchor
+    return np.asarray(anchor) + lam * (np.asarray(target) - np.asarray(anchor))
+
+
+@dataclass(frozen=True)
+class Advance:
+    setpoints: tuple  # per task, in use this step
+    fraction: float  # of the requested move
+    E: float  # the tank after paying the potentials' jump [J]
+
+
+def paid_advance(tasks, points, anchors, targets, xdot, v, dt: float, E: float, tank) -> Advance:
+    """The fraction l of the set-points' move (anchors -> targets) and of their velocity v
+    the tank pays: cost(l) = jump of sum_i V_i(y_i) + dt l sum_i v_i^T D_i (l v_i - xdot_i)
+    <= E - E_min; l = 1 if affordable, else the largest affordable one found by halving."""
+    V0 = [tk.elastic(t, y, a)[1] for t, y, a in zip(tasks, points, anchors)]
+
+    def jump(lam):
+        return sum(tk.elastic(t, y, _moved(t, a, c, lam))[1] - v0
+                   for t, y, a, c, v0 in zip(tasks, points, anchors, targets, V0))
+
+    def cost(lam):
+        return jump(lam) + dt * lam * sum(float(vi @ t.D @ (lam * vi - r)) for t, vi, r in zip(tasks, v, xdot))
+
+    budget = max(E - tank.E_min, 0.0)
+    lam = 1.0
+    if cost(1.0) > budget:
+        lo, hi = 0.0, 1.0
+        for _ in range(ADVANCE_HALVINGS):
+            mid = 0.5 * (lo + hi)
+            if cost(mid) <= budget:
+                lo = mid
+            else:
+                hi = mid
+        lam = lo
+    E_new = E - jump(lam)  # a release is stored whole
+    if E >= tank.E_min:
+        E_new = max(E_new, tank.E_min)
+    return Advance(tuple(_moved(t, a, c, lam) for t, a, c in zip(tasks, anchors, targets)), lam, E_new)

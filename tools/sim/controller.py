@@ -29,12 +29,16 @@ def make_controller(spec: Spec, backend: str):
 
 
 def control_step(ctrl, q: np.ndarray, dq: np.ndarray, xd: np.ndarray, dt: float, state: np.ndarray,
-                 params=None):
+                 params=None, xd_dot=None):
     """One controller call: (tau, state, diag, status, failed); on a ControllerStatusError the
     error's fallback torque (else zeros), the state kept and a NaN diag. params: None (the
-    spec's values) or a runtime parameter vector."""
+    spec's values) or a runtime parameter vector; xd_dot: None (set-points at rest) or the
+    set-points' velocities."""
     try:
-        tau, state, diag = ctrl.step(q, dq, xd, dt, state, params=params)
+        if xd_dot is None:  # the regulation call: controllers without set-point velocities keep working
+            tau, state, diag = ctrl.step(q, dq, xd, dt, state, params=params)
+        else:
+            tau, state, diag = ctrl.step(q, dq, xd, dt, state, params=params, xd_dot=xd_dot)
         return tau, state, diag, getattr(ctrl, "last_status", 0), False
     except ControllerStatusError as exc:
         return getattr(exc, "fallback_tau", np.zeros(len(q))), state, np.nan, exc.status, True

@@ -35,11 +35,11 @@ import pinocchio as pin
 
 from tankctl.errors import ControllerStatusError, TankctlError
 from tankctl.spec.load import robot_for
-from tankctl.spec.model import Spec
+from tankctl.spec.model import Spec, pays_setpoints
 
 from .controller import make_controller
 from .record import Run
-from .scenario import schedule
+from .scenario import schedule, setpoint_tables
 
 SITE = "panda_hand_tcp"  # the paper's Panda TCP (what interaction_frame picks for panda_paper)
 
@@ -262,7 +262,8 @@ def simulate(spec: Spec, scene: Scene, backend: str = "generated", controller=No
     d.qpos[:], d.qvel[:] = spec.q0, spec.scenario.dq0
     N, n = int(round((spec.scenario.duration_s if duration is None else float(duration)) / dt)), spec.n
     t = np.arange(N) * dt
-    xd = np.array([xd_of(tk) for tk in t]).reshape(N, ctrl.nxd)
+    xd, xd_dot = setpoint_tables(xd_of, spec, t, ctrl.nxd)
+    paid = pays_setpoints(spec)  # the energy-budget mode: the tank paid every set-point move, S has no jumps
     q, dq, tau, tau_ext = (np.empty((N, n)) for _ in range(4))
     diag, states, status = np.empty((N, ctrl.ndiag)), np.empty((N, ctrl.nstate)), np.zeros(N, dtype=int)
     wrench, p, s_jump = np.empty((N, 6)), np.empty((N, 3)), np.zeros(N)
@@ -274,10 +275,11 @@ def simulate(spec: Spec, scene: Scene, backend: str = "generated", controller=No
             q[k], dq[k], states[k] = d.qpos, d.qvel, state
             try:
                 pk = None if params is None else params(t[k])
-                tau[k], state, diag[k] = ctrl.step(q[k], dq[k], xd[k], dt, state, params=pk)
+                moving = {} if xd_dot is None else {"xd_dot": xd_dot[k]}
+                tau[k], state, diag[k] = ctrl.step(q[k], dq[k], xd[k], dt, state, params=pk, **moving)
                 status[k] = getattr(ctrl, "last_status", 0)  # WARN_SINGULAR: outputs valid
-                if k > 0 and np.any(xd[k] != xd[k - 1]):
-                    _, _, old = ctrl.step(q[k], dq[k], xd[k - 1], dt, states[k], params=pk)
+                if k > 0 and not paid and np.any(xd[k] != xd[k - 1]):
+                    _, _, old = ctrl.step(q[k], dq[k], xd[k - 1], dt, states[k], params=pk, **moving)
                     s_jump[k] = diag[k, 0] - old[0]
             except ControllerStatusError as exc:
                 raise TankctlError(f"{what}: controller status {exc.status} at t = {t[k]:.4f} s") from None
@@ -294,7 +296,7 @@ def simulate(spec: Spec, scene: Scene, backend: str = "generated", controller=No
                 why = " ".join(warnings) or "non-finite q"
                 raise TankctlError(f"{what} became unstable at t = {t[k]:.4f} s: {why}")
     r = Run(spec, backend if controller is None else "custom", t, q, dq, xd, tau, diag, status,
-            np.zeros(N, dtype=bool), states, time.perf_counter() - wall0, xd_of.change_times)
+            np.zeros(N, dtype=bool), states, time.perf_counter() - wall0, xd_of.change_times, xd_dot=xd_dot)
     return InteractionRun(r, scene, tau_ext, wrench, p, s_jump, float(state[0]))
 
 

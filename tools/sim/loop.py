@@ -27,11 +27,12 @@ from tankctl.spec.model import Spec
 
 from .controller import control_step, make_controller, mujoco_warnings
 from .record import Run, SimulationDiverged, divergence_message
-from .scenario import Schedule, schedule
+from .scenario import Schedule, schedule, setpoint_tables
 
 
 def run(spec: Spec, backend: str = "generated", duration: float | None = None, progress: bool = True,
-        controller=None, substeps: int = 1, plant=None, params=None, native: bool | None = None) -> Run:
+        controller=None, substeps: int = 1, plant=None, params=None, native: bool | None = None,
+        feedforward: bool = True) -> Run:
     """Simulate spec's scenario for `duration` [s] (default scenario.duration_s).
 
     `substeps` RK4 steps of the plant per control sample (tau held over all of them): the
@@ -48,6 +49,9 @@ def run(spec: Spec, backend: str = "generated", duration: float | None = None, p
     `native`: run the loop in C (tankctl.tools.sim.native: the same calls on the same values,
     the same Run bit for bit) — None: whenever the controller is a compiled one, False: the
     Python loop, True: the C loop or an error.
+
+    `feedforward`: pass the trajectories' set-point velocities to the controller (NAME_track);
+    False gives it the moving xd alone (its dampers then brake the motion: for comparisons).
     """
     import mujoco
 
@@ -77,7 +81,9 @@ def run(spec: Spec, backend: str = "generated", duration: float | None = None, p
     N = int(round(T / dt))
     n, nxd, ndiag = spec.n, ctrl.nxd, ctrl.ndiag
     t, q, dq = np.arange(N) * dt, np.empty((N, n)), np.empty((N, n))
-    xd = np.array([xd_of(tk) for tk in t]).reshape(N, nxd)
+    xd, xd_dot = setpoint_tables(xd_of, spec, t, nxd)
+    if not feedforward:
+        xd_dot = None
     tau, diag, states = np.empty((N, n)), np.empty((N, ndiag)), np.empty((N, ctrl.nstate))
     status, failed = np.zeros(N, dtype=int), np.zeros(N, dtype=bool)
     state = ctrl.init(spec.q0)
@@ -92,23 +98,24 @@ def run(spec: Spec, backend: str = "generated", duration: float | None = None, p
     with mujoco_warnings() as warnings:
         if loop is not None:
             k_bad = _run_native(loop, ctrl, m, d, substeps, dt, t, xd, params, state, q, dq, states, tau, diag,
-                                status, failed, bar)
+                                status, failed, bar, xd_dot)
         else:
             k_bad = _run_python(ctrl, m, d, substeps, dt, t, xd, params, state, q, dq, states, tau, diag,
-                                status, failed, bar, warnings)
+                                status, failed, bar, warnings, xd_dot)
         if k_bad is not None:
             if bar is not None:
                 bar.close()
             keep = slice(0, k_bad + 1)
             partial = Run(spec, backend, t[keep], q[keep], dq[keep], xd[keep], tau[keep], diag[keep],
                           status[keep], failed[keep], states[keep], time.perf_counter() - wall0,
-                          xd_of.change_times)
+                          xd_of.change_times, xd_dot=None if xd_dot is None else xd_dot[keep])
             raise SimulationDiverged(divergence_message(what, spec, t[k_bad], dq[k_bad], warnings), partial)
     if bar is not None:
         bar.update(N - bar.n)
         bar.close()
     return Run(spec, backend, t, q, dq, xd, tau, diag, status, failed, states, time.perf_counter() - wall0,
-               xd_of.change_times)
+               xd_of.change_times, xd_dot=xd_dot)
+
 
 
 def _native(ctrl, m, n: int, native: bool | None):
@@ -122,31 +129,33 @@ def _native(ctrl, m, n: int, native: bool | None):
                   f"a compiled controller (backend generated) on a model with nq = nv = {n}")
 
 
-def _run_native(loop, ctrl, m, d, substeps, dt, t, xd, params, state, q, dq, states, tau, diag, status, failed, bar):
+def _run_native(loop, ctrl, m, d, substeps, dt, t, xd, params, state, q, dq, states, tau, diag, status, failed, bar,
+                xd_dot=None):
     """The loop in C, a chunk of samples per call; the index of the diverged sample or None."""
     N = len(t)
     p_all = None if params is None else np.ascontiguousarray([params(tk) for tk in t], dtype=np.float64)
     st = np.ascontiguousarray(state, dtype=np.float64)
     stat, fail = np.zeros(N, dtype=np.intc), np.zeros(N, dtype=np.uint8)
-    addr, warn = ctrl.step_address, ctrl.WARN_SINGULAR
+    addr, warn = ctrl.track_address, ctrl.WARN_SINGULAR
     from .native import run_chunks
 
     try:
         return run_chunks(N, lambda k0, k1: loop.run(m, d, addr, warn, k0, k1, substeps, dt, xd, p_all, st, q, dq,
-                                                     states, tau, diag, stat, fail), bar)
+                                                     states, tau, diag, stat, fail, xd_dot), bar)
     finally:
         status[:], failed[:] = stat, fail.astype(bool)
 
 
 def _run_python(ctrl, m, d, substeps, dt, t, xd, params, state, q, dq, states, tau, diag, status, failed, bar,
-                warnings):
+                warnings, xd_dot=None):
     """The loop in Python, for any controller with the step API; the diverged sample or None."""
     import mujoco
 
     for k in range(len(t)):
         q[k], dq[k], states[k] = d.qpos, d.qvel, state
         p = None if params is None else params(t[k])
-        tau[k], state, diag[k], status[k], failed[k] = control_step(ctrl, q[k], dq[k], xd[k], dt, state, p)
+        v = None if xd_dot is None else xd_dot[k]
+        tau[k], state, diag[k], status[k], failed[k] = control_step(ctrl, q[k], dq[k], xd[k], dt, state, p, v)
         d.qfrc_applied[:] = tau[k]
         for _ in range(substeps):
             mujoco.mj_step(m, d)

@@ -40,6 +40,7 @@ class Run:
     wall_s: float = 0.0  # wall-clock seconds of the loop
     setpoint_times: tuple[float, ...] = field(default=())
     plant: object = None  # tankctl.tools.sim.plant.loop.PlantLog on a plant that is not the model, else None
+    xd_dot: np.ndarray | None = None  # (N, nxd_dot) set-point velocities (layout xd_dot_layout); None: at rest
 
     @property
     def method(self) -> str:

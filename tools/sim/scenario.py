@@ -11,19 +11,29 @@ task i to
 Steps are applied in time order, a later step of the same task replacing an earlier one
 (offsets are relative to the initial set-point, not cumulative).
 
+Trajectories (`scenario.trajectories`, tankctl.spec.trajectory) move a task's set-point
+from the one in force at their start and hold their final one from their end on, until a
+later step or trajectory of the task; `Schedule.velocity(t)` is the set-point velocity
+xd_dot (layout in tools/sim/trajectory.py), 0 where nothing moves. While a trajectory
+moves, xd and xd_dot come from tables on the sample grid t_k = k dt: a time between
+samples gets the sample before it.
+
 Time is compared with a tolerance of 1e-9 dt so that a step at t_s = 2 s is applied at
 sample k = 2000 of a 1 ms loop even when k * dt rounds just below 2.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, field
 
 import numpy as np
 import pinocchio as pin
 
-from tankctl.spec.load import robot_for
+from tankctl.spec.load import robot_for, task_values_numeric
 from tankctl.spec.model import Spec, Task
+
+from . import trajectory
 
 
 def _rotvec_exp(phi: np.ndarray) -> np.ndarray:
@@ -33,22 +43,7 @@ def _rotvec_exp(phi: np.ndarray) -> np.ndarray:
 
 def task_values(spec: Spec, q: np.ndarray) -> list[np.ndarray]:
     """Flat xd-layout entries of every task's value at q (orientation: R row-major)."""
-    robot = robot_for(spec.robot)
-    model = robot.model
-    data = model.createData()
-    q = np.asarray(q, dtype=float)
-    pin.framesForwardKinematics(model, data, q)
-    out = []
-    for t in spec.tasks:
-        if t.type == "joint":
-            out.append(np.array([q[robot.joint_index_v(t.joint)]]))
-            continue
-        oMf = data.oMf[robot.frame_id(t.frame)]
-        if t.type == "position":
-            out.append(t.axes @ np.asarray(oMf.translation))
-        else:
-            out.append(np.asarray(oMf.rotation).reshape(-1).copy())
-    return out
+    return task_values_numeric(robot_for(spec.robot), spec.tasks, q)
 
 
 def _apply(task: Task, initial: np.ndarray, offset: np.ndarray | None, value: np.ndarray | None) -> np.ndarray:
@@ -61,15 +56,36 @@ def _apply(task: Task, initial: np.ndarray, offset: np.ndarray | None, value: np
 
 @dataclass(frozen=True)
 class Schedule:
-    """Piecewise-constant xd(t): `xd[k]` holds from `times[k]` (times[0] = -inf) on."""
+    """xd(t): the held set-points, `xd[k]` from `times[k]` (times[0] = -inf) on (with
+    trajectories: each one's final set-point from its end on), and while trajectories move
+    the sample tables `moving_xd`, `moving_xd_dot` (row k: t = k dt; None without trajectories)."""
 
     times: tuple[float, ...]
     xd: tuple[np.ndarray, ...]
     dt: float
+    xd_dot_size: int = 0
+    moving_xd: np.ndarray | None = field(default=None, repr=False)
+    moving_xd_dot: np.ndarray | None = field(default=None, repr=False)
+    starts: tuple[float, ...] = ()  # trajectory start times [s]
 
     def __call__(self, t: float) -> np.ndarray:
         """The xd vector in force at time t [s] (a fresh copy)."""
+        if self.moving_xd is not None:
+            k = self._sample(t)
+            if 0 <= k < len(self.moving_xd):
+                return self.moving_xd[k].copy()
         return self.xd[self.index(t)].copy()
+
+    def velocity(self, t: float) -> np.ndarray:
+        """The set-point velocity xd_dot at time t [s] (per task task.dim entries; a fresh copy)."""
+        if self.moving_xd_dot is not None:
+            k = self._sample(t)
+            if 0 <= k < len(self.moving_xd_dot):
+                return self.moving_xd_dot[k].copy()
+        return np.zeros(self.xd_dot_size)
+
+    def _sample(self, t: float) -> int:
+        return math.floor(t / self.dt + 1e-9)  # the sample k at or just before t (index's tolerance)
 
     def index(self, t: float) -> int:
         tol = 1e-9 * self.dt
@@ -81,8 +97,11 @@ class Schedule:
 
     @property
     def change_times(self) -> tuple[float, ...]:
-        """Times [s] at which the set-point changes (t_s of the steps, distinct, > -inf)."""
-        return self.times[1:]
+        """Times [s] at which the set-point changes (t_s of the steps and trajectory ends, and
+        trajectory starts; distinct, > -inf)."""
+        if not self.starts:
+            return self.times[1:]
+        return tuple(sorted(set(self.times[1:]) | set(self.starts)))
 
 
 def initial_setpoints(spec: Spec) -> list[np.ndarray]:
@@ -98,12 +117,38 @@ def schedule(spec: Spec) -> Schedule:
     init = initial_setpoints(spec)
     current = [v.copy() for v in init]
     times, xds = [-np.inf], [np.concatenate(current)]
-    for step in spec.scenario.steps:  # sorted by t_s by the spec loader
-        current[step.task] = _apply(spec.tasks[step.task], init[step.task], step.offset, step.value)
+    moves: dict[int, trajectory.Move] = {}
+    for _, kind, item in trajectory.events(spec.scenario, spec.sample_time_s):
+        if kind == trajectory.START:  # from the set-point in force now
+            k = spec.scenario.trajectories[item].task
+            moves[item] = trajectory.move(spec.scenario, item, current[k].copy())
+            continue
+        if kind == trajectory.END:
+            m = moves[item]
+            current[m.trajectory.task] = m.motion.final
+            t_s = m.trajectory.t_end_s
+        else:  # a step (the loader sorts them by t_s)
+            current[item.task] = _apply(spec.tasks[item.task], init[item.task], item.offset, item.value)
+            t_s = item.t_s
+        t_s = max(t_s, times[-1])  # ends are ordered a tolerance early (trajectory.events): keep times sorted
         vec = np.concatenate(current)
-        if times[-1] == step.t_s:
+        if times[-1] == t_s:
             xds[-1] = vec
         else:
-            times.append(step.t_s)
+            times.append(t_s)
             xds.append(vec)
-    return Schedule(tuple(times), tuple(xds), spec.sample_time_s)
+    size = trajectory.xd_dot_size(spec)
+    if not moves:
+        return Schedule(tuple(times), tuple(xds), spec.sample_time_s, size)
+    xd, xd_dot = trajectory.tables(spec, list(moves.values()), tuple(times), tuple(xds))
+    starts = tuple(sorted({tr.t_s for tr in spec.scenario.trajectories}))
+    return Schedule(tuple(times), tuple(xds), spec.sample_time_s, size, xd, xd_dot, starts)
+
+
+def setpoint_tables(xd_of: Schedule, spec: Spec, t: np.ndarray, nxd: int) -> tuple[np.ndarray, np.ndarray | None]:
+    """xd at the samples t, and the set-point velocities there (None when no trajectory moves
+    a set-point: the loops then make the regulation call)."""
+    xd = np.array([xd_of(tk) for tk in t]).reshape(len(t), nxd)
+    if not spec.scenario.trajectories:
+        return xd, None
+    return xd, np.ascontiguousarray([xd_of.velocity(tk) for tk in t], dtype=np.float64).reshape(len(t), -1)

@@ -603,7 +603,8 @@ namespace
     cfg.ndiag = 9 + 2 * static_cast<int>(cfg.tasks.size());  // head, V_i, damping scales
     for (const TaskConfig & t : cfg.tasks)
       cfg.nerr += t.type == ORIENTATION ? 1 : t.m;
-    cfg.ndiag += cfg.nerr + static_cast<int>(cfg.tasks.size()) + 1 + xd;  // errors, stiffness, blend, set-points
+    // errors, stiffness, blend, set-points, command_power (0: the peer regulates, xd_dot = 0)
+    cfg.ndiag += cfg.nerr + static_cast<int>(cfg.tasks.size()) + 1 + xd + 1;
     if (cfg.settle)
     {
       cfg.settle_off = st;
@@ -1710,6 +1711,7 @@ namespace
         tune[r + 1 + k] = x_s[k];
         state_next[cfg.setpoint_off + k] = x_s[k];
       }
+      tune[r + 1 + cfg.nxd] = 0.0;  // command_power: set-points at rest
       lim_kept = lim_short = 0.0;
       double unaccounted = 0.0;
       if (cfg.limits)

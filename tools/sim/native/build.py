@@ -62,6 +62,11 @@ class PlantConfig(ctypes.Structure):
                 ("quant_dq", _vp), ("torque_limit", _vp), ("rate_step", _dbl), ("delay", _int)]
 
 
+def _check_rows(a: np.ndarray | None, rows: int) -> None:
+    if a is not None and (a.dtype != np.float64 or not a.flags.c_contiguous or a.ndim != 2 or a.shape[0] != rows):
+        raise AssertionError(f"xd_dot: a C-contiguous float64 array of {rows} rows")
+
+
 def _addr(a: np.ndarray | None):
     return None if a is None else a.ctypes.data
 
@@ -74,36 +79,44 @@ class NativeLoop:
         self.lib = ctypes.PyDLL(str(path))
         fn = self.lib.tankctl_closed_loop
         fn.restype = _int
-        fn.argtypes = [_vp, _vp, _vp, _int, *([_int] * 8), _dbl, *([_vp] * 10)]
+        fn.argtypes = [_vp, _vp, _vp, _int, *([_int] * 9), _dbl, *([_vp] * 11)]
         self._fn = fn
         pf = self.lib.tankctl_plant_loop
         pf.restype = _int
-        pf.argtypes = [_vp, _vp, _vp, _int, ctypes.POINTER(PlantConfig), *([_int] * 6), _dbl, _dbl,
-                       *([_vp] * 20), _int]
+        pf.argtypes = [_vp, _vp, _vp, _int, ctypes.POINTER(PlantConfig), *([_int] * 7), _dbl, _dbl,
+                       *([_vp] * 21), _int]
         self._plant_fn = pf
 
-    def run_plant(self, model, data, step_address: int, warn_singular: int, config: PlantConfig, k0: int, k1: int,
-                  dt: float, unstable_dq: float, arrays: dict, scratch: np.ndarray) -> int:
+    def run_plant(self, model, data, track_address: int, warn_singular: int, config: PlantConfig, k0: int, k1: int,
+                  dt: float, unstable_dq: float, arrays: dict, scratch: np.ndarray, xd_dot: np.ndarray | None = None
+                  ) -> int:
         """Samples k0..k1-1 on the plant; `arrays` holds loop.c's arrays by name (float64 or
-        uint8/intc as there). Returns k1, or the sample after which the plant diverged."""
+        uint8/intc as there); xd_dot (N x nxd_dot) or None (set-points at rest). Returns k1, or
+        the sample after which the plant diverged."""
         a = arrays
         n, nxd, nstate, ndiag = a["q"].shape[1], a["xd"].shape[1], a["state"].shape[0], a["diag"].shape[1]
+        _check_rows(xd_dot, a["xd"].shape[0])
         names = ("xd", "state", "q", "dq", "states", "tau", "diag", "status", "failed", "q_plant", "dq_plant",
                  "tau_applied", "rate_hit", "limit_hit", "works", "work_clip", "energy", "lim_active", "history")
         for name in names:
             if not a[name].flags.c_contiguous:
                 raise AssertionError(f"{name}: C-contiguous arrays only")
-        end = self._plant_fn(model._address, data._address, step_address, warn_singular, ctypes.byref(config),
-                             n, nxd, nstate, ndiag, k0, k1, dt, unstable_dq, *(a[name].ctypes.data for name in names),
-                             scratch.ctypes.data, scratch.shape[0])
+        names_in, names_out = names[:1], names[1:]
+        end = self._plant_fn(model._address, data._address, track_address, warn_singular, ctypes.byref(config),
+                             n, nxd, 0 if xd_dot is None else xd_dot.shape[1], nstate, ndiag, k0, k1, dt, unstable_dq,
+                             *(a[name].ctypes.data for name in names_in), _addr(xd_dot),
+                             *(a[name].ctypes.data for name in names_out), scratch.ctypes.data, scratch.shape[0])
         if end < 0:
             raise AssertionError("the compiled plant loop refused its inputs (scratch size, nq != nv)")
         return end
 
-    def run(self, model, data, step_address: int, warn_singular: int, k0: int, k1: int, substeps: int, dt: float,
+    def run(self, model, data, track_address: int, warn_singular: int, k0: int, k1: int, substeps: int, dt: float,
             xd: np.ndarray, params: np.ndarray | None, state: np.ndarray, q: np.ndarray, dq: np.ndarray,
-            states: np.ndarray, tau: np.ndarray, diag: np.ndarray, status: np.ndarray, failed: np.ndarray) -> int:
-        """Returns k1, or the sample after whose plant step MuJoCo diverged."""
+            states: np.ndarray, tau: np.ndarray, diag: np.ndarray, status: np.ndarray, failed: np.ndarray,
+            xd_dot: np.ndarray | None = None) -> int:
+        """Returns k1, or the sample after whose plant step MuJoCo diverged. xd_dot (N x nxd_dot)
+        or None: the set-points at rest."""
+        _check_rows(xd_dot, xd.shape[0])
         arrays = (xd, state, q, dq, states, tau, diag)
         if any(a.dtype != np.float64 or not a.flags.c_contiguous for a in arrays) or (
                 params is not None and (params.dtype != np.float64 or not params.flags.c_contiguous)):
@@ -112,8 +125,9 @@ class NativeLoop:
             raise AssertionError("status: intc, failed: uint8")
         n, nxd, nstate, ndiag = q.shape[1], xd.shape[1], state.shape[0], diag.shape[1]
         nparams = 0 if params is None else params.shape[1]
-        return self._fn(model._address, data._address, step_address, warn_singular, n, nxd, nparams, nstate, ndiag,
-                        k0, k1, substeps, dt, xd.ctypes.data, None if params is None else params.ctypes.data,
+        return self._fn(model._address, data._address, track_address, warn_singular, n, nxd,
+                        0 if xd_dot is None else xd_dot.shape[1], nparams, nstate, ndiag,
+                        k0, k1, substeps, dt, xd.ctypes.data, _addr(xd_dot), None if params is None else params.ctypes.data,
                         state.ctypes.data, q.ctypes.data, dq.ctypes.data, states.ctypes.data, tau.ctypes.data,
                         diag.ctypes.data, status.ctypes.data, failed.ctypes.data)
 

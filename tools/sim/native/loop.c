@@ -3,7 +3,7 @@
  * logged into arrays the caller owns. The same calls on the same values as the Python loop,
  * so the same run bit for bit; only the interpreter between them is gone.
  *
- * The controller is any generated NAME_step, passed as a function pointer: this file does
+ * The controller is any generated NAME_track, passed as a function pointer: this file does
  * not depend on a spec and is compiled once per MuJoCo version.
  */
 #include <math.h>
@@ -11,8 +11,8 @@
 
 #include <mujoco/mujoco.h>
 
-typedef int (*tankctl_step_fn)(const double *q, const double *dq, const double *xd, double dt,
-                               const double *params, double *state, double *tau, double *diag);
+typedef int (*tankctl_track_fn)(const double *q, const double *dq, const double *xd, const double *xd_dot,
+                                double dt, const double *params, double *state, double *tau, double *diag);
 
 static int diverged(const mjModel *m, const mjData *d) {
   int i;
@@ -24,13 +24,15 @@ static int diverged(const mjModel *m, const mjData *d) {
 }
 
 /* Samples k0 .. k1-1 of a run of N samples (arrays are N rows, row-major).
- * In: xd (N x nxd), params (N x nparams, or NULL: the spec's values), state (nstate, the
+ * In: xd (N x nxd), xd_dot (N x nxd_dot, or NULL: set-points at rest), params (N x nparams,
+ * or NULL: the spec's values), state (nstate, the
  * state given to sample k0; updated). Out, row k: q, dq (what the controller saw), states
  * (the state given to step k), tau, diag (NaN on an error status), status, failed.
  * Returns k1, or the sample k after whose plant step the simulation diverged (row k written). */
-int tankctl_closed_loop(const mjModel *m, mjData *d, tankctl_step_fn step, int warn_singular,
-                        int n, int nxd, int nparams, int nstate, int ndiag, int k0, int k1, int substeps,
-                        double dt, const double *xd, const double *params, double *state, double *q, double *dq,
+int tankctl_closed_loop(const mjModel *m, mjData *d, tankctl_track_fn step, int warn_singular,
+                        int n, int nxd, int nxd_dot, int nparams, int nstate, int ndiag, int k0, int k1, int substeps,
+                        double dt, const double *xd, const double *xd_dot, const double *params, double *state,
+                        double *q, double *dq,
                         double *states, double *tau, double *diag, int *status, unsigned char *failed) {
   int k, i, s;
   for (k = k0; k < k1; ++k) {
@@ -39,7 +41,8 @@ int tankctl_closed_loop(const mjModel *m, mjData *d, tankctl_step_fn step, int w
     memcpy(qk, d->qpos, sizeof(double) * n);
     memcpy(dqk, d->qvel, sizeof(double) * n);
     memcpy(states + (size_t)k * nstate, state, sizeof(double) * nstate);
-    status[k] = step(qk, dqk, xd + (size_t)k * nxd, dt, params ? params + (size_t)k * nparams : 0, state, tk, dg);
+    status[k] = step(qk, dqk, xd + (size_t)k * nxd, xd_dot ? xd_dot + (size_t)k * nxd_dot : 0, dt,
+                     params ? params + (size_t)k * nparams : 0, state, tk, dg);
     failed[k] = status[k] != 0 && status[k] != warn_singular;
     if (failed[k]) /* the step wrote its fallback torque and left the state as it was */
       for (i = 0; i < ndiag; ++i) dg[i] = NAN;
@@ -125,9 +128,9 @@ static double plant_energy(const mjModel *m, mjData *d) {
  * measurements, kept across the caller's chunks. Arrays with a row per sample as in
  * tankctl_closed_loop; works (N, 6), energy (N + 1) with energy[0] set by the caller. Returns k1, or the sample after whose step the plant
  * diverged (|dq| > unstable_dq, non-finite, or a MuJoCo warning). */
-int tankctl_plant_loop(const mjModel *m, mjData *d, tankctl_step_fn step, int warn_singular, const tankctl_plant *p,
-                       int n, int nxd, int nstate, int ndiag, int k0, int k1, double dt, double unstable_dq,
-                       const double *xd, double *state, double *q, double *dq, double *states, double *tau,
+int tankctl_plant_loop(const mjModel *m, mjData *d, tankctl_track_fn step, int warn_singular, const tankctl_plant *p,
+                       int n, int nxd, int nxd_dot, int nstate, int ndiag, int k0, int k1, double dt,
+                       double unstable_dq, const double *xd, const double *xd_dot, double *state, double *q, double *dq, double *states, double *tau,
                        double *diag, int *status, unsigned char *failed, double *q_plant, double *dq_plant,
                        double *tau_applied, unsigned char *rate_hit, unsigned char *limit_hit, double *works,
                        double *work_clip, double *energy, unsigned char *lim_active, double *history,
@@ -160,7 +163,7 @@ int tankctl_plant_loop(const mjModel *m, mjData *d, tankctl_step_fn step, int wa
     memcpy(dqk, seen + n, sizeof(double) * n);
     /* the controller */
     memcpy(states + (size_t)k * nstate, state, sizeof(double) * nstate);
-    status[k] = step(qk, dqk, xd + (size_t)k * nxd, dt, 0, state, tk, dg);
+    status[k] = step(qk, dqk, xd + (size_t)k * nxd, xd_dot ? xd_dot + (size_t)k * nxd_dot : 0, dt, 0, state, tk, dg);
     failed[k] = status[k] != 0 && status[k] != warn_singular;
     if (failed[k])
       for (i = 0; i < ndiag; ++i) dg[i] = NAN;

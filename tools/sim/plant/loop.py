@@ -205,7 +205,7 @@ def run_on_plant(spec: Spec, plant: Plant, backend: str = "generated", duration:
     plant's nq = nv; False: this Python loop; True: the C loop or an error."""
     from tankctl.tools.sim.controller import control_step, make_controller, mujoco_warnings
     from tankctl.tools.sim.record import Run
-    from tankctl.tools.sim.scenario import schedule
+    from tankctl.tools.sim.scenario import schedule, setpoint_tables
 
     ctrl = controller if controller is not None else make_controller(spec, backend)
     pm = build_plant_model(spec, plant)
@@ -215,7 +215,7 @@ def run_on_plant(spec: Spec, plant: Plant, backend: str = "generated", duration:
     N, n = int(round(T / dt)), spec.n
     xd_of = schedule(spec)
     t = np.arange(N) * dt
-    xd = np.array([xd_of(tk) for tk in t]).reshape(N, ctrl.nxd)
+    xd, xd_dot = setpoint_tables(xd_of, spec, t, ctrl.nxd)
     q, dq, tau = np.empty((N, n)), np.empty((N, n)), np.empty((N, n))
     diag, states = np.empty((N, ctrl.ndiag)), np.empty((N, ctrl.nstate))
     status, failed = np.zeros(N, dtype=int), np.zeros(N, dtype=bool)
@@ -241,7 +241,8 @@ def run_on_plant(spec: Spec, plant: Plant, backend: str = "generated", duration:
                        {name: works[keep, i] for i, name in enumerate(WORKS)}, w_clip[keep], energy[:k + 2],
                        lim_active[keep], plant.torque_limit_Nm)
         return Run(spec, backend, t[keep], q[keep], dq[keep], xd[keep], tau[keep], diag[keep], status[keep],
-                   failed[keep], states[keep], time.perf_counter() - wall0, xd_of.change_times, plant=log)
+                   failed[keep], states[keep], time.perf_counter() - wall0, xd_of.change_times, plant=log,
+                   xd_dot=None if xd_dot is None else xd_dot[keep])
 
     try:
         with mujoco_warnings() as warnings:
@@ -250,7 +251,7 @@ def run_on_plant(spec: Spec, plant: Plant, backend: str = "generated", duration:
                               q_plant=qp, dq_plant=dqp, tau_applied=tau_app, works=works, work_clip=w_clip,
                               energy=energy)
                 k_bad = _run_native(loop, ctrl, stepper, plant, spec, arrays, state, status, failed, rate_hit,
-                                    limit_hit, lim_active, bar)
+                                    limit_hit, lim_active, bar, xd_dot)
                 if k_bad is not None:
                     raise PlantDivergedError(divergence_message(what, spec, t[k_bad], stepper.dq, warnings,
                                                                 _too_fast(stepper.dq)), float(t[k_bad]), upto(k_bad))
@@ -258,7 +259,8 @@ def run_on_plant(spec: Spec, plant: Plant, backend: str = "generated", duration:
                 qp[k], dqp[k] = stepper.q, stepper.dq
                 q[k], dq[k] = sensor.measure(qp[k], dqp[k])
                 states[k] = state
-                tau[k], state, diag[k], status[k], failed[k] = control_step(ctrl, q[k], dq[k], xd[k], dt, state)
+                tau[k], state, diag[k], status[k], failed[k] = control_step(
+                    ctrl, q[k], dq[k], xd[k], dt, state, xd_dot=None if xd_dot is None else xd_dot[k])
                 tau_app[k], rate_hit[k], limit_hit[k] = actuator.apply(np.asarray(tau[k], dtype=float))
                 tau_ext = None if external is None else np.asarray(external(t[k], qp[k], dqp[k]), dtype=float)
                 works[k], lim_active[k] = stepper.step(tau_app[k], tau_ext)
@@ -289,7 +291,7 @@ def _native(ctrl, pm: PlantModel, external, native: bool | None):
 
 
 def _run_native(loop, ctrl, stepper: PlantStepper, plant: Plant, spec: Spec, arrays: dict, state, status, failed,
-                rate_hit, limit_hit, lim_active, bar):
+                rate_hit, limit_hit, lim_active, bar, xd_dot=None):
     """The plant loop in C; the diverged sample or None. The sensor's noise is drawn here, in
     the order the Python Sensor draws it (q then dq, sample by sample), from the same stream."""
     from tankctl.tools.sim.native.build import PlantConfig, _addr
@@ -317,9 +319,9 @@ def _run_native(loop, ctrl, stepper: PlantStepper, plant: Plant, spec: Spec, arr
     from tankctl.tools.sim.native import run_chunks
 
     try:
-        return run_chunks(N, lambda k0, k1: loop.run_plant(stepper.m, stepper.d, ctrl.step_address,
+        return run_chunks(N, lambda k0, k1: loop.run_plant(stepper.m, stepper.d, ctrl.track_address,
                                                            ctrl.WARN_SINGULAR, config, k0, k1, spec.sample_time_s,
-                                                           UNSTABLE_DQ, arrays, scratch), bar)
+                                                           UNSTABLE_DQ, arrays, scratch, xd_dot), bar)
     finally:
         status[:] = flags["status"]
         for name, out in (("failed", failed), ("rate_hit", rate_hit), ("limit_hit", limit_hit),

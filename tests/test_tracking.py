@@ -1,0 +1,167 @@
+"""Moving set-points (tools/docs/control-step.md, "Moving set-points"): NAME_track with the
+set-points' velocities, and the energy-budget mode (`tank.pays_setpoints`).
+
+- NAME_track with xd_dot = NULL or zeros is NAME_step bit for bit;
+- the energy-budget mode's generated step equals the numeric reference (1e-9 relative, as
+  tests/test_equivalence.py; measured ~1e-14) on the paper's Panda and on the UR5 spec, with
+  set-points that lag (the tank empty) and velocities; its fast path is the general kernel
+  bit for bit where it applies (v = 0, the set-point in use = xd);
+- a set-point that keeps running into a wall: with the budget mode and settled samples the
+  storage rebuilt from the plant (tankctl.tools.audit.energy) never rises above the
+  environment's work, S_k - S_0 - W_ext <= 1e-6 J at every sample and over every window,
+  while the same run in the default mode gains the command's energy (> 0.1 J).
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from tankctl.pipeline import compiled_controller
+from tankctl.spec.load import load_spec, parse_spec, robot_for
+from tankctl.spec.model import diag_layout, params_layout, state_layout, xd_layout
+from tankctl.tools.audit import energy as en
+from tankctl.tools.reference import NumericController
+from tests.test_equivalence import SPECS, _rel, random_inputs
+
+PASSIVE_J = 1e-6  # the issue's bound on S - S_0 - W_ext with the set-point still pushing
+RTOL = 1e-9
+
+
+@lru_cache(maxsize=None)
+def budget_spec(key: str, settle: bool = True):
+    """The spec `key` (proposed law) in the energy-budget mode."""
+    base = load_spec(SPECS[key]).with_method("proposed")
+    raw = dict(base.raw)
+    raw["tank"] = {**raw["tank"], "pays_setpoints": True, "settle": settle}
+    raw["name"] = f"{base.name}_budget{'_settled' if settle else ''}"
+    return parse_spec(raw)
+
+
+def _index(layout, name: str) -> int:
+    return {s.name: s.offset for s in layout}[name]
+
+
+def test_track_without_velocities_is_step_bit_for_bit(bridge):
+    spec = load_spec("panda_paper")
+    gen, num = compiled_controller(spec), NumericController(spec)
+    rng = np.random.default_rng(5)
+    for _ in range(20):
+        q, dq, xd, dt, state = random_inputs(spec, gen, num, rng)
+        a = gen.step(q, dq, xd, dt, state)
+        b = gen.step(q, dq, xd, dt, state, xd_dot=np.zeros(gen.nxd_dot))
+        for x, y in zip(a, b):
+            assert np.array_equal(x, y)
+
+
+def test_dampers_act_on_the_rate_relative_to_the_set_point():
+    """With the set-points moving at the robot's own task rates the dampers see no rate: every
+    task force is the spring's alone, F_i = F_K,i(x_i) (numeric law, checked against the
+    springs evaluated here), and the generated step agrees with it."""
+    from tankctl.tools.reference import tasks as tk
+
+    spec = load_spec("panda_paper").with_method("classical")
+    gen, num = compiled_controller(spec), NumericController(spec)
+    q, dq = spec.q0 + 0.05, np.linspace(-0.3, 0.3, spec.n)
+    xd = num.desired_at_q(spec.q0)
+    snap = num.kin.evaluate(q, dq)
+    v = np.concatenate([J @ dq for J in snap.J])
+    d = num.details(q, dq, xd, 1e-3, num.init(q), xd_dot=v)
+    for t, F, x, x_d in zip(d.sample.tasks, d.law.F, snap.x, d.sample.xd):
+        np.testing.assert_allclose(F, tk.elastic(t, x, x_d)[0], rtol=0, atol=1e-9)
+    assert _rel(gen.step(q, dq, xd, 1e-3, gen.init(q), xd_dot=v)[0], d.tau) < RTOL
+    # and the damping braked the motion without v: the forces differ by D_i xdot_i
+    d0 = num.details(q, dq, xd, 1e-3, num.init(q))
+    assert max(np.abs(a - b).max() for a, b in zip(d.law.F, d0.law.F)) > 1.0
+
+
+@pytest.mark.parametrize("key", ["panda_paper", "ur5_mixed"])
+def test_budget_mode_generated_equals_numeric(key, bridge):
+    spec = budget_spec(key, settle=key == "panda_paper")
+    gen, num = compiled_controller(spec), NumericController(spec)
+    rng = np.random.default_rng([23, len(key)])
+    at = _index(diag_layout(spec), "setpoint_advance")
+    worst, lagged = {"tau": 0.0, "state": 0.0, "diag": 0.0}, 0
+    for k in range(120):
+        q, dq, xd, dt, state = random_inputs(spec, gen, num, rng)  # the set-points in use: x(another q)
+        xd_dot = rng.normal(0.0, 0.3, gen.nxd_dot) if k % 3 else None
+        a = gen.step(q, dq, xd, dt, state, xd_dot=xd_dot)
+        b = num.step(q, dq, xd, dt, state, xd_dot=xd_dot)
+        for name, x, y in zip(worst, a, b):
+            worst[name] = max(worst[name], _rel(x, y))
+        lagged += a[2][at] < 1.0
+        assert a[1][0] >= spec.tank.E_min  # the tank never pays below E_min
+    assert max(worst.values()) < RTOL, f"{key}: worst relative errors {worst}"
+    assert 10 < lagged < 110, f"{lagged} of 120 samples lagged: the cases must include both"
+
+
+def test_budget_mode_fast_path_is_the_general_step(bridge):
+    spec = budget_spec("panda_paper")
+    fast = compiled_controller(spec)
+    general = compiled_controller(spec, flags=(f"-D{spec.name.upper()}_NO_FAST_PATH",))
+    num = NumericController(spec)
+    rng = np.random.default_rng(31)
+    sp = [s for s in state_layout(spec) if s.name.startswith("setpoint_")]
+    span = slice(sp[0].offset, sp[-1].offset + sp[-1].size)
+    for k in range(20):
+        q, dq, xd, dt, state = random_inputs(spec, fast, num, rng)
+        if k % 2 == 0:  # the set-point in use is xd, and it does not move: the steady kernel
+            state[span] = xd
+        v = None if k % 2 == 0 else rng.normal(0.0, 0.2, fast.nxd_dot)
+        for x, y in zip(fast.step(q, dq, xd, dt, state, xd_dot=v), general.step(q, dq, xd, dt, state, xd_dot=v)):
+            assert np.array_equal(x, y)
+    assert len(xd_layout(spec)) == len(sp)
+
+
+def _wall_scene(spec, speed: float, duration: float, depth: float = 0.03) -> en.Scene:
+    """The first (position) task's set-point runs along its first axis into a wall `depth`
+    ahead of the frame at q0, for the whole run."""
+    task = spec.tasks[0]
+    robot = robot_for(spec.robot)
+    data = robot.model.createData()
+    pin.framesForwardKinematics(robot.model, data, spec.q0)
+    p0 = data.oMf[robot.frame_id(task.frame)].translation.copy()
+    a = np.asarray(task.axes[0], float)
+    wall = en.Wall(point=tuple(p0 - depth * a), normal=tuple(a))
+    v = np.zeros(task.dim)
+    v[0] = -speed
+    return en.Scene("wall_line", duration, (wall,), xd_velocity={0: tuple(v)}, move_until_s=duration,
+                    frame=task.frame)
+
+
+def test_budget_mode_bounds_the_energy_a_set_point_pushes_into_a_wall(bridge):
+    spec = budget_spec("panda_paper")
+    scene = _wall_scene(spec, speed=0.1, duration=3.0)  # 30 cm of set-point travel, 27 cm beyond the wall
+    budget = en.simulate(spec, scene)
+    assert budget.diverged is None and budget.failures == 0
+    R = en.residual(budget)
+    assert R.max() <= PASSIVE_J and en.max_rise(R) <= PASSIVE_J, (R.max(), en.max_rise(R))
+    lag = budget.diag[:, _index(diag_layout(spec), "setpoint_advance")]
+    assert lag.min() < 1.0  # the tank ran out: the set-point waited
+    E = budget.state_out[:, 0]
+    assert E.min() >= spec.tank.E_min - 1e-12
+    # the same push in the default mode: the command's energy enters S unpaid
+    default = load_spec("panda_paper")
+    raw = dict(default.raw)
+    raw["tank"] = {**raw["tank"], "settle": True}
+    raw["name"] = "panda_paper_settled"
+    free = en.simulate(parse_spec(raw), scene)
+    assert en.residual(free).max() > 0.1
+    # the energy delivered to the wall: bounded by the budget in one mode, not in the other
+    assert -en.external_work(budget)[-1] < -en.external_work(free)[-1]
+
+
+def test_pays_setpoints_is_refused_for_the_previous_law():
+    base = load_spec("panda_paper").with_method("previous")
+    raw = dict(base.raw)
+    raw["tank"] = {**raw["tank"], "pays_setpoints": True}
+    with pytest.raises(Exception, match="pays_setpoints"):
+        parse_spec(raw)
+
+
+def test_params_layout_is_unchanged_by_the_budget_mode():
+    a, b = load_spec("panda_paper"), budget_spec("panda_paper")
+    assert [s.name for s in params_layout(a)] == [s.name for s in params_layout(b)]
