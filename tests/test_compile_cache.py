@@ -33,6 +33,12 @@ def test_plant_only_change_is_the_same_controller(bridge, monkeypatch):
     assert pipeline.compiled_controller(other).library == first.library
 
 
+def test_scenario_only_change_is_the_same_controller():
+    spec = load_spec("double_pendulum_paper")
+    other = parse_spec({**spec.raw, "scenario": {**spec.raw["scenario"], "duration": 1.0}})
+    assert other.sha256 != spec.sha256 and pipeline.controller_key(other) == pipeline.controller_key(spec)
+
+
 @pytest.mark.parametrize("change", [{"method": "classical"}, {"sample_time": 0.002}, {"name": "dp_other"}])
 def test_what_the_controller_depends_on_changes_the_key(change):
     spec = load_spec("double_pendulum_paper")

@@ -165,3 +165,18 @@ def test_pays_setpoints_is_refused_for_the_previous_law():
 def test_params_layout_is_unchanged_by_the_budget_mode():
     a, b = load_spec("panda_paper"), budget_spec("panda_paper")
     assert [s.name for s in params_layout(a)] == [s.name for s in params_layout(b)]
+
+
+def test_circle_is_tracked_with_the_set_point_velocity(bridge):
+    """A 10 cm circle at 0.1 m/s (tools/studies/tracking.py), proposed law: the largest error
+    while moving, with xd_dot / without it (the same moving xd): paper's Panda measured
+    1.85 / 11.75 mm, the UR5 spec (circle in the x-z plane, against gravity) 5.66 / 14.35 mm.
+    Bounds: 2.5 mm and 7 mm with it; without, at least twice as much."""
+    from tankctl.tools.sim.loop import run
+    from tankctl.tools.studies.tracking import circle_spec, tracking_error
+
+    for key, bound in (("panda_paper", 2.5e-3), ("ur5_mixed", 7e-3)):
+        spec = circle_spec(load_spec(SPECS[key]), 0.1, "proposed")
+        with_v = tracking_error(run(spec, progress=False))
+        without = tracking_error(run(spec, progress=False, feedforward=False))
+        assert with_v < bound and without > 2.0 * with_v, (key, with_v, without)

@@ -144,13 +144,13 @@ class Spec:
 
     @property
     def controller_sha256(self) -> str:
-        """Hash of what the controller is made of: the spec without its `plant:` section (which
-        only the simulator reads), so a plant-only change neither changes nor recompiles the C.
-        Equal to `sha256` for a spec without one."""
+        """Hash of what the controller is made of: the spec without its `plant:` and `scenario:`
+        sections (which only the simulator reads), so a plant- or scenario-only change (another
+        trajectory, another duration) neither changes nor recompiles the C."""
         import hashlib
         import json
 
-        raw = {k: v for k, v in self.raw.items() if k != "plant"}
+        raw = {k: v for k, v in self.raw.items() if k not in ("plant", "scenario")}
         canonical = json.dumps(raw, sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(canonical.encode()).hexdigest()
 

@@ -354,10 +354,31 @@ class _ScaledGains:
         return self.ctrl.step(q, dq, xd, dt, state, params=self.params)
 
 
+PATH_POINTS = 4  # configurations inside each trajectory of the scenario (evenly spaced in time)
+
+
 def configurations(spec: Spec, ctrl, progress: bool = False) -> list[np.ndarray]:
     """q0 and the configuration at the end of each scenario segment (from a run of the
-    scenario on the exact model), where the run stays finite."""
+    scenario on the exact model), and PATH_POINTS along each trajectory, where the run stays
+    finite. Each is checked as a hold there (dq = 0, xd = x(q)): the loop's regulation about
+    the path's configurations, not the tracking error's dynamics."""
     return _scenario(spec, ctrl, progress)[0]
+
+
+def _times(spec: Spec) -> list[float]:
+    """When configurations() takes its configurations after q0 [s], in its order."""
+    T = spec.scenario.duration_s
+    ends = [t for t in sorted(set(_change_times(spec))) if 0 < t < T] + [T]
+    for tr in spec.scenario.trajectories:
+        t0, t1 = tr.t_s, min(tr.t_s + tr.duration_s, T)
+        ends += [t0 + (t1 - t0) * (j + 1) / (PATH_POINTS + 1) for j in range(PATH_POINTS)]
+    return sorted(ends)
+
+
+def _change_times(spec: Spec) -> tuple[float, ...]:
+    from tankctl.tools.sim.scenario import schedule
+
+    return schedule(spec).change_times
 
 
 def _scenario(spec: Spec, ctrl, progress: bool = False) -> tuple[list[np.ndarray], dict[str, float] | None]:
@@ -370,8 +391,7 @@ def _scenario(spec: Spec, ctrl, progress: bool = False) -> tuple[list[np.ndarray
         r = run(spec, controller=ctrl, progress=progress)
     except TankctlError:  # diverged: q0 already tells
         return qs, None
-    ends = [t for t in r.setpoint_times if t > 0] + [r.t[-1] + spec.sample_time_s]
-    for t_end in ends:
+    for t_end in _times(spec):  # segment ends, and along each trajectory's path
         k = max(0, min(len(r.t) - 1, int(round(t_end / spec.sample_time_s)) - 1))
         qs.append(r.q[k].copy())
     ok = ~r.failed
@@ -414,8 +434,10 @@ def check(spec: Spec, backend: str = "generated", along_scenario: bool = True, p
                         else ([np.array(spec.q0, dtype=float)], None))
     loop = _Loop(spec, ctrl, spec.sample_time_s)
     results = []
+    times = _times(spec) if along_scenario else []
     for i, q in enumerate(qs):
-        where = "q0" if i == 0 else f"end of scenario segment {i}"
+        where = "q0" if i == 0 else (f"q(t = {times[i - 1]:.4g} s) of the scenario" if spec.scenario.trajectories
+                                     else f"end of scenario segment {i}")
         for label, E in _modes(spec):
             xd, state = _hold_inputs(spec, ctrl, q, E)
             A = loop.jacobian(q, xd, state)

@@ -49,6 +49,8 @@ def _transient_window(runs: dict[str, Run]) -> tuple[float, float]:
     """From just before the last set-point step to 1.5x the time all S are within 5 % of
     their final value (relative to their range after the step)."""
     first = next(iter(runs.values()))
+    if first.spec.scenario.trajectories:  # the set-points move over the run: all of it
+        return float(first.t[0]), float(first.t[-1])
     t_step = first.setpoint_times[-1] if first.setpoint_times else 0.0
     k0 = min(int(np.searchsorted(first.t, t_step)), len(first.t) - 1)  # a step after the run's end
     t_in = t_step
@@ -62,7 +64,8 @@ def _transient_window(runs: dict[str, Run]) -> tuple[float, float]:
 
 
 def _caption(fig) -> None:
-    fig.text(0.01, 0.002, "dotted: set-point step; dashed: the tank empties (colour of the method)",
+    fig.text(0.01, 0.002, "dotted: set-point step (or a trajectory's start and end); dashed: the tank empties "
+             "(colour of the method)",
              fontsize=7, color="0.3", va="bottom")
 
 
@@ -100,6 +103,8 @@ def _plot_task(ax, runs: dict[str, Run], k: int) -> None:
             ax.plot([], [], color="k", ls=COMPONENT_STYLES[j % 3], lw=1.0, label=text)
     _markers(ax, runs)
     t_step = first.setpoint_times[-1] if first.setpoint_times else 0.0
+    if first.spec.scenario.trajectories:  # the set-points move over the run: all of it
+        t_step = float(first.t[0])
     ax.set_xlim(max(float(first.t[0]), t_step - 0.5), float(first.t[-1]))
     ax.axhline(0.0, color="gray", lw=0.5)
     what = "angle of R R_dᵀ" if task.type == "orientation" else "x − x_d"

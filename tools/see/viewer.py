@@ -58,7 +58,8 @@ class LiveLoop:
         self.model = mujoco.MjModel.from_xml_string(scene_xml(self.mjcf))
         self.model.opt.timestep = spec.sample_time_s
         self.data = mujoco.MjData(self.model)
-        self.setpoints = schedule(spec).xd
+        self.schedule = schedule(spec)
+        self.setpoints = self.schedule.xd  # the held set-points the key cycles through
         self._controllers: dict[str, object] = {}
         self.state = None
         self.set_method(spec.method)
@@ -122,10 +123,13 @@ class LiveLoop:
         """One control step with body wrenches `xfrc` (nbody x 6, world frame, None: no push);
         returns the controller's diag of this sample."""
         mj, m, d = self.mujoco, self.model, self.data
-        xd = self.setpoints[self.setpoint]
+        xd, moving = self.setpoints[self.setpoint], {}
+        if self.spec.scenario.trajectories:  # the scenario's moving set-points, played in a loop
+            t = d.time % self.spec.scenario.duration_s
+            xd, moving = self.schedule(t), {"xd_dot": self.schedule.velocity(t)}
         q, dq, state = d.qpos.copy(), d.qvel.copy(), self.state
         try:
-            tau, self.state, diag = self.ctrl.step(q, dq, xd, self.dt, state)
+            tau, self.state, diag = self.ctrl.step(q, dq, xd, self.dt, state, **moving)
             jump = 0.0
             if self._last_xd is not None and np.any(xd != self._last_xd):
                 jump = float(diag[0] - self.ctrl.step(q, dq, self._last_xd, self.dt, state)[2][0])

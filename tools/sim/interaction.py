@@ -81,7 +81,8 @@ def pulse_times(spec: Spec) -> tuple[float, ...]:
     halfway to the step, or so that it ends a quarter pulse before it, whichever is earliest:
     tanks full; none if the step comes too early for that), one after its last (2 s after, or
     halfway to the end: tanks spent); each only if it ends within the run, and at least one
-    (at t = 0). The paper's IV-B (step at 2 s, 8 s): 1 s and 4 s."""
+    (at t = 0). The paper's IV-B (step at 2 s, 8 s): 1 s and 4 s. A scenario with trajectories
+    also gets one in the middle of each (a push while the set-point moves)."""
     T = spec.scenario.duration_s
     steps = [t for t in schedule(spec).change_times if 0.0 < t < T]
     first = steps[0] if steps else T
@@ -93,7 +94,11 @@ def pulse_times(spec: Spec) -> tuple[float, ...]:
     t2 = after + min(PULSE_AFTER_S, max(0.0, 0.5 * (T - after - PULSE_S)))
     if t2 + PULSE_S <= T and (not out or t2 >= out[0] + PULSE_S):
         out.append(t2)
-    return tuple(out) or (0.0,)
+    for tr in spec.scenario.trajectories:
+        mid = tr.t_s + 0.5 * (tr.duration_s - PULSE_S)
+        if mid >= 0.0 and mid + PULSE_S <= T and all(abs(mid - t) >= PULSE_S for t in out):
+            out.append(mid)
+    return tuple(sorted(out)) or (0.0,)
 
 
 # Discretisation allowance of the audit for the passive laws at dt = 1 ms [J] (about 2-3x

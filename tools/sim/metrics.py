@@ -103,6 +103,8 @@ class Summary:
     ceded_steps: int  # steps with the singularity valve sigma < 1 (hierarchy partly ceded)
     # task -> (the sampled-damping limit's factor on D at the first sample, its smallest over the run)
     damping_scales: dict[str, tuple[float, float]] = field(default_factory=dict)
+    # task -> max |x - x_d| [m or rad] over the samples where a trajectory moves its set-point
+    tracking_errors: dict[str, float] = field(default_factory=dict)
 
 
 def ceded_steps(r: Run) -> int:
@@ -123,10 +125,26 @@ def damping_scales(r: Run) -> dict[str, tuple[float, float]]:
     return out
 
 
+def tracking_errors(r: Run) -> dict[str, float]:
+    """Per task that a trajectory moves: max |x - x_d| [m or rad] over the samples where its
+    xd changes from the sample before (steps count too; failed steps left out)."""
+    moved = {tr.task for tr in r.spec.scenario.trajectories}
+    ok = ~np.asarray(r.failed, dtype=bool)
+    out, off = {}, 0
+    for j, t in enumerate(r.spec.tasks):
+        part = r.xd[:, off:off + t.xd_size]
+        off += t.xd_size
+        if j not in moved:
+            continue
+        moving = np.any(np.diff(part, axis=0, prepend=part[:1]) != 0.0, axis=1) & ok
+        out[t.name] = float(r.task_error(j)[moving].max()) if moving.any() else 0.0
+    return out
+
+
 def summarize(r: Run) -> Summary:
     return Summary(r.method, r.backend, final_errors(r), energy_generated(r), max_rise(r), max_step_rise(r),
                    tank_empty_time(r), max_abs_tau(r), r.wall_s, int(np.count_nonzero(r.failed)),
-                   ceded_steps(r), damping_scales(r))
+                   ceded_steps(r), damping_scales(r), tracking_errors(r))
 
 
 def _fmt_error(task, value: float) -> str:
@@ -144,16 +162,21 @@ def _row(cells) -> str:
 def results_markdown(spec, summaries: list[Summary], agreement: dict[str, float] | None = None) -> str:
     """The results table (and the backend agreement, if given) as markdown."""
     tasks = spec.tasks
-    head = ["method", "backend"] + [f"final error {t.name}" for t in tasks] + [
+    tracked = [t for t in tasks if any(t.name in s.tracking_errors for s in summaries)]
+    head = ["method", "backend"] + [f"max tracking error {t.name}" for t in tracked] + [
+        f"final error {t.name}" for t in tasks] + [
         "S increases summed [J]", "largest rise of S [J]", "largest one-step rise [J]",
         "tank empty at [s]", "max |tau| per joint [Nm]", "wall [s]"]
     lines = [f"## {spec.name}: closed-loop results", "",
+             ("Max tracking error = largest |x - x_d| while a trajectory moves the task's set-point. "
+              if tracked else "") +
              "Final error = |x - x_d| at the last sample (orientation: rotation angle). "
              "S increases exclude the jumps at set-point changes. Tank empty = first sample with "
              f"alpha < 1 or E_t within {TANK_EMPTY_TOL_J:g} J of E_min.", "",
              _row(head), "|" + "---|" * len(head)]
     for s in summaries:
-        row = [s.method, s.backend] + [_fmt_error(t, e) for t, e in zip(tasks, s.final_errors)]
+        row = [s.method, s.backend] + [_fmt_error(t, s.tracking_errors.get(t.name, math.nan)) for t in tracked]
+        row += [_fmt_error(t, e) for t, e in zip(tasks, s.final_errors)]
         row += [f"{s.energy_generated_J:.4g}", f"{s.max_rise_J:.4g}", f"{s.max_step_rise_J:.3g}",
                 "—" if s.tank_empty_s is None else f"{s.tank_empty_s:.3f}",
                 "[" + ", ".join(f"{x:.3g}" for x in s.max_abs_tau_Nm) + "]", f"{s.wall_s:.2f}"]

@@ -14,6 +14,11 @@ Two experiments on a spec (default: the paper's Panda), generated controllers in
   wall -W_ext(t), and the storage rebuilt from the plant minus the environment's work,
   S(t) - S(0) - W_ext(t) (tankctl.tools.audit.energy: in the default mode it grows by the
   command's energy, in the budget mode it never rises).
+- push: the 0.1 m/s circle with tankctl.tools.sim.interaction's pulse scene, one push while the
+  set-point moves (and one before, one after), every law: the largest error and the audit's
+  margin S - S(0) - W_ext without the set-point jumps (the velocity's damping work stays in it).
+
+`python -m tankctl.tools.studies.tracking [OUT_DIR] [SPEC]` (default out/tracking, panda_paper).
 """
 
 from __future__ import annotations
@@ -29,6 +34,7 @@ from tankctl.errors import TankctlError
 from tankctl.spec.load import load_spec, parse_spec, robot_for
 from tankctl.spec.model import METHODS, Spec, diag_layout
 from tankctl.tools.audit import energy as en
+from tankctl.tools.sim import interaction as it
 from tankctl.tools.sim.loop import run
 
 from .frame import Study, progress_bar, pyplot, save
@@ -55,8 +61,7 @@ def circle_spec(base: Spec, speed: float, method: str) -> Spec:
     raw["scenario"] = {"duration": round(CIRCLE_START_S + 1.2 * motion + CIRCLE_SETTLE_S, 3), "trajectories": [
         {"task": task.name, "type": "circle", "t": CIRCLE_START_S, "radius": CIRCLE_RADIUS_M, "speed": speed,
          "turns": 1, "max_acceleration": 2.0, "max_jerk": 20.0}]}
-    raw["method"] = method
-    raw["name"] = f"{base.name}_circle"
+    raw["method"] = method  # the name is kept: only the scenario differs, so it is the same controller
     return parse_spec(raw, source=f"{base.name} (circle at {speed} m/s)")
 
 
@@ -88,7 +93,7 @@ def wall_scene(spec: Spec) -> en.Scene:
     v = np.zeros(task.dim)
     v[0] = -WALL_SPEED_M_S
     return en.Scene("wall_push", WALL_S, (en.Wall(point=tuple(p0 - WALL_DEPTH_M * a), normal=tuple(a)),),
-                    xd_velocity={0: tuple(v)}, move_until_s=WALL_S, frame=task.frame)
+                    xd_velocity={spec.tasks.index(task): tuple(v)}, move_until_s=WALL_S, frame=task.frame)
 
 
 def runs(spec_name: str = "panda_paper", progress=None) -> dict:
@@ -97,10 +102,14 @@ def runs(spec_name: str = "panda_paper", progress=None) -> dict:
     # the wall with the tank laws (the audit rebuilds S from a tank law's state; the classical
     # law's passivity has no tank to lose)
     todo += [("wall", None, m, False) for m in ("previous", "proposed")] + [("wall", None, "proposed", True)]
+    todo += [("push", CIRCLE_SPEEDS_M_S[0], m, True) for m in METHODS]
     out = {}
     for kind, speed, m, flag in progress_bar(todo, "tracking study", progress):
         if kind == "circle":
             out[(kind, speed, m, flag)] = run(circle_spec(base, speed, m), "generated", progress=False, feedforward=flag)
+        elif kind == "push":
+            spec = circle_spec(base, speed, m)
+            out[(kind, speed, m, flag)] = it.simulate(spec, it.scenes(spec)["pulse"])
         else:
             spec = wall_spec(base, m, flag)
             out[(kind, None, m, flag)] = en.simulate(spec, wall_scene(spec))
@@ -121,6 +130,15 @@ def table(all_runs: dict) -> str:
         R = en.residual(tr)
         lines.append(f"| {m}{' (budget mode)' if budget else ''} | {-en.external_work(tr)[-1]:.3g} | {R.max():.3g} "
                      f"| {tr.state_out[-1, 0]:.3g} |")
+    lines += ["", "| push during the circle | pushes at [s] | max error [mm] | max margin [J] | largest rise of "
+              "the margin [J] |", "|---|---|---|---|---|"]
+    for (kind, _, m, _), ir in all_runs.items():
+        if kind != "push":
+            continue
+        a = it.audit(ir)
+        times = ", ".join(f"{t:.2f}" for t in it.pulse_times(ir.run.spec))
+        err = ir.run.task_error(ir.run.spec.tasks.index(_task(ir.run.spec))).max() * 1e3
+        lines.append(f"| {m} | {times} | {err:.1f} | {a.max_margin:.3g} | {a.max_rise:.3g} |")
     return "\n".join(lines) + "\n"
 
 
@@ -147,7 +165,7 @@ def figure_circle(all_runs: dict, path: Path) -> Path:
         ax.set_xlabel(f"{task.name}[0] [m]")
         ax.set_ylabel(f"{task.name}[1] [m]")
     np.atleast_1d(axes)[0].legend(fontsize=6)
-    fig.suptitle(f"{r.spec.name.replace('_circle', '')}: a {CIRCLE_RADIUS_M * 100:.0f} cm circle, with and without the "
+    fig.suptitle(f"{r.spec.name}: a {CIRCLE_RADIUS_M * 100:.0f} cm circle, with and without the "
                  "set-point velocity")
     fig.tight_layout()
     return save(fig, path, dpi=110)
@@ -171,10 +189,22 @@ def figure_wall(all_runs: dict, path: Path) -> Path:
     return save(fig, path, dpi=110)
 
 
-STUDY = Study("tracking", runs=runs,
+def _runs(progress=None, spec_name: str = "panda_paper"):
+    return runs(spec_name, progress)
+
+
+STUDY = Study("tracking", runs=_runs,
               tables=lambda all_runs: {"tracking.md": table(all_runs)},
               figures=lambda all_runs, out_dir: [figure_circle(all_runs, Path(out_dir) / "tracking_circle.png"),
                                                  figure_wall(all_runs, Path(out_dir) / "tracking_wall.png")])
 
 if __name__ == "__main__":
+    import sys
+    from functools import partial
+
+    args = sys.argv[1:]
+    if len(args) > 1:  # another spec: OUT_DIR SPEC
+        from dataclasses import replace
+
+        raise SystemExit(replace(STUDY, runs=partial(_runs, spec_name=args[1])).cli(args[:1]))
     raise SystemExit(STUDY.cli())
