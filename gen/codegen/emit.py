@@ -208,7 +208,8 @@ def _c_check(spec: Spec) -> str:
             m = int(round(s.size ** 0.5))
             test = f"!{p}_spd(params + {o}, {m})"
         else:
-            cond = {"positive": "params[{o}] > 0.0 && params[{o}] <= DBL_MAX",
+            cond = {"finite": "fabs(params[{o}]) <= DBL_MAX",
+                    "positive": "params[{o}] > 0.0 && params[{o}] <= DBL_MAX",
                     "nonneg": "params[{o}] >= 0.0 && params[{o}] <= DBL_MAX",
                     "unit": "params[{o}] >= 0.0 && params[{o}] <= 1.0",
                     "half_open": "params[{o}] > 0.0 && params[{o}] < 0.5",

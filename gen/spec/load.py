@@ -253,8 +253,16 @@ def _parse_task(raw: dict, k: int, robot: Robot, method: str) -> Task:
         if not math.isfinite(v) or v < 0:
             raise SpecError(f"{f}.shaping.{key}", shaping.get(key), "a number >= 0 (0: off)")
         shape[key] = v
+    force = None
+    if "force" in raw:
+        force = np.asarray(raw["force"], dtype=float)
+        if force.shape != (K.shape[0],) or not np.all(np.isfinite(force)):
+            raise SpecError(f"{f}.force", raw["force"], f"{K.shape[0]} finite values (one per task coordinate) [N or Nm]")
+        if method == "previous":
+            raise SpecError(f"{f}.force", raw["force"], "no force for method 'previous' (commanded forces are "
+                            "built for the proposed law, and the classical one for comparison)")
     return Task(raw["name"], kind, frame, joint, axes, K, D, saturation,
-                None if K_P is None else float(K_P), beta, prismatic, **shape)
+                None if K_P is None else float(K_P), beta, prismatic, **shape, force=force)
 
 
 def _parse_tank(raw: dict | None, method: str) -> Tank | None:

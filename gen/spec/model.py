@@ -52,6 +52,10 @@ class Task:
     # Set-point shaping (control-step.md, "Set-point shaping"); 0 = off.
     rate_limit: float = 0.0  # [m/s, rad/s; orientation: rad/s along the geodesic]
     time_constant: float = 0.0  # first-order filter [s]
+    # Commanded force (control-step.md, "Commanded forces"): in the coordinates of F_i (position:
+    # N along the task axes, orientation: world-frame moment Nm, joint: Nm or N); None: the task
+    # has none (no parameter slot); its runtime value is the parameter force_NAME.
+    force: np.ndarray | None = None
 
     @property
     def dim(self) -> int:
@@ -220,6 +224,11 @@ def xd_dot_layout(spec: Spec) -> tuple[Slot, ...]:
     return _pack(slots)
 
 
+def has_forces(spec: Spec) -> bool:
+    """Some task commands a force (parameters force_NAME, diag force_valve and force_power)."""
+    return any(t.force is not None for t in spec.tasks)
+
+
 def pays_setpoints(spec: Spec) -> bool:
     """Energy-budget mode: the tank pays the set-point's moves and its velocity's damping work."""
     return spec.method == "proposed" and spec.tank is not None and spec.tank.pays_setpoints
@@ -335,6 +344,10 @@ def diag_layout(spec: Spec) -> tuple[Slot, ...]:
         for t in spec.tasks:
             slots.append((f"setpoint_lag_{t.name}", 1, "m or rad",
                           f"distance from xd to the set-point in use of task {t.name} (orientation: the angle)"))
+    if has_forces(spec):
+        slots.append(("force_valve", 1, "1", "fraction of the commanded forces applied (tank laws: fades as the tank "
+                      "empties; classical: 1)"))
+        slots.append(("force_power", 1, "W", "the commanded forces' power drawn from the tank this step (0: classical)"))
     if settles(spec):
         slots += SETTLE_DIAG
     if spec.limits is not None:
@@ -357,6 +370,7 @@ def layout_size(slots: tuple[Slot, ...]) -> int:
 # Check rules (the C check and tankctl.tools.reference.params implement each):
 PARAM_RULES = {
     "spd": "symmetric positive definite (row-major m x m)",
+    "finite": "every entry finite",
     "positive": "every entry > 0",
     "nonneg": "every entry >= 0",
     "unit": "in [0, 1]",
@@ -416,6 +430,9 @@ def _param_entries(spec: Spec) -> list[tuple[str, int, str, str, tuple[float, ..
                     (float(t.rate_limit),), "nonneg"))
         out.append((f"time_constant_{t.name}", 1, "s", f"set-point filter time constant of task {t.name} (0: off)",
                     (float(t.time_constant),), "nonneg"))
+        if t.force is not None:
+            out.append((f"force_{t.name}", t.dim, "N or Nm", f"commanded force of task {t.name} (in F's coordinates)",
+                        tuple(float(v) for v in t.force), "finite"))
     if tank_law:
         tank = spec.tank
         out.append(("E_min", 1, "J", "tank lower limit", (tank.E_min,), "positive"))

@@ -249,6 +249,10 @@ SCHEMA: dict = {
                     "saturation": {**_number, "description": "bound on the elastic force, per element (norm for orientation) [N or Nm]"},
                     "K_P": {**_number, "description": "previous method drift gain [1/s]"},
                     "beta": {**_number, "description": "damping refill coefficient in [0, 1] (default 0)"},
+                    "force": {"type": "array", "items": _number, "description": "commanded force, one value per task "
+                              "coordinate (position: N along the axes; orientation: world moment Nm; joint: Nm or N), "
+                              "paid by the tank (tools/docs/control-step.md, 'Commanded forces'); the default of the "
+                              "runtime parameter force_NAME"},
                     "shaping": {
                         "type": "object",
                         "additionalProperties": False,

@@ -14,8 +14,8 @@ import casadi as ca
 
 from ..bridge.primitives import Primitives, robot_primitives
 from ..robots import Robot
-from ..spec.model import (Spec, Task, diag_layout, layout_size, params_layout, pays_setpoints, pays_stiffness,
-                          settles, state_layout, xd_dot_layout, xd_layout)
+from ..spec.model import (Spec, Task, diag_layout, has_forces, layout_size, params_layout, pays_setpoints,
+                          pays_stiffness, settles, state_layout, xd_dot_layout, xd_layout)
 from . import limits as lm
 from . import settle as st
 from . import tuning as tn
@@ -159,7 +159,14 @@ def _step(spec: Spec, robot: Robot, prim: Primitives, name: str, steady: bool, f
         FKs = [f * lam for f, lam in zip(FKs, soft_u.factors)]
         Vs = [v * lam for v, lam in zip(Vs, soft_u.factors)]
     rel = [xdot[i] - v_used[i] for i in range(len(tasks))]  # the dampers' rates, relative to the set-points
-    Fs = [FKs[i] - Ds[i] @ rel[i] for i in range(len(tasks))]
+    # the damping power the tank law harvests (energy-budget mode: less the velocity's damping work it pays)
+    P_harvest = sum((par[f"beta_{t.name}"] * _qf(Ds[i], rel[i]) for i, t in enumerate(tasks)), ca.SX(0.0)) \
+        if spec.method == "proposed" else ca.SX(0.0)
+    if budget:  # the tank pays the set-point velocity's damping work: sum_i v_i^T (-D_i rel_i)
+        P_harvest = P_harvest + sum((ca.dot(v, D @ r) for v, D, r in zip(v_used, Ds, rel)), ca.SX(0.0))
+    forced = [par.get(f"force_{t.name}") for t in tasks]
+    phi, P_force = _force_valve(spec, par, forced, xdot if budget else rel, E, E_min, dt, P_harvest)
+    Fs = [FKs[i] - Ds[i] @ rel[i] + (phi * forced[i] if forced[i] is not None else 0.0) for i in range(len(tasks))]
     # Near a singular hierarchy (rho < 2 eps) the hierarchy is ceded smoothly: sigma -> 0
     # leaves the passive, bounded g + sum J_i^T F_i. Every branch that may be NaN at a
     # singularity sits behind an if_else (a C ternary), never behind a product.
@@ -185,9 +192,7 @@ def _step(spec: Spec, robot: Robot, prim: Primitives, name: str, steady: bool, f
     else:
         betas = [par[f"beta_{t.name}"] for t in tasks]
         alpha0 = sigma * _valve(E, E_min, par["delta_alpha"])
-        P_D = sum((betas[i] * _qf(Ds[i], rel[i]) for i in range(len(tasks))), ca.SX(0.0))
-        if budget:  # the tank pays the set-point velocity's damping work: sum_i v_i^T (-D_i rel_i)
-            P_D = P_D + sum((ca.dot(v, D @ r) for v, D, r in zip(v_used, Ds, rel)), ca.SX(0.0))
+        P_D = P_harvest - P_force  # the commanded forces' power is drawn first (_force_valve)
         P_w = sum((ca.dot(xdot[i] - H.kappa[i], Fs[i]) for i in range(1, len(tasks))), ca.SX(0.0))
         # Discrete-time guard: limit the valve so this step cannot overdraw the tank.
         overdraw = ca.logic_and(P_w < 0, E + dt * (P_D + alpha0 * P_w) < E_min)
@@ -228,6 +233,8 @@ def _step(spec: Spec, robot: Robot, prim: Primitives, name: str, steady: bool, f
     if budget:
         diag = ca.vertcat(diag, advance, *(_lag(t, xd[o : o + t.xd_size], xs[o : o + t.xd_size])
                                             for t, o in zip(tasks, offs)))
+    if has_forces(spec):
+        diag = ca.vertcat(diag, phi, P_force)
     if paying:
         state_next = ca.vertcat(state_next, *(v for s in springs for v in ((s.K,) if s.bound is None else (s.K, s.bound))))
     state_next = ca.vertcat(state_next, xs)
@@ -342,6 +349,21 @@ def _limit(spec: Spec, par, bar, dq, dt, tau_law, state, state_next, dissipation
 def _soften(tasks, springs, V, shortfall, requested) -> lm.Softening:
     return lm.soften(springs, V, shortfall, [tn.mean_stiffness(t, s) for t, s in zip(tasks, springs)],
                      [tn.mean_stiffness(t, s) for t, s in zip(tasks, requested)])
+
+
+def _force_valve(spec: Spec, par, forced, rates, E, E_min, dt, P_base):
+    """(phi, P_force): the fraction of the commanded forces applied and the power the tank pays
+    for them, phi sum_i rates_i^T F_d,i [W] (control-step.md, "Commanded forces"). Classical:
+    phi = 1, nothing paid. Proposed: phi = valve(E) (15), limited so that this step's draw
+    fits above E_min with the damping harvest P_base; the commanded force fades at E_min."""
+    if all(f is None for f in forced) or spec.method != "proposed":
+        return ca.SX(1.0), ca.SX(0.0)
+    p = sum((ca.dot(r, f) for r, f in zip(rates, forced) if f is not None), ca.SX(0.0))
+    phi0 = _valve(E, E_min, par["delta_alpha"])
+    over = ca.logic_and(p > 0, E + dt * (P_base - phi0 * p) < E_min)
+    phi = ca.if_else(over, ca.fmin(ca.fmax((E - E_min + dt * P_base) / ca.if_else(over, dt * p, 1.0), 0.0), phi0),
+                     phi0)
+    return phi, phi * p
 
 
 def _lag(t: Task, xd: ca.SX, xs: ca.SX) -> ca.SX:

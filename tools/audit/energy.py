@@ -152,8 +152,11 @@ class Wall:
     normal: tuple[float, float, float]
     k_N_m: float = 1e4
     d_Ns_m: float = 20.0
+    until_s: float = math.inf  # the surface is removed at this time [s] (contact loss)
 
     def wrench(self, t, p, R, v, w):
+        if t >= self.until_s:
+            return _ZERO, _ZERO
         n = np.asarray(self.normal, float)
         pen = -float(n @ (p - np.asarray(self.point, float)))
         f = max(0.0, self.k_N_m * pen - self.d_Ns_m * float(n @ v)) if pen > 0.0 else 0.0

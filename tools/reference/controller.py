@@ -14,8 +14,8 @@ import numpy as np
 
 from tankctl.robots import Robot
 from tankctl.spec.load import robot_for
-from tankctl.spec.model import (Spec, Task, default_params, diag_layout, layout_size, params_layout, pays_setpoints,
-                               pays_stiffness, settles, state_layout, xd_dot_layout, xd_layout)
+from tankctl.spec.model import (Spec, Task, default_params, diag_layout, has_forces, layout_size, params_layout,
+                               pays_setpoints, pays_stiffness, settles, state_layout, xd_dot_layout, xd_layout)
 
 from . import damping, laws, limits, settle, singular
 from . import params as pm
@@ -70,6 +70,7 @@ class NumericController:
         self.xd_dot_slots = xd_dot_layout(spec)
         self.nxd_dot = layout_size(self.xd_dot_slots)
         self.budget = pays_setpoints(spec)
+        self.forces = has_forces(spec)
         self.nstate = layout_size(self.state_slots)
         self.ndiag = layout_size(self.diag_slots)
         self.limits = spec.limits
@@ -365,6 +366,8 @@ class NumericController:
             advance, xd, xs = budget
             moving.append(np.array([advance] + [float(np.linalg.norm(pm.difference(t, b, a)))
                                                 for t, a, b in zip(self.tasks, xd, xs)]))
+        if self.forces:  # the commanded forces' valve and what the tank paid for them
+            moving.append(np.array([law.force_valve, law.force_power]))
         diag = np.concatenate([np.array(head), np.array(law.V), np.array(scales), *errs, stiff,
                                np.array([blend]), xs_flat, *moving, *tail])
         assert diag.shape == (self.ndiag,)

@@ -78,6 +78,8 @@ class LawResult:
     P: float  # the tank power before the overflow valve [W]
     dissipation: float = 0.0  # the damping power the law means to dissipate (not refilled) [W]
     port: float = 0.0  # sum_i v_i^T F_i: the moving set-points' power [W]
+    force_valve: float = 1.0  # phi: the fraction of the commanded forces applied
+    force_power: float = 0.0  # what the tank paid for them [W]
 
 
 def valve(E: float, tank: Tank) -> float:
@@ -94,15 +96,30 @@ def _overflow(E: float, P: float, tank: Tank) -> float:
     return 0.0 if (E >= tank.E_max and P > 0.0) else 1.0
 
 
-def _springs(s: Sample) -> tuple[list[np.ndarray], list[float], list[np.ndarray]]:
-    """F_K(x_i), V(x_i) and the full force F_i = F_K - D_i xdot_i at the true x_i."""
+def _springs(s: Sample, phi: float = 1.0) -> tuple[list[np.ndarray], list[float], list[np.ndarray]]:
+    """F_K(x_i), V(x_i) and the full force F_i = F_K - D_i (xdot_i - v_i) + phi F_d,i at the
+    true x_i (F_d,i the task's commanded force, if any)."""
     FK, V, F = [], [], []
     for t, x, xd, damper in zip(s.tasks, s.snap.x, s.xd, s.damper_forces):
         fk, v = tk.elastic(t, x, xd)
         FK.append(fk)
         V.append(v)
-        F.append(fk - damper)
+        F.append(fk - damper + (phi * t.force if t.force is not None else 0.0))
     return FK, V, F
+
+
+def force_valve(s: Sample, tank: Tank, E: float, P_base: float) -> tuple[float, float]:
+    """(phi, the power the tank pays for the commanded forces [W]): phi = valve(E), limited so
+    that E + dt (P_base - phi p) >= E_min, p = sum_i r_i^T F_d,i with r_i = xdot_i - v_i (the
+    energy-budget mode: xdot_i, it pays the set-point's share too)."""
+    rates = s.xdot if s.pays_setpoints else s.rel
+    if all(t.force is None for t in s.tasks):
+        return 1.0, 0.0
+    p = sum(float(r @ t.force) for r, t in zip(rates, s.tasks) if t.force is not None)
+    phi = valve(E, tank)
+    if p > 0.0 and E + s.dt * (P_base - phi * p) < tank.E_min:
+        phi = min(max((E - tank.E_min + s.dt * P_base) / (s.dt * p), 0.0), phi)
+    return phi, phi * p
 
 
 def classical(s: Sample) -> LawResult:
@@ -117,11 +134,13 @@ def classical(s: Sample) -> LawResult:
 
 def proposed(s: Sample, tank: Tank, E: float) -> LawResult:
     """(14)-(17) with the discrete-time guard on the valve."""
-    _, V, F = _springs(s)
     h, dt = s.hier, s.dt
     P_D = sum(t.beta * d for t, d in zip(s.tasks, s.damper_powers))
     if s.pays_setpoints and s.v is not None:  # the tank pays the velocity's damping work -v_i^T D_i (xdot_i - v_i)
         P_D += sum(float(v.dot(f)) for v, f in zip(s.v, s.damper_forces))
+    phi, P_force = force_valve(s, tank, E, P_D)
+    P_D -= P_force  # the commanded forces are paid first
+    _, V, F = _springs(s, phi)
     if s.sigma == 0.0:  # hierarchy fully ceded near a singularity: alpha = 0
         alpha, P, tau = 0.0, P_D, s.snap.g + s.direct(F)
     else:
@@ -140,7 +159,7 @@ def proposed(s: Sample, tank: Tank, E: float) -> LawResult:
     if E >= tank.E_min:
         E_next = max(E_next, tank.E_min)
     kept = sum((1.0 - t.beta) * d for t, d in zip(s.tasks, s.damper_powers)) + (1.0 - gamma) * P
-    return LawResult(tau, E_next, (), tuple(F), tuple(V), alpha, gamma, gamma * P, P, kept, s.port(F))
+    return LawResult(tau, E_next, (), tuple(F), tuple(V), alpha, gamma, gamma * P, P, kept, s.port(F), phi, P_force)
 
 
 def previous(s: Sample, tank: Tank, E: float, xhat: tuple) -> LawResult:

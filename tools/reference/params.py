@@ -51,7 +51,8 @@ def read(spec: Spec, p: np.ndarray) -> Tuning:
             saturation=float(v[f"saturation_{t.name}"][0]) if t.saturation is not None else None,
             K_P=float(v[f"K_P_{t.name}"][0]) if f"K_P_{t.name}" in v else t.K_P,
             beta=float(v[f"beta_{t.name}"][0]) if f"beta_{t.name}" in v else t.beta,
-            rate_limit=float(v[f"rate_limit_{t.name}"][0]), time_constant=float(v[f"time_constant_{t.name}"][0])))
+            rate_limit=float(v[f"rate_limit_{t.name}"][0]), time_constant=float(v[f"time_constant_{t.name}"][0]),
+            force=v[f"force_{t.name}"].copy() if f"force_{t.name}" in v else None))
     tank = None
     if spec.tank is not None and "E_min" in v:
         tank = dataclasses.replace(spec.tank, E_min=float(v["E_min"][0]), E_max=float(v["E_max"][0]),
@@ -68,6 +69,7 @@ def _rule_ok(rule: str, x: np.ndarray, E_min: float | None) -> bool:
             return False
         return bool(np.all(np.linalg.eigvalsh(0.5 * (A + A.T)) > 0.0))
     checks = {
+        "finite": lambda a: True,  # finiteness is checked for every entry by check()
         "positive": lambda a: a > 0.0,
         "nonneg": lambda a: a >= 0.0,
         "unit": lambda a: 0.0 <= a <= 1.0,

@@ -25,7 +25,7 @@ import numpy as np
 from tankctl.bridge.build import DEFINES, cache_key, cache_root, compile_cached, compiler_version, toolchain
 from tankctl.errors import TankctlError
 from tankctl.spec.load import robot_for
-from tankctl.spec.model import (Spec, default_params, diag_layout, layout_size, params_layout, pays_setpoints, settles, state_layout,
+from tankctl.spec.model import (Spec, default_params, diag_layout, layout_size, params_layout, has_forces, pays_setpoints, settles, state_layout,
                                 xd_layout)
 
 CXXFLAGS = ("-std=c++17", "-O2", "-DNDEBUG", "-w")
@@ -67,9 +67,9 @@ def _nums(a) -> str:
 
 def peer_config(spec: Spec) -> str:
     """The peer's task config for `spec` (format documented in peer.cpp's parse_config)."""
-    if pays_setpoints(spec):
-        raise TankctlError(f"{spec.name}: the C++ peer has no energy-budget mode (tank.pays_setpoints); "
-                           "bench it with --no-peer")
+    if pays_setpoints(spec) or has_forces(spec):
+        raise TankctlError(f"{spec.name}: the C++ peer has no energy-budget mode (tank.pays_setpoints) and no "
+                           "commanded forces (task force); bench it with --no-peer")
     robot = robot_for(spec.robot)
     lines = ["tankctl-peer-config 1", f"method {spec.method}", f"nv {robot.nv}"]
     if spec.method != "classical":
