@@ -31,6 +31,8 @@ q0: [0.0, 0.0, 0.0, -1.5707963267948966, 0.0, 1.5707963267948966, 0.785398163397
 # refill above E_max; the valve fades the projections out over delta_alpha above E_min.
 # settle: true makes each call pay, through the tank, the exact work the torque held over
 # the previous sample did (passive per sample, not only as dt -> 0; control-step.md).
+# pays_setpoints: true (proposed) makes the tank pay every set-point move and the set-point
+# velocity's damping work too; a move it cannot pay waits (the energy-budget mode).
 tank: {E0: 1.8, E_min: 1.0, E_max: 10.0, delta_alpha: 0.05, settle: false}
 
 # Tasks, highest priority first. Their dimensions must sum to the robot's DoF (7 here)
@@ -57,6 +59,9 @@ tasks:
     D: 20
     saturation: 15
     K_P: 3
+    # A commanded force beside the spring, one value per task coordinate [N or Nm] (runtime
+    # parameter force_x2; classical and proposed; the tank pays its work):
+    # force: [-10.0]             # press down
   - name: x3
     type: orientation          # the frame's rotation; K must be isotropic (k I)
     frame: panda_hand_tcp
@@ -109,3 +114,7 @@ scenario:
   steps:
     - {t: 2.0, task: x1, offset: [-0.10, 0.0]}   # [m] along the task axes
     - {t: 2.0, task: x2, offset: [0.05]}
+  # Moving set-points with their velocities (NAME_track), jerk-limited (line, circle, waypoints):
+  # trajectories:
+  #   - {task: x1, type: circle, t: 4.0, radius: 0.05, speed: 0.1, turns: 1}
+  #   - {task: x2, type: line, t: 4.0, offset: [0.03], max_velocity: 0.05}

@@ -17,7 +17,7 @@ import numpy as np
 
 from tankctl.errors import TankctlError
 from tankctl.runtime.compile import CFLAGS, c_compiler
-from tankctl.spec.model import Spec, settles
+from tankctl.spec.model import Spec, pays_setpoints, settles, state_layout
 
 N_SAMPLES = 256
 
@@ -35,6 +35,9 @@ def sample_inputs(spec: Spec, ctrl, n: int = N_SAMPLES, seed: int = 0) -> list[t
             state = ctrl.step(q - 1e-3 * dq, dq, xd, 1e-3, state)[1]
         if spec.tank is not None and spec.method != "classical":
             state[0] = rng.uniform(spec.tank.E_min, spec.tank.E0 + spec.tank.delta_alpha)
+        if pays_setpoints(spec):  # regulation: the set-point in use has reached xd (the fast path's case)
+            sp = [s for s in state_layout(spec) if s.name.startswith("setpoint_")]
+            state[sp[0].offset:sp[-1].offset + sp[-1].size] = xd
         out.append((q, dq, xd, 1e-3, state))
     return out
 
