@@ -17,14 +17,14 @@ from __future__ import annotations
 from functools import lru_cache
 
 import numpy as np
-import pinocchio as pin
 import pytest
 
 from tankctl.pipeline import compiled_controller
-from tankctl.spec.load import load_spec, parse_spec, robot_for
+from tankctl.spec.load import load_spec, parse_spec
 from tankctl.spec.model import diag_layout, params_layout, state_layout, xd_layout
 from tankctl.tools.audit import energy as en
 from tankctl.tools.reference import NumericController
+from tankctl.tools.studies.tracking import wall_scene
 from tests.test_equivalence import SPECS, _rel, random_inputs
 
 PASSIVE_J = 1e-6  # the issue's bound on S - S_0 - W_ext with the set-point still pushing
@@ -116,25 +116,9 @@ def test_budget_mode_fast_path_is_the_general_step(bridge):
     assert len(xd_layout(spec)) == len(sp)
 
 
-def _wall_scene(spec, speed: float, duration: float, depth: float = 0.03) -> en.Scene:
-    """The first (position) task's set-point runs along its first axis into a wall `depth`
-    ahead of the frame at q0, for the whole run."""
-    task = spec.tasks[0]
-    robot = robot_for(spec.robot)
-    data = robot.model.createData()
-    pin.framesForwardKinematics(robot.model, data, spec.q0)
-    p0 = data.oMf[robot.frame_id(task.frame)].translation.copy()
-    a = np.asarray(task.axes[0], float)
-    wall = en.Wall(point=tuple(p0 - depth * a), normal=tuple(a))
-    v = np.zeros(task.dim)
-    v[0] = -speed
-    return en.Scene("wall_line", duration, (wall,), xd_velocity={0: tuple(v)}, move_until_s=duration,
-                    frame=task.frame)
-
-
 def test_budget_mode_bounds_the_energy_a_set_point_pushes_into_a_wall(bridge):
     spec = budget_spec("panda_paper")
-    scene = _wall_scene(spec, speed=0.1, duration=3.0)  # 30 cm of set-point travel, 27 cm beyond the wall
+    scene = wall_scene(spec, speed=0.1, duration=3.0)  # 30 cm of set-point travel, 27 cm beyond the wall
     budget = en.simulate(spec, scene)
     assert budget.diverged is None and budget.failures == 0
     R = en.residual(budget)

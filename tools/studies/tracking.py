@@ -83,7 +83,9 @@ def wall_spec(base: Spec, method: str, budget: bool) -> Spec:
     return parse_spec(raw, source=f"{base.name} ({method}{', budget' if budget else ''})")
 
 
-def wall_scene(spec: Spec) -> en.Scene:
+def wall_scene(spec: Spec, speed: float = WALL_SPEED_M_S, duration: float = WALL_S) -> en.Scene:
+    """The circling task's set-point runs at `speed` [m/s] along its first axis into a wall
+    WALL_DEPTH_M ahead of its frame at q0, for the whole `duration` [s]."""
     task = _task(spec)
     robot = robot_for(spec.robot)
     data = robot.model.createData()
@@ -91,9 +93,9 @@ def wall_scene(spec: Spec) -> en.Scene:
     p0 = data.oMf[robot.frame_id(task.frame)].translation.copy()
     a = np.asarray(task.axes[0], float)
     v = np.zeros(task.dim)
-    v[0] = -WALL_SPEED_M_S
-    return en.Scene("wall_push", WALL_S, (en.Wall(point=tuple(p0 - WALL_DEPTH_M * a), normal=tuple(a)),),
-                    xd_velocity={spec.tasks.index(task): tuple(v)}, move_until_s=WALL_S, frame=task.frame)
+    v[0] = -speed
+    return en.Scene("wall_push", duration, (en.Wall(point=tuple(p0 - WALL_DEPTH_M * a), normal=tuple(a)),),
+                    xd_velocity={spec.tasks.index(task): tuple(v)}, move_until_s=duration, frame=task.frame)
 
 
 def runs(spec_name: str = "panda_paper", progress=None) -> dict:
