@@ -13,7 +13,7 @@ from pathlib import Path
 from tankctl.errors import TankctlError
 from tankctl.spec.load import load_spec
 from tankctl.tools.sim.record import Run
-from tankctl.tools.studies.simulate import check_duration, methods_of, report
+from tankctl.tools.studies.simulate import check_duration, methods_of, report, specs_for
 
 from .loop import FR3_TAU_RATE_MAX_NM_S, ProtocolTrace, run_torque_loop
 from .report import protocol_figures, protocol_markdown, summarize_protocol, write_trace
@@ -29,8 +29,7 @@ def run_protocol_study(spec_name_or_path, methods, duration: float | None = None
     if not sim and not host:
         raise TankctlError("a real robot needs its address: --host ROBOT_IP (or --sim for the simulator)")
     out = {}
-    for m in methods:
-        spec = base if base.method == m else base.with_method(m)
+    for m, spec in specs_for(base, methods).items():
         if sim:
             log = Path(log_dir or ".") / f"franky_sim_{spec.name}_{m}.log"
             with sim_server(host, log, pace, lockstep) as server:

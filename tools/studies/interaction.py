@@ -10,6 +10,7 @@ import numpy as np
 
 from tankctl.spec.load import load_spec
 from tankctl.spec.model import METHODS, Spec
+from tankctl.tools.studies.simulate import QUIET, specs_for
 from tankctl.tools.sim.interaction import (FREE_RISE_FACTOR, PASSIVE_TOL_J, Audit, InteractionRun, audit,
                                           audit_tolerance, interaction_frame, margin, scenes, simulate)
 
@@ -64,8 +65,7 @@ def main_interaction(out_dir: Path, spec_name: str = "panda_paper", stream=None,
     audits, files, bad, untouched, free_rise = [], [], [], [], {}
     for scene in scenes(base, free=True, frame=frame).values():  # "free" first: the yardstick
         runs = {}
-        for method in METHODS:
-            spec = base if base.method == method else base.with_method(method)
+        for method, spec in specs_for(base, METHODS, sys.stderr if scene.name == "free" else QUIET).items():
             runs[method] = simulate(spec, scene)
             audits.append(a := audit(runs[method]))
             if scene.name == "free":
@@ -82,7 +82,8 @@ def main_interaction(out_dir: Path, spec_name: str = "panda_paper", stream=None,
                     "over the whole run, every law): its rows are free-space rows.\n" for name in untouched)
     text = (f"# Energy audit in contact: {base.name}, generated backend, dt = {base.sample_time_s} s\n\n"
             "margin(t) = S(t) - S(0) - W_ext(t), set-point jumps of S removed; passive: margin never rises "
-            "by more than " + ", ".join(f"{audit_tolerance(m, free_rise[m]):.3g} J ({m})" for m in PASSIVE_TOL_J)
+            "by more than " + ", ".join(f"{audit_tolerance(m, free_rise[m]):.3g} J ({m})" for m in PASSIVE_TOL_J
+                                        if m in free_rise)
             + f" (discretisation: {', '.join(f'{v:g}' for v in PASSIVE_TOL_J.values())} J plus {FREE_RISE_FACTOR:g}x "
             "the law's rise in free space)\n\n" + table(base, audits) + notes)
     (out_dir / "interaction.md").write_text(text)

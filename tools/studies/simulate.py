@@ -34,6 +34,24 @@ def methods_of(method: str) -> tuple[str, ...]:
     return METHODS if method == "all" else (method,)
 
 
+def specs_for(base, methods, stream=None) -> dict:
+    """{method: the spec under it} for the methods that accept the spec. A spec with a feature
+    one law lacks (a task's force, the energy-budget mode: not the previous law) skips that
+    law with a one-line note on `stream` when several are asked for; asked for alone, the
+    spec error stands."""
+    from tankctl.errors import SpecError
+
+    out = {}
+    for m in methods:
+        try:
+            out[m] = base if base.method == m else base.with_method(m)
+        except SpecError as exc:
+            if len(methods) == 1:
+                raise
+            (stream or sys.stderr).write(f"tankctl: note: method {m} skipped: {exc}\n")
+    return out
+
+
 def backends_of(backend: str) -> tuple[str, ...]:
     if backend not in BACKEND_CHOICES:
         raise UnknownNameError("backend", backend, BACKEND_CHOICES)
@@ -71,8 +89,7 @@ def run_study(spec_name_or_path, methods, backends, duration=None, progress=True
     check_duration(base, duration)
     stream = stream or sys.stderr
     runs = {}
-    for m in methods:
-        spec = base if base.method == m else base.with_method(m)
+    for m, spec in specs_for(base, methods, stream).items():
         for b in backends:
             try:
                 runs[(m, b)] = run(spec, b, duration=duration, progress=progress, plant=plant)
@@ -198,11 +215,20 @@ def _stability_warnings(spec_name_or_path, methods) -> None:
     from tankctl.tools.reference import NumericController
 
     base = load_spec(spec_name_or_path)
-    for m in methods:
-        spec = base if base.method == m else base.with_method(m)
+    for m, spec in specs_for(base, methods, QUIET).items():
         line = quick_warning(spec, NumericController(spec), backend="numeric")
         if line:
             sys.stderr.write(f"tankctl: {line}\n")
+
+
+class _Quiet:
+    """A stream that drops what is written (a note already given once)."""
+
+    def write(self, text: str) -> int:
+        return len(text)
+
+
+QUIET = _Quiet()
 
 
 def render_study(runs: dict[tuple[str, str], Run], path: Path) -> Path:
