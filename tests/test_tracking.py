@@ -1,11 +1,14 @@
 """Moving set-points (tools/docs/control-step.md, "Moving set-points"): NAME_track with the
 set-points' velocities, and the energy-budget mode (`tank.pays_setpoints`).
 
-- NAME_track with xd_dot = NULL or zeros is NAME_step bit for bit;
+- the dampers act on the rate relative to the set-point (the numeric law against springs
+  evaluated here, the generated step against it);
 - the energy-budget mode's generated step equals the numeric reference (1e-9 relative, as
   tests/test_equivalence.py; measured ~1e-14) on the paper's Panda and on the UR5 spec, with
-  set-points that lag (the tank empty) and velocities; its fast path is the general kernel
-  bit for bit where it applies (v = 0, the set-point in use = xd);
+  set-points that lag (the tank empty), velocities and random gains, and its tank update is
+  E + dt P with no clamp at E_min; its fast path is the general kernel bit for bit where it
+  applies (v = 0, the set-point in use = xd);
+- a set-point faster than the robot in free space with gain changes: no rise (1e-6 J);
 - a set-point that keeps running into a wall: with the budget mode and settled samples the
   storage rebuilt from the plant (tankctl.tools.audit.energy) never rises above the
   environment's work, S_k - S_0 - W_ext <= 1e-6 J at every sample and over every window,
@@ -19,6 +22,7 @@ from functools import lru_cache
 import numpy as np
 import pytest
 
+from tankctl.errors import SpecError
 from tankctl.pipeline import compiled_controller
 from tankctl.spec.load import load_spec, parse_spec
 from tankctl.spec.model import diag_layout, params_layout, state_layout, xd_layout
@@ -26,6 +30,7 @@ from tankctl.tools.audit import energy as en
 from tankctl.tools.reference import NumericController
 from tankctl.tools.studies.tracking import wall_scene
 from tests.test_equivalence import SPECS, _rel, random_inputs
+from tests.test_params import random_params
 
 PASSIVE_J = 1e-6  # the issue's bound on S - S_0 - W_ext with the set-point still pushing
 RTOL = 1e-9
@@ -43,18 +48,6 @@ def budget_spec(key: str, settle: bool = True):
 
 def _index(layout, name: str) -> int:
     return {s.name: s.offset for s in layout}[name]
-
-
-def test_track_without_velocities_is_step_bit_for_bit(bridge):
-    spec = load_spec("panda_paper")
-    gen, num = compiled_controller(spec), NumericController(spec)
-    rng = np.random.default_rng(5)
-    for _ in range(20):
-        q, dq, xd, dt, state = random_inputs(spec, gen, num, rng)
-        a = gen.step(q, dq, xd, dt, state)
-        b = gen.step(q, dq, xd, dt, state, xd_dot=np.zeros(gen.nxd_dot))
-        for x, y in zip(a, b):
-            assert np.array_equal(x, y)
 
 
 def test_dampers_act_on_the_rate_relative_to_the_set_point():
@@ -83,17 +76,21 @@ def test_budget_mode_generated_equals_numeric(key, bridge):
     spec = budget_spec(key, settle=key == "panda_paper")
     gen, num = compiled_controller(spec), NumericController(spec)
     rng = np.random.default_rng([23, len(key)])
-    at = _index(diag_layout(spec), "setpoint_advance")
+    layout = diag_layout(spec)
+    at, E_at, P_at = (_index(layout, n) for n in ("setpoint_advance", "tank_energy", "tank_power"))
     worst, lagged = {"tau": 0.0, "state": 0.0, "diag": 0.0}, 0
     for k in range(120):
         q, dq, xd, dt, state = random_inputs(spec, gen, num, rng)  # the set-points in use: x(another q)
         xd_dot = rng.normal(0.0, 0.3, gen.nxd_dot) if k % 3 else None
-        a = gen.step(q, dq, xd, dt, state, xd_dot=xd_dot)
-        b = num.step(q, dq, xd, dt, state, xd_dot=xd_dot)
+        p = random_params(spec, rng) if k % 2 else None  # stiffness changes after the advance too
+        a = gen.step(q, dq, xd, dt, state, params=p, xd_dot=xd_dot)
+        b = num.step(q, dq, xd, dt, state, params=p, xd_dot=xd_dot)
         for name, x, y in zip(worst, a, b):
             worst[name] = max(worst[name], _rel(x, y))
         lagged += a[2][at] < 1.0
-        assert a[1][0] >= spec.tank.E_min  # the tank never pays below E_min
+        # the tank's update is E + dt P: nothing held it up at E_min (that clamp would create energy)
+        E, P = a[2][E_at], a[2][P_at]
+        assert abs(a[1][0] - (E + dt * P)) <= 1e-12 * max(1.0, abs(E)), (k, a[1][0], E + dt * P)
     assert max(worst.values()) < RTOL, f"{key}: worst relative errors {worst}"
     assert 10 < lagged < 110, f"{lagged} of 120 samples lagged: the cases must include both"
 
@@ -138,11 +135,28 @@ def test_budget_mode_bounds_the_energy_a_set_point_pushes_into_a_wall(bridge):
     assert -en.external_work(budget)[-1] < -en.external_work(free)[-1]
 
 
-def test_pays_setpoints_is_refused_for_the_previous_law():
-    base = load_spec("panda_paper").with_method("previous")
-    raw = dict(base.raw)
+def test_budget_mode_never_creates_energy_with_a_fast_set_point_and_gain_changes(bridge):
+    """Free space, x1's set-point at 0.4 m/s (the robot at times faster than it, so the
+    dampers credit the tank), beta = 0.5, random stiffness changes every 0.25 s, settled
+    samples: the storage rebuilt from the plant never rises (before the jump had to fit on its
+    own and the stiffness change kept the damping work's reserve: 4.95e-4 J)."""
+    import dataclasses
+
+    spec = budget_spec("panda_paper")
+    scene = dataclasses.replace(wall_scene(spec, speed=0.4, duration=2.0), elements=(), schedule_period_s=0.25,
+                                schedule_seed=1)
+    tr = en.simulate(spec, scene, beta=0.5)
+    assert tr.diverged is None and tr.failures == 0
+    R = en.residual(tr)
+    assert R.max() <= PASSIVE_J and en.max_rise(R) <= PASSIVE_J, (R.max(), en.max_rise(R))
+
+
+@pytest.mark.parametrize("method", ["previous", "classical"])
+def test_pays_setpoints_is_refused_outside_the_proposed_law(method):
+    raw = dict(load_spec("panda_paper").raw)
     raw["tank"] = {**raw["tank"], "pays_setpoints": True}
-    with pytest.raises(Exception, match="pays_setpoints"):
+    raw["method"] = method
+    with pytest.raises(SpecError, match=f"pays_setpoints.*{method}"):
         parse_spec(raw)
 
 

@@ -267,6 +267,9 @@ def _parse_task(raw: dict, k: int, robot: Robot, method: str) -> Task:
 
 def _parse_tank(raw: dict | None, method: str) -> Tank | None:
     if method == "classical":
+        if isinstance(raw, dict) and raw.get("pays_setpoints") is True:  # not a silent no-op
+            raise SpecError("tank.pays_setpoints", True, "false for method 'classical' (it has no tank to pay "
+                            "with; the energy-budget mode is built for the proposed law)")
         return None
     if raw is None:
         raise SpecError("tank", "<missing>", f"a tank section (E0, E_min, E_max, delta_alpha) for method {method!r}")

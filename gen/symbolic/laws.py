@@ -116,7 +116,7 @@ def _step(spec: Spec, robot: Robot, prim: Primitives, name: str, steady: bool, f
     # the law's own slots (settled E first); tuning, settle and limit slots follow them
     state_in = settler.law_state(paid.E) if settler else state
     E = state_in[0]
-    advance, v_used = ca.SX(1.0), v_req
+    advance, v_used, kept_for_law = ca.SX(1.0), v_req, ca.SX(0.0)
     if budget and not steady:  # the set-points move as far as the tank pays (the fast path: no move)
         anchors = [tn.state_part(spec, state, f"setpoint_{t.name}") for t in tasks]
         targets = [xs[o : o + t.xd_size] for t, o in zip(tasks, offs)]
@@ -125,6 +125,10 @@ def _step(spec: Spec, robot: Robot, prim: Primitives, name: str, steady: bool, f
         v_used = [advance * v for v in v_req]
         yd = [desired_slice(t, xs, o) for t, o in zip(tasks, offs)]
         state_in = ca.vertcat(E, state_in[1:])
+        # what the law's tank power will draw for the velocity's damping work: a stiffness
+        # change must leave it in the tank
+        kept_for_law = ca.fmax(-dt * sum((ca.dot(v, D @ (r - v)) for v, D, r in zip(v_used, Ds, xdot)),
+                                         ca.SX(0.0)), 0.0)
     blend = ca.SX(1.0)
     if paying and steady:  # the springs in use are the requested ones: nothing to pay
         springs = requested
@@ -132,7 +136,7 @@ def _step(spec: Spec, robot: Robot, prim: Primitives, name: str, steady: bool, f
         points = [k.x for k in kin]
         if spec.method == "previous":
             points = points[:1] + [_hat(t, state_in, slot[f"{t.name}_hat"]) for t in tasks[1:]]
-        change = tn.stiffness_change(tasks, points, yd, used, requested, E, E_min, par["E_max"])
+        change = tn.stiffness_change(tasks, points, yd, used, requested, E, E_min + kept_for_law, par["E_max"])
         springs, blend, E = change.springs, change.blend, change.E
         state_in = ca.vertcat(E, state_in[1:])
     else:  # classical: changes apply directly (not passive)
@@ -165,8 +169,10 @@ def _step(spec: Spec, robot: Robot, prim: Primitives, name: str, steady: bool, f
     if budget:  # the tank pays the set-point velocity's damping work: sum_i v_i^T (-D_i rel_i)
         P_harvest = P_harvest + sum((ca.dot(v, D @ r) for v, D, r in zip(v_used, Ds, rel)), ca.SX(0.0))
     forced = [par.get(f"force_{t.name}") for t in tasks]
-    phi, P_force = _force_valve(spec, par, forced, xdot if budget else rel, E, E_min, dt, P_harvest)
+    phi, P_force = _force_valve(spec, par, forced, xdot, E, E_min, dt, P_harvest)
     Fs = [FKs[i] - Ds[i] @ rel[i] + (phi * forced[i] if forced[i] is not None else 0.0) for i in range(len(tasks))]
+    # the command's power: the moving set-points' springs and dampers (the forces' own work is paid apart)
+    F_cmd = [FKs[i] - Ds[i] @ rel[i] for i in range(len(tasks))]
     # Near a singular hierarchy (rho < 2 eps) the hierarchy is ceded smoothly: sigma -> 0
     # leaves the passive, bounded g + sum J_i^T F_i. Every branch that may be NaN at a
     # singularity sits behind an if_else (a C ternary), never behind a product.
@@ -184,10 +190,10 @@ def _step(spec: Spec, robot: Robot, prim: Primitives, name: str, steady: bool, f
         # nothing is booked for it.
         kept = ca.if_else(hier_ok, kept, 0.0)
         alpha, gamma, power = (ca.if_else(hier_ok, a, b) for a, b in ((alpha, 0.0), (gamma, 1.0), (power, 0.0)))
-        port = ca.if_else(hier_ok, port, sum((ca.dot(v, f) for v, f in zip(v_used, Fs)), ca.SX(0.0)))
+        port = ca.if_else(hier_ok, port, sum((ca.dot(v, f) for v, f in zip(v_used, F_cmd)), ca.SX(0.0)))
     elif spec.method == "classical":
         kept = ca.SX(0.0)  # no tank: nothing is booked
-        port = sum((ca.dot(v, f) for v, f in zip(v_used, Fs)), ca.SX(0.0))
+        port = sum((ca.dot(v, f) for v, f in zip(v_used, F_cmd)), ca.SX(0.0))
         tau = ca.if_else(hier_ok, g + sigma * (H.tau_mu + H.projected(Fs)) + (1 - sigma) * direct, g + direct)
     else:
         betas = [par[f"beta_{t.name}"] for t in tasks]
@@ -204,7 +210,7 @@ def _step(spec: Spec, robot: Robot, prim: Primitives, name: str, steady: bool, f
         power = gamma * power_raw
         kept = sum(((1 - betas[i]) * _qf(Ds[i], rel[i]) for i in range(len(tasks))), (1 - gamma) * power_raw)
         ready, hat_change = ca.SX(1.0), ca.SX(0.0)
-        port = sum((ca.dot(v, f) for v, f in zip(v_used, Fs)), ca.SX(0.0))
+        port = sum((ca.dot(v, f) for v, f in zip(v_used, F_cmd)), ca.SX(0.0))
         E_next = E + dt * power
         state_next = ca.vertcat(ca.if_else(E >= E_min, ca.fmax(E_next, E_min), E_next))
         # sum_i J_i^T F_i + alpha (N_i - I) J_i^T F_i
@@ -353,7 +359,7 @@ def _soften(tasks, springs, V, shortfall, requested) -> lm.Softening:
 
 def _force_valve(spec: Spec, par, forced, rates, E, E_min, dt, P_base):
     """(phi, P_force): the fraction of the commanded forces applied and the power the tank pays
-    for them, phi sum_i rates_i^T F_d,i [W] (control-step.md, "Commanded forces"). Classical:
+    for them, phi sum_i xdot_i^T F_d,i [W]: their work on the robot (control-step.md, "Commanded forces"). Classical:
     phi = 1, nothing paid. Proposed: phi = valve(E) (15), limited so that this step's draw
     fits above E_min with the damping harvest P_base; the commanded force fades at E_min."""
     if all(f is None for f in forced) or spec.method != "proposed":

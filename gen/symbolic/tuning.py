@@ -170,7 +170,8 @@ def paid_advance(tasks, points, anchors, targets, springs: list[Spring], Ds, xdo
     cost(l) = sum_i V_i(y_i; anchor_i moved by l) - V_i(y_i; anchor_i)
               - dt l sum_i xd_dot_i^T D_i (xdot_i - l xd_dot_i)
     is the potentials' jump plus the set-point velocity's damping work over the sample. It is
-    0 at l = 0 and convex along the move for the position and joint springs, so the affordable
+    0 at l = 0 and convex along the move for the position and joint springs; so is
+    max(cost(l), jump(l)), which is what must fit (the jump is paid at the call), so the affordable
     fractions are an interval [0, l*]: l = 1 if cost(1) <= E - E_min, else l* by bisection
     (every candidate kept is affordable, so also an orientation spring's non-convex stretch
     only costs range, never the budget). The potentials' jump is paid here, the damping work
@@ -188,8 +189,11 @@ def paid_advance(tasks, points, anchors, targets, springs: list[Spring], Ds, xdo
                     for t, y, a, c, d, s, v0 in zip(tasks, points, anchors, targets, diffs, springs, V0)), ca.SX(0.0))
 
     def cost(lam):
+        # the jump is paid now and the damping work over the sample: each must fit on its own
+        # (a damper that credits the tank over the sample cannot pay a jump at the call)
         work = sum((ca.dot(v, D @ (r - lam * v)) for v, D, r in zip(xd_dot, Ds, xdot)), ca.SX(0.0))
-        return jump(lam) - dt * lam * work
+        j = jump(lam)
+        return ca.fmax(j, j - dt * lam * work)
 
     budget = ca.fmax(E - E_min, 0.0)
     lo, hi = ca.SX(0.0), ca.SX(1.0)

@@ -7,6 +7,7 @@ double) and the parsed spec. Units: q [rad], dq [rad/s], dt [s], tau [Nm], energ
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import Sequence
 
@@ -221,7 +222,7 @@ class NumericController:
                                        q, snap.x, tune.tank.E_min, tune.tank.E_max,
                                        float(state[self._at("settle_dissipation")]))
             E = paid.E
-        advance = 1.0
+        advance, reserve = 1.0, 0.0
         budget = self.budget and method == self.method
         if budget:  # the set-points move as far as the tank pays
             scales0 = damping.damping_scales(used, snap.J, snap.M, dt, tune.damping_limit, snap.Minv)
@@ -233,12 +234,17 @@ class NumericController:
             xs_flat = np.concatenate([tk.to_flat(t, x) for t, x in zip(self.tasks, xs)])
             if v is not None:
                 v = tuple(advance * vi for vi in v)
+                # the law draws the velocity's damping work later: a stiffness change leaves it in the tank
+                limited = damping.with_damping(used, scales0)
+                reserve = max(-dt * sum(float(vi @ t.D @ (J.dot(dq) - vi)) for t, vi, J in zip(limited, v, snap.J)),
+                              0.0)
         blend, in_use = 1.0, tune.tasks
         if paying:  # the springs move toward the requested ones as far as the tank pays
             points = list(snap.x)
             if self.method == "previous":
                 points = points[:1] + list(self.unpack_xhat(state))
-            change = pm.stiffness_change(used, tune.tasks, points, xs, E, tune.tank)
+            tank = tune.tank if reserve == 0.0 else dataclasses.replace(tune.tank, E_min=tune.tank.E_min + reserve)
+            change = pm.stiffness_change(used, tune.tasks, points, xs, E, tank)
             in_use, blend, E = change.tasks, change.blend, change.E
         unsettled = 0.0
         if settling:  # the settled sample's shortfall beyond the dissipation it meant: the springs pay it now

@@ -52,9 +52,13 @@ class Sample:
         """(xdot_i - v_i)^T D_i (xdot_i - v_i) [W] (>= 0): what the dampers dissipate."""
         return [float(r.dot(f)) for r, f in zip(self.rel, self.damper_forces)]
 
-    def port(self, F) -> float:
-        """sum_i v_i^T F_i [W]: the power the moving set-points put in (0 at rest)."""
-        return 0.0 if self.v is None else float(sum(v.dot(f) for v, f in zip(self.v, F)))
+    def port(self, F, phi: float = 1.0) -> float:
+        """sum_i v_i^T (F_i - phi F_d,i) [W]: the power the moving set-points put in through the
+        springs and dampers (0 at rest; the commanded forces' own work is paid apart)."""
+        if self.v is None:
+            return 0.0
+        return float(sum(v.dot(f - (phi * t.force if t.force is not None else 0.0))
+                         for v, f, t in zip(self.v, F, self.tasks)))
 
     def base_torque(self) -> np.ndarray:
         """g + sigma tau_mu (tau_mu does no work: scaling it keeps passivity)."""
@@ -110,9 +114,8 @@ def _springs(s: Sample, phi: float = 1.0) -> tuple[list[np.ndarray], list[float]
 
 def force_valve(s: Sample, tank: Tank, E: float, P_base: float) -> tuple[float, float]:
     """(phi, the power the tank pays for the commanded forces [W]): phi = valve(E), limited so
-    that E + dt (P_base - phi p) >= E_min, p = sum_i r_i^T F_d,i with r_i = xdot_i - v_i (the
-    energy-budget mode: xdot_i, it pays the set-point's share too)."""
-    rates = s.xdot if s.pays_setpoints else s.rel
+    that E + dt (P_base - phi p) >= E_min, p = sum_i xdot_i^T F_d,i (the force's work on the robot)."""
+    rates = s.xdot  # the force's work on the robot
     if all(t.force is None for t in s.tasks):
         return 1.0, 0.0
     p = sum(float(r @ t.force) for r, t in zip(rates, s.tasks) if t.force is not None)
@@ -159,7 +162,8 @@ def proposed(s: Sample, tank: Tank, E: float) -> LawResult:
     if E >= tank.E_min:
         E_next = max(E_next, tank.E_min)
     kept = sum((1.0 - t.beta) * d for t, d in zip(s.tasks, s.damper_powers)) + (1.0 - gamma) * P
-    return LawResult(tau, E_next, (), tuple(F), tuple(V), alpha, gamma, gamma * P, P, kept, s.port(F), phi, P_force)
+    return LawResult(tau, E_next, (), tuple(F), tuple(V), alpha, gamma, gamma * P, P, kept, s.port(F, phi), phi,
+                     P_force)
 
 
 def previous(s: Sample, tank: Tank, E: float, xhat: tuple) -> LawResult:

@@ -224,16 +224,17 @@ class Advance:
 
 def paid_advance(tasks, points, anchors, targets, xdot, v, dt: float, E: float, tank) -> Advance:
     """The fraction l of the set-points' move (anchors -> targets) and of their velocity v
-    the tank pays: cost(l) = jump of sum_i V_i(y_i) + dt l sum_i v_i^T D_i (l v_i - xdot_i)
-    <= E - E_min; l = 1 if affordable, else the largest affordable one found by halving."""
+    the tank pays: the jump J(l) of sum_i V_i(y_i) and J(l) + dt l sum_i v_i^T D_i (l v_i - xdot_i)
+    both <= E - E_min; l = 1 if affordable, else the largest affordable one found by halving."""
     V0 = [tk.elastic(t, y, a)[1] for t, y, a in zip(tasks, points, anchors)]
 
     def jump(lam):
         return sum(tk.elastic(t, y, _moved(t, a, c, lam))[1] - v0
                    for t, y, a, c, v0 in zip(tasks, points, anchors, targets, V0))
 
-    def cost(lam):
-        return jump(lam) + dt * lam * sum(float(vi @ t.D @ (lam * vi - r)) for t, vi, r in zip(tasks, v, xdot))
+    def cost(lam):  # the jump (paid at the call) and jump plus the damping work must both fit
+        j = jump(lam)
+        return max(j, j + dt * lam * sum(float(vi @ t.D @ (lam * vi - r)) for t, vi, r in zip(tasks, v, xdot)))
 
     budget = max(E - tank.E_min, 0.0)
     lam = 1.0

@@ -23,9 +23,22 @@ def setpoint_change_samples(r: Run) -> np.ndarray:
 
 
 def storage_increments(r: Run) -> np.ndarray:
-    """(N-1,) S(k+1) - S(k) [J], zero across set-point changes."""
+    """(N-1,) S(k+1) - S(k) [J], zero across set-point steps. While a trajectory moves the
+    set-points (xd_dot != 0 at k or k+1) the increment is net of the command's work instead,
+    the trapezoid of diag command_power over the sample (O(dt^3) per sample); in the
+    energy-budget mode the tank paid that work, so the increment is S's own."""
     inc = np.diff(r.col("storage"))
-    inc[setpoint_change_samples(r) - 1] = 0.0
+    jumps = setpoint_change_samples(r) - 1
+    if r.xd_dot is None:
+        inc[jumps] = 0.0
+        return inc
+    moving = np.any(r.xd_dot != 0.0, axis=1)
+    moving = moving[:-1] | moving[1:]
+    inc[jumps[~moving[jumps]]] = 0.0  # steps outside the trajectories
+    if "setpoint_advance" not in r.diag_columns:
+        P = r.col("command_power")
+        work = 0.5 * (P[:-1] + P[1:]) * np.diff(r.t)
+        inc[moving] -= work[moving]
     return inc
 
 
@@ -105,6 +118,7 @@ class Summary:
     damping_scales: dict[str, tuple[float, float]] = field(default_factory=dict)
     # task -> max |x - x_d| [m or rad] over the samples where a trajectory moves its set-point
     tracking_errors: dict[str, float] = field(default_factory=dict)
+    setpoint_lags: dict[str, float] = field(default_factory=dict)  # energy-budget mode, see setpoint_lags()
 
 
 def ceded_steps(r: Run) -> int:
@@ -125,9 +139,19 @@ def damping_scales(r: Run) -> dict[str, tuple[float, float]]:
     return out
 
 
+def commanded_error(r: Run, j: int) -> np.ndarray:
+    """(N,) |x - x_d| of position or joint task j against the commanded xd [m or rad]: diag
+    err_NAME is against the set-point in use (shaped, or lagging in the energy-budget mode),
+    so x = setpoint_NAME + err_NAME."""
+    t = r.spec.tasks[j]
+    off = sum(u.xd_size for u in r.spec.tasks[:j])
+    x = r.col(f"setpoint_{t.name}").reshape(len(r.t), -1) + r.col(f"err_{t.name}").reshape(len(r.t), -1)
+    return np.linalg.norm(x - r.xd[:, off:off + t.xd_size], axis=1)
+
+
 def tracking_errors(r: Run) -> dict[str, float]:
-    """Per task that a trajectory moves: max |x - x_d| [m or rad] over the samples where its
-    xd changes from the sample before (steps count too; failed steps left out)."""
+    """Per task that a trajectory moves: max |x - x_d| [m or rad] against the commanded xd over
+    the samples where its xd changes from the sample before (failed steps left out)."""
     moved = {tr.task for tr in r.spec.scenario.trajectories}
     ok = ~np.asarray(r.failed, dtype=bool)
     out, off = {}, 0
@@ -137,14 +161,22 @@ def tracking_errors(r: Run) -> dict[str, float]:
         if j not in moved:
             continue
         moving = np.any(np.diff(part, axis=0, prepend=part[:1]) != 0.0, axis=1) & ok
-        out[t.name] = float(r.task_error(j)[moving].max()) if moving.any() else 0.0
+        out[t.name] = float(commanded_error(r, j)[moving].max()) if moving.any() else 0.0
     return out
+
+
+def setpoint_lags(r: Run) -> dict[str, float]:
+    """Energy-budget mode: per task, the largest distance from xd to the set-point in use
+    (diag setpoint_lag_NAME) [m or rad]; {} otherwise."""
+    ok = ~np.asarray(r.failed, dtype=bool)
+    return {t.name: float(r.col(f"setpoint_lag_{t.name}")[ok].max()) for t in r.spec.tasks
+            if f"setpoint_lag_{t.name}" in r.diag_columns and ok.any()}
 
 
 def summarize(r: Run) -> Summary:
     return Summary(r.method, r.backend, final_errors(r), energy_generated(r), max_rise(r), max_step_rise(r),
                    tank_empty_time(r), max_abs_tau(r), r.wall_s, int(np.count_nonzero(r.failed)),
-                   ceded_steps(r), damping_scales(r), tracking_errors(r))
+                   ceded_steps(r), damping_scales(r), tracking_errors(r), setpoint_lags(r))
 
 
 def _fmt_error(task, value: float) -> str:
@@ -163,19 +195,24 @@ def results_markdown(spec, summaries: list[Summary], agreement: dict[str, float]
     """The results table (and the backend agreement, if given) as markdown."""
     tasks = spec.tasks
     tracked = [t for t in tasks if any(t.name in s.tracking_errors for s in summaries)]
+    lagged = [t for t in tasks if any(s.setpoint_lags.get(t.name, 0.0) > 0.0 for s in summaries)]
     head = ["method", "backend"] + [f"max tracking error {t.name}" for t in tracked] + [
-        f"final error {t.name}" for t in tasks] + [
+        f"largest set-point lag {t.name}" for t in lagged] + [f"final error {t.name}" for t in tasks] + [
         "S increases summed [J]", "largest rise of S [J]", "largest one-step rise [J]",
         "tank empty at [s]", "max |tau| per joint [Nm]", "wall [s]"]
     lines = [f"## {spec.name}: closed-loop results", "",
-             ("Max tracking error = largest |x - x_d| while a trajectory moves the task's set-point. "
-              if tracked else "") +
+             ("Max tracking error = largest |x - x_d| (the commanded x_d) while a trajectory moves the task's "
+              "set-point. " if tracked else "") +
+             ("Set-point lag = the energy-budget mode's largest distance from x_d to the set-point in use "
+              "(the move the tank could not pay yet; final errors are against the set-point in use). "
+              if lagged else "") +
              "Final error = |x - x_d| at the last sample (orientation: rotation angle). "
              "S increases exclude the jumps at set-point changes. Tank empty = first sample with "
              f"alpha < 1 or E_t within {TANK_EMPTY_TOL_J:g} J of E_min.", "",
              _row(head), "|" + "---|" * len(head)]
     for s in summaries:
         row = [s.method, s.backend] + [_fmt_error(t, s.tracking_errors.get(t.name, math.nan)) for t in tracked]
+        row += [_fmt_error(t, s.setpoint_lags.get(t.name, math.nan)) for t in lagged]
         row += [_fmt_error(t, e) for t, e in zip(tasks, s.final_errors)]
         row += [f"{s.energy_generated_J:.4g}", f"{s.max_rise_J:.4g}", f"{s.max_step_rise_J:.3g}",
                 "—" if s.tank_empty_s is None else f"{s.tank_empty_s:.3f}",

@@ -36,6 +36,7 @@ from tankctl.spec.model import METHODS, Spec, diag_layout
 from tankctl.tools.audit import energy as en
 from tankctl.tools.sim import interaction as it
 from tankctl.tools.sim.loop import run
+from tankctl.tools.sim.metrics import tracking_errors
 
 from .frame import Study, progress_bar, pyplot, save
 
@@ -66,12 +67,9 @@ def circle_spec(base: Spec, speed: float, method: str) -> Spec:
 
 
 def tracking_error(r) -> float:
-    """max |x - x_d| [m] of the circling task over the samples where its set-point moves."""
-    task = _task(r.spec)
-    at = {s.name: s.offset for s in diag_layout(r.spec)}[f"err_{task.name}"]
-    err = np.linalg.norm(r.diag[:, at:at + task.dim], axis=1)
-    moving = np.any(np.diff(r.xd, axis=0, prepend=r.xd[:1]) != 0.0, axis=1)  # also without xd_dot given
-    return float(err[moving].max())
+    """max |x - x_d| [m] of the circling task against the commanded x_d, over the samples where
+    its set-point moves."""
+    return tracking_errors(r)[_task(r.spec).name]
 
 
 def wall_spec(base: Spec, method: str, budget: bool) -> Spec:
