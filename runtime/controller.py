@@ -188,10 +188,21 @@ class CompiledController:
         return self._status(int(status)).decode()
 
     def _vec(self, x, n: int, what: str) -> np.ndarray:
-        a = np.ascontiguousarray(x, dtype=np.float64)
+        if x is None:
+            raise TankctlError(f"{what} must be {n} numbers, got None")
+        try:
+            a = np.ascontiguousarray(x, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise TankctlError(f"{what} must be {n} numbers, got {x!r:.80}") from None
         if a.shape != (n,):
             raise TankctlError(f"{what} must have shape ({n},), got {a.shape}")
         return a
+
+    @staticmethod
+    def _dt(dt) -> float:
+        if isinstance(dt, (bool, np.bool_)) or not isinstance(dt, (int, float, np.floating, np.integer)):
+            raise TankctlError(f"dt must be a number of seconds > 0, got {dt!r:.80}")
+        return float(dt)
 
     def _q_to_vector(self, fn, q, size: int, what: str) -> np.ndarray:
         """Call a generated `int f(const double *q, double *out)`; raise on a non-zero status."""
@@ -234,7 +245,7 @@ class CompiledController:
         params: a vector (see `params`) or None (the spec's values); xd_dot: the set-points'
         velocities (xd_dot layout) or None (at rest)."""
         q, dq = self._vec(q, self.nq, "q"), self._vec(dq, self.nq, "dq")
-        xd = self._vec(xd, self.nxd, "xd")
+        xd, dt = self._vec(xd, self.nxd, "xd"), self._dt(dt)
         p = None if params is None else self._vec(params, self.nparams, "params")
         v = None if xd_dot is None else self._vec(xd_dot, self.nxd_dot, "xd_dot")
         nxt = self._vec(state, self.nstate, "state").copy()

@@ -300,3 +300,17 @@ def test_back_to_back_trajectories_and_a_step_at_the_end(panda_raw):
     k = int(np.ceil(first.t_end_s / spec.sample_time_s))  # the first sample at or after the step
     dt = spec.sample_time_s
     assert s((k - 1) * dt)[x2][0] == init[x2][0] and s(k * dt)[x2][0] == init[x2][0] + 0.01
+
+
+def test_joint_trajectory_beyond_the_joint_limit_is_refused():
+    """A waypoint (or a line's end) past the joint's URDF limit: one line naming it and the range."""
+    import copy
+
+    from tankctl.errors import SpecError
+    from tankctl.spec.load import load_spec, parse_spec
+
+    raw = copy.deepcopy(load_spec("panda_paper").raw)
+    raw["scenario"] = {"duration": 30.0, "trajectories": [
+        {"task": "x4", "type": "waypoints", "t": 0.5, "waypoints": [{"t": 25.0, "value": [3.5]}]}]}
+    with pytest.raises(SpecError, match=r"waypoints\[0\].*3\.5.*panda_joint1 within its limits"):
+        parse_spec(raw)

@@ -363,6 +363,28 @@ def _rotation(value: np.ndarray, field: str) -> None:
                         f"within {ROTATION_TOL:g})")
 
 
+def _check_joint_targets(robot: Robot, tasks: tuple[Task, ...], scenario: Scenario, q0: np.ndarray) -> None:
+    """A trajectory may not command a joint task beyond its joint's limits (URDF)."""
+    if not any(tasks[tr.task].type == "joint" for tr in scenario.trajectories):
+        return
+    from .limits import _model_limits
+    from .trajectory import targets
+
+    lo, hi = _model_limits(robot)
+    initial = task_values_numeric(robot, tasks, q0)
+    for k, v in scenario.initial.items():
+        initial[k] = v
+    for k, field, x in targets(scenario.trajectories, list(scenario.steps), initial):
+        t = tasks[k]
+        if t.type != "joint":
+            continue
+        j = robot.joint_index_v(t.joint)
+        if not lo[j] <= float(x[0]) <= hi[j]:
+            unit = "m" if t.prismatic else "rad"
+            raise SpecError(field, round(float(x[0]), 6), f"a set-point of joint {t.joint} within its limits "
+                            f"[{lo[j]:.4g}, {hi[j]:.4g}] {unit}")
+
+
 def _parse_scenario(raw: dict | None, tasks: tuple[Task, ...], n: int, sample_time: float,
                     task_values: Callable[[], list[np.ndarray]]) -> Scenario:
     """`task_values()`: every task's value at q0 (the default initial set-points), computed only if needed."""
@@ -516,6 +538,7 @@ def parse_spec(raw: Any, source: str = "<spec>") -> Spec:
     _check_hierarchy(robot, tasks, q0)
     scenario = _parse_scenario(raw.get("scenario"), tasks, robot.nv, sample_time,
                                lambda: task_values_numeric(robot, tasks, q0))
+    _check_joint_targets(robot, tasks, scenario, q0)
     eps = float(raw.get("singular_threshold", DEFAULT_SINGULAR_THRESHOLD))
     if not (0.0 < eps < 0.5):
         raise SpecError("singular_threshold", raw.get("singular_threshold"), "a number in (0, 0.5)")

@@ -522,3 +522,18 @@ def start_setpoints(trajs, steps: list[SetpointStep], initial: list[np.ndarray])
                 out[item] = current
                 current = plan(trajs[item], current, f"scenario.trajectories[{item}]").final
     return out
+
+
+def targets(trajs, steps: list[SetpointStep], initial: list[np.ndarray]) -> list[tuple[int, str, np.ndarray]]:
+    """(task, the spec field, the set-point it commands) for every point a trajectory must
+    reach: a line's end, each waypoint (a circle stays on its circle)."""
+    starts = start_setpoints(trajs, steps, initial)
+    out = []
+    for j, tr in enumerate(trajs):
+        f = f"scenario.trajectories[{j}]"
+        if isinstance(tr, Line):
+            out.append((tr.task, f"{f}.offset", starts[j] + tr.offset))
+        elif isinstance(tr, Waypoints):
+            for i, x in enumerate(_waypoint_positions(tr, starts[j])[1:]):
+                out.append((tr.task, f"{f}.waypoints[{i}]", x))
+    return out
