@@ -8,13 +8,14 @@ from pathlib import Path
 import numpy as np
 
 from tankctl.spec.load import robot_for
-from tankctl.spec.model import Spec, diag_layout, state_layout, xd_layout
+from tankctl.spec.model import Spec, diag_layout, state_layout, xd_dot_layout, xd_layout
 
 from .record import Run, _columns
 
 
-def log_columns(spec: Spec) -> list[tuple[str, str]]:
-    """(name, unit) of every CSV column, in order."""
+def log_columns(spec: Spec, moving: bool = False) -> list[tuple[str, str]]:
+    """(name, unit) of every CSV column, in order; `moving`: the run has set-point velocities
+    (a trajectory), logged after the flags as xd_dot_* (layout xd_dot_layout)."""
     joints = robot_for(spec.robot).joint_names
     cols = [("t", "s")]
     cols += [(f"q_{j}", "rad") for j in joints]
@@ -24,6 +25,8 @@ def log_columns(spec: Spec) -> list[tuple[str, str]]:
     cols += _columns(diag_layout(spec))
     cols += [(f"state_{c}", u) for c, u in _columns(state_layout(spec))]
     cols += [("status", "1"), ("failed", "1")]
+    if moving:
+        cols += [(f"xd_dot_{c}", u) for c, u in _columns(xd_dot_layout(spec))]
     return cols
 
 
@@ -37,8 +40,10 @@ def write_log(r: Run, out_dir: Path) -> tuple[Path, Path]:
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     stem = out_dir / log_stem(r)
-    cols = log_columns(r.spec)
-    table = np.column_stack([r.t, r.q, r.dq, r.tau, r.xd, r.diag, r.state, r.status, r.failed])
+    moving = r.xd_dot is not None
+    cols = log_columns(r.spec, moving)
+    table = np.column_stack([r.t, r.q, r.dq, r.tau, r.xd, r.diag, r.state, r.status, r.failed,
+                             *([r.xd_dot] if moving else [])])
     if r.plant is not None:  # q, dq are then the measurement; the plant's own columns follow
         from tankctl.tools.sim.plant.accounting import log_columns as plant_columns
 
@@ -59,7 +64,9 @@ def write_log(r: Run, out_dir: Path) -> tuple[Path, Path]:
         fh.write(",".join(c for c, _ in cols) + "\n")
         np.savetxt(fh, table, delimiter=",", fmt="%.17g")
     npz = stem.with_suffix(".npz")
-    extra = {} if r.plant is None else {"plant": table[:, len(log_columns(r.spec)):]}
+    extra = {} if r.plant is None else {"plant": table[:, len(log_columns(r.spec, moving)):]}
+    if moving:
+        extra["xd_dot"] = r.xd_dot
     np.savez_compressed(npz, t=r.t, q=r.q, dq=r.dq, tau=r.tau, xd=r.xd, diag=r.diag, state=r.state,
                         status=r.status, failed=r.failed, columns=np.array([c for c, _ in cols]),
                         units=np.array([u for _, u in cols]), wall_s=r.wall_s, **extra)
