@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import re
 from collections.abc import Callable
@@ -28,6 +29,7 @@ from .model import (
     macro_collision,
 )
 from .limits import parse_limits
+from .scene import parse_scene
 from .schema import NAME_MAX_LEN, SCHEMA
 from .trajectory import parse_trajectories
 from .yaml_io import read_yaml_file
@@ -539,6 +541,9 @@ def parse_spec(raw: Any, source: str = "<spec>") -> Spec:
     scenario = _parse_scenario(raw.get("scenario"), tasks, robot.nv, sample_time,
                                lambda: task_values_numeric(robot, tasks, q0))
     _check_joint_targets(robot, tasks, scenario, q0)
+    scene = parse_scene((raw.get("scenario") or {}).get("scene"), robot, tasks, scenario.duration_s, sample_time)
+    if scene is not None:
+        scenario = dataclasses.replace(scenario, scene=scene)
     eps = float(raw.get("singular_threshold", DEFAULT_SINGULAR_THRESHOLD))
     if not (0.0 < eps < 0.5):
         raise SpecError("singular_threshold", raw.get("singular_threshold"), "a number in (0, 0.5)")

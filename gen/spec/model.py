@@ -120,6 +120,7 @@ class Scenario:
     steps: tuple[SetpointStep, ...]
     initial: dict[int, np.ndarray] = field(default_factory=dict)  # task -> set-point at t=0
     trajectories: tuple = ()  # moving set-points (gen/spec/trajectory.py), each on one task
+    scene: object = None  # a contact surface in the plant (gen/spec/scene.py TableScene); None: free space
 
 
 @dataclass(frozen=True, eq=False)

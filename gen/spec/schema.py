@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from .scene import SCENE_SCHEMA
 from .trajectory import TRAJECTORY_SCHEMA
 
 _number = {"type": "number"}
@@ -294,6 +295,7 @@ SCHEMA: dict = {
                     },
                 },
                 "trajectories": TRAJECTORY_SCHEMA,
+                "scene": SCENE_SCHEMA,
             },
         },
     },

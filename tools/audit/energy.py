@@ -16,6 +16,10 @@ Two plants:
   stop is an element of the environment: its work W_stop,k = dt sum_i b_i
   qfrc_constraint_i . v_i (stages i, b = 1/6, 1/3, 1/3, 1/6: the quadrature under which RK4
   advances q) joins W_ext.
+A scene with `contact=True` adds the spec's `scenario.scene` (tankctl.tools.sim.scene.table:
+the probe sphere and the table, MuJoCo's soft contact, removed at its `removed_at`) to either
+plant and integrates by the same RK4 over `mj_forward`: the contact's work joins W_stop, and
+so W_ext, under the same quadrature.
 
 Storage, per sample k = 0..N-1, evaluated here:
 
@@ -197,6 +201,7 @@ class Scene:
     # xd(t) = x(q0) + offset + v min(t, move_until_s), xd_dot = v (NAME_track), then held
     xd_velocity: dict = field(default_factory=dict)
     move_until_s: float = 0.0
+    contact: bool = False  # the spec's scenario.scene in MuJoCo's contact solver (module docstring)
 
     def setpoint(self, spec: Spec, xd0: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray | None]:
         """(xd, xd_dot) at time t [s]; xd_dot None for a scene whose set-points never move."""
@@ -289,11 +294,16 @@ class Trace:
         return len(self.t)
 
 
-def _plant(spec: Spec, frames: tuple[str, ...], hard_stops: bool, dt: float):
+def _plant(spec: Spec, frames: tuple[str, ...], hard_stops: bool, dt: float, contact: bool = False):
 
     from tankctl.tools.sim.mjmodel import mujoco_model
 
-    m = mujoco_model(robot_for(spec.robot).model, sites=frames, name=spec.name)
+    attachments = None
+    if contact:
+        from tankctl.tools.sim.scene import table
+
+        attachments = table.attachments(spec)
+    m = mujoco_model(robot_for(spec.robot).model, sites=frames, name=spec.name, attachments=attachments)
     if hard_stops:  # the URDF's range as MuJoCo limit constraints (hinges: joint j = dof j = qpos j)
         lo, hi = model_limits(spec)
         m.jnt_limited[:] = 1
@@ -319,7 +329,16 @@ def simulate(spec: Spec, scene: Scene, controller=None, hard_stops: bool = False
     ctrl = controller if controller is not None else compiled_controller(spec)
     n = spec.n
     frames = tuple(dict.fromkeys([scene.frame] + [t.frame for t in spec.tasks if t.frame is not None]))
-    m = _plant(spec, frames, hard_stops, dt)
+    if scene.contact and spec.scenario.scene is None:
+        from tankctl.errors import TankctlError
+
+        raise TankctlError(f"scene {scene.name!r} asks for contact, but spec {spec.name} has no scenario.scene")
+    m = _plant(spec, frames, hard_stops, dt, scene.contact)
+    k_removed = None
+    if scene.contact:
+        from tankctl.tools.sim.scene import table
+
+        k_removed = table.removal_sample(spec) if spec.scenario.scene.removed_at_s is not None else None
     d = mujoco.MjData(m)
     sids = {f: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, f) for f in frames}
     q0 = spec.q0.copy() if q0 is None else np.asarray(q0, float)
@@ -363,6 +382,8 @@ def simulate(spec: Spec, scene: Scene, controller=None, hard_stops: bool = False
         energies(0)
         for k in range(N):
             tk = k * dt
+            if k == k_removed:
+                table.set_present(m, False)
             for f, sid in sids.items():
                 site_p[f][k], site_R[f][k] = d.site_xpos[sid], d.site_xmat[sid].reshape(3, 3)
             pk = params(tk)
@@ -426,7 +447,7 @@ class _RK4:
     def __init__(self, mujoco, m, d):
         self.mj, self.m, self.d = mujoco, m, d
         self.V, self.A = np.zeros((4, m.nv)), np.zeros((4, m.nv))
-        self.limited = bool(np.any(m.jnt_limited))
+        self.limited = bool(np.any(m.jnt_limited)) or not (m.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_CONTACT)
 
     def step(self, force: np.ndarray, h: float) -> float:
         mj, m, d, V, A = self.mj, self.m, self.d, self.V, self.A

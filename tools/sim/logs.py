@@ -15,7 +15,8 @@ from .record import Run, _columns
 
 def log_columns(spec: Spec, moving: bool = False) -> list[tuple[str, str]]:
     """(name, unit) of every CSV column, in order; `moving`: the run has set-point velocities
-    (a trajectory), logged after the flags as xd_dot_* (layout xd_dot_layout)."""
+    (a trajectory), logged after the flags as xd_dot_* (layout xd_dot_layout); a contact
+    scene's force on the probe (world frame) follows as contact_f{x,y,z}."""
     joints = robot_for(spec.robot).joint_names
     cols = [("t", "s")]
     cols += [(f"q_{j}", "rad") for j in joints]
@@ -27,6 +28,8 @@ def log_columns(spec: Spec, moving: bool = False) -> list[tuple[str, str]]:
     cols += [("status", "1"), ("failed", "1")]
     if moving:
         cols += [(f"xd_dot_{c}", u) for c, u in _columns(xd_dot_layout(spec))]
+    if spec.scenario.scene is not None:
+        cols += [(f"contact_f{a}", "N") for a in "xyz"]
     return cols
 
 
@@ -43,7 +46,7 @@ def write_log(r: Run, out_dir: Path) -> tuple[Path, Path]:
     moving = r.xd_dot is not None
     cols = log_columns(r.spec, moving)
     table = np.column_stack([r.t, r.q, r.dq, r.tau, r.xd, r.diag, r.state, r.status, r.failed,
-                             *([r.xd_dot] if moving else [])])
+                             *([r.xd_dot] if moving else []), *([r.contact] if r.contact is not None else [])])
     if r.plant is not None:  # q, dq are then the measurement; the plant's own columns follow
         from tankctl.tools.sim.plant.accounting import log_columns as plant_columns
 
@@ -67,6 +70,8 @@ def write_log(r: Run, out_dir: Path) -> tuple[Path, Path]:
     extra = {} if r.plant is None else {"plant": table[:, len(log_columns(r.spec, moving)):]}
     if moving:
         extra["xd_dot"] = r.xd_dot
+    if r.contact is not None:
+        extra["contact"] = r.contact
     np.savez_compressed(npz, t=r.t, q=r.q, dq=r.dq, tau=r.tau, xd=r.xd, diag=r.diag, state=r.state,
                         status=r.status, failed=r.failed, columns=np.array([c for c, _ in cols]),
                         units=np.array([u for _, u in cols]), wall_s=r.wall_s, **extra)

@@ -57,8 +57,13 @@ def run(spec: Spec, backend: str = "generated", duration: float | None = None, p
 
     from .mjmodel import mujoco_model
 
+    scene = spec.scenario.scene
     if plant is not None and not plant.exact:
         from tankctl.tools.sim.plant.loop import run_on_plant
+
+        if scene is not None:
+            raise TankctlError(f"scenario.scene ({scene.type}) runs on the controller's own model; the plant "
+                               "section makes another plant: remove one of the two")
 
         if substeps != 1:
             raise TankctlError("substeps: a plant that is not the model runs one RK4 step per sample")
@@ -66,7 +71,14 @@ def run(spec: Spec, backend: str = "generated", duration: float | None = None, p
         return run_on_plant(spec, plant, backend, duration, progress, controller)
     ctrl = controller if controller is not None else make_controller(spec, backend)
     robot = robot_for(spec.robot)
-    m = mujoco_model(robot.model, name=spec.name)
+    if scene is not None:
+        from .scene import table
+
+        m = mujoco_model(robot.model, name=spec.name, attachments=table.attachments(spec))
+        k_off = table.removal_sample(spec)
+        events = {} if k_off is None else {k_off: lambda: table.set_present(m, False)}
+    else:
+        m, events = mujoco_model(robot.model, name=spec.name), {}
     dt = spec.sample_time_s
     if not (isinstance(substeps, int) and substeps >= 1):
         raise TankctlError(f"substeps: expected an integer >= 1, got {substeps!r}")
@@ -98,24 +110,48 @@ def run(spec: Spec, backend: str = "generated", duration: float | None = None, p
     with mujoco_warnings() as warnings:
         if loop is not None:
             k_bad = _run_native(loop, ctrl, m, d, substeps, dt, t, xd, params, state, q, dq, states, tau, diag,
-                                status, failed, bar, xd_dot)
+                                status, failed, bar, xd_dot, events)
         else:
             k_bad = _run_python(ctrl, m, d, substeps, dt, t, xd, params, state, q, dq, states, tau, diag,
-                                status, failed, bar, warnings, xd_dot)
+                                status, failed, bar, warnings, xd_dot, events)
         if k_bad is not None:
             if bar is not None:
                 bar.close()
             keep = slice(0, k_bad + 1)
             partial = Run(spec, backend, t[keep], q[keep], dq[keep], xd[keep], tau[keep], diag[keep],
                           status[keep], failed[keep], states[keep], time.perf_counter() - wall0,
-                          xd_of.change_times, xd_dot=None if xd_dot is None else xd_dot[keep])
+                          xd_of.change_times, xd_dot=None if xd_dot is None else xd_dot[keep],
+                          contact=_contact(spec, m, q[keep], dq[keep], tau[keep]))
             raise SimulationDiverged(divergence_message(what, spec, t[k_bad], dq[k_bad], warnings), partial)
     if bar is not None:
         bar.update(N - bar.n)
         bar.close()
     return Run(spec, backend, t, q, dq, xd, tau, diag, status, failed, states, time.perf_counter() - wall0,
-               xd_of.change_times, xd_dot=xd_dot)
+               xd_of.change_times, xd_dot=xd_dot, contact=_contact(spec, m, q, dq, tau))
 
+
+def _contact(spec: Spec, m, q, dq, tau):
+    """The scene's force on the probe per sample (N, 3) [N], or None without a scene."""
+    if spec.scenario.scene is None:
+        return None
+    from .scene import table
+
+    return table.contact_log(spec, m, q, dq, tau)
+
+
+def split_at(call, events: dict):
+    """`call(k0, k1) -> end` that stops at each sample of `events` and runs its change first."""
+    def split(k0: int, k1: int) -> int:
+        for k in sorted(e for e in events if k0 <= e < k1):
+            if k > k0:
+                end = call(k0, k)
+                if end < k:
+                    return end
+            events[k]()
+            k0 = k
+        return call(k0, k1)
+
+    return split
 
 
 def _native(ctrl, m, n: int, native: bool | None):
@@ -130,8 +166,9 @@ def _native(ctrl, m, n: int, native: bool | None):
 
 
 def _run_native(loop, ctrl, m, d, substeps, dt, t, xd, params, state, q, dq, states, tau, diag, status, failed, bar,
-                xd_dot=None):
-    """The loop in C, a chunk of samples per call; the index of the diverged sample or None."""
+                xd_dot=None, events=None):
+    """The loop in C, a chunk of samples per call (split at the samples of `events`: k -> a
+    change of the model made before sample k's step); the index of the diverged sample or None."""
     N = len(t)
     p_all = None if params is None else np.ascontiguousarray([params(tk) for tk in t], dtype=np.float64)
     st = np.ascontiguousarray(state, dtype=np.float64)
@@ -139,19 +176,24 @@ def _run_native(loop, ctrl, m, d, substeps, dt, t, xd, params, state, q, dq, sta
     addr, warn = ctrl.track_address, ctrl.WARN_SINGULAR
     from .native import run_chunks
 
+    def call(k0: int, k1: int) -> int:
+        return loop.run(m, d, addr, warn, k0, k1, substeps, dt, xd, p_all, st, q, dq, states, tau, diag, stat, fail,
+                        xd_dot)
+
     try:
-        return run_chunks(N, lambda k0, k1: loop.run(m, d, addr, warn, k0, k1, substeps, dt, xd, p_all, st, q, dq,
-                                                     states, tau, diag, stat, fail, xd_dot), bar)
+        return run_chunks(N, split_at(call, events or {}), bar)
     finally:
         status[:], failed[:] = stat, fail.astype(bool)
 
 
 def _run_python(ctrl, m, d, substeps, dt, t, xd, params, state, q, dq, states, tau, diag, status, failed, bar,
-                warnings, xd_dot=None):
+                warnings, xd_dot=None, events=None):
     """The loop in Python, for any controller with the step API; the diverged sample or None."""
     import mujoco
 
     for k in range(len(t)):
+        if events and k in events:
+            events[k]()
         q[k], dq[k], states[k] = d.qpos, d.qvel, state
         p = None if params is None else params(t[k])
         v = None if xd_dot is None else xd_dot[k]

@@ -14,11 +14,14 @@
   origin to its children's origins (or to its sites for leaf bodies): group 1, no
   collisions, mass 0, and `inertiafromgeom="false"`, so they never change the dynamics;
 * optionally (`visuals=`, tankctl.tools.see.visuals) the robot's own meshes in place of the
-  capsules, under the same visual-only defaults.
+  capsules, under the same visual-only defaults;
+* optionally (`attachments=`, e.g. tankctl.tools.sim.scene) geoms on the world body and at
+  robot frames; with `attachments.contact` MuJoCo's contacts are on (only geoms that ask for
+  it collide: the defaults above have contype = conaffinity = 0).
 
 Options make MuJoCo integrate the same rigid-body model Pinocchio describes: timestep 1e-3 s
 (tankctl.tools.sim.loop sets the spec's sample time), RK4,
-gravity from `model.gravity`, contacts disabled, no joint limits, damping and frictionloss 0,
+gravity from `model.gravity`, contacts disabled (unless attachments ask for them), no joint limits, damping and frictionloss 0,
 armature = `model.armature` (which Pinocchio's CRBA adds to M), no actuators (apply joint
 torques/forces through `MjData.qfrc_applied`,
 which MuJoCo never clamps). Numbers are written with 17 significant digits.
@@ -26,6 +29,7 @@ which MuJoCo never clamps). Numbers are written with 17 significant digits.
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
 from typing import Sequence
 from xml.sax.saxutils import quoteattr
 
@@ -47,6 +51,17 @@ def visual_radius(model: pin.Model) -> float:
     for j in range(1, model.njoints):
         reach[j] = reach[model.parents[j]] + float(np.linalg.norm(model.jointPlacements[j].translation))
     return min(VISUAL_RADIUS_M, max(VISUAL_RADIUS_PER_REACH * float(reach.max()), 1e-3))
+
+
+@dataclass(frozen=True)
+class Attachments:
+    """Extra MJCF elements: `world` lines on the world body, `at_frames` frame name -> geom
+    lines (`<geom ...>` without pos or quat) placed at that frame, in the body of its parent
+    joint; `contact`: contacts on."""
+
+    world: tuple[str, ...] = ()
+    at_frames: dict = field(default_factory=dict)
+    contact: bool = False
 
 
 def _num(values) -> str:
@@ -122,9 +137,11 @@ def _capsules(ends: list[np.ndarray], radius: float) -> list[str]:
     return geoms or [f'<geom type="sphere" size="{_num([radius])}"/>']
 
 
-def mjcf_from_model(model: pin.Model, sites: Sequence[str] = (), name: str = "robot", visuals=None) -> str:
+def mjcf_from_model(model: pin.Model, sites: Sequence[str] = (), name: str = "robot", visuals=None,
+                    attachments: Attachments | None = None) -> str:
     """MJCF text of `model` (see the module docstring) with a `<site>` per frame in `sites`;
-    `visuals` (a tankctl.tools.see.visuals.Visuals) replaces the capsules of the bodies it covers.
+    `visuals` (a tankctl.tools.see.visuals.Visuals) replaces the capsules of the bodies it covers;
+    `attachments` adds geoms (and turns contacts on if it asks).
 
     Raises TankctlError for unknown frames, unsupported joint types, massless moving
     bodies, or a joint order that MuJoCo's depth-first numbering would change.
@@ -156,6 +173,11 @@ def mjcf_from_model(model: pin.Model, sites: Sequence[str] = (), name: str = "ro
             f'<site name={quoteattr(site)} {_pose(frame.placement)} size="{_num([radius])}"/>'
         )
         site_ends[frame.parentJoint].append(np.asarray(frame.placement.translation))
+    extra = attachments or Attachments()
+    for fname, geoms in extra.at_frames.items():
+        frame = model.frames[frame_id(model, fname, "MuJoCo geom")]
+        for g in geoms:  # "<geom ...>" without pos/quat: it gets the frame's placement
+            site_lines[frame.parentJoint].append(g.replace("<geom", f"<geom {_pose(frame.placement)}", 1))
 
     used: set[str] = set()
 
@@ -178,7 +200,7 @@ def mjcf_from_model(model: pin.Model, sites: Sequence[str] = (), name: str = "ro
             lines += body(c, indent + "  ")
         return lines + [f"{indent}</body>"]
 
-    world = [f"    {s}" for s in site_lines[0]]
+    world = [f"    {s}" for s in site_lines[0]] + [f"    {g}" for g in extra.world]
     world += [f"    {g}" for g in (visuals.geoms.get(0, []) if visuals is not None else [])]
     assets = ["  <asset>", *(f"    {a}" for a in visuals.assets), "  </asset>"] if visuals and visuals.assets else []
     for c in children[0]:
@@ -188,7 +210,7 @@ def mjcf_from_model(model: pin.Model, sites: Sequence[str] = (), name: str = "ro
             f"<mujoco model={quoteattr(name)}>",
             '  <compiler angle="radian" inertiafromgeom="false" autolimits="true"/>',
             f'  <option timestep="0.001" integrator="RK4" gravity="{_num(model.gravity.linear)}">',
-            '    <flag contact="disable"/>',
+            f'    <flag contact="{"enable" if extra.contact else "disable"}"/>',
             "  </option>",
             "  <default>",
             '    <joint damping="0" armature="0" frictionloss="0" stiffness="0"/>',
@@ -204,11 +226,12 @@ def mjcf_from_model(model: pin.Model, sites: Sequence[str] = (), name: str = "ro
     )
 
 
-def mujoco_model(model: pin.Model, sites: Sequence[str] = (), name: str = "robot", visuals=None):
-    """Compiled `mujoco.MjModel` of `mjcf_from_model(model, sites, name, visuals)`."""
+def mujoco_model(model: pin.Model, sites: Sequence[str] = (), name: str = "robot", visuals=None,
+                 attachments: Attachments | None = None):
+    """Compiled `mujoco.MjModel` of `mjcf_from_model(model, sites, name, visuals, attachments)`."""
     import mujoco
 
-    xml = mjcf_from_model(model, sites, name, visuals)
+    xml = mjcf_from_model(model, sites, name, visuals, attachments)
     try:
         return mujoco.MjModel.from_xml_string(xml)
     except ValueError as exc:  # MuJoCo's compiler errors

@@ -41,6 +41,7 @@ class Run:
     setpoint_times: tuple[float, ...] = field(default=())
     plant: object = None  # tankctl.tools.sim.plant.loop.PlantLog on a plant that is not the model, else None
     xd_dot: np.ndarray | None = None  # (N, nxd_dot) set-point velocities (layout xd_dot_layout); None: at rest
+    contact: np.ndarray | None = None  # (N, 3) the scene's force on the probe, world frame [N]; None: no scene
 
     @property
     def method(self) -> str:

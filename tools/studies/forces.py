@@ -14,7 +14,11 @@ plant and the controller's state):
   set-point (the first with |axis . z| < 0.1) moves WIPE_M at constant speed; lose: the table
   is removed at LOSS_S: how far the frame falls, its top speed, the tank;
 - laws: classical (the same force, nothing pays it) and proposed with settled samples
-  (S - S(0) - W_ext from the rebuilt storage: it must not rise).
+  (S - S(0) - W_ext from the rebuilt storage: it must not rise);
+- the same press, wipe and loss in MuJoCo's own contact solver (`tankctl simulate` with the
+  spec key `scenario.scene`, tankctl.tools.sim.scene): a 1 cm probe sphere on the frame and a
+  table whose stiffness is MuJoCo's solref time constant (MJ_TABLES), frictionless; the force
+  is the one MuJoCo's solver applies (mj_contactForce), and with friction MJ_FRICTION once.
 
 `python -m tankctl.tools.studies.forces [OUT_DIR] [SPEC]`.
 """
@@ -41,6 +45,9 @@ TABLE_GAP_M = 0.01
 TABLES = {"stiff": 1e4, "soft": 1e3}  # k_w [N/m]
 PRESS_S, LOSS_S, AFTER_S = 3.0, 2.0, 2.0
 WIPE_M, WIPE_S = 0.2, 4.0
+MJ_TABLES = {"stiff": 0.005, "soft": 0.05}  # MuJoCo solref time constant [s]
+MJ_FRICTION = 0.3
+WIPE_START_S = 1.0  # in the MuJoCo runs: the wipe starts once the probe rests on the table
 
 
 def _axis_task(spec: Spec, vertical: bool) -> tuple[int, int]:
@@ -180,12 +187,88 @@ def figure(all_runs: dict, path: Path) -> Path:
     return save(fig, path, dpi=110)
 
 
+def mujoco_spec(base: Spec, method: str, soft: bool, timeconst_s: float, kind: str, friction: float = 0.0) -> Spec:
+    """force_spec with a MuJoCo table scene: press (PRESS_S), wipe (WIPE_M along the horizontal
+    task axis from WIPE_START_S, a jerk-limited line at WIPE_M / WIPE_S) or lose (removed at LOSS_S)."""
+    spec = force_spec(base, method, soft)
+    raw = copy.deepcopy(spec.raw)
+    scene = {"type": "table", "frame": spec.tasks[_axis_task(spec, vertical=True)[0]].frame,
+             "gap": TABLE_GAP_M, "timeconst": timeconst_s, "friction": friction}
+    scenario = {"duration": PRESS_S, "scene": scene}
+    if kind == "lose":
+        scenario["duration"], scene["removed_at"] = LOSS_S + AFTER_S, LOSS_S
+    elif kind == "wipe":
+        w, j = _axis_task(spec, vertical=False)
+        offset = [0.0] * spec.tasks[w].dim
+        offset[j] = WIPE_M
+        scenario["duration"] = WIPE_START_S + WIPE_S + 1.5
+        scenario["trajectories"] = [{"task": spec.tasks[w].name, "type": "line", "t": WIPE_START_S,
+                                     "offset": offset, "max_velocity": WIPE_M / WIPE_S}]
+    raw["scenario"] = scenario
+    return parse_spec(raw, source=f"{spec.name} in a MuJoCo table scene ({kind})")
+
+
+def mujoco_runs(spec_name: str = "panda_paper", progress=None) -> dict:
+    """(law, soft K, surface, kind) -> tankctl.tools.sim.loop Run in MuJoCo's contact solver;
+    surface "friction" is the stiff table with MJ_FRICTION (wipe only)."""
+    from tankctl.tools.sim.loop import run
+
+    base = load_spec(spec_name)
+    todo = [(m, soft, surface, kind) for m in ("classical", "proposed") for soft in (False, True)
+            for surface in MJ_TABLES for kind in ("press", "wipe", "lose")]
+    todo += [(m, soft, "friction", "wipe") for m in ("classical", "proposed") for soft in (False, True)]
+    out = {}
+    for m, soft, surface, kind in progress_bar(todo, "force study in MuJoCo contact", progress):
+        tc = MJ_TABLES.get(surface, MJ_TABLES["stiff"])
+        spec = mujoco_spec(base, m, soft, tc, kind, MJ_FRICTION if surface == "friction" else 0.0)
+        out[(m, soft, surface, kind)] = run(spec, progress=False)
+    return out
+
+
+def mujoco_table(mj: dict) -> str:
+    from tankctl.tools.sim.scene.report import summarize_contact
+
+    lines = [f"In MuJoCo's contact solver (scenario.scene: a 1 cm probe sphere, the table {TABLE_GAP_M * 100:g} cm "
+             f"below it at q0; stiff/soft = solref time constant {MJ_TABLES['stiff']:g} / {MJ_TABLES['soft']:g} s; "
+             "the force is MuJoCo's; wipe: mean over the motion and the range of its 0.1 s means).", "",
+             "| law | force axis K | table | press [N] (error) | wipe: mean [N] (0.1 s means) | "
+             f"wipe with friction {MJ_FRICTION:g}: mean [N] (0.1 s means) | lose: fall [cm] / top speed [m/s] |",
+             "|---|---|---|---|---|---|---|"]
+
+    def wipe_cell(r) -> str:
+        if r is None:
+            return "—"
+        dt = r.spec.sample_time_s
+        traj = r.spec.scenario.trajectories[0]
+        k0, k1 = int(round(traj.t_s / dt)), int(round(traj.t_end_s / dt))
+        f = r.contact[k0:k1, 2]
+        n = int(round(0.1 / dt))
+        means = f[:len(f) // n * n].reshape(-1, n).mean(axis=1)
+        return f"{f.mean():.2f} ({means.min():.2f}..{means.max():.2f})"
+
+    for m in ("classical", "proposed"):
+        for soft in (False, True):
+            for surface in MJ_TABLES:
+                press = summarize_contact(mj[(m, soft, surface, "press")])
+                lose = summarize_contact(mj[(m, soft, surface, "lose")])
+                fr = wipe_cell(mj.get((m, soft, "friction", "wipe"))) if surface == "stiff" else "—"
+                K = f"{SOFT_K_N_M:g} N/m" if soft else "spec's"
+                lines.append(f"| {m} | {K} | {surface} | {press.press_N:.2f} ({press.press_N - press.commanded_N:+.2f}) "
+                             f"| {wipe_cell(mj[(m, soft, surface, 'wipe')])} | {fr} | "
+                             f"{lose.fall_m * 100:.1f} / {lose.top_speed_m_s:.3f} |")
+    return "\n".join(lines) + "\n"
+
+
 def _runs(progress=None, spec_name: str = "panda_paper"):
-    return runs(spec_name, progress)
+    return {"audit": runs(spec_name, progress), "mujoco": mujoco_runs(spec_name, progress)}
 
 
-STUDY = Study("forces", runs=_runs, tables=lambda r: {"forces.md": table(r)},
-              figures=lambda r, out_dir: [figure(r, Path(out_dir) / "forces_contact_loss.png")])
+def _tables(r: dict) -> dict:
+    return {"forces.md": table(r["audit"]) + "\n" + mujoco_table(r["mujoco"])}
+
+
+STUDY = Study("forces", runs=_runs, tables=_tables,
+              figures=lambda r, out_dir: [figure(r["audit"], Path(out_dir) / "forces_contact_loss.png")])
 
 if __name__ == "__main__":
     import sys

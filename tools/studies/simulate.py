@@ -125,6 +125,12 @@ def report(runs: dict[tuple[str, str], Run], out_dir: Path, stream=None) -> tupl
     spec = next(iter(runs.values())).spec
     agree = agreement(runs)
     text = results_markdown(spec, [summarize(r) for r in runs.values()], agree or None)
+    if spec.scenario.scene is not None:
+        from tankctl.tools.see.contact import contact_figure
+        from tankctl.tools.sim.scene.report import contact_markdown, summarize_contact
+
+        text += contact_markdown(spec, [summarize_contact(r) for r in runs.values()])
+        files.append(contact_figure(by_method, out_dir / f"{spec.name}_contact.png"))
     on_plant = [r for r in runs.values() if r.plant is not None]
     if on_plant:
         from tankctl.tools.see.plant_figures import plant_figures
