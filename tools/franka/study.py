@@ -7,6 +7,7 @@ storage and error figures) plus the protocol trace, its table and figures.
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 from pathlib import Path
 
@@ -28,6 +29,12 @@ def run_protocol_study(spec_name_or_path, methods, duration: float | None = None
     base = load_spec(spec_name_or_path)
     if not sim and not host:
         raise TankctlError("a real robot needs its address: --host ROBOT_IP (or --sim for the simulator)")
+    if base.scenario.scene is not None:
+        where = ("franky-sim's scene has no such surface (and its protocol reports no contact force)" if sim
+                 else "the robot's surfaces are real")
+        sys.stderr.write(f"tankctl: note: scenario.scene ({base.scenario.scene.type}) is tankctl simulate's; "
+                         f"{where}: this run has none\n")
+        base = dataclasses.replace(base, scenario=dataclasses.replace(base.scenario, scene=None))
     out = {}
     for m, spec in specs_for(base, methods).items():
         if sim:

@@ -21,7 +21,13 @@ def contact_figure(runs: dict[str, Run], path: Path) -> Path:
         kw = dict(color=COLORS.get(m, "gray"), ls=STYLES.get(m, "-"), label=LABELS.get(m, m))
         a1.plot(r.t, r.contact[:, 2], **kw)
         a2.plot(r.t, (p[:, 2] - p[0, 2]) * 100, **kw)
-    a1.axhline(commanded_down_N(spec), color="k", lw=0.8, ls="--", label="commanded")
+    command = commanded_down_N(spec)
+    a1.axhline(command, color="k", lw=0.8, ls="--", label="commanded")
+    peak = max(float(r.contact[:, 2].max()) for r in runs.values())
+    top = 2.0 * max(abs(command), 1.0)
+    if peak > top:  # an impact's one-sample peak would flatten the press: clip it and say how high
+        a1.set_ylim(-0.1 * top, top)
+        a1.text(0.01, 0.95, f"impact peak {peak:.0f} N (clipped)", transform=a1.transAxes, fontsize=8, va="top")
     for a in (a1, a2):
         if sc.removed_at_s is not None:
             a.axvline(sc.removed_at_s, color="k", lw=0.8, ls=":")

@@ -155,12 +155,13 @@ def robot_visuals(model: pin.Model, source: str | Path) -> Visuals:
     return vis
 
 
-def robot_mjcf(robot, sites=(), name: str | None = None, stream=None) -> str:
-    """MJCF of a tankctl Robot with its own geometry (`robot_visuals`) for rendering;
-    writes the one-line summary of which geometry each link got to `stream` if given."""
+def robot_mjcf(robot, sites=(), name: str | None = None, stream=None, attachments=None) -> str:
+    """MJCF of a tankctl Robot with its own geometry (`robot_visuals`) for rendering (and
+    `attachments`, e.g. a scene's table, tankctl.tools.sim.mjmodel.Attachments); writes the
+    one-line summary of which geometry each link got to `stream` if given."""
     from tankctl.tools.sim.mjmodel import mjcf_from_model
 
     vis = robot_visuals(robot.model, robot.source)
     if stream is not None:
         stream.write(vis.summary(name or robot.name) + "\n")
-    return mjcf_from_model(robot.model, sites, name or robot.name, vis)
+    return mjcf_from_model(robot.model, sites, name or robot.name, vis, attachments)

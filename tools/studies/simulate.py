@@ -170,7 +170,11 @@ def write_video(runs: dict[tuple[str, str], Run], out_dir: Path, fps: float = 25
     stream = stream or sys.stdout
     by_method = _by_method(runs)
     spec = next(iter(by_method.values())).spec
-    mjcf = robot_mjcf(robot_for(spec.robot), sorted({t.frame for t in spec.tasks if t.frame}), spec.name, stream)
+    from tankctl.tools.sim.scene.table import attachments
+
+    # a scene's table is drawn for the whole video (also after its removal)
+    mjcf = robot_mjcf(robot_for(spec.robot), sorted({t.frame for t in spec.tasks if t.frame}), spec.name, stream,
+                      attachments(spec))
     first = next(iter(by_method.values()))
     poster = first.setpoint_times[0] + 0.2 if first.setpoint_times else 0.5 * float(first.t[-1])
     res = video_of_runs(by_method, mjcf, Path(out_dir) / f"{spec.name}_video", fps=fps, speed=speed, poster_s=poster)
