@@ -251,3 +251,28 @@ def test_fr3_paper_is_stable_at_1khz_because_of_the_armature(bridge):
     robot = {k: v for k, v in spec.raw["robot"].items() if k != "armature"}
     bare = parse_spec({**spec.raw, "name": "fr3_no_armature", "robot": robot})
     assert radius(bare, compiled_controller(bare), q0, bare.tank.E0) > 1.5  # period-2 chatter
+
+
+def test_press_and_lose_on_franky_sim_with_a_table(bridge, tmp_path):
+    """A spec's scenario.scene on franky-sim: the table placed from the spec's kinematics in the
+    server's scene, the FR3's own hand presses on it, its force logged by the server per torque
+    tick, the table removed at 2 s. Measured (4 s): 5.93 N against 10 N commanded for both laws
+    (franky-sim's FR3 is not the spec's model: its mass matrix differs by up to 8.5 %), after the
+    loss the hand falls 11.2 cm (classical) vs 1.7 cm (proposed)."""
+    from tankctl.tools.franka.study import run_protocol_study
+    from tankctl.tools.sim.scene.report import summarize_contact
+    from tankctl.tools.studies import forces as fs
+
+    spec = fs.mujoco_spec(load_spec("fr3_paper"), "proposed", False, fs.MJ_TABLES["stiff"], "lose")
+    path = tmp_path / "fr3_press.yaml"
+    path.write_text(yaml.safe_dump({**spec.raw, "name": "fr3_press"}, sort_keys=False))
+    runs = run_protocol_study(str(path), ("classical", "proposed"), duration=3.0, sim=True, lockstep=True,
+                              log_dir=tmp_path, progress=False)
+    s = {m: summarize_contact(r) for m, (r, _) in runs.items()}
+    for m, (r, trace) in runs.items():
+        assert _port_free(trace.host, ROBOT_PORT)  # its server is gone
+        assert (tmp_path / f"franky_sim_fr3_press_{m}_contact.csv").exists()
+        k = int(round(2.0 / r.spec.sample_time_s))
+        assert np.all(r.contact[k + 1:] == 0.0), m  # nothing to touch after the removal
+        assert 3.0 < s[m].press_N < 10.0, s[m]
+    assert s["proposed"].fall_m < 0.03 and s["classical"].fall_m > 0.06, s

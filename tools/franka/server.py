@@ -94,12 +94,12 @@ def stop_server(server: SimServer, timeout_s: float = 10.0) -> None:
             continue
 
 
-def _spawn(host: str, log_path: Path, pace: float, lockstep: bool) -> SimServer:
+def _spawn(host: str, log_path: Path, pace: float, lockstep: bool, extra: tuple[str, ...] = ()) -> SimServer:
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     with log_path.open("w") as log:
         proc = subprocess.Popen(
             [sys.executable, "-m", "tankctl.tools.franka.serve", "--hostname", host, "--pace", repr(float(pace))]
-            + (["--lockstep"] if lockstep else []),
+            + (["--lockstep"] if lockstep else []) + list(extra),
             stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env,
             start_new_session=True,  # own process group: stop_server ends it and its children
         )
@@ -121,9 +121,10 @@ def _wait_ready(server: SimServer, timeout_s: float) -> str | None:
 
 
 def start_server(host: str | None, log_path: Path, pace: float = 1.0, lockstep: bool = False,
-                 timeout_s: float = START_TIMEOUT_S, attempts: int = 5) -> SimServer:
+                 timeout_s: float = START_TIMEOUT_S, attempts: int = 5, extra: tuple[str, ...] = ()) -> SimServer:
     """Start franky-sim's MuJoCo server on `host` (default: a free loopback address), at
-    `pace` wall seconds per simulated second, or in lockstep (see tankctl.tools.franka.serve).
+    `pace` wall seconds per simulated second, or in lockstep (see tankctl.tools.franka.serve);
+    `extra`: more of serve's arguments (a table).
 
     With a chosen address, a server that lost the address to another process starting at
     the same moment is retried on the next free one (up to `attempts` addresses)."""
@@ -139,7 +140,7 @@ def start_server(host: str | None, log_path: Path, pace: float = 1.0, lockstep: 
     log_path.parent.mkdir(parents=True, exist_ok=True)
     tried: tuple[str, ...] = ()
     while True:
-        server = _spawn(host or free_loopback_address(tried), log_path, pace, lockstep)
+        server = _spawn(host or free_loopback_address(tried), log_path, pace, lockstep, extra)
         why = _wait_ready(server, timeout_s)
         if why is None:
             return server
@@ -152,9 +153,9 @@ def start_server(host: str | None, log_path: Path, pace: float = 1.0, lockstep: 
 
 @contextmanager
 def sim_server(host: str | None = None, log_path: Path = Path("franky_sim.log"), pace: float = 1.0,
-               lockstep: bool = False):
+               lockstep: bool = False, extra: tuple[str, ...] = ()):
     """A running franky-sim server for the duration of the block, stopped on every exit."""
-    server = start_server(host, log_path, pace, lockstep)
+    server = start_server(host, log_path, pace, lockstep, extra=extra)
     try:
         yield server
     finally:

@@ -29,23 +29,44 @@ def run_protocol_study(spec_name_or_path, methods, duration: float | None = None
     base = load_spec(spec_name_or_path)
     if not sim and not host:
         raise TankctlError("a real robot needs its address: --host ROBOT_IP (or --sim for the simulator)")
-    if base.scenario.scene is not None:
-        where = ("franky-sim's scene has no such surface (and its protocol reports no contact force)" if sim
-                 else "the robot's surfaces are real")
-        sys.stderr.write(f"tankctl: note: scenario.scene ({base.scenario.scene.type}) is tankctl simulate's; "
-                         f"{where}: this run has none\n")
+    scene = base.scenario.scene
+    if scene is not None and not sim:
+        sys.stderr.write(f"tankctl: note: scenario.scene ({scene.type}) is for simulators; the robot's surfaces "
+                         "are real: this run has none\n")
         base = dataclasses.replace(base, scenario=dataclasses.replace(base.scenario, scene=None))
     out = {}
     for m, spec in specs_for(base, methods).items():
         if sim:
             log = Path(log_dir or ".") / f"franky_sim_{spec.name}_{m}.log"
-            with sim_server(host, log, pace, lockstep) as server:
-                out[m] = run_torque_loop(spec, server.host, duration, realtime, progress=progress,
-                                         max_torque_rate=max_torque_rate)
+            extra, contact_log = (), None
+            if scene is not None:
+                contact_log = log.with_name(f"franky_sim_{spec.name}_{m}_contact.csv")
+                extra = (*franky_table(spec).args(), "--contact-log", str(contact_log.resolve()))
+            with sim_server(host, log, pace, lockstep, extra) as server:
+                r, trace = run_torque_loop(spec, server.host, duration, realtime, progress=progress,
+                                           max_torque_rate=max_torque_rate)
+            if contact_log is not None:
+                from .table import read_log
+
+                r = dataclasses.replace(r, contact=read_log(contact_log, len(r.t)))
+            out[m] = (r, trace)
         else:
             out[m] = run_torque_loop(spec, host, duration, realtime, progress=progress,
                                      max_torque_rate=max_torque_rate)
     return out
+
+
+def franky_table(spec):
+    """The spec's table as a box in franky-sim's world (the robot's base frame), placed as
+    `tankctl simulate` places it (tankctl.tools.sim.scene.table); the FR3's own hand touches it."""
+    from tankctl.tools.sim.scene.table import THICKNESS_M, probe_centre_q0, table_top_z
+
+    from .table import TableBox
+
+    sc = spec.scenario.scene
+    p, top = probe_centre_q0(spec), table_top_z(spec)
+    return TableBox((float(p[0]), float(p[1]), top - THICKNESS_M / 2), (sc.size_m / 2, sc.size_m / 2, THICKNESS_M / 2),
+                    sc.timeconst_s, sc.dampratio, sc.friction, sc.removed_at_s)
 
 
 def _compare(runs, spec_name_or_path, duration, out_dir: Path) -> Path:
@@ -104,7 +125,10 @@ def main_franka(spec_name_or_path, method: str, duration: float | None, sim: boo
         fh.write("\n" + table)
     sys.stdout.write("\n" + table)
     files = [write_trace(r, tr, out_dir) for r, tr in runs.values()] + protocol_figures(runs, out_dir)
-    if compare:
+    if compare and spec.scenario.scene is not None:
+        sys.stderr.write("tankctl: note: --compare skipped: the plant comparison runs in free space, this spec "
+                         "has a scene\n")
+    elif compare:
         files.append(_compare(runs, spec_name_or_path, duration, out_dir))
     sys.stdout.write(f"wrote to {out_dir}: {', '.join(p.name for p in files)}\n")
     failed = {m: int(r.failed.sum()) for m, (r, _) in runs.items() if not r.ok}
