@@ -116,6 +116,8 @@ def _raw_with(scene: dict) -> dict:
     ({"type": "table", "removed_at": 99.0}, "scenario.scene.removed_at"),
     ({"type": "table", "gap": -0.01}, "scenario.scene.gap"),
     ({"type": "table", "probe_radius": 0.0}, "scenario.scene.probe_radius"),
+    ({"type": "table", "probe_radius": 5.0}, "scenario.scene.probe_radius"),
+    ({"type": "table", "frame": "universe"}, "scenario.scene.frame"),  # fixed to the base: never touches
     ({"type": "table", "friction": -1.0}, "scenario.scene.friction"),
     ({"type": "table", "size": "big"}, "scenario.scene.size"),
     ({"type": "table", "wobble": 1}, "scenario.scene"),
@@ -132,9 +134,24 @@ def test_a_scene_on_another_plant_is_refused():
 
     raw = _raw_with({"type": "table"})
     raw["plant"] = {"friction": {"coulomb": 0.1}}
-    spec = parse_spec(raw)
+    with pytest.raises(SpecError, match=r"^scenario.scene: .*plant.friction"):
+        parse_spec(raw)
+    spec = parse_spec(_raw_with({"type": "table"}))  # a plant made on the command line (--coulomb)
     with pytest.raises(TankctlError, match="scenario.scene"):
-        run(spec, progress=False, plant=plant_of(spec))
+        run(spec, progress=False, plant=plant_of(spec, {"friction": {"coulomb": 0.1}}))
+
+
+def test_a_table_never_touched_is_said_and_not_measured(bridge):
+    from tankctl.tools.sim.scene.report import contact_markdown
+
+    base = fs.mujoco_spec(load_spec("panda_paper"), "proposed", False, STIFF, "lose")
+    raw = copy.deepcopy(base.raw)
+    raw["scenario"]["scene"]["gap"] = 0.5  # far below: the 10 N press never reaches it
+    spec = parse_spec(raw)
+    r = run(spec, progress=False)
+    s = summarize_contact(r)
+    assert not s.touched and s.fall_m is None and np.all(r.contact == 0.0)
+    assert "never touched the table" in contact_markdown(spec, [s])
 
 
 def test_simulate_writes_the_contact_table_figure_and_columns(tmp_path, bridge):

@@ -541,7 +541,8 @@ def parse_spec(raw: Any, source: str = "<spec>") -> Spec:
     scenario = _parse_scenario(raw.get("scenario"), tasks, robot.nv, sample_time,
                                lambda: task_values_numeric(robot, tasks, q0))
     _check_joint_targets(robot, tasks, scenario, q0)
-    scene = parse_scene((raw.get("scenario") or {}).get("scene"), robot, tasks, scenario.duration_s, sample_time)
+    scene = parse_scene((raw.get("scenario") or {}).get("scene"), robot, tasks, scenario.duration_s, sample_time,
+                        raw.get("plant"))
     if scene is not None:
         scenario = dataclasses.replace(scenario, scene=scene)
     eps = float(raw.get("singular_threshold", DEFAULT_SINGULAR_THRESHOLD))

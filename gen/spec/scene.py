@@ -37,21 +37,27 @@ _num = {"type": "number"}
 
 SCENE_SCHEMA: dict = {
     "type": "object",
-    "description": "a contact surface in the simulated plant (tankctl simulate); placed from the robot's geometry at q0",
+    "description": "a contact surface in the simulated plant (tankctl simulate, tankctl franka --sim); placed from "
+                   "the robot's geometry at q0; it runs on the controller's own model, so not beside a plant: "
+                   "section; removed_at is checked against scenario.duration (a shorter --duration ends the run "
+                   "before the removal)",
     "additionalProperties": False,
     "required": ["type"],
     "properties": {
         "type": {"enum": list(TYPES), "description": "table: a horizontal surface below a probe on the robot"},
         "frame": {"type": "string", "description": "robot frame carrying the probe sphere (default: the first "
                   "force task's frame, else the first position task's)"},
-        "probe_radius": {**_num, "description": f"radius of the probe sphere [m], > 0 (default {DEFAULT_PROBE_RADIUS_M})"},
+        "probe_radius": {**_num, "description": "radius of the probe sphere [m], in (0, 0.5] (default "
+                         f"{DEFAULT_PROBE_RADIUS_M})"},
         "gap": {**_num, "description": "distance from the probe's lowest point at q0 down to the table top [m], "
-                f">= 0 (default {DEFAULT_GAP_M})"},
-        "size": {**_num, "description": f"edge length of the square table top [m], > 0 (default {DEFAULT_SIZE_M})"},
+                f"in [0, 1] (default {DEFAULT_GAP_M})"},
+        "size": {**_num, "description": f"edge length of the square table top [m], in (0, 10] (default {DEFAULT_SIZE_M})"},
         "timeconst": {**_num, "description": "MuJoCo contact stiffness as the solref time constant [s], >= 2 "
                       f"sample times; smaller is stiffer (default {DEFAULT_TIMECONST_S})"},
-        "dampratio": {**_num, "description": f"MuJoCo contact damping ratio (solref), > 0 (default {DEFAULT_DAMPRATIO})"},
-        "friction": {**_num, "description": f"sliding friction coefficient, >= 0 (default {DEFAULT_FRICTION})"},
+        "dampratio": {**_num, "description": "MuJoCo contact damping ratio (solref), in (0, 100] (default "
+                      f"{DEFAULT_DAMPRATIO})"},
+        "friction": {**_num, "description": f"sliding friction coefficient, in [0, 10] (default {DEFAULT_FRICTION}: "
+                     "with friction a sliding probe chatters in MuJoCo's soft contact)"},
         "removed_at": {**_num, "description": "time at which the table vanishes [s], in (0, scenario.duration) "
                        "(default: never)"},
     },
@@ -78,18 +84,26 @@ def _default_frame(tasks) -> str | None:
     return next((t.frame for t in tasks if t.type == "position"), None)
 
 
-def parse_scene(raw: Any, robot, tasks, duration_s: float, sample_time_s: float) -> TableScene | None:
-    """The parsed `scenario.scene` (None without one); SpecError naming the bad field."""
+def parse_scene(raw: Any, robot, tasks, duration_s: float, sample_time_s: float,
+                plant: Any = None) -> TableScene | None:
+    """The parsed `scenario.scene` (None without one); SpecError naming the bad field.
+    `plant`: the spec's plant section (a scene runs on the controller's own model only)."""
     if raw is None:
         return None
     f = "scenario.scene"
+    if plant:
+        raise SpecError(f, raw.get("type"), f"no scene beside a plant: section (here plant.{next(iter(plant))}): the "
+                        "scene runs on the controller's own model; remove one of the two")
     frame = raw.get("frame", _default_frame(tasks))
     if frame is None:
         raise SpecError(f"{f}.frame", "<missing>", "a robot frame for the probe (the spec has no position task "
                         "whose frame could be the default)")
-    frames = [fr.name for fr in robot.model.frames]
-    if frame not in frames:
-        raise UnknownNameError("frame", frame, frames, f"{f}.frame")
+    moving = [fr.name for fr in robot.model.frames if fr.parentJoint != 0]
+    if frame not in moving:
+        if frame in [fr.name for fr in robot.model.frames]:
+            raise SpecError(f"{f}.frame", frame, "a frame that moves with the robot (this one is fixed to its base); "
+                            f"e.g. {moving[-1]!r}")
+        raise UnknownNameError("frame", frame, moving, f"{f}.frame")
 
     def number(key: str, default: float, ok, valid: str) -> float:
         value = raw.get(key, default)
@@ -105,7 +119,7 @@ def parse_scene(raw: Any, robot, tasks, duration_s: float, sample_time_s: float)
                          f"a time in (0, scenario.duration = {duration_s:g}) [s], or no key (never)")
     return TableScene(
         frame=frame,
-        probe_radius_m=number("probe_radius", DEFAULT_PROBE_RADIUS_M, lambda x: x > 0, "a radius > 0 [m]"),
+        probe_radius_m=number("probe_radius", DEFAULT_PROBE_RADIUS_M, lambda x: 0 < x <= 0.5, "a radius in (0, 0.5] [m]"),
         gap_m=number("gap", DEFAULT_GAP_M, lambda x: 0 <= x <= 1.0, "a distance in [0, 1] [m]"),
         size_m=number("size", DEFAULT_SIZE_M, lambda x: 0 < x <= 10.0, "an edge length in (0, 10] [m]"),
         timeconst_s=number("timeconst", DEFAULT_TIMECONST_S, lambda x: min_tc <= x <= 10.0,

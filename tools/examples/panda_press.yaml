@@ -29,7 +29,7 @@ tasks:
     D: 20
     saturation: 15
     K_P: 3
-    force: [-10.0]      # N along +z (down); runtime parameter force_x2
+    force: [-10.0]      # -10 N along +z: 10 N down (runtime parameter force_x2)
   - name: x3
     type: orientation
     frame: panda_hand_tcp

@@ -184,13 +184,17 @@ class _Writer:
                                  duration=int(round(1000 / self.fps)), loop=0)
 
 
+REMOVED_ALPHA = 0.15  # a removed scene element, still drawn faintly
+
+
 def video_of_runs(runs: dict, mjcf: str, path: Path, fps: float = 25.0, speed: float = 1.0, width: int = 480,
                   height: int = 360, encoder: str = "mp4", shadows: bool = False, progress: bool = True,
-                  poster_s: float | None = None) -> VideoResult:
+                  poster_s: float | None = None, removals: tuple = ()) -> VideoResult:
     """Write the video of the module docstring (MP4, or GIF with encoder="gif" or without
     PyAV) and return what was written and how long it took. Shadows are off by default: they
     make each CPU-rendered frame ~4x slower. With `poster_s`, the frame nearest that simulated
-    time [s] is also saved as a PNG beside the video (`<name>.png`)."""
+    time [s] is also saved as a PNG beside the video (`<name>.png`). `removals`: (geom name,
+    t_s) pairs: that geom is drawn faded from t_s on (a scene's table after its removal)."""
     from .plots import LABELS
     from .render import Offscreen
 
@@ -203,6 +207,10 @@ def video_of_runs(runs: dict, mjcf: str, path: Path, fps: float = 25.0, speed: f
     view = Offscreen(mjcf, width, height, shadows=shadows, antialias=False)  # many frames: the faster buffer
     writer = _Writer(Path(path), fps, (width * len(runs), HEADER_H + height + PANEL_H), encoder)
     poster_i = None if poster_s is None else int(np.argmin(np.abs(times - poster_s)))
+    import mujoco
+
+    faded = [(mujoco.mj_name2id(view.model, mujoco.mjtObj.mjOBJ_GEOM, name), t_s) for name, t_s in removals]
+    alpha = {g: float(view.model.geom_rgba[g, 3]) for g, _ in faded if g >= 0}
     render_s = encode_s = 0.0
     bar = None
     if progress:
@@ -211,6 +219,9 @@ def video_of_runs(runs: dict, mjcf: str, path: Path, fps: float = 25.0, speed: f
         bar = tqdm(total=len(times), desc=f"video {writer.path.name}", unit="frame", leave=False, mininterval=0.5)
     try:
         for i, t in enumerate(times):
+            for g, t_s in faded:
+                if g >= 0:
+                    view.model.geom_rgba[g, 3] = REMOVED_ALPHA if t >= t_s else alpha[g]
             columns = []
             for lab, r in runs.items():
                 k = min(int(round(t / r.spec.sample_time_s)), len(r.t) - 1)

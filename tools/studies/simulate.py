@@ -170,14 +170,16 @@ def write_video(runs: dict[tuple[str, str], Run], out_dir: Path, fps: float = 25
     stream = stream or sys.stdout
     by_method = _by_method(runs)
     spec = next(iter(by_method.values())).spec
-    from tankctl.tools.sim.scene.table import attachments
+    from tankctl.tools.sim.scene.table import TABLE, attachments
 
-    # a scene's table is drawn for the whole video (also after its removal)
     mjcf = robot_mjcf(robot_for(spec.robot), sorted({t.frame for t in spec.tasks if t.frame}), spec.name, stream,
                       attachments(spec))
+    scene = spec.scenario.scene
+    removals = ((TABLE, scene.removed_at_s),) if scene is not None and scene.removed_at_s is not None else ()
     first = next(iter(by_method.values()))
     poster = first.setpoint_times[0] + 0.2 if first.setpoint_times else 0.5 * float(first.t[-1])
-    res = video_of_runs(by_method, mjcf, Path(out_dir) / f"{spec.name}_video", fps=fps, speed=speed, poster_s=poster)
+    res = video_of_runs(by_method, mjcf, Path(out_dir) / f"{spec.name}_video", fps=fps, speed=speed, poster_s=poster,
+                        removals=removals)
     stream.write(res.summary() + ("" if res.path.suffix == ".mp4" else " (PyAV not installed: "
                                   "pip install av for MP4)") + "\n")
     stream.flush()
