@@ -154,12 +154,14 @@ def numeric_reference(spec: Spec, samples, calls: int) -> dict:
 def closed_loop(spec: Spec, ctrl, repeats: int = 3) -> dict:
     """(h): the spec's scenario closed in MuJoCo (tankctl.tools.sim.loop.run): the compiled
     loop and the Python loop, against the same number of `mj_step` calls alone (one C call,
-    `nstep`), best of `repeats` each; samples per second."""
+    `nstep`, on the loop's own model: a scene's table and contacts included), best of
+    `repeats` each; samples per second."""
     import mujoco
 
     from tankctl.spec.load import robot_for
     from tankctl.tools.sim.loop import run
     from tankctl.tools.sim.mjmodel import mujoco_model
+    from tankctl.tools.sim.scene.table import attachments
 
     def best(fn):
         return min(fn() for _ in range(repeats))
@@ -167,7 +169,7 @@ def closed_loop(spec: Spec, ctrl, repeats: int = 3) -> dict:
     native = best(lambda: run(spec, controller=ctrl, progress=False, native=True).wall_s)
     python = best(lambda: run(spec, controller=ctrl, progress=False, native=False).wall_s)
     N = int(round(spec.scenario.duration_s / spec.sample_time_s))
-    m = mujoco_model(robot_for(spec.robot).model, name=spec.name)
+    m = mujoco_model(robot_for(spec.robot).model, name=spec.name, attachments=attachments(spec))
     m.opt.timestep = spec.sample_time_s
 
     def mj_alone():
