@@ -59,14 +59,12 @@ def run_protocol_study(spec_name_or_path, methods, duration: float | None = None
 def franky_table(spec):
     """The spec's table as a box in franky-sim's world (the robot's base frame), placed as
     `tankctl simulate` places it (tankctl.tools.sim.scene.table); the FR3's own hand touches it."""
-    from tankctl.tools.sim.scene.table import THICKNESS_M, probe_centre_q0, table_top_z
+    from tankctl.tools.sim.scene.table import table_box
 
     from .table import TableBox
 
     sc = spec.scenario.scene
-    p, top = probe_centre_q0(spec), table_top_z(spec)
-    return TableBox((float(p[0]), float(p[1]), top - THICKNESS_M / 2), (sc.size_m / 2, sc.size_m / 2, THICKNESS_M / 2),
-                    sc.timeconst_s, sc.dampratio, sc.friction, sc.removed_at_s)
+    return TableBox(*table_box(spec), sc.timeconst_s, sc.dampratio, sc.friction, sc.removed_at_s)
 
 
 def _compare(runs, spec_name_or_path, duration, out_dir: Path) -> Path:

@@ -13,6 +13,7 @@ import pinocchio as pin
 
 from tankctl.spec.load import robot_for
 from tankctl.tools.sim.record import Run
+from tankctl.tools.sim.scene.table import removal_sample
 
 HOLD_WINDOW_S = 0.5  # the press force is averaged over this window before the removal (or the end)
 
@@ -57,7 +58,8 @@ def probe_path(r: Run) -> np.ndarray:
 
 def summarize_contact(r: Run) -> ContactSummary:
     sc, dt = r.spec.scenario.scene, r.spec.sample_time_s
-    end = len(r.t) if sc.removed_at_s is None else min(len(r.t), int(math.ceil(sc.removed_at_s / dt - 1e-9)))
+    k_off = removal_sample(r.spec)
+    end = len(r.t) if k_off is None else min(len(r.t), k_off)
     k0 = max(0, end - int(round(HOLD_WINDOW_S / dt)))
     fz = r.contact[k0:end, 2] if end > k0 else np.array([math.nan])
     touched = bool(np.any(r.contact[:end, 2] > 0.0))

@@ -24,16 +24,12 @@ import pinocchio as pin
 
 from tankctl.spec.load import robot_for
 from tankctl.spec.model import Spec
-from tankctl.tools.sim.mjmodel import Attachments
+from tankctl.tools.sim.mjmodel import Attachments, _num
 
 PROBE, TABLE = "tankctl_probe", "tankctl_table"
 THICKNESS_M = 0.02
 TABLE_RGBA, PROBE_RGBA = "0.55 0.45 0.35 1", "0.9 0.5 0.1 1"
 REMOVED_ALPHA = 0.15
-
-
-def _num(values) -> str:
-    return " ".join(f"{float(x):.17g}" for x in np.ravel(values))
 
 
 def probe_centre_q0(spec: Spec) -> np.ndarray:
@@ -50,20 +46,34 @@ def table_top_z(spec: Spec) -> float:
     return float(probe_centre_q0(spec)[2] - sc.probe_radius_m - sc.gap_m)
 
 
+def table_box(spec: Spec) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+    """(centre, half sizes) of the table's box in the world [m]: its top `gap` below the
+    probe's lowest point at q0, centred under the probe."""
+    sc = spec.scenario.scene
+    p = probe_centre_q0(spec)
+    centre = (float(p[0]), float(p[1]), table_top_z(spec) - THICKNESS_M / 2)
+    return centre, (sc.size_m / 2, sc.size_m / 2, THICKNESS_M / 2)
+
+
+def _contact(timeconst_s: float, dampratio: float, friction: float) -> str:
+    return (f'solref="{_num((timeconst_s, dampratio))}" friction="{_num((friction, 0.005, 0.0001))}" '
+            f'condim="{3 if friction > 0 else 1}"')
+
+
+def table_geom(centre, half, timeconst_s: float, dampratio: float, friction: float) -> str:
+    """The table's `<geom>` (contype 0, conaffinity 1: whatever has contype 1 touches it)."""
+    return (f'<geom name="{TABLE}" type="box" pos="{_num(centre)}" size="{_num(half)}" contype="0" '
+            f'conaffinity="1" group="0" rgba="{TABLE_RGBA}" {_contact(timeconst_s, dampratio, friction)}/>')
+
+
 def attachments(spec: Spec) -> Attachments | None:
     """The scene's geoms for tankctl.tools.sim.mjmodel (None: the spec has no scene)."""
     sc = spec.scenario.scene
     if sc is None:
         return None
-    p = probe_centre_q0(spec)
-    top = table_top_z(spec)
-    contact = (f'solref="{_num((sc.timeconst_s, sc.dampratio))}" friction="{_num((sc.friction, 0.005, 0.0001))}" '
-               f'condim="{3 if sc.friction > 0 else 1}"')
     probe = (f'<geom name="{PROBE}" type="sphere" size="{_num([sc.probe_radius_m])}" contype="1" conaffinity="0" '
-             f'group="2" rgba="{PROBE_RGBA}" {contact}/>')
-    half = (sc.size_m / 2, sc.size_m / 2, THICKNESS_M / 2)
-    table = (f'<geom name="{TABLE}" type="box" pos="{_num((p[0], p[1], top - THICKNESS_M / 2))}" '
-             f'size="{_num(half)}" contype="0" conaffinity="1" group="0" rgba="{TABLE_RGBA}" {contact}/>')
+             f'group="2" rgba="{PROBE_RGBA}" {_contact(sc.timeconst_s, sc.dampratio, sc.friction)}/>')
+    table = table_geom(*table_box(spec), sc.timeconst_s, sc.dampratio, sc.friction)
     return Attachments(world=(table,), at_frames={sc.frame: [probe]}, contact=True)
 
 
@@ -88,21 +98,26 @@ def removal_sample(spec: Spec) -> int | None:
     return int(np.ceil(sc.removed_at_s / spec.sample_time_s - 1e-9))
 
 
-def probe_force(m, d) -> np.ndarray:
-    """(3,) the table's force on the probe in the world frame [N], at d's current mj_forward."""
+def force_on(m, d, table: int, other: int | None = None) -> np.ndarray:
+    """(3,) the force of geom `table` on what it touches (only geom `other`, if given), world
+    frame [N], at d's current mj_forward: the sum over those contacts of mj_contactForce
+    (MuJoCo's contact force acts on geom2 along the normal from geom1)."""
     import mujoco
 
-    probe, table = _geom(m, PROBE), _geom(m, TABLE)
     total, f6 = np.zeros(3), np.zeros(6)
     for i in range(d.ncon):
         c = d.contact[i]
-        pair = (int(c.geom1), int(c.geom2))
-        if set(pair) != {probe, table}:
+        if table not in (c.geom1, c.geom2) or (other is not None and other not in (c.geom1, c.geom2)):
             continue
         mujoco.mj_contactForce(m, d, i, f6)
         world = np.asarray(c.frame).reshape(3, 3).T @ f6[:3]  # rows of frame: normal, tangents
-        total += world if pair[1] == probe else -world
+        total += world if c.geom1 == table else -world
     return total
+
+
+def probe_force(m, d) -> np.ndarray:
+    """(3,) the table's force on the probe in the world frame [N], at d's current mj_forward."""
+    return force_on(m, d, _geom(m, TABLE), _geom(m, PROBE))
 
 
 def contact_log(spec: Spec, m, q: np.ndarray, dq: np.ndarray, tau: np.ndarray) -> np.ndarray:
