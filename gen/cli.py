@@ -207,6 +207,18 @@ def cmd_sweep(args) -> int:
                       args.workers, args.scheduler, args.duration, _plant_overrides(args))
 
 
+def cmd_audit(args) -> int:
+    from tankctl.tools.falsify.main import main_audit
+
+    from .spec.load import load_spec, parse_spec
+
+    spec = load_spec(args.spec)
+    if args.method_override:
+        spec = parse_spec({**spec.raw, "method": args.method_override}, source=f"{spec.name} (--law {args.method_override})")
+    return main_audit(spec, args.budget, args.method, args.seed, Path(args.out or f"out/audit/{spec.name}"), args.tol,
+                      args.duration, args.workers, Path(args.replay) if args.replay else None, args.max_runs)
+
+
 def cmd_franka(args) -> int:
     from tankctl.tools.franka.study import main_franka
 
@@ -366,6 +378,27 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="out/sweep", metavar="DIR", help="output folder (default: out/sweep)")
     _plant_args(p, perturb=False)
     p.set_defaults(func=cmd_sweep)
+
+    p = sub.add_parser("audit", help="search for the disturbance that makes the controller create energy (exit 3 if found)",
+                       description="A falsifier: CMA-ES (or random search) over disturbance programs -- wrench pulses "
+                       "and oscillations at the task frames and the flange up to several times what the torque bounds "
+                       "resist, start poses near joint limits, tank levels from E_min to E0, beta, the sample time, "
+                       "set-point motions -- each run in MuJoCo and audited from outside (S rebuilt from the plant, "
+                       "W_ext by quadrature), maximising the largest window rise of S - W_ext. Prints the verdict, "
+                       "writes audit.md, worst.json (replayable) and worst.png; exit 3 above the tolerance.")
+    _spec_arg(p)
+    p.add_argument("--budget", type=float, default=300.0, metavar="SECONDS", help="wall-clock time of the search (default 300)")
+    p.add_argument("--method", default="cma", help="search method: cma | random (default cma)")
+    p.add_argument("--law", dest="method_override", choices=("classical", "previous", "proposed"),
+                   help="audit this law instead of the spec's method")
+    p.add_argument("--seed", type=int, default=0, help="seed of the search (default 0)")
+    p.add_argument("--tol", type=float, default=1e-6, metavar="J", help="largest allowed rise of S - W_ext (default 1e-6 J)")
+    p.add_argument("--duration", type=float, default=2.0, metavar="SECONDS", help="length of each run (default 2 s)")
+    p.add_argument("--workers", type=int, default=None, help="processes of the pool (default: CPU count)")
+    p.add_argument("--max-runs", type=int, default=None, metavar="N", help="stop after N runs (default: the budget decides)")
+    p.add_argument("--replay", metavar="WORST_JSON", help="run one program written by an earlier audit instead of searching")
+    p.add_argument("--out", default=None, metavar="DIR", help="output folder (default: out/audit/SPEC_NAME)")
+    p.set_defaults(func=cmd_audit)
 
     p = sub.add_parser("franka", help="run a spec's scenario through libfranka (pylibfranka), simulated or real",
                        description="Connect with pylibfranka, move to the spec's q0, run the scenario with the "

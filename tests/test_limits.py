@@ -245,16 +245,24 @@ def test_check_linearises_with_the_barrier_inside_its_layer(bridge):
     assert blocks[1000.0] - blocks[500.0] == pytest.approx(expected, rel=0.05)
 
 
-@pytest.mark.parametrize("method", ["previous", "proposed"])
-def test_command_fits_what_the_stores_hold(method, bridge):
+UNPAID_FLOOR_J = 1e-7
+
+
+@pytest.mark.parametrize("method,policy", [("previous", "yield"), ("proposed", "yield"), ("proposed", "absolute")])
+def test_command_fits_what_the_stores_hold(method, policy, bridge):
     """Tank at E_min and springs nearly spent (K_used at 1e-6 of the spec's): where the clipped
     torque's work exceeds what the tank and the springs hold, the command is the box's torque
-    nearest tau_law along -dq that fits (or the box's corner); generated = numeric there too."""
-    spec = with_limits(paper(), ACTING, method)
+    nearest tau_law along -dq that fits; where not even the box's braking corner fits, rate
+    policy `yield` brakes past the rate bound (within the torque bound) until it fits, and
+    `absolute` keeps the corner (its work beyond the stores is `unaccounted`). Generated =
+    numeric there too."""
+    spec = with_limits(paper(), {**ACTING, "rate_policy": policy}, method)
     gen, num = compiled_controller(spec), NumericController(spec)
     slots = state_layout(spec)
+    at = {s.name: s.offset for s in diag_layout(spec)}
+    bound = np.asarray(ACTING["torque"], float)
     rng = np.random.default_rng(22)
-    projected = worst = 0
+    projected = yielded = worst = 0
     for _ in range(60):
         q = spec.q0 + rng.uniform(-0.4, 0.4, spec.n)
         dq = rng.normal(0.0, 1.5, spec.n)
@@ -271,13 +279,29 @@ def test_command_fits_what_the_stores_hold(method, bridge):
         d = num.details(q, dq, xd, 1e-3, state)
         from tankctl.tools.reference import limits as rl
         plain = rl.command(spec.limits, d.tau_law, state[slots[-1].offset:], 1e-3).tau
-        if not np.array_equal(plain, d.tau):
-            projected += 1
-            budget = max(d.law.E_next - spec.tank.E_min, 0.0) + sum(max(v, 0.0) for v in d.law.V)
-            w = 1e-3 * float(dq @ (d.tau - d.tau_law))
-            lo, hi = rl.command_box(spec.limits, state[slots[-1].offset:], 1e-3, spec.n)
+        if np.array_equal(plain, d.tau):
+            continue
+        projected += 1
+        budget = max(d.law.E_next - spec.tank.E_min, 0.0) + sum(max(v, 0.0) for v in d.law.V)
+        w = 1e-3 * float(dq @ (d.tau - d.tau_law))
+        lo, hi = rl.command_box(spec.limits, state[slots[-1].offset:], 1e-3, spec.n)
+        in_box = np.all(d.tau >= lo - 1e-12) and np.all(d.tau <= hi + 1e-12)
+        assert np.all(np.abs(d.tau) <= bound + 1e-12)
+        if policy == "absolute":
             corner = np.where(dq > 0, lo, np.where(dq < 0, hi, np.clip(d.tau_law, lo, hi)))
-            assert w <= budget + 1e-9 or np.allclose(d.tau, corner), (w, budget)
-            assert np.all(d.tau >= lo - 1e-12) and np.all(d.tau <= hi + 1e-12)
+            assert in_box and (w <= budget + 1e-9 or np.allclose(d.tau, corner)), (w, budget)
+            assert b[2][at["rate_yielded"]] == 0
+            continue
+        # yield: nothing is left unpaid (the sample's dissipation pays first), or the torque
+        # bound's braking corner is reached (gravity beyond the bound: the one exception).
+        # Up to UNPAID_FLOOR_J: the budget counts the springs' whole V, but a spring softens
+        # no further than SOFTEST of its requested stiffness, which here (K_used at 1e-6 of
+        # the spec's) keeps 1e-3 of its V (measured: 1.2e-8 J at most)
+        braking = np.where(dq > 0, -bound, np.where(dq < 0, bound, d.tau))
+        assert b[2][at["unaccounted"]] <= UNPAID_FLOOR_J or np.allclose(d.tau, braking), (w, budget)
+        assert (b[2][at["rate_yielded"]] > 0) == (not in_box)
+        yielded += not in_box
     assert worst <= RTOL, f"generated vs numeric: {worst:.3g} relative"
     assert projected >= 10, projected
+    if policy == "yield":
+        assert yielded >= 5, yielded

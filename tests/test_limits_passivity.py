@@ -23,9 +23,12 @@ RK4/quadrature error where a stop engages inside a sample, which no controller c
 - OVERPOWERED (`hard_push` on the plant without stops, where the 15 Nm twist beats the 12 Nm
   wrist and carries joint 7 some 6 rad past its limit): with the barrier (Franka preset) as
   passive as every other case; RUNAWAY, the same without a barrier (torque and rate bounds
-  only, nothing stops the joint): S rises by what a rate-bounded drive cannot take back
-  (17-600 J, whirling joints); asserted is that the step reports all of it, the target itself
-  is a strict xfail (it flips to a failure when the runaway is passive);
+  only, nothing stops the joint): under rate_policy yield (the default) the rate bound
+  yields to braking, so the step leaves nothing unaccounted (RUNAWAY_UNACCOUNTED_J; it was
+  17-600 J under the absolute rate bound, whirling joints); what is left is the settlement's
+  shortfall once the tank and the springs are spent (0.46-0.93 J settled, reported as
+  `unsettled`), so the settled target stays a strict xfail (it flips to a failure when that
+  is closed too);
 - a joint passes its limit by at most PAST_LIMIT_RAD outside OVERPOWERED.
 
 Before the change of ce2e415 (at e5fde13: quadratic barrier, clipping paid by the tank only)
@@ -57,6 +60,10 @@ UNSETTLED_RUNAWAY_TOL_J = 20.0  # the runaway's rise beyond `unaccounted` withou
 # Overpowered with the barrier, without settling: the explicit estimates' error while joint 7
 # turns at ~45 rad/s (measured 0.070 / 0.43 J at beta = 0 / 0.5)
 UNSETTLED_OVERPOWERED_TOL_J = 1.0
+# The previous law in the wall scene with beta = 0.5: the rate bound yields on 44 samples
+# (braking jumps of up to 88 Nm), whose explicit estimate misses 0.119 J at 1 ms; at 0.5 ms
+# the same case neither yields nor rises (2e-14 J). Settled, it is exact (SETTLED_TOL_J).
+UNSETTLED_PREVIOUS_WALL_TOL_J = 0.25
 PAST_LIMIT_RAD = 0.1  # measured <= 0.074 rad (MuJoCo's soft stop: 0.053 rad; no barrier: 0.074)
 S_VS_DIAG_J = 1e-9  # measured <= 1.9e-11 J (runs with S up to 500 J)
 TANK_FLOOR_J = 1e-12
@@ -209,7 +216,16 @@ def test_settled_runaway_rises_by_what_the_step_reports(audits, case):
     assert a.max_window_rise_unreported_all_J <= SETTLED_TOL_J, a
 
 
-@pytest.mark.xfail(strict=True, reason="the runaway (RUNAWAY above): S rises by 20-470 J, all reported by the step")
+RUNAWAY_UNACCOUNTED_J = 1e-5  # measured <= 1.8e-6 J summed (gravity at the braking corner); 20-470 J absolute
+
+
+@pytest.mark.parametrize("case", RUNAWAY, ids=_ids(RUNAWAY))
+def test_runaway_leaves_nothing_unaccounted_when_the_rate_bound_yields(audits, case):
+    assert audits[case].unaccounted_J <= RUNAWAY_UNACCOUNTED_J, audits[case]
+
+
+@pytest.mark.xfail(strict=True, reason="the runaway (RUNAWAY above): S rises by 0.46-0.93 J settled, the settlement's "
+                   "shortfall with the stores spent (diag unsettled), nothing unaccounted")
 @pytest.mark.parametrize("case", [c for c in SETTLED if c in RUNAWAY], ids=_ids([c for c in SETTLED if c in RUNAWAY]))
 def test_settled_runaway_target(audits, case):
     assert audits[case].max_window_rise_net_J <= SETTLED_TOL_J
@@ -220,6 +236,8 @@ def test_settled_runaway_target(audits, case):
 def test_unsettled_limits_create_no_more_than_discretisation(audits, case):
     a = audits[case]
     tol = UNSETTLED_OVERPOWERED_TOL_J if case in OVERPOWERED else UNSETTLED_TOL_J[case.scene]
+    if case.method == "previous" and case.scene == "wall" and case.beta > 0:
+        tol = UNSETTLED_PREVIOUS_WALL_TOL_J
     assert a.max_window_rise_net_J <= tol, a
 
 

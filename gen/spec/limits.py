@@ -31,6 +31,8 @@ PRESETS: dict[str, dict] = {
                     "damping": [10.0, 10.0, 10.0, 10.0, 2.0, 2.0, 2.0]},
     },
 }
+# What the rate bound does where no command inside it fits the stores (derivations.md, section 9).
+RATE_POLICIES = ("yield", "absolute")
 _NO_LIMIT = 1e10  # a model limit beyond this is "none" (Pinocchio's defaults for unbounded joints)
 
 
@@ -134,6 +136,9 @@ def parse_limits(raw: dict | None, robot: Robot, q0: np.ndarray) -> Limits | Non
                           math.inf)
     if merged.get("barrier") is not None:
         barrier = _barrier(merged["barrier"], robot, q0)
+    policy = merged.get("rate_policy", "yield")
+    if policy not in RATE_POLICIES:
+        raise SpecError("limits.rate_policy", policy, " | ".join(RATE_POLICIES))
     if torque is None and rate is None and barrier is None:
         return None
-    return Limits(torque, rate, barrier, preset)
+    return Limits(torque, rate, barrier, preset, policy)

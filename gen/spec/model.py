@@ -103,6 +103,9 @@ class Limits:
     torque_rate: np.ndarray | None  # (n,) bound on |tau_j(k) - tau_j(k-1)| / dt [Nm/s]
     barrier: Barrier | None
     preset: str | None = None  # the preset the values came from (documentation only)
+    # "yield": the rate bound yields to braking where no command inside it fits the stores
+    # (tools/docs/derivations.md, section 9); "absolute": it holds, the unpaid work is reported
+    rate_policy: str = "yield"
 
 
 @dataclass(frozen=True)
@@ -299,6 +302,8 @@ LIMITS_DIAG = (
     ("barrier_joints", 1, "1", "number of joints inside their barrier layer this step"),
     ("saturated", 1, "1", "number of joints whose torque the bound |tau| <= tau_max clipped this step"),
     ("rate_limited", 1, "1", "number of joints whose torque the rate bound clipped this step"),
+    ("rate_yielded", 1, "1", "number of joints braked beyond the rate bound this step (rate_policy yield: no command "
+     "inside it fitted the tank and the springs)"),
     ("clip_energy", 1, "J", "dt dq^T (tau - tau_law): the clipping's work this sample as booked (drawn from the tank)"),
     ("unaccounted", 1, "J", "part of clip_energy the tank could not pay above E_min (S may rise by it)"),
 )

@@ -172,6 +172,12 @@ SCHEMA: dict = {
                            "anyOf": [_number, {"type": "array", "items": _number}, {"type": "object", "additionalProperties": _number}]},
                 "torque_rate": {"description": "bound on |tau_j(k) - tau_j(k-1)| / dt per joint [Nm/s]",
                                 "anyOf": [_number, {"type": "array", "items": _number}, {"type": "object", "additionalProperties": _number}]},
+                "rate_policy": {"enum": ["yield", "absolute"],
+                                "description": "what the torque-rate bound does when no command inside it fits what "
+                                "the tank and the springs hold (the environment drives a joint along a torque the rate "
+                                "box still holds): 'yield' (default) the rate bound yields to the least extra braking "
+                                "that fits (diag rate_yielded), so the command never does unpaid work; 'absolute' the "
+                                "rate bound holds and the unpaid work is reported (diag unaccounted)"},
                 "barrier": {
                     "type": "object",
                     "additionalProperties": False,

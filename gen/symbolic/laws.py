@@ -267,6 +267,11 @@ def _step(spec: Spec, robot: Robot, prim: Primitives, name: str, steady: bool, f
     return step
 
 
+def yields_rate(spec: Spec) -> bool:
+    """The rate bound yields to braking where nothing inside it fits (rate_policy yield)."""
+    return spec.limits is not None and spec.limits.torque_rate is not None and spec.limits.rate_policy == "yield"
+
+
 def fits_command(spec: Spec) -> bool:
     """The command may have to be fitted to the tank and springs (limits on a tank law)."""
     return spec.limits is not None and spec.method != "classical"
@@ -331,6 +336,7 @@ def _limit(spec: Spec, par, bar, dq, dt, tau_law, state, state_next, dissipation
     tau_last = state[slot.offset : slot.offset + n] if slot else None
     cmd = lm.command(spec, tau_law, tau_last, dt)
     tank = spec.method != "classical"
+    yielded = ca.SX(0.0)
     if tank:
         # What the command may do beyond the law: only what the tank and the springs hold (the
         # dissipation still pays first, but a torque paid by damping the drive cannot deliver
@@ -341,13 +347,16 @@ def _limit(spec: Spec, par, bar, dq, dt, tau_law, state, state_next, dissipation
         if fit:
             lo, hi = lm.box(spec, tau_last, dt, n)
             tau_fit = lm.project(tau_law, lo, hi, dq, dt, budget)
+            if yields_rate(spec):  # not even the dissipation pays the box's corner: the rate bound yields
+                yld = lm.yield_rate(spec, tau_fit, tau_law, dq, dt, budget + ca.fmax(dissipation + dt * P_b, 0.0))
+                tau_fit, yielded = yld.tau, ca.if_else(fits, 0.0, yld.yielded)
             cmd = lm.Command(ca.if_else(fits, cmd.tau, tau_fit), cmd.saturated, cmd.rate_limited)
         acc = lm.account(spec, state_next[0], dq, cmd.tau, tau_law, dt, dissipation + dt * P_b,
                          par["E_min"], par["E_max"])
         state_next = ca.vertcat(acc.E, *(state_next[k] for k in range(1, state_next.shape[0])))
     else:
         acc, refit = lm.account(spec, None, dq, cmd.tau, tau_law, dt, ca.SX(0.0)), None
-    diag = ca.vertcat(V_b, active, cmd.saturated, cmd.rate_limited, acc.energy, acc.shortfall)
+    diag = ca.vertcat(V_b, active, cmd.saturated, cmd.rate_limited, yielded, acc.energy, acc.shortfall)
     return (cmd.tau, state_next, diag, P_b + (acc.discarded - acc.used) / dt, acc.shortfall,
             cmd.tau if slot else None, refit)
 

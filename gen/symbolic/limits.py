@@ -8,7 +8,10 @@
 - Command: tau = clip(rate(clip(tau_law, +-tau_max)), +-tau_max), rate = clip around the
   previous command by +-rate dt. The clipping's work w = dt dq^T (tau - tau_law) is paid by
   the sample's dissipation, then the tank, then by softening the springs (`soften`); when
-  negative it is stored in the tank up to E_max.
+  negative it is stored in the tank up to E_max. Where no torque of the box fits the tank and
+  the springs, the command is the box's torque nearest tau_law that does (`project`), and
+  under rate_policy yield, where not even the box's braking corner fits, the rate bound
+  yields to braking (`yield_rate`).
 Compile-time constants from the spec (they can join a runtime parameter vector as they are).
 """
 
@@ -188,6 +191,39 @@ def box(spec: Spec, tau_last: ca.SX | None, dt: ca.SX, n: int) -> tuple[ca.SX, c
         lo = ca.fmin(ca.fmax(ca.fmax(lo, -t), -t), t)
         hi = ca.fmin(ca.fmax(ca.fmin(hi, t), -t), t)
     return lo, hi
+
+
+def torque_box(spec: Spec, n: int) -> tuple[ca.SX, ca.SX]:
+    """(lo, hi): |tau| <= tau_max alone, the box a yielding rate bound opens to [Nm]."""
+    if spec.limits.torque is None:
+        return -BIG * ca.SX.ones(n), BIG * ca.SX.ones(n)
+    t = _dm(spec.limits.torque)
+    return -t, t
+
+
+YIELD_TOL_J = 1e-12  # the rate bound yields only to a shortfall above this (a rounding is no reason)
+
+
+@dataclass
+class Yield:
+    tau: ca.SX  # (n,) the command [Nm]
+    yielded: ca.SX  # joints braked beyond the rate box
+
+
+def yield_rate(spec: Spec, tau_in_box: ca.SX, tau_law: ca.SX, dq: ca.SX, dt: ca.SX, budget: ca.SX) -> Yield:
+    """Rate policy `yield` (control-step.md, "When nothing is left"): where the best command of
+    the rate box, `tau_in_box` (its corner, when nothing in the box fits), still does more work
+    than `budget` [J], brake beyond the rate bound by the least extra damping -s dq that fits,
+    within |tau| <= tau_max: tau = clip(tau_in_box - s dq, torque box), the same projection as
+    `project` started at tau_in_box with the budget less the work it already does."""
+    n = dq.shape[0]
+    w_box = dt * ca.dot(dq, tau_in_box - tau_law)
+    short = w_box - budget > YIELD_TOL_J
+    lo, hi = torque_box(spec, n)
+    braked = project(tau_in_box, lo, hi, dq, dt, budget - w_box)
+    tau = ca.if_else(short, braked, tau_in_box)
+    yielded = ca.sum1(ca.if_else(tau != tau_in_box, 1.0, 0.0) * ca.SX.ones(n))
+    return Yield(tau, yielded)
 
 
 def project(tau_law: ca.SX, lo: ca.SX, hi: ca.SX, dq: ca.SX, dt: ca.SX, budget: ca.SX) -> ca.SX:

@@ -196,6 +196,7 @@ class Scene:
     schedule_period_s: float = 0.0  # > 0: random stiffness changes at this period (gain_schedule)
     schedule_seed: int = 0
     tank_at_E_min: bool = False  # state[0] = E_min after init
+    tank_E_J: float | None = None  # state[0] = this after init (a tank level of the search) [J]
     frame: str = SITE
     # task index -> set-point velocity [m/s] (position tasks, task coordinates) while t < move_until_s:
     # xd(t) = x(q0) + offset + v min(t, move_until_s), xd_dot = v (NAME_track), then held
@@ -354,6 +355,8 @@ def simulate(spec: Spec, scene: Scene, controller=None, hard_stops: bool = False
     state = ctrl.init(q0)
     if scene.tank_at_E_min:
         state[0] = spec.tank.E_min
+    if scene.tank_E_J is not None and spec.method != "classical":
+        state[0] = scene.tank_E_J
     probe, call = _Caller(ctrl), _Caller(ctrl)
 
     q, dq = np.full((N + 1, n), np.nan), np.full((N + 1, n), np.nan)
@@ -532,8 +535,7 @@ def task_potentials(tr: Trace, states: np.ndarray) -> np.ndarray:
     N, out = tr.N, np.zeros((tr.N, len(spec.tasks)))
     for i, task in enumerate(spec.tasks):
         sp = _part(states, sl[f"setpoint_{task.name}"])
-        Fbar = _part(states, sl[f"saturation_used_{task.name}"])[:, 0] if task.saturation is not None else None
-        Kst = _part(states, sl[f"K_used_{task.name}"])
+        Kst, Fbar = _springs(tr, states, task)
         hat = sl.get(f"{task.name}_hat") if spec.method == "previous" and i > 0 else None
         if task.type == "orientation":
             R_y = _part(states, hat).reshape(N, 3, 3) if hat else tr.site_R[task.frame]
@@ -551,6 +553,24 @@ def task_potentials(tr: Trace, states: np.ndarray) -> np.ndarray:
             m = task.dim
             out[:, i] = 0.5 * np.einsum("ni,nij,nj->n", e, Kst.reshape(N, m, m), e)
     return out
+
+
+def _springs(tr: Trace, states: np.ndarray, task) -> tuple[np.ndarray, np.ndarray | None]:
+    """(N, size of K) stiffness and (N,) saturation bound (None: unsaturated) of `task`: the
+    springs in use from the state where the law keeps them (K_used_*), else (the classical
+    law: changes apply directly) the run's parameters, held constant here."""
+    sl = _slots(tr.spec)
+    if f"K_used_{task.name}" in sl:
+        Fbar = _part(states, sl[f"saturation_used_{task.name}"])[:, 0] if task.saturation is not None else None
+        return _part(states, sl[f"K_used_{task.name}"]), Fbar
+    if tr.scene.schedule_period_s > 0.0:
+        raise ValueError(f"a gain schedule on the {tr.spec.method} law: the audit reads no springs in use from its state")
+    p, ps = gain_schedule(tr.spec, tr.beta, 0.0, 0.0, 0)(0.0), {s.name: s for s in params_layout(tr.spec)}
+    K = p[ps[f"K_{task.name}"].offset:ps[f"K_{task.name}"].offset + ps[f"K_{task.name}"].size]
+    Fbar = None
+    if task.saturation is not None:
+        Fbar = np.full(tr.N, p[ps[f"saturation_{task.name}"].offset])
+    return np.tile(K, (tr.N, 1)), Fbar
 
 
 def storage(tr: Trace, states: np.ndarray | None = None) -> dict:
@@ -639,6 +659,8 @@ def ceiling_violation(tr: Trace) -> float:
     tank is full (probe E >= E_max: the overflow valve must stop inflow), and the settlement /
     stiffness release between calls (probe E of k+1 above max(returned E of k, E_max)). The tank
     may exceed E_max only by the one booking that crosses it."""
+    if tr.spec.method == "classical":
+        return 0.0
     Ep, Eo, top = tr.state_probe[:, 0], tr.state_out[:, 0], tr.spec.tank.E_max
     full = Ep >= top
     a = np.max(Eo[full] - Ep[full]) if full.any() else 0.0
@@ -696,6 +718,7 @@ def audit(tr: Trace, label: str = "") -> EnergyAudit:
     R_net = R - _before(plant_balance(tr))
     booked = storage(tr, tr.state_out)["S"]
     j, k = rise_window(R)
+    tank = spec.method != "classical"
     E_all = np.concatenate([tr.state_probe[:, 0], tr.state_out[:, 0]])
     E_all = E_all[np.isfinite(E_all)]
     lo, hi = model_limits(spec)
@@ -718,7 +741,8 @@ def audit(tr: Trace, label: str = "") -> EnergyAudit:
         max_rise(R_net - reported(tr)), max_rise(R_net - reported(tr, unsettled=True)),
         float(np.nansum(np.maximum(np.diff(R), 0.0))), float(R[-1]), float(np.nanmax(R)),
         float(step_work(tr).sum()), float(tr.W_stop_J.sum()), float(np.nansum(np.abs(plant_balance(tr)))),
-        float(E_all.min() - spec.tank.E_min), float(E_all.max() - spec.tank.E_max), ceiling_violation(tr),
+        float(E_all.min() - spec.tank.E_min) if tank else math.nan,
+        float(E_all.max() - spec.tank.E_max) if tank else math.nan, ceiling_violation(tr),
         float(np.nanmax(tr.state_out[:, 0] - tr.state_probe[:, 0])), float(np.nanmax(tr.kinetic_J)),
         float(np.nanmax(np.abs(tr.dq))), float(past.max()), j_past, sat, rate, bar,
         max_rise(booked - booked[0] - W), _amax(st["S"] - _diag(tr, "storage")), tuple(_amax(p) for p in parts),

@@ -15,7 +15,7 @@ import numpy as np
 
 from tankctl.robots import Robot
 from tankctl.spec.load import robot_for
-from tankctl.spec.model import (Spec, Task, default_params, diag_layout, has_forces, layout_size, params_layout,
+from tankctl.spec.model import (LIMITS_DIAG, Spec, Task, default_params, diag_layout, has_forces, layout_size, params_layout,
                                pays_setpoints, pays_stiffness, settles, state_layout, xd_dot_layout, xd_layout)
 
 from . import damping, laws, limits, settle, singular
@@ -313,18 +313,24 @@ class NumericController:
             tau_law, V_b, P_b, active = tau + b.tau, b.V, b.dissipation, b.active
         last = self._part(state, "tau_command") if lim.torque_rate is not None else None
         cmd = limits.command(lim, tau_law, last, dt)
+        yielded = 0
         if tank:
             budget = max(float(next_state[0]) - tuned_tank.E_min, 0.0) + springs_V  # not the dissipation
             if dt * float(dq @ (cmd.tau - tau_law)) > budget:
                 lo, hi = limits.command_box(lim, last, dt, self.nq)
-                cmd = limits.Command(limits.fit(tau_law, lo, hi, dq, dt, budget), cmd.saturated, cmd.rate_limited)
+                fitted = limits.fit(tau_law, lo, hi, dq, dt, budget)
+                if last is not None and lim.rate_policy == "yield":
+                    # only what not even the sample's dissipation pays (account() uses it first)
+                    fitted, yielded = limits.yield_rate(lim, fitted, tau_law, dq, dt,
+                                                        budget + max(dissipation + dt * P_b, 0.0))
+                cmd = limits.Command(fitted, cmd.saturated, cmd.rate_limited)
         acc = limits.account(tuned_tank if tank else None, float(next_state[0]), dq, cmd.tau, tau_law, dt,
                              dissipation + dt * P_b)
         if tank:
             next_state[0] = acc.E
         if last is not None:
             self._part(next_state, "tau_command")[:] = cmd.tau
-        tail = (V_b, active, cmd.saturated, cmd.rate_limited, acc.energy, acc.short)
+        tail = (V_b, active, cmd.saturated, cmd.rate_limited, yielded, acc.energy, acc.short)
         return cmd.tau, tau_law, dt * P_b + acc.discarded - acc.used, acc.short, tail
 
     def _at(self, name: str) -> int:
@@ -366,7 +372,7 @@ class NumericController:
             self._last_stiffness = (in_use, np.array([pm.mean_stiffness(t) for t in in_use]))
         stiff = self._last_stiffness[1]
         if self.limits is not None:
-            tail.append(np.zeros(6))  # the limits' entries, filled by details()
+            tail.append(np.zeros(len(LIMITS_DIAG)))  # the limits' entries, filled by details()
         moving = [np.array([law.port])]
         if budget is not None:  # the paid fraction, and per task |xd - x_s| (orientation: the angle)
             advance, xd, xs = budget

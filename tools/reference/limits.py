@@ -5,7 +5,8 @@ Written from the contract, independently of tankctl.symbolic: the joint-limit ba
 limit, so bounded past the limit, its potential, and damping inside the layer and beyond,
 limited against the joint's mobility (M^-1)_jj like any sampled damper), the torque and
 rate clip of the command, and who pays the clipping's work: the sample's dissipation, the
-tank, then the springs, softened lowest priority first. Units: q [rad], tau [Nm], E [J], P [W], dt [s].
+tank, then the springs, softened lowest priority first; where nothing in the box fits them, the
+nearest torque that does, and (rate_policy yield) braking past the rate bound. Units: q [rad], tau [Nm], E [J], P [W], dt [s].
 """
 
 from __future__ import annotations
@@ -172,4 +173,25 @@ def fit(tau_law: np.ndarray, lo: np.ndarray, hi: np.ndarray, dq: np.ndarray, dt:
             mu_star = prev_mu + (prev_w - budget) / (prev_w - w) * (mu - prev_mu)
             return np.clip(tau_law - mu_star * dq, lo, hi)
         prev_mu, prev_w = mu, w
-    return np.clip(tau_law - points[-1] * dq, lo, hi)  # beyond every breakpoint: the corner
+    # beyond every breakpoint w is linear: still falling where a joint's bound is infinite
+    last, w_next = points[-1], work(points[-1] + 1.0)
+    if w_next < prev_w:
+        return np.clip(tau_law - (last + (prev_w - budget) / (prev_w - w_next)) * dq, lo, hi)
+    return np.clip(tau_law - last * dq, lo, hi)  # the corner
+
+
+YIELD_TOL_J = 1e-12  # a shortfall this small is a rounding, not a reason to leave the rate box
+
+
+def yield_rate(lim: Limits, tau_box: np.ndarray, tau_law: np.ndarray, dq: np.ndarray, dt: float,
+               budget: float) -> tuple[np.ndarray, int]:
+    """rate_policy yield: `tau_box` is the rate box's best torque (its braking corner when
+    nothing in the box fits). If its work dt dq^T (tau_box - tau_law) still exceeds `budget`
+    [J], brake past the rate bound: tau_box - s dq with the least s >= 0 whose work fits,
+    within |tau| <= tau_max alone. Returns the command and how many joints left the rate box."""
+    w_box = dt * float(dq @ (tau_box - tau_law))
+    if w_box - budget <= YIELD_TOL_J:
+        return tau_box, 0
+    bound = np.full(len(dq), np.inf) if lim.torque is None else lim.torque
+    tau = fit(tau_box, -bound, bound, dq, dt, budget - w_box)
+    return tau, int(np.count_nonzero(tau != tau_box))

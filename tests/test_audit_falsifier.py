@@ -1,0 +1,84 @@
+"""tankctl audit, the falsifier (tools/falsify): it finds the energy the classical law creates,
+its worst case replays to the same number, and bad input is one line.
+
+Runs are capped by count (`max_evals`), not by time, so the result does not depend on the
+machine's speed: 8 random programs of 1 s on the paper's Panda (the classical law: no tank,
+its null-space projections create energy under pushes).
+"""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from tankctl.cli import main
+from tankctl.spec.load import load_spec, parse_spec
+from tankctl.tools.falsify import main as fm
+from tankctl.tools.falsify import program as pg
+
+
+@pytest.fixture(scope="module")
+def classical_audit(tmp_path_factory, bridge):
+    out = tmp_path_factory.mktemp("audit")
+    base = load_spec("panda_paper")
+    spec = parse_spec({**base.raw, "method": "classical"}, source="panda_paper (classical)")
+    code = fm.main_audit(spec, 600.0, "random", 3, out, 1e-6, duration_s=1.0, workers=2, max_evals=8, progress=False)
+    return spec, out, code
+
+
+def test_classical_law_is_caught(classical_audit):
+    spec, out, code = classical_audit
+    assert code == 3
+    text = (out / "audit.md").read_text()
+    assert "**FAIL**" in text and "does not shrink with dt" in text
+    assert (out / "worst.png").stat().st_size > 10_000
+
+
+def test_worst_case_replays_to_the_same_rise(classical_audit, capsys):
+    spec, out, _ = classical_audit
+    worst = json.loads((out / "worst.json").read_text())
+    p = pg.Program.from_json({k: v for k, v in worst.items() if k != "spec"})
+    from tankctl.tools.falsify import search
+
+    first = search.outcome(fm.trace_of(spec, p), p, 0.0)
+    again = search.outcome(fm.trace_of(spec, p), p, 0.0)
+    assert first.rise_J > 1e-3  # the classical law creates energy here
+    assert again.rise_J == first.rise_J  # deterministic: the same program, the same run
+
+
+def test_decode_stays_in_the_space():
+    spec = load_spec("panda_paper")
+    sp = pg.space(spec, 2.0)
+    assert "panda_hand_tcp" in sp.frames and pg.flange(spec) in sp.frames
+    import numpy as np
+
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        p = pg.decode(sp, spec, rng.uniform(-0.5, 1.5, sp.dim))  # outside the cube: clipped
+        assert all(sp.lower[j] <= p.q0[j] <= sp.upper[j] for j in range(spec.n))
+        assert spec.tank.E_min <= p.tank_E_J <= spec.tank.E0
+        assert np.linalg.norm(p.pulse_F_N) <= sp.force_N[p.frame] + 1e-9
+        assert pg.FREQ_HZ[0] <= p.osc_hz <= pg.FREQ_HZ[1] + 1e-9
+        assert p.setpoint_velocity == {}  # default mode: no set-point motion is searched
+        assert pg.Program.from_json(json.loads(json.dumps(p.to_json()))) == p
+
+
+@pytest.mark.parametrize("argv,needle", [
+    (["audit", "panda_paper", "--method", "bogus", "--max-runs", "1"], "--method: 'bogus'"),
+    (["audit", "panda_paper", "--budget", "0"], "--budget: 0.0"),
+    (["audit", "panda_paper", "--tol", "-1"], "--tol: -1.0"),
+    (["audit", "panda_paper", "--duration", "0"], "--duration: 0.0"),
+])
+def test_bad_input_is_one_line(argv, needle, capsys, tmp_path):
+    assert main(argv + ["--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and needle in err[0], err
+
+
+def test_replay_of_a_bad_file_is_one_line(capsys, tmp_path):
+    bad = tmp_path / "worst.json"
+    bad.write_text("{not json")
+    assert main(["audit", "panda_paper", "--replay", str(bad), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "is not a worst.json" in err[0], err

@@ -1,0 +1,1 @@
+"""`tankctl audit`: a search for the disturbance that makes a controller create energy."""

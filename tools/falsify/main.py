@@ -1,0 +1,191 @@
+"""`tankctl audit SPEC`: search for the disturbance that makes the spec's controller create
+energy, then judge the worst one found (tools/docs/audit.md).
+
+Verdict. With settled samples (tank.settle) the contract is exact on the model's own plant:
+the worst rise of S - W_ext must stay <= `tol` (default 1e-6 J). Without them it promises the
+explicit estimate's error only, O(dt^2) per sample: a worst rise above `tol` passes only if it
+is that error, i.e. if it shrinks when the same disturbance runs at dt/2 and dt/4 (by at least
+SHRINK per halving); a rise that does not shrink is energy the law creates. A run that
+diverges, or in which a step returns an error status, fails.
+
+Writes OUT/worst.json (the program: replay it with --replay), OUT/audit.md (the verdict, the
+table of the worst runs, the dt check) and OUT/worst.png (S - W_ext, E and |tau| against the
+bounds over the worst run).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from tankctl.errors import TankctlError
+from tankctl.spec.model import Spec, settles
+
+from . import program as pg
+from . import search
+
+TOL_J = 1e-6
+SHRINK = 1.5  # an O(dt^2)-per-sample error over events of fixed length shrinks about x2 per halving of dt
+DEFAULT_DURATION_S = 2.0
+TOP = 8  # runs in the report's table
+
+
+@dataclass(frozen=True)
+class Verdict:
+    passed: bool
+    line: str  # the one line printed
+    refined: list  # (dt [s], rise [J]) of the dt check (unsettled specs), else []
+
+
+def judge(spec: Spec, worst: search.Outcome, tol_J: float, controller=None) -> Verdict:
+    """The verdict of the module docstring on the worst outcome."""
+    p = pg.Program.from_json(worst.program)
+    if worst.failures:
+        return Verdict(False, f"{worst.failures} controller steps returned an error status under: {pg.describe(p)}", [])
+    if worst.rise_J <= tol_J:
+        return Verdict(True, f"no disturbance found that creates more than {tol_J:.3g} J "
+                             f"(worst rise {worst.rise_J:.3g} J)", [])
+    if settles(spec):
+        return Verdict(False, f"a disturbance creates {worst.rise_J:.3g} J (> {tol_J:.3g} J, settled samples): "
+                              f"{pg.describe(p)}", [])
+    refined = [(p.dt_s, worst.rise_J)]
+    for f in (0.5, 0.25):
+        q = pg.Program.from_json({**worst.program, "dt_s": p.dt_s * f})
+        refined.append((q.dt_s, _rerun(spec, q, controller).rise_J))
+    shrinks = all(b <= a / SHRINK for (_, a), (_, b) in zip(refined, refined[1:]))
+    rises = ", ".join(f"{r:.3g} J at {d * 1e3:.3g} ms" for d, r in refined)
+    if shrinks:
+        return Verdict(True, f"no disturbance found that creates energy beyond the sampled loop's explicit "
+                             f"estimate (not settled: worst rise {rises}, shrinking with dt; tank.settle: true "
+                             f"makes it exact)", refined)
+    return Verdict(False, f"a disturbance creates {worst.rise_J:.3g} J that does not shrink with dt ({rises}): "
+                          f"{pg.describe(p)}", refined)
+
+
+def _rerun(spec: Spec, p: pg.Program, controller=None) -> search.Outcome:
+    import time
+
+    from tankctl.pipeline import compiled_controller
+    from tankctl.tools.audit import energy as en
+
+    ctrl = controller if controller is not None else compiled_controller(spec)
+    t0 = time.perf_counter()
+    tr = en.simulate(spec, pg.to_scene(p), ctrl, hard_stops=False, beta=p.beta, dt=p.dt_s, q0=np.array(p.q0))
+    return search.outcome(tr, p, time.perf_counter() - t0)
+
+
+def trace_of(spec: Spec, p: pg.Program, controller=None):
+    from tankctl.pipeline import compiled_controller
+    from tankctl.tools.audit import energy as en
+
+    ctrl = controller if controller is not None else compiled_controller(spec)
+    return en.simulate(spec, pg.to_scene(p), ctrl, hard_stops=False, beta=p.beta, dt=p.dt_s, q0=np.array(p.q0))
+
+
+def figure(spec: Spec, tr, path: Path) -> Path:
+    """S - W_ext (net of the plant's error), the tank and |tau_j| / bound over one run."""
+    from tankctl.tools.audit import energy as en
+    from tankctl.tools.studies.frame import pyplot, save
+
+    plt = pyplot()
+    R = en.residual(tr, net_of_plant=True)
+    fig, ax = plt.subplots(3, 1, figsize=(8.0, 7.0), sharex=True, constrained_layout=True)
+    ax[0].plot(tr.t, R, lw=0.9)
+    ax[0].set_ylabel("S − S(0) − W_ext [J]")
+    ax[0].set_title(f"{spec.name} ({spec.method}): the worst disturbance found")
+    if spec.method != "classical":
+        ax[1].plot(tr.t, tr.state_probe[:, 0], lw=0.9, label="E")
+        ax[1].axhline(spec.tank.E_min, color="k", ls="--", lw=0.6, label="E_min")
+        ax[1].legend(loc="upper right", fontsize=8)
+    ax[1].set_ylabel("tank E [J]")
+    lim = spec.limits
+    if lim is not None and lim.torque is not None and np.all(np.isfinite(lim.torque)):
+        ax[2].plot(tr.t, np.abs(tr.tau) / lim.torque, lw=0.7)
+        ax[2].axhline(1.0, color="k", ls="--", lw=0.6)
+        ax[2].set_ylabel("|τ_j| / bound")
+    else:
+        ax[2].plot(tr.t, np.abs(tr.tau), lw=0.7)
+        ax[2].set_ylabel("|τ_j| [Nm]")
+    ax[2].set_xlabel("t [s]")
+    save(fig, path)
+    return path
+
+
+def report(spec: Spec, result: search.Result, verdict: Verdict, tol_J: float) -> str:
+    runs = sorted(result.outcomes, key=lambda o: -o.score)[:TOP]
+    lines = [f"# tankctl audit: {spec.name} ({spec.method})", "",
+             f"{len(result.outcomes)} disturbance programs in {result.wall_s:.0f} s ({result.method}); "
+             f"settled samples: {'on' if settles(spec) else 'off'}; tolerance {tol_J:.3g} J.", "",
+             f"**{'PASS' if verdict.passed else 'FAIL'}**: {verdict.line}", "",
+             "| rise of S − W_ext [J] | unaccounted [J] | rate yielded (samples) | disturbance |", "|---|---|---|---|"]
+    for o in runs:
+        lines.append(f"| {o.rise_J:.3g} | {o.unaccounted_J:.3g} | {o.yielded_samples} | "
+                     f"{pg.describe(pg.Program.from_json(o.program))}{' (diverged)' if o.diverged else ''} |")
+    if verdict.refined:
+        lines += ["", "The worst program at smaller sample times (explicit estimate: shrinks with dt):", "",
+                  "| dt [ms] | rise [J] |", "|---|---|"] + [f"| {d * 1e3:.3g} | {r:.3g} |" for d, r in verdict.refined]
+    return "\n".join(lines) + "\n"
+
+
+def main_audit(spec: Spec, budget_s: float, method: str, seed: int, out: Path, tol_J: float,
+               duration_s: float = DEFAULT_DURATION_S, workers: int | None = None, replay: Path | None = None,
+               max_evals: int | None = None, progress: bool = True) -> int:
+    """The command; returns the exit status (0 pass, 3 a disturbance that creates energy)."""
+    from tankctl.outputs import output_dir
+
+    if method not in search.METHODS:
+        raise TankctlError(f"--method: {method!r} is not a search method; expected one of {', '.join(search.METHODS)}")
+    if not (budget_s > 0 and math.isfinite(budget_s)):
+        raise TankctlError(f"--budget: {budget_s} is not valid; expected a time budget > 0 [s]")
+    if max_evals is not None and max_evals < 1:
+        raise TankctlError(f"--max-runs: {max_evals} is not valid; expected a number of runs >= 1")
+    if not (tol_J > 0 and math.isfinite(tol_J)):
+        raise TankctlError(f"--tol: {tol_J} is not valid; expected an energy > 0 [J]")
+    if not (0.1 <= duration_s <= 60.0):
+        raise TankctlError(f"--duration: {duration_s} is not valid; expected 0.1 to 60 s per run")
+    out = output_dir(out, "--out", ("worst.json", "audit.md", "worst.png"))
+    if replay is not None:
+        return _replay(spec, replay, out, tol_J)
+    from tankctl.pipeline import compiled_controller
+    from tankctl.tools.sweep.main import executor_for
+
+    ctrl = compiled_controller(spec)  # built once here, so that the workers only load it
+    with executor_for(None, workers) as pool:
+        result = search.run(spec, duration_s, method, budget_s, seed, pool, max_evals, progress)
+    verdict = judge(spec, result.worst, tol_J, ctrl)
+    worst = pg.Program.from_json(result.worst.program)
+    (out / "worst.json").write_text(json.dumps({"spec": spec.name, **worst.to_json()}, indent=1))
+    (out / "audit.md").write_text(report(spec, result, verdict, tol_J))
+    figure(spec, trace_of(spec, worst, ctrl), out / "worst.png")
+    print(f"tankctl audit {spec.name}: {'PASS' if verdict.passed else 'FAIL'}: {verdict.line}")
+    print(f"  {len(result.outcomes)} runs in {result.wall_s:.0f} s; wrote {out / 'audit.md'}, {out / 'worst.json'} "
+          f"(replay: tankctl audit SPEC --replay {out / 'worst.json'}), {out / 'worst.png'}")
+    sys.stdout.flush()
+    return 0 if verdict.passed else 3
+
+
+def _replay(spec: Spec, path: Path, out: Path, tol_J: float) -> int:
+    try:
+        raw = json.loads(Path(path).read_text())
+    except (OSError, ValueError) as exc:
+        raise TankctlError(f"--replay: {path} is not a worst.json written by tankctl audit ({exc})") from None
+    raw.pop("spec", None)
+    try:
+        p = pg.Program.from_json(raw)
+    except TypeError as exc:
+        raise TankctlError(f"--replay: {path} is not a worst.json written by tankctl audit ({exc})") from None
+    if len(p.q0) != spec.n or p.frame not in pg.space(spec, p.duration_s).frames:
+        raise TankctlError(f"--replay: {path} was written for another robot (frame {p.frame!r}, {len(p.q0)} joints); "
+                           f"this spec has {spec.n} joints")
+    tr = trace_of(spec, p)
+    o = search.outcome(tr, p, tr.wall_s)
+    figure(spec, tr, out / "worst.png")
+    verdict = judge(spec, o, tol_J)
+    print(f"tankctl audit {spec.name} --replay: {'PASS' if verdict.passed else 'FAIL'}: rise {o.rise_J:.3g} J; "
+          f"{verdict.line}; wrote {out / 'worst.png'}")
+    return 0 if verdict.passed else 3
