@@ -82,3 +82,29 @@ def test_replay_of_a_bad_file_is_one_line(capsys, tmp_path):
     assert main(["audit", "panda_paper", "--replay", str(bad), "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "is not a worst.json" in err[0], err
+
+
+XARM7_DATASHEET = {"torque": [50, 50, 30, 30, 30, 20, 20], "torque_rate": 1000,
+                   "barrier": {"margin": 0.1, "stiffness": 100, "damping": 2}}
+
+
+@pytest.mark.parametrize("which", ["panda_paper", "xarm7 datasheet limits, settled"])
+def test_shipped_and_settled_specs_pass(which, tmp_path, bridge):
+    """The paper's Panda as shipped (not settled: a rise passes only as the explicit estimate,
+    shrinking with dt) and a new user's xArm7 with limits guessed from a datasheet, settled
+    (nothing above 1e-6 J): 8 CMA-ES programs of 1 s each."""
+    if which == "panda_paper":
+        spec = load_spec("panda_paper")
+    else:
+        from pathlib import Path
+
+        import yaml
+
+        raw = yaml.safe_load((Path(__file__).parent / "specs" / "xarm7_light_wrist.yaml").read_text())
+        raw["tank"] = {**raw["tank"], "settle": True}
+        raw["limits"] = XARM7_DATASHEET
+        spec = parse_spec(raw, source="xarm7 (datasheet limits, settled)")
+    code = fm.main_audit(spec, 600.0, "cma", 1, tmp_path, 1e-6, duration_s=1.0, workers=2, max_evals=8, progress=False)
+    text = (tmp_path / "audit.md").read_text()
+    assert code == 0, text
+    assert "**PASS**" in text

@@ -71,7 +71,9 @@ def test_generated_equals_numeric_with_limits_acting(method, settle, bridge):
         dq = rng.normal(0.0, 1.0, spec.n)
         xd = num.desired_at_q(spec.q0 + rng.uniform(-0.3, 0.3, spec.n))
         state = gen.init(spec.q0)
-        state[0] = rng.choice([spec.tank.E_min, spec.tank.E_min + 0.01, 5.0, spec.tank.E_max]) \
+        # settled: 0.7 E_min too, in the settlements' reserve, where the command refills it
+        low = [0.7 * spec.tank.E_min] if settle else []
+        state[0] = rng.choice(low + [spec.tank.E_min, spec.tank.E_min + 0.01, 5.0, spec.tank.E_max]) \
             if method != "classical" else 0.0
         state[state_layout(spec)[-1].offset:] += rng.normal(0.0, 3.0, spec.n)  # a previous command
         a = gen.step(q, dq, xd, 1e-3, state)

@@ -184,7 +184,7 @@ def test_peer_equals_generated_when_the_springs_pay_a_settlement(method, bridge,
     for k in range(60):
         q, dq, xd, dt, state = random_inputs(spec, gen, num, rng)
         _, state, _ = gen.step(q - dt * dq + rng.normal(0.0, 0.02, spec.n), dq, xd, dt, state)
-        state[0] = spec.tank.E_min
+        state[0] = (1.0 - spec.tank.reserve) * spec.tank.E_min  # the reserve spent too
         samples.append((q, dq, xd, dt, state))
     worst = _worst_vs_generated(spec, gen, samples)
     assert max(worst.values()) < RTOL, f"{method}: worst relative errors {worst}"
@@ -230,9 +230,13 @@ def test_peer_equals_generated_with_limits_acting(method, settle, bridge, peer):
     assert max(worst.values()) < RTOL, f"limits/{method}: worst relative errors {worst}"
 
 
-@pytest.mark.parametrize("method,settle", [("previous", False), ("previous", True), ("proposed", False),
-                                           ("proposed", True)])
-def test_peer_equals_generated_when_the_springs_pay_the_clip(method, settle, bridge, peer):
+YIELD_RTOL = 1e-7
+
+
+@pytest.mark.parametrize("method,settle,policy", [("previous", False, "absolute"), ("previous", True, "absolute"),
+                                                  ("proposed", False, "absolute"), ("proposed", True, "absolute"),
+                                                  ("previous", False, "yield"), ("proposed", True, "yield")])
+def test_peer_equals_generated_when_the_springs_pay_the_clip(method, settle, policy, bridge, peer):
     """control-step.md, "Who pays the clipping": an empty tank and a previous command 40 Nm
     ahead of the law's torque in the direction of motion, so that the rate limit holds the
     torque near it and the clipping puts in far more than the sample's dissipation; the tank
@@ -240,10 +244,12 @@ def test_peer_equals_generated_when_the_springs_pay_the_clip(method, settle, bri
     bound by one factor per task. Set-points at the joint task's q (V = 0: the task above
     pays) and near every task's x (V ~ 1e-8 J: every spring drops to the floor, the command
     is fitted to what is left, "When nothing is left", and what even the box's corner cannot
-    avoid is unaccounted) too. Same step as generated, and all these cases happen."""
-    from tests.test_limits import ACTING, paper, with_limits
+    avoid is unaccounted) too. Same step as generated, and all these cases happen. Under rate
+    policy yield the rate bound yields instead of leaving the corner's work unaccounted: the
+    same step as generated there, and nothing unaccounted beyond the softening floor's residue."""
+    from tests.test_limits import ACTING, UNPAID_FLOOR_J, paper, with_limits
 
-    spec = with_limits(paper(), ACTING, method, settle)
+    spec = with_limits(paper(), {**ACTING, "rate_policy": policy}, method, settle)
     gen, num = compiled_controller(spec), NumericController(spec)
     rng = np.random.default_rng([29, METHODS.index(method), int(settle)])
     st, dl, pr = state_layout(spec), diag_layout(spec), params_layout(spec)
@@ -269,7 +275,7 @@ def test_peer_equals_generated_when_the_springs_pay_the_clip(method, settle, bri
             x = num.desired_at_q(q)
             for t, xs in zip(spec.tasks[1:], xd_layout(spec)[1:]):
                 state[_slot(st, f"{t.name}_hat")] = x[xs.offset:xs.offset + xs.size]
-        state[0] = spec.tank.E_min
+        state[0] = (1.0 - spec.tank.reserve) * spec.tank.E_min if settle else spec.tank.E_min  # nothing left
         tau_law = num.details(q, dq, xd, 1e-3, state).tau_law
         push = np.sign(dq) * (rng.choice([-1.0, 1.0], spec.n) if kind == "spent_mixed" else 1.0)
         last = np.clip(tau_law + 40.0 * push, -bound, bound)
@@ -279,7 +285,10 @@ def test_peer_equals_generated_when_the_springs_pay_the_clip(method, settle, bri
         step = 1e-3 * np.asarray(spec.limits.torque_rate)  # the plain clip of the command
         plain.append(np.clip(np.clip(np.clip(tau_law, -bound, bound), last - step, last + step), -bound, bound))
     worst = _worst_vs_generated(spec, gen, samples)
-    assert max(worst.values()) < RTOL, f"{method}/settle={settle}: worst relative errors {worst}"
+    # yield: the second projection's root (breakpoints (tau_j - b) / dq_j) carries rounding to
+    # the springs' payment: K_used differs by up to 2.3e-8 relative (measured 7.7e-9 of the state)
+    tol = RTOL if policy == "absolute" else YIELD_RTOL
+    assert max(worst.values()) < tol, f"{method}/settle={settle}: worst relative errors {worst}"
     requested = default_params(spec)
     softened, unaccounted = {kind: 0 for kind in set(kinds)}, {kind: 0 for kind in set(kinds)}
     fitted, fitted_inside = {kind: 0 for kind in set(kinds)}, 0
@@ -308,6 +317,12 @@ def test_peer_equals_generated_when_the_springs_pay_the_clip(method, settle, bri
                 assert k == pytest.approx(1e-9, rel=1e-9) or (k == 1.0 and held <= 1e-9), (t.name, k, held)
     print(f"{method}/settle={settle}: worst {worst}, softened {softened}, unaccounted {unaccounted}, "
           f"command fitted {fitted} ({fitted_inside} inside the box's corner)")
+    if policy == "yield":  # unpaid only at the torque bound's braking corner (gravity beyond a bound)
+        for s, (tau, _, d) in zip(samples, run_peer_check(spec, samples, with_diag=True)):
+            dq = s[1]
+            corner = np.allclose(tau[dq != 0], -bound[dq != 0] * np.sign(dq[dq != 0]))
+            assert d[_slot(dl, "unaccounted")][0] <= UNPAID_FLOOR_J or corner, d[_slot(dl, "unaccounted")][0]
+        return
     assert softened["far"] >= 5 and softened["joint_at_q"] >= 5, softened
     assert unaccounted["spent"] >= 5 and unaccounted["far"] == 0, unaccounted
     assert fitted["spent"] >= 5 and fitted["far"] == 0 and fitted["joint_at_q"] == 0, fitted

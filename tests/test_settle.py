@@ -156,9 +156,10 @@ def test_settle_must_be_a_boolean():
 
 @pytest.mark.parametrize("method", METHODS)
 def test_first_call_settles_nothing_and_empty_tank_reports(method, bridge):
-    """After init nothing is settled; with the tank at E_min a positive settlement beyond the
-    sample's own dissipation is paid by softening the springs (E stays at E_min, K_used
-    drops, nothing unsettled while the springs hold energy) and a negative one is refunded."""
+    """After init nothing is settled; with the tank at its reserve floor (1 - tank.reserve)
+    E_min a positive settlement beyond the sample's own dissipation is paid by softening the
+    springs (E stays at the floor, K_used drops, nothing unsettled while the springs hold
+    energy) and a negative one is refunded; at E_min the reserve pays it (E below E_min)."""
     spec = settled(load_spec("panda_paper").with_method(method))
     gen, num = controller("panda_paper", method, True), NumericController(spec)
     slots = {s.name: s.offset for s in state_layout(spec)}
@@ -168,18 +169,25 @@ def test_first_call_settles_nothing_and_empty_tank_reports(method, bridge):
     _, state, diag = gen.step(q, dq, xd, 1e-3, gen.init(q))
     assert diag[-3] == 0.0 and diag[-2] == 0.0 and state[slots["settle_ready"]] == 1.0
     rng, seen = np.random.default_rng(3), set()
-    for _ in range(40):
+    floor = (1.0 - spec.tank.reserve) * spec.tank.E_min
+    for k in range(40):
         st = state.copy()
-        st[0] = spec.tank.E_min
+        st[0] = floor
         q1 = q + rng.normal(0.0, 1e-3, spec.n)
         _, st1, d = gen.step(q1, dq, xd, 1e-3, st)
         settled_J, unsettled_J = d[-3], d[-2]
         E_used = d[3]  # diag tank_energy: the settled E of this call
         assert unsettled_J == pytest.approx(0.0, abs=1e-15)  # the springs hold ~0.1 J: they pay
         if settled_J < 0.0:
-            assert E_used == pytest.approx(spec.tank.E_min - settled_J, abs=1e-15)
+            assert E_used == pytest.approx(floor - settled_J, abs=1e-15)
             seen.add("refund")
         elif np.any(st1[k_used] < st[k_used]):
-            assert settled_J == 0.0 and E_used == spec.tank.E_min
+            assert settled_J == 0.0 and E_used == floor
             seen.add("springs")
-    assert seen == {"springs", "refund"}
+        st[0] = spec.tank.E_min  # the same sample with the tank at E_min: the reserve pays
+        _, st2, d2 = gen.step(q1, dq, xd, 1e-3, st)
+        if d2[-3] > 0.0:
+            assert d2[3] == pytest.approx(spec.tank.E_min - d2[-3], abs=1e-15) and d2[3] >= floor
+            assert np.array_equal(st2[k_used], st[k_used])  # the springs keep their stiffness
+            seen.add("reserve")
+    assert seen == {"springs", "refund", "reserve"}

@@ -18,7 +18,7 @@ import casadi as ca
 from .. import __version__
 from ..paper import CITATION_SHORT
 from ..spec.model import (PARAM_RULES, Slot, Spec, c_macro, diag_layout, layout_size, params_layout, pays_setpoints,
-                          pays_stiffness, state_layout, xd_dot_layout, xd_layout)
+                          pays_stiffness, settles, state_layout, xd_dot_layout, xd_layout)
 from ..symbolic.laws import LawFunctions, fits_command
 from .header_doc import comment_safe, joint_lines, task_lines
 
@@ -27,7 +27,8 @@ STATUS = (
     ("ERR_NULL", "a required pointer argument is NULL"),
     ("ERR_NONFINITE_INPUT", "q, dq, xd, xd_dot or state contains NaN or Inf"),
     ("ERR_BAD_DT", "dt is not a finite number > 0"),
-    ("ERR_BAD_STATE", "the tank energy state[0] is below E_min (or negative)"),
+    ("ERR_BAD_STATE", "the tank energy state[0] is below E_min (settled samples: below the reserve floor "
+                      "(1 - tank.reserve) E_min), or negative"),
     ("ERR_NONFINITE_OUTPUT", "the control law produced NaN or Inf"),
     ("WARN_SINGULAR", "warning: near-singular task hierarchy, hierarchy (partly) ceded; tau and state are valid"),
     ("ERR_BAD_PARAMS", "the parameter vector fails NAME_check_params (its code names the first bad entry)"),
@@ -253,8 +254,10 @@ def _wrapper(spec: Spec, law: LawFunctions, n_q: int) -> str:
     perr = "\n".join(f'    case {k + 1}: return "{s.name}: {PARAM_RULES[s.rule]}";' for k, s in enumerate(pr))
     step, init, grav = law.step, law.init, law.gravity
     e_min = next((s.offset for s in pr if s.name == "E_min"), None)
+    # settled samples may draw the tank into its reserve below E_min, never further
+    floor = f"{1.0 - spec.tank.reserve!r} * params[{e_min}]" if settles(spec) else f"params[{e_min}]"
     state_check = (
-        f"  if (!(state[0] >= params[{e_min}])) return {P}_ERR_BAD_STATE;\n" if e_min is not None else ""
+        f"  if (!(state[0] >= {floor})) return {P}_ERR_BAD_STATE;\n" if e_min is not None else ""
     )
     cases = "\n".join(f'    case {k}: return "{doc.replace("NAME", p)}";' for k, (_, doc) in enumerate(STATUS))
     steps = [f for f in (law.step, law.step_steady, law.step_fit) if f is not None]

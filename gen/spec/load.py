@@ -296,7 +296,10 @@ def _parse_tank(raw: dict | None, method: str) -> Tank | None:
     if pays and method != "proposed":
         raise SpecError("tank.pays_setpoints", pays, f"false for method {method!r} (the energy-budget mode is "
                         "built for the proposed law only)")
-    return Tank(E0, E_min, E_max, delta, settle, pays)
+    reserve = raw.get("reserve", 0.5)
+    if isinstance(reserve, bool) or not isinstance(reserve, (int, float)) or not (0.0 <= reserve < 1.0):
+        raise SpecError("tank.reserve", reserve, "a fraction of E_min in [0, 1) that settled samples may draw below E_min")
+    return Tank(E0, E_min, E_max, delta, settle, pays, float(reserve))
 
 
 def task_jacobians_numeric(robot: Robot, tasks: tuple[Task, ...], q: np.ndarray) -> list[np.ndarray]:

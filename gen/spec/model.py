@@ -81,6 +81,9 @@ class Tank:
     delta_alpha: float  # width of the valve's smoothing layer (15) [J], >= 0
     settle: bool = False  # settle each sample's exact work through the tank (control-step.md)
     pays_setpoints: bool = False  # energy-budget mode: the tank pays every set-point move (control-step.md)
+    # settled samples only: the settlements may draw the tank down to (1 - reserve) E_min, below
+    # the level where the hierarchy is ceded; the command refills it by braking (control-step.md)
+    reserve: float = 0.5
 
 
 @dataclass(frozen=True, eq=False)

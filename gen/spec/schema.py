@@ -210,6 +210,10 @@ SCHEMA: dict = {
                 "delta_alpha": {**_number, "description": "valve smoothing width (15) [J], >= 0"},
                 "settle": {"type": "boolean", "description": "settle each sample's exact work through the tank "
                            "(tools/docs/control-step.md, 'Settled samples'; default false)"},
+                "reserve": {**_number, "description": "settled samples only: the fraction of E_min the settlements "
+                            "may draw the tank below E_min (the hierarchy stays ceded there; the command brakes to "
+                            "refill it), so that the sampled loop's own error is paid when the tank is spent "
+                            "(tools/docs/control-step.md, 'Settled samples'; default 0.5, in [0, 1))"},
                 "pays_setpoints": {"type": "boolean", "description": "energy-budget mode: every set-point move and "
                                    "the set-point velocity's damping work are paid by the tank, and a move the tank "
                                    "cannot pay waits (tools/docs/control-step.md, 'Moving set-points'; default false)"},

@@ -341,14 +341,18 @@ def _limit(spec: Spec, par, bar, dq, dt, tau_law, state, state_next, dissipation
         # What the command may do beyond the law: only what the tank and the springs hold (the
         # dissipation still pays first, but a torque paid by damping the drive cannot deliver
         # would keep pushing other joints along their motion, which a rate bound cannot undo)
-        budget = ca.fmax(state_next[0] - par["E_min"], 0.0) + springs_V
+        # settled: a tank in its reserve (below E_min) makes the budget negative, so that the
+        # command brakes to refill it; the rate bound yields for what creates energy only
+        above = state_next[0] - par["E_min"]
+        budget = (above if settles(spec) else ca.fmax(above, 0.0)) + springs_V
         fits = dt * ca.dot(dq, cmd.tau - tau_law) <= budget
         refit = ca.if_else(fits, 0.0, 1.0)
         if fit:
             lo, hi = lm.box(spec, tau_last, dt, n)
             tau_fit = lm.project(tau_law, lo, hi, dq, dt, budget)
             if yields_rate(spec):  # not even the dissipation pays the box's corner: the rate bound yields
-                yld = lm.yield_rate(spec, tau_fit, tau_law, dq, dt, budget + ca.fmax(dissipation + dt * P_b, 0.0))
+                yld = lm.yield_rate(spec, tau_fit, tau_law, dq, dt,
+                                    ca.fmax(budget, 0.0) + ca.fmax(dissipation + dt * P_b, 0.0))
                 tau_fit, yielded = yld.tau, ca.if_else(fits, 0.0, yld.yielded)
             cmd = lm.Command(ca.if_else(fits, cmd.tau, tau_fit), cmd.saturated, cmd.rate_limited)
         acc = lm.account(spec, state_next[0], dq, cmd.tau, tau_law, dt, dissipation + dt * P_b,

@@ -100,7 +100,8 @@ class Settler:
         refund = ca.fmax(ca.fmin(-r, ca.fmax(E, E_max) - E), 0.0)
         # the sample's own intended dissipation covers r first: the tank pays only beyond it
         covered = ca.fmin(ca.fmax(r, 0.0), self.dissipation())
-        paid = ca.if_else(r <= 0.0, -refund, ca.fmin(r - covered, ca.fmax(E - E_min, 0.0)))
+        floor = (1.0 - self.spec.tank.reserve) * E_min  # the reserve below E_min is the settlements' alone
+        paid = ca.if_else(r <= 0.0, -refund, ca.fmin(r - covered, ca.fmax(E - floor, 0.0)))
         return Settlement(E - paid, paid, ca.fmax(r - paid, 0.0))
 
     def dissipation(self) -> ca.SX:

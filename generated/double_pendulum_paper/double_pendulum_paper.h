@@ -49,7 +49,7 @@ extern "C" {
 #define DOUBLE_PENDULUM_PAPER_ERR_NULL 1  /* a required pointer argument is NULL */
 #define DOUBLE_PENDULUM_PAPER_ERR_NONFINITE_INPUT 2  /* q, dq, xd, xd_dot or state contains NaN or Inf */
 #define DOUBLE_PENDULUM_PAPER_ERR_BAD_DT 3  /* dt is not a finite number > 0 */
-#define DOUBLE_PENDULUM_PAPER_ERR_BAD_STATE 4  /* the tank energy state[0] is below E_min (or negative) */
+#define DOUBLE_PENDULUM_PAPER_ERR_BAD_STATE 4  /* the tank energy state[0] is below E_min (settled samples: below the reserve floor (1 - tank.reserve) E_min), or negative */
 #define DOUBLE_PENDULUM_PAPER_ERR_NONFINITE_OUTPUT 5  /* the control law produced NaN or Inf */
 #define DOUBLE_PENDULUM_PAPER_WARN_SINGULAR 6  /* warning: near-singular task hierarchy, hierarchy (partly) ceded; tau and state are valid */
 #define DOUBLE_PENDULUM_PAPER_ERR_BAD_PARAMS 7  /* the parameter vector fails double_pendulum_paper_check_params (its code names the first bad entry) */

@@ -23254,7 +23254,7 @@ const char *panda_paper_status_string(int status) {
     case 1: return "a required pointer argument is NULL";
     case 2: return "q, dq, xd, xd_dot or state contains NaN or Inf";
     case 3: return "dt is not a finite number > 0";
-    case 4: return "the tank energy state[0] is below E_min (or negative)";
+    case 4: return "the tank energy state[0] is below E_min (settled samples: below the reserve floor (1 - tank.reserve) E_min), or negative";
     case 5: return "the control law produced NaN or Inf";
     case 6: return "warning: near-singular task hierarchy, hierarchy (partly) ceded; tau and state are valid";
     case 7: return "the parameter vector fails panda_paper_check_params (its code names the first bad entry)";

@@ -314,12 +314,13 @@ def _plant(spec: Spec, frames: tuple[str, ...], hard_stops: bool, dt: float, con
 
 
 def simulate(spec: Spec, scene: Scene, controller=None, hard_stops: bool = False, beta: float = 0.0,
-             dt: float = 1e-3, q0=None) -> Trace:
+             dt: float = 1e-3, q0=None, dq_range=None) -> Trace:
     """Run `scene` on `spec` (previous or proposed law; module docstring): per sample the
     probe call, the real call, the wrench, one RK4 step. xd is held at x(q0) (+ the scene's
     offsets); params: every beta_NAME = `beta`, and the scene's gain schedule if any. A run
     that diverges (MuJoCo warning, non-finite q, |dq| > DIVERGED_DQ_RAD_S) stops there and
-    says why in `diverged`."""
+    says why in `diverged`; so does one that leaves `dq_range` ((n,) [rad/s], |dq_j| bounds: the
+    operating range the audit is asked about), kept up to the sample before."""
     import time
 
     import mujoco
@@ -405,6 +406,12 @@ def simulate(spec: Spec, scene: Scene, controller=None, hard_stops: bool = False
                 diverged = f"t = {tk + dt:.4f} s: " + ("; ".join(w.strip() for w in warnings) or
                                                       f"max |dq| = {np.abs(d.qvel).max():.3g} rad/s")
                 N = k  # keep the samples before the step that blew up
+                break
+            if dq_range is not None and np.any(np.abs(d.qvel) > dq_range):
+                j = int(np.argmax(np.abs(d.qvel) / dq_range))
+                diverged = (f"t = {tk + dt:.4f} s: left the operating range (|dq_{j + 1}| = {abs(d.qvel[j]):.3g} "
+                            f"> {dq_range[j]:.3g} rad/s)")
+                N = k
                 break
             energies(k + 1)
     cut = slice(0, N)

@@ -70,21 +70,14 @@ def judge(spec: Spec, worst: search.Outcome, tol_J: float, controller=None) -> V
 def _rerun(spec: Spec, p: pg.Program, controller=None) -> search.Outcome:
     import time
 
-    from tankctl.pipeline import compiled_controller
-    from tankctl.tools.audit import energy as en
-
-    ctrl = controller if controller is not None else compiled_controller(spec)
     t0 = time.perf_counter()
-    tr = en.simulate(spec, pg.to_scene(p), ctrl, hard_stops=False, beta=p.beta, dt=p.dt_s, q0=np.array(p.q0))
-    return search.outcome(tr, p, time.perf_counter() - t0)
+    return search.outcome(trace_of(spec, p, controller), p, time.perf_counter() - t0)
 
 
 def trace_of(spec: Spec, p: pg.Program, controller=None):
     from tankctl.pipeline import compiled_controller
-    from tankctl.tools.audit import energy as en
 
-    ctrl = controller if controller is not None else compiled_controller(spec)
-    return en.simulate(spec, pg.to_scene(p), ctrl, hard_stops=False, beta=p.beta, dt=p.dt_s, q0=np.array(p.q0))
+    return search.trace(spec, p, controller if controller is not None else compiled_controller(spec))
 
 
 def figure(spec: Spec, tr, path: Path) -> Path:
@@ -125,7 +118,7 @@ def report(spec: Spec, result: search.Result, verdict: Verdict, tol_J: float) ->
              "| rise of S − W_ext [J] | unaccounted [J] | rate yielded (samples) | disturbance |", "|---|---|---|---|"]
     for o in runs:
         lines.append(f"| {o.rise_J:.3g} | {o.unaccounted_J:.3g} | {o.yielded_samples} | "
-                     f"{pg.describe(pg.Program.from_json(o.program))}{' (diverged)' if o.diverged else ''} |")
+                     f"{pg.describe(pg.Program.from_json(o.program))}{f' (ended: {o.diverged})' if o.diverged else ''} |")
     if verdict.refined:
         lines += ["", "The worst program at smaller sample times (explicit estimate: shrinks with dt):", "",
                   "| dt [ms] | rise [J] |", "|---|---|"] + [f"| {d * 1e3:.3g} | {r:.3g} |" for d, r in verdict.refined]
@@ -155,8 +148,11 @@ def main_audit(spec: Spec, budget_s: float, method: str, seed: int, out: Path, t
     from tankctl.tools.sweep.main import executor_for
 
     ctrl = compiled_controller(spec)  # built once here, so that the workers only load it
+    import os
+
+    workers = workers or os.cpu_count() or 1
     with executor_for(None, workers) as pool:
-        result = search.run(spec, duration_s, method, budget_s, seed, pool, max_evals, progress)
+        result = search.run(spec, duration_s, method, budget_s, seed, pool, workers, max_evals, progress)
     verdict = judge(spec, result.worst, tol_J, ctrl)
     worst = pg.Program.from_json(result.worst.program)
     (out / "worst.json").write_text(json.dumps({"spec": spec.name, **worst.to_json()}, indent=1))

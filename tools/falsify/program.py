@@ -29,6 +29,11 @@ LIMIT_GAP_RAD = 0.02  # a start pose stops this far inside a joint limit (the ba
 SETPOINT_SPEED_M_S = 0.2  # largest set-point speed searched along a position task
 DT_FACTORS = (1.0, 0.25)  # the sample time: the spec's, and four times faster
 BETA_MAX = 0.5
+# The operating range audited: |dq_j| up to this x the URDF's velocity limit (SPEED_DEFAULT_RAD_S
+# where it has none). Beyond it a run ends there: a sampled loop at 1 kHz says nothing useful
+# about a joint turning a radian per sample, and no drive follows it.
+SPEED_FACTOR = 5.0
+SPEED_DEFAULT_RAD_S = 10.0
 
 
 @dataclass(frozen=True)
@@ -109,6 +114,7 @@ class Space:
     tank: tuple | None  # (E_min, E0)
     dt_s: float
     duration_s: float
+    dq_range: np.ndarray  # (n,) the audited operating range of |dq_j| [rad/s]
 
     @property
     def dim(self) -> int:
@@ -152,7 +158,13 @@ def space(spec: Spec, duration_s: float) -> Space:
     moving = tuple(i for i, t in enumerate(spec.tasks) if t.type in ("position", "joint")) if pays_setpoints(spec) else ()
     tank = None if spec.method == "classical" or spec.tank is None else (spec.tank.E_min, spec.tank.E0)
     return Space(frames, force, moment, limited, np.asarray(lo, float), np.asarray(hi, float), moving, tank,
-                 spec.sample_time_s, duration_s)
+                 spec.sample_time_s, duration_s, operating_range(spec))
+
+
+def operating_range(spec: Spec) -> np.ndarray:
+    """(n,) the |dq_j| the audit covers [rad/s] (SPEED_FACTOR above)."""
+    vmax = np.asarray(robot_for(spec.robot).model.velocityLimit, float)
+    return np.where(np.isfinite(vmax) & (vmax > 0) & (vmax < 1e3), SPEED_FACTOR * vmax, SPEED_DEFAULT_RAD_S)
 
 
 def _pick(u: float, n: int) -> int:

@@ -63,13 +63,18 @@ class _Quiet:
 
 def evaluate(canonical: str, prog: dict) -> Outcome:
     """Run one program (in a worker) and audit it."""
-    from tankctl.tools.audit import energy as en
-
     spec, ctrl = _controller(canonical)
     p = pg.Program.from_json(prog)
     t0 = time.perf_counter()
-    tr = en.simulate(spec, pg.to_scene(p), ctrl, hard_stops=False, beta=p.beta, dt=p.dt_s, q0=np.array(p.q0))
-    return outcome(tr, p, time.perf_counter() - t0)
+    return outcome(trace(spec, p, ctrl), p, time.perf_counter() - t0)
+
+
+def trace(spec, p: pg.Program, ctrl):
+    """One program's closed-loop run (tankctl.tools.audit.energy), within the operating range."""
+    from tankctl.tools.audit import energy as en
+
+    return en.simulate(spec, pg.to_scene(p), ctrl, hard_stops=False, beta=p.beta, dt=p.dt_s, q0=np.array(p.q0),
+                       dq_range=pg.operating_range(spec))
 
 
 def outcome(tr, p: pg.Program, wall_s: float) -> Outcome:
@@ -96,7 +101,7 @@ class Result:
         return max(self.outcomes, key=lambda o: o.score)
 
 
-def run(spec, duration_s: float, method: str, budget_s: float, seed: int, executor: Executor,
+def run(spec, duration_s: float, method: str, budget_s: float, seed: int, executor: Executor, workers: int,
         max_evals: int | None = None, progress: bool = True, popsize: int | None = None) -> Result:
     """Search for the program of largest rise within `budget_s` seconds."""
     if method not in METHODS:
@@ -106,8 +111,7 @@ def run(spec, duration_s: float, method: str, budget_s: float, seed: int, execut
     sp = pg.space(spec, duration_s)
     canonical = json.dumps(spec.raw, sort_keys=True)
     rng = np.random.default_rng(seed)
-    workers = getattr(executor, "_max_workers", 2) or 2
-    lam = popsize or max(8, 2 * workers)
+    lam = popsize or max(8, 2 * workers)  # a generation keeps every worker busy twice
     es = None
     if method == "cma":
         import cma

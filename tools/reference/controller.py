@@ -315,14 +315,15 @@ class NumericController:
         cmd = limits.command(lim, tau_law, last, dt)
         yielded = 0
         if tank:
-            budget = max(float(next_state[0]) - tuned_tank.E_min, 0.0) + springs_V  # not the dissipation
+            above = float(next_state[0]) - tuned_tank.E_min  # < 0: in the settlements' reserve (settled only)
+            budget = (above if self.settler is not None else max(above, 0.0)) + springs_V  # not the dissipation
             if dt * float(dq @ (cmd.tau - tau_law)) > budget:
                 lo, hi = limits.command_box(lim, last, dt, self.nq)
                 fitted = limits.fit(tau_law, lo, hi, dq, dt, budget)
                 if last is not None and lim.rate_policy == "yield":
                     # only what not even the sample's dissipation pays (account() uses it first)
                     fitted, yielded = limits.yield_rate(lim, fitted, tau_law, dq, dt,
-                                                        budget + max(dissipation + dt * P_b, 0.0))
+                                                        max(budget, 0.0) + max(dissipation + dt * P_b, 0.0))
                 cmd = limits.Command(fitted, cmd.saturated, cmd.rate_limited)
         acc = limits.account(tuned_tank if tank else None, float(next_state[0]), dq, cmd.tau, tau_law, dt,
                              dissipation + dt * P_b)

@@ -53,7 +53,8 @@ class Settler:
             return Settlement(E_booked, 0.0, 0.0)
         r = float(tau_prev @ q) - self.potential(q) + self.spring_energy(tasks, x, xd_prev) \
             + self.barrier_potential(q) - base
-        return pay(r, E_booked, E_min, E_max, dissipation)
+        # the settlements alone may use the reserve below E_min (tank.reserve, a fraction of E_min)
+        return pay(r, E_booked, (1.0 - self.tank.reserve) * E_min, E_max, dissipation)
 
     def base(self, tasks: tuple, tau: np.ndarray, q: np.ndarray, x: tuple, xd: tuple, booked: float,
              dissipation: float, hat_change: float, unaccounted: float = 0.0) -> float:
@@ -64,14 +65,14 @@ class Settler:
                 - hat_change - booked - dissipation + unaccounted)
 
 
-def pay(r: float, E: float, E_min: float, E_max: float, dissipation: float = 0.0) -> Settlement:
+def pay(r: float, E: float, floor: float, E_max: float, dissipation: float = 0.0) -> Settlement:
     """The tank pays what r exceeds the sample's intended dissipation [J] by, never going
-    below E_min (r less the tank's part is unsettled); a refund -r fills it at most to
+    below `floor` [J] (r less the tank's part is unsettled); a refund -r fills it at most to
     max(E, E_max), the rest is discarded."""
     if r <= 0.0:
         refund = max(min(-r, max(E, E_max) - E), 0.0)
         return Settlement(E + refund, -refund, 0.0)
-    paid = min(r - min(r, max(dissipation, 0.0)), max(E - E_min, 0.0))
+    paid = min(r - min(r, max(dissipation, 0.0)), max(E - floor, 0.0))
     return Settlement(E - paid, paid, r - paid)
 
 

@@ -79,12 +79,14 @@ def peer_config(spec: Spec) -> str:
     lines.append("damping_limit none" if spec.damping_limit is None else f"damping_limit {float(spec.damping_limit)!r}")
     if settles(spec):
         lines.append("settle 1")
+        lines.append(f"reserve {float(spec.tank.reserve)!r}")
     lim = spec.limits
     if lim is not None:  # control-step.md, "Limits"
         if lim.torque is not None:
             lines.append(f"torque_limit {_nums(lim.torque)}")
         if lim.torque_rate is not None:
             lines.append(f"torque_rate {_nums(lim.torque_rate)}")
+            lines.append(f"rate_policy {lim.rate_policy}")
         if lim.barrier is not None:
             b = lim.barrier
             lines.append(f"barrier {_nums(b.lower)} {_nums(b.upper)} {_nums(b.margin)} {_nums(b.stiffness)} "

@@ -236,6 +236,8 @@ namespace
     double E0 = 0, E_min = 0, E_max = 0, delta_alpha = 0;
     bool has_tank = false;
     bool settle = false;  // settled samples (control-step.md): state/diag tails below
+    double reserve = 0.5;  // settled: the settlements may draw the tank down to (1 - reserve) E_min
+    bool rate_yields = true;  // rate_policy yield: braking past the rate bound where nothing in it fits
     int settle_off = -1;  // state offset of settle_ready, settle_base, settle_dissipation, tau_prev, xd_prev
     double eps = 1e-3;  // singular_threshold of the singularity valve
     bool has_damping_limit = false;
@@ -394,6 +396,15 @@ namespace
       }
       else if (key == "settle")
         cfg.settle = tk.integer("settle") != 0;
+      else if (key == "reserve")
+        cfg.reserve = tk.number("reserve");
+      else if (key == "rate_policy")
+      {
+        const std::string v = tk.next("rate_policy");
+        if (v != "yield" && v != "absolute")
+          throw std::runtime_error("config: rate_policy must be yield or absolute");
+        cfg.rate_yields = v == "yield";
+      }
       else if (key == "torque_limit" || key == "torque_rate" || key == "barrier")
       {
         if (cfg.nv <= 0)
@@ -620,7 +631,7 @@ namespace
     if (cfg.limits)
     {
       cfg.limits_diag = cfg.ndiag;
-      cfg.ndiag += 6;
+      cfg.ndiag += 7;
     }
     return cfg;
   }
@@ -1567,7 +1578,7 @@ namespace
         return fail(2, q, state, tau, state_next, diag);
       if (!(dt > 0.0) || !std::isfinite(dt))
         return fail(3, q, state, tau, state_next, diag);
-      if (tank && !(state[0] >= par[cfg.p_E_min]))
+      if (tank && !(state[0] >= (cfg.settle ? 1.0 - cfg.reserve : 1.0) * par[cfg.p_E_min]))
         return fail(4, q, state, tau, state_next, diag);
       if (tank)
       {
@@ -1722,7 +1733,7 @@ namespace
         apply_limits(q, dq, dt, state, tau, state_next, diag, dt * law_kept, springs_V);
         // what the dissipation and the tank could not pay, the springs pay (lowest priority first)
         unaccounted = tank && lim_short > 0.0 ? soften(V.data(), lim_short, sp_out, fac_out) : lim_short;
-        diag[cfg.limits_diag + 5] = unaccounted;
+        diag[cfg.limits_diag + 6] = unaccounted;
       }
       if (tank)  // the springs the state keeps
         for (int i = 0; i < r; ++i)
@@ -1845,7 +1856,7 @@ namespace
     void apply_limits(const double * q, const double * dq, double dt, const double * state, double * tau,
                       double * state_next, double * diag, double dissipation, double springs_V)
     {
-      double P_b = 0.0, active = 0.0, sat = 0.0, rated = 0.0;
+      double P_b = 0.0, active = 0.0, sat = 0.0, rated = 0.0, yielded = 0.0;
       for (int j = 0; j < n; ++j)
         tau_law[j] = tau[j];
       if (!cfg.bar_k.empty())
@@ -1903,10 +1914,39 @@ namespace
         // E_min and the springs' potentials hold (the dissipation still pays first, below,
         // but is not budgeted here); a clipping whose work exceeds that is replaced by the
         // torque in the box nearest tau_law whose work fits
-        const double budget = std::max(state_next[0] - E_min, 0.0) + springs_V;
+        // settled: a tank in its reserve below E_min gives a negative budget (the command
+        // brakes to refill it, inside the box)
+        const double above = state_next[0] - E_min;
+        const double budget = (cfg.settle ? above : std::max(above, 0.0)) + springs_V;
         if (!(w <= budget))
         {
-          fit_command(dq, dt, budget, state, tau);
+          double lo[kMaxJoints], hi[kMaxJoints];
+          for (int j = 0; j < n; ++j)
+            command_box(j, dt, state, lo + j, hi + j);
+          fit_command(tau_law.data(), lo, hi, dq, dt, budget, tau);
+          if (cfg.rate_yields && !cfg.torque_rate.empty())
+          {
+            // rate_policy yield: where even the box's corner does more than the stores and the
+            // sample's dissipation pay, brake past the rate bound (within |tau| <= tau_max)
+            double w_box = 0.0;
+            for (int j = 0; j < n; ++j)
+              w_box += dq[j] * (tau[j] - tau_law[j]);
+            w_box *= dt;
+            const double room = std::max(budget, 0.0) + std::max(dissipation + dt * P_b, 0.0);
+            if (w_box - room > 1e-12)
+            {
+              double from[kMaxJoints];
+              for (int j = 0; j < n; ++j)
+              {
+                from[j] = tau[j];
+                lo[j] = cfg.torque_max.empty() ? -kNoBound : -cfg.torque_max[j];
+                hi[j] = cfg.torque_max.empty() ? kNoBound : cfg.torque_max[j];
+              }
+              fit_command(from, lo, hi, dq, dt, room - w_box, tau);
+              for (int j = 0; j < n; ++j)
+                yielded += tau[j] != from[j] ? 1.0 : 0.0;
+            }
+          }
           if (!cfg.torque_rate.empty())
             for (int j = 0; j < n; ++j)
               state_next[cfg.tau_command_off + j] = tau[j];
@@ -1943,8 +1983,9 @@ namespace
       o[1] = active;
       o[2] = sat;
       o[3] = rated;
-      o[4] = w;
-      o[5] = shortfall;
+      o[4] = yielded;
+      o[5] = w;
+      o[6] = shortfall;
     }
 
     // The box the command clips into: |tau| <= tau_max intersected with the rate box around
@@ -1967,15 +2008,15 @@ namespace
       }
     }
 
-    // w(mu) = dt dq^T (clip(tau_law - mu dq, lo, hi) - tau_law), into tau.
-    double fit_work(const double * dq, double dt, double mu, const double * lo, const double * hi,
-                    double * tau) const
+    // w(mu) = dt dq^T (clip(from - mu dq, lo, hi) - from), into tau.
+    double fit_work(const double * from, const double * dq, double dt, double mu, const double * lo,
+                    const double * hi, double * tau) const
     {
       double w = 0.0;
       for (int j = 0; j < n; ++j)
       {
-        tau[j] = std::min(std::max(tau_law[j] - mu * dq[j], lo[j]), hi[j]);
-        w += dq[j] * (tau[j] - tau_law[j]);
+        tau[j] = std::min(std::max(from[j] - mu * dq[j], lo[j]), hi[j]);
+        w += dq[j] * (tau[j] - from[j]);
       }
       return dt * w;
     }
@@ -1985,18 +2026,16 @@ namespace
     // with breakpoints where a joint enters or leaves the box: the root lies between the
     // largest breakpoint still above the budget and the smallest one at or below it, where w
     // is linear; none at or below it: the largest breakpoint (the corner).
-    void fit_command(const double * dq, double dt, double budget, const double * state, double * tau) const
+    void fit_command(const double * from, const double * lo, const double * hi, const double * dq, double dt,
+                     double budget, double * tau) const
     {
-      double lo[kMaxJoints], hi[kMaxJoints];
-      for (int j = 0; j < n; ++j)
-        command_box(j, dt, state, lo + j, hi + j);
       double mu_lo = 0.0, mu_hi = kNoBound, mu_max = 0.0;
       for (int j = 0; j < n; ++j)
         for (int side = 0; side < 2; ++side)
         {
           const double b = side ? hi[j] : lo[j];
-          const double c = dq[j] != 0.0 ? std::max((tau_law[j] - b) / dq[j], 0.0) : 0.0;
-          if (fit_work(dq, dt, c, lo, hi, tau) > budget)
+          const double c = dq[j] != 0.0 ? std::max((from[j] - b) / dq[j], 0.0) : 0.0;
+          if (fit_work(from, dq, dt, c, lo, hi, tau) > budget)
             mu_lo = std::max(mu_lo, c);
           else
             mu_hi = std::min(mu_hi, c);
@@ -2006,12 +2045,12 @@ namespace
       double mu = mu_max;
       if (feasible)
       {
-        const double w_lo = fit_work(dq, dt, mu_lo, lo, hi, tau), w_hi = fit_work(dq, dt, mu_hi, lo, hi, tau);
+        const double w_lo = fit_work(from, dq, dt, mu_lo, lo, hi, tau), w_hi = fit_work(from, dq, dt, mu_hi, lo, hi, tau);
         const double gap = w_lo - w_hi;
         const double frac = gap > 0.0 ? (w_lo - budget) / gap : 0.0;
         mu = mu_lo + std::min(std::max(frac, 0.0), 1.0) * (mu_hi - mu_lo);
       }
-      fit_work(dq, dt, mu, lo, hi, tau);
+      fit_work(from, dq, dt, mu, lo, hi, tau);
     }
 
     // U(q) = -sum_j m_j g0^T c_j (world COM of body j) from data.oMi (computeCoriolisMatrix).
@@ -2039,8 +2078,9 @@ namespace
     }
 
     // r = tau_k^T q - U(q) + V(x; xd_k) - settle_base (control-step.md, "Who pays the
-    // settlement"): beyond the sample's intended dissipation paid by the tank down to E_min
-    // (r less the tank's part: *unsettled), refunded up to max(E, E_max).
+    // settlement"): beyond the sample's intended dissipation paid by the tank down to its
+    // reserve floor (1 - reserve) E_min (r less the tank's part: *unsettled), refunded up to
+    // max(E, E_max).
     void settle_previous(const double * q, const double * state, double U, double * settled,
                          double * unsettled)
     {
@@ -2056,7 +2096,7 @@ namespace
       // discarded
       const double covered = std::min(std::max(r, 0.0), state[o + 2]);
       const double paid = r <= 0.0 ? -std::max(std::min(-r, std::max(E, E_max) - E), 0.0)
-                                   : std::min(r - covered, std::max(E - E_min, 0.0));
+                                   : std::min(r - covered, std::max(E - (1.0 - cfg.reserve) * E_min, 0.0));
       state_in[0] = E - paid;
       *settled = paid;
       *unsettled = std::max(r - paid, 0.0);
