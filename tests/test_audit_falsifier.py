@@ -91,7 +91,7 @@ XARM7_DATASHEET = {"torque": [50, 50, 30, 30, 30, 20, 20], "torque_rate": 1000,
 @pytest.mark.parametrize("which", ["panda_paper", "xarm7 datasheet limits, settled"])
 def test_shipped_and_settled_specs_pass(which, tmp_path, bridge):
     """The paper's Panda as shipped (not settled: a rise passes only as the explicit estimate,
-    shrinking with dt) and a new user's xArm7 with limits guessed from a datasheet, settled
+    i.e. if the same disturbance with settled samples creates nothing) and a new user's xArm7 with limits guessed from a datasheet, settled
     (nothing above 1e-6 J): 8 CMA-ES programs of 1 s each."""
     if which == "panda_paper":
         spec = load_spec("panda_paper")

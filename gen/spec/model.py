@@ -286,7 +286,8 @@ def _settle_state(spec: Spec) -> list[tuple[str, int, str, str]]:
     """What a settling step keeps from the previous call (control-step.md, 'Settled samples')."""
     return [
         ("settle_ready", 1, "1", "1 if the previous call's sample can be settled, else 0"),
-        ("settle_base", 1, "J", "tau_k^T q_k - U(q_k) + V(x_k; xd_k) - dissipation - booked tank change of call k"),
+        ("settle_base", 1, "J", "tau_k^T q_k - U(q_k) + V(x_k; xd_k) - dissipation - booked tank change of call k "
+         "(+ the moving set-points' damper work, default mode)"),
         ("settle_dissipation", 1, "J", "Delta_k: the dissipation call k meant for its sample (covers its settlement first)"),
         ("tau_prev", spec.n, "Nm", "torque of the previous call, held over the sample"),
         ("xd_prev", layout_size(xd_layout(spec)), "as xd", "xd of the previous call (xd layout)"),

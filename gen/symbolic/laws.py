@@ -247,8 +247,12 @@ def _step(spec: Spec, robot: Robot, prim: Primitives, name: str, steady: bool, f
     if settler:  # keep what the next call needs to settle this sample (the commanded torque)
         if spec.method == "previous":  # x_hat_i -> x_hat_i+, and the springs there softened (exact)
             hat_change = ca.if_else(hier_ok, st.hat_change(spec, *zip(*hats), yd, springs_law, springs), 0.0)
+        # default mode, proposed: the dampers' share of the command's work, -dt v^T D (x_dot - v),
+        # is the user's input through the set-points' velocity, not the sample's error
+        command_work = -dt * sum((ca.dot(v, D @ r) for v, D, r in zip(v_used, Ds, rel)), ca.SX(0.0)) \
+            if spec.method == "proposed" and not budget else 0.0
         state_next = ca.vertcat(state_next, settler.record(tau, xs, springs_law, state_next[0] - E, dt * kept,
-                                                           hat_change, ready, unaccounted))
+                                                           hat_change, ready, unaccounted, command_work))
         diag = ca.vertcat(diag, paid.settled, unsettled, dt * kept)
     if limited:
         diag = ca.vertcat(diag, lim_diag[:-1], unaccounted)

@@ -113,12 +113,13 @@ class Settler:
         return ca.vertcat(E, self.state[1 : self.law_size])
 
     def record(self, tau: ca.SX, xd: ca.SX, springs: list, booked: ca.SX, dissipation: ca.SX,
-               hat_change: ca.SX, ready: ca.SX, unaccounted=0.0) -> ca.SX:
+               hat_change: ca.SX, ready: ca.SX, unaccounted=0.0, command_work=0.0) -> ca.SX:
         """settle_ready, settle_base, settle_dissipation, tau_prev, xd_prev for the next call; tau is the commanded
         torque (after the limits), xd the shaped set-point and springs the springs this call
-        used, `unaccounted` what this call already reported [J]."""
+        used, `unaccounted` what this call already reported [J], `command_work` what the moving
+        set-points put in over the sample through the dampers [J] (booked: the user's input)."""
         base = ca.dot(tau, self.q) - self.U + self.springs(xd, springs) - hat_change - booked - dissipation \
-            + unaccounted
+            + unaccounted + command_work
         return ca.vertcat(ready, base, dissipation, tau, xd)
 
 

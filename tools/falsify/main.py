@@ -3,10 +3,12 @@ energy, then judge the worst one found (tools/docs/audit.md).
 
 Verdict. With settled samples (tank.settle) the contract is exact on the model's own plant:
 the worst rise of S - W_ext must stay <= `tol` (default 1e-6 J). Without them it promises the
-explicit estimate's error only, O(dt^2) per sample: a worst rise above `tol` passes only if it
-is that error, i.e. if it shrinks when the same disturbance runs at dt/2 and dt/4 (by at least
-SHRINK per halving); a rise that does not shrink is energy the law creates. A run that
-diverges, or in which a step returns an error status, fails.
+explicit estimate's error only: a worst rise above `tol` passes only if it is that error, i.e.
+if the same disturbance with settled samples (which settle each sample's exact work) creates
+no more than `tol`. The classical law has no tank to settle with: its worst rise passes only
+if it shrinks when the same disturbance runs at dt/2 and dt/4 (by SHRINK per halving, or to
+within `tol`); a rise that does not shrink is energy the law creates. A step that returns an
+error status fails.
 
 Writes OUT/worst.json (the program: replay it with --replay), OUT/audit.md (the verdict, the
 table of the worst runs, the dt check) and OUT/worst.png (S - W_ext, E and |tau| against the
@@ -39,7 +41,8 @@ TOP = 8  # runs in the report's table
 class Verdict:
     passed: bool
     line: str  # the one line printed
-    refined: list  # (dt [s], rise [J]) of the dt check (unsettled specs), else []
+    refined: list  # (dt [s], rise [J]) of the worst program's runs at smaller dt (classical law), else []
+    settled_J: float | None = None  # the worst program's rise with settled samples (unsettled tank laws)
 
 
 def judge(spec: Spec, worst: search.Outcome, tol_J: float, controller=None) -> Verdict:
@@ -53,18 +56,35 @@ def judge(spec: Spec, worst: search.Outcome, tol_J: float, controller=None) -> V
     if settles(spec):
         return Verdict(False, f"a disturbance creates {worst.rise_J:.3g} J (> {tol_J:.3g} J, settled samples): "
                               f"{pg.describe(p)}", [])
+    if spec.method != "classical":  # is it the explicit estimate? settled samples make exactly that exact
+        settled = settled_variant(spec)
+        again = _rerun(settled, p)
+        if again.rise_J <= tol_J and not again.failures:
+            return Verdict(True, f"no disturbance found that creates energy beyond the sampled loop's explicit "
+                                 f"estimate (not settled: worst rise {worst.rise_J:.3g} J; the same disturbance with "
+                                 f"tank.settle: true {again.rise_J:.3g} J)", [(p.dt_s, worst.rise_J)],
+                           again.rise_J)
+        return Verdict(False, f"a disturbance creates {worst.rise_J:.3g} J, and {again.rise_J:.3g} J with settled "
+                              f"samples too: {pg.describe(p)}", [(p.dt_s, worst.rise_J)], again.rise_J)
     refined = [(p.dt_s, worst.rise_J)]
     for f in (0.5, 0.25):
         q = pg.Program.from_json({**worst.program, "dt_s": p.dt_s * f})
         refined.append((q.dt_s, _rerun(spec, q, controller).rise_J))
-    shrinks = all(b <= a / SHRINK for (_, a), (_, b) in zip(refined, refined[1:]))
+    # each halving shrinks the rise by SHRINK, or leaves it within the tolerance
+    shrinks = all(b <= a / SHRINK or b <= tol_J for (_, a), (_, b) in zip(refined, refined[1:]))
     rises = ", ".join(f"{r:.3g} J at {d * 1e3:.3g} ms" for d, r in refined)
     if shrinks:
-        return Verdict(True, f"no disturbance found that creates energy beyond the sampled loop's explicit "
-                             f"estimate (not settled: worst rise {rises}, shrinking with dt; tank.settle: true "
-                             f"makes it exact)", refined)
+        return Verdict(True, f"no disturbance found that creates energy beyond the sampled loop's error (worst rise "
+                             f"{rises}, shrinking with dt)", refined)
     return Verdict(False, f"a disturbance creates {worst.rise_J:.3g} J that does not shrink with dt ({rises}): "
                           f"{pg.describe(p)}", refined)
+
+
+def settled_variant(spec: Spec) -> Spec:
+    """`spec` with tank.settle: true (the step that settles each sample's exact work)."""
+    from tankctl.spec.load import parse_spec
+
+    return parse_spec({**spec.raw, "tank": {**spec.raw["tank"], "settle": True}}, source=f"{spec.name} (settled)")
 
 
 def _rerun(spec: Spec, p: pg.Program, controller=None) -> search.Outcome:
@@ -119,8 +139,11 @@ def report(spec: Spec, result: search.Result, verdict: Verdict, tol_J: float) ->
     for o in runs:
         lines.append(f"| {o.rise_J:.3g} | {o.unaccounted_J:.3g} | {o.yielded_samples} | "
                      f"{pg.describe(pg.Program.from_json(o.program))}{f' (ended: {o.diverged})' if o.diverged else ''} |")
-    if verdict.refined:
-        lines += ["", "The worst program at smaller sample times (explicit estimate: shrinks with dt):", "",
+    if verdict.settled_J is not None:
+        lines += ["", f"The worst program with `tank.settle: true`: rise {verdict.settled_J:.3g} J (settled samples "
+                      "settle each sample's exact work: what remains is what the law itself creates)."]
+    elif len(verdict.refined) > 1:
+        lines += ["", "The worst program at smaller sample times (a sampled loop's error shrinks with dt):", "",
                   "| dt [ms] | rise [J] |", "|---|---|"] + [f"| {d * 1e3:.3g} | {r:.3g} |" for d, r in verdict.refined]
     return "\n".join(lines) + "\n"
 

@@ -349,6 +349,10 @@ class NumericController:
         if self.method == "previous" and not ceded_previous:
             hats = settle.hat_change(in_use, self.unpack_xhat(state), law.xhat_next, s.xd, kept_springs)
         base = self.settler.base(in_use, tau, q, s.snap.x, s.xd, next_state[0] - E, kept, hats, unaccounted)
+        if self.method == "proposed" and s.v is not None and not s.pays_setpoints:
+            # the dampers' share of the command's work over the sample, -dt v^T D (x_dot - v): the
+            # user's input through the set-points' velocity, booked rather than settled
+            base -= s.dt * sum(float(v.dot(f)) for v, f in zip(s.v, s.damper_forces))
         next_state[self._at("settle_ready")] = 0.0 if ceded_previous else 1.0
         next_state[self._at("settle_base")] = base
         next_state[self._at("settle_dissipation")] = kept
