@@ -109,8 +109,12 @@ def figure(spec: Spec, tr, path: Path) -> Path:
     R = en.residual(tr, net_of_plant=True)
     fig, ax = plt.subplots(3, 1, figsize=(8.0, 7.0), sharex=True, constrained_layout=True)
     ax[0].plot(tr.t, R, lw=0.9)
+    j, k = en.rise_window(R)
+    ax[0].axvspan(tr.t[j], tr.t[k], color="tab:red", alpha=0.15, lw=0)  # the largest rise's window
     ax[0].set_ylabel("S − S(0) − W_ext [J]")
-    ax[0].set_title(f"{spec.name} ({spec.method}): the worst disturbance found")
+    ended = f"; ended: {tr.diverged}" if tr.diverged else ""
+    ax[0].set_title(f"{spec.name} ({spec.method}): the worst disturbance found\n"
+                    f"largest rise {en.max_rise(R):.3g} J (shaded){ended}", fontsize=9)
     if spec.method != "classical":
         ax[1].plot(tr.t, tr.state_probe[:, 0], lw=0.9, label="E")
         ax[1].axhline(spec.tank.E_min, color="k", ls="--", lw=0.6, label="E_min")
@@ -118,7 +122,9 @@ def figure(spec: Spec, tr, path: Path) -> Path:
     ax[1].set_ylabel("tank E [J]")
     lim = spec.limits
     if lim is not None and lim.torque is not None and np.all(np.isfinite(lim.torque)):
-        ax[2].plot(tr.t, np.abs(tr.tau) / lim.torque, lw=0.7)
+        for jj in range(spec.n):
+            ax[2].plot(tr.t, np.abs(tr.tau[:, jj]) / lim.torque[jj], lw=0.7, label=f"joint {jj + 1}")
+        ax[2].legend(loc="upper left", fontsize=7, ncol=spec.n)
         ax[2].axhline(1.0, color="k", ls="--", lw=0.6)
         ax[2].set_ylabel("|τ_j| / bound")
     else:

@@ -9,6 +9,7 @@ time budget (wall clock) or its evaluation cap, whichever comes first.
 from __future__ import annotations
 
 import functools
+import io
 import json
 import math
 import time
@@ -50,15 +51,7 @@ def _controller(canonical: str):
     from tankctl.spec.load import parse_spec
 
     spec = parse_spec(json.loads(canonical), source="audit")
-    return spec, compiled_controller(spec, stream=_Quiet())
-
-
-class _Quiet:
-    def write(self, _):
-        return 0
-
-    def flush(self):
-        pass
+    return spec, compiled_controller(spec, stream=io.StringIO())  # built by the parent: only loaded here
 
 
 def evaluate(canonical: str, prog: dict) -> Outcome:
