@@ -178,3 +178,25 @@ def test_circle_is_tracked_with_the_set_point_velocity(bridge):
         with_v = tracking_error(run(spec, progress=False))
         without = tracking_error(run(spec, progress=False, feedforward=False))
         assert with_v < bound and without > 2.0 * with_v, (key, with_v, without)
+
+
+@pytest.mark.parametrize("key", ["ur5_mixed", "panda_paper"])
+def test_settled_default_mode_books_the_dampers_command_work(key, bridge):
+    """Settled samples with a moving set-point in the default mode (the proposed law): the
+    settlement books the dampers' share of the command's work as the user's input, so the
+    tank neither pays nor refunds it. Audited from outside (S rebuilt from the plant): the
+    largest rise of S - W_ext - W_cmd over any window <= 1e-6 J, W_cmd the command's work
+    (diag command_power, held over each sample). Measured 0 J on both; before the booking
+    5.3 mJ on the UR5 spec (the tank refunded the dampers' work and rose)."""
+    base = load_spec(SPECS[key])
+    spec = parse_spec({**base.raw, "tank": {**base.raw["tank"], "settle": True}}, source=f"{key} settled")
+    i = next(k for k, t in enumerate(spec.tasks) if t.type == "position")
+    v = [0.1] + [0.0] * (spec.tasks[i].dim - 1)
+    scene = en.Scene("line", 1.5, (), xd_velocity={i: v}, move_until_s=1.0, frame=spec.tasks[i].frame)
+    tr = en.simulate(spec, scene, compiled_controller(spec), beta=0.0, dt=spec.sample_time_s)
+    power = tr.diag[:, {s.name: s.offset for s in diag_layout(spec)}["command_power"]]
+    W_cmd = np.concatenate([[0.0], np.cumsum(power * spec.sample_time_s)[:-1]])
+    R = en.residual(tr, net_of_plant=True) - W_cmd
+    assert tr.diverged is None and tr.failures == 0
+    assert en.max_rise(R) <= PASSIVE_J, en.max_rise(R)
+    assert tr.state_probe[:, 0].max() <= spec.tank.E0 + 1e-12  # the tank does not pump up
