@@ -69,6 +69,9 @@ def test_decode_stays_in_the_space():
     (["audit", "panda_paper", "--budget", "0"], "--budget: 0.0"),
     (["audit", "panda_paper", "--tol", "-1"], "--tol: -1.0"),
     (["audit", "panda_paper", "--duration", "0"], "--duration: 0.0"),
+    (["audit", "panda_paper", "--workers", "0"], "--workers: 0"),
+    (["audit", "panda_paper", "--seed", "-1"], "--seed: -1"),
+    (["audit", "panda_paper", "--max-runs", "0"], "--max-runs: 0"),
 ])
 def test_bad_input_is_one_line(argv, needle, capsys, tmp_path):
     assert main(argv + ["--out", str(tmp_path / "o")]) == 2

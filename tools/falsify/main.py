@@ -164,6 +164,10 @@ def main_audit(spec: Spec, budget_s: float, method: str, seed: int, out: Path, t
         raise TankctlError(f"--method: {method!r} is not a search method; expected one of {', '.join(search.METHODS)}")
     if not (budget_s > 0 and math.isfinite(budget_s)):
         raise TankctlError(f"--budget: {budget_s} is not valid; expected a time budget > 0 [s]")
+    if workers is not None and workers < 1:
+        raise TankctlError(f"--workers: {workers} is not valid; expected a number of processes >= 1")
+    if seed < 0:
+        raise TankctlError(f"--seed: {seed} is not valid; expected a seed >= 0")
     if max_evals is not None and max_evals < 1:
         raise TankctlError(f"--max-runs: {max_evals} is not valid; expected a number of runs >= 1")
     if not (tol_J > 0 and math.isfinite(tol_J)):
