@@ -307,3 +307,34 @@ def test_command_fits_what_the_stores_hold(method, policy, bridge):
     assert projected >= 10, projected
     if policy == "yield":
         assert yielded >= 5, yielded
+
+
+@pytest.mark.parametrize("limits", [{"torque_rate": 300}, {"torque": {"panda_joint5": 2, "panda_joint6": 2}, "torque_rate": 300}],
+                         ids=["rate only", "torque on two joints"])
+def test_rate_yields_without_a_torque_bound(limits, bridge):
+    """rate_policy yield where some joints have no torque bound: past the rate box the work
+    keeps falling along those joints, and the command is the least braking that fits (the
+    closed-form root beyond the last breakpoint), finite and equal in both backends."""
+    spec = with_limits(paper(), limits, "proposed")
+    gen, num = compiled_controller(spec), NumericController(spec)
+    slots, at = state_layout(spec), {s.name: s.offset for s in diag_layout(spec)}
+    rng = np.random.default_rng(41)
+    yielded = worst = 0
+    for _ in range(60):
+        q = spec.q0 + rng.uniform(-0.4, 0.4, spec.n)
+        dq = rng.normal(0.0, 1.5, spec.n)
+        xd = num.desired_at_q(spec.q0 + rng.uniform(-0.3, 0.3, spec.n))
+        state = gen.init(spec.q0)
+        state[0] = spec.tank.E_min
+        for s in slots:
+            if s.name.startswith(("K_used_", "saturation_used_")):
+                state[s.offset:s.offset + s.size] *= 1e-6
+        state[slots[-1].offset:] += rng.normal(0.0, 3.0, spec.n)
+        a, b = gen.step(q, dq, xd, 1e-3, state), num.step(q, dq, xd, 1e-3, state)
+        for x, y in zip(a, b):
+            worst = max(worst, np.abs(x - y).max() / max(np.abs(y).max(), 1e-12))
+        assert np.all(np.abs(a[0]) < 1e4), a[0]  # no 1e300 "no bound" leaks into the command
+        yielded += b[2][at["rate_yielded"]] > 0
+        assert b[2][at["unaccounted"]] <= UNPAID_FLOOR_J or np.any(np.isfinite(spec.limits.torque)), b[2][at["unaccounted"]]
+    assert worst <= RTOL, f"generated vs numeric: {worst:.3g} relative"
+    assert yielded >= 5, yielded

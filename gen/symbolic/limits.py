@@ -197,7 +197,7 @@ def torque_box(spec: Spec, n: int) -> tuple[ca.SX, ca.SX]:
     """(lo, hi): |tau| <= tau_max alone, the box a yielding rate bound opens to [Nm]."""
     if spec.limits.torque is None:
         return -BIG * ca.SX.ones(n), BIG * ca.SX.ones(n)
-    t = _dm(spec.limits.torque)
+    t = _dm(np.minimum(spec.limits.torque, BIG))  # a joint left out (inf): no bound
     return -t, t
 
 
@@ -245,10 +245,13 @@ def project(tau_law: ca.SX, lo: ca.SX, hi: ca.SX, dq: ca.SX, dt: ca.SX, budget: 
         return dt * ca.dot(dq, tau_at(mu) - tau_law)
 
     moving = [dq[j] != 0 for j in range(n)]
-    cands = []
+    cands, open_side = [], False
     for j in range(n):
         d = ca.if_else(moving[j], dq[j], 1.0)
         for b in (lo[j], hi[j]):
+            if _unbounded(b):  # no breakpoint: w keeps falling along this joint (below)
+                open_side = True
+                continue
             cands.append(ca.if_else(moving[j], ca.fmax((tau_law[j] - b) / d, 0.0), 0.0))
     mu_lo, mu_hi, mu_max = ca.SX(0.0), ca.SX(BIG), ca.SX(0.0)
     for c in cands:
@@ -260,5 +263,17 @@ def project(tau_law: ca.SX, lo: ca.SX, hi: ca.SX, dq: ca.SX, dt: ca.SX, budget: 
     w_lo, w_hi = work(mu_lo), work(ca.if_else(feasible, mu_hi, mu_lo))
     gap = w_lo - w_hi
     frac = ca.if_else(gap > 0, (w_lo - budget) / ca.if_else(gap > 0, gap, 1.0), 0.0)
-    mu = ca.if_else(feasible, mu_lo + ca.fmin(ca.fmax(frac, 0.0), 1.0) * (mu_hi - mu_lo), mu_max)
+    beyond = mu_max
+    if open_side:  # past every breakpoint w is linear, still falling where a joint has no bound
+        w_max, w_next = work(mu_max), work(mu_max + 1.0)
+        slope = w_max - w_next
+        beyond = ca.if_else(slope > 0, mu_max + ca.fmax(w_max - budget, 0.0) / ca.if_else(slope > 0, slope, 1.0), mu_max)
+    mu = ca.if_else(feasible, mu_lo + ca.fmin(ca.fmax(frac, 0.0), 1.0) * (mu_hi - mu_lo), beyond)
     return tau_at(mu)
+
+
+def _unbounded(b) -> bool:
+    """A box side that is a constant at or beyond BIG (or infinite): no bound there."""
+    if isinstance(b, ca.DM):
+        return abs(float(b)) >= BIG / 2
+    return bool(b.is_constant()) and abs(float(ca.DM(b))) >= BIG / 2

@@ -102,7 +102,9 @@ class Settler:
         covered = ca.fmin(ca.fmax(r, 0.0), self.dissipation())
         floor = (1.0 - self.spec.tank.reserve) * E_min  # the reserve below E_min is the settlements' alone
         paid = ca.if_else(r <= 0.0, -refund, ca.fmin(r - covered, ca.fmax(E - floor, 0.0)))
-        return Settlement(E - paid, paid, ca.fmax(r - paid, 0.0))
+        # E - (E - floor) can round below the floor, which the next call's state check refuses
+        E_new = ca.if_else(paid > 0.0, ca.fmax(E - paid, ca.fmin(E, floor)), E - paid)
+        return Settlement(E_new, paid, ca.fmax(r - paid, 0.0))
 
     def dissipation(self) -> ca.SX:
         """Delta_k, the dissipation the previous call meant for the sample just settled [J]."""

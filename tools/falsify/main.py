@@ -45,11 +45,14 @@ class Verdict:
     settled_J: float | None = None  # the worst program's rise with settled samples (unsettled tank laws)
 
 
-def judge(spec: Spec, worst: search.Outcome, tol_J: float, controller=None) -> Verdict:
-    """The verdict of the module docstring on the worst outcome."""
+def judge(spec: Spec, worst: search.Outcome, tol_J: float, controller=None, outcomes=()) -> Verdict:
+    """The verdict of the module docstring on the worst outcome (and, for error statuses, on
+    every outcome of the search)."""
     p = pg.Program.from_json(worst.program)
-    if worst.failures:
-        return Verdict(False, f"{worst.failures} controller steps returned an error status under: {pg.describe(p)}", [])
+    failed = max((o for o in (worst, *outcomes) if o.failures), key=lambda o: o.failures, default=None)
+    if failed is not None:
+        return Verdict(False, f"{failed.failures} controller steps returned an error status under: "
+                              f"{pg.describe(pg.Program.from_json(failed.program))}", [])
     if worst.rise_J <= tol_J:
         return Verdict(True, f"no disturbance found that creates more than {tol_J:.3g} J "
                              f"(worst rise {worst.rise_J:.3g} J)", [])
@@ -59,6 +62,10 @@ def judge(spec: Spec, worst: search.Outcome, tol_J: float, controller=None) -> V
     if spec.method != "classical":  # is it the explicit estimate? settled samples make exactly that exact
         settled = settled_variant(spec)
         again = _rerun(settled, p)
+        if again.ran_s < worst.ran_s - 1e-9:  # ended sooner: it says nothing about the rest
+            return Verdict(False, f"inconclusive: a disturbance creates {worst.rise_J:.3g} J not settled, and the "
+                                  f"settled re-run ended at {again.ran_s:.3g} s ({again.diverged}): {pg.describe(p)}",
+                           [(p.dt_s, worst.rise_J)], again.rise_J)
         if again.rise_J <= tol_J and not again.failures:
             return Verdict(True, f"no disturbance found that creates energy beyond the sampled loop's explicit "
                                  f"estimate (not settled: worst rise {worst.rise_J:.3g} J; the same disturbance with "
@@ -66,10 +73,15 @@ def judge(spec: Spec, worst: search.Outcome, tol_J: float, controller=None) -> V
                            again.rise_J)
         return Verdict(False, f"a disturbance creates {worst.rise_J:.3g} J, and {again.rise_J:.3g} J with settled "
                               f"samples too: {pg.describe(p)}", [(p.dt_s, worst.rise_J)], again.rise_J)
-    refined = [(p.dt_s, worst.rise_J)]
+    refined, short = [(p.dt_s, worst.rise_J)], False
     for f in (0.5, 0.25):
         q = pg.Program.from_json({**worst.program, "dt_s": p.dt_s * f})
-        refined.append((q.dt_s, _rerun(spec, q, controller).rise_J))
+        o = _rerun(spec, q, controller)
+        refined.append((q.dt_s, o.rise_J))
+        short = short or o.ran_s < worst.ran_s - 1e-9
+    if short:
+        return Verdict(False, f"inconclusive: a disturbance creates {worst.rise_J:.3g} J and a re-run at a smaller dt "
+                              f"ended sooner: {pg.describe(p)}", refined)
     # each halving shrinks the rise by SHRINK, or leaves it within the tolerance
     shrinks = all(b <= a / SHRINK or b <= tol_J for (_, a), (_, b) in zip(refined, refined[1:]))
     rises = ", ".join(f"{r:.3g} J at {d * 1e3:.3g} ms" for d, r in refined)
@@ -186,7 +198,7 @@ def main_audit(spec: Spec, budget_s: float, method: str, seed: int, out: Path, t
     workers = workers or os.cpu_count() or 1
     with executor_for(None, workers) as pool:
         result = search.run(spec, duration_s, method, budget_s, seed, pool, workers, max_evals, progress)
-    verdict = judge(spec, result.worst, tol_J, ctrl)
+    verdict = judge(spec, result.worst, tol_J, ctrl, result.outcomes)
     worst = pg.Program.from_json(result.worst.program)
     (out / "worst.json").write_text(json.dumps({"spec": spec.name, **worst.to_json()}, indent=1))
     (out / "audit.md").write_text(report(spec, result, verdict, tol_J))
@@ -203,11 +215,16 @@ def _replay(spec: Spec, path: Path, out: Path, tol_J: float) -> int:
         raw = json.loads(Path(path).read_text())
     except (OSError, ValueError) as exc:
         raise TankctlError(f"--replay: {path} is not a worst.json written by tankctl audit ({exc})") from None
-    raw.pop("spec", None)
+    if not isinstance(raw, dict):
+        raise TankctlError(f"--replay: {path} is not a worst.json written by tankctl audit (not a JSON object)")
+    written_for = raw.pop("spec", None)
     try:
         p = pg.Program.from_json(raw)
-    except TypeError as exc:
+        pg.check(p)
+    except (TypeError, ValueError) as exc:
         raise TankctlError(f"--replay: {path} is not a worst.json written by tankctl audit ({exc})") from None
+    if written_for is not None and written_for != spec.name:
+        print(f"tankctl audit: note: {path} was written for spec {written_for!r}; replaying it on {spec.name!r}")
     if len(p.q0) != spec.n or p.frame not in pg.space(spec, p.duration_s).frames:
         raise TankctlError(f"--replay: {path} was written for another robot (frame {p.frame!r}, {len(p.q0)} joints); "
                            f"this spec has {spec.n} joints")

@@ -215,6 +215,32 @@ def decode(sp: Space, spec: Spec, x) -> Program:
         setpoint_velocity=velocity, move_until_s=until)
 
 
+def check(p: Program) -> None:
+    """ValueError naming the first field of a (read-back) program that is not as decode writes it."""
+    def vec(name, n=3):
+        v = getattr(p, name)
+        if not (isinstance(v, list) and len(v) == n and all(isinstance(c, (int, float)) and math.isfinite(c) for c in v)):
+            raise ValueError(f"{name} = {v!r}: expected {n} finite numbers")
+
+    for name in ("pulse_F_N", "pulse_M_Nm", "osc_F_N", "osc_M_Nm"):
+        vec(name)
+    for name in ("duration_s", "dt_s", "pulse_len_s", "osc_hz", "osc_len_s"):
+        v = getattr(p, name)
+        if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+            raise ValueError(f"{name} = {v!r}: expected a number > 0")
+    for name in ("beta", "pulse_t0_s", "osc_t0_s", "move_until_s"):
+        v = getattr(p, name)
+        if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+            raise ValueError(f"{name} = {v!r}: expected a number >= 0")
+    if not isinstance(p.frame, str) or not isinstance(p.q0, list) or \
+            not all(isinstance(c, (int, float)) and math.isfinite(c) for c in p.q0):
+        raise ValueError(f"frame = {p.frame!r}, q0 = {p.q0!r}: expected a frame name and a list of joint angles")
+    if not isinstance(p.setpoint_velocity, dict) or any(not isinstance(v, list) for v in p.setpoint_velocity.values()):
+        raise ValueError(f"setpoint_velocity = {p.setpoint_velocity!r}: expected {{task index: velocity list}}")
+    if p.dt_s > 0.1 or p.duration_s > 60.0:
+        raise ValueError(f"dt_s = {p.dt_s!r}, duration_s = {p.duration_s!r}: expected dt <= 0.1 s and at most 60 s")
+
+
 def to_scene(p: Program) -> en.Scene:
     """The audit's Scene of a program (its q0, dt and beta go to energy.simulate)."""
     elements = (Pulse(tuple(p.pulse_F_N), tuple(p.pulse_M_Nm), p.pulse_t0_s, p.pulse_len_s),

@@ -38,6 +38,7 @@ class Outcome:
     diverged: str | None
     failures: int
     wall_s: float
+    ran_s: float = 0.0  # how long the run lasted before it ended or left the operating range [s]
 
     @property
     def score(self) -> float:
@@ -73,14 +74,15 @@ def trace(spec, p: pg.Program, ctrl):
 def outcome(tr, p: pg.Program, wall_s: float) -> Outcome:
     from tankctl.tools.audit import energy as en
 
-    if tr.N < 2:
-        return Outcome(p.to_json(), math.inf, math.inf, math.nan, 0, tr.diverged or "no sample", tr.failures, wall_s)
+    if tr.N < 2:  # ended at once: nothing to audit (failures still count)
+        return Outcome(p.to_json(), 0.0, 0.0, 0.0, 0, tr.diverged or "no sample", tr.failures, wall_s, 0.0)
     R = en.residual(tr)
     R_net = en.residual(tr, net_of_plant=True)
     un = en._diag(tr, "unaccounted")
     yl = en._diag(tr, "rate_yielded")
     return Outcome(p.to_json(), en.max_rise(R_net), en.max_rise(R), float(np.nansum(un)) if un is not None else 0.0,
-                   int(np.count_nonzero(yl > 0)) if yl is not None else 0, tr.diverged, tr.failures, wall_s)
+                   int(np.count_nonzero(yl > 0)) if yl is not None else 0, tr.diverged, tr.failures, wall_s,
+                   float(tr.N * tr.dt_s))
 
 
 @dataclass

@@ -73,7 +73,8 @@ def pay(r: float, E: float, floor: float, E_max: float, dissipation: float = 0.0
         refund = max(min(-r, max(E, E_max) - E), 0.0)
         return Settlement(E + refund, -refund, 0.0)
     paid = min(r - min(r, max(dissipation, 0.0)), max(E - floor, 0.0))
-    return Settlement(E - paid, paid, r - paid)
+    E_new = max(E - paid, min(E, floor)) if paid > 0.0 else E - paid  # never rounded below the floor
+    return Settlement(E_new, paid, r - paid)
 
 
 def hat_change(tasks: tuple, xhat: tuple, xhat_next: tuple, xd: tuple, tasks_next: tuple) -> float:

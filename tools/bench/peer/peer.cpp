@@ -1939,8 +1939,9 @@ namespace
               for (int j = 0; j < n; ++j)
               {
                 from[j] = tau[j];
-                lo[j] = cfg.torque_max.empty() ? -kNoBound : -cfg.torque_max[j];
-                hi[j] = cfg.torque_max.empty() ? kNoBound : cfg.torque_max[j];
+                const double t = cfg.torque_max.empty() ? kNoBound : std::min(cfg.torque_max[j], kNoBound);
+                lo[j] = -t;
+                hi[j] = t;
               }
               fit_command(from, lo, hi, dq, dt, room - w_box, tau);
               for (int j = 0; j < n; ++j)
@@ -2030,10 +2031,16 @@ namespace
                      double budget, double * tau) const
     {
       double mu_lo = 0.0, mu_hi = kNoBound, mu_max = 0.0;
+      bool open_side = false;  // a side without a bound: no breakpoint, w keeps falling along it
       for (int j = 0; j < n; ++j)
         for (int side = 0; side < 2; ++side)
         {
           const double b = side ? hi[j] : lo[j];
+          if (std::fabs(b) >= 0.5 * kNoBound)
+          {
+            open_side = true;
+            continue;
+          }
           const double c = dq[j] != 0.0 ? std::max((from[j] - b) / dq[j], 0.0) : 0.0;
           if (fit_work(from, dq, dt, c, lo, hi, tau) > budget)
             mu_lo = std::max(mu_lo, c);
@@ -2049,6 +2056,13 @@ namespace
         const double gap = w_lo - w_hi;
         const double frac = gap > 0.0 ? (w_lo - budget) / gap : 0.0;
         mu = mu_lo + std::min(std::max(frac, 0.0), 1.0) * (mu_hi - mu_lo);
+      }
+      else if (open_side)  // past every breakpoint w is linear: solve it where it still falls
+      {
+        const double w_max = fit_work(from, dq, dt, mu_max, lo, hi, tau);
+        const double slope = w_max - fit_work(from, dq, dt, mu_max + 1.0, lo, hi, tau);
+        if (slope > 0.0)
+          mu = mu_max + std::max(w_max - budget, 0.0) / slope;
       }
       fit_work(from, dq, dt, mu, lo, hi, tau);
     }
@@ -2097,7 +2111,8 @@ namespace
       const double covered = std::min(std::max(r, 0.0), state[o + 2]);
       const double paid = r <= 0.0 ? -std::max(std::min(-r, std::max(E, E_max) - E), 0.0)
                                    : std::min(r - covered, std::max(E - (1.0 - cfg.reserve) * E_min, 0.0));
-      state_in[0] = E - paid;
+      // E - (E - floor) can round below the floor, which the next call's state check refuses
+      state_in[0] = paid > 0.0 ? std::max(E - paid, std::min(E, (1.0 - cfg.reserve) * E_min)) : E - paid;
       *settled = paid;
       *unsettled = std::max(r - paid, 0.0);
     }
