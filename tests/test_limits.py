@@ -250,6 +250,22 @@ def test_check_linearises_with_the_barrier_inside_its_layer(bridge):
 UNPAID_FLOOR_J = 1e-7
 
 
+def spent_sample(spec, gen, num, rng):
+    """(q, dq, xd, state) with the tank at E_min, the springs in use at 1e-6 of the spec's and
+    a random previous command: where the command must be fitted to what is left."""
+    slots = state_layout(spec)
+    q = spec.q0 + rng.uniform(-0.4, 0.4, spec.n)
+    dq = rng.normal(0.0, 1.5, spec.n)
+    xd = num.desired_at_q(spec.q0 + rng.uniform(-0.3, 0.3, spec.n))
+    state = gen.init(spec.q0)
+    state[0] = spec.tank.E_min
+    for s in slots:
+        if s.name.startswith(("K_used_", "saturation_used_")):
+            state[s.offset:s.offset + s.size] *= 1e-6
+    state[slots[-1].offset:] += rng.normal(0.0, 3.0, spec.n)
+    return q, dq, xd, state
+
+
 @pytest.mark.parametrize("method,policy", [("previous", "yield"), ("proposed", "yield"), ("proposed", "absolute")])
 def test_command_fits_what_the_stores_hold(method, policy, bridge):
     """Tank at E_min and springs nearly spent (K_used at 1e-6 of the spec's): where the clipped
@@ -266,15 +282,7 @@ def test_command_fits_what_the_stores_hold(method, policy, bridge):
     rng = np.random.default_rng(22)
     projected = yielded = worst = 0
     for _ in range(60):
-        q = spec.q0 + rng.uniform(-0.4, 0.4, spec.n)
-        dq = rng.normal(0.0, 1.5, spec.n)
-        xd = num.desired_at_q(spec.q0 + rng.uniform(-0.3, 0.3, spec.n))
-        state = gen.init(spec.q0)
-        state[0] = spec.tank.E_min
-        for s in slots:
-            if s.name.startswith(("K_used_", "saturation_used_")):
-                state[s.offset:s.offset + s.size] *= 1e-6
-        state[slots[-1].offset:] += rng.normal(0.0, 3.0, spec.n)
+        q, dq, xd, state = spent_sample(spec, gen, num, rng)
         a, b = gen.step(q, dq, xd, 1e-3, state), num.step(q, dq, xd, 1e-3, state)
         for x, y in zip(a, b):
             worst = max(worst, np.abs(x - y).max() / max(np.abs(y).max(), 1e-12))
@@ -321,15 +329,7 @@ def test_rate_yields_without_a_torque_bound(limits, bridge):
     rng = np.random.default_rng(41)
     yielded = worst = 0
     for _ in range(60):
-        q = spec.q0 + rng.uniform(-0.4, 0.4, spec.n)
-        dq = rng.normal(0.0, 1.5, spec.n)
-        xd = num.desired_at_q(spec.q0 + rng.uniform(-0.3, 0.3, spec.n))
-        state = gen.init(spec.q0)
-        state[0] = spec.tank.E_min
-        for s in slots:
-            if s.name.startswith(("K_used_", "saturation_used_")):
-                state[s.offset:s.offset + s.size] *= 1e-6
-        state[slots[-1].offset:] += rng.normal(0.0, 3.0, spec.n)
+        q, dq, xd, state = spent_sample(spec, gen, num, rng)
         a, b = gen.step(q, dq, xd, 1e-3, state), num.step(q, dq, xd, 1e-3, state)
         for x, y in zip(a, b):
             worst = max(worst, np.abs(x - y).max() / max(np.abs(y).max(), 1e-12))
