@@ -325,7 +325,7 @@ def test_rate_yields_without_a_torque_bound(limits, bridge):
     closed-form root beyond the last breakpoint), finite and equal in both backends."""
     spec = with_limits(paper(), limits, "proposed")
     gen, num = compiled_controller(spec), NumericController(spec)
-    slots, at = state_layout(spec), {s.name: s.offset for s in diag_layout(spec)}
+    at = {s.name: s.offset for s in diag_layout(spec)}
     rng = np.random.default_rng(41)
     yielded = worst = 0
     for _ in range(60):
