@@ -62,7 +62,7 @@ def cmd_build_bridge(args) -> int:
 
 def cmd_generate(args) -> int:
     from .pipeline import generate_all
-    from .spec.load import load_spec, parse_spec
+    from .spec.load import load_spec, parse_spec, with_method
     from .spec.model import METHODS
     from .spec.schema import NAME_MAX_LEN
 
@@ -77,7 +77,7 @@ def cmd_generate(args) -> int:
                                    f"for that (at most {NAME_MAX_LEN - len('_classical')} characters)")
             specs.append(parse_spec({**spec.raw, "method": m, "name": name}, source=f"{spec.name} ({m})"))
     else:
-        specs = [spec.with_method(args.method) if args.method else spec]
+        specs = [with_method(spec, args.method) if args.method else spec]
         root = None
     jobs = []
     for s in specs:
@@ -110,11 +110,11 @@ def cmd_check(args) -> int:
 
     from tankctl.tools.check.stability import check
 
-    from .spec.load import load_spec
+    from .spec.load import load_spec, with_method
 
     spec = load_spec(args.spec)
     if args.method:
-        spec = spec.with_method(args.method)
+        spec = with_method(spec, args.method)
     if args.sample_time is not None:
         if not args.sample_time > 0:
             raise TankctlError(f"--sample-time: {args.sample_time!r} is not valid; expected a sample time > 0 [s]")
@@ -236,11 +236,11 @@ def cmd_demo(args) -> int:
 
 
 def cmd_view(args) -> int:
-    from .spec.load import load_spec
+    from .spec.load import load_spec, with_method
 
     spec = load_spec(args.spec)
     if args.method:
-        spec = spec.with_method(args.method)
+        spec = with_method(spec, args.method)
     if args.still:
         from tankctl.tools.see.viewer import still
 

@@ -13,7 +13,7 @@ from importlib import metadata
 from pathlib import Path
 
 from .codegen.emit import GeneratedC, generate_c, write_c
-from .spec.load import robot_for
+from .spec.robot import robot_for
 from .spec.model import Spec
 from .symbolic.laws import build_law
 

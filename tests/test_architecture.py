@@ -1,5 +1,5 @@
 """The layout ARCHITECTURE.md describes: every path it names exists, tools/ has no flat
-pile of modules, and no import circle ties tools/ together (modules, or folders)."""
+pile of modules, and no import circle ties the package together (modules anywhere, or tools/ folders)."""
 
 from __future__ import annotations
 
@@ -92,10 +92,9 @@ def test_cycle_finder_finds_a_circle():
 
 
 def test_no_module_imports_one_that_imports_it_back():
-    graph = _imports(_modules())
-    tools = {m: {t for t in ts if t.startswith("tankctl.tools")} for m, ts in graph.items()
-             if m.startswith("tankctl.tools")}
-    assert _cycles(tools) == []
+    """The whole package (gen/, runtime/, tools/), lazy imports included: a function-level
+    import that closes a circle is still a circle."""
+    assert _cycles(_imports(_modules())) == []
 
 
 def test_tools_folders_import_one_way():

@@ -21,7 +21,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from tankctl.spec.load import load_spec, parse_spec, robot_for
+from tankctl.spec.load import load_spec, parse_spec, robot_for, with_method
 from tankctl.tools.sim import metrics as mt
 from tankctl.tools.sim.controller import make_controller
 from tankctl.tools.sim.loop import run
@@ -69,7 +69,7 @@ def runs():
     def get(study, method, backend="generated", dt=None):
         key = (study, method, backend, dt)
         if key not in cache:
-            spec = load_spec(study).with_method(method)
+            spec = with_method(load_spec(study), method)
             if dt is not None:
                 spec = parse_spec({**spec.raw, "sample_time": dt}, source=f"{study} dt={dt}")
             r = run(spec, backend, progress=False)
@@ -171,7 +171,7 @@ def test_proposed_top_task_has_the_longer_transient(runs):
 @pytest.mark.parametrize("study", STUDIES)
 def test_proposed_equals_classical_while_alpha_is_one(runs, study):
     r = runs(study, "proposed")
-    classical = make_controller(r.spec.with_method("classical"), "generated")
+    classical = make_controller(with_method(r.spec, "classical"), "generated")
     state = classical.init(r.spec.q0)  # unused by the classical law
     ks = np.nonzero(r.col("alpha") == 1.0)[0]
     assert len(ks) > 20  # measured 23 samples (pendulum), 7751 (Panda: the tank refills via w^T F > 0)

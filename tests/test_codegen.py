@@ -12,7 +12,7 @@ import pytest
 
 from tankctl.pipeline import compiled_controller, generate_sources
 from tankctl.runtime.compile import c_compiler
-from tankctl.spec.load import load_spec
+from tankctl.spec.load import load_spec, with_method
 
 REPO = Path(__file__).resolve().parents[1]
 PAPER_SPECS = ["panda_paper", "double_pendulum_paper"]
@@ -59,7 +59,7 @@ def test_banner(name):
 def test_c_control_loop_program(method, bridge, tmp_path):
     """tools/examples/control_loop.c, compiled against the generated controller, runs 2000 steps;
     its final tau and state equal the Python runtime's replay of the same calls (1e-12)."""
-    spec = load_spec("panda_paper").with_method(method)
+    spec = with_method(load_spec("panda_paper"), method)
     gen, _, _ = generate_sources(spec)
     (tmp_path / f"{spec.name}.c").write_text(gen.c_source)
     (tmp_path / f"{spec.name}.h").write_text(gen.header)

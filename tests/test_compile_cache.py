@@ -8,7 +8,7 @@ from __future__ import annotations
 import pytest
 
 from tankctl import pipeline
-from tankctl.spec.load import load_spec, parse_spec
+from tankctl.spec.load import load_spec, parse_spec, with_method
 
 
 def _no_build(*_args, **_kw):
@@ -54,7 +54,7 @@ def test_robot_model_is_in_the_key():
 
 def test_a_stale_index_rebuilds(bridge):
     """The index points at a library that is gone: the controller is built again, not failed."""
-    spec = load_spec("double_pendulum_paper").with_method("previous")
+    spec = with_method(load_spec("double_pendulum_paper"), "previous")
     first = pipeline.compiled_controller(spec)
     first.library.unlink()
     assert pipeline.compiled_controller(spec).library.is_file()

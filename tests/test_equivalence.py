@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from tankctl.pipeline import compiled_controller
-from tankctl.spec.load import load_spec
+from tankctl.spec.load import load_spec, with_method
 from tankctl.spec.model import state_layout
 from tankctl.tools.reference import NumericController
 
@@ -55,7 +55,7 @@ def _rel(a, b):
 @pytest.mark.parametrize("method", ["classical", "previous", "proposed"])
 @pytest.mark.parametrize("spec_key", list(SPECS))
 def test_generated_equals_numeric(spec_key, method, bridge):
-    spec = load_spec(SPECS[spec_key]).with_method(method)
+    spec = with_method(load_spec(SPECS[spec_key]), method)
     gen, num = compiled_controller(spec), NumericController(spec)
     rng = np.random.default_rng([list(SPECS).index(spec_key), ["classical", "previous", "proposed"].index(method)])
     worst = {"tau": 0.0, "state": 0.0, "diag": 0.0}
@@ -73,7 +73,7 @@ def test_generated_equals_numeric(spec_key, method, bridge):
 
 def test_state_layout_of_previous_holds_rotations(bridge):
     """The previous method's orientation x_hat is a rotation after init (row-major R)."""
-    spec = load_spec("panda_paper").with_method("previous")
+    spec = with_method(load_spec("panda_paper"), "previous")
     gen = compiled_controller(spec)
     state = gen.init(spec.q0)
     slot = [s for s in state_layout(spec) if s.name == "x3_hat"][0]

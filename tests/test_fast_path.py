@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from tankctl.pipeline import compiled_controller
-from tankctl.spec.load import load_spec
+from tankctl.spec.load import load_spec, with_method
 from tankctl.spec.model import params_layout, pays_stiffness, state_layout
 from tankctl.tools.reference import NumericController
 from tests.test_equivalence import SPECS, random_inputs
@@ -50,7 +50,7 @@ def _steady(spec, p, state):
 @pytest.mark.parametrize("method", ["classical", "previous", "proposed"])
 @pytest.mark.parametrize("spec_key", ["panda_paper", "ur5_mixed"])
 def test_fast_path_is_the_general_step_bit_for_bit(spec_key, method, bridge, tmp_path):
-    spec = load_spec(SPECS[spec_key]).with_method(method)
+    spec = with_method(load_spec(SPECS[spec_key]), method)
     fast, general = _both(spec, tmp_path)
     num = NumericController(spec)
     rng = np.random.default_rng([17, len(spec_key), len(method)])

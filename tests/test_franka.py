@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 import yaml
 
-from tankctl.spec.load import load_spec, resolve_spec_path
+from tankctl.spec.load import load_spec, resolve_spec_path, with_method
 from tankctl.tools.franka.loop import FR3_TAU_MAX_NM, UNMATCHED, run_torque_loop
 from tankctl.tools.franka.plant import simulate_on_franky_plant, write_franky_plant
 from tankctl.tools.franka.server import ROBOT_PORT, _port_free, sim_server
@@ -53,7 +53,7 @@ def _protocol_run(spec, tmp_path, duration=DURATION_S, lockstep=True, pace=1.0, 
 def protocol_runs(bridge, tmp_path_factory):
     base = load_spec("fr3_paper")
     tmp = tmp_path_factory.mktemp("franka")
-    return {m: _protocol_run(base.with_method(m), tmp) for m in LAWS}
+    return {m: _protocol_run(with_method(base, m), tmp) for m in LAWS}
 
 
 def test_server_is_stopped_by_pid_even_when_the_block_raises(tmp_path):
@@ -153,7 +153,7 @@ def test_torque_rate_limit_keeps_the_command_within_libfrankas_rate(bridge, tmp_
     """The set-point step asks for 9.8 Nm in one cycle; with max_torque_rate = 1000 Nm/s
     (a real FR3's limit) every change is <= 1 Nm per cycle, the step is spread over ~10
     cycles, and the run still settles and keeps its tank."""
-    spec = load_spec("fr3_paper").with_method("proposed")
+    spec = with_method(load_spec("fr3_paper"), "proposed")
     run, trace = _protocol_run(spec, tmp_path, duration=2.0, max_torque_rate=1000.0)
     assert run.ok and trace.skipped_states == 0
     steps = np.abs(np.diff(trace.tau_cmd, axis=0)).max(axis=1)

@@ -8,7 +8,7 @@ import numpy as np
 from tankctl.cli import main
 from tankctl.pipeline import compiled_controller
 from tankctl.runtime.controller import CompiledController
-from tankctl.spec.load import load_spec, parse_spec
+from tankctl.spec.load import load_spec, parse_spec, with_method
 from tankctl.spec.model import METHODS
 
 
@@ -21,7 +21,7 @@ def test_all_three_laws_in_one_go(tmp_path, bridge, capsys):
         spec = parse_spec({**base.raw, "method": m, "name": name})
         lib = tmp_path / name / f"lib{name}.so"
         assert lib.is_file() and (tmp_path / name / f"{name}.h").is_file()
-        ours, theirs = CompiledController.from_spec(lib, spec), compiled_controller(base.with_method(m))
+        ours, theirs = CompiledController.from_spec(lib, spec), compiled_controller(with_method(base, m))
         q, dq = base.q0 + rng.normal(0, 0.1, 2), rng.normal(0, 0.5, 2)
         xd, state = theirs.task_values(base.q0), theirs.init(base.q0)
         for a, b in zip(ours.step(q, dq, xd, 1e-3, state), theirs.step(q, dq, xd, 1e-3, state)):

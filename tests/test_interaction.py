@@ -21,7 +21,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from tankctl.spec.load import load_spec, robot_for
+from tankctl.spec.load import load_spec, robot_for, with_method
 from tankctl.tools.sim import interaction as it
 from tankctl.tools.sim.loop import run
 
@@ -59,7 +59,7 @@ def runs():
     def get(scene, method, dt=None):
         key = (scene, method, dt)
         if key not in cache:
-            cache[key] = it.simulate(base.with_method(method), scenes[scene], dt=dt)
+            cache[key] = it.simulate(with_method(base, method), scenes[scene], dt=dt)
         return cache[key]
 
     return get
@@ -215,7 +215,7 @@ def test_tank_never_below_E_min_in_the_paper_studies(study, method):
     """Measured min E_t - E_min: pendulum 4.7e-3 J (previous), exactly 0 (proposed: 9952 of
     its 10000 logged values sit at E_min, held there by the guard and the clamp); Panda
     1.5e-4 J (previous), 8.2e-3 J (proposed)."""
-    r = run(load_spec(study).with_method(method), progress=False)
+    r = run(with_method(load_spec(study), method), progress=False)
     assert r.ok
     E = _tank_values(r)
     assert E.min() >= r.spec.tank.E_min, f"E_t - E_min = {E.min() - r.spec.tank.E_min:.3g} J"

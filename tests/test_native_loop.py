@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from tankctl.pipeline import compiled_controller
-from tankctl.spec.load import load_spec, parse_spec
+from tankctl.spec.load import load_spec, parse_spec, with_method
 from tankctl.spec.model import default_params, params_layout
 from tankctl.tools.check.stability import without_damping_limit
 from tankctl.tools.sim.loop import run
@@ -33,7 +33,7 @@ def _same(a, b):
 
 @pytest.mark.parametrize("method", ["classical", "previous", "proposed"])
 def test_native_is_the_python_loop(method, bridge):
-    spec = _short(load_spec("panda_paper").with_method(method), 2.6)  # the set-point step at 2 s
+    spec = _short(with_method(load_spec("panda_paper"), method), 2.6)  # the set-point step at 2 s
     ctrl = compiled_controller(spec)
     _same(run(spec, controller=ctrl, progress=False, native=False),
           run(spec, controller=ctrl, progress=False, native=True))

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from tankctl.pipeline import compiled_controller
-from tankctl.spec.load import load_spec
+from tankctl.spec.load import load_spec, with_method
 from tankctl.spec.model import default_params, diag_layout, params_layout, state_layout, xd_layout
 from tankctl.tools.reference import NumericController
 from tests.test_equivalence import SPECS, random_inputs
@@ -73,7 +73,7 @@ def _rel(a, b):
 @pytest.mark.parametrize("method", METHODS)
 @pytest.mark.parametrize("spec_key", ["panda_paper", "double_pendulum_paper", "ur5_mixed"])
 def test_generated_equals_numeric_with_random_params(spec_key, method, bridge):
-    spec = load_spec(SPECS[spec_key]).with_method(method)
+    spec = with_method(load_spec(SPECS[spec_key]), method)
     gen, num = compiled_controller(spec), NumericController(spec)
     rng = np.random.default_rng([13, ["panda_paper", "double_pendulum_paper", "ur5_mixed"].index(spec_key),
                                  METHODS.index(method)])
@@ -294,7 +294,7 @@ def test_a_raise_at_zero_error_completes_with_the_tank_at_E_min(spec_key, bridge
     """At the set-point (xd = x(q)) every potential is exactly 0, the orientation's too
     (1 - cos computed as sin^2 / (1 + cos), not with the rounding of cos): a stiffness raise
     costs nothing and completes at once even with the tank at E_min (proposed law)."""
-    spec = load_spec(SPECS[spec_key]).with_method("proposed")
+    spec = with_method(load_spec(SPECS[spec_key]), "proposed")
     gen, num = compiled_controller(spec), NumericController(spec)
     q, dq = spec.q0, np.zeros(spec.n)
     state = gen.init(q)

@@ -27,7 +27,7 @@ import numpy as np
 import pytest
 
 from tankctl.pipeline import compiled_controller
-from tankctl.spec.load import load_spec
+from tankctl.spec.load import load_spec, with_method
 from tankctl.spec.model import default_params, diag_layout, params_layout, state_layout, xd_layout
 from tankctl.tools.bench.peer import build_peer, run_peer_bench, run_peer_check
 from tankctl.tools.reference import NumericController
@@ -58,7 +58,7 @@ def _rel(a, b):
 @pytest.mark.parametrize("method", METHODS)
 @pytest.mark.parametrize("spec_key", list(SPECS))
 def test_peer_equals_generated(spec_key, method, bridge, peer):
-    spec = load_spec(SPECS[spec_key]).with_method(method)
+    spec = with_method(load_spec(SPECS[spec_key]), method)
     gen, num = compiled_controller(spec), NumericController(spec)
     rng = np.random.default_rng([7, list(SPECS).index(spec_key), METHODS.index(method)])
     samples = [random_inputs(spec, gen, num, rng) for _ in range(N_SAMPLES)]
@@ -91,7 +91,7 @@ def _near_singular(spec, num, q, target):
 @pytest.mark.parametrize("spec_key", ["panda_paper", "double_pendulum_paper"])
 def test_peer_near_singular_cedes_like_generated(spec_key, method, bridge, peer):
     """Singular (sigma = 0) and in the valve's blend (0 < sigma < 1): same step as generated."""
-    spec = load_spec(SPECS[spec_key]).with_method(method)
+    spec = with_method(load_spec(SPECS[spec_key]), method)
     gen, num = compiled_controller(spec), NumericController(spec)
     eps = spec.singular_threshold
     rng = np.random.default_rng([11, METHODS.index(method)])
@@ -145,7 +145,7 @@ def test_peer_equals_generated_settled(spec_key, method, bridge, peer):
     the settled springs, the change and the shaping all differ from the spec's)."""
     from tankctl.spec.load import parse_spec
 
-    raw = load_spec(SPECS[spec_key]).with_method(method).raw
+    raw = with_method(load_spec(SPECS[spec_key]), method).raw
     spec = parse_spec({**raw, "tank": {**raw["tank"], "settle": True}}, source=f"{spec_key} settled")
     gen, num = compiled_controller(spec), NumericController(spec)
     rng = np.random.default_rng([11, list(SPECS).index(spec_key), METHODS.index(method)])
@@ -175,7 +175,7 @@ def test_peer_equals_generated_when_the_springs_pay_a_settlement(method, bridge,
     than the state's in many samples, and the state keeps them."""
     from tankctl.spec.load import parse_spec
 
-    raw = load_spec(SPECS["panda_paper"]).with_method(method).raw
+    raw = with_method(load_spec(SPECS["panda_paper"]), method).raw
     spec = parse_spec({**raw, "tank": {**raw["tank"], "settle": True}}, source="panda_paper settled")
     gen, num = compiled_controller(spec), NumericController(spec)
     rng = np.random.default_rng([37, METHODS.index(method)])
@@ -372,7 +372,7 @@ def random_tuned_sample(spec, gen, num, rng):
 @pytest.mark.parametrize("method", METHODS)
 @pytest.mark.parametrize("spec_key", PARAM_SPECS)
 def test_peer_equals_generated_with_random_params(spec_key, method, bridge, peer):
-    spec = load_spec(SPECS[spec_key]).with_method(method)
+    spec = with_method(load_spec(SPECS[spec_key]), method)
     gen, num = compiled_controller(spec), NumericController(spec)
     rng = np.random.default_rng([17, PARAM_SPECS.index(spec_key), METHODS.index(method)])
     samples = [random_tuned_sample(spec, gen, num, rng) for _ in range(N_SAMPLES)]
@@ -392,7 +392,7 @@ def test_peer_per_task_blends_a_release_pays_raises_at_an_empty_tank(method, bri
     served in priority order from the release only). The decrease completes, the first raise
     moves as far as the release pays (partly), and the same raises without the release do
     not move at all (blend 0). UR5: saturated position, saturated orientation, joint task."""
-    spec = load_spec(SPECS["ur5_mixed"]).with_method(method)
+    spec = with_method(load_spec(SPECS["ur5_mixed"]), method)
     gen, num = compiled_controller(spec), NumericController(spec)
     rng = np.random.default_rng([31, METHODS.index(method)])
     st, pr, dl = state_layout(spec), params_layout(spec), diag_layout(spec)
@@ -469,7 +469,7 @@ def test_peer_null_params_are_the_spec(method, bridge, peer):
     spec shapes two set-points, so every kind of default is in the vector."""
     from tankctl.spec.load import parse_spec
 
-    raw = load_spec(SPECS["ur5_mixed"]).with_method(method).raw
+    raw = with_method(load_spec(SPECS["ur5_mixed"]), method).raw
     tasks = [{**raw["tasks"][0], "shaping": {"rate_limit": 0.2, "time_constant": 0.05}},
              {**raw["tasks"][1], "shaping": {"rate_limit": 0.5}}, *raw["tasks"][2:]]
     spec = parse_spec({**raw, "tasks": tasks}, source="ur5_mixed shaped")
@@ -491,7 +491,7 @@ def test_peer_fast_path_is_the_general_step_bit_for_bit(method, bridge, peer, mo
     """With the requested springs in use the peer skips the stiffness change (as the
     generated C's fast path); forced through it (TANKCTL_PEER_NO_FAST_PATH) every output is
     the same bit for bit: spec values, and random vectors whose springs are already in use."""
-    spec = load_spec(SPECS["ur5_mixed"]).with_method(method)
+    spec = with_method(load_spec(SPECS["ur5_mixed"]), method)
     gen, num = compiled_controller(spec), NumericController(spec)
     rng = np.random.default_rng([23, METHODS.index(method)])
     st, pr = state_layout(spec), params_layout(spec)

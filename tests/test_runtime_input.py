@@ -11,14 +11,14 @@ import pytest
 
 from tankctl.errors import ControllerStatusError, TankctlError
 from tankctl.pipeline import compiled_controller
-from tankctl.spec.load import load_spec, robot_for
+from tankctl.spec.load import load_spec, robot_for, with_method
 
 ERR_NULL, ERR_NONFINITE_INPUT, ERR_BAD_DT, ERR_BAD_STATE = 1, 2, 3, 4
 
 
 @pytest.fixture(scope="module", params=["proposed", "previous", "classical"])
 def setup(request, bridge):
-    spec = load_spec("panda_paper").with_method(request.param)
+    spec = with_method(load_spec("panda_paper"), request.param)
     ctrl = compiled_controller(spec)
     q = spec.q0 + 0.1
     dq = np.full(spec.n, 0.2)

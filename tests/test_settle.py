@@ -25,7 +25,7 @@ import pytest
 
 from tankctl.errors import SpecError
 from tankctl.pipeline import compiled_controller
-from tankctl.spec.load import load_spec, parse_spec, robot_for
+from tankctl.spec.load import load_spec, parse_spec, robot_for, with_method
 from tankctl.spec.model import state_layout
 from tankctl.tools.reference import NumericController
 from tankctl.tools.sim import interaction as it
@@ -48,18 +48,18 @@ def settled(spec, on: bool = True):
 
 @lru_cache(maxsize=None)
 def controller(key: str, method: str, on: bool):
-    return compiled_controller(settled(load_spec(STUDIES[key]).with_method(method), on))
+    return compiled_controller(settled(with_method(load_spec(STUDIES[key]), method), on))
 
 
 @lru_cache(maxsize=None)
 def study(key: str, method: str, on: bool = True, substeps: int = 1):
-    spec = settled(load_spec(STUDIES[key]).with_method(method), on)
+    spec = settled(with_method(load_spec(STUDIES[key]), method), on)
     return run(spec, "generated", progress=False, controller=controller(key, method, on), substeps=substeps)
 
 
 @lru_cache(maxsize=None)
 def scene(name: str, method: str):
-    spec = settled(load_spec("panda_paper").with_method(method))
+    spec = settled(with_method(load_spec("panda_paper"), method))
     return it.simulate(spec, it.scenes(spec)[name], controller=compiled_controller(spec))
 
 
@@ -131,7 +131,7 @@ def test_generated_equals_numeric_settled(key, method, bridge):
     """Random states that hold a real previous call (a numeric step at a nearby q), tanks at and
     above E_min; 1e-9 relative to each output's largest entry as in test_equivalence.py."""
     path = STUDIES.get(key, str(SPECS / f"{key}.yaml"))
-    spec = settled(load_spec(path).with_method(method))
+    spec = settled(with_method(load_spec(path), method))
     gen, num = compiled_controller(spec), NumericController(spec)
     rng = np.random.default_rng([len(key), METHODS.index(method)])
     worst = 0.0
@@ -160,7 +160,7 @@ def test_first_call_settles_nothing_and_empty_tank_reports(method, bridge):
     E_min a positive settlement beyond the sample's own dissipation is paid by softening the
     springs (E stays at the floor, K_used drops, nothing unsettled while the springs hold
     energy) and a negative one is refunded; at E_min the reserve pays it (E below E_min)."""
-    spec = settled(load_spec("panda_paper").with_method(method))
+    spec = settled(with_method(load_spec("panda_paper"), method))
     gen, num = controller("panda_paper", method, True), NumericController(spec)
     slots = {s.name: s.offset for s in state_layout(spec)}
     k_used = [slots[f"K_used_{t.name}"] for t in spec.tasks]

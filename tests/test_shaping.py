@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from tankctl.pipeline import compiled_controller
-from tankctl.spec.load import load_spec
+from tankctl.spec.load import load_spec, with_method
 from tankctl.spec.model import METHODS, diag_layout, xd_layout
 from tankctl.tools.sim.loop import run
 from tankctl.tools.studies import shaping as ss
@@ -24,7 +24,7 @@ CONVERGED = 1e-4  # [m, rad] final error of every task (the unshaped proposed la
 
 @pytest.mark.parametrize("method", METHODS)
 def test_shaped_panda_study_keeps_the_torque_rate_below_1_nm_per_sample(method, bridge):
-    spec = ss.shaped(load_spec("panda_paper").with_method(method))
+    spec = ss.shaped(with_method(load_spec("panda_paper"), method))
     r = run(spec, "generated", progress=False)
     assert r.ok
     assert ss.torque_steps(r).max() < ss.TORQUE_RATE_LIMIT_NM, ss.torque_steps(r).max()

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from tankctl.pipeline import compiled_controller
-from tankctl.spec.load import load_spec
+from tankctl.spec.load import load_spec, with_method
 from tankctl.spec.model import diag_layout
 from tankctl.tools.reference import NumericController
 
@@ -43,7 +43,7 @@ def _states(spec, rng, k):
 @pytest.mark.parametrize("name", ["double_pendulum_paper", "panda_paper"])
 @pytest.mark.parametrize("method", ["classical", "previous", "proposed"])
 def test_sweep_finite_and_meaningful(name, method, bridge):
-    spec = load_spec(name).with_method(method)
+    spec = with_method(load_spec(name), method)
     gen = compiled_controller(spec)
     num = NumericController(spec)
     rng = np.random.default_rng(7)

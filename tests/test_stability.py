@@ -15,7 +15,7 @@ import pytest
 
 from tankctl.cli import main
 from tankctl.pipeline import compiled_controller
-from tankctl.spec.load import load_spec, parse_spec
+from tankctl.spec.load import load_spec, parse_spec, with_method
 from tankctl.tools.check.stability import RADIUS_TOL, check, radius, without_damping_limit
 from tankctl.tools.reference import NumericController
 from tankctl.tools.sim.loop import run
@@ -67,7 +67,7 @@ def test_generated_equals_numeric_with_the_limit_acting(bridge):
     spec = load_spec(XARM7)
     rng = np.random.default_rng(7)
     for method in ("classical", "previous", "proposed"):
-        s = spec.with_method(method)
+        s = with_method(spec, method)
         gen, num = compiled_controller(s), NumericController(s)
         acted = 0
         for _ in range(60):

@@ -24,7 +24,7 @@ import pytest
 
 from tankctl.errors import SpecError
 from tankctl.pipeline import compiled_controller
-from tankctl.spec.load import load_spec, parse_spec
+from tankctl.spec.load import load_spec, parse_spec, with_method
 from tankctl.spec.model import diag_layout, params_layout, state_layout, xd_layout
 from tankctl.tools.audit import energy as en
 from tankctl.tools.reference import NumericController
@@ -39,7 +39,7 @@ RTOL = 1e-9
 @lru_cache(maxsize=None)
 def budget_spec(key: str, settle: bool = True):
     """The spec `key` (proposed law) in the energy-budget mode."""
-    base = load_spec(SPECS[key]).with_method("proposed")
+    base = with_method(load_spec(SPECS[key]), "proposed")
     raw = dict(base.raw)
     raw["tank"] = {**raw["tank"], "pays_setpoints": True, "settle": settle}
     raw["name"] = f"{base.name}_budget{'_settled' if settle else ''}"
@@ -56,7 +56,7 @@ def test_dampers_act_on_the_rate_relative_to_the_set_point():
     springs evaluated here), and the generated step agrees with it."""
     from tankctl.tools.reference import tasks as tk
 
-    spec = load_spec("panda_paper").with_method("classical")
+    spec = with_method(load_spec("panda_paper"), "classical")
     gen, num = compiled_controller(spec), NumericController(spec)
     q, dq = spec.q0 + 0.05, np.linspace(-0.3, 0.3, spec.n)
     xd = num.desired_at_q(spec.q0)

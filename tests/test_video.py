@@ -11,7 +11,7 @@ import pytest
 from PIL import Image
 
 from tankctl.errors import TankctlError
-from tankctl.spec.load import load_spec, robot_for
+from tankctl.spec.load import load_spec, robot_for, with_method
 from tankctl.tools.see.video import HEADER_H, PANEL_H, frame_times, video_of_runs
 from tankctl.tools.see.visuals import robot_mjcf
 from tankctl.tools.sim.loop import run
@@ -22,7 +22,7 @@ DURATION_S, FPS = 0.4, 10.0  # short runs: 0.4 s of the double pendulum study, 5
 @pytest.fixture(scope="module")
 def runs():
     spec = load_spec("double_pendulum_paper")
-    return {m: run(spec.with_method(m), "numeric", DURATION_S, False) for m in ("classical", "proposed")}
+    return {m: run(with_method(spec, m), "numeric", DURATION_S, False) for m in ("classical", "proposed")}
 
 
 @pytest.fixture(scope="module")

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from tankctl.cli import main
-from tankctl.spec.load import load_spec
+from tankctl.spec.load import load_spec, with_method
 from tankctl.tools.see.viewer import KEY_NEXT_LAW, KEY_NEXT_SETPOINT, KEY_RESET, LiveLoop, still, tcp_push
 from tankctl.tools.sim import interaction as it
 
@@ -28,7 +28,7 @@ def pushed():
     """{method: LiveLoop after STEPS steps of panda_paper with the TCP push}."""
     out = {}
     for method in ("classical", "previous", "proposed"):
-        loop = LiveLoop(load_spec("panda_paper").with_method(method))
+        loop = LiveLoop(with_method(load_spec("panda_paper"), method))
         for k in range(STEPS):
             loop.step(_tcp_push(loop, k))
         out[method] = loop

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..spec.load import robot_for
+from ..spec.robot import robot_for
 from ..spec.model import Spec, Task
 
 

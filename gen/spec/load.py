@@ -15,7 +15,7 @@ import numpy as np
 import pinocchio as pin
 
 from ..errors import SpecError, TankctlError, UnknownNameError
-from ..robots import ExtraFrame, Robot, load_robot
+from ..robots import Robot
 from .model import (
     METHODS,
     ExtraFrameSpec,
@@ -29,6 +29,7 @@ from .model import (
     macro_collision,
 )
 from .limits import parse_limits
+from .robot import robot_for  # re-exported: callers read the model through the loader
 from .scene import parse_scene
 from .schema import NAME_MAX_LEN, SCHEMA
 from .trajectory import parse_trajectories
@@ -443,21 +444,6 @@ def _parse_scenario(raw: dict | None, tasks: tuple[Task, ...], n: int, sample_ti
     return Scenario(dq0, duration, tuple(steps), initial, trajectories=trajectories)
 
 
-_robot_cache: dict[str, Robot] = {}
-
-
-def robot_for(spec_robot: RobotSpec) -> Robot:
-    """The Robot a spec describes (cached per process: models are immutable here)."""
-    key = repr(spec_robot)
-    if key not in _robot_cache:
-        frames = [ExtraFrame(f.name, f.parent, f.translation_m, f.rpy_rad) for f in spec_robot.frames]
-        arm = spec_robot.armature
-        if isinstance(arm, tuple) and arm and isinstance(arm[0], tuple):
-            arm = dict(arm)
-        _robot_cache[key] = load_robot(spec_robot.name, spec_robot.lock, frames, armature=arm)
-    return _robot_cache[key]
-
-
 def _keep(robot_name: str, keep: list[str], lock: dict[str, float]) -> dict[str, float]:
     """robot.keep as a lock of every other joint: at its robot.lock value, else at 0 clipped
     into the joint's limits."""
@@ -571,3 +557,9 @@ def parse_spec(raw: Any, source: str = "<spec>") -> Spec:
         src = Path(source)
         plant_of(spec, base_dir=src.parent if src.is_file() else None)
     return spec
+
+
+def with_method(spec: Spec, method: str) -> Spec:
+    """The same robot, tasks and scenario under another method (for comparisons): the spec's
+    own content parsed again, so every method-dependent default (the tank's) is the parser's."""
+    return parse_spec({**spec.raw, "method": method}, source=f"{spec.name} ({method})")

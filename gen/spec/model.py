@@ -169,12 +169,6 @@ class Spec:
     def n(self) -> int:
         return int(self.q0.shape[0])
 
-    def with_method(self, method: str) -> "Spec":
-        """The same robot, tasks and scenario under another method (for comparisons)."""
-        from .load import parse_spec  # local: load imports this module
-
-        return parse_spec({**self.raw, "method": method}, source=f"{self.name} ({method})")
-
 
 # ---------------------------------------------------------------- vector layouts
 

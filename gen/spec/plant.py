@@ -17,6 +17,7 @@ import numpy as np
 
 from ..errors import SpecError
 from .model import Spec
+from .robot import robot_for
 
 
 @dataclass(frozen=True, eq=False)
@@ -85,7 +86,7 @@ def _limits(value: Any, spec: Spec) -> tuple[np.ndarray | None, np.ndarray | Non
         return None, None
     n = spec.n
     if value is True:
-        model = _robot_for(spec.robot).model
+        model = robot_for(spec.robot).model
         lo, hi = np.asarray(model.lowerPositionLimit, float), np.asarray(model.upperPositionLimit, float)
         if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.all(lo < hi)):
             raise SpecError("plant.joint_limits", True, "{lower, upper} per joint [rad]: the robot's URDF "
@@ -104,7 +105,7 @@ def _torque_limit(value: Any, spec: Spec) -> np.ndarray | None:
     if value is None:
         return None
     if value == "urdf":
-        effort = np.asarray(_robot_for(spec.robot).model.effortLimit, float)
+        effort = np.asarray(robot_for(spec.robot).model.effortLimit, float)
         if not np.all(np.isfinite(effort)) or np.any(effort <= 0):
             raise SpecError("plant.torque_limit", "urdf", f"explicit limits [Nm]: the URDF's effort limits are {effort.tolist()}")
         return effort
@@ -166,7 +167,3 @@ def plant_of(spec: Spec, overrides: dict | None = None, base_dir: Path | None = 
                  noise_q, noise_dq, quant_q, quant_dq, delay, float(pct), seed, allow)
 
 
-def _robot_for(spec_robot):
-    from .load import robot_for  # local: load imports this module
-
-    return robot_for(spec_robot)

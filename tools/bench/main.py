@@ -102,7 +102,7 @@ def table(r: dict) -> str:
 
 def main_bench(spec_arg: str | None, method: str | None, json_path: Path | None, calls: int, with_peer: bool,
                scale: bool = False) -> int:
-    from tankctl.spec.load import load_spec
+    from tankctl.spec.load import load_spec, with_method
 
     if scale:
         from .scale import run_scale, scale_table
@@ -117,7 +117,7 @@ def main_bench(spec_arg: str | None, method: str | None, json_path: Path | None,
 
     spec = load_spec(spec_arg)
     if method:
-        spec = spec.with_method(method)
+        spec = with_method(spec, method)
     if calls < 1000:
         raise TankctlError(f"--calls {calls} is too few for a p99; use at least 1000 (default 100000)")
     res = run_bench(spec, calls=calls, with_peer=with_peer, progress=lambda m: print(m, file=sys.stderr))

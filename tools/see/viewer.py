@@ -30,7 +30,7 @@ import time
 import numpy as np
 
 from tankctl.errors import ControllerStatusError, TankctlError
-from tankctl.spec.load import robot_for
+from tankctl.spec.load import robot_for, with_method
 from tankctl.spec.model import METHODS, Spec, diag_layout
 from tankctl.tools.sim.controller import make_controller
 from tankctl.tools.sim.scenario import schedule
@@ -74,7 +74,7 @@ class LiveLoop:
         """Switch to law `method` (one of METHODS); the robot keeps its state, the log restarts."""
         if method not in METHODS:
             raise TankctlError(f"unknown method {method!r}; valid methods are: {', '.join(METHODS)}")
-        self.spec = self.base if self.base.method == method else self.base.with_method(method)
+        self.spec = self.base if self.base.method == method else with_method(self.base, method)
         if method not in self._controllers:
             self._controllers[method] = make_controller(self.spec, self.backend)
         self.ctrl = self._controllers[method]

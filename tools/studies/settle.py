@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tankctl.spec.load import load_spec, parse_spec
+from tankctl.spec.load import load_spec, parse_spec, with_method
 from tankctl.spec.model import Spec
 from tankctl.tools.sim import interaction as it
 from tankctl.tools.sim.loop import run
@@ -50,11 +50,11 @@ def cases(progress=None):
     todo = [(k, m, on) for k in (*STUDIES, "wall", "spring", "pulse") for m in METHODS for on in (False, True)]
     for key, method, on in progress_bar(todo, "settle study", progress):
         if key in STUDIES:
-            spec = with_settle(load_spec(STUDIES[key]).with_method(method), on)
+            spec = with_settle(with_method(load_spec(STUDIES[key]), method), on)
             r = run(spec, "generated", progress=False)
             yield key, method, on, r, rises(r)
         else:
-            spec = with_settle(load_spec("panda_paper").with_method(method), on)
+            spec = with_settle(with_method(load_spec("panda_paper"), method), on)
             ir = it.simulate(spec, it.scenes(spec)[key])
             yield key, method, on, ir.run, rises(ir.run, ir.tau_ext)
 

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tankctl.spec.load import load_spec, parse_spec
+from tankctl.spec.load import load_spec, parse_spec, with_method
 from tankctl.spec.model import METHODS, Spec
 from tankctl.tools.sim.loop import run
 from tankctl.tools.sim.record import Run
@@ -47,7 +47,7 @@ def runs(spec_name: str = "panda_paper", progress=None) -> dict[tuple[str, str],
     todo = [(m, kind) for m in METHODS for kind in ("paper", "shaped")]
     out = {}
     for m, kind in progress_bar(todo, "shaping study", progress):
-        spec = base.with_method(m)
+        spec = with_method(base, m)
         out[(m, kind)] = run(spec if kind == "paper" else shaped(spec), "generated", progress=False)
     return out
 

@@ -14,7 +14,7 @@ import sys
 from pathlib import Path
 
 from tankctl.errors import TankctlError, UnknownNameError
-from tankctl.spec.load import load_spec, robot_for
+from tankctl.spec.load import load_spec, robot_for, with_method
 from tankctl.spec.model import METHODS
 from tankctl.tools.sim.controller import BACKENDS
 from tankctl.tools.sim.logs import write_log
@@ -44,7 +44,7 @@ def specs_for(base, methods, stream=None) -> dict:
     out = {}
     for m in methods:
         try:
-            out[m] = base if base.method == m else base.with_method(m)
+            out[m] = base if base.method == m else with_method(base, m)
         except SpecError as exc:
             if len(methods) == 1:
                 raise
