@@ -29,8 +29,9 @@ exit status:
   1  internal error (a bug in tankctl: the message asks for a report)
   2  bad input: a spec, a path or a flag (one line on stderr naming it and what is valid),
      or a file operation that failed
-  3  the controller failed a check: an unstable sampled loop, controller steps that
-     returned an error status, or a failed energy audit
+  3  the controller failed a check: an unstable sampled loop or a torque bound below
+     gravity, controller steps that returned an error status, a run whose limits created
+     energy the tank could not pay, or a failed energy audit
   130  interrupted (Ctrl-C)
 """
 
@@ -128,7 +129,7 @@ def cmd_check(args) -> int:
     if json_path:
         json_path.write_text(json.dumps(report.to_json(), indent=2) + "\n")
         print(f"wrote {args.json}")
-    return 0 if report.stable else 3
+    return 0 if report.passed else 3
 
 
 def cmd_simulate(args) -> int:
@@ -326,11 +327,12 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--no-compile", action="store_true", help="write the C files only")
     p.set_defaults(func=cmd_generate)
 
-    p = sub.add_parser("check", help="discrete-time stability of the sampled loop (exit 3 if unstable)",
+    p = sub.add_parser("check", help="discrete-time stability of the sampled loop (exit 3 if unstable or a torque bound is below gravity)",
                        description="Linearise the sampled closed loop (the control step, a zero-order hold, the "
                        "model's own dynamics in MuJoCo) at holds at q0 and along the scenario, per tank mode. Prints "
                        "the spectral radius, the dominant mode (task, joints), the largest stable sample time and "
-                       "per task the D and K scales that stay stable. Exit 0 stable, 3 unstable, 2 bad input.")
+                       "per task the D and K scales that stay stable, and any joint whose limits.torque is below its gravity "
+                       "torque there. Exit 0 stable, 3 unstable or below gravity, 2 bad input.")
     _spec_arg(p)
     _method_override(p)
     p.add_argument("--sample-time", type=float, default=None, metavar="SECONDS", help="override the spec's sample time")
@@ -343,7 +345,9 @@ def parser() -> argparse.ArgumentParser:
     p = sub.add_parser("simulate", help="closed-loop MuJoCo runs of a spec's scenario",
                        description="Run the spec's scenario in MuJoCo (RK4 at the spec's sample_time, one controller "
                        "call per step, zero-order hold) and write logs, figures and a results table. Exit 3 if "
-                       "a controller step returned an error status (or, with --interaction, an energy audit failed).")
+                       "a controller step returned an error status, a run diverged, a tank law's torque or rate "
+                       "bounds created energy the tank could not pay (results.md, unaccounted), or, with "
+                       "--interaction, an energy audit failed.")
     _spec_arg(p)
     p.add_argument("--method", default="all", help="classical | previous | proposed | all (default: all)")
     p.add_argument("--backend", default="generated", help="generated | numeric | both (default: generated)")

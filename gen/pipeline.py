@@ -81,7 +81,7 @@ def compiled_controller(spec: Spec, stream=None, flags: tuple[str, ...] = ()):
     already built is loaded without building the law again.
     """
     stream = sys.stderr if stream is None else stream  # bound at call time: sys streams may be replaced
-    from tankctl.bridge.build import cache_root
+    from tankctl.bridge.build import cache_lock, cache_root
     from tankctl.runtime.compile import compile_shared
     from tankctl.runtime.controller import CompiledController
 
@@ -96,19 +96,20 @@ def compiled_controller(spec: Spec, stream=None, flags: tuple[str, ...] = ()):
     key = hashlib.sha256((gen.c_source + gen.header).encode()).hexdigest()[:20]
     folder = root / f"{spec.name}-{key}{variant}"
     lib = folder / f"lib{spec.name}.so"
-    if not lib.is_file():
-        tmp = folder.with_name(folder.name + f".tmp{os.getpid()}")
-        shutil.rmtree(tmp, ignore_errors=True)
-        files = write_c(gen, tmp)
-        stream.write(f"tankctl: compiling {spec.name} ({spec.method}, {gen.instructions} instructions)\n")
-        stream.flush()
-        compile_shared(files[0], extra_flags=tuple(flags))
-        shutil.rmtree(folder, ignore_errors=True)
-        os.replace(tmp, folder)
-    index.parent.mkdir(parents=True, exist_ok=True)
-    tmp_index = index.with_name(index.name + f".tmp{os.getpid()}")
-    tmp_index.write_text(folder.name + "\n")
-    os.replace(tmp_index, index)
+    with cache_lock(folder, stream):  # concurrent builders of one controller: one compiles
+        if not lib.is_file():
+            tmp = folder.with_name(folder.name + f".tmp{os.getpid()}")
+            shutil.rmtree(tmp, ignore_errors=True)
+            files = write_c(gen, tmp)
+            stream.write(f"tankctl: compiling {spec.name} ({spec.method}, {gen.instructions} instructions)\n")
+            stream.flush()
+            compile_shared(files[0], extra_flags=tuple(flags))
+            shutil.rmtree(folder, ignore_errors=True)  # a folder without its library: a build cut short
+            os.replace(tmp, folder)
+        index.parent.mkdir(parents=True, exist_ok=True)
+        tmp_index = index.with_name(index.name + f".tmp{os.getpid()}")
+        tmp_index.write_text(folder.name + "\n")
+        os.replace(tmp_index, index)
     return CompiledController.from_spec(lib, spec)
 
 

@@ -25,6 +25,25 @@ def uncaptured(request):
     return request.config.pluginmanager.getplugin("capturemanager").global_and_fixture_disabled()
 
 
+def pytest_sessionstart(session):
+    """With parallel workers (pytest-xdist's -n, the default), build the one-time C++
+    executables, the bridge and the C++ peer, side by side on two cores in the controller
+    before any worker starts: otherwise the first worker builds the bridge while the others
+    wait on its cache lock. Each is a no-op once the cache holds it."""
+    config = session.config
+    if hasattr(config, "workerinput") or not getattr(config.option, "numprocesses", None):
+        return
+    from concurrent.futures import ThreadPoolExecutor
+
+    from tankctl.bridge.build import build_bridge
+    from tankctl.tools.bench.peer.build import build_peer
+
+    with config.pluginmanager.getplugin("capturemanager").global_and_fixture_disabled():
+        with ThreadPoolExecutor(max_workers=2) as pool:
+            for f in [pool.submit(build, stream=sys.stderr) for build in (build_bridge, build_peer)]:
+                f.result()
+
+
 @pytest.fixture(scope="session")
 def bridge(request):
     from tankctl.bridge.build import build_bridge

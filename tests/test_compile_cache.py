@@ -58,3 +58,28 @@ def test_a_stale_index_rebuilds(bridge):
     first = pipeline.compiled_controller(spec)
     first.library.unlink()
     assert pipeline.compiled_controller(spec).library.is_file()
+
+
+def test_concurrent_builders_compile_once(bridge, tmp_path):
+    """Two processes asking one empty controller cache for the same controller at once (as
+    parallel test workers do): one compiles, the other waits on the entry's lock and loads
+    the same library. The bridge is shared from the real cache, only controllers are fresh."""
+    import os
+    import subprocess
+    import sys
+
+    from tankctl.bridge.build import bridge_path
+
+    cache = tmp_path / "cache"
+    (cache / "bridge").mkdir(parents=True)
+    os.symlink(bridge_path().parent, cache / "bridge" / bridge_path().parent.name)
+    code = ("import sys\nfrom tankctl.pipeline import compiled_controller\nfrom tankctl.spec.load import load_spec\n"
+            "c = compiled_controller(load_spec('double_pendulum_paper'))\nprint(c.library)\n")
+    env = {**os.environ, "TANKCTL_CACHE_DIR": str(cache)}
+    procs = [subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                              env=env) for _ in range(2)]
+    outs = [p.communicate(timeout=300) for p in procs]
+    assert all(p.returncode == 0 for p in procs), [o[1][-800:] for o in outs]
+    libs = {o[0].strip() for o in outs}
+    assert len(libs) == 1
+    assert sum(o[1].count("tankctl: compiling double_pendulum_paper") for o in outs) == 1, [o[1] for o in outs]

@@ -115,6 +115,17 @@ def test_options_off_leave_the_paper_layouts_and_steps():
         with_limits(base, {"barrier": {"margin": 2.0}})
 
 
+@pytest.mark.parametrize("spec_path", ["tests/specs/xarm7_light_wrist.yaml", "tests/specs/kinova_continuous.yaml"])
+def test_franka_preset_is_refused_on_another_arm(spec_path):
+    """libfranka's 87/12 Nm on an xArm7 (drives of about 50 Nm) would be a silent lie: the
+    preset names the robot it is for and what to write instead; on the FR3 it is accepted."""
+    base = load_spec(spec_path)
+    with pytest.raises(SpecError, match=r"limits.preset: 'franka'.*Panda/FR3.*limits.torque and limits.torque_rate"):
+        parse_spec({**base.raw, "limits": {"preset": "franka"}})
+    fr3 = load_spec("fr3_paper")
+    assert parse_spec({**fr3.raw, "limits": {"preset": "franka"}}).limits.torque[0] == 87.0
+
+
 def unaccounted_margin(ir) -> np.ndarray:
     """S(t) - S(0) - W_ext(t) - (what the step reported it did not account for), set-point jumps removed."""
     r = ir.run

@@ -297,3 +297,52 @@ def test_advice_matches_the_cause_and_divergence_names_one_joint(bridge):
         run(without_damping_limit(load_spec(UR10)), "generated", progress=False)
     text = str(exc.value)
     assert "joint wrist_3_joint at" in text and "DOF 5 (joint wrist_3_joint)" in text, text
+
+
+# ------------------------------------------------------------------ a torque bound below gravity
+
+
+def _weak(tmp_path, path, bounds):
+    import yaml
+
+    raw = yaml.safe_load(Path(path).read_text())
+    raw["limits"] = {"torque": bounds}
+    out = tmp_path / f"{raw['name']}_weak.yaml"
+    out.write_text(yaml.safe_dump(raw))
+    return out
+
+
+def test_a_torque_bound_below_gravity_is_named_and_the_run_fails(bridge, tmp_path, capsys):
+    """A new user's UR5 with a 30 Nm shoulder bound against 30.85 Nm of gravity at q0: check,
+    generate and simulate name the joint and both torques instead of blaming a task's gains;
+    the collapse the bound causes is not passive and simulate exits 3 saying why."""
+    spec_file = _weak(tmp_path, SPECS / "ur5_mixed.yaml", {"shoulder_lift_joint": 30})
+    out = tmp_path / "check.json"
+    assert main(["check", str(spec_file), "--q0-only", "--json", str(out)]) == 3
+    text = capsys.readouterr().out
+    assert "GRAVITY: joint shoulder_lift_joint's torque bound 30 Nm is below its gravity torque 30.85 Nm at q0" in text
+    rep = json.loads(out.read_text())
+    assert [g["joint"] for g in rep["gravity_above_torque_bound"]] == ["shoulder_lift_joint"]
+    assert abs(rep["gravity_above_torque_bound"][0]["gravity_Nm"] - 30.85) < 0.01
+    code = main(["simulate", str(spec_file), "--method", "proposed", "--duration", "1.2", "--out", str(tmp_path / "s")])
+    err = capsys.readouterr().err
+    assert "joint shoulder_lift_joint's torque bound 30 Nm is below its gravity torque" in err
+    assert "lower its gains" not in err
+    assert code == 3 and "proposed (generated) is not passive" in err
+    results = (tmp_path / "s" / "results.md").read_text()
+    assert "is not passive" in results and "| saturated samples |" in results
+
+
+def test_a_bound_below_gravity_on_another_arm_along_the_scenario(bridge):
+    """xArm7: joint4 holds 12.5 Nm of gravity at q0; a 10 Nm bound is named at q0 and at the
+    scenario's segment ends (checked where the run on the exact model went)."""
+    import yaml
+
+    raw = yaml.safe_load(Path(XARM7).read_text())
+    spec = parse_spec({**raw, "limits": {"torque": {"joint4": 10.0}}})
+    rep = check(spec, backend="numeric", progress=False)
+    assert not rep.passed and rep.gravity[0].joint == "joint4" and rep.gravity[0].where == "q0"
+    assert abs(rep.gravity[0].gravity_Nm - 12.54) < 0.01 and rep.gravity[0].bound_Nm == 10.0
+    assert "joint joint4's torque bound 10 Nm is below its gravity torque" in rep.warning()
+    fine = parse_spec({**raw, "limits": {"torque": {"joint4": 20.0}}})
+    assert check(fine, backend="numeric", along_scenario=False, progress=False).gravity == []

@@ -7,6 +7,8 @@ new compiler rebuilds, everything else reuses it.
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import hashlib
 import os
 import shutil
@@ -127,11 +129,41 @@ def _progress(stop: threading.Event, label: str, stream) -> None:
         stream.flush()
 
 
+@contextlib.contextmanager
+def cache_lock(entry: Path, stream=None):
+    """Hold an exclusive lock on one cache entry (a file `entry`.lock beside it) while it is
+    built: processes that share the cache (parallel test workers, two CLI runs) build each
+    entry once, the later ones wait and then find it built. flock is released by the kernel
+    if the holder dies, so a killed build never leaves the cache locked."""
+    entry.parent.mkdir(parents=True, exist_ok=True)
+    with open(entry.with_name(entry.name + ".lock"), "a") as fh:
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            if stream is not None:
+                stream.write(f"tankctl: waiting for another process building {entry.name}\n")
+                stream.flush()
+            fcntl.flock(fh, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)
+
+
 def compile_cached(cmd_for, exe: Path, label: str, announce: str, stream=None) -> float:
     """Run the compiler command `cmd_for(tmp_output)` with progress output every 5 s, then
-    move the result to `exe` atomically. Returns the seconds it took; raises BridgeError
-    with the command and the compiler's last lines on failure."""
+    move the result to `exe` atomically, under the entry's cache lock (a process that finds
+    the entry built by another while it waited compiles nothing and returns 0). Returns the
+    seconds it took; raises BridgeError with the command and the compiler's last lines on
+    failure."""
     stream = sys.stderr if stream is None else stream  # bound at call time: sys streams may be replaced
+    with cache_lock(exe, stream):
+        if exe.is_file():
+            return 0.0
+        return _compile(cmd_for, exe, label, announce, stream)
+
+
+def _compile(cmd_for, exe: Path, label: str, announce: str, stream) -> float:
     mem = _available_memory_gb()
     if mem is not None and mem < MIN_MEMORY_GB:
         raise BridgeError(

@@ -9,6 +9,7 @@ given; continuous joints (infinite or unset limits) get no barrier.
 from __future__ import annotations
 
 import math
+import re
 from typing import Any
 
 import numpy as np
@@ -31,6 +32,9 @@ PRESETS: dict[str, dict] = {
                     "damping": [10.0, 10.0, 10.0, 10.0, 2.0, 2.0, 2.0]},
     },
 }
+# The preset is the arm's own drives: a robot is a Franka arm by its joints' names (the
+# example-robot-data panda, the shipped fr3, or a user's URDF that keeps Franka's names).
+_FRANKA_JOINT = re.compile(r"(panda|fr3)_joint[1-7]")
 # What the rate bound does where no command inside it fits the stores (derivations.md, section 9).
 RATE_POLICIES = ("yield", "absolute")
 _NO_LIMIT = 1e10  # a model limit beyond this is "none" (Pinocchio's defaults for unbounded joints)
@@ -123,8 +127,10 @@ def parse_limits(raw: dict | None, robot: Robot, q0: np.ndarray) -> Limits | Non
         if preset not in PRESETS:
             raise SpecError("limits.preset", preset, " | ".join(PRESETS))
         base = PRESETS[preset]
-        if robot.nv != len(base["torque"]):
-            raise SpecError("limits.preset", preset, f"a preset for a {robot.nv}-joint robot (franka has 7 joints)")
+        if robot.nv != len(base["torque"]) or not all(_FRANKA_JOINT.fullmatch(name) for name in robot.joint_names):
+            raise SpecError("limits.preset", preset, f"a preset for this robot: 'franka' is libfranka's bounds for a "
+                            f"Panda/FR3 (joints panda_joint1..7 or fr3_joint1..7), and {robot.name} has joints "
+                            f"{robot.joint_names}; write limits.torque and limits.torque_rate from its datasheet")
     merged = {**base, **{k: v for k, v in raw.items() if k != "preset"}}
     if isinstance(base.get("barrier"), dict) and isinstance(raw.get("barrier"), dict):
         merged["barrier"] = {**base["barrier"], **raw["barrier"]}

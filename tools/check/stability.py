@@ -29,6 +29,9 @@ import numpy as np
 from tankctl.spec.load import parse_spec, robot_for
 from tankctl.spec.model import Spec, default_params, params_layout, state_layout
 
+from .gravity import Shortfall, gravity_shortfalls
+from .gravity import remedy as gravity_remedy
+
 # Central differences with these steps give the Jacobian to ~1e-9 on the paper's robots;
 # a radius within RADIUS_TOL of 1 counts as stable (neutral to this precision).
 FD_STEP_Q = 1e-6  # [rad or m]
@@ -69,6 +72,18 @@ class Report:
     # and the smallest along the scenario's run (None: not run, or it diverged).
     damping_scale_q0: dict[str, float] = field(default_factory=dict)
     damping_scale_min: dict[str, float] | None = None
+    # Joints whose limits.torque is below their gravity torque, at q0 and along the scenario.
+    gravity: list[Shortfall] = field(default_factory=list)
+
+    @property
+    def holds(self) -> bool:
+        """Every checked configuration's gravity torque is within the torque bounds."""
+        return not self.gravity
+
+    @property
+    def passed(self) -> bool:
+        """What `tankctl check` exits 0 on: a stable loop that can hold the arm."""
+        return self.stable and self.holds
 
     def to_json(self) -> dict:
         d = self.dominant
@@ -93,6 +108,7 @@ class Report:
             "hierarchy_valve_q0": self.hierarchy_valve_q0,
             "damping_scale_q0": self.damping_scale_q0,
             "damping_scale_min_along_scenario": self.damping_scale_min,
+            "gravity_above_torque_bound": [dataclasses.asdict(g) for g in self.gravity],
         }
 
     def summary(self) -> str:
@@ -114,6 +130,7 @@ class Report:
             lines.append(f"  {m.label}: radius {m.spectral_radius:.4f}")
         if self.singular_line():
             lines.append("  " + self.singular_line())
+        lines[1:1] = [f"  GRAVITY: {g.line()} (the arm cannot hold itself there)" for g in self.gravity]
         return "\n".join(lines)
 
     def singular_line(self) -> str | None:
@@ -137,7 +154,10 @@ class Report:
         return out
 
     def warning(self) -> str | None:
-        """One line naming the task, the joints and the remedy, or None when stable."""
+        """One line naming the task, the joints and the remedy, or None when stable. A torque
+        bound below gravity comes first: it is why the loop is unstable there, not the gains."""
+        if self.gravity:
+            return f"warning: {self.spec_name} ({self.method}): {gravity_remedy(self.gravity)}"
         if self.stable:
             line = self.singular_line()
             return None if line is None else f"warning: {self.spec_name} ({self.method}): {line}"
@@ -435,9 +455,9 @@ def check(spec: Spec, backend: str = "generated", along_scenario: bool = True, p
     loop = _Loop(spec, ctrl, spec.sample_time_s)
     results = []
     times = _times(spec) if along_scenario else []
-    for i, q in enumerate(qs):
-        where = "q0" if i == 0 else (f"q(t = {times[i - 1]:.4g} s) of the scenario" if spec.scenario.trajectories
-                                     else f"end of scenario segment {i}")
+    wheres = ["q0"] + [f"q(t = {t:.4g} s) of the scenario" if spec.scenario.trajectories
+                       else f"end of scenario segment {i + 1}" for i, t in enumerate(times)]
+    for where, q in zip(wheres, qs):
         for label, E in _modes(spec):
             xd, state = _hold_inputs(spec, ctrl, q, E)
             A = loop.jacobian(q, xd, state)
@@ -464,7 +484,8 @@ def check(spec: Spec, backend: str = "generated", along_scenario: bool = True, p
     return Report(spec.name, spec.method, dt0, spec.damping_limit, worst.spectral_radius,
                   worst.spectral_radius <= 1 + RADIUS_TOL, worst, dt_max, tasks, results,
                   time.perf_counter() - wall0, rho, sigma,
-                  damping_scales(spec, ctrl, np.array(spec.q0, dtype=float)), least_scales)
+                  damping_scales(spec, ctrl, np.array(spec.q0, dtype=float)), least_scales,
+                  gravity_shortfalls(spec, list(zip(wheres, qs))))
 
 
 def _hierarchy_at(spec: Spec, ctrl, q: np.ndarray) -> tuple[float, float]:
@@ -476,7 +497,11 @@ def _hierarchy_at(spec: Spec, ctrl, q: np.ndarray) -> tuple[float, float]:
 def quick_warning(spec: Spec, ctrl, backend: str = "generated") -> str | None:
     """The one-line warning of `generate` / `simulate`: the hold at q0 only, then the
     full analysis (with `backend`) only if that is unstable."""
-    worst = max(radius(spec, ctrl, np.array(spec.q0, dtype=float), E) for _, E in _modes(spec))
+    q0 = np.array(spec.q0, dtype=float)
+    short = gravity_shortfalls(spec, [("q0", q0)])
+    if short:  # before the loop: the bound, not the gains, is why it cannot hold
+        return f"warning: {spec.name} ({spec.method}): {gravity_remedy(short)}; details: tankctl check"
+    worst = max(radius(spec, ctrl, q0, E) for _, E in _modes(spec))
     if worst <= 1 + RADIUS_TOL:
         line = _singular_line(*_hierarchy_at(spec, ctrl, np.array(spec.q0, dtype=float)))
         return None if line is None else f"warning: {spec.name} ({spec.method}): {line}"

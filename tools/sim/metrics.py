@@ -119,6 +119,9 @@ class Summary:
     # task -> max |x - x_d| [m or rad] over the samples where a trajectory moves its set-point
     tracking_errors: dict[str, float] = field(default_factory=dict)
     setpoint_lags: dict[str, float] = field(default_factory=dict)  # energy-budget mode, see setpoint_lags()
+    limits: dict[str, float] = field(default_factory=dict)  # limit_activity(): {} without limits
+    command_work_J: float | None = None  # the moving set-points' work, sum of command_power dt (None: no trajectory)
+    tank_min_J: float | None = None  # lowest E_t over the run (None: classical)
 
 
 def ceded_steps(r: Run) -> int:
@@ -173,10 +176,42 @@ def setpoint_lags(r: Run) -> dict[str, float]:
             if f"setpoint_lag_{t.name}" in r.diag_columns and ok.any()}
 
 
+UNACCOUNTED_TOL_J = 1e-6  # summed `unaccounted` above this: the limits created energy the tank could not pay [J]
+# A tank law's summed S increases on the exact model above this: the run created energy [J].
+# Above the unsettled samples' discretisation (mJ on the shipped specs' tracking runs).
+STORAGE_RISE_TOL_J = 1e-2
+
+
+def limit_activity(r: Run) -> dict[str, float]:
+    """What the limits did over the run (failed steps left out): samples with a joint
+    saturated, rate-limited, braked past the rate bound (yield) or inside its barrier
+    layer, the clipping's booked work and the part of it the tank could not pay [J]."""
+    if "unaccounted" not in r.diag_columns:
+        return {}
+    ok = ~np.asarray(r.failed, dtype=bool)
+    out = {f"{name}_samples": float(np.count_nonzero(r.col(name)[ok] > 0))
+           for name in ("saturated", "rate_limited", "rate_yielded", "barrier_joints")}
+    out["clip_energy_J"] = float(r.col("clip_energy")[ok].sum())
+    out["unaccounted_J"] = float(r.col("unaccounted")[ok].sum())
+    return out
+
+
+def command_work(r: Run) -> float | None:
+    """The moving set-points' work on the arm, the trapezoid of diag command_power [J] (None
+    without trajectories); in the energy-budget mode the tank paid it."""
+    if r.xd_dot is None or "command_power" not in r.diag_columns:
+        return None
+    P = r.col("command_power")
+    return float((0.5 * (P[:-1] + P[1:]) * np.diff(r.t)).sum())
+
+
 def summarize(r: Run) -> Summary:
+    ok = ~np.asarray(r.failed, dtype=bool)
+    tank_min = float(r.col("tank_energy")[ok].min()) if r.spec.tank is not None and ok.any() else None
     return Summary(r.method, r.backend, final_errors(r), energy_generated(r), max_rise(r), max_step_rise(r),
                    tank_empty_time(r), max_abs_tau(r), r.wall_s, int(np.count_nonzero(r.failed)),
-                   ceded_steps(r), damping_scales(r), tracking_errors(r), setpoint_lags(r))
+                   ceded_steps(r), damping_scales(r), tracking_errors(r), setpoint_lags(r),
+                   limit_activity(r), command_work(r), tank_min)
 
 
 def _fmt_error(task, value: float) -> str:
@@ -191,8 +226,10 @@ def _row(cells) -> str:
     return "| " + " | ".join(str(c).replace("|", "\\|") for c in cells) + " |"
 
 
-def results_markdown(spec, summaries: list[Summary], agreement: dict[str, float] | None = None) -> str:
-    """The results table (and the backend agreement, if given) as markdown."""
+def results_markdown(spec, summaries: list[Summary], agreement: dict[str, float] | None = None,
+                     verdicts: dict | None = None) -> str:
+    """The results table (and the backend agreement, if given) as markdown; `verdicts`:
+    {(method, backend): why its run is not passive (not_passive), or None}."""
     tasks = spec.tasks
     tracked = [t for t in tasks if any(t.name in s.tracking_errors for s in summaries)]
     lagged = [t for t in tasks if any(s.setpoint_lags.get(t.name, 0.0) > 0.0 for s in summaries)]
@@ -207,7 +244,10 @@ def results_markdown(spec, summaries: list[Summary], agreement: dict[str, float]
               "(the move the tank could not pay yet; final errors are against the set-point in use). "
               if lagged else "") +
              "Final error = |x - x_d| at the last sample (orientation: rotation angle). "
-             "S increases exclude the jumps at set-point changes. Tank empty = first sample with "
+             "S increases exclude the jumps at set-point changes" +
+             (" and, while a trajectory moves a set-point, are net of the command's work (diag command_power)"
+              if spec.scenario.trajectories and not any(s.setpoint_lags for s in summaries) else "") +
+             ". Tank empty = first sample with "
              f"alpha < 1 or E_t within {TANK_EMPTY_TOL_J:g} J of E_min.", "",
              _row(head), "|" + "---|" * len(head)]
     for s in summaries:
@@ -222,6 +262,10 @@ def results_markdown(spec, summaries: list[Summary], agreement: dict[str, float]
         if s.ceded_steps:
             row[1] += f" ({s.ceded_steps} steps near-singular, hierarchy ceded)"
         lines.append(_row(row))
+    lines += _energy_lines(spec, summaries)
+    lines += [f"\n**{s.method} ({s.backend}) is not passive: {why}** — `simulate` exits 3; `tankctl check` names "
+              "a torque bound below gravity, `tankctl audit` searches for the push that does it"
+              for s in summaries if (why := (verdicts or {}).get((s.method, s.backend)))]
     acted = [(s, name, a, b) for s in summaries for name, (a, b) in s.damping_scales.items() if min(a, b) < 1.0]
     if acted:
         lines += ["", f"The sampled-damping limit (damping_limit = {spec.damping_limit:g}) cut these tasks' D "
@@ -233,3 +277,63 @@ def results_markdown(spec, summaries: list[Summary], agreement: dict[str, float]
                   "| method | max abs q difference [rad] |", "|---|---|"]
         lines += [f"| {m} | {d:.3g} |" for m, d in agreement.items()]
     return "\n".join(lines) + "\n"
+
+
+def unpaid(s: Summary) -> bool:
+    """A tank law's run whose limits created more than UNACCOUNTED_TOL_J (simulate exits 3)."""
+    return s.method != "classical" and bool(s.limits) and s.limits["unaccounted_J"] > UNACCOUNTED_TOL_J
+
+
+def not_passive(r: Run, s: Summary) -> str | None:
+    """Why a tank law's run on the exact model is not passive (simulate exits 3), or None:
+    unaccounted limit work, or S increases above STORAGE_RISE_TOL_J. A plant that is not the
+    model is left out (its mismatch moves S without the controller creating energy)."""
+    if s.method == "classical":
+        return None
+    if unpaid(s):
+        return (f"the limits created {s.limits['unaccounted_J']:.3g} J the tank could not pay (unaccounted)")
+    if r.plant is None and s.energy_generated_J > STORAGE_RISE_TOL_J:
+        why = "" if r.spec.tank is None or r.spec.tank.settle else "; tank.settle: true books each sample's exact work"
+        return (f"S rose by {s.energy_generated_J:.3g} J in total (largest rise {s.max_rise_J:.3g} J) on the exact "
+                f"model{why}")
+    return None
+
+
+def _energy_lines(spec, summaries: list[Summary]) -> list[str]:
+    """The tank's lowest energy, the command's work and what the limits did, per run."""
+    tank = any(s.tank_min_J is not None for s in summaries)
+    work = any(s.command_work_J is not None for s in summaries)
+    lim = any(s.limits for s in summaries)
+    if not (tank or work or lim):
+        return []
+    head = ["method", "backend"] + (["lowest E_t [J]"] if tank else []) + (["command work [J]"] if work else [])
+    if lim:
+        head += ["saturated samples", "rate-limited samples", "rate-yielded samples", "barrier samples",
+                 "clip work [J]", "unaccounted [J]"]
+    e_min = (spec.raw.get("tank") or {}).get("E_min")
+    what = []
+    if tank:
+        what.append("lowest E_t = the tank's lowest level" + (f" (E_min = {e_min:g} J)" if e_min is not None else ""))
+    if work:
+        what.append("command work = the moving set-points' work on the arm (sum of command_power dt)")
+    if lim:
+        what += ["a sample counts for a limit when any joint was clipped, rate-limited, braked past the rate bound "
+                 "or inside its barrier layer", "clip work = the clipping's work as booked from the tank",
+                 "unaccounted = the part the tank could not pay above E_min, energy the limits created (above "
+                 f"{UNACCOUNTED_TOL_J:g} J with a tank law `simulate` exits 3; the classical law has no tank, so all "
+                 "its clipping is unaccounted)"]
+    lines = ["", "Energy" + (" and limits" if lim else "") + ": " + "; ".join(what) + ".", "",
+             _row(head), "|" + "---|" * len(head)]
+    for s in summaries:
+        row = [s.method, s.backend]
+        if tank:
+            row.append("—" if s.tank_min_J is None else f"{s.tank_min_J:.4g}")
+        if work:
+            row.append("—" if s.command_work_J is None else f"{s.command_work_J:.4g}")
+        if lim:
+            a = s.limits
+            row += [f"{a['saturated_samples']:.0f}", f"{a['rate_limited_samples']:.0f}",
+                    f"{a['rate_yielded_samples']:.0f}", f"{a['barrier_joints_samples']:.0f}",
+                    f"{a['clip_energy_J']:.3g}", f"{a['unaccounted_J']:.3g}"] if a else ["—"] * 6
+        lines.append(_row(row))
+    return lines

@@ -19,7 +19,7 @@ from tankctl.spec.model import METHODS
 from tankctl.tools.sim.controller import BACKENDS
 from tankctl.tools.sim.logs import write_log
 from tankctl.tools.sim.loop import run
-from tankctl.tools.sim.metrics import max_q_difference, results_markdown, summarize
+from tankctl.tools.sim.metrics import max_q_difference, results_markdown, not_passive, summarize
 from tankctl.tools.sim.record import Run, SimulationDiverged
 
 METHOD_CHOICES = (*METHODS, "all")
@@ -124,7 +124,7 @@ def report(runs: dict[tuple[str, str], Run], out_dir: Path, stream=None) -> tupl
     files += study_figures(by_method, out_dir)
     spec = next(iter(runs.values())).spec
     agree = agreement(runs)
-    text = results_markdown(spec, [summarize(r) for r in runs.values()], agree or None)
+    text = results_markdown(spec, [summarize(r) for r in runs.values()], agree or None, verdicts(runs))
     if spec.scenario.scene is not None:
         from tankctl.tools.see.contact import contact_figure
         from tankctl.tools.sim.scene.report import contact_markdown, summarize_contact
@@ -148,6 +148,11 @@ def report(runs: dict[tuple[str, str], Run], out_dir: Path, stream=None) -> tupl
     stream.write(f"wrote to {out_dir}: {', '.join(others)} and {len(logs)} run logs (.csv with a header, .npz)\n")
     stream.flush()
     return text, files
+
+
+def verdicts(runs: dict[tuple[str, str], Run]) -> dict[tuple[str, str], str | None]:
+    """{(method, backend): why the run is not passive, or None} (metrics.not_passive)."""
+    return {k: not_passive(r, summarize(r)) for k, r in runs.items()}
 
 
 def _by_method(runs: dict[tuple[str, str], Run]) -> dict[str, Run]:
@@ -190,7 +195,8 @@ def main_simulate(spec_name_or_path: str | None, method: str, backend: str, dura
                   out_dir: Path, plant_overrides: dict | None = None, video: bool = False, fps: float = 25.0,
                   speed: float = 1.0) -> int:
     """Simulate, log, plot and tabulate (and with `video`, write the video); the exit
-    code is 3 if any controller step failed or a run diverged."""
+    code is 3 if any controller step failed, a run diverged, or a tank law's run is not
+    passive (metrics.not_passive: unpaid limit work, or S rising on the exact model)."""
     return simulate_all(spec_name_or_path, method, backend, duration, Path(out_dir), video, fps, speed,
                      plant_overrides)[0]
 
@@ -215,10 +221,13 @@ def simulate_all(spec_name_or_path, method, backend, duration, out_dir: Path, vi
         report(runs, out_dir)
         if video:
             write_video(runs, out_dir, fps, speed)
+    unpassive = {k: why for k, why in verdicts(runs).items() if why}
+    for (m, b), why in unpassive.items():
+        sys.stderr.write(f"tankctl: {m} ({b}) is not passive: {why} (results.md)\n")
     failed = {k: int(r.failed.sum()) for k, r in runs.items() if not r.ok}
     for (m, b), n in failed.items():
         sys.stderr.write(f"tankctl: {m} ({b}): {n} controller steps failed (error status, fallback torque)\n")
-    return (3 if failed or diverged else 0), runs
+    return (3 if failed or diverged or unpassive else 0), runs
 
 
 def _stability_warnings(spec_name_or_path, methods) -> None:
