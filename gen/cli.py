@@ -132,9 +132,30 @@ def cmd_check(args) -> int:
     return 0 if report.passed else 3
 
 
+def _push_options(args):
+    """The pulse scene's push from --push-force/--push-direction/--push-duration (None: defaults)."""
+    given = {k: v for k, v in (("--push-force", args.push_force), ("--push-direction", args.push_direction),
+                               ("--push-duration", args.push_duration)) if v is not None}
+    if not given:
+        return None
+    if not args.interaction:
+        raise TankctlError(f"{next(iter(given))} applies only with --interaction")
+    from tankctl.tools.sim.interaction import PULSE_S, PushOptions
+
+    direction = (0.0, 0.0, -1.0)
+    if args.push_direction is not None:
+        try:
+            direction = tuple(float(v) for v in args.push_direction.split(","))
+        except ValueError:
+            direction = args.push_direction
+    return PushOptions(args.push_force, direction,
+                       PULSE_S if args.push_duration is None else args.push_duration)
+
+
 def cmd_simulate(args) -> int:
     if args.frame and not args.interaction:
         raise TankctlError(f"--frame {args.frame!r} applies only with --interaction")
+    push = _push_options(args)
     output_dir(args.out, "--out")
     if args.interaction:
         if args.method != "all" or args.duration is not None:
@@ -144,7 +165,7 @@ def cmd_simulate(args) -> int:
             raise TankctlError("--interaction runs the scenes on the exact model; the plant flags are not valid with it")
         from tankctl.tools.studies.interaction import main_interaction
 
-        return main_interaction(Path(args.out), spec_name=args.spec or "panda_paper", frame=args.frame)
+        return main_interaction(Path(args.out), spec_name=args.spec or "panda_paper", frame=args.frame, push=push)
     from tankctl.tools.studies.simulate import main_simulate
 
     return main_simulate(args.spec, args.method, args.backend, args.duration, Path(args.out), _plant_overrides(args),
@@ -248,6 +269,9 @@ def cmd_view(args) -> int:
         path, audit = still(spec, Path(args.still), backend=args.backend)
         print(f"rendered {path}: {spec.method}, TCP pushed 20 N down for 0.3 s; W_ext = {audit.W_ext:.4g} J, "
               f"max rise of the energy margin {audit.max_rise:.3g} J")
+        if spec.scenario.scene is not None:
+            print(f"tankctl: note: the spec's scenario.scene ({spec.scenario.scene.type}) is neither simulated nor "
+                  "drawn in the still (free space); `tankctl simulate --video` shows the run with it", file=sys.stderr)
         return 0
     # the interactive viewer needs GLFW, not the offscreen EGL default of main()
     if "mujoco" not in sys.modules:
@@ -363,6 +387,12 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--frame", metavar="FRAME", default=None,
                    help="with --interaction: the frame the environment acts on (default: the frame of the "
                    "highest-priority position task)")
+    p.add_argument("--push-force", type=float, metavar="N", default=None,
+                   help="with --interaction: the pulse scene's force [N] (default 20 N, less on a light arm)")
+    p.add_argument("--push-direction", metavar="X,Y,Z", default=None,
+                   help="with --interaction: the pulse's direction in the world frame (default 0,0,-1: down)")
+    p.add_argument("--push-duration", type=float, metavar="S", default=None,
+                   help="with --interaction: how long each push lasts [s] (default 0.3)")
     _plant_args(p)
     p.set_defaults(func=cmd_simulate)
 

@@ -9,9 +9,28 @@ class TankctlError(Exception):
     """Base class of every error tankctl raises on purpose."""
 
 
+def count(n: int, noun: str) -> str:
+    """'1 value', '3 values': a count with its noun in the right number."""
+    return f"{n} {noun if n == 1 else noun + 's'}"
+
+
+def _spelled(value: object) -> str:
+    """repr, with the spec's own (YAML) spelling of true, false and null, inside lists and mappings too."""
+    if value is True or value is False:
+        return "true" if value else "false"
+    if value is None:
+        return "null"
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_spelled(v) for v in value) + "]"
+    if isinstance(value, dict):
+        return "{" + ", ".join(f"{_spelled(k)}: {_spelled(v)}" for k, v in value.items()) + "}"
+    return repr(value)
+
+
 def shown(value: object, limit: int = 120) -> str:
-    """repr(value) on one line, shortened: messages stay one readable line whatever the input."""
-    text = " ".join(repr(value).split())
+    """The value on one line as a spec writes it, shortened: messages stay one readable line
+    whatever the input."""
+    text = " ".join(_spelled(value).split())
     return text if len(text) <= limit else text[: limit - 4] + " ..."
 
 

@@ -121,3 +121,24 @@ def test_previous_law_refuses_a_force():
     raw["method"] = "previous"
     with pytest.raises(SpecError, match="previous"):
         parse_spec(raw)
+
+
+@pytest.mark.parametrize("path,task,measured_mm", [("tools/examples/panda_press.yaml", "x1", 3.11),
+                                                    ("tests/specs/xarm7_press.yaml", "xy", 12.6)])
+def test_the_press_moves_the_higher_task_by_the_predicted_static_coupling(path, task, measured_mm, bridge):
+    """The table's reaction is not projected: at rest the press moves the higher-priority xy
+    task by e = -K^-1 F with F from the torque balance (tankctl.tools.sim.scene.coupling),
+    whatever the pressing task's gains. Predicted = measured within 1 % at the end of the
+    hold on the Panda (3.11 mm) and the xArm7 (9 N on a frictionless table: 12.6 mm); the
+    contact report tabulates both."""
+    from tankctl.spec.load import with_method
+    from tankctl.tools.sim.loop import run
+    from tankctl.tools.sim.scene.report import contact_markdown, summarize_contact
+
+    spec = with_method(load_spec(path), "proposed")
+    s = summarize_contact(run(spec, "generated", progress=False))
+    pred, meas = s.coupling[task]
+    assert meas == pytest.approx(measured_mm * 1e-3, rel=0.01)
+    assert pred == pytest.approx(meas, rel=0.01)
+    text = contact_markdown(spec, [s])
+    assert "Static coupling" in text and f"| proposed | generated | {task} |" in text

@@ -313,3 +313,28 @@ def test_pulse_times_skip_what_does_not_fit():
     (t,) = pulse_times(early)
     assert t > 0.3
     assert pulse_times(parse_spec({**paper.raw, "scenario": {"duration": 0.2}})) == (0.0,)
+
+
+def test_the_push_can_be_asked_for_from_the_command_line(bridge, tmp_path, capsys):
+    """--push-force/--push-direction/--push-duration set the pulse scene's push (a harder one
+    sideways here, on the xArm7); bad values and the flags without --interaction are one line,
+    exit 2; a spec's own table is left out of --interaction with a note."""
+    from tankctl.cli import main
+    from tankctl.tools.sim.interaction import PushOptions
+    from tankctl.tools.studies.interaction import scene_note
+
+    spec = load_spec("tests/specs/xarm7_light_wrist.yaml")
+    pulse = it.scenes(spec, push=PushOptions(40.0, (0.0, 2.0, 0.0), 0.1))["pulse"]
+    assert np.array_equal(pulse.elements[0].force, [0.0, 40.0, 0.0]) and pulse.elements[0].duration == 0.1
+    assert "40 N along +y for 0.1 s" in pulse.title
+    for args, fragment in ((["--push-force", "0"], "--push-force 0.0 is not valid; expected a force > 0"),
+                           (["--push-direction", "1,0"], "--push-direction (1.0, 0.0) is not valid; expected three"),
+                           (["--push-direction", "a,b,c"], "--push-direction 'a,b,c' is not valid"),
+                           (["--push-duration", "-1"], "--push-duration -1.0 is not valid")):
+        assert main(["simulate", "--interaction", *args, "--out", str(tmp_path / "o")]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and fragment in err[0], err
+    assert main(["simulate", "--push-force", "30", "--out", str(tmp_path / "o")]) == 2
+    assert "--push-force applies only with --interaction" in capsys.readouterr().err
+    assert "scenario.scene (table) is not part of these runs" in scene_note(load_spec("tools/examples/panda_press.yaml"))
+    assert scene_note(spec) == ""

@@ -59,6 +59,11 @@ CASES = {
     "step offset size": (lambda r: r["scenario"]["steps"][0].update(offset=[1.0]), SpecError, ["scenario.steps[0].offset", "2 values"]),
     "axes not unit": (lambda r: r["tasks"][1].update(axes=[[0, 0, 2]]), SpecError, ["tasks[1].axes", "unit row vectors"]),
     "name not an identifier": (lambda r: r.update(name="Panda-1"), SpecError, ["name", "'Panda-1'"]),
+    # Values as the YAML spells them (true, not Python's True), counts in the right number.
+    "budget mode on classical": (lambda r: (r.update(method="classical"), r["tank"].update(pays_setpoints=True)),
+                                 SpecError, ["tank.pays_setpoints: true is not valid", "false for method 'classical'"]),
+    "force size": (lambda r: r["tasks"][1].update(force=[1.0, 2.0]), SpecError,
+                   ["tasks[1].force", "expected 1 finite value (one per task coordinate)"]),
 }
 
 

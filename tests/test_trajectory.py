@@ -227,8 +227,10 @@ ERRORS = {
     "circle on one axis": (_replace(1, task="x2"), SpecError, ["scenario.trajectories[1].task", "'x2'", ">= 2 axes"]),
     "key of another type": (_replace(0, radius=0.1), SpecError, ["scenario.trajectories[0].radius",
                                                                  "no 'radius' key in a line trajectory"]),
-    "ends after the scenario": (_replace(1, turns=10), SpecError, ["scenario.trajectories[1].t", "must end by "
-                                                                   "scenario.duration = 8"]),
+    "ends after the scenario": (_replace(1, turns=10), SpecError, ["scenario.trajectories[1].turns", "10",
+                                                                   "fewer turns", "must end by scenario.duration = 8"]),
+    "starts too late to end": (_replace(1, t=7.0), SpecError, ["scenario.trajectories[1].t", "7.0", "a start time <=",
+                                                               "must end by scenario.duration = 8"]),
     "waypoint times": (_replace(2, waypoints=[{"t": 2.0, "offset": [0.1]}, {"t": 1.9, "offset": [0.0]}]), SpecError,
                        ["scenario.trajectories[2].waypoints[1].t", "1.9", "strictly increasing"]),
     "zero line": (_replace(0, offset=[0, 0]), SpecError, ["scenario.trajectories[0].offset", "non-zero"]),
@@ -312,5 +314,9 @@ def test_joint_trajectory_beyond_the_joint_limit_is_refused():
     raw = copy.deepcopy(load_spec("panda_paper").raw)
     raw["scenario"] = {"duration": 30.0, "trajectories": [
         {"task": "x4", "type": "waypoints", "t": 0.5, "waypoints": [{"t": 25.0, "value": [3.5]}]}]}
+    with pytest.raises(SpecError, match=r"waypoints\[0\].*3\.5.*panda_joint1 within its limits"):
+        parse_spec(raw)
+    # Too early as well: the limit is named first, not the timing (which no time would fix).
+    raw["scenario"]["trajectories"][0]["waypoints"] = [{"t": 1.0, "value": [3.5]}, {"t": 2.0, "value": [0.0]}]
     with pytest.raises(SpecError, match=r"waypoints\[0\].*3\.5.*panda_joint1 within its limits"):
         parse_spec(raw)

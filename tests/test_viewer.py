@@ -117,3 +117,13 @@ def test_live_figure_traces(pushed):
     assert tr["tank"][0] == pytest.approx(0.8) and tr["tank"].min() >= 0.0 and tr["tank"][-1] < 0.1
     assert np.all((0.0 <= tr["alpha"]) & (tr["alpha"] <= 1.0))
     assert len(loop.traces(window_s=0.1)["t"]) == 100  # 0.1 s at 1 ms
+
+
+def test_still_of_a_spec_with_a_table_says_the_table_is_not_in_it(tmp_path, capsys):
+    """The still pushes the arm in free space: a spec's table is neither simulated nor drawn
+    there, and `view --still` says so instead of dropping it silently."""
+    from tankctl.cli import main
+
+    assert main(["view", "tools/examples/panda_press.yaml", "--still", str(tmp_path / "v.png")]) == 0
+    err = capsys.readouterr().err
+    assert "the spec's scenario.scene (table) is neither simulated nor drawn in the still" in err

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import SpecError
+from ..errors import SpecError, count
 from ..robots import Robot
 from .model import Barrier, Limits
 
@@ -51,7 +51,7 @@ def _per_joint(value: Any, robot: Robot, field: str, what: str, absent: float, l
         return out
     if isinstance(value, list):
         if len(value) != n:
-            raise SpecError(field, value, f"{n} values ({what}) for joints {robot.joint_names}")
+            raise SpecError(field, value, f"{count(n, 'value')} ({what}) for joints {robot.joint_names}")
         return np.array([_number(v, f"{field}[{j}]", what, lo, strict) for j, v in enumerate(value)])
     return np.full(n, _number(value, field, what, lo, strict))
 

@@ -14,7 +14,7 @@ import jsonschema
 import numpy as np
 import pinocchio as pin
 
-from ..errors import SpecError, TankctlError, UnknownNameError
+from ..errors import SpecError, TankctlError, UnknownNameError, count
 from ..robots import Robot
 from .model import (
     METHODS,
@@ -260,7 +260,7 @@ def _parse_task(raw: dict, k: int, robot: Robot, method: str) -> Task:
     if "force" in raw:
         force = np.asarray(raw["force"], dtype=float)
         if force.shape != (K.shape[0],) or not np.all(np.isfinite(force)):
-            raise SpecError(f"{f}.force", raw["force"], f"{K.shape[0]} finite values (one per task coordinate) [N or Nm]")
+            raise SpecError(f"{f}.force", raw["force"], f"{count(K.shape[0], 'finite value')} (one per task coordinate) [N or Nm]")
         if method == "previous":
             raise SpecError(f"{f}.force", raw["force"], "no force for method 'previous' (commanded forces are "
                             "built for the proposed law, and the classical one for comparison)")
@@ -369,18 +369,18 @@ def _rotation(value: np.ndarray, field: str) -> None:
                         f"within {ROTATION_TOL:g})")
 
 
-def _check_joint_targets(robot: Robot, tasks: tuple[Task, ...], scenario: Scenario, q0: np.ndarray) -> None:
-    """A trajectory may not command a joint task beyond its joint's limits (URDF)."""
-    if not any(tasks[tr.task].type == "joint" for tr in scenario.trajectories):
+def _check_joint_targets(robot: Robot, tasks: tuple[Task, ...], trajectories, steps: list[SetpointStep],
+                         initial: list[np.ndarray]) -> None:
+    """A trajectory may not command a joint task beyond its joint's limits (URDF). Called by
+    the trajectory parser before it times the waypoints: a target out of reach is named as
+    such, not as a move too fast for its time."""
+    if not any(tasks[tr.task].type == "joint" for tr in trajectories):
         return
     from .limits import _model_limits
     from .trajectory import targets
 
     lo, hi = _model_limits(robot)
-    initial = task_values_numeric(robot, tasks, q0)
-    for k, v in scenario.initial.items():
-        initial[k] = v
-    for k, field, x in targets(scenario.trajectories, list(scenario.steps), initial):
+    for k, field, x in targets(trajectories, list(steps), list(initial)):
         t = tasks[k]
         if t.type != "joint":
             continue
@@ -392,8 +392,9 @@ def _check_joint_targets(robot: Robot, tasks: tuple[Task, ...], scenario: Scenar
 
 
 def _parse_scenario(raw: dict | None, tasks: tuple[Task, ...], n: int, sample_time: float,
-                    task_values: Callable[[], list[np.ndarray]]) -> Scenario:
-    """`task_values()`: every task's value at q0 (the default initial set-points), computed only if needed."""
+                    task_values: Callable[[], list[np.ndarray]], check_targets=None) -> Scenario:
+    """`task_values()`: every task's value at q0 (the default initial set-points), computed only
+    if needed; `check_targets(trajectories, steps, initial set-points)`: see parse_trajectories."""
     raw = raw or {}
     index = {t.name: k for k, t in enumerate(tasks)}
     dq0 = np.asarray(raw.get("dq0", [0.0] * n), dtype=float)
@@ -414,7 +415,7 @@ def _parse_scenario(raw: dict | None, tasks: tuple[Task, ...], n: int, sample_ti
         k = task_of(name, f"scenario.initial.{name}")
         arr = np.asarray(value, dtype=float)
         if arr.shape != (tasks[k].xd_size,):
-            raise SpecError(f"scenario.initial.{name}", value, f"{tasks[k].xd_size} values")
+            raise SpecError(f"scenario.initial.{name}", value, count(tasks[k].xd_size, "value"))
         if tasks[k].type == "orientation":
             _rotation(arr, f"scenario.initial.{name}")
         initial[k] = arr
@@ -428,7 +429,7 @@ def _parse_scenario(raw: dict | None, tasks: tuple[Task, ...], n: int, sample_ti
         size = 3 if (t.type == "orientation" and "offset" in st) else t.xd_size
         arr = np.asarray(st.get("offset", st.get("value")), dtype=float)
         if arr.shape != (size,):
-            raise SpecError(f"{f}.{'offset' if 'offset' in st else 'value'}", arr.tolist(), f"{size} values")
+            raise SpecError(f"{f}.{'offset' if 'offset' in st else 'value'}", arr.tolist(), count(size, "value"))
         if t.type == "orientation" and "value" in st:
             _rotation(arr, f"{f}.value")
         if not 0 <= float(st["t"]) < duration:
@@ -439,7 +440,8 @@ def _parse_scenario(raw: dict | None, tasks: tuple[Task, ...], n: int, sample_ti
         return [initial.get(k, v) for k, v in enumerate(task_values())]
 
     # before the sort: messages name steps by their place in the file
-    trajectories = parse_trajectories(raw.get("trajectories"), tasks, steps, duration, sample_time, setpoints_at_0)
+    trajectories = parse_trajectories(raw.get("trajectories"), tasks, steps, duration, sample_time, setpoints_at_0,
+                                      check_targets)
     steps.sort(key=lambda s: s.t_s)
     return Scenario(dq0, duration, tuple(steps), initial, trajectories=trajectories)
 
@@ -528,8 +530,8 @@ def parse_spec(raw: Any, source: str = "<spec>") -> Spec:
     _check_limits(robot, q0)
     _check_hierarchy(robot, tasks, q0)
     scenario = _parse_scenario(raw.get("scenario"), tasks, robot.nv, sample_time,
-                               lambda: task_values_numeric(robot, tasks, q0))
-    _check_joint_targets(robot, tasks, scenario, q0)
+                               lambda: task_values_numeric(robot, tasks, q0),
+                               lambda trajs, steps, initial: _check_joint_targets(robot, tasks, trajs, steps, initial))
     scene = parse_scene((raw.get("scenario") or {}).get("scene"), robot, tasks, scenario.duration_s, sample_time,
                         raw.get("plant"))
     if scene is not None:

@@ -167,8 +167,11 @@ SCHEMA: dict = {
             "a number, a list in q order or {joint: value}; default none",
             "properties": {
                 "preset": {"enum": ["franka"], "description": "start from a robot's documented values (franka: "
-                           "torque 87/12 Nm, torque_rate 1000 Nm/s, barrier margin 0.1 rad); keys given here override it"},
-                "torque": {"description": "bound on |tau_j| per joint, the whole commanded torque [Nm]",
+                           "torque 87/12 Nm, torque_rate 1000 Nm/s, barrier margin 0.1 rad; refused on a robot whose joints are "
+                           "not panda_joint1..7 or fr3_joint1..7); keys given here override it"},
+                "torque": {"description": "bound on |tau_j| per joint, the whole commanded torque with gravity "
+                           "[Nm]; a bound below a joint's gravity torque at q0 or along the scenario is named by "
+                           "check, generate and simulate (the arm cannot hold itself there)",
                            "anyOf": [_number, {"type": "array", "items": _number}, {"type": "object", "additionalProperties": _number}]},
                 "torque_rate": {"description": "bound on |tau_j(k) - tau_j(k-1)| / dt per joint [Nm/s]",
                                 "anyOf": [_number, {"type": "array", "items": _number}, {"type": "object", "additionalProperties": _number}]},

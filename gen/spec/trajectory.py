@@ -36,7 +36,7 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import SpecError, TankctlError, UnknownNameError
+from ..errors import SpecError, TankctlError, UnknownNameError, count
 from .model import SetpointStep, Task
 
 TYPES = ("line", "circle", "waypoints")
@@ -347,7 +347,7 @@ def _positive(value: Any, field: str, what: str) -> float:
 def _vector(value: Any, size: int, field: str, what: str) -> np.ndarray:
     arr = np.asarray(value, dtype=float)
     if arr.shape != (size,):
-        raise SpecError(field, value, f"{size} values ({what})")
+        raise SpecError(field, value, f"{count(size, 'value')} ({what})")
     return arr
 
 
@@ -392,7 +392,7 @@ def _parse_one(raw: dict, f: str, tasks: tuple[Task, ...], index: dict, duration
         raise SpecError(f"{f}.t", raw["t"], f"a start time in [0, scenario.duration = {duration_s:g}) [s]")
     if kind == "line":
         if "offset" not in raw:
-            raise SpecError(f"{f}.offset", "<missing>", f"{task.dim} values, the line's end relative to its start")
+            raise SpecError(f"{f}.offset", "<missing>", f"{count(task.dim, 'value')}, the line's end relative to its start")
         offset = _vector(raw["offset"], task.dim, f"{f}.offset", f"task coordinates of {task.name} [{_units(task)}]")
         if not np.any(offset):
             raise SpecError(f"{f}.offset", raw["offset"], "a non-zero offset (a line of length 0 does not move)")
@@ -405,8 +405,16 @@ def _parse_one(raw: dict, f: str, tasks: tuple[Task, ...], index: dict, duration
         traj = _parse_waypoints(raw, f, k, task, t0, duration_s)
     if traj.t_end_s > duration_s + tol:
         latest = duration_s - traj.duration_s
-        when = f"a start time <= {latest:.6g} s" if latest >= 0 else f"a shorter {kind} or a longer scenario.duration"
-        raise SpecError(f"{f}.t", raw["t"], f"{when}: the {kind} takes {traj.duration_s:.6g} s and must end by "
+        key, value = "t", raw["t"]
+        if latest >= 0:
+            when = f"a start time <= {latest:.6g} s"
+        elif kind == "circle":  # too long whenever it starts: name what sets its length
+            key = "duration" if "duration" in raw else "turns"
+            value = raw.get(key, 1)
+            when = f"{'a shorter duration' if key == 'duration' else 'fewer turns'} (or a longer scenario.duration)"
+        else:
+            when = f"a shorter {kind} or a longer scenario.duration"
+        raise SpecError(f"{f}.{key}", value, f"{when}: the {kind} takes {traj.duration_s:.6g} s and must end by "
                         f"scenario.duration = {duration_s:g} s")
     return traj
 
@@ -486,17 +494,22 @@ def _check_overlaps(trajs: list[Trajectory], steps: list[SetpointStep], tasks: t
 
 
 def parse_trajectories(raw: list | None, tasks: tuple[Task, ...], steps: list[SetpointStep], duration_s: float,
-                       sample_time_s: float, initial: Callable[[], list[np.ndarray]]) -> tuple[Trajectory, ...]:
+                       sample_time_s: float, initial: Callable[[], list[np.ndarray]],
+                       check_targets: Callable | None = None) -> tuple[Trajectory, ...]:
     """The parsed `scenario.trajectories` (in file order), validated against each other and
     the steps (`steps` in file order, so messages can name them). `initial()` gives every
-    task's set-point at t = 0; it is called only if a waypoint has an absolute value (the
-    other plans do not depend on where they start)."""
+    task's set-point at t = 0; it is called only if a waypoint has an absolute value or
+    `check_targets` is given (the other plans do not depend on where they start).
+    `check_targets(trajectories, steps, initial set-points)` (the loader's joint-limit check)
+    runs before the waypoints are timed: a target out of reach is named first."""
     if not raw:
         return ()
     tol = TIME_TOL * sample_time_s
     index = {t.name: k for k, t in enumerate(tasks)}
     trajs = [_parse_one(r, f"scenario.trajectories[{j}]", tasks, index, duration_s, tol) for j, r in enumerate(raw)]
     _check_overlaps(trajs, steps, tasks, tol)
+    if check_targets is not None:
+        check_targets(tuple(trajs), steps, initial())
     absolute = [j for j, tr in enumerate(trajs)
                 if isinstance(tr, Waypoints) and any(p.value is not None for p in tr.points)]
     starts = start_setpoints(trajs, steps, initial()) if absolute else {}
@@ -520,8 +533,18 @@ def start_setpoints(trajs, steps: list[SetpointStep], initial: list[np.ndarray])
                 current = _setpoint_of_step(item, initial[k])
             else:
                 out[item] = current
-                current = plan(trajs[item], current, f"scenario.trajectories[{item}]").final
+                current = _final_setpoint(trajs[item], current, f"scenario.trajectories[{item}]")
     return out
+
+
+def _final_setpoint(tr: Trajectory, start: np.ndarray, field: str) -> np.ndarray:
+    """Where a trajectory leaves its set-point. A line's and waypoints' end needs no timing (so
+    a target out of reach is reported as such before any timing check); a circle's is planned."""
+    if isinstance(tr, Line):
+        return start + tr.offset
+    if isinstance(tr, Waypoints):
+        return _waypoint_positions(tr, start)[-1]
+    return plan(tr, start, field).final
 
 
 def targets(trajs, steps: list[SetpointStep], initial: list[np.ndarray]) -> list[tuple[int, str, np.ndarray]]:

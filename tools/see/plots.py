@@ -17,7 +17,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from tankctl.tools.sim.metrics import storage_increments, tank_empty_time  # noqa: E402
+from tankctl.tools.sim.metrics import storage_without_jumps, tank_empty_time  # noqa: E402
 from tankctl.tools.sim.record import Run  # noqa: E402
 
 COLORS = {"classical": "tab:red", "previous": "tab:blue", "proposed": "tab:green"}
@@ -25,24 +25,54 @@ STYLES = {"classical": "-", "previous": "--", "proposed": "-"}
 LABELS = {"classical": "classical", "previous": "previous [11]", "proposed": "proposed"}
 
 
+def _removal_time(runs: dict[str, Run]) -> float | None:
+    """When the scenario's table is removed [s] (None: no table, or it stays)."""
+    scene = next(iter(runs.values())).spec.scenario.scene
+    return None if scene is None else scene.removed_at_s
+
+
 def _markers(ax, runs: dict[str, Run]) -> None:
     first = next(iter(runs.values()))
     for t_s in first.setpoint_times:
         ax.axvline(t_s, color="k", ls=":", lw=0.8)
+    if (t_off := _removal_time(runs)) is not None:
+        ax.axvline(t_off, color="0.4", ls="-.", lw=0.9)
     for m, r in runs.items():
         te = tank_empty_time(r)
         if te is not None:
             ax.axvline(te, color=COLORS.get(m, "gray"), ls="--", lw=0.8, alpha=0.7)
 
 
+def net_rises(S: np.ndarray, threshold: float) -> list[tuple[int, int]]:
+    """(low, peak) sample pairs of every rise of S by more than `threshold` from a low to the
+    peak after it, where a fall by more than `threshold` ends a rise (a zigzag filter: wiggles
+    smaller than the threshold neither start nor end one)."""
+    out, low, peak, rising = [], 0, 0, False
+    for k in range(1, len(S)):
+        if rising:
+            if S[k] > S[peak]:
+                peak = k
+            elif S[peak] - S[k] > threshold:
+                out.append((low, peak))
+                rising, low = False, k
+        else:
+            if S[k] < S[low]:
+                low = k
+            elif S[k] - S[low] > threshold:
+                rising, peak = True, k
+    if rising:
+        out.append((low, peak))
+    return out
+
+
 def _rising_bands(ax, r: Run, min_share: float = 0.01) -> None:
-    """Shade the intervals where S of `r` rises by more than min_share of its range."""
-    S, inc = r.col("storage"), storage_increments(r)
-    edges = np.flatnonzero(np.diff(np.concatenate([[0], (inc > 0.0).astype(int), [0]])))
+    """Shade each net rise of S of `r` by more than min_share of its range, from its low to its
+    peak: the rises the results table measures (largest rise of S), not every upward step of
+    a wiggling S. Set-point jumps are removed first, as in the table."""
+    S = storage_without_jumps(r)
     span = float(np.nanmax(S) - np.nanmin(S)) or 1.0
-    for a, b in zip(edges[::2], edges[1::2]):
-        if float(inc[a:b].sum()) > min_share * span:
-            ax.axvspan(r.t[a], r.t[b], color="tab:red", alpha=0.15, lw=0)
+    for low, peak in net_rises(S, min_share * span):
+        ax.axvspan(r.t[low], r.t[peak], color="tab:red", alpha=0.15, lw=0)
 
 
 def _transient_window(runs: dict[str, Run]) -> tuple[float, float]:
@@ -63,10 +93,21 @@ def _transient_window(runs: dict[str, Run]) -> tuple[float, float]:
     return t_step - 0.05 * (end - t_step), end
 
 
-def _caption(fig) -> None:
-    fig.text(0.01, 0.002, "dotted: set-point step (or a trajectory's start and end); dashed: the tank empties "
-             "(colour of the method)",
-             fontsize=7, color="0.3", va="bottom")
+def _caption(fig, runs: dict[str, Run]) -> None:
+    """The line-style key under the axes, in a strip the layout keeps free for it."""
+    text = "dotted: set-point step (or a trajectory's start and end); dashed: the tank empties (colour of the method)"
+    if _removal_time(runs) is not None:
+        text += "; dash-dot: the table is removed"
+    if _lagging(runs):
+        text += "\nx_s: the set-point in use (the energy-budget mode lags it behind x_d while the tank cannot pay)"
+    strip = (0.05 + 0.13 * (1 + text.count("\n"))) / fig.get_figheight()  # 7 pt lines [inch] -> figure fraction
+    fig.get_layout_engine().set(rect=(0.0, strip, 1.0, 1.0 - strip))
+    fig.text(0.01, 0.004, text, fontsize=7, color="0.3", va="bottom")
+
+
+def _lagging(runs: dict[str, Run]) -> bool:
+    """Runs in the energy-budget mode: their diag errors are against the set-point in use."""
+    return any(c.startswith("setpoint_lag_") for r in runs.values() for c in r.diag_columns)
 
 
 def _error_scale(task, values: np.ndarray) -> tuple[float, str]:
@@ -101,13 +142,19 @@ def _plot_task(ax, runs: dict[str, Run], k: int) -> None:
     if len(components) > 1:  # explain the line styles once, in black
         for j, text in enumerate(components):
             ax.plot([], [], color="k", ls=COMPONENT_STYLES[j % 3], lw=1.0, label=text)
+    lag = f"setpoint_lag_{task.name}"
+    for m, r in runs.items():  # how far the set-point in use trails x_d (a wide pale line: not a component's style)
+        if lag in r.diag_columns and np.nanmax(r.col(lag)) > 0.0:
+            ax.plot(r.t, scale * r.col(lag), color=COLORS.get(m), ls="-", lw=3.0, alpha=0.3,
+                    label=f"lag |x_d − x_s| ({LABELS.get(m, m)})")
     _markers(ax, runs)
     t_step = first.setpoint_times[-1] if first.setpoint_times else 0.0
     if first.spec.scenario.trajectories:  # the set-points move over the run: all of it
         t_step = float(first.t[0])
     ax.set_xlim(max(float(first.t[0]), t_step - 0.5), float(first.t[-1]))
     ax.axhline(0.0, color="gray", lw=0.5)
-    what = "angle of R R_dᵀ" if task.type == "orientation" else "x − x_d"
+    target = "x_s" if any(lag in r.diag_columns for r in runs.values()) else "x_d"
+    what = f"angle of R R_{target[-1]}ᵀ" if task.type == "orientation" else f"x − {target}"
     ax.set_ylabel(f"{task.name}: {what} [{unit}]")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="best")
@@ -118,13 +165,14 @@ def plot_task_error(runs: dict[str, Run], k: int, path: Path, title: str) -> Pat
     _plot_task(ax, runs, k)
     ax.set_xlabel("time [s]")
     ax.set_title(title)
-    _caption(fig)
+    _caption(fig, runs)
     fig.savefig(path, dpi=130)
     plt.close(fig)
     return Path(path)
 
 
-def plot_errors(runs: dict[str, Run], path: Path, title: str) -> Path:
+def errors_figure(runs: dict[str, Run], title: str):
+    """Every task's error, one panel each (the figure, for plot_errors and tests)."""
     first = next(iter(runs.values()))
     r_ = len(first.spec.tasks)
     fig, axes = plt.subplots(r_, 1, figsize=(8.0, 2.4 * r_ + 0.6), sharex=True, constrained_layout=True)
@@ -132,13 +180,25 @@ def plot_errors(runs: dict[str, Run], path: Path, title: str) -> Path:
         _plot_task(ax, runs, k)
     np.atleast_1d(axes)[-1].set_xlabel("time [s]")
     fig.suptitle(title)
-    _caption(fig)
+    _caption(fig, runs)
+    return fig
+
+
+def _save(fig, path: Path) -> Path:
     fig.savefig(path, dpi=130)
     plt.close(fig)
     return Path(path)
 
 
+def plot_errors(runs: dict[str, Run], path: Path, title: str) -> Path:
+    return _save(errors_figure(runs, title), path)
+
+
 def plot_storage(runs: dict[str, Run], path: Path, title: str) -> Path:
+    return _save(storage_figure(runs, title), path)
+
+
+def storage_figure(runs: dict[str, Run], title: str):
     """S (26) of each method: the transient (top) and the whole run, zoomed on the tails."""
     fig, (ax, tail) = plt.subplots(2, 1, figsize=(7.5, 6.4), constrained_layout=True,
                                    gridspec_kw={"height_ratios": [3, 2]})
@@ -153,19 +213,22 @@ def plot_storage(runs: dict[str, Run], path: Path, title: str) -> Path:
         a.set_ylabel("S [J]")
         a.set_xlabel("time [s]")
     ax.set_xlim(*_transient_window(runs))
-    ax.set_title(title + "\n(red band: the classical S rises)", fontsize=11)
+    first = next(iter(runs.values()))
+    tail.set_xlim(float(first.t[0]), float(first.t[-1]))  # the whole run, edge to edge (no autoscale margin)
+    ax.set_title(title + ("\n(red band: a net rise of the classical S, from its low to its peak)" if "classical" in runs
+                          else ""), fontsize=11)
     ax.legend(fontsize=8, loc="best")
     E_min = next((r.spec.tank.E_min for r in runs.values() if r.spec.tank is not None), 1.0)
     hi = max(float(np.nanmax(r.col("storage")[-len(r.t) // 2:])) for r in runs.values())
     hi = max(4.0 * E_min, 1.3 * hi)
     lo = min(float(np.nanmin(r.col("storage"))) for r in runs.values())
     tail.set_ylim(lo - 0.05 * (hi - lo), hi)
-    tail.set_title(f"whole run, zoomed (the tanks stay >= E_min = {E_min:g} J; the classical law has no tank)",
+    tanks = any(r.spec.tank is not None for r in runs.values())
+    tail.set_title("whole run, S axis zoomed" + (f" (the tanks stay >= E_min = {E_min:g} J" if tanks else "") +
+                   ("; the classical law has no tank)" if tanks and "classical" in runs else ")" if tanks else ""),
                    fontsize=9)
-    _caption(fig)
-    fig.savefig(path, dpi=130)
-    plt.close(fig)
-    return Path(path)
+    _caption(fig, runs)
+    return fig
 
 
 def study_figures(runs: dict[str, Run], out_dir: Path) -> list[Path]:

@@ -76,7 +76,43 @@ def pulse_force(spec: Spec, frame: str) -> float:
     return min(PULSE_N, PULSE_MAX_ACCEL / mobility_z)
 
 
-def pulse_times(spec: Spec) -> tuple[float, ...]:
+@dataclass(frozen=True)
+class PushOptions:
+    """The `pulse` scene's push as a user asks for it (`simulate --interaction --push-*`):
+    force [N] (None: pulse_force's), direction (world frame, normalised here; default -z),
+    duration [s]."""
+
+    force_N: float | None = None
+    direction: tuple[float, float, float] = (0.0, 0.0, -1.0)
+    duration_s: float = PULSE_S
+
+    def __post_init__(self):
+        if self.force_N is not None and not (np.isfinite(self.force_N) and self.force_N > 0.0):
+            raise TankctlError(f"--push-force {self.force_N!r} is not valid; expected a force > 0 [N]")
+        try:
+            d = np.asarray(self.direction, dtype=float)
+        except (TypeError, ValueError):
+            d = np.full(0, np.nan)
+        if d.shape != (3,) or not np.all(np.isfinite(d)) or not np.linalg.norm(d) > 0.0:
+            raise TankctlError(f"--push-direction {self.direction!r} is not valid; expected three numbers x,y,z "
+                               "(world frame), not all zero")
+        if not (np.isfinite(self.duration_s) and self.duration_s > 0.0):
+            raise TankctlError(f"--push-duration {self.duration_s!r} is not valid; expected a duration > 0 [s]")
+
+    @property
+    def unit(self) -> np.ndarray:
+        d = np.asarray(self.direction, dtype=float)
+        return d / np.linalg.norm(d)
+
+
+def _direction_text(u: np.ndarray) -> str:
+    for k, axis in enumerate("xyz"):
+        if abs(abs(u[k]) - 1.0) < 1e-12:
+            return f"{'-' if u[k] < 0 else '+'}{axis}"
+    return "(" + ", ".join(f"{v:.3g}" for v in u) + ")"
+
+
+def pulse_times(spec: Spec, duration_s: float = PULSE_S) -> tuple[float, ...]:
     """When the pulses start [s]: one before the scenario's first set-point step (at t = 1 s,
     halfway to the step, or so that it ends a quarter pulse before it, whichever is earliest:
     tanks full; none if the step comes too early for that), one after its last (2 s after, or
@@ -87,16 +123,16 @@ def pulse_times(spec: Spec) -> tuple[float, ...]:
     steps = [t for t in schedule(spec).change_times if 0.0 < t < T]
     first = steps[0] if steps else T
     out = []
-    t1 = min(PULSE_LEAD_S, 0.5 * first, first - 1.25 * PULSE_S)
-    if t1 >= 0.0 and t1 + PULSE_S <= T:
+    t1 = min(PULSE_LEAD_S, 0.5 * first, first - 1.25 * duration_s)
+    if t1 >= 0.0 and t1 + duration_s <= T:
         out.append(t1)
-    after = steps[-1] if steps else (t1 + PULSE_S if out else 0.0)
-    t2 = after + min(PULSE_AFTER_S, max(0.0, 0.5 * (T - after - PULSE_S)))
-    if t2 + PULSE_S <= T and (not out or t2 >= out[0] + PULSE_S):
+    after = steps[-1] if steps else (t1 + duration_s if out else 0.0)
+    t2 = after + min(PULSE_AFTER_S, max(0.0, 0.5 * (T - after - duration_s)))
+    if t2 + duration_s <= T and (not out or t2 >= out[0] + duration_s):
         out.append(t2)
     for tr in spec.scenario.trajectories:
-        mid = tr.t_s + 0.5 * (tr.duration_s - PULSE_S)
-        if mid >= 0.0 and mid + PULSE_S <= T and all(abs(mid - t) >= PULSE_S for t in out):
+        mid = tr.t_s + 0.5 * (tr.duration_s - duration_s)
+        if mid >= 0.0 and mid + duration_s <= T and all(abs(mid - t) >= duration_s for t in out):
             out.append(mid)
     return tuple(sorted(out)) or (0.0,)
 
@@ -185,15 +221,19 @@ def interaction_frame(spec: Spec, frame: str | None = None) -> str:
                        "from; name one with --frame")
 
 
-def scenes(spec: Spec, free: bool = False, frame: str | None = None) -> dict[str, Scene]:
+def scenes(spec: Spec, free: bool = False, frame: str | None = None,
+           push: PushOptions | None = None) -> dict[str, Scene]:
     """The scenes of the module docstring (with `free`, also "free": no environment), acting on
-    `frame` (default: interaction_frame(spec))."""
+    `frame` (default: interaction_frame(spec)); `push`: the pulse scene's force, direction
+    and duration instead of the defaults."""
+    push = push or PushOptions()
     robot = robot_for(spec.robot)
     frame = interaction_frame(spec, frame)
     data = robot.model.createData()
     pin.framesForwardKinematics(robot.model, data, spec.q0)
     p0 = np.asarray(data.oMf[robot.frame_id(frame)].translation).copy()
-    down = np.array([0.0, 0.0, -pulse_force(spec, frame)])
+    force = push.force_N if push.force_N is not None else pulse_force(spec, frame)
+    down = force * push.unit
     out = {"free": Scene("free", "free space (reference)", (), frame=frame)} if free else {}
     axis, sign, reach = wall_axis(spec, frame, p0)
     normal = np.zeros(3)
@@ -204,11 +244,12 @@ def scenes(spec: Spec, free: bool = False, frame: str | None = None) -> dict[str
                         (Wall(point, normal, WALL_K, WALL_D),), frame=frame)
     out["spring"] = Scene("spring", f"spring-damper to p(q0) (k = {SPRING_K:g} N/m, d = {SPRING_D:g} Ns/m)",
                           (Spring(p0, SPRING_K, SPRING_D),), frame=frame)
-    starts = pulse_times(spec)
-    pulses = tuple(Pulse(down, _Z, t0, PULSE_S) for t0 in starts)
-    out["pulse"] = Scene("pulse", f"{-down[2]:.3g} N along -z for {PULSE_S:g} s at t = "
+    dur = push.duration_s
+    starts = pulse_times(spec, dur)
+    pulses = tuple(Pulse(down, _Z, t0, dur) for t0 in starts)
+    out["pulse"] = Scene("pulse", f"{force:.3g} N along {_direction_text(push.unit)} for {dur:g} s at t = "
                          + ", ".join(f"{t0:g}" for t0 in starts) + " s, free space",
-                         pulses, marks=tuple((t0, t0 + PULSE_S) for t0 in starts), frame=frame)
+                         pulses, marks=tuple((t0, t0 + dur) for t0 in starts), frame=frame)
     return out
 
 

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
+from tankctl.errors import TankctlError
 from tankctl.spec.load import load_spec
 from tankctl.spec.model import METHODS, Spec
 from tankctl.tools.studies.simulate import QUIET, specs_for
@@ -53,7 +54,16 @@ def figure(runs: dict[str, InteractionRun], path: Path) -> Path:
     return path
 
 
-def main_interaction(out_dir: Path, spec_name: str = "panda_paper", stream=None, frame: str | None = None) -> int:
+def scene_note(spec: Spec) -> str:
+    """interaction.md's paragraph when the spec has its own scene (a table), which these runs leave out."""
+    if spec.scenario.scene is None:
+        return ""
+    return (f"\nThe spec's scenario.scene ({spec.scenario.scene.type}) is not part of these runs: --interaction runs "
+            "its own scenes on the exact model; `tankctl simulate` without --interaction runs the spec's table.\n")
+
+
+def main_interaction(out_dir: Path, spec_name: str = "panda_paper", stream=None, frame: str | None = None,
+                     push=None) -> int:
     """Free space and every scene x the three methods (generated backend): `interaction.md`
     (printed too) and `interaction_<scene>.png` in out_dir. Exit code 3 if a passive law's
     margin rises by more than audit_tolerance (PASSIVE_TOL_J plus twice the law's own rise in
@@ -62,8 +72,11 @@ def main_interaction(out_dir: Path, spec_name: str = "panda_paper", stream=None,
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     base = load_spec(spec_name)
+    if push is not None and push.duration_s >= base.scenario.duration_s:
+        raise TankctlError(f"--push-duration {push.duration_s!r} is not valid; expected a duration shorter than "
+                           f"the scenario ({base.scenario.duration_s:g} s)")
     audits, files, bad, untouched, free_rise = [], [], [], [], {}
-    for scene in scenes(base, free=True, frame=frame).values():  # "free" first: the yardstick
+    for scene in scenes(base, free=True, frame=frame, push=push).values():  # "free" first: the yardstick
         runs = {}
         for method, spec in specs_for(base, METHODS, sys.stderr if scene.name == "free" else QUIET).items():
             runs[method] = simulate(spec, scene)
@@ -78,7 +91,7 @@ def main_interaction(out_dir: Path, spec_name: str = "panda_paper", stream=None,
         if scene.elements and all(not np.any(ir.wrench) for ir in runs.values()):
             untouched.append(scene.name)  # its rows are the free rows: say so rather than let them pass for contact
         files.append(figure(runs, out_dir / f"interaction_{scene.name}.png"))
-    notes = "".join(f"\nScene {name}: the environment never acted on {frame or interaction_frame(base)} (no force "
+    notes = scene_note(base) + "".join(f"\nScene {name}: the environment never acted on {frame or interaction_frame(base)} (no force "
                     "over the whole run, every law): its rows are free-space rows.\n" for name in untouched)
     text = (f"# Energy audit in contact: {base.name}, generated backend, dt = {base.sample_time_s} s\n\n"
             "margin(t) = S(t) - S(0) - W_ext(t), set-point jumps of S removed; passive: margin never rises "
@@ -91,6 +104,9 @@ def main_interaction(out_dir: Path, spec_name: str = "panda_paper", stream=None,
     stream.write(f"wrote to {out_dir}: interaction.md, {', '.join(p.name for p in files)}\n")
     for name in untouched:
         stream.write(f"tankctl: note: scene {name} never touched the arm (no force over the run)\n")
+    if scene_note(base):
+        stream.write("tankctl: note: the spec's table (scenario.scene) is not one of --interaction's scenes; "
+                     "plain `tankctl simulate` runs it\n")
     for b in bad:
         stream.write(f"tankctl: {b}\n")
     stream.flush()
