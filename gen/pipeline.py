@@ -13,6 +13,7 @@ from importlib import metadata
 from pathlib import Path
 
 from .codegen.emit import GeneratedC, generate_c, write_c
+from .errors import TankctlError
 from .spec.robot import robot_for
 from .spec.model import Spec
 from .symbolic.laws import build_law
@@ -70,6 +71,24 @@ def generate_all(jobs: list[tuple[Spec, Path]], compile: bool = True, stream=Non
             for (spec, out, files, gen, sym, cg), lib in zip(built, libs)]
 
 
+# TANKCTL_CONTROLLER_OPT: the optimisation level of the cached controllers (default the
+# runtime's -O2). The test suite sets -O1: the generated straight-line C compiles in 60 % of
+# the time, and GCC keeps IEEE semantics at every level without -ffast-math (no
+# reassociation, no contraction under -std=c99), so the results are the -O2 build's bit for
+# bit (tests/test_compile_cache.py checks it). `generate` and `bench` always use -O2.
+OPT_LEVELS = ("-O0", "-O1", "-O2", "-O3", "-Os")
+
+
+def cache_opt_flags() -> tuple[str, ...]:
+    """() for the default -O2, else the level TANKCTL_CONTROLLER_OPT names."""
+    level = os.environ.get("TANKCTL_CONTROLLER_OPT", "").strip()
+    if level in ("", "-O2"):
+        return ()
+    if level not in OPT_LEVELS:
+        raise TankctlError(f"TANKCTL_CONTROLLER_OPT {level!r} is not valid; expected one of {', '.join(OPT_LEVELS)}")
+    return (level,)
+
+
 def compiled_controller(spec: Spec, stream=None, flags: tuple[str, ...] = ()):
     """A loaded CompiledController for `spec`; `flags`: extra compiler flags (e.g.
     -DNAME_NO_FAST_PATH), a build of its own in the cache.
@@ -86,6 +105,7 @@ def compiled_controller(spec: Spec, stream=None, flags: tuple[str, ...] = ()):
     from tankctl.runtime.controller import CompiledController
 
     root = cache_root() / "controllers"
+    flags = (*flags, *cache_opt_flags())
     variant = "" if not flags else "-" + hashlib.sha256(" ".join(flags).encode()).hexdigest()[:8]
     index = root / "index" / (controller_key(spec) + variant)
     if index.is_file():

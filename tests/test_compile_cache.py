@@ -83,3 +83,30 @@ def test_concurrent_builders_compile_once(bridge, tmp_path):
     libs = {o[0].strip() for o in outs}
     assert len(libs) == 1
     assert sum(o[1].count("tankctl: compiling double_pendulum_paper") for o in outs) == 1, [o[1] for o in outs]
+
+
+def test_the_suites_O1_controllers_equal_O2_bit_for_bit(bridge, monkeypatch, rng):
+    """The suite compiles its cached controllers at -O1 (conftest); users' are -O2. GCC keeps
+    IEEE semantics at both (no -ffast-math, no contraction under -std=c99), so every output
+    of the step is the same double: checked on the Panda with the Franka limits acting and
+    settled samples (the fit, the yield and the settlement kernels), on random inputs."""
+    import numpy as np
+
+    from tests.test_limits import spent_sample, with_limits
+    from tankctl.tools.reference import NumericController
+
+    spec = with_limits(load_spec("panda_paper"), {"preset": "franka"}, settle=True)  # test_limits' franka_run
+    monkeypatch.setenv("TANKCTL_CONTROLLER_OPT", "-O1")
+    o1 = pipeline.compiled_controller(spec)
+    monkeypatch.setenv("TANKCTL_CONTROLLER_OPT", "-O2")
+    o2 = pipeline.compiled_controller(spec)
+    assert o1.library != o2.library
+    num = NumericController(spec)
+    for _ in range(50):
+        q, dq, xd, state = spent_sample(spec, o2, num, rng)
+        one, two = (c.step(q, dq, xd, spec.sample_time_s, state.copy()) for c in (o1, o2))
+        for a, b in zip(one, two):
+            assert np.array_equal(np.asarray(a), np.asarray(b)), (a, b)
+    monkeypatch.setenv("TANKCTL_CONTROLLER_OPT", "-O9")
+    with pytest.raises(Exception, match="TANKCTL_CONTROLLER_OPT '-O9' is not valid"):
+        pipeline.compiled_controller(spec)

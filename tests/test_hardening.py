@@ -292,7 +292,7 @@ def test_exponent_numbers_without_a_dot_are_numbers(tmp_path):
 
 
 def test_empty_task_item_says_what_a_task_is(panda_raw):
-    text = _spec_error(_edited(panda_raw, lambda r: r["tasks"].__setitem__(0, None)), "tasks[0]: None", "a mapping")
+    text = _spec_error(_edited(panda_raw, lambda r: r["tasks"].__setitem__(0, None)), "tasks[0]: null", "a mapping")
     assert "name, type, K, D" in text and "is not of type" not in text
 
 
