@@ -168,8 +168,10 @@ def cmd_simulate(args) -> int:
         return main_interaction(Path(args.out), spec_name=args.spec or "panda_paper", frame=args.frame, push=push)
     from tankctl.tools.studies.simulate import main_simulate
 
+    if args.bag and args.interaction:
+        raise TankctlError("--bag applies to the scenario's runs, not to --interaction")
     return main_simulate(args.spec, args.method, args.backend, args.duration, Path(args.out), _plant_overrides(args),
-                         args.video, args.fps, args.video_speed)
+                         args.video, args.fps, args.video_speed, bag=args.bag)
 
 
 def _plant_overrides(args) -> dict:
@@ -241,13 +243,24 @@ def cmd_audit(args) -> int:
                       args.duration, args.workers, Path(args.replay) if args.replay else None, args.max_runs)
 
 
+def cmd_replay(args) -> int:
+    from tankctl.tools.bag.main import main_replay
+
+    from .spec.load import load_spec, with_method
+
+    spec = load_spec(args.spec)
+    if args.method:
+        spec = with_method(spec, args.method)
+    return main_replay(Path(args.bag), spec, args.topic, args.joint_map, args.backend, Path(args.out))
+
+
 def cmd_franka(args) -> int:
     from tankctl.tools.franka.study import main_franka
 
     realtime = {"auto": None, "enforce": True, "ignore": False}[args.realtime]
     return main_franka(args.spec, args.method, args.duration, args.sim, args.host, Path(args.out), realtime,
                        args.yes, args.sim_pace, args.sim_lockstep, args.compare,
-                       args.max_torque_rate)
+                       args.max_torque_rate, bag=args.bag)
 
 
 def cmd_demo(args) -> int:
@@ -379,6 +392,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="out", metavar="DIR", help="output folder (default: out)")
     p.add_argument("--video", action="store_true",
                    help="also write SPEC_video.mp4: the methods side by side with E_t, alpha and the task errors")
+    p.add_argument("--bag", action="store_true",
+                   help="also write each run as a rosbag2 folder (MCAP): /joint_states, /tankctl/diag, "
+                   "/tankctl/contact, stamped in simulation time (tools/docs/bags.md)")
     p.add_argument("--fps", type=float, default=25.0, help="video frames per second (default 25)")
     p.add_argument("--video-speed", type=float, default=1.0, metavar="X",
                    help="simulated seconds per video second (default 1: real time; 0.25: 4x slower)")
@@ -412,6 +428,23 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="out/sweep", metavar="DIR", help="output folder (default: out/sweep)")
     _plant_args(p, perturb=False)
     p.set_defaults(func=cmd_sweep)
+
+    p = sub.add_parser("replay", help="run a recorded rosbag2's joint states open loop through a spec's controller",
+                       description="Read sensor_msgs/JointState messages from a rosbag2 folder (sqlite3 or MCAP), map "
+                       "their joints onto the spec's robot by name, and run the controller on the recorded (q, dq) at "
+                       "the recorded stamps: writes replay.csv (torque, recorded effort, status, diag), replay.md (the "
+                       "largest difference per joint, statuses other than OK, the tank) and replay.png. The states "
+                       "are the recording's: replay cannot know how the robot would have moved under this torque.")
+    p.add_argument("bag", metavar="BAG", help="a rosbag2 folder (with metadata.yaml)")
+    _spec_arg(p)
+    _method_override(p)
+    p.add_argument("--topic", default="/joint_states", help="the JointState topic (default /joint_states)")
+    p.add_argument("--joint-map", metavar="BAG=SPEC,...", default=None,
+                   help="bag joint names to the spec's, e.g. joint1=fr3_joint1,... (default: the same names)")
+    p.add_argument("--backend", default="generated", choices=("generated", "numeric"),
+                   help="the compiled controller (default) or the numeric reference")
+    p.add_argument("--out", default="out/replay", metavar="DIR", help="output folder (default: out/replay)")
+    p.set_defaults(func=cmd_replay)
 
     p = sub.add_parser("audit", help="search for the disturbance that makes the controller create energy (exit 3 if found)",
                        description="A falsifier: CMA-ES (or random search) over disturbance programs -- wrench pulses "
@@ -456,6 +489,8 @@ def parser() -> argparse.ArgumentParser:
                    help="--sim: wall seconds per simulated second (default 1, real time; > 1 on a loaded machine)")
     p.add_argument("--sim-lockstep", action="store_true",
                    help="--sim: the simulator waits for each command (repeatable; a real arm never waits)")
+    p.add_argument("--bag", action="store_true", help="also write each protocol run as a rosbag2 folder (MCAP; "
+                   "tools/docs/bags.md)")
     p.add_argument("--max-torque-rate", type=float, default=None, metavar="NM_S",
                    help="limit the command's change per cycle [Nm/s] as libfranka's limitRate (default: off "
                    "with --sim, 1000 on a real arm)")

@@ -95,7 +95,8 @@ def _confirm_real_robot(host: str, spec_name: str) -> None:
 
 def main_franka(spec_name_or_path, method: str, duration: float | None, sim: bool, host: str | None,
                 out_dir: Path, realtime: bool | None = None, yes: bool = False, pace: float = 1.0,
-                lockstep: bool = False, compare: bool = False, max_torque_rate: float | None = None) -> int:
+                lockstep: bool = False, compare: bool = False, max_torque_rate: float | None = None,
+                bag: bool = False) -> int:
     """Run, log, plot and tabulate; exit code 1 if any controller step failed. `compare`: also
     `simulate` each law on franky-sim's MJCF without the protocol and tabulate the difference.
     `max_torque_rate` [Nm/s]: default off with `sim`, libfranka's 1000 on a real arm."""
@@ -114,6 +115,10 @@ def main_franka(spec_name_or_path, method: str, duration: float | None, sim: boo
     runs = run_protocol_study(spec_name_or_path, methods, duration, sim, host, realtime, out_dir, pace=pace,
                               lockstep=lockstep, max_torque_rate=max_torque_rate)
     report({(m, "libfranka"): r for m, (r, _) in runs.items()}, out_dir)
+    if bag:  # the protocol runs as rosbag2 folders, stamped in the run's own time (tools/bag)
+        from tankctl.tools.bag.main import write_bags
+
+        write_bags([r for r, _ in runs.values()], out_dir)
     spec = next(iter(runs.values()))[0].spec
     hosts = ", ".join(sorted({tr.host for _, tr in runs.values()}))
     where = (f"franky-sim on {hosts}, " + ("lockstep" if lockstep else f"free-running at pace {pace:g}")) \

@@ -193,16 +193,16 @@ def write_video(runs: dict[tuple[str, str], Run], out_dir: Path, fps: float = 25
 
 def main_simulate(spec_name_or_path: str | None, method: str, backend: str, duration: float | None,
                   out_dir: Path, plant_overrides: dict | None = None, video: bool = False, fps: float = 25.0,
-                  speed: float = 1.0) -> int:
+                  speed: float = 1.0, bag: bool = False) -> int:
     """Simulate, log, plot and tabulate (and with `video`, write the video); the exit
     code is 3 if any controller step failed, a run diverged, or a tank law's run is not
     passive (metrics.not_passive: unpaid limit work, or S rising on the exact model)."""
     return simulate_all(spec_name_or_path, method, backend, duration, Path(out_dir), video, fps, speed,
-                     plant_overrides)[0]
+                     plant_overrides, bag)[0]
 
 
 def simulate_all(spec_name_or_path, method, backend, duration, out_dir: Path, video: bool, fps: float = 25.0,
-              speed: float = 1.0, plant_overrides: dict | None = None) -> tuple[int, dict]:
+              speed: float = 1.0, plant_overrides: dict | None = None, bag: bool = False) -> tuple[int, dict]:
     from tankctl.tools.see.video import frame_times
 
     methods, backends = methods_of(method), backends_of(backend)
@@ -219,6 +219,10 @@ def simulate_all(spec_name_or_path, method, backend, duration, out_dir: Path, vi
         sys.stderr.write(f"tankctl: wrote the log up to the divergence: {csv}\n")
     if runs:
         report(runs, out_dir)
+        if bag:
+            from tankctl.tools.bag.main import write_bags
+
+            write_bags(runs.values(), out_dir)
         if video:
             write_video(runs, out_dir, fps, speed)
     unpassive = {k: why for k, why in verdicts(runs).items() if why}
