@@ -346,3 +346,23 @@ def test_a_bound_below_gravity_on_another_arm_along_the_scenario(bridge):
     assert "joint joint4's torque bound 10 Nm is below its gravity torque" in rep.warning()
     fine = parse_spec({**raw, "limits": {"torque": {"joint4": 20.0}}})
     assert check(fine, backend="numeric", along_scenario=False, progress=False).gravity == []
+
+
+@pytest.mark.xfail(strict=True, reason="known hole (issue 32's note): the fit brakes joints without a torque bound "
+                   "with an unbounded damper mu; at 1 ms that damper creates energy the diag books as dissipation")
+def test_the_diag_accounts_for_the_collapse_under_a_bound_below_gravity(bridge):
+    """The UR5 whose shoulder bound is below gravity collapses: S rises by tens of J (the
+    storage verdict of simulate catches it). The diag's `unaccounted` should say how much of
+    that the limits created; today it reads ~0 because the projection's braking of the
+    unbounded joints (up to 215 Nm) is not a passive sampled damper. Capping mu at the sampled
+    damper limit made unaccounted 32.6 J of a 32.9 J rise in a patched reference."""
+    import yaml
+
+    from tankctl.tools.sim.metrics import summarize
+
+    raw = yaml.safe_load((SPECS / "ur5_mixed.yaml").read_text())
+    raw["limits"] = {"torque": {"shoulder_lift_joint": 30}}
+    spec = parse_spec(raw)
+    s = summarize(run(spec, "generated", duration=1.2, progress=False))
+    assert s.energy_generated_J > 1.0
+    assert s.limits["unaccounted_J"] >= 0.9 * s.energy_generated_J, (s.limits["unaccounted_J"], s.energy_generated_J)
