@@ -228,7 +228,7 @@ def cmd_sweep(args) -> int:
     from tankctl.tools.sweep.main import main_sweep
 
     return main_sweep(args.spec, args.plants, args.perturb, args.method, args.seed, Path(args.out),
-                      args.workers, args.scheduler, args.duration, _plant_overrides(args))
+                      args.workers, args.scheduler, args.duration, _plant_overrides(args), bag=args.bag)
 
 
 def cmd_audit(args) -> int:
@@ -426,6 +426,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--scheduler", metavar="ADDRESS", help="run on a Dask cluster, e.g. tcp://host:8786")
     p.add_argument("--duration", type=float, default=None, metavar="SECONDS", help="override the scenario duration")
     p.add_argument("--out", default="out/sweep", metavar="DIR", help="output folder (default: out/sweep)")
+    p.add_argument("--bag", action="store_true", help="also write every run as a rosbag2 folder in OUT/bags "
+                   "(written by the worker that ran it: on a Dask cluster, that worker's filesystem)")
     _plant_args(p, perturb=False)
     p.set_defaults(func=cmd_sweep)
 

@@ -144,3 +144,19 @@ def test_scaling_measurement_runs_both_executors_and_leaves_no_process(capsys):
     alive = [c for c in psutil.Process().children(recursive=True) if c.is_running() and c.status() != "zombie"
              and "multiprocessing.resource_tracker" not in " ".join(c.cmdline())]  # Python's own helper, ends with us
     assert not alive, [c.cmdline() for c in alive]
+
+
+def test_sweep_bags_every_run(tmp_path):
+    """--bag: each run of the sweep as a rosbag2 folder in OUT/bags, named by law and plant,
+    its joint states the run's own (rosbags reads them back); the records name the bag."""
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_typestore
+
+    assert main(["sweep", SPEC, "--plants", "2", "--perturb", "10", "--method", "proposed", "--workers", "2",
+                 "--duration", str(DURATION), "--bag", "--out", str(tmp_path)]) == 0
+    runs = json.loads((tmp_path / "sweep.json").read_text())["runs"]
+    bags = sorted(Path(r["bag"]).name for r in runs)
+    assert bags == ["double_pendulum_paper_proposed_plant000_bag", "double_pendulum_paper_proposed_plant001_bag"]
+    with AnyReader([tmp_path / "bags" / bags[0]], default_typestore=get_typestore(Stores.ROS2_HUMBLE)) as reader:
+        n = sum(1 for c, _, _ in reader.messages() if c.topic == "/joint_states")
+    assert n == round(DURATION / load_spec(SPEC).sample_time_s)

@@ -119,7 +119,8 @@ def sweep_figure(spec, records: list[dict], path: Path) -> Path:
 
 def main_sweep(spec_name_or_path: str | None, plants: int, perturb: float, method: str, seed: int,
                out_dir: Path, workers: int | None = None, scheduler: str | None = None,
-               duration: float | None = None, plant_overrides: dict | None = None, stream=None) -> int:
+               duration: float | None = None, plant_overrides: dict | None = None, stream=None,
+               bag: bool = False) -> int:
     from tankctl.spec.load import load_spec, parse_spec
     from tankctl.spec.plant import plant_of
     from tankctl.tools.studies.simulate import check_duration, methods_of
@@ -133,7 +134,8 @@ def main_sweep(spec_name_or_path: str | None, plants: int, perturb: float, metho
     if overrides.get("mjcf") is not None or (spec.raw.get("plant") or {}).get("mjcf") is not None:
         raise TankctlError("sweep: plant.mjcf is not valid in a sweep; the sweep perturbs the model's inertias")
     plant_of(spec, {**overrides, "perturbation": perturb})  # bad values fail here, not in a worker
-    job_list = jobs(spec, plants, perturb, methods, seed, overrides, duration)
+    bag_dir = str(Path(out_dir).absolute() / "bags") if bag else None
+    job_list = jobs(spec, plants, perturb, methods, seed, overrides, duration, bag_dir)
     t0 = time.perf_counter()
     with executor_for(scheduler, workers) as ex:
         records = execute(job_list, ex)

@@ -38,6 +38,7 @@ class Job:
     plant_seed: int
     overrides: dict  # plant section keys on top of the spec's
     duration: float | None
+    bag_dir: str | None = None  # write the run as a rosbag2 folder there (tools/bag; the worker's filesystem)
 
 
 def plant_seed(seed: int, i: int) -> int:
@@ -45,14 +46,14 @@ def plant_seed(seed: int, i: int) -> int:
 
 
 def jobs(spec, n_plants: int, perturb: float, methods, seed: int = 0, overrides: dict | None = None,
-         duration: float | None = None) -> list[Job]:
+         duration: float | None = None, bag_dir: str | None = None) -> list[Job]:
     if n_plants < 1:
         raise TankctlError(f"--plants: {n_plants} is not valid; expected a number of plants >= 1")
     if not (0.0 <= perturb < 100.0):
         raise TankctlError(f"--perturb: {perturb} is not valid; expected a percentage in [0, 100)")
     base = {**(overrides or {}), "perturbation": perturb}
-    return [Job({**spec.raw, "method": m}, m, i, plant_seed(seed, i), {**base, "seed": plant_seed(seed, i)}, duration)
-            for m in methods for i in range(n_plants)]
+    return [Job({**spec.raw, "method": m}, m, i, plant_seed(seed, i), {**base, "seed": plant_seed(seed, i)}, duration,
+                bag_dir) for m in methods for i in range(n_plants)]
 
 
 @functools.lru_cache(maxsize=8)
@@ -95,6 +96,13 @@ def run_job(job: Job) -> dict:
                torque_clipped=int(log.torque_clipped.sum()), rate_clipped=int(log.rate_clipped.sum()),
                limit_samples=int(log.limit_active.sum()),
                wall_s=time.perf_counter() - t0)
+    if job.bag_dir is not None:  # after the timing: the bag is not part of the run's wall time
+        from pathlib import Path
+
+        from tankctl.tools.bag.write import write_bag
+
+        path, _ = write_bag(r, Path(job.bag_dir) / f"{spec.name}_{job.method}_plant{job.plant_index:03d}_bag")
+        rec["bag"] = str(path)
     return rec
 
 
