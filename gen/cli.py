@@ -406,7 +406,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--push-force", type=float, metavar="N", default=None,
                    help="with --interaction: the pulse scene's force [N] (default 20 N, less on a light arm)")
     p.add_argument("--push-direction", metavar="X,Y,Z", default=None,
-                   help="with --interaction: the pulse's direction in the world frame (default 0,0,-1: down)")
+                   help="with --interaction: the pulse's direction in the world frame (default 0,0,-1: down; a "
+                   "leading minus needs the = form, --push-direction=-1,0,0)")
     p.add_argument("--push-duration", type=float, metavar="S", default=None,
                    help="with --interaction: how long each push lasts [s] (default 0.3)")
     _plant_args(p)

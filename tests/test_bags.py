@@ -192,3 +192,76 @@ def test_the_foxglove_layout_plots_fields_the_bag_has(bridge, tmp_path):
             assert int(index.rstrip("]")) < len(value), path
     assert {ln["value"] for ln in lay["configById"]["Plot!torque"]["referenceLines"]} == {87.0, 12.0, -87.0, -12.0}
     assert "/robot_description" in conns and "/tf" in conns
+
+
+def _bag_of(path, messages):
+    """A sqlite3 rosbag2 with /joint_states messages given as (ns, names, position, velocity, effort)."""
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    T = store.types
+    with Writer(path, version=8) as w:
+        conn = w.add_connection("/joint_states", "sensor_msgs/msg/JointState", typestore=store)
+        for ns, names, pos, vel, eff in messages:
+            hdr = T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=ns // 10**9, nanosec=ns % 10**9),
+                                           frame_id="")
+            msg = T["sensor_msgs/msg/JointState"](header=hdr, name=names, position=np.asarray(pos, float),
+                                                  velocity=np.asarray(vel, float), effort=np.asarray(eff, float))
+            w.write(conn, ns, store.serialize_cdr(msg, "sensor_msgs/msg/JointState"))
+    return path
+
+
+def test_replay_remaps_each_message_and_skips_another_publishers(fr3_run, tmp_path, capsys):
+    """Messages whose joint order changes are mapped each by its own names; a gripper's
+    JointState on the same topic is left out (and counted); the result is the run's torque."""
+    spec, r = fr3_run
+    arm = list(robot_for(spec.robot).joint_names)
+    msgs = []
+    for k in range(40):
+        ns = WALL_NS + k * 1_000_000
+        order = list(range(7)) if k % 2 else list(range(6, -1, -1))  # every other message reversed
+        msgs.append((ns, [arm[i] for i in order], r.q[k, order], r.dq[k, order], r.tau[k, order]))
+        if k % 10 == 0:  # the gripper publishes on the same topic, in between
+            msgs.append((ns + 500_000, ["fr3_finger_joint1", "fr3_finger_joint2"], [0.02, 0.02], [0.0, 0.0], [0.0, 0.0]))
+    bag = _bag_of(tmp_path / "mixed", msgs)
+    out = tmp_path / "o"
+    assert main(["replay", str(bag), "fr3_paper", "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "4 messages on /joint_states without all the spec's joints" in text
+    data = np.loadtxt(out / "replay.csv", delimiter=",", skiprows=1)
+    assert np.abs(data[:, 1:8] - r.tau[:40]).max() <= 1e-9 * np.abs(r.tau).max()
+
+
+@pytest.mark.parametrize("case,fragment", [
+    ("map to a non-joint", "--joint-map fr3_joint2=fr3_jiont2: 'fr3_jiont2' is not valid; expected a joint of the "
+                           "spec's robot"),
+    ("map twice", "--joint-map: 'fr3_joint1' is the target of two bag joints"),
+    ("no velocity", "message 0 has 0 velocity values for 7 joint names"),
+    ("one message", "1 message with the spec's joints; expected at least 2"),
+])
+def test_bad_maps_and_short_messages_are_one_line(case, fragment, fr3_run, tmp_path, capsys):
+    spec, r = fr3_run
+    arm = list(robot_for(spec.robot).joint_names)
+    n = 1 if case == "one message" else 3
+    msgs = [(WALL_NS + k * 1_000_000, arm, r.q[k], [] if case == "no velocity" else r.dq[k], r.tau[k])
+            for k in range(n)]
+    bag = _bag_of(tmp_path / "b", msgs)
+    args = ["replay", str(bag), "fr3_paper", "--out", str(tmp_path / "o")]
+    if case == "map to a non-joint":
+        args += ["--joint-map", "fr3_joint2=fr3_jiont2"]
+    if case == "map twice":
+        args += ["--joint-map", "fr3_joint2=fr3_joint1,fr3_joint3=fr3_joint1"]
+    assert main(args) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and fragment in err[0], err
+
+
+def test_a_layout_with_a_partial_torque_bound_is_valid_json(tmp_path):
+    """Joints without a bound get no reference line (JSON has no Infinity)."""
+    import json
+
+    from tankctl.spec.load import parse_spec
+    from tankctl.tools.bag.foxglove import layout
+
+    base = load_spec("panda_paper")
+    spec = parse_spec({**base.raw, "limits": {"torque": {"panda_joint2": 50.0}}})
+    text = json.dumps(layout(spec), allow_nan=False)
+    assert {ln["value"] for ln in json.loads(text)["configById"]["Plot!torque"]["referenceLines"]} == {50.0, -50.0}

@@ -9,8 +9,10 @@ the layout has not been opened in Foxglove here (no display on the build machine
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
+from tankctl.spec.load import robot_for
 from tankctl.spec.model import Spec, diag_layout
 
 from .messages import field_name
@@ -35,10 +37,10 @@ def layout(spec: Spec) -> dict:
                     s.name[4:] + ("" if s.size == 1 else f"[{i}]"))
             for s in diag_layout(spec) if s.name.startswith("err_") for i in range(s.size)]},
         "Plot!torque": {"title": "commanded torque [Nm]", "paths": [
-            _series(f"{JOINT_STATES}.effort[{j}]", f"tau[{j}]") for j in range(spec.n)],
+            _series(f"{JOINT_STATES}.effort[{j}]", name) for j, name in enumerate(robot_for(spec.robot).joint_names)],
             "referenceLines": [] if spec.limits is None or spec.limits.torque is None else
             [{"value": sign * float(b), "color": "#cc4444"} for b in sorted(set(spec.limits.torque.tolist()))
-             for sign in (1.0, -1.0)]},
+             if math.isfinite(b) for sign in (1.0, -1.0)]},  # an unbounded joint has no line (JSON has no inf)
     }
     for cfg in plots.values():
         cfg.update({"showLegend": True, "isSynced": True, "xAxisVal": "timestamp"})
@@ -59,5 +61,5 @@ def layout(spec: Spec) -> dict:
 
 def write_layout(spec: Spec, bag: Path) -> Path:
     path = Path(bag) / "foxglove_layout.json"
-    path.write_text(json.dumps(layout(spec), indent=2) + "\n")
+    path.write_text(json.dumps(layout(spec), indent=2, allow_nan=False) + "\n")
     return path

@@ -26,8 +26,8 @@ def write_bags(runs, out_dir: Path, stream=None) -> list[Path]:
         write_layout(r.spec, path)
         size = sum(f.stat().st_size for f in path.iterdir())
         T = max(float(r.t[-1] - r.t[0]) + r.spec.sample_time_s, 1e-9)
-        stream.write(f"wrote {path} ({size / 1e6:.2f} MB, {size / 1e6 / T:.2f} MB and {wall / T * 1e3:.0f} ms of "
-                     "writing per second of run)\n")
+        stream.write(f"wrote {path}: {size / 1e6:.2f} MB ({size / 1e6 / T:.2f} MB per second of run), written in "
+                     f"{wall:.2f} s\n")
         out.append(path)
     return out
 

@@ -27,6 +27,8 @@ class Recording:
     effort: np.ndarray | None  # (N, n) the recorded effort [Nm or N], None if the bag has none
     topic: str
     stamps_ns: np.ndarray  # (N,) int64, the messages' stamps [ns] (t is (stamps - stamps[0]) 1e-9)
+    skipped: int = 0  # messages on the topic without all the spec's joints (another publisher's), left out
+    unused: tuple[str, ...] = ()  # the bag's joints that no spec joint took (fingers, another arm's extra joint)
 
     @property
     def dt(self) -> np.ndarray:
@@ -40,13 +42,26 @@ def parse_joint_map(text: str | None) -> dict[str, str]:
     if not text:
         return {}
     out = {}
-    for item in text.split(","):
+    for item in (i for i in text.split(",") if i.strip()):  # a trailing comma is fine
         a, sep, b = item.partition("=")
         if not sep or not a.strip() or not b.strip():
             raise TankctlError(f"--joint-map {text!r} is not valid; expected bag_joint=spec_joint pairs separated "
                                "by commas")
         out[a.strip()] = b.strip()
     return out
+
+
+def check_joint_map(joint_map: dict[str, str], joint_names: list[str]) -> None:
+    """Every target is one of the spec's joints, and no two bag joints map onto one."""
+    for bag_name, spec_name in joint_map.items():
+        if spec_name not in joint_names:
+            raise TankctlError(f"--joint-map {bag_name}={spec_name}: {spec_name!r} is not valid; expected a joint "
+                               f"of the spec's robot: {', '.join(joint_names)}")
+    targets = list(joint_map.values())
+    twice = sorted({t for t in targets if targets.count(t) > 1})
+    if twice:
+        raise TankctlError(f"--joint-map: {twice[0]!r} is the target of two bag joints; expected each spec joint "
+                           "at most once")
 
 
 def read_joint_states(bag: Path, joint_names: list[str], topic: str = "/joint_states",
@@ -58,6 +73,7 @@ def read_joint_states(bag: Path, joint_names: list[str], topic: str = "/joint_st
     if not (bag / "metadata.yaml").is_file():
         raise TankctlError(f"{str(bag)!r} is not valid; expected a rosbag2 folder (with metadata.yaml)")
     joint_map = joint_map or {}
+    check_joint_map(joint_map, joint_names)
     try:
         reader = AnyReader([bag], default_typestore=get_typestore(Stores.ROS2_HUMBLE))
         reader.open()
@@ -69,24 +85,39 @@ def read_joint_states(bag: Path, joint_names: list[str], topic: str = "/joint_st
         if not conns or conns[0].msgtype != JOINT_STATE:
             raise TankctlError(f"--topic {topic!r} is not valid; expected a {JOINT_STATE} topic of the bag: "
                                + (", ".join(states) or "it has none"))
-        stamps, recv, rows = [], [], []
-        order = None
+        stamps, rows = [], []
+        names, order, skipped, first_error, unused = None, None, 0, None, ()
         for conn, ns, raw in reader.messages(connections=conns):
             msg = reader.deserialize(raw, conn.msgtype)
+            if list(msg.name) != names:  # each message names its joints: a new list is mapped again
+                names = list(msg.name)
+                try:
+                    order = _order(names, joint_names, joint_map)
+                    if not rows:
+                        unused = tuple(n for i, n in enumerate(names) if i not in set(order.tolist()))
+                except TankctlError as exc:  # e.g. a gripper's states on the same topic: skipped
+                    order, first_error = None, first_error or exc
             if order is None:
-                order = _order(list(msg.name), joint_names, joint_map)
-                has_effort = len(msg.effort) == len(msg.name)
+                skipped += 1
+                continue
             stamp = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
             stamps.append(stamp or ns)
-            recv.append(ns)
-            pos = np.asarray(msg.position, float)
-            vel = np.asarray(msg.velocity, float) if len(msg.velocity) == len(msg.name) else np.full(len(pos), np.nan)
-            eff = np.asarray(msg.effort, float) if has_effort and len(msg.effort) == len(msg.name) else None
-            rows.append((pos[order], vel[order], None if eff is None else eff[order]))
+            k = len(rows)
+            if len(msg.position) != len(names) or len(msg.velocity) != len(names):
+                what = "position" if len(msg.position) != len(names) else "velocity"
+                raise TankctlError(f"{topic}: message {k} has {len(getattr(msg, what))} {what} values for "
+                                   f"{len(names)} joint names; expected one per joint (a replay needs q and dq)")
+            eff = np.asarray(msg.effort, float)[order] if len(msg.effort) == len(names) else None
+            rows.append((np.asarray(msg.position, float)[order], np.asarray(msg.velocity, float)[order], eff))
     finally:
         reader.close()
     if not rows:
+        if first_error is not None:
+            raise first_error
         raise TankctlError(f"--topic {topic!r}: the bag has no messages on it")
+    if len(rows) < 2:
+        raise TankctlError(f"{topic}: 1 message with the spec's joints; expected at least 2 (a replay needs a "
+                           "sample interval)")
     stamps = np.asarray(stamps, dtype=np.int64)
     bad = np.nonzero(np.diff(stamps) <= 0)[0]
     if len(bad):
@@ -101,15 +132,11 @@ def read_joint_states(bag: Path, joint_names: list[str], topic: str = "/joint_st
             raise TankctlError(f"{topic}: message {k} has {what} {float(a[k, j])!r} for joint {joint_names[j]}; "
                                "expected finite values (a replay needs q and dq at every sample)")
     effort = None if any(r[2] is None for r in rows) else np.array([r[2] for r in rows])
-    return Recording((stamps - stamps[0]) * 1e-9, q, dq, effort, topic, stamps)
+    return Recording((stamps - stamps[0]) * 1e-9, q, dq, effort, topic, stamps, skipped, unused)
 
 
 def _order(bag_names: list[str], joint_names: list[str], joint_map: dict[str, str]) -> np.ndarray:
     """Index into the bag's arrays of each spec joint; a spec joint nobody provides is an error."""
-    unknown = sorted(set(joint_map) - set(bag_names))
-    if unknown:
-        raise TankctlError(f"--joint-map: {unknown[0]!r} is not valid; expected a joint of the bag: "
-                           f"{', '.join(bag_names)}")
     mapped = [joint_map.get(b, b) for b in bag_names]
     out = []
     for name in joint_names:

@@ -89,6 +89,11 @@ def replay_markdown(rp: Replay) -> str:
              f"{rp.rec.t[-1]:.3f} s", "",
              f"The controller ran open loop on the recorded states: {N / max(rp.wall_s, 1e-9):,.0f} samples/s. "
              "It cannot know how the robot would have moved under its torque (the states are the recording's).", ""]
+    if rp.rec.skipped:
+        lines += [f"{rp.rec.skipped} messages on {rp.rec.topic} without all the spec's joints (another publisher's) "
+                  "were left out.", ""]
+    if rp.rec.unused:
+        lines += [f"Bag joints no spec joint took (ignored): {', '.join(rp.rec.unused)}.", ""]
     if rp.rec.effort is not None:
         diff = np.abs(rp.tau - rp.rec.effort)
         k, j = np.unravel_index(int(np.nanargmax(diff)), diff.shape)
@@ -99,11 +104,14 @@ def replay_markdown(rp: Replay) -> str:
         lines += ["", f"Largest difference: {diff[k, j]:.3g} Nm on {names[j]} at t = {rp.rec.t[k]:.4f} s.", ""]
     else:
         lines += ["The bag has no effort: no recorded torque to compare with.", ""]
+    from tankctl.codegen.emit import STATUS
+
     codes, counts = np.unique(rp.status[rp.status != 0], return_counts=True)
     if len(codes):
-        lines += ["Statuses other than OK: " + ", ".join(f"{c}: {m} samples (first at t = "
-                                                         f"{rp.rec.t[np.argmax(rp.status == c)]:.4f} s)"
-                                                         for c, m in zip(codes, counts)), ""]
+        lines += ["Statuses other than OK: " + "; ".join(
+            f"{c} ({STATUS[c][0] if 0 <= c < len(STATUS) else 'unknown'}: {STATUS[c][1] if 0 <= c < len(STATUS) else ''})"
+            f" in {m} samples, first at t = {rp.rec.t[np.argmax(rp.status == c)]:.4f} s" for c, m in zip(codes, counts)),
+            ""]
     else:
         lines += ["Every step returned OK.", ""]
     if rp.spec.tank is not None:

@@ -11,8 +11,8 @@
   for a 3-D view;
 - `/robot_description` (std_msgs/msg/String, once at t = 0): the robot's URDF, when the
   robot came from one;
-- `/tankctl/contact` (geometry_msgs/msg/WrenchStamped, frame = the scene's probe frame): the
-  table's force on the probe, with a scene only.
+- `/tankctl/contact` (geometry_msgs/msg/WrenchStamped, frame `world`: world axes, acting at the
+  scene's probe): the table's force on the probe, with a scene only.
 """
 
 from __future__ import annotations
@@ -90,7 +90,7 @@ def write_bag(r: Run, path: Path) -> tuple[Path, float]:
                 f = r.contact[k]
                 wrench = T["geometry_msgs/msg/Wrench"](force=V3(x=float(f[0]), y=float(f[1]), z=float(f[2])),
                                                        torque=V3(x=0.0, y=0.0, z=0.0))
-                hdr = T["std_msgs/msg/Header"](stamp=_time(store, ns), frame_id=spec.scenario.scene.frame)
+                hdr = T["std_msgs/msg/Header"](stamp=_time(store, ns), frame_id="world")  # world axes, at the probe
                 w.write(ct, ns, store.serialize_cdr(T["geometry_msgs/msg/WrenchStamped"](header=hdr, wrench=wrench),
                                                     "geometry_msgs/msg/WrenchStamped"))
     return path, time.perf_counter() - wall0
@@ -105,7 +105,7 @@ class _Frames:
         self.spec, self.robot = spec, robot
         self.data = robot.model.createData()
         self.task_frames = sorted({t.frame for t in spec.tasks if t.frame})
-        self.links = [f.name for f in robot.model.frames if f.type == pin.FrameType.BODY]
+        self.links = [f.name for f in robot.model.frames if f.type == pin.FrameType.BODY and f.name != "world"]
         self.slots = {s.name: s for s in xd_layout(spec)}
 
     def message(self, store, ns: int, q, xd, links: bool):
