@@ -87,31 +87,22 @@ def _check_frames(spec, log, tf):
 
 def _franka_bag(path, spec, r, storage_mcap=False, drop=None, topic="/franka/joint_states", edit=None):
     """A bag as a Franka ROS 2 stack records it, from the run `r`'s states and torques."""
-    from rosbags.rosbag2 import StoragePlugin
-
-    store = get_typestore(Stores.ROS2_HUMBLE)
-    T = store.types
     arm = list(robot_for(spec.robot).joint_names)
     names = ["fr3_finger_joint1", "fr3_finger_joint2"] + arm[::-1]  # not the spec's order
     if drop:
         names.remove(drop)
-    plugin = StoragePlugin.MCAP if storage_mcap else StoragePlugin.SQLITE3
-    with Writer(path, version=8, storage_plugin=plugin) as w:
-        conn = w.add_connection(topic, "sensor_msgs/msg/JointState", typestore=store)
-        for k in range(len(r.t)):
-            ns = WALL_NS + round(r.t[k] * 1e9)  # received in order; the header's stamp may be edited
-            stamp = edit(k, ns) if edit and edit(-1, 0) != "nan" else ns
-            idx = [arm.index(n) if n in arm else None for n in names]
-            pos = np.array([0.02 if i is None else r.q[k, i] for i in idx])
-            vel = np.array([0.0 if i is None else r.dq[k, i] for i in idx])
-            eff = np.array([0.0 if i is None else r.tau[k, i] for i in idx])
-            if edit and k == 5 and edit(-1, 0) == "nan":
-                pos[3] = np.nan
-            hdr = T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=stamp // 10**9,
-                                                                                   nanosec=stamp % 10**9), frame_id="")
-            msg = T["sensor_msgs/msg/JointState"](header=hdr, name=names, position=pos, velocity=vel, effort=eff)
-            w.write(conn, ns, store.serialize_cdr(msg, "sensor_msgs/msg/JointState"))
-    return path
+    idx = [arm.index(n) if n in arm else None for n in names]
+    messages = []
+    for k in range(len(r.t)):
+        ns = WALL_NS + round(r.t[k] * 1e9)  # received in order; the header's stamp may be edited
+        stamp = edit(k, ns) if edit and edit(-1, 0) != "nan" else ns
+        pos = np.array([0.02 if i is None else r.q[k, i] for i in idx])
+        vel = np.array([0.0 if i is None else r.dq[k, i] for i in idx])
+        eff = np.array([0.0 if i is None else r.tau[k, i] for i in idx])
+        if edit and k == 5 and edit(-1, 0) == "nan":
+            pos[3] = np.nan
+        messages.append((ns, names, pos, vel, eff, stamp))
+    return _bag_of(path, messages, topic, storage_mcap)
 
 
 @pytest.fixture(scope="module")
@@ -194,14 +185,18 @@ def test_the_foxglove_layout_plots_fields_the_bag_has(bridge, tmp_path):
     assert "/robot_description" in conns and "/tf" in conns
 
 
-def _bag_of(path, messages):
-    """A sqlite3 rosbag2 with /joint_states messages given as (ns, names, position, velocity, effort)."""
+def _bag_of(path, messages, topic="/joint_states", mcap=False):
+    """A rosbag2 (sqlite3, or MCAP) with JointState messages on `topic`, given as (receive ns,
+    names, position, velocity, effort[, header stamp ns])."""
+    from rosbags.rosbag2 import StoragePlugin
+
     store = get_typestore(Stores.ROS2_HUMBLE)
     T = store.types
-    with Writer(path, version=8) as w:
-        conn = w.add_connection("/joint_states", "sensor_msgs/msg/JointState", typestore=store)
-        for ns, names, pos, vel, eff in messages:
-            hdr = T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=ns // 10**9, nanosec=ns % 10**9),
+    with Writer(path, version=8, storage_plugin=StoragePlugin.MCAP if mcap else StoragePlugin.SQLITE3) as w:
+        conn = w.add_connection(topic, "sensor_msgs/msg/JointState", typestore=store)
+        for ns, names, pos, vel, eff, *stamp in messages:
+            st = stamp[0] if stamp else ns
+            hdr = T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=st // 10**9, nanosec=st % 10**9),
                                            frame_id="")
             msg = T["sensor_msgs/msg/JointState"](header=hdr, name=names, position=np.asarray(pos, float),
                                                   velocity=np.asarray(vel, float), effort=np.asarray(eff, float))
