@@ -36,10 +36,14 @@ def storage_increments(r: Run) -> np.ndarray:
     moving = moving[:-1] | moving[1:]
     inc[jumps[~moving[jumps]]] = 0.0  # steps outside the trajectories
     if "setpoint_advance" not in r.diag_columns:
-        P = r.col("command_power")
-        work = 0.5 * (P[:-1] + P[1:]) * np.diff(r.t)
-        inc[moving] -= work[moving]
+        inc[moving] -= _command_work_per_sample(r)[moving]
     return inc
+
+
+def _command_work_per_sample(r: Run) -> np.ndarray:
+    """(N-1,) the trapezoid of diag command_power over each sample [J]."""
+    P = r.col("command_power")
+    return 0.5 * (P[:-1] + P[1:]) * np.diff(r.t)
 
 
 def storage_without_jumps(r: Run) -> np.ndarray:
@@ -211,8 +215,7 @@ def command_work(r: Run) -> float | None:
     without trajectories); in the energy-budget mode the tank paid it."""
     if r.xd_dot is None or "command_power" not in r.diag_columns:
         return None
-    P = r.col("command_power")
-    return float((0.5 * (P[:-1] + P[1:]) * np.diff(r.t)).sum())
+    return float(_command_work_per_sample(r).sum())
 
 
 def summarize(r: Run) -> Summary:

@@ -27,15 +27,7 @@ import pinocchio as pin
 
 from tankctl.spec.load import robot_for, task_jacobians_numeric
 from tankctl.spec.model import Spec
-
-
-def _projector(M: np.ndarray, Ja: np.ndarray | None) -> np.ndarray:
-    """P = I - Ja^T (Ja M^-1 Ja^T)^-1 Ja M^-1 (I for the first task), acting on joint torques."""
-    n = M.shape[0]
-    if Ja is None:
-        return np.eye(n)
-    MinvJt = np.linalg.solve(M, Ja.T)
-    return np.eye(n) - Ja.T @ np.linalg.solve(Ja @ MinvJt, MinvJt.T)
+from tankctl.tools.reference.hierarchy import augmented_projector
 
 
 def static_coupling(spec: Spec, q: np.ndarray, pressing: int, F_pressing: np.ndarray) -> dict[str, np.ndarray]:
@@ -47,7 +39,7 @@ def static_coupling(spec: Spec, q: np.ndarray, pressing: int, F_pressing: np.nda
     M = pin.crba(model, data, np.asarray(q, dtype=float))
     M = np.triu(M) + np.triu(M, 1).T
     Js = task_jacobians_numeric(robot, spec.tasks, np.asarray(q, dtype=float))
-    P = [_projector(M, np.vstack(Js[:i]) if i else None) for i in range(len(Js))]
+    P = [augmented_projector(M, np.vstack(Js[:i])) if i else np.eye(M.shape[0]) for i in range(len(Js))]
     others = [i for i in range(len(Js)) if i != pressing]
     # unknowns: the other tasks' forces, then the reaction along the pressing task's coordinates
     A = np.hstack([P[i] @ Js[i].T for i in others] + [Js[pressing].T])
