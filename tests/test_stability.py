@@ -348,14 +348,12 @@ def test_a_bound_below_gravity_on_another_arm_along_the_scenario(bridge):
     assert check(fine, backend="numeric", along_scenario=False, progress=False).gravity == []
 
 
-@pytest.mark.xfail(strict=True, reason="known hole (issue 32's note): the fit brakes joints without a torque bound "
-                   "with an unbounded damper mu; at 1 ms that damper creates energy the diag books as dissipation")
 def test_the_diag_accounts_for_the_collapse_under_a_bound_below_gravity(bridge):
     """The UR5 whose shoulder bound is below gravity collapses: S rises by tens of J (the
-    storage verdict of simulate catches it). The diag's `unaccounted` should say how much of
-    that the limits created; today it reads ~0 because the projection's braking of the
-    unbounded joints (up to 215 Nm) is not a passive sampled damper. Capping mu at the sampled
-    damper limit made unaccounted 32.6 J of a 32.9 J rise in a patched reference."""
+    storage verdict of simulate catches it). The diag's `unaccounted` says how much of that
+    the limits created: the fit brakes the joints without a bound by a damper within the
+    sampled-damper reach (an unbounded mu, up to 215 Nm of braking, created energy the diag
+    booked as dissipation), so what it cannot brake is reported, not hidden."""
     import yaml
 
     from tankctl.tools.sim.metrics import summarize

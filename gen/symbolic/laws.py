@@ -109,7 +109,9 @@ def _step(spec: Spec, robot: Robot, prim: Primitives, name: str, steady: bool, f
 
     paying = pays_stiffness(spec)
     used = tn.used_springs(spec, state) if paying else requested
-    bar = lm.barrier(spec, M, q, dq, dt) if spec.limits is not None and spec.limits.barrier is not None else None
+    # (M^-1)_jj: the barrier's damper and the fit's braking damper are limited against it
+    mobility = lm.joint_mobility(M) if spec.limits is not None else None
+    bar = lm.barrier(spec, M, q, dq, dt, mobility) if spec.limits is not None and spec.limits.barrier is not None else None
     settler = st.Settler(spec, robot, prim, q, [k.x for k in kin], state,
                          bar.V if bar else None) if settles(spec) else None
     paid = settler.settle(used, E_min, par["E_max"]) if settler else None
@@ -219,7 +221,7 @@ def _step(spec: Spec, robot: Robot, prim: Primitives, name: str, steady: bool, f
     potential = sum(Vs)
     tank_energy = ca.SX(0.0) if spec.method == "classical" else E
     S = H.kinetic + potential + tank_energy
-    limited = (_limit(spec, par, bar, dq, dt, tau, state, state_next, dt * kept,
+    limited = (_limit(spec, par, bar, mobility, dq, dt, tau, state, state_next, dt * kept,
                      sum((ca.if_else(v > lm.SOFTEN_MIN_J, v, 0.0) for v in Vs), ca.SX(0.0)), fit)
                if spec.limits is not None else None)
     clip_short, refit = ca.SX(0.0), None
@@ -319,11 +321,13 @@ def build_law(spec: Spec, robot: Robot, prim: Primitives | None = None, prefix: 
     return LawFunctions(step, steady, init, gravity, task_values, step_fit)
 
 
-def _limit(spec: Spec, par, bar, dq, dt, tau_law, state, state_next, dissipation, springs_V, fit: bool = True):
+def _limit(spec: Spec, par, bar, mobility, dq, dt, tau_law, state, state_next, dissipation, springs_V,
+           fit: bool = True):
     """Barrier on top of the law, then the torque and rate limits; the clipping paid by the
     sample's dissipation [J] and the tank (control-step.md, "Who pays the clipping"). Where
     even the springs' potentials (springs_V [J]) could not pay it, the command is the
-    projection of tau_law that fits all of them (lm.project).
+    projection of tau_law that fits all of them (lm.project), braking by a damper within its
+    stable reach against the joints' mobility (M^-1)_jj (lm.damper_reach).
 
     Returns the commanded torque, the law's next state with the tank paid, the limits' diag
     (its last entry a placeholder for `unaccounted`), the change of the intended dissipation
@@ -352,11 +356,12 @@ def _limit(spec: Spec, par, bar, dq, dt, tau_law, state, state_next, dissipation
         fits = dt * ca.dot(dq, cmd.tau - tau_law) <= budget
         refit = ca.if_else(fits, 0.0, 1.0)
         if fit:
-            lo, hi = lm.box(spec, tau_last, dt, n)
+            reach = lm.damper_reach(spec, mobility, dq, dt, par["damping_limit"])
+            lo, hi = lm.reach_box(*lm.box(spec, tau_last, dt, n), tau_law, reach)
             tau_fit = lm.project(tau_law, lo, hi, dq, dt, budget)
             if yields_rate(spec):  # not even the dissipation pays the box's corner: the rate bound yields
                 yld = lm.yield_rate(spec, tau_fit, tau_law, dq, dt,
-                                    ca.fmax(budget, 0.0) + ca.fmax(dissipation + dt * P_b, 0.0))
+                                    ca.fmax(budget, 0.0) + ca.fmax(dissipation + dt * P_b, 0.0), reach)
                 tau_fit, yielded = yld.tau, ca.if_else(fits, 0.0, yld.yielded)
             cmd = lm.Command(ca.if_else(fits, cmd.tau, tau_fit), cmd.saturated, cmd.rate_limited)
         acc = lm.account(spec, state_next[0], dq, cmd.tau, tau_law, dt, dissipation + dt * P_b,

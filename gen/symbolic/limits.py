@@ -39,6 +39,11 @@ def _dm(a: np.ndarray) -> ca.DM:
     return ca.DM(np.asarray(a, dtype=float))
 
 
+def joint_mobility(M: ca.SX) -> ca.SX:
+    """(M^-1)_jj per joint [1/(kg m^2)]: the mobility a joint-space damper sees."""
+    return _inverse_diagonal(M)
+
+
 def _inverse_diagonal(M: ca.SX) -> ca.SX:
     """(M^-1)_jj = sum_i (L^-1)_ij^2 with M = L L^T: forward substitution only."""
     n, L = M.shape[0], cholesky(M)
@@ -57,15 +62,16 @@ def _side_potential(k: float, m: float, p: ca.SX) -> ca.SX:
     return ca.if_else(p <= m, 0.5 * k * p * p, k * m * p - 0.5 * k * m * m)
 
 
-def barrier(spec: Spec, M: ca.SX, q: ca.SX, dq: ca.SX, dt: ca.SX) -> BarrierTerms:
+def barrier(spec: Spec, M: ca.SX, q: ca.SX, dq: ca.SX, dt: ca.SX, mobility: ca.SX | None = None) -> BarrierTerms:
     n, b = q.shape[0], spec.limits.barrier
     joints = [j for j in range(n) if (np.isfinite(b.lower[j]) or np.isfinite(b.upper[j]))
               and (b.stiffness[j] > 0 or b.damping[j] > 0)]
     tau, V, P, active = ca.SX.zeros(n), ca.SX(0.0), ca.SX(0.0), ca.SX(0.0)
     if not joints:
         return BarrierTerms(tau, V, P, active)
-    mobility = None
-    if spec.damping_limit is not None and any(b.damping[j] > 0 for j in joints):
+    if spec.damping_limit is None or not any(b.damping[j] > 0 for j in joints):
+        mobility = None
+    elif mobility is None:
         mobility = _inverse_diagonal(M)
     for j in joints:
         m, k, d = float(b.margin[j]), float(b.stiffness[j]), float(b.damping[j])
@@ -201,6 +207,36 @@ def torque_box(spec: Spec, n: int) -> tuple[ca.SX, ca.SX]:
     return -t, t
 
 
+FIT_DAMPING_LIMIT = 1.8  # the fit's damper ratio when damping_limit is off (the spec's default limit)
+
+
+def damper_reach(spec: Spec, mobility: ca.SX, dq: ca.SX, dt: ca.SX, limit: ca.SX) -> ca.SX:
+    """Per joint the most torque the fit's braking damper -mu dq may add [Nm]: on a joint
+    without a torque bound mu_j |dq_j| with mu_j <= c / (n dt (M^-1)_jj), c = damping_limit
+    (FIT_DAMPING_LIMIT when it is off): then dt lambda_max(M^-1 D) <= dt sum_j mu_j (M^-1)_jj
+    <= c < 2 for the damper D = diag(mu_j) on any set of those joints, so held over the sample
+    it takes kinetic energy out and never puts it in (control-step.md, "When nothing is left").
+    A larger mu would reverse the joint within the sample and create energy its booked work
+    dt dq^T tau calls dissipated. A joint with a torque bound brakes at most to the bound
+    (BIG here: the box decides), a bounded torque whose sampled error the settlements pay."""
+    n = dq.shape[0]
+    c = ca.if_else(limit > 0, limit, FIT_DAMPING_LIMIT)
+    bound = np.full(n, np.inf) if spec.limits.torque is None else np.asarray(spec.limits.torque, dtype=float)
+    return ca.vertcat(*(ca.SX(BIG) if np.isfinite(bound[j]) else ca.fabs(dq[j]) * (c / (n * dt)) / mobility[j]
+                        for j in range(n)))
+
+
+def reach_box(lo: ca.SX, hi: ca.SX, tau_from: ca.SX, reach: ca.SX, keep: ca.SX | None = None) -> tuple[ca.SX, ca.SX]:
+    """The box [lo, hi] narrowed to tau_from +- reach (both clipped into the box, so the box
+    wins where they do not meet) [Nm]; `keep`: a torque the narrowed box must still contain
+    (the yield's start, whose own braking the narrowing must not undo)."""
+    a = ca.fmin(ca.fmax(tau_from - reach, lo), hi)
+    b = ca.fmin(ca.fmax(tau_from + reach, lo), hi)
+    if keep is not None:
+        a, b = ca.fmin(a, keep), ca.fmax(b, keep)
+    return a, b
+
+
 YIELD_TOL_J = 1e-12  # the rate bound yields only to a shortfall above this (a rounding is no reason)
 
 
@@ -210,16 +246,18 @@ class Yield:
     yielded: ca.SX  # joints braked beyond the rate box
 
 
-def yield_rate(spec: Spec, tau_in_box: ca.SX, tau_law: ca.SX, dq: ca.SX, dt: ca.SX, budget: ca.SX) -> Yield:
+def yield_rate(spec: Spec, tau_in_box: ca.SX, tau_law: ca.SX, dq: ca.SX, dt: ca.SX, budget: ca.SX,
+               reach: ca.SX) -> Yield:
     """Rate policy `yield` (control-step.md, "When nothing is left"): where the best command of
     the rate box, `tau_in_box` (its corner, when nothing in the box fits), still does more work
     than `budget` [J], brake beyond the rate bound by the least extra damping -s dq that fits,
-    within |tau| <= tau_max: tau = clip(tau_in_box - s dq, torque box), the same projection as
-    `project` started at tau_in_box with the budget less the work it already does."""
+    within |tau| <= tau_max and the damper's reach around tau_law: tau = clip(tau_in_box - s dq),
+    the same projection as `project` started at tau_in_box with the budget less the work it
+    already does."""
     n = dq.shape[0]
     w_box = dt * ca.dot(dq, tau_in_box - tau_law)
     short = w_box - budget > YIELD_TOL_J
-    lo, hi = torque_box(spec, n)
+    lo, hi = reach_box(*torque_box(spec, n), tau_law, reach, keep=tau_in_box)
     braked = project(tau_in_box, lo, hi, dq, dt, budget - w_box)
     tau = ca.if_else(short, braked, tau_in_box)
     yielded = ca.sum1(ca.if_else(tau != tau_in_box, 1.0, 0.0) * ca.SX.ones(n))
@@ -230,11 +268,12 @@ def project(tau_law: ca.SX, lo: ca.SX, hi: ca.SX, dq: ca.SX, dt: ca.SX, budget: 
     """The torque in the box nearest tau_law whose clipping work fits the budget [J]:
     tau(mu) = clip(tau_law - mu dq, lo, hi) with the least mu >= 0 such that
     w(mu) = dt dq^T (tau(mu) - tau_law) <= budget (control-step.md, "When nothing is left").
+    Every side of the box is finite (`reach_box` narrows it to the damper's reach).
 
     w is piecewise linear and nonincreasing in mu, with breakpoints where a joint enters or
     leaves the box; the root lies between the largest breakpoint still above the budget and
     the smallest one below it, where w is linear. No breakpoint below it: the corner (every
-    moving joint at the bound that opposes its motion), the least work the box allows.
+    moving joint at the side that opposes its motion), the least work the box allows.
     """
     n = dq.shape[0]
 
@@ -244,15 +283,12 @@ def project(tau_law: ca.SX, lo: ca.SX, hi: ca.SX, dq: ca.SX, dt: ca.SX, budget: 
     def work(mu):
         return dt * ca.dot(dq, tau_at(mu) - tau_law)
 
-    moving = [dq[j] != 0 for j in range(n)]
-    cands, open_side = [], False
+    cands = []
     for j in range(n):
-        d = ca.if_else(moving[j], dq[j], 1.0)
+        moving = dq[j] != 0
+        d = ca.if_else(moving, dq[j], 1.0)
         for b in (lo[j], hi[j]):
-            if _unbounded(b):  # no breakpoint: w keeps falling along this joint (below)
-                open_side = True
-                continue
-            cands.append(ca.if_else(moving[j], ca.fmax((tau_law[j] - b) / d, 0.0), 0.0))
+            cands.append(ca.if_else(moving, ca.fmax((tau_law[j] - b) / d, 0.0), 0.0))
     mu_lo, mu_hi, mu_max = ca.SX(0.0), ca.SX(BIG), ca.SX(0.0)
     for c in cands:
         above = work(c) > budget
@@ -263,17 +299,5 @@ def project(tau_law: ca.SX, lo: ca.SX, hi: ca.SX, dq: ca.SX, dt: ca.SX, budget: 
     w_lo, w_hi = work(mu_lo), work(ca.if_else(feasible, mu_hi, mu_lo))
     gap = w_lo - w_hi
     frac = ca.if_else(gap > 0, (w_lo - budget) / ca.if_else(gap > 0, gap, 1.0), 0.0)
-    beyond = mu_max
-    if open_side:  # past every breakpoint w is linear, still falling where a joint has no bound
-        w_max, w_next = work(mu_max), work(mu_max + 1.0)
-        slope = w_max - w_next
-        beyond = ca.if_else(slope > 0, mu_max + ca.fmax(w_max - budget, 0.0) / ca.if_else(slope > 0, slope, 1.0), mu_max)
-    mu = ca.if_else(feasible, mu_lo + ca.fmin(ca.fmax(frac, 0.0), 1.0) * (mu_hi - mu_lo), beyond)
+    mu = ca.if_else(feasible, mu_lo + ca.fmin(ca.fmax(frac, 0.0), 1.0) * (mu_hi - mu_lo), mu_max)
     return tau_at(mu)
-
-
-def _unbounded(b) -> bool:
-    """A box side that is a constant at or beyond BIG (or infinite): no bound there."""
-    if isinstance(b, ca.DM):
-        return abs(float(b)) >= BIG / 2
-    return bool(b.is_constant()) and abs(float(ca.DM(b))) >= BIG / 2

@@ -281,7 +281,8 @@ class NumericController:
         if self.limits is not None:  # barrier on top of the law, then the command limits
             tau, tau_law, extra, short, tail = self._limit(q, dq, dt, snap.M, snap.Minv, law.tau, state, next_state,
                                                            method != "classical", tune.tank, kept,
-                                                           sum(v for v in law.V if v > limits.MIN_PAYING_J))
+                                                           sum(v for v in law.V if v > limits.MIN_PAYING_J),
+                                                           tune.damping_limit)
             kept += extra
             diag[0] += tail[0]  # S gains V_barrier
             diag[-len(tail):] = tail
@@ -300,10 +301,11 @@ class NumericController:
         return StepDetails(tau, next_state, diag, sample, law, tau_law)
 
     def _limit(self, q, dq, dt, M, Minv, tau, state, next_state, tank: bool, tuned_tank, dissipation: float,
-               springs_V: float):
+               springs_V: float, tuned_damping_limit: float | None):
         """Barrier, torque and rate limits; the clipping's work paid by the sample's
         dissipation [J] and the tank (next_state[0]); a clipping that even the springs'
-        potentials (springs_V [J]) could not pay is replaced by the nearest torque that fits.
+        potentials (springs_V [J]) could not pay is replaced by the nearest torque that fits,
+        braking no harder than a stable sampled damper (limits.damper_reach).
         Returns tau, tau_law, the change of the sample's dissipation [J], the shortfall [J]
         and the limits' diag entries."""
         lim, V_b, P_b, active = self.limits, 0.0, 0.0, 0
@@ -318,12 +320,14 @@ class NumericController:
             above = float(next_state[0]) - tuned_tank.E_min  # < 0: in the settlements' reserve (settled only)
             budget = (above if self.settler is not None else max(above, 0.0)) + springs_V  # not the dissipation
             if dt * float(dq @ (cmd.tau - tau_law)) > budget:
-                lo, hi = limits.command_box(lim, last, dt, self.nq)
+                reach = limits.damper_reach(lim, np.diag(Minv) if Minv is not None else np.diag(np.linalg.inv(M)),
+                                            dq, dt, tuned_damping_limit)
+                lo, hi = limits.narrowed(*limits.command_box(lim, last, dt, self.nq), tau_law, reach)
                 fitted = limits.fit(tau_law, lo, hi, dq, dt, budget)
                 if last is not None and lim.rate_policy == "yield":
                     # only what not even the sample's dissipation pays (account() uses it first)
                     fitted, yielded = limits.yield_rate(lim, fitted, tau_law, dq, dt,
-                                                        max(budget, 0.0) + max(dissipation + dt * P_b, 0.0))
+                                                        max(budget, 0.0) + max(dissipation + dt * P_b, 0.0), reach)
                 cmd = limits.Command(fitted, cmd.saturated, cmd.rate_limited)
         acc = limits.account(tuned_tank if tank else None, float(next_state[0]), dq, cmd.tau, tau_law, dt,
                              dissipation + dt * P_b)

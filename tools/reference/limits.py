@@ -6,7 +6,8 @@ limit, so bounded past the limit, its potential, and damping inside the layer an
 limited against the joint's mobility (M^-1)_jj like any sampled damper), the torque and
 rate clip of the command, and who pays the clipping's work: the sample's dissipation, the
 tank, then the springs, softened lowest priority first; where nothing in the box fits them, the
-nearest torque that does, and (rate_policy yield) braking past the rate bound. Units: q [rad], tau [Nm], E [J], P [W], dt [s].
+nearest torque that does, and (rate_policy yield) braking past the rate bound, both by a
+damper no stronger than a stable sampled damper on the joints' mobility. Units: q [rad], tau [Nm], E [J], P [W], dt [s].
 """
 
 from __future__ import annotations
@@ -150,10 +151,38 @@ def command_box(lim: Limits, tau_last: np.ndarray | None, dt: float, n: int) -> 
     return lo, hi
 
 
+FIT_DAMPING_LIMIT = 1.8  # the braking damper's ratio when the spec's damping_limit is off
+
+
+def damper_reach(lim: Limits, Minv_diag: np.ndarray, dq: np.ndarray, dt: float,
+                 damping_limit: float | None) -> np.ndarray:
+    """Per joint the torque the braking damper -mu dq may add at most [Nm]: without a torque
+    bound |dq_j| c / (n dt (M^-1)_jj), c = damping_limit (FIT_DAMPING_LIMIT when off), so the
+    damper diag(mu_j) on those joints has dt lambda_max(M^-1 D) <= dt sum_j mu_j (M^-1)_jj <= c
+    < 2, a sampled damper that only takes kinetic energy out; with a bound, inf (the bound
+    decides: a bounded torque, whose sampled error the settlements pay)."""
+    c = damping_limit if damping_limit else FIT_DAMPING_LIMIT
+    reach = np.abs(dq) * c / (len(dq) * dt * Minv_diag)
+    if lim.torque is None:
+        return reach
+    return np.where(np.isfinite(lim.torque), np.inf, reach)
+
+
+def narrowed(lo: np.ndarray, hi: np.ndarray, centre: np.ndarray, reach: np.ndarray,
+             keep: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """[lo, hi] intersected with centre +- reach, each end clipped into [lo, hi] (the box wins
+    where the two miss each other); `keep`: a torque the result must still contain [Nm]."""
+    a, b = np.clip(centre - reach, lo, hi), np.clip(centre + reach, lo, hi)
+    if keep is not None:
+        a, b = np.minimum(a, keep), np.maximum(b, keep)
+    return a, b
+
+
 def fit(tau_law: np.ndarray, lo: np.ndarray, hi: np.ndarray, dq: np.ndarray, dt: float,
         budget: float) -> np.ndarray:
     """The torque clip(tau_law - mu dq, lo, hi) with the least mu >= 0 whose work
-    dt dq^T (tau - tau_law) is at most `budget` [J]; the corner when none is.
+    dt dq^T (tau - tau_law) is at most `budget` [J]; the corner when none is. The box is
+    finite (narrowed to the damper's reach).
 
     Walks the sorted breakpoints of the piecewise linear work (a joint enters or leaves the
     box) and solves the linear piece that crosses the budget."""
@@ -161,9 +190,8 @@ def fit(tau_law: np.ndarray, lo: np.ndarray, hi: np.ndarray, dq: np.ndarray, dt:
         return dt * float(dq @ (np.clip(tau_law - mu * dq, lo, hi) - tau_law))
 
     moving = dq != 0.0
-    with np.errstate(divide="ignore", invalid="ignore"):
-        points = np.concatenate([(tau_law - lo)[moving] / dq[moving], (tau_law - hi)[moving] / dq[moving]])
-    points = np.unique(np.concatenate([[0.0], np.maximum(points[np.isfinite(points)], 0.0)]))
+    points = np.concatenate([(tau_law - lo)[moving] / dq[moving], (tau_law - hi)[moving] / dq[moving]])
+    points = np.unique(np.concatenate([[0.0], np.maximum(points, 0.0)]))
     prev_mu, prev_w = 0.0, work(0.0)
     if prev_w <= budget:
         return np.clip(tau_law, lo, hi)
@@ -173,25 +201,23 @@ def fit(tau_law: np.ndarray, lo: np.ndarray, hi: np.ndarray, dq: np.ndarray, dt:
             mu_star = prev_mu + (prev_w - budget) / (prev_w - w) * (mu - prev_mu)
             return np.clip(tau_law - mu_star * dq, lo, hi)
         prev_mu, prev_w = mu, w
-    # beyond every breakpoint w is linear: still falling where a joint's bound is infinite
-    last, w_next = points[-1], work(points[-1] + 1.0)
-    if w_next < prev_w:
-        return np.clip(tau_law - (last + (prev_w - budget) / (prev_w - w_next)) * dq, lo, hi)
-    return np.clip(tau_law - last * dq, lo, hi)  # the corner
+    return np.clip(tau_law - points[-1] * dq, lo, hi)  # the corner
 
 
 YIELD_TOL_J = 1e-12  # a shortfall this small is a rounding, not a reason to leave the rate box
 
 
 def yield_rate(lim: Limits, tau_box: np.ndarray, tau_law: np.ndarray, dq: np.ndarray, dt: float,
-               budget: float) -> tuple[np.ndarray, int]:
+               budget: float, reach: np.ndarray) -> tuple[np.ndarray, int]:
     """rate_policy yield: `tau_box` is the rate box's best torque (its braking corner when
     nothing in the box fits). If its work dt dq^T (tau_box - tau_law) still exceeds `budget`
     [J], brake past the rate bound: tau_box - s dq with the least s >= 0 whose work fits,
-    within |tau| <= tau_max alone. Returns the command and how many joints left the rate box."""
+    within |tau| <= tau_max and the damper's `reach` around tau_law [Nm]. Returns the command
+    and how many joints left the rate box."""
     w_box = dt * float(dq @ (tau_box - tau_law))
     if w_box - budget <= YIELD_TOL_J:
         return tau_box, 0
     bound = np.full(len(dq), np.inf) if lim.torque is None else lim.torque
-    tau = fit(tau_box, -bound, bound, dq, dt, budget - w_box)
+    lo, hi = narrowed(-bound, bound, tau_law, reach, keep=tau_box)
+    tau = fit(tau_box, lo, hi, dq, dt, budget - w_box)
     return tau, int(np.count_nonzero(tau != tau_box))

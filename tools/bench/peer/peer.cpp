@@ -1920,9 +1920,13 @@ namespace
         const double budget = (cfg.settle ? above : std::max(above, 0.0)) + springs_V;
         if (!(w <= budget))
         {
-          double lo[kMaxJoints], hi[kMaxJoints];
+          double lo[kMaxJoints], hi[kMaxJoints], reach[kMaxJoints];
+          damper_reach(dq, dt, reach);
           for (int j = 0; j < n; ++j)
+          {
             command_box(j, dt, state, lo + j, hi + j);
+            narrow(lo + j, hi + j, tau_law[j], reach[j]);
+          }
           fit_command(tau_law.data(), lo, hi, dq, dt, budget, tau);
           if (cfg.rate_yields && !cfg.torque_rate.empty())
           {
@@ -1942,6 +1946,9 @@ namespace
                 const double t = cfg.torque_max.empty() ? kNoBound : std::min(cfg.torque_max[j], kNoBound);
                 lo[j] = -t;
                 hi[j] = t;
+                narrow(lo + j, hi + j, tau_law[j], reach[j]);  // the damper's reach around tau_law,
+                lo[j] = std::min(lo[j], from[j]);  // never undoing the braking the rate box already does
+                hi[j] = std::max(hi[j], from[j]);
               }
               fit_command(from, lo, hi, dq, dt, room - w_box, tau);
               for (int j = 0; j < n; ++j)
@@ -2009,6 +2016,32 @@ namespace
       }
     }
 
+    // The braking damper -mu dq of the fit stays a stable sampled damper on the joints without
+    // a torque bound: per joint at most mu_j = c / (n dt (M^-1)_jj), c the damping limit (1.8
+    // when off), so that dt lambda_max(M^-1 diag(mu)) <= dt sum_j mu_j (M^-1)_jj <= c < 2;
+    // reach_j = mu_j |dq_j| [Nm]. A bounded joint brakes at most to its bound.
+    void damper_reach(const double * dq, double dt, double * reach) const
+    {
+      const double c = cfg.has_damping_limit ? cfg.damping_limit : 1.8;
+      for (int j = 0; j < n; ++j)
+      {
+        double minv = 0.0;  // (M^-1)_jj = sum_i (L_M^-1)_ij^2
+        for (int i = j; i < n; ++i)
+          minv += Li(i, j) * Li(i, j);
+        const bool bounded = !cfg.torque_max.empty() && cfg.torque_max[j] < kNoBound;
+        reach[j] = bounded ? kNoBound : std::fabs(dq[j]) * c / (n * dt * minv);  // bounded: the bound decides
+      }
+    }
+
+    // [lo, hi] narrowed to centre +- reach, each end clipped into [lo, hi] (the box wins).
+    static void narrow(double * lo, double * hi, double centre, double reach)
+    {
+      const double a = std::min(std::max(centre - reach, *lo), *hi);
+      const double b = std::min(std::max(centre + reach, *lo), *hi);
+      *lo = a;
+      *hi = b;
+    }
+
     // w(mu) = dt dq^T (clip(from - mu dq, lo, hi) - from), into tau.
     double fit_work(const double * from, const double * dq, double dt, double mu, const double * lo,
                     const double * hi, double * tau) const
@@ -2030,17 +2063,11 @@ namespace
     void fit_command(const double * from, const double * lo, const double * hi, const double * dq, double dt,
                      double budget, double * tau) const
     {
-      double mu_lo = 0.0, mu_hi = kNoBound, mu_max = 0.0;
-      bool open_side = false;  // a side without a bound: no breakpoint, w keeps falling along it
+      double mu_lo = 0.0, mu_hi = kNoBound, mu_max = 0.0;  // every side finite (narrowed)
       for (int j = 0; j < n; ++j)
         for (int side = 0; side < 2; ++side)
         {
           const double b = side ? hi[j] : lo[j];
-          if (std::fabs(b) >= 0.5 * kNoBound)
-          {
-            open_side = true;
-            continue;
-          }
           const double c = dq[j] != 0.0 ? std::max((from[j] - b) / dq[j], 0.0) : 0.0;
           if (fit_work(from, dq, dt, c, lo, hi, tau) > budget)
             mu_lo = std::max(mu_lo, c);
@@ -2048,21 +2075,13 @@ namespace
             mu_hi = std::min(mu_hi, c);
           mu_max = std::max(mu_max, c);
         }
-      const bool feasible = mu_hi < kNoBound;
       double mu = mu_max;
-      if (feasible)
+      if (mu_hi < kNoBound)
       {
         const double w_lo = fit_work(from, dq, dt, mu_lo, lo, hi, tau), w_hi = fit_work(from, dq, dt, mu_hi, lo, hi, tau);
         const double gap = w_lo - w_hi;
         const double frac = gap > 0.0 ? (w_lo - budget) / gap : 0.0;
         mu = mu_lo + std::min(std::max(frac, 0.0), 1.0) * (mu_hi - mu_lo);
-      }
-      else if (open_side)  // past every breakpoint w is linear: solve it where it still falls
-      {
-        const double w_max = fit_work(from, dq, dt, mu_max, lo, hi, tau);
-        const double slope = w_max - fit_work(from, dq, dt, mu_max + 1.0, lo, hi, tau);
-        if (slope > 0.0)
-          mu = mu_max + std::max(w_max - budget, 0.0) / slope;
       }
       fit_work(from, dq, dt, mu, lo, hi, tau);
     }
