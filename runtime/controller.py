@@ -141,6 +141,11 @@ class CompiledController:
         form = self.gain_forms.get(name)
         if form is not None:
             return self._gain_entries(name, v, *form)
+        if name == "payload_inertia" and v.shape in ((3, 3), (3,)):  # a 3 x 3 matrix or principal moments
+            I = v if v.shape == (3, 3) else np.diag(v)
+            if not np.allclose(I, I.T, rtol=1e-12, atol=0.0):
+                raise TankctlError(f"params: payload_inertia = {I.tolist()} is not symmetric")
+            return np.array([I[0, 0], I[0, 1], I[0, 2], I[1, 1], I[1, 2], I[2, 2]])
         if v.size != size:
             m = math.isqrt(size)  # K and D matrices are m x m, row-major
             shape = f" ({m} x {m}, row-major)" if size > 1 and m * m == size and name.startswith(("K_", "D_")) else ""

@@ -4,7 +4,7 @@
 // instantiate ModelTpl<casadi::SX> against the casadi wheel. This program is compiled
 // once per environment (see bridge/build.py) and run once per robot:
 //
-//   tankctl_bridge MODEL_FILE OUT_DIR FRAME_ID [FRAME_ID ...]
+//   tankctl_bridge MODEL_FILE OUT_DIR [--payload FRAME_ID] [FRAME_ID ...]
 //
 // MODEL_FILE holds a pinocchio::Model in Pinocchio's own text serialization
 // (Python: model.saveToString()), so any model built in Python (URDF, MJCF, reduced,
@@ -12,6 +12,11 @@
 //   M.casadi      M(q)            joint-space inertia, symmetrised          [n x n]
 //   C.casadi      C(q, v)         Pinocchio's Coriolis matrix, Mdot = C + C^T [n x n]
 //   g.casadi      g(q)            generalised gravity                        [n]
+// With --payload FRAME_ID, M, C and g take one more input, payload [10]: a rigid body fixed
+// in that frame, (mass [kg], com [3] in the frame [m], inertia about the com in the frame's
+// axes [kg m^2] as xx, xy, xz, yy, yz, zz). It is added as symbols to the inertia of the
+// frame's parent joint, so Pinocchio's own CRBA, Coriolis and RNEA carry it:
+//   M(q, payload), C(q, v, payload), g(q, payload). The frame kinematics do not depend on it.
 //   frame_K.casadi  (q, v) -> (p, R, J, dJ) for the K-th requested frame id:
 //       p  [3]     position of the frame origin in the world frame, m
 //       R  [3x3]   rotation world <- frame
@@ -58,6 +63,27 @@ namespace
     return out;
   }
 
+  // The payload's inertia, a body at `placement` in its parent joint's frame, from the
+  // 10 symbols (mass, com in the frame, inertia about the com: xx, xy, xz, yy, yz, zz).
+  pinocchio::InertiaTpl<SX> payload_inertia(const SX & p, const pinocchio::SE3 & placement)
+  {
+    typedef pinocchio::InertiaTpl<SX> Inertia;
+    Inertia::Vector3 com;
+    com << p(1), p(2), p(3);
+    Inertia::Matrix3 I;
+    I << p(4), p(5), p(6), p(5), p(7), p(8), p(6), p(8), p(9);
+    const Inertia in_frame(p(0), com, I);
+    return placement.cast<SX>().act(in_frame);
+  }
+
+  long parse_frame_id(const char * arg, const pinocchio::Model & model)
+  {
+    const long id = std::strtol(arg, nullptr, 10);
+    if (id < 0 || id >= static_cast<long>(model.nframes))
+      throw std::runtime_error(std::string("frame id out of range: ") + arg);
+    return id;
+  }
+
   std::string read_file(const std::string & path)
   {
     std::ifstream in(path.c_str(), std::ios::binary);
@@ -73,7 +99,7 @@ int main(int argc, char ** argv)
 {
   if (argc < 3)
   {
-    std::cerr << "usage: " << argv[0] << " MODEL_FILE OUT_DIR [FRAME_ID ...]\n";
+    std::cerr << "usage: " << argv[0] << " MODEL_FILE OUT_DIR [--payload FRAME_ID] [FRAME_ID ...]\n";
     return 2;
   }
   try
@@ -84,34 +110,49 @@ int main(int argc, char ** argv)
     if (model.nq != model.nv)
       throw std::runtime_error("model has nq != nv (continuous or free joints): unsupported");
 
-    std::vector<pinocchio::FrameIndex> frame_ids;
-    for (int k = 3; k < argc; ++k)
+    int first = 3;
+    long payload_frame = -1;
+    if (argc > 4 && std::string(argv[3]) == "--payload")
     {
-      const long id = std::strtol(argv[k], nullptr, 10);
-      if (id < 0 || id >= static_cast<long>(model.nframes))
-        throw std::runtime_error(std::string("frame id out of range: ") + argv[k]);
-      frame_ids.push_back(static_cast<pinocchio::FrameIndex>(id));
+      payload_frame = parse_frame_id(argv[4], model);
+      first = 5;
     }
+    std::vector<pinocchio::FrameIndex> frame_ids;
+    for (int k = first; k < argc; ++k)
+      frame_ids.push_back(static_cast<pinocchio::FrameIndex>(parse_frame_id(argv[k], model)));
 
     ADModel ad_model = model.cast<SX>();
-    ADData ad_data(ad_model);
     const int n = model.nv;
     SX q = SX::sym("q", n);
     SX v = SX::sym("v", n);
     const ADVector q_ad = to_eigen(q), v_ad = to_eigen(v);
+    // the dynamics' inputs: (q), (q, v) and, with a payload, its 10 parameters after them
+    std::vector<SX> in_q{q}, in_qv{q, v};
+    std::vector<std::string> names_q{"q"}, names_qv{"q", "v"};
+    if (payload_frame >= 0)
+    {
+      const SX payload = SX::sym("payload", 10);
+      const pinocchio::Frame & frame = model.frames[static_cast<std::size_t>(payload_frame)];
+      ad_model.inertias[frame.parentJoint] += payload_inertia(payload, frame.placement);
+      in_q.push_back(payload);
+      in_qv.push_back(payload);
+      names_q.push_back("payload");
+      names_qv.push_back("payload");
+    }
+    ADData ad_data(ad_model);
 
     // M(q): CRBA fills the upper triangle only.
     pinocchio::crba(ad_model, ad_data, q_ad);
     ad_data.M.triangularView<Eigen::StrictlyLower>() =
       ad_data.M.transpose().triangularView<Eigen::StrictlyLower>();
-    casadi::Function("M", {q}, {to_sx(ad_data.M)}, {"q"}, {"M"}).save(out_dir + "/M.casadi");
+    casadi::Function("M", in_q, {to_sx(ad_data.M)}, names_q, {"M"}).save(out_dir + "/M.casadi");
 
     pinocchio::computeCoriolisMatrix(ad_model, ad_data, q_ad, v_ad);
-    casadi::Function("C", {q, v}, {to_sx(ad_data.C)}, {"q", "v"}, {"C"})
+    casadi::Function("C", in_qv, {to_sx(ad_data.C)}, names_qv, {"C"})
       .save(out_dir + "/C.casadi");
 
     pinocchio::computeGeneralizedGravity(ad_model, ad_data, q_ad);
-    casadi::Function("g", {q}, {to_sx(ad_data.g)}, {"q"}, {"g"}).save(out_dir + "/g.casadi");
+    casadi::Function("g", in_q, {to_sx(ad_data.g)}, names_q, {"g"}).save(out_dir + "/g.casadi");
 
     // Kinematics, joint Jacobians and their time variation, once for all frames.
     pinocchio::forwardKinematics(ad_model, ad_data, q_ad, v_ad);

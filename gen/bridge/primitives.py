@@ -26,24 +26,30 @@ class FramePrimitives:
 
 @dataclass(frozen=True)
 class Primitives:
-    """M(q) [n x n], C(q, v) [n x n] with dM/dt = C + C^T, g(q) [n], and per-frame kinematics."""
+    """M(q) [n x n], C(q, v) [n x n] with dM/dt = C + C^T, g(q) [n], and per-frame kinematics.
+    With a payload frame, M, C and g take the payload's 10 parameters as their last input
+    (mass [kg], com [m] in the frame, inertia about the com [kg m^2]: xx, xy, xz, yy, yz, zz)."""
 
     n: int
     M: ca.Function
     C: ca.Function
     g: ca.Function
     frames: dict[str, FramePrimitives]
+    payload_frame: str | None = None
 
 
-def robot_primitives(robot: Robot, frames: Sequence[str], build_stream=None) -> Primitives:
-    """Run the (cached) bridge on `robot.model`, passed via Pinocchio's own serialization."""
+def robot_primitives(robot: Robot, frames: Sequence[str], build_stream=None,
+                     payload_frame: str | None = None) -> Primitives:
+    """Run the (cached) bridge on `robot.model`, passed via Pinocchio's own serialization;
+    `payload_frame`: the frame a payload is fixed in (its parameters become inputs of M, C, g)."""
     ids = [robot.frame_id(f) for f in frames]
+    payload = ["--payload", str(robot.frame_id(payload_frame))] if payload_frame else []
     exe = build_bridge(**({"stream": build_stream} if build_stream else {}))
     with tempfile.TemporaryDirectory(prefix="tankctl-bridge-") as tmp:
         model_file = Path(tmp) / "model.txt"
         model_file.write_text(robot.model.saveToString())
         proc = subprocess.run(
-            [str(exe), str(model_file), tmp, *map(str, ids)], capture_output=True, text=True, check=False
+            [str(exe), str(model_file), tmp, *payload, *map(str, ids)], capture_output=True, text=True, check=False
         )
         if proc.returncode != 0:
             raise BridgeError(f"the bridge failed on robot {robot.name!r} (exit {proc.returncode}): {proc.stderr.strip()}")
@@ -54,4 +60,5 @@ def robot_primitives(robot: Robot, frames: Sequence[str], build_stream=None) -> 
             C=load("C"),
             g=load("g"),
             frames={f: FramePrimitives(f, load(f"frame_{k}")) for k, f in enumerate(frames)},
+            payload_frame=payload_frame,
         )

@@ -83,6 +83,9 @@ def _header(spec: Spec, n_q: int) -> str:
     fit_note = (f"\n * With limits: a call whose clipped command does not fit what the tank and the springs\n"
                 f" * hold also runs the fitted step (one more kernel); -D{P}_NO_FAST_PATH runs that one every call."
                 if fits_command(spec) else "")
+    payload_rules = ("\n * payload_mass >= 0, payload_inertia a body's (tr(I)/2 - I positive semidefinite):\n"
+                     " * they enter M, C and g; init and the fallback torque use the spec's payload;"
+                     if spec.payload is not None else "")
     tank = spec.tank
     tank_doc = (
         f" * Tank: E0 = {tank.E0} J; defaults of the runtime parameters E_min = {tank.E_min} J, "
@@ -147,7 +150,7 @@ void {p}_default_params(double *params);
  * (saturated tasks: the diagonal of K > 0; orientation: k > 0, K = k I), saturation > 0,
  * K_P >= 0, beta in [0, 1], E_min > 0, E_max > E_min, delta_alpha >= 0, rate limits and
  * time constants >= 0 (0: off), singular_threshold in (0, 0.5), damping_limit in (0, 2) or
- * 0 (off); every entry finite. */
+ * 0 (off);{payload_rules} every entry finite. */
 int {p}_check_params(const double *params);
 
 /* A static string naming the entry and the rule of a {p}_check_params code. */
@@ -208,6 +211,8 @@ def _c_check(spec: Spec) -> str:
         if s.rule == "spd":
             m = int(round(s.size ** 0.5))
             test = f"!{p}_spd(params + {o}, {m})"
+        elif s.rule == "inertia":
+            test = f"!{p}_inertia(params + {o})"
         else:
             cond = {"finite": "fabs(params[{o}]) <= DBL_MAX",
                     "positive": "params[{o}] > 0.0 && params[{o}] <= DBL_MAX",
@@ -220,6 +225,36 @@ def _c_check(spec: Spec) -> str:
         lines.append(f"  if ({test}) return {k + 1};  /* {s.name} */")
     lines.append("  return 0;")
     return "\n".join(lines)
+
+
+def _c_inertia_check(spec: Spec) -> str:
+    """NAME_inertia, only where a parameter has the rule "inertia" (the payload's)."""
+    if not any(s.rule == "inertia" for s in params_layout(spec)):
+        return ""
+    p = spec.name
+    return f"""/* a (xx, xy, xz, yy, yz, zz) [kg m^2] a body's inertia about its centre of mass: finite and
+ * S = tr(I)/2 1 - I, its second moment of mass, positive semidefinite (every principal minor
+ * >= 0, to a rounding of 1e-12 of the largest entry's power), which is I positive semidefinite
+ * and the triangle inequality. */
+static int {p}_inertia(const double *a) {{
+  double s00, s11, s22, s01, s02, s12, h, e = 0.0;
+  int i;
+  for (i = 0; i < 6; ++i) {{
+    if (!(fabs(a[i]) <= DBL_MAX)) return 0;
+    if (fabs(a[i]) > e) e = fabs(a[i]);
+  }}
+  h = 0.5 * (a[0] + a[3] + a[5]);
+  s00 = h - a[0]; s11 = h - a[3]; s22 = h - a[5];
+  s01 = -a[1]; s02 = -a[2]; s12 = -a[4];
+  if (s00 < -1e-12 * e || s11 < -1e-12 * e || s22 < -1e-12 * e) return 0;
+  if (s00 * s11 - s01 * s01 < -1e-12 * e * e || s00 * s22 - s02 * s02 < -1e-12 * e * e ||
+      s11 * s22 - s12 * s12 < -1e-12 * e * e) return 0;
+  if (s00 * (s11 * s22 - s12 * s12) - s01 * (s01 * s22 - s12 * s02) + s02 * (s01 * s12 - s11 * s02)
+      < -1e-12 * e * e * e) return 0;
+  return 1;
+}}
+
+"""
 
 
 def _steady_test(spec: Spec) -> str:
@@ -244,6 +279,11 @@ def _steady_test(spec: Spec) -> str:
         req = pr[u.name.replace("_used_", "_", 1)].offset
         lines.append(f"  for (i = 0; i < {u.size}; ++i) if (state[{u.offset} + i] != params[{req} + i]) return 0;  "
                      f"/* {u.name} */")
+    if "payload_used" in st:  # the payload in use: payload_mass, _com, _inertia follow one another
+        u, req = st["payload_used"], pr["payload_mass"].offset
+        used = used + [u]
+        lines.append(f"  for (i = 0; i < 10; ++i) if (state[{u.offset} + i] != params[{req} + i]) return 0;  "
+                     f"/* payload_used */")
     return "\n".join((["  int i;"] if used or pays_setpoints(spec) else []) + lines)
 
 
@@ -337,7 +377,7 @@ static int {p}_spd(const double *a, int m) {{
   return 1;
 }}
 
-int {p}_check_params(const double *params) {{
+{_c_inertia_check(spec)}int {p}_check_params(const double *params) {{
   if (params == 0) return 0;
 {_c_check(spec)}
 }}

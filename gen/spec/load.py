@@ -19,6 +19,7 @@ from ..robots import Robot
 from .model import (
     METHODS,
     ExtraFrameSpec,
+    Payload,
     RobotSpec,
     Scenario,
     SetpointStep,
@@ -26,6 +27,7 @@ from .model import (
     Tank,
     Task,
     c_macro,
+    inertia_is_physical,
     macro_collision,
 )
 from .limits import parse_limits
@@ -487,6 +489,27 @@ def _check_names(raw: dict) -> None:
                             f"{NAME_MAX_LEN} characters")
 
 
+def _parse_payload(raw: dict | None, robot) -> Payload | None:
+    """robot.payload: the frame must exist, the mass be >= 0 and the inertia a body's."""
+    if raw is None:
+        return None
+    robot.frame_id(raw["frame"], "robot.payload.frame")
+    mass = float(raw["mass"])
+    if not (math.isfinite(mass) and mass >= 0.0):
+        raise SpecError("robot.payload.mass", raw["mass"], "a mass >= 0 [kg]")
+    com = tuple(float(c) for c in raw.get("com", (0.0, 0.0, 0.0)))
+    if not all(math.isfinite(c) for c in com):
+        raise SpecError("robot.payload.com", raw["com"], "three finite coordinates in the frame [m]")
+    inertia = [float(v) for v in raw.get("inertia", (0.0, 0.0, 0.0))]
+    if len(inertia) == 3:  # principal moments along the frame's axes
+        inertia = [inertia[0], 0.0, 0.0, inertia[1], 0.0, inertia[2]]
+    if not inertia_is_physical(inertia):
+        raise SpecError("robot.payload.inertia", raw.get("inertia"),
+                        "the inertia of a body about its centre of mass [kg m^2], [xx, xy, xz, yy, yz, zz] or "
+                        "[xx, yy, zz]: positive semidefinite, with I_xx + I_yy >= I_zz and permutations")
+    return Payload(raw["frame"], mass, com, tuple(inertia))
+
+
 def parse_spec(raw: Any, source: str = "<spec>") -> Spec:
     if not isinstance(raw, dict):
         raise SpecError("<spec>", raw, "a YAML mapping with the keys name, robot, method, sample_time, tasks, q0")
@@ -545,8 +568,9 @@ def parse_spec(raw: Any, source: str = "<spec>") -> Spec:
         if not (0.0 < damping_limit < 2.0):
             raise SpecError("damping_limit", raw["damping_limit"], "a number in (0, 2), or null to turn the limit off")
     limits = parse_limits(raw.get("limits"), robot, q0)
+    payload = _parse_payload(r.get("payload"), robot)
     spec = Spec(raw["name"], robot_spec, method, sample_time, tank, tasks, q0, scenario, eps, damping_limit, raw,
-                limits)
+                limits, payload)
     clash = macro_collision(spec)
     if clash:
         kind, a, b = clash

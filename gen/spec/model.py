@@ -112,6 +112,32 @@ class Limits:
 
 
 @dataclass(frozen=True)
+class Payload:
+    """A rigid body fixed in a frame of the robot (spec key `robot.payload`): a tool or a
+    grasped object. Its values are the defaults of the runtime parameters payload_mass,
+    payload_com and payload_inertia, which enter M, C and g of the generated step."""
+
+    frame: str  # the frame it is fixed in
+    mass_kg: float
+    com_m: tuple[float, float, float]  # its centre of mass in the frame [m]
+    # about the centre of mass, in the frame's axes [kg m^2]: xx, xy, xz, yy, yz, zz
+    inertia_kgm2: tuple[float, float, float, float, float, float]
+
+
+def inertia_is_physical(I6, tol: float = 1e-12) -> bool:
+    """A rotational inertia about the centre of mass (xx, xy, xz, yy, yz, zz) that a body can
+    have: Sigma = tr(I)/2 1 - I (its second moment of mass) positive semidefinite, which is I
+    positive semidefinite and the triangle inequality I_xx + I_yy >= I_zz (and permutations)."""
+    xx, xy, xz, yy, yz, zz = (float(v) for v in I6)
+    I = np.array([[xx, xy, xz], [xy, yy, yz], [xz, yz, zz]])
+    if not np.all(np.isfinite(I)):
+        return False
+    sigma = 0.5 * np.trace(I) * np.eye(3) - I
+    scale = max(np.abs(I).max(), 1e-300)
+    return bool(np.linalg.eigvalsh(sigma).min() >= -tol * scale)
+
+
+@dataclass(frozen=True)
 class SetpointStep:
     t_s: float  # time of the step [s]
     task: int  # index of the task
@@ -143,6 +169,7 @@ class Spec:
     damping_limit: float | None  # bound on each task's sampled damper ratio dt*|X_ii D_i| (None: off)
     raw: dict  # the validated YAML content; its canonical JSON is what the hash covers
     limits: Limits | None = None  # joint-limit barrier, torque and torque-rate limits (None: off)
+    payload: Payload | None = None  # a tool or grasped object in M, C, g (None: none, no parameters)
 
     @property
     def sha256(self) -> str:
@@ -266,6 +293,9 @@ def _tuning_state(spec: Spec) -> list[tuple[str, int, str, str]]:
             slots.append((f"K_used_{t.name}", stiffness_size(t), "as K", f"stiffness in use of task {t.name} (K layout)"))
             if t.saturation is not None:
                 slots.append((f"saturation_used_{t.name}", 1, "N or Nm", f"saturation bound in use of task {t.name}"))
+        if spec.payload is not None:
+            slots.append(("payload_used", 10, "kg, m, kg m^2", "the payload in use (mass, com, inertia as the "
+                          "parameters): it moves to the requested one as far as the tank pays its kinetic energy"))
     for t in spec.tasks:
         slots.append((f"setpoint_{t.name}", t.xd_size, "as xd", f"shaped set-point of task {t.name} (xd layout)"))
     return slots
@@ -352,6 +382,9 @@ def diag_layout(spec: Spec) -> tuple[Slot, ...]:
         slots.append(("force_valve", 1, "1", "fraction of the commanded forces applied (tank laws: fades as the tank "
                       "empties; classical: 1)"))
         slots.append(("force_power", 1, "W", "the commanded forces' power drawn from the tank this step (0: classical)"))
+    if spec.payload is not None and pays_stiffness(spec):
+        slots.append(("payload_blend", 1, "1", "how far the payload in use moved to the requested one this step "
+                      "(1: it is in use; < 1: the tank could not pay its kinetic energy yet)"))
     if settles(spec):
         slots += SETTLE_DIAG
     if spec.limits is not None:
@@ -381,6 +414,8 @@ PARAM_RULES = {
     "half_open": "in (0, 0.5)",
     "limit_or_off": "in (0, 2), or 0 (off)",
     "above_E_min": "> E_min",
+    "inertia": "a physical inertia about the centre of mass (xx, xy, xz, yy, yz, zz): "
+               "tr(I)/2 - I positive semidefinite (I positive semidefinite, I_xx + I_yy >= I_zz and permutations)",
 }
 
 
@@ -445,13 +480,20 @@ def _param_entries(spec: Spec) -> list[tuple[str, int, str, str, tuple[float, ..
     out.append(("singular_threshold", 1, "1", "epsilon of the singularity valve", (spec.singular_threshold,), "half_open"))
     out.append(("damping_limit", 1, "1", "bound on each task's sampled damper ratio (0: off)",
                 (0.0 if spec.damping_limit is None else spec.damping_limit,), "limit_or_off"))
+    if spec.payload is not None:
+        pl = spec.payload
+        out.append(("payload_mass", 1, "kg", f"mass of the payload fixed in {pl.frame}", (pl.mass_kg,), "nonneg"))
+        out.append(("payload_com", 3, "m", f"the payload's centre of mass in {pl.frame}", tuple(pl.com_m), "finite"))
+        out.append(("payload_inertia", 6, "kg m^2", f"the payload's inertia about its centre of mass, {pl.frame} "
+                    "axes: xx, xy, xz, yy, yz, zz", tuple(pl.inertia_kgm2), "inertia"))
     return out
 
 
 @functools.lru_cache(maxsize=512)  # pure in the (immutable) spec; called in every step of the reference
 def params_layout(spec: Spec) -> tuple[ParamSlot, ...]:
     """Runtime parameters: per task K, D, saturation, K_P, beta and set-point shaping; the
-    tank's E_min, E_max, delta_alpha; the singularity threshold; the damping limit."""
+    tank's E_min, E_max, delta_alpha; the singularity threshold; the damping limit; with
+    `robot.payload`, the payload's mass, centre of mass and inertia."""
     out, k = [], 0
     for name, size, unit, doc, default, rule in _param_entries(spec):
         assert len(default) == size and rule in PARAM_RULES, name

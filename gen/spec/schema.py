@@ -129,6 +129,28 @@ SCHEMA: dict = {
                         {"type": "object", "additionalProperties": _number},
                     ],
                 },
+                "payload": {
+                    "type": "object",
+                    "description": "a tool or grasped object fixed in a frame: it enters M, C and g of the "
+                    "generated step, and its values are the defaults of the runtime parameters payload_mass, "
+                    "payload_com and payload_inertia: a pick-up or a drop is a parameter change at runtime, "
+                    "made at rest (tools/docs/control-step.md, 'A payload')",
+                    "additionalProperties": False,
+                    "required": ["frame", "mass"],
+                    "properties": {
+                        "frame": {"type": "string", "description": "the frame it is fixed in (e.g. the flange or a TCP)"},
+                        "mass": {**_number, "description": "mass [kg], >= 0"},
+                        "com": {**_vec3, "description": "centre of mass in the frame [m] (default the origin)"},
+                        "inertia": {
+                            "description": "inertia about the centre of mass in the frame's axes [kg m^2]: "
+                            "[xx, xy, xz, yy, yz, zz], or [xx, yy, zz] (principal axes along the frame's); default 0 (a point mass)",
+                            "anyOf": [
+                                {"type": "array", "items": _number, "minItems": 6, "maxItems": 6},
+                                {"type": "array", "items": _number, "minItems": 3, "maxItems": 3},
+                            ],
+                        },
+                    },
+                },
                 "frames": {
                     "type": "array",
                     "description": "extra named frames at an offset from a parent frame (e.g. a TCP)",

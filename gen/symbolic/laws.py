@@ -14,9 +14,10 @@ import casadi as ca
 
 from ..bridge.primitives import Primitives, robot_primitives
 from ..robots import Robot
-from ..spec.model import (Spec, Task, diag_layout, has_forces, layout_size, params_layout, pays_setpoints,
+from ..spec.model import (Spec, Task, default_params, diag_layout, has_forces, layout_size, params_layout, pays_setpoints,
                           pays_stiffness, settles, state_layout, xd_dot_layout, xd_layout)
 from . import limits as lm
+from . import payload as pl
 from . import settle as st
 from . import tuning as tn
 from .damping import limited_damping
@@ -90,7 +91,13 @@ def _step(spec: Spec, robot: Robot, prim: Primitives, name: str, steady: bool, f
     slot = {s.name: s for s in state_layout(spec)}
     law_n = min(s.offset for s in slot.values() if s.name.startswith(("K_used_", "setpoint_")))
 
-    M, C, g = prim.M(q), prim.C(q, dq), prim.g(q)
+    load_req = payload_parameters(spec, par)  # (): no payload; else its 10 parameters (M, C, g follow them)
+    # tank laws: M, C, g of the payload in use, a symbol here, replaced at the end by the payload
+    # the tank paid this call (pl.payload_change, which needs the settled tank and not M)
+    pays_load = bool(load_req) and pays_stiffness(spec)
+    in_use = ca.SX.sym("payload_in_use", 10) if pays_load else None
+    load = (in_use,) if pays_load else load_req
+    M, C, g = prim.M(q, *load), prim.C(q, dq, *load), prim.g(q, *load)
     kin = [task_kinematics(t, robot, prim, q, dq) for t in tasks]
     Js = [k.J for k in kin]
     H = hierarchy(M, C, Js, [k.dJ for k in kin], dq)
@@ -111,11 +118,19 @@ def _step(spec: Spec, robot: Robot, prim: Primitives, name: str, steady: bool, f
     used = tn.used_springs(spec, state) if paying else requested
     bar = lm.barrier(spec, M, q, dq, dt) if spec.limits is not None and spec.limits.barrier is not None else None
     settler = st.Settler(spec, robot, prim, q, [k.x for k in kin], state,
-                         bar.V if bar else None) if settles(spec) else None
+                         bar.V if bar else None, load) if settles(spec) else None
     paid = settler.settle(used, E_min, par["E_max"]) if settler else None
     # the law's own slots (settled E first); tuning, settle and limit slots follow them
     state_in = settler.law_state(paid.E) if settler else state
     E = state_in[0]
+    load_used, load_blend = None, ca.SX(1.0)
+    if pays_load and steady:  # the payload in use is the requested one (the C wrapper checks it)
+        load_used = load_req[0]
+    elif pays_load:  # the payload in use moves toward the requested one as far as the tank pays
+        change = pl.payload_change(prim, q, dq, tn.state_part(spec, state, "payload_used"), load_req[0],
+                                   E, E_min, par["E_max"])
+        load_used, load_blend, E = change.used, change.blend, change.E
+        state_in = ca.vertcat(E, state_in[1:])
     advance, v_used, kept_for_law = ca.SX(1.0), v_req, ca.SX(0.0)
     if budget and not steady:  # the set-points move as far as the tank pays (the fast path: no move)
         anchors = [tn.state_part(spec, state, f"setpoint_{t.name}") for t in tasks]
@@ -241,8 +256,12 @@ def _step(spec: Spec, robot: Robot, prim: Primitives, name: str, steady: bool, f
                                             for t, o in zip(tasks, offs)))
     if has_forces(spec):
         diag = ca.vertcat(diag, phi, P_force)
+    if pays_load:
+        diag = ca.vertcat(diag, load_blend)
     if paying:
         state_next = ca.vertcat(state_next, *(v for s in springs for v in ((s.K,) if s.bound is None else (s.K, s.bound))))
+    if pays_load:
+        state_next = ca.vertcat(state_next, load_used)
     state_next = ca.vertcat(state_next, xs)
     if settler:  # keep what the next call needs to settle this sample (the commanded torque)
         if spec.method == "previous":  # x_hat_i -> x_hat_i+, and the springs there softened (exact)
@@ -264,6 +283,8 @@ def _step(spec: Spec, robot: Robot, prim: Primitives, name: str, steady: bool, f
     if not fit:
         assert refit is not None, "fit=False only where the command may need fitting (fits_command)"
         outputs, names = outputs + [refit], names + ["refit"]
+    if pays_load:  # the dynamics of the payload this call put in use
+        outputs = ca.substitute(outputs, [in_use], [load_used])
     step = ca.Function(
         name, [q, dq, xd, dt, p_sym, state, xd_dot], outputs, ["q", "dq", "xd", "dt", "params", "state", "xd_dot"],
         names, {"cse": True},
@@ -281,6 +302,14 @@ def fits_command(spec: Spec) -> bool:
     return spec.limits is not None and spec.method != "classical"
 
 
+def payload_parameters(spec: Spec, par) -> tuple:
+    """The payload's 10 parameters as the primitives' last input (mass, com, inertia), or ()
+    without `robot.payload`."""
+    if spec.payload is None:
+        return ()
+    return (ca.vertcat(par["payload_mass"], par["payload_com"], par["payload_inertia"]),)
+
+
 def build_law(spec: Spec, robot: Robot, prim: Primitives | None = None, prefix: str = "") -> LawFunctions:
     """The law's CasADi Functions, named `{prefix}step`, `{prefix}init`, `{prefix}gravity`,
     `{prefix}task_values`."""
@@ -288,7 +317,11 @@ def build_law(spec: Spec, robot: Robot, prim: Primitives | None = None, prefix: 
     tasks = spec.tasks
     nxd = layout_size(xd_layout(spec))
     extra = st.gravity_frames(robot) if settles(spec) else []
-    prim = prim or robot_primitives(robot, sorted({t.frame for t in tasks if t.frame} | set(extra)))
+    if spec.payload is not None:  # the payload's own frame: its kinetic energy and its potential
+        extra = extra + [spec.payload.frame]
+    pframe = spec.payload.frame if spec.payload is not None else None
+    prim = prim or robot_primitives(robot, sorted({t.frame for t in tasks if t.frame} | set(extra)),
+                                    payload_frame=pframe)
     # Where the command may need fitting, the two kernels the wrapper runs first leave the
     # projection out and say when it is needed; a third kernel has it (see _step).
     two_pass = fits_command(spec)
@@ -300,18 +333,21 @@ def build_law(spec: Spec, robot: Robot, prim: Primitives | None = None, prefix: 
     kin0 = [task_kinematics(t, robot, prim, q0, ca.SX.zeros(n)) for t in tasks]
     E0 = 0.0 if spec.tank is None or spec.method == "classical" else spec.tank.E0
     parts = [ca.SX(E0)]
+    # init and the fallback torque have no params: they hold the spec's payload (its defaults)
+    load0 = payload_parameters(spec, tn.Params(spec, ca.DM(default_params(spec))))
     if spec.method == "previous":
         parts += [_flat(t, k.x) for t, k in zip(tasks[1:], kin0[1:])]
     if pays_stiffness(spec):  # the spec's springs are in use at start
         parts += [ca.DM(s.default) for s in params_layout(spec)
                   if s.name.startswith(("K_", "saturation_")) and not s.name.startswith("K_P_")]
+        parts += list(load0)  # and the spec's payload
     parts += [_flat(t, k.x) for t, k in zip(tasks, kin0)]  # shaped set-points start at x(q0)
     if settles(spec):  # nothing to settle before the first call
         parts.append(ca.SX.zeros(3 + n + nxd))
     if spec.limits is not None and spec.limits.torque_rate is not None:  # at rest at q0: holding gravity
-        parts.append(lm.initial_command(spec, prim.g(q0)))
+        parts.append(lm.initial_command(spec, prim.g(q0, *load0)))
     init = ca.Function(f"{prefix}init", [q0], [ca.vertcat(*parts)], ["q0"], ["state0"], {"cse": True})
-    gravity = ca.Function(f"{prefix}gravity", [q0], [prim.g(q0)], ["q"], ["g"], {"cse": True})
+    gravity = ca.Function(f"{prefix}gravity", [q0], [prim.g(q0, *load0)], ["q"], ["g"], {"cse": True})
     task_values = ca.Function(
         f"{prefix}task_values", [q0], [ca.vertcat(*(_flat(t, k.x) for t, k in zip(tasks, kin0)))],
         ["q"], ["x"], {"cse": True},

@@ -38,12 +38,14 @@ def gravity_frames(robot: Robot) -> list[str]:
     return names
 
 
-def potential_energy(robot: Robot, prim: Primitives, q: ca.SX) -> ca.SX:
-    """U(q) [J]: gravitational potential energy of the robot's bodies (fixed base)."""
+def potential_energy(robot: Robot, prim: Primitives, q: ca.SX, load: tuple = ()) -> ca.SX:
+    """U(q) [J]: gravitational potential energy of the robot's bodies (fixed base) and, with
+    `load` (the payload's 10 parameters, fixed in prim.payload_frame), of the payload."""
     model = robot.model
     frames = gravity_frames(robot)
-    if any(f not in prim.frames for f in frames):
-        prim = robot_primitives(robot, frames)
+    frames_needed = frames + ([prim.payload_frame] if load else [])
+    if any(f not in prim.frames for f in frames_needed):
+        prim = robot_primitives(robot, sorted(set(frames_needed)), payload_frame=prim.payload_frame)
     g0 = ca.DM(np.asarray(model.gravity.linear))
     U = ca.SX(0.0)
     for j, f in enumerate(frames, start=1):
@@ -52,6 +54,9 @@ def potential_energy(robot: Robot, prim: Primitives, q: ca.SX) -> ca.SX:
             continue
         p, R, _, _ = prim.frames[f].function(q, ca.SX.zeros(robot.nv))
         U -= inertia.mass * ca.dot(g0, p + R @ ca.DM(np.asarray(inertia.lever)))
+    if load:  # the payload: mass load[0] at com load[1:4] in its frame
+        p, R, _, _ = prim.frames[prim.payload_frame].function(q, ca.SX.zeros(robot.nv))
+        U -= load[0][0] * ca.dot(g0, p + R @ load[0][1:4])
     return U
 
 
@@ -66,16 +71,20 @@ class Settler:
     """The settle_* state slots: read at the start of the step, written at its end."""
 
     def __init__(self, spec: Spec, robot: Robot, prim: Primitives, q: ca.SX, x: list, state: ca.SX,
-                 barrier_V: ca.SX | None = None):
+                 barrier_V: ca.SX | None = None, load: tuple = ()):
         self.spec, self.q, self.x = spec, q, x
         self.barrier_V = barrier_V if barrier_V is not None else ca.SX(0.0)  # V_barrier(q) [J]
-        self.U = potential_energy(robot, prim, q)
         self.slot = {s.name: s for s in state_layout(spec)}
+        self.state = state
+        self.load = load
+        # U with this call's payload in use (the record for the next call) and with the previous
+        # call's (state payload_used), the one gravity acted on over the sample being settled
+        self.U = potential_energy(robot, prim, q, load)
+        self.U_then = potential_energy(robot, prim, q, (self._part("payload_used"),)) if load else self.U
         self.law_size = self.slot["settle_ready"].offset  # the law's own slots come first
         self.offs = [s.offset for s in xd_layout(spec)]
         self.nxd = layout_size(xd_layout(spec))
         self.true_x_tasks = 1 if spec.method == "previous" else len(spec.tasks)
-        self.state = state
 
     def _part(self, name: str) -> ca.SX:
         s = self.slot[name]
@@ -94,7 +103,7 @@ class Settler:
         refund (r < 0) lifts E at most to max(E, E_max), the rest is discarded (springs_prev:
         the springs the state holds)."""
         E = self.state[0]
-        r = ca.dot(self._part("tau_prev"), self.q) - self.U + self.springs(self._part("xd_prev"), springs_prev) \
+        r = ca.dot(self._part("tau_prev"), self.q) - self.U_then + self.springs(self._part("xd_prev"), springs_prev) \
             - self._part("settle_base")
         r = ca.if_else(self._part("settle_ready") == 1.0, r, 0.0)
         refund = ca.fmax(ca.fmin(-r, ca.fmax(E, E_max) - E), 0.0)

@@ -298,13 +298,14 @@ class Trace:
 def _plant(spec: Spec, frames: tuple[str, ...], hard_stops: bool, dt: float, contact: bool = False):
 
     from tankctl.tools.sim.mjmodel import mujoco_model
+    from tankctl.tools.sim.plant.model import plant_pinocchio_model
 
     attachments = None
     if contact:
         from tankctl.tools.sim.scene import table
 
         attachments = table.attachments(spec)
-    m = mujoco_model(robot_for(spec.robot).model, sites=frames, name=spec.name, attachments=attachments)
+    m = mujoco_model(plant_pinocchio_model(spec), sites=frames, name=spec.name, attachments=attachments)
     if hard_stops:  # the URDF's range as MuJoCo limit constraints (hinges: joint j = dof j = qpos j)
         lo, hi = model_limits(spec)
         m.jnt_limited[:] = 1

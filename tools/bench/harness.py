@@ -161,6 +161,7 @@ def closed_loop(spec: Spec, ctrl, repeats: int = 3) -> dict:
     from tankctl.spec.load import robot_for
     from tankctl.tools.sim.loop import run
     from tankctl.tools.sim.mjmodel import mujoco_model
+    from tankctl.tools.sim.plant.model import plant_pinocchio_model
     from tankctl.tools.sim.scene.table import attachments
 
     def best(fn):
@@ -169,7 +170,7 @@ def closed_loop(spec: Spec, ctrl, repeats: int = 3) -> dict:
     native = best(lambda: run(spec, controller=ctrl, progress=False, native=True).wall_s)
     python = best(lambda: run(spec, controller=ctrl, progress=False, native=False).wall_s)
     N = int(round(spec.scenario.duration_s / spec.sample_time_s))
-    m = mujoco_model(robot_for(spec.robot).model, name=spec.name, attachments=attachments(spec))
+    m = mujoco_model(plant_pinocchio_model(spec), name=spec.name, attachments=attachments(spec))
     m.opt.timestep = spec.sample_time_s
 
     def mj_alone():

@@ -214,9 +214,10 @@ class _Loop:
         import mujoco
 
         from tankctl.tools.sim.mjmodel import mujoco_model
+        from tankctl.tools.sim.plant.model import plant_pinocchio_model
 
         self.spec, self.ctrl, self.dt = spec, ctrl, dt
-        self.model = mujoco_model(robot_for(spec.robot).model, name=spec.name)
+        self.model = mujoco_model(plant_pinocchio_model(spec), name=spec.name)
         self.model.opt.timestep = dt
         self.data = mujoco.MjData(self.model)
         self._mj = mujoco

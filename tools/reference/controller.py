@@ -18,7 +18,7 @@ from tankctl.spec.load import robot_for
 from tankctl.spec.model import (LIMITS_DIAG, Spec, Task, default_params, diag_layout, has_forces, layout_size, params_layout,
                                pays_setpoints, pays_stiffness, settles, state_layout, xd_dot_layout, xd_layout)
 
-from . import damping, laws, limits, settle, singular
+from . import damping, laws, limits, payload, settle, singular
 from . import params as pm
 from . import tasks as tk
 from .hierarchy import Hierarchy, hierarchy
@@ -77,6 +77,8 @@ class NumericController:
         self.limits = spec.limits
         bar_V = (lambda q: limits.barrier_potential(self.limits, q)) if self.limits and self.limits.barrier else None
         self.settler = settle.Settler(spec, self.robot.model, bar_V) if settles(spec) else None
+        self.payloads = payload.PayloadModels(
+            self.robot.model, self.robot.frame_id(spec.payload.frame) if spec.payload is not None else None)
         self._slot = {sl.name: sl for sl in self.state_slots}
         self.nparams = layout_size(params_layout(spec))
         self.default_params = default_params(spec)
@@ -115,13 +117,16 @@ class NumericController:
     def init(self, q0) -> np.ndarray:
         """Initial state: E = E0 (0 for classical); previous: x_hat_i = x_i(q0)."""
         q0 = _vector("q0", q0, self.nq)
+        self._use_payload(self._tuning(self.default_params).payload)  # init has no params: the spec's payload
         E0 = 0.0 if self.method == "classical" else self.spec.tank.E0
         parts = [np.array([E0])]
         if self.method == "previous":
             x = self.kin.values(q0)
             parts += [tk.to_flat(t, v) for t, v in zip(self.tasks[1:], x[1:])]
-        if pays_stiffness(self.spec):  # the spec's springs are in use at start
+        if pays_stiffness(self.spec):  # the spec's springs (and payload) are in use at start
             parts += [a for t in self.tasks for a in pm.to_state(t)]
+            if self.spec.payload is not None:
+                parts.append(self._tuning(self.default_params).payload)
         parts += [tk.to_flat(t, v) for t, v in zip(self.tasks, self.kin.values(q0))]  # shaped set-points
         if self.settler is not None:  # nothing to settle before the first call
             parts.append(np.zeros(3 + self.nq + self.nxd))
@@ -158,6 +163,13 @@ class NumericController:
                 raise ValueError(f"params: {msg}")
             self._last_tuning = (key, pm.read(self.spec, p.copy()))  # a copy: the caller may reuse p
         return self._last_tuning[1]
+
+    def _use_payload(self, value: np.ndarray | None) -> None:
+        """M, C, g, U of the model carrying this payload (no payload: the robot's own)."""
+        model = self.payloads.model_for(value)
+        self.kin.use_model(model)
+        if self.settler is not None:
+            self.settler.use_model(model)
 
     def _used(self, tasks: tuple[Task, ...], state: np.ndarray) -> tuple[Task, ...]:
         """The tasks with the stiffness in use from the state; the last answer kept, since
@@ -200,6 +212,28 @@ class NumericController:
         if not dt > 0.0:
             raise ValueError(f"dt: expected a sample time > 0 [s], got {dt}")
         q = _vector("q", q, self.nq)
+        paying = pays_stiffness(self.spec) and method == self.method
+        used = self._used(tune.tasks, state) if paying else tune.tasks
+        E = float(state[0])
+        next_state = state.copy()
+        settling = self.settler is not None and method == self.method
+        if settling:  # settle the previous sample first: the law starts from the settled E
+            if self.spec.payload is not None:  # gravity over that sample acted on the previous call's payload
+                self.settler.use_model(self.payloads.model_for(self._part(state, "payload_used")))
+            paid = self.settler.settle(used, E, state[self._at("settle_ready")], state[self._at("settle_base")],
+                                       self._part(state, "tau_prev"), self.unpack_xd(self._part(state, "xd_prev")),
+                                       q, self.kin.values(q), tune.tank.E_min, tune.tank.E_max,
+                                       float(state[self._at("settle_dissipation")]))
+            E = paid.E
+        load_blend = 1.0
+        if self.spec.payload is not None and paying:  # the payload in use moves as far as the tank pays
+            change = payload.change(self.payloads, q, dq, self._part(state, "payload_used"), tune.payload, E,
+                                    tune.tank)
+            load, load_blend, E = change.used, change.blend, change.E
+            self._part(next_state, "payload_used")[:] = load
+        else:
+            load = tune.payload
+        self._use_payload(load)  # M, C, g (and the settlements' record) of the payload in use
         snap = self.kin.evaluate(q, dq)
         rho = singular.conditioning(snap.M, snap.J, snap.Minv)
         sigma = singular.valve(rho, tune.singular_threshold)
@@ -211,17 +245,6 @@ class NumericController:
         else:  # no task shapes its set-point: the law uses xd as given
             xs = self.unpack_xd(xd)
         xs_flat = np.concatenate([tk.to_flat(t, v) for t, v in zip(self.tasks, xs)])
-        paying = pays_stiffness(self.spec) and method == self.method
-        used = self._used(tune.tasks, state) if paying else tune.tasks
-        E = float(state[0])
-        next_state = state.copy()
-        settling = self.settler is not None and method == self.method
-        if settling:  # settle the previous sample first: the law starts from the settled E
-            paid = self.settler.settle(used, E, state[self._at("settle_ready")], state[self._at("settle_base")],
-                                       self._part(state, "tau_prev"), self.unpack_xd(self._part(state, "xd_prev")),
-                                       q, snap.x, tune.tank.E_min, tune.tank.E_max,
-                                       float(state[self._at("settle_dissipation")]))
-            E = paid.E
         advance, reserve = 1.0, 0.0
         budget = self.budget and method == self.method
         if budget:  # the set-points move as far as the tank pays
@@ -276,7 +299,7 @@ class NumericController:
             raise ValueError(f"method: {method!r} is not one of classical, previous, proposed")
         next_state[self._setpoint_span] = xs_flat  # the set-point slots follow one another in task order
         diag = self._diag(sample, law, E_diag, rho, scales, in_use, blend, xs_flat,
-                          (advance, self.unpack_xd(xd), xs) if budget else None)
+                          (advance, self.unpack_xd(xd), xs) if budget else None, load_blend)
         tau, tau_law, kept, short = law.tau, None, dt * law.dissipation, 0.0
         if self.limits is not None:  # barrier on top of the law, then the command limits
             tau, tau_law, extra, short, tail = self._limit(q, dq, dt, snap.M, snap.Minv, law.tau, state, next_state,
@@ -366,7 +389,7 @@ class NumericController:
         return d.tau, d.next_state, d.diag
 
     def _diag(self, s: laws.Sample, law: laws.LawResult, E: float, rho: float, scales, in_use, blend,
-              xs_flat, budget=None) -> np.ndarray:
+              xs_flat, budget=None, load_blend: float = 1.0) -> np.ndarray:
         kinetic = 0.5 * float(s.dq.dot(s.snap.M.dot(s.dq)))
         potential = float(sum(law.V))
         head = [kinetic + potential + E, kinetic, potential, E, law.alpha, law.gamma, law.tank_power,
@@ -385,6 +408,8 @@ class NumericController:
                                                 for t, a, b in zip(self.tasks, xd, xs)]))
         if self.forces:  # the commanded forces' valve and what the tank paid for them
             moving.append(np.array([law.force_valve, law.force_power]))
+        if self.spec.payload is not None and pays_stiffness(self.spec):  # how far the payload in use moved
+            moving.append(np.array([load_blend]))
         diag = np.concatenate([np.array(head), np.array(law.V), np.array(scales), *errs, stiff,
                                np.array([blend]), xs_flat, *moving, *tail])
         assert diag.shape == (self.ndiag,)

@@ -52,6 +52,11 @@ class Kinematics:
                 J[0, j] = 1.0
                 self._joint_J[k] = (J, np.zeros_like(J))
 
+    def use_model(self, model: pin.Model) -> None:
+        """Evaluate on `model` from now on (the robot's model with a payload: same frames)."""
+        if model is not self.model:
+            self.model, self.data = model, model.createData()
+
     def values(self, q: np.ndarray) -> tuple:
         """Task values x_i(q) only (position A p, joint q_j, orientation R)."""
         model, data = self.model, self.data

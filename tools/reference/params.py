@@ -27,6 +27,8 @@ class Tuning:
     tank: Tank | None
     singular_threshold: float
     damping_limit: float | None  # None: off
+    # the payload (mass [kg], com [3] in its frame [m], inertia about the com [6] kg m^2); None: the spec has none
+    payload: np.ndarray | None = None
 
 
 def _values(spec: Spec, p: np.ndarray) -> dict[str, np.ndarray]:
@@ -58,10 +60,25 @@ def read(spec: Spec, p: np.ndarray) -> Tuning:
         tank = dataclasses.replace(spec.tank, E_min=float(v["E_min"][0]), E_max=float(v["E_max"][0]),
                                    delta_alpha=float(v["delta_alpha"][0]))
     limit = float(v["damping_limit"][0])
-    return Tuning(tuple(tasks), tank, float(v["singular_threshold"][0]), limit if limit > 0 else None)
+    payload = (np.concatenate([v["payload_mass"], v["payload_com"], v["payload_inertia"]])
+               if "payload_mass" in v else None)
+    return Tuning(tuple(tasks), tank, float(v["singular_threshold"][0]), limit if limit > 0 else None, payload)
+
+
+def _physical_inertia(x: np.ndarray) -> bool:
+    """(xx, xy, xz, yy, yz, zz) about the centre of mass: every principal minor of the second
+    moment tr(I)/2 - I >= 0, to a rounding of 1e-12 of the largest entry's power."""
+    xx, xy, xz, yy, yz, zz = x
+    h, e = 0.5 * (xx + yy + zz), float(np.abs(x).max())
+    S = np.array([[h - xx, -xy, -xz], [-xy, h - yy, -yz], [-xz, -yz, h - zz]])
+    minors = [S[i, i] for i in range(3)] + [S[i, i] * S[j, j] - S[i, j] ** 2 for i, j in ((0, 1), (0, 2), (1, 2))]
+    return (all(m >= -1e-12 * e for m in minors[:3]) and all(m >= -1e-12 * e * e for m in minors[3:])
+            and float(np.linalg.det(S)) >= -1e-12 * e ** 3)
 
 
 def _rule_ok(rule: str, x: np.ndarray, E_min: float | None) -> bool:
+    if rule == "inertia":
+        return _physical_inertia(x)
     if rule == "spd":
         m = int(round(math.sqrt(x.size)))
         A = x.reshape(m, m)

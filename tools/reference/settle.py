@@ -35,6 +35,11 @@ class Settler:
         self.model, self.data = model, model.createData()
         self.true_x_tasks = 1 if spec.method == "previous" else len(spec.tasks)  # springs at x_i(q)
 
+    def use_model(self, model: pin.Model) -> None:
+        """Take U from `model` from now on (the robot's model with the payload in use)."""
+        if model is not self.model:
+            self.model, self.data = model, model.createData()
+
     def potential(self, q: np.ndarray) -> float:
         """U(q): the robot's gravitational potential energy [J]."""
         return float(pin.computePotentialEnergy(self.model, self.data, q))

@@ -298,9 +298,10 @@ def simulate(spec: Spec, scene: Scene, backend: str = "generated", controller=No
 
     from .controller import mujoco_warnings
     from .mjmodel import mujoco_model, site_ids
+    from tankctl.tools.sim.plant.model import plant_pinocchio_model
 
     ctrl = controller if controller is not None else make_controller(spec, backend)
-    m = mujoco_model(robot_for(spec.robot).model, sites=(scene.frame,), name=spec.name)
+    m = mujoco_model(plant_pinocchio_model(spec), sites=(scene.frame,), name=spec.name)
     sid = site_ids(m, (scene.frame,))[0]
     dt = spec.sample_time_s if dt is None else float(dt)
     m.opt.timestep = dt

@@ -32,7 +32,7 @@ from .scenario import Schedule, schedule, setpoint_tables
 
 def run(spec: Spec, backend: str = "generated", duration: float | None = None, progress: bool = True,
         controller=None, substeps: int = 1, plant=None, params=None, native: bool | None = None,
-        feedforward: bool = True) -> Run:
+        feedforward: bool = True, payload_events=()) -> Run:
     """Simulate spec's scenario for `duration` [s] (default scenario.duration_s).
 
     `substeps` RK4 steps of the plant per control sample (tau held over all of them): the
@@ -52,10 +52,15 @@ def run(spec: Spec, backend: str = "generated", duration: float | None = None, p
 
     `feedforward`: pass the trajectories' set-point velocities to the controller (NAME_track);
     False gives it the moving xd alone (its dampers then brake the motion: for comparisons).
+
+    `payload_events`: (t [s], payload) pairs, the plant's payload (parameter layout, in
+    spec.payload.frame) from that sample on (tankctl.tools.sim.plant.payload): a pick-up or a
+    drop. Telling the controller is `params`' job (a schedule of payload_mass, ...).
     """
     import mujoco
 
     from .mjmodel import mujoco_model
+    from .plant.model import plant_pinocchio_model
 
     scene = spec.scenario.scene
     if plant is not None and not plant.exact:
@@ -74,12 +79,14 @@ def run(spec: Spec, backend: str = "generated", duration: float | None = None, p
     if scene is not None:
         from .scene import table
 
-        m = mujoco_model(robot.model, name=spec.name, attachments=table.attachments(spec))
+        m = mujoco_model(plant_pinocchio_model(spec), name=spec.name, attachments=table.attachments(spec))
         k_off = table.removal_sample(spec)
         events = {} if k_off is None else {k_off: lambda: table.set_present(m, False)}
     else:
-        m, events = mujoco_model(robot.model, name=spec.name), {}
+        m, events = mujoco_model(plant_pinocchio_model(spec), name=spec.name), {}
     dt = spec.sample_time_s
+    if payload_events:
+        events = {**events, **_payload_events(spec, m, payload_events, dt)}
     if not (isinstance(substeps, int) and substeps >= 1):
         raise TankctlError(f"substeps: expected an integer >= 1, got {substeps!r}")
     m.opt.timestep = dt / substeps
@@ -128,6 +135,18 @@ def run(spec: Spec, backend: str = "generated", duration: float | None = None, p
         bar.close()
     return Run(spec, backend, t, q, dq, xd, tau, diag, status, failed, states, time.perf_counter() - wall0,
                xd_of.change_times, xd_dot=xd_dot, contact=_contact(spec, m, q, dq, tau))
+
+
+def _payload_events(spec: Spec, m, changes, dt: float) -> dict:
+    """Sample -> the plant's payload change made before that sample's step."""
+    from .plant.payload import set_payload
+
+    if spec.payload is None:
+        raise TankctlError("payload_events: the spec has no robot.payload (the frame the payload is fixed in)")
+    out = {}
+    for t_s, value in changes:
+        out[int(round(float(t_s) / dt))] = (lambda v=np.asarray(value, dtype=float): set_payload(m, spec, v))
+    return out
 
 
 def _contact(spec: Spec, m, q, dq, tau):

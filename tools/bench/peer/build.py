@@ -67,9 +67,9 @@ def _nums(a) -> str:
 
 def peer_config(spec: Spec) -> str:
     """The peer's task config for `spec` (format documented in peer.cpp's parse_config)."""
-    if pays_setpoints(spec) or has_forces(spec):
-        raise TankctlError(f"{spec.name}: the C++ peer has no energy-budget mode (tank.pays_setpoints) and no "
-                           "commanded forces (task force); bench it with --no-peer")
+    if pays_setpoints(spec) or has_forces(spec) or spec.payload is not None:
+        raise TankctlError(f"{spec.name}: the C++ peer has no energy-budget mode (tank.pays_setpoints), no "
+                           "commanded forces (task force) and no payload (robot.payload); bench it with --no-peer")
     robot = robot_for(spec.robot)
     lines = ["tankctl-peer-config 1", f"method {spec.method}", f"nv {robot.nv}"]
     if spec.method != "classical":

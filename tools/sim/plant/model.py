@@ -20,6 +20,28 @@ from tankctl.spec.plant import Plant
 from .records import PlantModel
 
 
+def plant_pinocchio_model(spec: Spec):
+    """The robot the exact plant simulates: the controller's model, carrying the spec's
+    payload (its default values) when the spec has one."""
+    model = robot_for(spec.robot).model
+    return _carrying(model, spec) if spec.payload is not None else model
+
+
+def _carrying(model, spec: Spec):
+    """A copy of `model` with the spec's payload as a body of F's parent joint, through
+    Pinocchio's own appendBodyToJoint (not the reference's or the bridge's code)."""
+    import pinocchio as pin
+
+    pl = spec.payload
+    out = model.copy()
+    frame = out.frames[robot_for(spec.robot).frame_id(pl.frame)]
+    xx, xy, xz, yy, yz, zz = pl.inertia_kgm2
+    body = pin.Inertia(pl.mass_kg, np.asarray(pl.com_m, dtype=float),
+                       np.array([[xx, xy, xz], [xy, yy, yz], [xz, yz, zz]]))
+    out.appendBodyToJoint(frame.parentJoint, body, frame.placement)
+    return out
+
+
 def build_plant_model(spec: Spec, plant: Plant) -> PlantModel:
     """The compiled plant model of `spec` under `plant` (see the module docstring)."""
     from tankctl.tools.sim.mjmodel import mujoco_model
@@ -32,8 +54,10 @@ def build_plant_model(spec: Spec, plant: Plant) -> PlantModel:
         _check_identity(spec, plant, pm)
         add = False
     else:
-        model = robot_for(spec.robot).model
+        model = plant_pinocchio_model(spec)
         source = "model"
+        if spec.payload is not None:
+            source = f"model + a {spec.payload.mass_kg:g} kg payload in {spec.payload.frame}"
         if plant.perturbation_pct > 0:
             from .perturb import perturbed_model
 
