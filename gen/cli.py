@@ -123,13 +123,30 @@ def cmd_check(args) -> int:
 
         spec = parse_spec({**spec.raw, "sample_time": args.sample_time}, source=spec.name)
     json_path = output_file(args.json, "--json") if args.json else None
-    report = check(spec, backend=args.backend, along_scenario=not args.q0_only)
-    print(report.summary())
-    print(f"check time: {report.wall_s:.1f} s")
+    if args.payload_mass is not None:
+        from tankctl.tools.check.payload import payload_specs
+
+        specs = payload_specs(spec, args.payload_mass)
+    else:
+        specs = [(None, spec)]
+    reports = []
+    for mass, s in specs:
+        if mass is not None:
+            print(f"== payload {mass:g} kg in {s.payload.frame}")
+        report = check(s, backend=args.backend, along_scenario=not args.q0_only)
+        print(report.summary())
+        print(f"check time: {report.wall_s:.1f} s")
+        reports.append((mass, report))
+    if len(reports) > 1:
+        bad = [f"{m:g} kg" for m, r in reports if not r.passed]
+        print(f"payload range {', '.join(f'{m:g}' for m, _ in reports)} kg: "
+              + ("stable at every mass" if not bad else f"NOT stable at {', '.join(bad)}"))
     if json_path:
-        json_path.write_text(json.dumps(report.to_json(), indent=2) + "\n")
+        body = reports[0][1].to_json() if args.payload_mass is None else \
+            [{"payload_mass_kg": m, **r.to_json()} for m, r in reports]
+        json_path.write_text(json.dumps(body, indent=2) + "\n")
         print(f"wrote {args.json}")
-    return 0 if report.passed else 3
+    return 0 if all(r.passed for _, r in reports) else 3
 
 
 def _push_options(args):
@@ -376,6 +393,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--backend", choices=("generated", "numeric"), default="generated",
                    help="controller in the loop, gain scales included (default: generated)")
     p.add_argument("--q0-only", action="store_true", help="linearise at q0 only, not along the scenario")
+    p.add_argument("--payload-mass", default=None, metavar="KG[,KG...]",
+                   help="check with these payload masses in the plant and the controller (a spec with "
+                   "robot.payload; its com, and its inertia scaled with the mass): one report per mass")
     p.add_argument("--json", metavar="FILE", help="also write the report as JSON")
     p.set_defaults(func=cmd_check)
 

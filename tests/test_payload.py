@@ -20,7 +20,7 @@ from tankctl.bridge.primitives import robot_primitives
 from tankctl.errors import SpecError, TankctlError
 from tankctl.pipeline import compiled_controller
 from tankctl.spec.load import load_spec, parse_spec, robot_for
-from tankctl.spec.model import diag_layout, params_layout
+from tankctl.spec.model import diag_layout, params_layout, state_layout
 from tankctl.tools.reference import NumericController
 
 # A tool of 1.2 kg whose centre of mass sits 6 cm out and 2 cm aside, a realistic gripper inertia.
@@ -312,3 +312,68 @@ def test_an_untold_payload_sags_and_a_told_one_does_not(bridge):
         assert e_untold > 10 * max(e_bare, 1e-4)
     # z (task x2, K = 100 N/m, unsaturated at 15 N): the sag is the weight over the stiffness
     assert untold.task_error(1)[-1] == pytest.approx(9.81 * 1.0 / 100.0, rel=0.02)
+
+
+def test_the_fast_path_holds_the_payload_in_use_bit_for_bit(bridge):
+    """NAME_step takes the fast path only where the payload in use is the requested one, and
+    gives the general kernel's result bit for bit (-DNAME_NO_FAST_PATH) with or without a change."""
+    spec = with_payload("panda_paper", "panda_hand_tcp")
+    fast = compiled_controller(spec)
+    general = compiled_controller(spec, flags=(f"-D{spec.name.upper()}_NO_FAST_PATH",))
+    num = NumericController(spec)
+    st = {s.name: s for s in state_layout(spec)}["payload_used"]
+    rng = np.random.default_rng(33)
+    for k in range(20):
+        p = fast.params(payload_mass=rng.uniform(0.0, 3.0), payload_inertia=random_inertia(rng))
+        q, dq = spec.q0 + rng.uniform(-0.4, 0.4, spec.n), rng.normal(0.0, 1.0, spec.n)
+        xd = num.desired_at_q(spec.q0)
+        state = num.init(spec.q0)
+        if k % 2 == 0:  # the payload in use is the requested one: the fast path's condition
+            pr = {s.name: s for s in params_layout(spec)}["payload_mass"]
+            state[st.offset:st.offset + 10] = p[pr.offset:pr.offset + 10]
+        for a, b in zip(fast.step(q, dq, xd, 1e-3, state, p), general.step(q, dq, xd, 1e-3, state, p)):
+            assert np.array_equal(a, b)
+
+
+def _pendulum_with_payload(tmp_path, mass: float = 0.5):
+    import yaml
+
+    raw = load_spec("double_pendulum_paper").raw
+    raw = {**raw, "robot": {**raw["robot"], "payload": {"frame": "tip", "mass": mass}}}
+    path = tmp_path / "pendulum_payload.yaml"
+    path.write_text(yaml.safe_dump(raw))
+    return path
+
+
+def test_check_reports_stability_over_a_payload_range(tmp_path, capsys, bridge):
+    """`tankctl check --payload-mass 0,3`: one report per mass, the damper ratio follows the
+    payload (a heavier tip lowers X = J M^-1 J^T), and a summary line; exit 0 when all hold."""
+    from tankctl.cli import main
+
+    code = main(["check", str(_pendulum_with_payload(tmp_path)), "--payload-mass", "0,3", "--q0-only",
+                 "--json", str(tmp_path / "check.json")])
+    out = capsys.readouterr().out
+    assert code == 0, out
+    assert "== payload 0 kg in tip" in out and "== payload 3 kg in tip" in out
+    assert "payload range 0, 3 kg: stable at every mass" in out
+    import json
+
+    reports = json.loads((tmp_path / "check.json").read_text())
+    ratios = [r["tasks"]["x1"]["damper_ratio"] for r in reports]
+    assert [r["payload_mass_kg"] for r in reports] == [0.0, 3.0] and ratios[1] < ratios[0]
+
+
+@pytest.mark.parametrize("value, needs", [("-1", "payload masses >= 0"), ("a,b", "payload masses >= 0")])
+def test_check_refuses_a_bad_payload_range_in_one_line(value, needs, tmp_path, capsys):
+    from tankctl.cli import EXIT_BAD_INPUT, main
+
+    assert main(["check", str(_pendulum_with_payload(tmp_path)), "--payload-mass", value]) == EXIT_BAD_INPUT
+    err = capsys.readouterr().err.strip()
+    assert "--payload-mass" in err and needs in err and "\n" not in err
+
+
+def test_check_payload_range_needs_a_payload_frame(capsys):
+    from tankctl.cli import EXIT_BAD_INPUT, main
+
+    assert main(["check", "panda_paper", "--payload-mass", "1"]) == EXIT_BAD_INPUT
+    assert "robot.payload" in capsys.readouterr().err

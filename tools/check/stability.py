@@ -472,7 +472,11 @@ def check(spec: Spec, backend: str = "generated", along_scenario: bool = True, p
     from tankctl.tools.reference.damping import damper_ratio
     from tankctl.tools.reference.kinematics import Kinematics
 
-    snap = Kinematics(robot_for(spec.robot), spec.tasks).evaluate(worst.q, np.zeros(spec.n))
+    from tankctl.tools.sim.plant.model import plant_pinocchio_model
+
+    kin = Kinematics(robot_for(spec.robot), spec.tasks)
+    kin.use_model(plant_pinocchio_model(spec))  # with the spec's payload, if any
+    snap = kin.evaluate(worst.q, np.zeros(spec.n))
     for i, t in enumerate(spec.tasks):
         entry = {}
         for key in ("D", "K"):
