@@ -83,6 +83,8 @@ def change(models: PayloadModels, q: np.ndarray, dq: np.ndarray, used: np.ndarra
     a fraction l of the move, blended in Pinocchio's dynamic parameters (m, m c, I about the
     frame's origin, in which M is linear), costs l times it. A release is stored up to E_max."""
     used, requested = np.asarray(used, dtype=float), np.asarray(requested, dtype=float)
+    if np.array_equal(used, requested):  # nothing to move (the common call): cost 0
+        return Change(requested.copy(), 1.0, E)
     T_u = _kinetic(models.model_for(used), q, dq)
     T_r = _kinetic(models.model_for(requested), q, dq)
     cost = T_r - T_u
