@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 
 from . import __version__
-from .errors import CompileError, TankctlError
+from .errors import CompileError, RunFailedError, TankctlError
 from .outputs import output_dir, output_file
 
 EPILOG = """examples:
@@ -31,7 +31,7 @@ exit status:
      or a file operation that failed
   3  the controller failed a check: an unstable sampled loop or a torque bound below
      gravity, controller steps that returned an error status, a run whose limits created
-     energy the tank could not pay, or a failed energy audit
+     energy the tank could not pay, a failed energy audit, or a closed loop that diverged
   130  interrupted (Ctrl-C)
 """
 
@@ -602,6 +602,9 @@ def run_command(func, args) -> int:
     except CompileError as exc:  # the compiler's own lines are the useful part
         print(f"tankctl: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    except RunFailedError as exc:  # valid input, a run that failed (diverged): a failed check
+        print(f"tankctl: error: {_one_line(exc)}", file=sys.stderr)
+        return EXIT_CHECK_FAILED
     except TankctlError as exc:
         print(f"tankctl: error: {_one_line(exc)}", file=sys.stderr)
         return EXIT_BAD_INPUT

@@ -34,6 +34,11 @@ def shown(value: object, limit: int = 120) -> str:
     return text if len(text) <= limit else text[: limit - 4] + " ..."
 
 
+class RunFailedError(TankctlError):
+    """A run the command made failed (a closed loop diverged): the input was valid, the result
+    is not; the CLI exits 3, as for any failed check, not 2 (bad input)."""
+
+
 class SpecError(TankctlError):
     """A task spec field has a bad value."""
 

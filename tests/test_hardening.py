@@ -460,3 +460,17 @@ def test_progress_goes_to_the_current_stderr(tmp_path):
     with contextlib.redirect_stderr(second):
         generate(spec, tmp_path / "b", compile=False)
     assert "building the proposed law for 'double_pendulum_paper'" in second.getvalue()
+
+
+def test_a_diverged_run_exits_3_not_2(capsys):
+    """A closed loop that blows up is a failed check of valid input (exit 3), whichever command
+    ran it (simulate --interaction raised it through the bad-input path, exit 2, before)."""
+    from tankctl.cli import EXIT_CHECK_FAILED, run_command
+    from tankctl.tools.sim.record import SimulationDiverged
+
+    def diverging(_args):
+        raise SimulationDiverged("run x proposed (generated) diverged at t = 0.1 s", None)
+
+    assert run_command(diverging, None) == EXIT_CHECK_FAILED
+    err = capsys.readouterr().err
+    assert err.startswith("tankctl: error: run x proposed") and err.count("\n") == 1

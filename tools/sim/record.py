@@ -9,7 +9,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from tankctl.errors import TankctlError
+from tankctl.errors import RunFailedError, TankctlError
 from tankctl.spec.load import robot_for
 from tankctl.spec.model import Slot, Spec, diag_layout
 
@@ -74,7 +74,7 @@ class Run:
         return not bool(self.failed.any())
 
 
-class SimulationDiverged(TankctlError):
+class SimulationDiverged(RunFailedError):
     """The closed loop blew up; `run` holds the samples up to the divergence (None where
     the loop does not keep them)."""
 
