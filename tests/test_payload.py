@@ -377,3 +377,46 @@ def test_check_payload_range_needs_a_payload_frame(capsys):
 
     assert main(["check", "panda_paper", "--payload-mass", "1"]) == EXIT_BAD_INPUT
     assert "robot.payload" in capsys.readouterr().err
+
+
+def _scenario_payload(changes, settle=True):
+    base = load_spec("panda_paper")
+    return with_payload("panda_paper", "panda_hand_tcp", {"mass": 0.0},
+                        tank={**base.raw["tank"], "settle": settle},
+                        scenario={"duration": 1.0, "dq0": [0.4] * base.n, "payload": changes})
+
+
+def test_scenario_payload_is_the_api_run(bridge):
+    """scenario.payload's pick-up (told at once) and drop (told 0.1 s late) run exactly as the
+    Python API's payload_events with the parameter schedule written by hand."""
+    from tankctl.tools.sim.loop import run
+
+    spec = _scenario_payload([{"t": 0.25, "mass": 1.0, "com": [0, 0, 0.04], "inertia": [1e-3, 1e-3, 1e-3]},
+                              {"t": 0.6, "mass": 0.0, "tell": 0.1}])
+    gen = compiled_controller(spec)
+    from_spec = run(spec, "generated", progress=False, controller=gen)
+    held = gen.params(payload_mass=1.0, payload_com=[0, 0, 0.04], payload_inertia=[1e-3] * 3)
+    none = gen.params()
+    bare = parse_spec({**spec.raw, "scenario": {k: v for k, v in spec.raw["scenario"].items() if k != "payload"}})
+    by_hand = run(bare, "generated", progress=False, controller=gen,
+                  params=lambda t: held if 0.25 - 1e-9 <= t < 0.7 - 1e-9 else none,
+                  payload_events=[(0.25, [1.0, 0, 0, 0.04, 1e-3, 0, 0, 1e-3, 0, 1e-3]), (0.6, NONE)])
+    assert np.array_equal(from_spec.q, by_hand.q) and np.array_equal(from_spec.tau, by_hand.tau)
+
+
+@pytest.mark.parametrize("changes, field", [
+    ([{"t": 2.0, "mass": 1.0}], "scenario.payload[0].t"),
+    ([{"t": 0.1, "mass": -1.0}], "scenario.payload[0].mass"),
+    ([{"t": 0.1, "mass": 1.0, "tell": -0.5}], "scenario.payload[0].tell"),
+    ([{"t": 0.1, "mass": 1.0, "inertia": [1e-3, 1e-3, 5e-3]}], "scenario.payload[0].inertia"),
+])
+def test_scenario_payload_refuses_bad_changes_in_one_line(changes, field):
+    with pytest.raises(SpecError) as err:
+        _scenario_payload(changes)
+    assert field in str(err.value) and "\n" not in str(err.value)
+
+
+def test_scenario_payload_needs_robot_payload():
+    raw = load_spec("panda_paper").raw
+    with pytest.raises(SpecError, match="robot.payload"):
+        parse_spec({**raw, "scenario": {"duration": 1.0, "payload": [{"t": 0.1, "mass": 1.0}]}})

@@ -20,6 +20,7 @@ from .model import (
     METHODS,
     ExtraFrameSpec,
     Payload,
+    PayloadChange,
     RobotSpec,
     Scenario,
     SetpointStep,
@@ -489,25 +490,54 @@ def _check_names(raw: dict) -> None:
                             f"{NAME_MAX_LEN} characters")
 
 
+def _payload_body(raw: dict, field: str) -> tuple[float, tuple, tuple]:
+    """(mass, com, inertia entries) of a payload mapping: mass >= 0, the inertia a body's."""
+    mass = float(raw["mass"])
+    if not (math.isfinite(mass) and mass >= 0.0):
+        raise SpecError(f"{field}.mass", raw["mass"], "a mass >= 0 [kg]")
+    com = tuple(float(c) for c in raw.get("com", (0.0, 0.0, 0.0)))
+    if not all(math.isfinite(c) for c in com):
+        raise SpecError(f"{field}.com", raw["com"], "three finite coordinates in the frame [m]")
+    inertia = [float(v) for v in raw.get("inertia", (0.0, 0.0, 0.0))]
+    if len(inertia) == 3:  # principal moments along the frame's axes
+        inertia = [inertia[0], 0.0, 0.0, inertia[1], 0.0, inertia[2]]
+    if not inertia_is_physical(inertia):
+        raise SpecError(f"{field}.inertia", raw.get("inertia"),
+                        "the inertia of a body about its centre of mass [kg m^2], [xx, xy, xz, yy, yz, zz] or "
+                        "[xx, yy, zz]: positive semidefinite, with I_xx + I_yy >= I_zz and permutations")
+    return mass, com, tuple(inertia)
+
+
 def _parse_payload(raw: dict | None, robot) -> Payload | None:
     """robot.payload: the frame must exist, the mass be >= 0 and the inertia a body's."""
     if raw is None:
         return None
     robot.frame_id(raw["frame"], "robot.payload.frame")
-    mass = float(raw["mass"])
-    if not (math.isfinite(mass) and mass >= 0.0):
-        raise SpecError("robot.payload.mass", raw["mass"], "a mass >= 0 [kg]")
-    com = tuple(float(c) for c in raw.get("com", (0.0, 0.0, 0.0)))
-    if not all(math.isfinite(c) for c in com):
-        raise SpecError("robot.payload.com", raw["com"], "three finite coordinates in the frame [m]")
-    inertia = [float(v) for v in raw.get("inertia", (0.0, 0.0, 0.0))]
-    if len(inertia) == 3:  # principal moments along the frame's axes
-        inertia = [inertia[0], 0.0, 0.0, inertia[1], 0.0, inertia[2]]
-    if not inertia_is_physical(inertia):
-        raise SpecError("robot.payload.inertia", raw.get("inertia"),
-                        "the inertia of a body about its centre of mass [kg m^2], [xx, xy, xz, yy, yz, zz] or "
-                        "[xx, yy, zz]: positive semidefinite, with I_xx + I_yy >= I_zz and permutations")
-    return Payload(raw["frame"], mass, com, tuple(inertia))
+    return Payload(raw["frame"], *_payload_body(raw, "robot.payload"))
+
+
+def _parse_payload_changes(raw: list | None, payload: Payload | None, duration: float) -> tuple:
+    """scenario.payload: each change's body, its time in the run, and when the controller is told."""
+    if not raw:
+        return ()
+    if payload is None:
+        raise SpecError("scenario.payload", raw, "changes of a payload declared in robot.payload (its frame)")
+    out = []
+    for j, ch in enumerate(raw):
+        f = f"scenario.payload[{j}]"
+        t = float(ch["t"])
+        if not 0.0 <= t < duration:
+            raise SpecError(f"{f}.t", ch["t"], f"a time in [0, scenario.duration = {duration}) [s]")
+        mass, com, inertia = _payload_body(ch, f)
+        tell = ch.get("tell", True)
+        if isinstance(tell, bool):
+            tell_s = t if tell else None
+        elif math.isfinite(float(tell)) and float(tell) >= 0.0:
+            tell_s = t + float(tell)
+        else:
+            raise SpecError(f"{f}.tell", tell, "true, false or a delay >= 0 [s]")
+        out.append(PayloadChange(t, np.array([mass, *com, *inertia]), tell_s))
+    return tuple(sorted(out, key=lambda c: c.t_s))
 
 
 def parse_spec(raw: Any, source: str = "<spec>") -> Spec:
@@ -569,6 +599,9 @@ def parse_spec(raw: Any, source: str = "<spec>") -> Spec:
             raise SpecError("damping_limit", raw["damping_limit"], "a number in (0, 2), or null to turn the limit off")
     limits = parse_limits(raw.get("limits"), robot, q0)
     payload = _parse_payload(r.get("payload"), robot)
+    changes = _parse_payload_changes((raw.get("scenario") or {}).get("payload"), payload, scenario.duration_s)
+    if changes:
+        scenario = dataclasses.replace(scenario, payload_changes=changes)
     spec = Spec(raw["name"], robot_spec, method, sample_time, tank, tasks, q0, scenario, eps, damping_limit, raw,
                 limits, payload)
     clash = macro_collision(spec)

@@ -145,6 +145,16 @@ class SetpointStep:
     value: np.ndarray | None  # absolute set-point (orientation: R_d row-major)
 
 
+@dataclass(frozen=True, eq=False)
+class PayloadChange:
+    """scenario.payload: the plant carries `value` (parameter layout: mass, com [3], inertia
+    [6]) in robot.payload's frame from t_s on; the controller is told at tell_s (None: never)."""
+
+    t_s: float
+    value: np.ndarray
+    tell_s: float | None
+
+
 @dataclass(frozen=True)
 class Scenario:
     dq0: np.ndarray  # initial joint velocity [rad/s]
@@ -153,6 +163,7 @@ class Scenario:
     initial: dict[int, np.ndarray] = field(default_factory=dict)  # task -> set-point at t=0
     trajectories: tuple = ()  # moving set-points (gen/spec/trajectory.py), each on one task
     scene: object = None  # a contact surface in the plant (gen/spec/scene.py TableScene); None: free space
+    payload_changes: tuple = ()  # PayloadChange, in time order (needs robot.payload)
 
 
 @dataclass(frozen=True, eq=False)

@@ -331,6 +331,35 @@ SCHEMA: dict = {
                 },
                 "trajectories": TRAJECTORY_SCHEMA,
                 "scene": SCENE_SCHEMA,
+                "payload": {
+                    "type": "array",
+                    "description": "the plant's payload changes (a pick-up, a drop) in robot.payload's frame, each "
+                    "from time t on; the controller's payload parameters follow as `tell` says",
+                    "items": {
+                        "type": "object",
+                        "additionalProperties": False,
+                        "required": ["t", "mass"],
+                        "properties": {
+                            "t": {**_number, "description": "time of the change [s]"},
+                            "mass": {**_number, "description": "the payload's mass from then on [kg] (0: dropped)"},
+                            "com": {**_vec3, "description": "its centre of mass in the frame [m] (default the origin)"},
+                            "inertia": {
+                                "description": "about its centre of mass [kg m^2]: [xx, xy, xz, yy, yz, zz] or "
+                                "[xx, yy, zz] (default 0)",
+                                "anyOf": [
+                                    {"type": "array", "items": _number, "minItems": 6, "maxItems": 6},
+                                    {"type": "array", "items": _number, "minItems": 3, "maxItems": 3},
+                                ],
+                            },
+                            "tell": {
+                                "description": "when the controller's payload parameters take the new value: true "
+                                "(the same sample, default), false (never: the controller is not told), or a "
+                                "delay [s] >= 0 (told late)",
+                                "anyOf": [{"type": "boolean"}, _number],
+                            },
+                        },
+                    },
+                },
             },
         },
     },

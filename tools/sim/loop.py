@@ -63,7 +63,17 @@ def run(spec: Spec, backend: str = "generated", duration: float | None = None, p
     from .plant.model import plant_pinocchio_model
 
     scene = spec.scenario.scene
+    changes = spec.scenario.payload_changes
+    if changes and not payload_events:  # the spec's pick-ups and drops, and when the controller hears of them
+        from .plant.payload import told_params
+
+        payload_events = [(c.t_s, c.value) for c in changes]
+        if params is None:
+            params = told_params(spec, controller)
     if plant is not None and not plant.exact:
+        if payload_events:
+            raise TankctlError("scenario.payload runs on the controller's own model; the plant section makes "
+                               "another plant: remove one of the two")
         from tankctl.tools.sim.plant.loop import run_on_plant
 
         if scene is not None:

@@ -300,13 +300,16 @@ def unpaid(s: Summary) -> bool:
 def not_passive(r: Run, s: Summary) -> str | None:
     """Why a tank law's run on the exact model is not passive (simulate exits 3), or None:
     unaccounted limit work, or S increases above storage_rise_tolerance. A plant that is not the
-    model is left out (its mismatch moves S without the controller creating energy)."""
+    model is left out (its mismatch moves S without the controller creating energy), as is a
+    scenario whose payload the controller is told of late or never."""
     if s.method == "classical":
         return None
     if unpaid(s):
         return (f"the limits created {s.limits['unaccounted_J']:.3g} J the tank could not pay (unaccounted)")
     tol = storage_rise_tolerance(r.spec)
-    if r.plant is None and s.energy_generated_J > tol:
+    from tankctl.tools.sim.plant.payload import untold
+
+    if r.plant is None and not untold(r.spec) and s.energy_generated_J > tol:
         return (f"S rose by {s.energy_generated_J:.3g} J in total (largest rise {s.max_rise_J:.3g} J) on the exact "
                 f"model, above the {tol:.3g} J its samples' discretisation allows")
     return None

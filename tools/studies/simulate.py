@@ -225,6 +225,13 @@ def simulate_all(spec_name_or_path, method, backend, duration, out_dir: Path, vi
             write_bags(runs.values(), out_dir)
         if video:
             write_video(runs, out_dir, fps, speed)
+    if runs:
+        from tankctl.tools.sim.plant.payload import untold
+
+        if untold(next(iter(runs.values())).spec):
+            sys.stderr.write("tankctl: note: the controller hears of a scenario.payload change late or never: until "
+                             "then the plant carries a payload the model does not, and S's rises include its "
+                             "weight's work (no storage verdict)\n")
     unpassive = {k: why for k, why in verdicts(runs).items() if why}
     for (m, b), why in unpassive.items():
         sys.stderr.write(f"tankctl: {m} ({b}) is not passive: {why} (results.md)\n")

@@ -47,3 +47,36 @@ def set_payload(mj_model, spec: Spec, payload: np.ndarray) -> None:
     mj_model.body_inertia[b] = np.maximum(moments, 0.0)
     mj_model.body_iquat[b] = quat
     mujoco.mj_setConst(mj_model, mujoco.MjData(mj_model))  # derived constants (subtree masses), on scratch data
+
+
+def told_params(spec: Spec, controller=None):
+    """t [s] -> the parameter vector whose payload entries are the last change of
+    scenario.payload the controller has been told of by t (the spec's payload before any),
+    the rest the spec's values (or the controller's defaults)."""
+    from tankctl.spec.model import default_params, params_layout
+
+    base = controller.default_params() if controller is not None and hasattr(controller, "default_params") \
+        else default_params(spec)
+    base = np.asarray(base, dtype=float)
+    at = {s.name: s.offset for s in params_layout(spec)}["payload_mass"]
+    told = sorted((c.tell_s, c.value) for c in spec.scenario.payload_changes if c.tell_s is not None)
+    vectors = []
+    for t_s, value in told:
+        p = base.copy()
+        p[at:at + 10] = value
+        vectors.append((t_s - 1e-9, p))  # the sample at t_s itself is told
+
+    def params_at(t: float) -> np.ndarray:
+        out = base
+        for t_s, p in vectors:
+            if t >= t_s:
+                out = p
+        return out
+
+    return params_at
+
+
+def untold(spec: Spec) -> bool:
+    """Some payload change of the scenario reaches the controller late or never: over that
+    time the plant is not the controller's model."""
+    return any(c.tell_s is None or c.tell_s > c.t_s for c in spec.scenario.payload_changes)
