@@ -91,6 +91,7 @@ def test_bridge_dynamics_carry_the_payload(robot_name, frame, bridge):
     ("panda_paper", "panda_link8", {"limits": {"preset": "franka"}, "tank": None}),
     ("tests/specs/ur5_mixed.yaml", "tool0", {"tank": None}),
     ("tests/specs/ur5_mixed.yaml", "tool0", {"method": "previous"}),
+    ("tests/specs/ur5_mixed.yaml", "tool0", {"method": "classical"}),
 ])
 def test_generated_equals_numeric_with_a_payload(path, frame, extra, bridge):
     """Random states and a change between two random payloads (0-3 kg, com up to 10 cm out),
@@ -115,18 +116,23 @@ def test_generated_equals_numeric_with_a_payload(path, frame, extra, bridge):
         before, params = random_params(), random_params()  # the step changes the payload in use
         q, dq = spec.q0 + rng.uniform(-0.5, 0.5, spec.n), rng.normal(0.0, 1.5, spec.n)
         xd = num.desired_at_q(spec.q0 + rng.uniform(-0.3, 0.3, spec.n))
+        tank = spec.method != "classical"  # the classical law applies a change directly
         state = num.init(spec.q0)
-        state[0] = rng.uniform(spec.tank.E_min, spec.tank.E_max)
+        if tank:
+            state[0] = rng.uniform(spec.tank.E_min, spec.tank.E_max)
         _, state, _ = num.step(q - 1e-3 * dq, dq, xd, 1e-3, state, before)
-        state[0] = rng.choice([state[0], spec.tank.E_min, spec.tank.E_min + 1e-3])  # the tank may not afford it
+        if tank:
+            state[0] = rng.choice([state[0], spec.tank.E_min, spec.tank.E_min + 1e-3])  # the tank may not afford it
         out_gen, out_num = gen.step(q, dq, xd, 1e-3, state, params), num.step(q, dq, xd, 1e-3, state, params)
         for a, b in zip(out_gen, out_num):
             worst = max(worst, np.abs(a - b).max() / max(np.abs(b).max(), 1e-12))
-        blends.append(out_num[2][slots_d["payload_blend"].offset])
+        if tank:
+            blends.append(out_num[2][slots_d["payload_blend"].offset])
     print(f"{spec.name}: worst {worst:.2g}, payload blends < 1: {sum(b < 1 for b in blends)} of {len(blends)}")
     assert "payload_mass" in slots and slots["payload_inertia"].size == 6
     assert worst < 1e-9
-    assert any(b < 1.0 for b in blends) and any(b == 1.0 for b in blends)  # both paths of the change ran
+    if spec.method != "classical":  # both paths of the change ran
+        assert any(b < 1.0 for b in blends) and any(b == 1.0 for b in blends)
 
 
 def test_the_payload_moves_gravity_compensation_by_its_weight(bridge):
@@ -420,3 +426,44 @@ def test_scenario_payload_needs_robot_payload():
     raw = load_spec("panda_paper").raw
     with pytest.raises(SpecError, match="robot.payload"):
         parse_spec({**raw, "scenario": {"duration": 1.0, "payload": [{"t": 0.1, "mass": 1.0}]}})
+
+
+def test_the_controller_follows_the_latest_change_it_has_heard_of():
+    """told_params: a pick-up told 1 s late never overrides a later drop told at once; two
+    changes told at the same time are fine; an off-grid time rounds to the plant's sample."""
+    from tankctl.tools.sim.plant.payload import told_params, untold
+
+    at = {s.name: s.offset for s in params_layout(_scenario_payload([]))}["payload_mass"]
+    late_pick = _scenario_payload([{"t": 0.5, "mass": 1.0, "tell": 1.0}, {"t": 0.8, "mass": 0.0}])
+    mass = told_params(late_pick)
+    assert [mass(t)[at] for t in (0.4, 0.79, 0.8, 0.9, 1.5, 1.6)] == [0.0] * 6
+    same = _scenario_payload([{"t": 0.5, "mass": 1.0, "tell": 0.5}, {"t": 1.0 - 1e-12, "mass": 2.0, "tell": 0.0}])
+    assert told_params(same)(1.0)[at] == 2.0
+    off_grid = _scenario_payload([{"t": 0.2504, "mass": 1.0}])  # the plant changes at sample 250
+    p = told_params(off_grid)
+    assert p(0.249)[at] == 0.0 and p(0.250)[at] == 1.0 and not untold(off_grid)
+    assert untold(late_pick) and not untold(_scenario_payload([{"t": 0.5, "mass": 1.0}]))
+
+
+def test_a_payload_change_keeps_the_tables_removal_at_the_same_sample():
+    from tankctl.tools.sim.loop import _merged
+
+    calls = []
+    events = _merged({5: lambda: calls.append("table")}, {5: lambda: calls.append("payload"), 7: lambda: None})
+    events[5]()
+    assert calls == ["table", "payload"] and set(events) == {5, 7}
+
+
+def test_check_names_a_bound_only_the_payload_exceeds():
+    """The torque-bound-below-gravity check counts the payload's weight."""
+    from tankctl.tools.check.gravity import gravity_shortfalls
+
+    base = load_spec("tests/specs/ur5_mixed.yaml")
+    robot = robot_for(base.robot)
+    g = np.abs(pin.computeGeneralizedGravity(robot.model, robot.model.createData(), base.q0))
+    bounds = {name: float(1.05 * gj + 0.5) for name, gj in zip(robot.joint_names, g)}
+    raw = {**base.raw, "limits": {"torque": bounds}}
+    bare = parse_spec(raw)
+    heavy = parse_spec({**raw, "robot": {**raw["robot"], "payload": {"frame": "tool0", "mass": 5.0}}})
+    assert gravity_shortfalls(bare, [("q0", base.q0)]) == []
+    assert {s.joint for s in gravity_shortfalls(heavy, [("q0", base.q0)])} >= {"shoulder_lift_joint"}

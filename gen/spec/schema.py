@@ -134,7 +134,7 @@ SCHEMA: dict = {
                     "description": "a tool or grasped object fixed in a frame: it enters M, C and g of the "
                     "generated step, and its values are the defaults of the runtime parameters payload_mass, "
                     "payload_com and payload_inertia: a pick-up or a drop is a parameter change at runtime, "
-                    "made at rest (tools/docs/control-step.md, 'A payload')",
+                    "paid through the tank (tools/docs/control-step.md, 'A payload')",
                     "additionalProperties": False,
                     "required": ["frame", "mass"],
                     "properties": {

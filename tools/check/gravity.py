@@ -36,11 +36,14 @@ def gravity_shortfalls(spec: Spec, configurations: list[tuple[str, np.ndarray]])
     bound = None if spec.limits is None else spec.limits.torque
     if bound is None:
         return []
+    from tankctl.tools.sim.plant.model import plant_pinocchio_model
+
     robot = robot_for(spec.robot)
-    data = robot.model.createData()
+    model = plant_pinocchio_model(spec)  # with the spec's payload, if any: its weight counts
+    data = model.createData()
     out = []
     for where, q in configurations:
-        g = np.abs(pin.computeGeneralizedGravity(robot.model, data, np.asarray(q, dtype=float)))
+        g = np.abs(pin.computeGeneralizedGravity(model, data, np.asarray(q, dtype=float)))
         out += [Shortfall(robot.joint_names[j], where, float(g[j]), float(bound[j]))
                 for j in np.nonzero(g > bound)[0]]
     return out

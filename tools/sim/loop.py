@@ -96,7 +96,7 @@ def run(spec: Spec, backend: str = "generated", duration: float | None = None, p
         m, events = mujoco_model(plant_pinocchio_model(spec), name=spec.name), {}
     dt = spec.sample_time_s
     if payload_events:
-        events = {**events, **_payload_events(spec, m, payload_events, dt)}
+        events = _merged(events, _payload_events(spec, m, payload_events, dt))
     if not (isinstance(substeps, int) and substeps >= 1):
         raise TankctlError(f"substeps: expected an integer >= 1, got {substeps!r}")
     m.opt.timestep = dt / substeps
@@ -153,9 +153,19 @@ def _payload_events(spec: Spec, m, changes, dt: float) -> dict:
 
     if spec.payload is None:
         raise TankctlError("payload_events: the spec has no robot.payload (the frame the payload is fixed in)")
+    from .plant.payload import sample_of
+
     out = {}
     for t_s, value in changes:
-        out[int(round(float(t_s) / dt))] = (lambda v=np.asarray(value, dtype=float): set_payload(m, spec, v))
+        out[sample_of(t_s, dt)] = (lambda v=np.asarray(value, dtype=float): set_payload(m, spec, v))
+    return out
+
+
+def _merged(a: dict, b: dict) -> dict:
+    """Sample -> change: both where both have one (a's first), never one replacing the other."""
+    out = dict(a)
+    for k, f in b.items():
+        out[k] = (lambda f0=out[k], f1=f: (f0(), f1())) if k in out else f
     return out
 
 

@@ -49,34 +49,39 @@ def set_payload(mj_model, spec: Spec, payload: np.ndarray) -> None:
     mujoco.mj_setConst(mj_model, mujoco.MjData(mj_model))  # derived constants (subtree masses), on scratch data
 
 
+def sample_of(t_s: float, dt: float) -> int:
+    """The control sample a scenario time falls on (the plant's events and the controller's
+    parameters use this one rounding, so they change at the same sample)."""
+    return int(round(float(t_s) / dt))
+
+
 def told_params(spec: Spec, controller=None):
-    """t [s] -> the parameter vector whose payload entries are the last change of
-    scenario.payload the controller has been told of by t (the spec's payload before any),
-    the rest the spec's values (or the controller's defaults)."""
+    """t [s] -> the parameter vector whose payload entries are those of the latest change of
+    scenario.payload (in plant time) the controller has been told of by t (the spec's payload
+    before any), the rest the spec's values (or the controller's defaults)."""
     from tankctl.spec.model import default_params, params_layout
 
-    base = controller.default_params() if controller is not None and hasattr(controller, "default_params") \
-        else default_params(spec)
-    base = np.asarray(base, dtype=float)
+    defaults = getattr(controller, "default_params", None)
+    base = np.asarray(defaults() if callable(defaults) else default_params(spec), dtype=float)
     at = {s.name: s.offset for s in params_layout(spec)}["payload_mass"]
-    told = sorted((c.tell_s, c.value) for c in spec.scenario.payload_changes if c.tell_s is not None)
-    vectors = []
-    for t_s, value in told:
-        p = base.copy()
-        p[at:at + 10] = value
-        vectors.append((t_s - 1e-9, p))  # the sample at t_s itself is told
+    dt = spec.sample_time_s
+    told = []  # (sample it is told at, sample it happened at, the parameter vector)
+    for c in spec.scenario.payload_changes:
+        if c.tell_s is not None:
+            p = base.copy()
+            p[at:at + 10] = c.value
+            told.append((sample_of(c.tell_s, dt), sample_of(c.t_s, dt), p))
 
     def params_at(t: float) -> np.ndarray:
-        out = base
-        for t_s, p in vectors:
-            if t >= t_s:
-                out = p
-        return out
+        k = sample_of(t, dt)
+        known = [(happened, p) for tell, happened, p in told if tell <= k]
+        return max(known, key=lambda e: e[0])[1] if known else base  # a stale late tell never wins
 
     return params_at
 
 
 def untold(spec: Spec) -> bool:
-    """Some payload change of the scenario reaches the controller late or never: over that
-    time the plant is not the controller's model."""
-    return any(c.tell_s is None or c.tell_s > c.t_s for c in spec.scenario.payload_changes)
+    """Some payload change of the scenario reaches the controller a sample late or never: over
+    that time the plant is not the controller's model."""
+    dt = spec.sample_time_s
+    return any(c.tell_s is None or sample_of(c.tell_s, dt) > sample_of(c.t_s, dt) for c in spec.scenario.payload_changes)
