@@ -7,6 +7,8 @@ from .trajectory import TRAJECTORY_SCHEMA
 
 _number = {"type": "number"}
 _vec3 = {"type": "array", "items": _number, "minItems": 3, "maxItems": 3}
+# a rotational inertia: its 6 entries xx, xy, xz, yy, yz, zz, or 3 principal moments
+_inertia = {"anyOf": [{"type": "array", "items": _number, "minItems": 6, "maxItems": 6}, _vec3]}
 _gain = {
     "description": "scalar (times identity), per-axis list (diagonal), or full m x m matrix",
     "anyOf": [
@@ -141,14 +143,9 @@ SCHEMA: dict = {
                         "frame": {"type": "string", "description": "the frame it is fixed in (e.g. the flange or a TCP)"},
                         "mass": {**_number, "description": "mass [kg], >= 0"},
                         "com": {**_vec3, "description": "centre of mass in the frame [m] (default the origin)"},
-                        "inertia": {
-                            "description": "inertia about the centre of mass in the frame's axes [kg m^2]: "
-                            "[xx, xy, xz, yy, yz, zz], or [xx, yy, zz] (principal axes along the frame's); default 0 (a point mass)",
-                            "anyOf": [
-                                {"type": "array", "items": _number, "minItems": 6, "maxItems": 6},
-                                {"type": "array", "items": _number, "minItems": 3, "maxItems": 3},
-                            ],
-                        },
+                        "inertia": {**_inertia, "description": "inertia about the centre of mass in the frame's "
+                                    "axes [kg m^2]: [xx, xy, xz, yy, yz, zz], or [xx, yy, zz] (principal axes along "
+                                    "the frame's); default 0 (a point mass)"},
                     },
                 },
                 "frames": {
@@ -343,14 +340,8 @@ SCHEMA: dict = {
                             "t": {**_number, "description": "time of the change [s]"},
                             "mass": {**_number, "description": "the payload's mass from then on [kg] (0: dropped)"},
                             "com": {**_vec3, "description": "its centre of mass in the frame [m] (default the origin)"},
-                            "inertia": {
-                                "description": "about its centre of mass [kg m^2]: [xx, xy, xz, yy, yz, zz] or "
-                                "[xx, yy, zz] (default 0)",
-                                "anyOf": [
-                                    {"type": "array", "items": _number, "minItems": 6, "maxItems": 6},
-                                    {"type": "array", "items": _number, "minItems": 3, "maxItems": 3},
-                                ],
-                            },
+                            "inertia": {**_inertia, "description": "about its centre of mass [kg m^2]: "
+                                        "[xx, xy, xz, yy, yz, zz] or [xx, yy, zz] (default 0)"},
                             "tell": {
                                 "description": "when the controller's payload parameters take the new value: true "
                                 "(the same sample, default), false (never: the controller is not told), or a "
