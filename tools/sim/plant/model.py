@@ -30,14 +30,12 @@ def plant_pinocchio_model(spec: Spec):
 def _carrying(model, spec: Spec):
     """A copy of `model` with the spec's payload as a body of F's parent joint, through
     Pinocchio's own appendBodyToJoint (not the reference's or the bridge's code)."""
-    import pinocchio as pin
+    from .payload import body_inertia, payload_vector
 
     pl = spec.payload
     out = model.copy()
     frame = out.frames[robot_for(spec.robot).frame_id(pl.frame)]
-    xx, xy, xz, yy, yz, zz = pl.inertia_kgm2
-    body = pin.Inertia(pl.mass_kg, np.asarray(pl.com_m, dtype=float),
-                       np.array([[xx, xy, xz], [xy, yy, yz], [xz, yz, zz]]))
+    body = body_inertia(payload_vector(pl.mass_kg, pl.com_m, pl.inertia_kgm2))
     out.appendBodyToJoint(frame.parentJoint, body, frame.placement)
     return out
 

@@ -23,6 +23,13 @@ def payload_vector(mass_kg: float, com_m=(0.0, 0.0, 0.0), inertia_kgm2=(0.0,) * 
     return np.array([float(mass_kg), *map(float, com_m), *map(float, inertia_kgm2)])
 
 
+def body_inertia(payload: np.ndarray) -> pin.Inertia:
+    """The payload (parameter layout) as a Pinocchio inertia in its frame."""
+    p = np.asarray(payload, dtype=float)
+    xx, xy, xz, yy, yz, zz = p[4:10]
+    return pin.Inertia(float(p[0]), p[1:4].copy(), np.array([[xx, xy, xz], [xy, yy, yz], [xz, yz, zz]]))
+
+
 def set_payload(mj_model, spec: Spec, payload: np.ndarray) -> None:
     """Make the plant carry `payload` (parameter layout) in spec.payload.frame from now on."""
     import mujoco
@@ -31,10 +38,7 @@ def set_payload(mj_model, spec: Spec, payload: np.ndarray) -> None:
     model = robot.model
     frame = model.frames[robot.frame_id(spec.payload.frame)]
     j = frame.parentJoint
-    p = np.asarray(payload, dtype=float)
-    xx, xy, xz, yy, yz, zz = p[4:10]
-    body = pin.Inertia(float(p[0]), p[1:4].copy(), np.array([[xx, xy, xz], [xy, yy, yz], [xz, yz, zz]]))
-    merged = model.inertias[j] + frame.placement.act(body)
+    merged = model.inertias[j] + frame.placement.act(body_inertia(payload))
     jid = mujoco.mj_name2id(mj_model, mujoco.mjtObj.mjOBJ_JOINT, model.names[j])
     b = mj_model.jnt_bodyid[jid]
     moments, axes = np.linalg.eigh(np.asarray(merged.inertia))  # columns: principal axes in the body frame
