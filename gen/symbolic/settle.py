@@ -76,7 +76,6 @@ class Settler:
         self.barrier_V = barrier_V if barrier_V is not None else ca.SX(0.0)  # V_barrier(q) [J]
         self.slot = {s.name: s for s in state_layout(spec)}
         self.state = state
-        self.load = load
         # U with this call's payload in use (the record for the next call) and with the previous
         # call's (state payload_used), the one gravity acted on over the sample being settled
         self.U = potential_energy(robot, prim, q, load)
