@@ -37,7 +37,7 @@ def uncaptured(request):
 LONGEST_FIRST = ("test_limits.py", "test_limits_passivity.py", "test_franka.py", "test_peer.py", "test_fast_path.py",
                  "test_visuals.py", "test_stability.py", "test_singular.py", "test_closed_loop.py", "test_demo.py",
                  "test_fuzz_spec.py", "test_codegen.py", "test_sweep.py", "test_interaction.py",
-                 "test_audit_falsifier.py", "test_settle.py", "test_payload.py", "test_forces.py", "test_embedding.py")
+                 "test_audit_falsifier.py", "test_settle.py", "test_payload.py", "test_franka_payload.py", "test_forces.py", "test_embedding.py")
 
 
 def pytest_collection_modifyitems(session, config, items):

@@ -4,8 +4,9 @@
   MuJoCo Menagerie's fr3.xml), before anything is sent; the move to q0 would otherwise stop
   at the range silently and the run go on from the wrong pose.
 - `check_model(spec, robot)`: at the arm's current q, libfranka's own model (pylibfranka's
-  `Robot.load_model()`: the mass matrix, and gravity when the robot provides it) against the
-  spec's (Pinocchio, armature included); refused beyond the MJCF check's tolerances
+  `Robot.load_model()`: the mass matrix, and gravity when the robot provides it, both with the
+  load the robot reports) against the spec's (Pinocchio, armature and robot.payload included;
+  the load is set from the spec before, tankctl.tools.franka.load); refused beyond the MJCF check's tolerances
   (tankctl.tools.sim.plant.identity: 50 % relative), naming the largest difference. Measured on franky-sim (q = (0, 0, 0, -pi/2, 0, pi/2, pi/4)):
   panda_paper 3.6 %, fr3_paper 8.5 % (its armature, which the simulator's model leaves out),
   an xArm7 spec 302 %; franky-sim returns zero gravity, which is reported as not provided.
@@ -20,6 +21,7 @@ import numpy as np
 from tankctl.errors import TankctlError
 from tankctl.spec.load import robot_for
 from tankctl.spec.model import Spec
+from tankctl.tools.sim.plant.model import plant_pinocchio_model
 from tankctl.tools.sim.plant.identity import GRAVITY_TOL, MASS_TOL, model_dynamics, relative_differences
 
 FR3_Q_MIN = np.array([-2.7437, -1.7837, -2.9007, -3.0421, -2.8065, 0.5445, -3.0159])  # [rad]
@@ -56,7 +58,7 @@ def check_model(spec: Spec, robot) -> ModelMatch:
     q = np.asarray(state.q, dtype=float)
     M_robot = np.asarray(lf.mass(state), dtype=float).reshape(7, 7)
     g_robot = np.asarray(lf.gravity(state), dtype=float)
-    model = robot_for(spec.robot).model
+    model = plant_pinocchio_model(spec)  # with the spec's payload: the load set_load gave the robot
     mass, grav = relative_differences(M_robot, g_robot, *model_dynamics(model, model.createData(), q))
     match = ModelMatch(q, mass, grav if np.any(g_robot) else None)  # all zeros: the robot gives no gravity
     grav = match.gravity_rel

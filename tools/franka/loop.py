@@ -3,7 +3,10 @@
 One cycle, as on a real arm: `readOnce()` gives the robot state and the robot time since
 the previous state; the controller steps on (q, dq) with that period; the command sent is
 tau - g(q): the robot adds its own gravity compensation, so the controller's gravity term
-(its model's g, Pinocchio on the spec's robot) is taken out and the robot's remains.
+(its model's g, Pinocchio on the spec's robot carrying the spec's payload) is taken out and
+the robot's remains. The robot's load is set to the spec's payload (zero without one) with
+`set_load` and read back before anything moves (tankctl.tools.franka.load), so the two
+gravity models carry the same load.
 The command is clipped to the FR3's torque limits (the robot would refuse more) and, with
 `max_torque_rate`, its change per cycle limited the way libfranka's `limitRate` does
 (from the last commanded torque), so a set-point step does not trip a real arm's
@@ -30,13 +33,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from tankctl.errors import ControllerStatusError, TankctlError
-from tankctl.spec.load import robot_for
 from tankctl.spec.model import Spec
 from tankctl.tools.sim.controller import make_controller
+from tankctl.tools.sim.plant.model import plant_pinocchio_model
 from tankctl.tools.sim.record import Run
 from tankctl.tools.sim.scenario import schedule
 
 from .identity import check_model, check_q0
+from .load import FrankaLoad, flange_load, set_and_verify
 
 # FR3 joint torque limits [Nm] (Franka's datasheet; the same as the Panda's).
 FR3_TAU_MAX_NM = np.array([87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0])
@@ -69,6 +73,7 @@ class ProtocolTrace:
     clipped: np.ndarray  # (N,) bool: the command hit a torque limit
     rate_limited: np.ndarray  # (N,) bool: the command's change was limited (max_torque_rate)
     host: str
+    robot_load: FrankaLoad  # the load the robot reported before the move (set from robot.payload)
     move_s: float  # robot time of the move to q0 [s] (0: already there)
     wall_s: float  # wall time of the torque loop [s]
 
@@ -184,7 +189,10 @@ def run_torque_loop(spec: Spec, host: str, duration: float | None = None, realti
 
     plf = _pylibfranka()
     ctrl = controller if controller is not None else make_controller(spec, "generated")
-    model = robot_for(spec.robot).model
+    if spec.scenario.payload_changes:
+        raise TankctlError("scenario.payload changes the payload during the run; libfranka sets a load only "
+                           "outside a motion (set_load): run it with tankctl simulate, or set robot.payload")
+    model = plant_pinocchio_model(spec)  # the controller's model with its payload: the g taken out
     if model.nv != 7:
         raise TankctlError(f"spec {spec.name!r} has {model.nv} joints; a Franka arm has 7")
     pdata = model.createData()
@@ -203,8 +211,11 @@ def run_torque_loop(spec: Spec, host: str, duration: float | None = None, realti
     success, clipped, rate_limited = np.ones(N), np.zeros(N, dtype=bool), np.zeros(N, dtype=bool)
 
     check_q0(spec)  # before connecting: nothing is sent for a start the arm cannot reach
+    load = flange_load(spec)
     robot = connect(host, realtime)
-    identity = check_model(spec, robot)  # before the move: the spec's model is this arm's
+    robot_load = set_and_verify(robot, load, (plf.CommandException, plf.NetworkException))
+    sys.stderr.write(f"tankctl: the robot's load set and read back: {robot_load.summary()}\n")
+    identity = check_model(spec, robot)  # before the move: the spec's model (and load) is this arm's
     sys.stderr.write(f"tankctl: {identity.summary()}\n")
     bar = None
     try:
@@ -259,5 +270,5 @@ def run_torque_loop(spec: Spec, host: str, duration: float | None = None, realti
             pass
     run = Run(spec, "libfranka", t, q, dq, xd, tau, diag, status, failed, states, wall, xd_of.change_times)
     trace = ProtocolTrace(period, tau_cmd, tau_J_d, tau_J, grav, latency, compute, success, clipped, rate_limited,
-                          host, move_s, wall)
+                          host, robot_load, move_s, wall)
     return run, trace

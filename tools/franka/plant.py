@@ -51,11 +51,20 @@ def franky_plant_xml() -> str:
     return ET.tostring(root, encoding="unicode")
 
 
-def write_franky_plant(path: Path) -> Path:
-    """Write the standalone plant MJCF to `path`, for `tankctl simulate --plant-mjcf PATH`."""
+def write_franky_plant(path: Path, load=None) -> Path:
+    """Write the standalone plant MJCF to `path`, for `tankctl simulate --plant-mjcf PATH`;
+    `load` (tankctl.tools.franka.load.FrankaLoad): a body it carries at the flange, as the
+    server's arm carries it (`serve --payload`)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(franky_plant_xml())
+    text = franky_plant_xml()
+    if load is not None and load.mass_kg > 0.0:
+        from .load import merge_into_link7
+
+        root = ET.fromstring(text)
+        merge_into_link7(root, "fr3_link7", load.mass_kg, load.com_flange_m, load.inertia_flange_kgm2)
+        text = ET.tostring(root, encoding="unicode")
+    path.write_text(text)
     return path
 
 

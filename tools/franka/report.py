@@ -37,6 +37,7 @@ class ProtocolSummary:
     rate_limited: int
     min_success_rate: float
     min_tank_J: float | None
+    robot_load: str  # the load the robot reported after set_load (robot.payload in the flange frame)
 
 
 def summarize_protocol(run: Run, trace: ProtocolTrace) -> ProtocolSummary:
@@ -48,13 +49,15 @@ def summarize_protocol(run: Run, trace: ProtocolTrace) -> ProtocolSummary:
         1e6 * float(np.median(trace.compute_s)), 1e6 * float(np.percentile(trace.compute_s, 99)),
         len(run.t) / trace.wall_s, trace.max_torque_rate(run.spec.sample_time_s), int(trace.clipped.sum()),
         int(trace.rate_limited.sum()),
-        float(trace.success_rate.min()), None if tank is None else float(np.nanmin(tank)))
+        float(trace.success_rate.min()), None if tank is None else float(np.nanmin(tank)),
+        trace.robot_load.summary())
 
 
 def protocol_markdown(spec, summaries: list[ProtocolSummary], host: str) -> str:
     head = ["method", "cycles", "skipped states", "latency p50 / p99 / max [samples]", "unmatched echoes",
             "client compute median / p99 [µs]", "cycles per wall second", "largest torque rate [Nm/s]",
-            "clipped commands", "rate-limited commands", "min success rate", "min tank E_t [J]"]
+            "clipped commands", "rate-limited commands", "min success rate", "min tank E_t [J]",
+            "robot load (set_load, read back)"]
     lines = [f"## {spec.name}: libfranka protocol ({host})", "",
              "Latency: cycles between writing a torque and seeing it as tau_J_d in the state. Skipped "
              "states: robot time that advanced by more than one sample between two reads. "
@@ -67,7 +70,7 @@ def protocol_markdown(spec, summaries: list[ProtocolSummary], host: str) -> str:
             f"{s.latency_p50:g} / {s.latency_p99:g} / {s.latency_max:g}", str(s.unmatched),
             f"{s.compute_median_us:.0f} / {s.compute_p99_us:.0f}", f"{s.cycles_per_wall_s:.0f}",
             f"{s.max_torque_rate_Nm_s:.4g}", str(s.clipped), str(s.rate_limited), f"{s.min_success_rate:.3g}",
-            "—" if s.min_tank_J is None else f"{s.min_tank_J:.4g}"]) + " |")
+            "—" if s.min_tank_J is None else f"{s.min_tank_J:.4g}", s.robot_load]) + " |")
     return "\n".join(lines) + "\n"
 
 
@@ -78,10 +81,13 @@ def write_trace(run: Run, trace: ProtocolTrace, out_dir: Path) -> Path:
                         tau_J_d=trace.tau_J_d, tau_J=trace.tau_J, gravity=trace.gravity,
                         latency_samples=trace.latency_samples, compute_s=trace.compute_s,
                         success_rate=trace.success_rate, clipped=trace.clipped, rate_limited=trace.rate_limited,
-                        host=trace.host,
+                        host=trace.host, load_mass_kg=trace.robot_load.mass_kg,
+                        load_com_flange_m=np.array(trace.robot_load.com_flange_m),
+                        load_inertia_flange_kgm2=np.array(trace.robot_load.inertia_flange_kgm2),
                         move_s=trace.move_s, wall_s=trace.wall_s,
                         units=np.array(["t: s", "period: samples", "tau_*: Nm", "gravity: Nm", "latency: samples",
-                                        "compute: s"]))
+                                        "compute: s", "load_mass: kg", "load_com_flange: m (flange frame)",
+                                        "load_inertia_flange: kg m^2 (about the com, column-major)"]))
     return path
 
 

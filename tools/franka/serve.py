@@ -10,6 +10,11 @@ for the client's command before it steps again, so a client on a loaded machine 
 misses a state: simulated time waits for it. A real arm never waits; this mode is for
 repeatable tests of the protocol path, not for its timing.
 
+`--payload M CX CY CZ I1 .. I9`: a body the arm carries, fixed at the flange (mass [kg],
+centre of mass in the flange frame [m], inertia about it, column-major, as libfranka's
+`set_load` takes it), merged into the MuJoCo arm's fr3_link7. The server's gravity model is
+what the client sets with `set_load`; this is the physical object it compensates.
+
 `--table CX CY CZ HX HY HZ` (with `--table-solref`, `--table-friction`, `--table-removed-at`,
 `--contact-log PATH`): a box in the scene that the FR3 can press on, its force logged per
 tick of the torque motion, removed at a time (tankctl.tools.franka.table).
@@ -66,10 +71,14 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--table-friction", type=float, default=0.0)
     ap.add_argument("--table-removed-at", type=float, default=None, metavar="S",
                     help="remove the table this long after the torque motion's first tick [s]")
+    ap.add_argument("--payload", type=float, nargs=13, metavar="X",
+                    help="a carried body at the flange: mass, com [3], inertia [9] (see the module docstring)")
     ap.add_argument("--contact-log", default="contact.csv", help="the table's force per torque tick (CSV)")
     args = ap.parse_args(argv)
     if not args.pace > 0:
         ap.error(f"--pace must be > 0, got {args.pace}")
+    if args.payload is not None and not args.payload[0] >= 0:
+        ap.error(f"--payload mass must be >= 0 kg, got {args.payload[0]}")
 
     import franky_sim
     from franky_sim.mujoco_simulator import MujocoSimulator
@@ -82,6 +91,11 @@ def main(argv: list[str] | None = None) -> None:
                        args.table_removed_at)
     with MujocoSimulator(enable_visualization=False) as sim:
         robot = sim.add_robot()
+        if args.payload is not None:
+            from .load import merge_into_link7
+
+            p = args.payload
+            merge_into_link7(sim.worldbody, "robot0_fr3_link7", p[0], p[1:4], p[4:13])
         if box is not None:
             add_table(sim, box)
         with franky_sim.SimulationServer(sim, hostname_candidates=[args.hostname]) as server:

@@ -38,7 +38,7 @@ def run_protocol_study(spec_name_or_path, methods, duration: float | None = None
     for m, spec in specs_for(base, methods).items():
         if sim:
             log = Path(log_dir or ".") / f"franky_sim_{spec.name}_{m}.log"
-            extra, contact_log = (), None
+            extra, contact_log = tuple(carried_load_args(spec)), None
             if scene is not None:
                 contact_log = log.with_name(f"franky_sim_{spec.name}_{m}_contact.csv")
                 extra = (*franky_table(spec).args(), "--contact-log", str(contact_log.resolve()))
@@ -56,6 +56,16 @@ def run_protocol_study(spec_name_or_path, methods, duration: float | None = None
     return out
 
 
+def carried_load_args(spec) -> list[str]:
+    """The server's arm carries the spec's payload (robot.payload) at the flange; the client
+    sets the same load with set_load (tankctl.tools.franka.loop)."""
+    from .load import flange_load, server_args
+
+    if spec.payload is None or spec.payload.mass_kg == 0.0:
+        return []
+    return server_args(flange_load(spec))
+
+
 def franky_table(spec):
     """The spec's table as a box in franky-sim's world (the robot's base frame), placed as
     `tankctl simulate` places it (tankctl.tools.sim.scene.table); the FR3's own hand touches it."""
@@ -71,10 +81,12 @@ def _compare(runs, spec_name_or_path, duration, out_dir: Path) -> Path:
     """Each law in `tankctl simulate` on franky-sim's MJCF; the table appended to results.md."""
     from .plant import compare, comparison_markdown, simulate_on_franky_plant, write_franky_plant
 
-    mjcf = write_franky_plant(out_dir / "franky_fr3_plant.xml")
+    from .load import flange_load
+
+    spec = next(iter(runs.values()))[0].spec
+    mjcf = write_franky_plant(out_dir / "franky_fr3_plant.xml", flange_load(spec))  # with the arm's payload
     rows = {m: compare(r, simulate_on_franky_plant(r.spec, mjcf, duration, progress=True))
             for m, (r, _) in runs.items()}
-    spec = next(iter(runs.values()))[0].spec
     command = f"tankctl simulate {spec_name_or_path or 'panda_paper'} --plant-mjcf {mjcf}"
     table = comparison_markdown(spec, rows, command)
     with (out_dir / "results.md").open("a") as fh:

@@ -88,8 +88,11 @@ def compare(spec, pm) -> Identity:
 
     from tankctl.spec.load import robot_for
 
+    from .model import plant_pinocchio_model
+
     robot = robot_for(spec.robot)
-    model, data = robot.model, robot.model.createData()
+    model = plant_pinocchio_model(spec)  # a file plant carries the spec's payload too
+    data = model.createData()
     m = pm.model
     d = mujoco.MjData(m)
     jid = [model.getJointId(nm) for nm in robot.joint_names]
