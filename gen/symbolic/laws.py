@@ -237,7 +237,7 @@ def _step(spec: Spec, robot: Robot, prim: Primitives, name: str, steady: bool, f
     tank_energy = ca.SX(0.0) if spec.method == "classical" else E
     S = H.kinetic + potential + tank_energy
     limited = (_limit(spec, par, bar, mobility, dq, dt, tau, state, state_next, dt * kept,
-                     sum((ca.if_else(v > lm.SOFTEN_MIN_J, v, 0.0) for v in Vs), ca.SX(0.0)), fit)
+                     _releasable(tasks, springs, Vs, requested), fit)
                if spec.limits is not None else None)
     clip_short, refit = ca.SX(0.0), None
     if limited:  # the command the robot gets, and the account of the clipping
@@ -410,9 +410,18 @@ def _limit(spec: Spec, par, bar, mobility, dq, dt, tau_law, state, state_next, d
             cmd.tau if slot else None, refit)
 
 
+def _stiffnesses(tasks, springs, requested) -> tuple[list, list]:
+    return ([tn.mean_stiffness(t, s) for t, s in zip(tasks, springs)],
+            [tn.mean_stiffness(t, s) for t, s in zip(tasks, requested)])
+
+
 def _soften(tasks, springs, V, shortfall, requested) -> lm.Softening:
-    return lm.soften(springs, V, shortfall, [tn.mean_stiffness(t, s) for t, s in zip(tasks, springs)],
-                     [tn.mean_stiffness(t, s) for t, s in zip(tasks, requested)])
+    return lm.soften(springs, V, shortfall, *_stiffnesses(tasks, springs, requested))
+
+
+def _releasable(tasks, springs, V, requested) -> ca.SX:
+    """What softening the springs can pay [J] (lm.releasable)."""
+    return lm.releasable(V, *_stiffnesses(tasks, springs, requested))
 
 
 def _force_valve(spec: Spec, par, forced, rates, E, E_min, dt, P_base):

@@ -158,6 +158,20 @@ class Softening:
     rest: ca.SX  # what they could not pay [J]
 
 
+def _floor(k_in_use: ca.SX, k_requested: ca.SX) -> ca.SX:
+    """The least factor a spring may be softened by: never below SOFTEST of the requested one."""
+    return ca.fmin(1.0, SOFTEST * k_requested / k_in_use)
+
+
+def releasable(V: list, stiffness: list, requested_stiffness: list) -> ca.SX:
+    """What `soften` can release at most [J]: (1 - floor_i) V_i over the springs holding more
+    than SOFTEN_MIN_J. The fit's budget counts this, not V_i: a spring already softened towards
+    its floor keeps floor_i V_i, which no command may count on (control-step.md, "When nothing
+    is left")."""
+    return sum((ca.if_else(v > SOFTEN_MIN_J, (1.0 - _floor(k, kr)) * v, 0.0)
+                for v, k, kr in zip(V, stiffness, requested_stiffness)), ca.SX(0.0))
+
+
 def soften(springs: list, V: list, shortfall: ca.SX, stiffness: list, requested_stiffness: list) -> Softening:
     """Pay `shortfall` [J] by scaling springs, lowest priority first (control-step.md,
     "Who pays the clipping"): K and the saturation bound scaled together scale the potential
@@ -171,7 +185,7 @@ def soften(springs: list, V: list, shortfall: ca.SX, stiffness: list, requested_
         Vi = V[i]
         has = Vi > SOFTEN_MIN_J
         take = ca.fmin(rest, ca.fmax(Vi, 0.0))
-        floor = ca.fmin(1.0, SOFTEST * requested_stiffness[i] / stiffness[i])
+        floor = _floor(stiffness[i], requested_stiffness[i])
         lam = ca.if_else(has, ca.fmax(1.0 - take / ca.if_else(has, Vi, 1.0), floor), 1.0)
         s = springs[i]
         out[i] = Spring(lam * s.K, None if s.bound is None else lam * s.bound)

@@ -304,7 +304,7 @@ class NumericController:
         if self.limits is not None:  # barrier on top of the law, then the command limits
             tau, tau_law, extra, short, tail = self._limit(q, dq, dt, snap.M, snap.Minv, law.tau, state, next_state,
                                                            method != "classical", tune.tank, kept,
-                                                           sum(v for v in law.V if v > limits.MIN_PAYING_J),
+                                                           limits.releasable(in_use, law.V, tune.tasks),
                                                            tune.damping_limit)
             kept += extra
             diag[0] += tail[0]  # S gains V_barrier

@@ -123,6 +123,18 @@ def _mean_k(t) -> float:
     return float(t.K[0, 0]) if t.type == "orientation" else float(np.trace(t.K)) / t.K.shape[0]
 
 
+def _floor(in_use, requested) -> float:
+    """The least factor `soften` scales a spring by: never below FLOOR of the requested one."""
+    return min(1.0, FLOOR * _mean_k(requested) / _mean_k(in_use))
+
+
+def releasable(tasks: tuple, potentials, requested: tuple) -> float:
+    """What `soften` can pay at most [J]: (1 - floor_i) V_i over the springs holding more than
+    MIN_PAYING_J (a spring softened towards its floor keeps floor_i V_i)."""
+    return sum((1.0 - _floor(t, r)) * float(V) for t, V, r in zip(tasks, potentials, requested)
+               if float(V) > MIN_PAYING_J)
+
+
 def soften(tasks: tuple, potentials, short: float, requested: tuple) -> tuple[tuple, float, float]:
     """Pay `short` [J] by scaling springs from the lowest priority up: K and the saturation
     bound scaled by f scale the potential by f (f >= FLOOR k_requested / k_in_use, in mean
@@ -132,7 +144,7 @@ def soften(tasks: tuple, potentials, short: float, requested: tuple) -> tuple[tu
         V = float(potentials[i])
         if V <= MIN_PAYING_J or rest <= 0.0:
             continue
-        f = max(1.0 - min(rest, V) / V, min(1.0, FLOOR * _mean_k(requested[i]) / _mean_k(tasks[i])))
+        f = max(1.0 - min(rest, V) / V, _floor(tasks[i], requested[i]))
         t = tasks[i]
         out[i] = dataclasses.replace(t, K=f * t.K, saturation=None if t.saturation is None else f * t.saturation)
         rest = max(rest - (1.0 - f) * V, 0.0)

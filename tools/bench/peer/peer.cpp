@@ -1727,9 +1727,9 @@ namespace
       double unaccounted = 0.0;
       if (cfg.limits)
       {
-        double springs_V = 0.0;  // what the springs could pay at most
+        double springs_V = 0.0;  // what softening could pay at most: (1 - floor_i) V_i
         for (int i = 0; i < r; ++i)
-          springs_V += V[i] > 1e-9 ? V[i] : 0.0;
+          springs_V += V[i] > 1e-9 ? (1.0 - soften_floor(i, sp_out[i])) * V[i] : 0.0;
         apply_limits(q, dq, dt, state, tau, state_next, diag, dt * law_kept, springs_V);
         // what the dissipation and the tank could not pay, the springs pay (lowest priority first)
         unaccounted = tank && lim_short > 0.0 ? soften(V.data(), lim_short, sp_out, fac_out) : lim_short;
@@ -1760,6 +1760,13 @@ namespace
       return k / t.m;
     }
 
+    // The least factor task i's spring `in_use` may be softened by: 1e-9 of the requested one.
+    double soften_floor(int i, const Spring & in_use) const
+    {
+      const TaskConfig & t = cfg.tasks[i];
+      return std::min(1.0, 1e-9 * mean_stiffness(t, sp_req[i]) / mean_stiffness(t, in_use));
+    }
+
     // Pay `shortfall` [J] by softening the springs `sp` (in place) from the lowest priority
     // up (control-step.md, "Who pays the clipping"): with V_i the potential of task i's spring
     // at the law's spring point, take_i = min(rest, V_i) and K, F_bar scaled together by
@@ -1778,7 +1785,7 @@ namespace
         if (!(Vi > 1e-9) || !(rest > 0.0))  // a spring holding < 1 nJ pays nothing
           continue;
         const double take = std::min(rest, Vi);
-        const double floor = std::min(1.0, 1e-9 * mean_stiffness(t, sp_req[i]) / mean_stiffness(t, sp[i]));
+        const double floor = soften_floor(i, sp[i]);
         const double l = std::max(1.0 - take / Vi, floor);
         for (int j = 0; j < t.nK; ++j)
           sp[i].K[j] *= l;
