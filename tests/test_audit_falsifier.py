@@ -111,3 +111,44 @@ def test_shipped_and_settled_specs_pass(which, tmp_path, bridge):
     text = (tmp_path / "audit.md").read_text()
     assert code == 0, text
     assert "**PASS**" in text
+
+
+# The worst disturbance `tankctl audit --budget 150` found on a UR5 with a rate bound only
+# (tools/examples/ur5_payload.yaml without its payload, limits {torque_rate: 500}, settled):
+# a 148 N pulse at the wrist with a slow oscillation, dt 0.25 ms, cut to its first second.
+UR5_RATE_ONLY_WORST = {
+    "frame": "wrist_3_joint", "duration_s": 1.0, "dt_s": 0.00025, "beta": 0.32459412658121406,
+    "q0": [0.3, -1.2, 1.5, 3.966185432444677, -1.4, 0.2], "tank_E_J": 1.9989126359462612,
+    "pulse_F_N": [29.46587542471878, 58.10021287811204, 133.13846686205696],
+    "pulse_M_Nm": [-1.6332178654801002, -1.3913743608379165, 2.8464954769163495],
+    "pulse_t0_s": 0.0008698806064817783, "pulse_len_s": 0.4955154724438492,
+    "osc_F_N": [0.9100033419865804, 0.0015731655689700348, 1.3124572713381117],
+    "osc_M_Nm": [-0.666140887959594, 0.6388241998612526, 0.6171690145231623],
+    "osc_hz": 0.7657370149859162, "osc_t0_s": 0.09746478831591236, "osc_len_s": 1.6288450422778007,
+    "setpoint_velocity": {}, "move_until_s": 0.0}
+
+
+@pytest.mark.parametrize("backend", ["generated", "numeric"])
+def test_the_fit_does_not_count_on_what_the_softening_floor_keeps(backend, bridge):
+    """The springs soften no further than 1e-9 of the requested spring, so a spring keeps
+    floor_i V_i; the fit's budget counted all of V_i, and on this push every fitted sample left
+    floor_i V_i (~8e-9 J) unpaid: S - W_ext rose 7.0e-6 J in 1 s (8.4e-6 J `unaccounted`),
+    1.4e-5 J over the whole 2 s program. Counting (1 - floor_i) V_i: 3.6e-13 J."""
+    from pathlib import Path
+
+    import yaml
+
+    from tankctl.pipeline import compiled_controller
+    from tankctl.tools.falsify import search
+    from tankctl.tools.reference.controller import NumericController
+
+    raw = yaml.safe_load((Path(__file__).parents[1] / "tools" / "examples" / "ur5_payload.yaml").read_text())
+    raw["name"], raw["limits"] = "ur5_rate_only", {"torque_rate": 500}
+    raw["robot"].pop("payload")
+    spec = parse_spec(raw, source="ur5 (rate bound only)")
+    ctrl = compiled_controller(spec) if backend == "generated" else NumericController(spec)
+    p = pg.Program.from_json(dict(UR5_RATE_ONLY_WORST))
+    o = search.outcome(search.trace(spec, p, ctrl), p, 0.0)
+    assert o.diverged is None and o.failures == 0, o
+    assert o.yielded_samples > 50, o  # the fit and the yield act on this push
+    assert o.rise_J <= 1e-9 and o.unaccounted_J <= 1e-9, o

@@ -229,24 +229,20 @@ def test_runaway_leaves_nothing_unaccounted_when_the_rate_bound_yields(audits, c
     assert audits[case].unaccounted_J <= RUNAWAY_UNACCOUNTED_J, audits[case]
 
 
-def _reserve_spent(case) -> bool:
-    return case.method == "proposed" and case.limits == "torque_rate" and case.beta == 0.0
+SETTLED_RUNAWAY = [c for c in SETTLED if c in RUNAWAY]
 
 
-SETTLED_RUNAWAY = [pytest.param(c, marks=pytest.mark.xfail(
-    strict=True, reason="the whirling wrist spends the tank's reserve: 1.38 J unsettled against the 0.5 J "
-    "reserve, S - W_ext rises 0.057 J (the law brakes harder than the box allows, so the command cannot refill it)"))
-    if _reserve_spent(c) else c for c in SETTLED if c in RUNAWAY]
-
-
-@pytest.mark.parametrize("case", SETTLED_RUNAWAY, ids=_ids([c for c in SETTLED if c in RUNAWAY]))
+@pytest.mark.parametrize("case", SETTLED_RUNAWAY, ids=_ids(SETTLED_RUNAWAY))
 def test_settled_runaway_creates_nothing_beyond_what_the_step_reports(audits, case):
-    """The former strict xfail of every settled runaway: with the rate bound yielding and the
-    settlements' reserve, the runaway creates nothing beyond `unaccounted` (beta = 0.5:
-    1.25e-6 J, all of it unaccounted where even the torque bound's braking corner does not
-    fit; the previous law with the Franka preset likewise), except where the reserve runs out
-    (the xfail above)."""
+    """Every settled runaway: with the rate bound yielding and the settlements' reserve, the
+    runaway creates nothing beyond `unaccounted`. The whirling wrist at beta = 0 used to spend
+    the whole 0.5 J reserve (S - W_ext rose 0.057 J, a strict xfail): the braking past the
+    rate box now refills the reserve where it yields (measured 5.0e-13 J, the reserve's lowest
+    point 0.478 J below E_min). beta = 0.5: 6.2e-12 J (1.25e-6 J, all of it unaccounted, before
+    the fit's budget counted only what softening can release)."""
     assert audits[case].max_window_rise_unreported_J <= SETTLED_TOL_J, audits[case]
+    if case.method == "proposed":  # and nothing unaccounted either: S - W_ext itself does not rise
+        assert audits[case].max_window_rise_net_J <= SETTLED_TOL_J, audits[case]
 
 
 @pytest.mark.parametrize("case", [c for c in UNSETTLED if c not in RUNAWAY],

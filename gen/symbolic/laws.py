@@ -386,7 +386,8 @@ def _limit(spec: Spec, par, bar, mobility, dq, dt, tau_law, state, state_next, d
         # dissipation still pays first, but a torque paid by damping the drive cannot deliver
         # would keep pushing other joints along their motion, which a rate bound cannot undo)
         # settled: a tank in its reserve (below E_min) makes the budget negative, so that the
-        # command brakes to refill it; the rate bound yields for what creates energy only
+        # command brakes to refill it; the rate bound yields for what creates energy only, and
+        # where it yields, the braking past the box refills the reserve too
         above = state_next[0] - par["E_min"]
         budget = (above if settles(spec) else ca.fmax(above, 0.0)) + springs_V
         fits = dt * ca.dot(dq, cmd.tau - tau_law) <= budget
@@ -396,8 +397,9 @@ def _limit(spec: Spec, par, bar, mobility, dq, dt, tau_law, state, state_next, d
             lo, hi = lm.reach_box(*lm.box(spec, tau_last, dt, n), tau_law, reach)
             tau_fit = lm.project(tau_law, lo, hi, dq, dt, budget)
             if yields_rate(spec):  # not even the dissipation pays the box's corner: the rate bound yields
-                yld = lm.yield_rate(spec, tau_fit, tau_law, dq, dt,
-                                    ca.fmax(budget, 0.0) + ca.fmax(dissipation + dt * P_b, 0.0), reach)
+                paid_by_damping = ca.fmax(dissipation + dt * P_b, 0.0)
+                yld = lm.yield_rate(spec, tau_fit, tau_law, dq, dt, ca.fmax(budget, 0.0) + paid_by_damping, reach,
+                                    budget + paid_by_damping)
                 tau_fit, yielded = yld.tau, ca.if_else(fits, 0.0, yld.yielded)
             cmd = lm.Command(ca.if_else(fits, cmd.tau, tau_fit), cmd.saturated, cmd.rate_limited)
         acc = lm.account(spec, state_next[0], dq, cmd.tau, tau_law, dt, dissipation + dt * P_b,

@@ -261,18 +261,19 @@ class Yield:
 
 
 def yield_rate(spec: Spec, tau_in_box: ca.SX, tau_law: ca.SX, dq: ca.SX, dt: ca.SX, budget: ca.SX,
-               reach: ca.SX) -> Yield:
+               reach: ca.SX, target: ca.SX | None = None) -> Yield:
     """Rate policy `yield` (control-step.md, "When nothing is left"): where the best command of
     the rate box, `tau_in_box` (its corner, when nothing in the box fits), still does more work
-    than `budget` [J], brake beyond the rate bound by the least extra damping -s dq that fits,
-    within |tau| <= tau_max and the damper's reach around tau_law: tau = clip(tau_in_box - s dq),
-    the same projection as `project` started at tau_in_box with the budget less the work it
-    already does."""
+    than `budget` [J], brake beyond the rate bound by the least extra damping -s dq whose work
+    fits `target` (default: budget; below it when a settled tank is in its reserve, so that the
+    braking that leaves the box refills it), within |tau| <= tau_max and the damper's reach
+    around tau_law: tau = clip(tau_in_box - s dq), the same projection as `project` started at
+    tau_in_box with the target less the work it already does."""
     n = dq.shape[0]
     w_box = dt * ca.dot(dq, tau_in_box - tau_law)
     short = w_box - budget > YIELD_TOL_J
     lo, hi = reach_box(*torque_box(spec, n), tau_law, reach, keep=tau_in_box)
-    braked = project(tau_in_box, lo, hi, dq, dt, budget - w_box)
+    braked = project(tau_in_box, lo, hi, dq, dt, (budget if target is None else ca.fmin(target, budget)) - w_box)
     tau = ca.if_else(short, braked, tau_in_box)
     yielded = ca.sum1(ca.if_else(tau != tau_in_box, 1.0, 0.0) * ca.SX.ones(n))
     return Yield(tau, yielded)

@@ -347,7 +347,8 @@ def simulate(spec: Spec, scene: Scene, controller=None, hard_stops: bool = False
     q0 = spec.q0.copy() if q0 is None else np.asarray(q0, float)
     N = int(round(scene.duration_s / dt))
     params = gain_schedule(spec, beta, scene.schedule_period_s, scene.duration_s, scene.schedule_seed)
-    xd = ctrl.task_values(q0)
+    # the set-points that hold q0: the compiled controller's, or the numeric reference's own
+    xd = ctrl.task_values(q0) if hasattr(ctrl, "task_values") else ctrl.desired_at_q(q0)
     off = 0
     for i, task in enumerate(spec.tasks):
         size = task.xd_size

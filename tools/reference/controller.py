@@ -349,8 +349,10 @@ class NumericController:
                 fitted = limits.fit(tau_law, lo, hi, dq, dt, budget)
                 if last is not None and lim.rate_policy == "yield":
                     # only what not even the sample's dissipation pays (account() uses it first)
+                    paid_by_damping = max(dissipation + dt * P_b, 0.0)
                     fitted, yielded = limits.yield_rate(lim, fitted, tau_law, dq, dt,
-                                                        max(budget, 0.0) + max(dissipation + dt * P_b, 0.0), reach)
+                                                        max(budget, 0.0) + paid_by_damping, reach,
+                                                        budget + paid_by_damping)
                 cmd = limits.Command(fitted, cmd.saturated, cmd.rate_limited)
         acc = limits.account(tuned_tank if tank else None, float(next_state[0]), dq, cmd.tau, tau_law, dt,
                              dissipation + dt * P_b)

@@ -220,16 +220,17 @@ YIELD_TOL_J = 1e-12  # a shortfall this small is a rounding, not a reason to lea
 
 
 def yield_rate(lim: Limits, tau_box: np.ndarray, tau_law: np.ndarray, dq: np.ndarray, dt: float,
-               budget: float, reach: np.ndarray) -> tuple[np.ndarray, int]:
+               budget: float, reach: np.ndarray, target: float | None = None) -> tuple[np.ndarray, int]:
     """rate_policy yield: `tau_box` is the rate box's best torque (its braking corner when
     nothing in the box fits). If its work dt dq^T (tau_box - tau_law) still exceeds `budget`
-    [J], brake past the rate bound: tau_box - s dq with the least s >= 0 whose work fits,
-    within |tau| <= tau_max and the damper's `reach` around tau_law [Nm]. Returns the command
-    and how many joints left the rate box."""
+    [J], brake past the rate bound: tau_box - s dq with the least s >= 0 whose work fits
+    `target` (default: budget; below it when a settled tank is in its reserve, so that the
+    braking that leaves the box refills it), within |tau| <= tau_max and the damper's `reach`
+    around tau_law [Nm]. Returns the command and how many joints left the rate box."""
     w_box = dt * float(dq @ (tau_box - tau_law))
     if w_box - budget <= YIELD_TOL_J:
         return tau_box, 0
     bound = np.full(len(dq), np.inf) if lim.torque is None else lim.torque
     lo, hi = narrowed(-bound, bound, tau_law, reach, keep=tau_box)
-    tau = fit(tau_box, lo, hi, dq, dt, budget - w_box)
+    tau = fit(tau_box, lo, hi, dq, dt, (budget if target is None else min(target, budget)) - w_box)
     return tau, int(np.count_nonzero(tau != tau_box))

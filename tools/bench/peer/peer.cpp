@@ -1943,7 +1943,10 @@ namespace
             for (int j = 0; j < n; ++j)
               w_box += dq[j] * (tau[j] - tau_law[j]);
             w_box *= dt;
-            const double room = std::max(budget, 0.0) + std::max(dissipation + dt * P_b, 0.0);
+            const double damping = std::max(dissipation + dt * P_b, 0.0);
+            const double room = std::max(budget, 0.0) + damping;
+            // where it yields, the braking past the box also refills a settled tank's reserve
+            const double target = std::min(budget + damping, room);
             if (w_box - room > 1e-12)
             {
               double from[kMaxJoints];
@@ -1957,7 +1960,7 @@ namespace
                 lo[j] = std::min(lo[j], from[j]);  // never undoing the braking the rate box already does
                 hi[j] = std::max(hi[j], from[j]);
               }
-              fit_command(from, lo, hi, dq, dt, room - w_box, tau);
+              fit_command(from, lo, hi, dq, dt, target - w_box, tau);
               for (int j = 0; j < n; ++j)
                 yielded += tau[j] != from[j] ? 1.0 : 0.0;
             }
