@@ -350,9 +350,13 @@ class NumericController:
                 if last is not None and lim.rate_policy == "yield":
                     # only what not even the sample's dissipation pays (account() uses it first)
                     paid_by_damping = max(dissipation + dt * P_b, 0.0)
+                    # the braking past the box refills a reserve only where every joint has a
+                    # torque bound (an unbounded joint's capped damper takes a share of T that
+                    # does not shrink with dt)
+                    every_bound = lim.torque is not None and bool(np.all(np.isfinite(lim.torque)))
                     fitted, yielded = limits.yield_rate(lim, fitted, tau_law, dq, dt,
                                                         max(budget, 0.0) + paid_by_damping, reach,
-                                                        budget + paid_by_damping)
+                                                        budget + paid_by_damping if every_bound else None)
                 cmd = limits.Command(fitted, cmd.saturated, cmd.rate_limited)
         acc = limits.account(tuned_tank if tank else None, float(next_state[0]), dq, cmd.tau, tau_law, dt,
                              dissipation + dt * P_b)

@@ -1945,8 +1945,13 @@ namespace
             w_box *= dt;
             const double damping = std::max(dissipation + dt * P_b, 0.0);
             const double room = std::max(budget, 0.0) + damping;
-            // where it yields, the braking past the box also refills a settled tank's reserve
-            const double target = std::min(budget + damping, room);
+            // where it yields, the braking past the box also refills a settled tank's reserve,
+            // if every joint has a torque bound (an unbounded joint's capped damper would take
+            // a share of T that does not shrink with dt)
+            bool every_bound = !cfg.torque_max.empty();
+            for (int j = 0; j < n && every_bound; ++j)
+              every_bound = std::isfinite(cfg.torque_max[j]) && cfg.torque_max[j] < kNoBound;
+            const double target = every_bound ? std::min(budget + damping, room) : room;
             if (w_box - room > 1e-12)
             {
               double from[kMaxJoints];
