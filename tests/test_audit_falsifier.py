@@ -128,12 +128,30 @@ UR5_RATE_ONLY_WORST = {
     "setpoint_velocity": {}, "move_until_s": 0.0}
 
 
+# A later search on the same spec (after the floor was fixed): beta ~ 0, the tank at 1.005 J,
+# a 139 N oscillation at the TCP: the settlements spent the whole reserve (0.5 J) and S - W_ext
+# rose 0.61 J over 1.04-1.30 s, all of it `unsettled`; cut to 1.35 s.
+UR5_RATE_ONLY_RESERVE = {
+    "frame": "tcp", "duration_s": 1.35, "dt_s": 0.00025, "beta": 8.52721755649597e-05,
+    "q0": [0.3, -1.2, 1.4990290730740994, -1.0, -1.4, 0.2], "tank_E_J": 1.0051710079135927,
+    "pulse_F_N": [56.911333389641115, -52.92875896281006, 80.94848658078004],
+    "pulse_M_Nm": [0.09608589400509959, 0.18868754408046606, -0.24845042821437566],
+    "pulse_t0_s": 0.03431605962734163, "pulse_len_s": 0.45475263302965635,
+    "osc_F_N": [62.72328765905681, -122.0818791543899, 19.8907747866796],
+    "osc_M_Nm": [10.284871536142242, 8.6217444149149, 4.288160676977633],
+    "osc_hz": 1.5647994857334115, "osc_t0_s": 0.44921578173043164, "osc_len_s": 1.5474158044589839,
+    "setpoint_velocity": {}, "move_until_s": 0.0}
+
+
+@pytest.mark.parametrize("program", ["floor", "reserve"])
 @pytest.mark.parametrize("backend", ["generated", "numeric"])
-def test_the_fit_does_not_count_on_what_the_softening_floor_keeps(backend, bridge):
+def test_the_fit_does_not_count_on_what_the_softening_floor_keeps(backend, program, bridge):
     """The springs soften no further than 1e-9 of the requested spring, so a spring keeps
     floor_i V_i; the fit's budget counted all of V_i, and on this push every fitted sample left
     floor_i V_i (~8e-9 J) unpaid: S - W_ext rose 7.0e-6 J in 1 s (8.4e-6 J `unaccounted`),
-    1.4e-5 J over the whole 2 s program. Counting (1 - floor_i) V_i: 3.6e-13 J."""
+    1.4e-5 J over the whole 2 s program. Counting (1 - floor_i) V_i: 3.6e-13 J. "reserve": the
+    braking past the rate box now refills the reserve the settlements draw on (0.61 J ->
+    3.7e-13 J), with the unbounded joints' braking gain held at the spec's sample time's."""
     from pathlib import Path
 
     import yaml
@@ -147,7 +165,7 @@ def test_the_fit_does_not_count_on_what_the_softening_floor_keeps(backend, bridg
     raw["robot"].pop("payload")
     spec = parse_spec(raw, source="ur5 (rate bound only)")
     ctrl = compiled_controller(spec) if backend == "generated" else NumericController(spec)
-    p = pg.Program.from_json(dict(UR5_RATE_ONLY_WORST))
+    p = pg.Program.from_json(dict(UR5_RATE_ONLY_WORST if program == "floor" else UR5_RATE_ONLY_RESERVE))
     o = search.outcome(search.trace(spec, p, ctrl), p, 0.0)
     assert o.diverged is None and o.failures == 0, o
     assert o.yielded_samples > 50, o  # the fit and the yield act on this push

@@ -69,3 +69,17 @@ def test_low_memory_refuses_to_start_the_build(monkeypatch, tmp_path):
     monkeypatch.setattr(build, "_available_memory_gb", lambda: 1.2)
     with pytest.raises(BridgeError, match=r"needs about 4.5 GB of free memory; 1.2 GB is available"):
         build.build_bridge()
+
+
+def test_cache_key_changes_with_the_environment_it_links_against(monkeypatch, bridge):
+    """The bridge reaches libcasadi and boost through an rpath into its environment: a build
+    from another venv (same versions, other folders) is another entry, not a reuse that fails
+    with "libcasadi.so: cannot open shared object file" once that venv is gone."""
+    import dataclasses
+    from pathlib import Path
+
+    from tankctl.bridge import build
+
+    real = build.toolchain()
+    other = dataclasses.replace(real, lib_dirs=tuple(Path("/elsewhere") / p.name for p in real.lib_dirs))
+    assert build.bridge_path(other) != build.bridge_path(real) == bridge

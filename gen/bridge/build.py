@@ -1,8 +1,9 @@
 """Build (once per environment) and run the C++ bridge that exports Pinocchio's algorithms as CasADi.
 
 The executable is cached under the user's cache directory, keyed by the versions of pin
-and casadi, the compiler and the bridge's own source and flags: a new environment or a
-new compiler rebuilds, everything else reuses it.
+and casadi, the compiler, the bridge's own source and flags and the library folders it
+links against (its rpath): a new environment or a new compiler rebuilds, everything else
+reuses it.
 """
 
 from __future__ import annotations
@@ -104,7 +105,10 @@ def cache_key(*parts: str) -> str:
 
 
 def bridge_key(tc: Toolchain) -> str:
-    return cache_key(compiler_version(tc.cxx), bridge_source().read_text(), " ".join(CXXFLAGS + DEFINES))
+    # the library folders too: the executable finds libcasadi and boost through its rpath into
+    # this environment, so a build linked against another (deleted) venv must not be reused
+    return cache_key(compiler_version(tc.cxx), bridge_source().read_text(), " ".join(CXXFLAGS + DEFINES),
+                     *map(str, tc.lib_dirs))
 
 
 def bridge_path(tc: Toolchain | None = None) -> Path:

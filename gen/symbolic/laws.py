@@ -11,7 +11,6 @@ import math
 from dataclasses import dataclass
 
 import casadi as ca
-import numpy as np
 
 from ..bridge.primitives import Primitives, robot_primitives
 from ..robots import Robot
@@ -300,12 +299,6 @@ def yields_rate(spec: Spec) -> bool:
     return spec.limits is not None and spec.limits.torque_rate is not None and spec.limits.rate_policy == "yield"
 
 
-def bounded_everywhere(spec: Spec) -> bool:
-    """Every joint has a torque bound (limits.torque finite on all of them)."""
-    lim = spec.limits
-    return lim is not None and lim.torque is not None and bool(np.all(np.isfinite(lim.torque)))
-
-
 def fits_command(spec: Spec) -> bool:
     """The command may have to be fitted to the tank and springs (limits on a tank law)."""
     return spec.limits is not None and spec.method != "classical"
@@ -405,12 +398,10 @@ def _limit(spec: Spec, par, bar, mobility, dq, dt, tau_law, state, state_next, d
             tau_fit = lm.project(tau_law, lo, hi, dq, dt, budget)
             if yields_rate(spec):  # not even the dissipation pays the box's corner: the rate bound yields
                 paid_by_damping = ca.fmax(dissipation + dt * P_b, 0.0)
-                # with a torque bound on every joint the braking past the box refills a reserve
-                # too (at most dt sum tau_max |dq|: O(dt)); the capped damper of an unbounded
-                # joint could take a sample-independent share of T at once, so it does not
-                refill = budget + paid_by_damping if bounded_everywhere(spec) else None
+                # where it yields, the braking past the box refills a reserve too (a bounded
+                # torque: at most O(dt) per sample, like the settlements it pays for)
                 yld = lm.yield_rate(spec, tau_fit, tau_law, dq, dt, ca.fmax(budget, 0.0) + paid_by_damping, reach,
-                                    refill)
+                                    budget + paid_by_damping)
                 tau_fit, yielded = yld.tau, ca.if_else(fits, 0.0, yld.yielded)
             cmd = lm.Command(ca.if_else(fits, cmd.tau, tau_fit), cmd.saturated, cmd.rate_limited)
         acc = lm.account(spec, state_next[0], dq, cmd.tau, tau_law, dt, dissipation + dt * P_b,

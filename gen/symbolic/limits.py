@@ -226,7 +226,8 @@ FIT_DAMPING_LIMIT = 1.8  # the fit's damper ratio when damping_limit is off (the
 
 def damper_reach(spec: Spec, mobility: ca.SX, dq: ca.SX, dt: ca.SX, limit: ca.SX) -> ca.SX:
     """Per joint the most torque the fit's braking damper -mu dq may add [Nm]: on a joint
-    without a torque bound mu_j |dq_j| with mu_j <= c / (n dt (M^-1)_jj), c = damping_limit
+    without a torque bound mu_j |dq_j| with mu_j <= c / (n max(dt, dt_s) (M^-1)_jj), dt_s the
+    spec's sample time, c = damping_limit
     (FIT_DAMPING_LIMIT when it is off): then dt lambda_max(M^-1 D) <= dt sum_j mu_j (M^-1)_jj
     <= c < 2 for the damper D = diag(mu_j) on any set of those joints, so held over the sample
     it takes kinetic energy out and never puts it in (control-step.md, "When nothing is left").
@@ -236,7 +237,10 @@ def damper_reach(spec: Spec, mobility: ca.SX, dq: ca.SX, dt: ca.SX, limit: ca.SX
     n = dq.shape[0]
     c = ca.if_else(limit > 0, limit, FIT_DAMPING_LIMIT)
     bound = np.full(n, np.inf) if spec.limits.torque is None else np.asarray(spec.limits.torque, dtype=float)
-    return ca.vertcat(*(ca.SX(BIG) if np.isfinite(bound[j]) else ca.fabs(dq[j]) * (c / (n * dt)) / mobility[j]
+    # the gain for the longer of dt and the spec's sample time: a bounded torque whatever dt a
+    # call passes (its braking work then shrinks with dt; the cap still holds for dt above)
+    held = ca.fmax(dt, spec.sample_time_s)
+    return ca.vertcat(*(ca.SX(BIG) if np.isfinite(bound[j]) else ca.fabs(dq[j]) * (c / (n * held)) / mobility[j]
                         for j in range(n)))
 
 

@@ -344,19 +344,16 @@ class NumericController:
             budget = (above if self.settler is not None else max(above, 0.0)) + springs_V  # not the dissipation
             if dt * float(dq @ (cmd.tau - tau_law)) > budget:
                 reach = limits.damper_reach(lim, np.diag(Minv) if Minv is not None else np.diag(np.linalg.inv(M)),
-                                            dq, dt, tuned_damping_limit)
+                                            dq, dt, tuned_damping_limit, self.spec.sample_time_s)
                 lo, hi = limits.narrowed(*limits.command_box(lim, last, dt, self.nq), tau_law, reach)
                 fitted = limits.fit(tau_law, lo, hi, dq, dt, budget)
                 if last is not None and lim.rate_policy == "yield":
                     # only what not even the sample's dissipation pays (account() uses it first)
                     paid_by_damping = max(dissipation + dt * P_b, 0.0)
-                    # the braking past the box refills a reserve only where every joint has a
-                    # torque bound (an unbounded joint's capped damper takes a share of T that
-                    # does not shrink with dt)
-                    every_bound = lim.torque is not None and bool(np.all(np.isfinite(lim.torque)))
+                    # where it yields, the braking past the box refills a reserve too
                     fitted, yielded = limits.yield_rate(lim, fitted, tau_law, dq, dt,
                                                         max(budget, 0.0) + paid_by_damping, reach,
-                                                        budget + paid_by_damping if every_bound else None)
+                                                        budget + paid_by_damping)
                 cmd = limits.Command(fitted, cmd.saturated, cmd.rate_limited)
         acc = limits.account(tuned_tank if tank else None, float(next_state[0]), dq, cmd.tau, tau_law, dt,
                              dissipation + dt * P_b)

@@ -167,14 +167,16 @@ FIT_DAMPING_LIMIT = 1.8  # the braking damper's ratio when the spec's damping_li
 
 
 def damper_reach(lim: Limits, Minv_diag: np.ndarray, dq: np.ndarray, dt: float,
-                 damping_limit: float | None) -> np.ndarray:
+                 damping_limit: float | None, sample_time: float = 0.0) -> np.ndarray:
     """Per joint the torque the braking damper -mu dq may add at most [Nm]: without a torque
-    bound |dq_j| c / (n dt (M^-1)_jj), c = damping_limit (FIT_DAMPING_LIMIT when off), so the
+    bound |dq_j| c / (n max(dt, sample_time) (M^-1)_jj), c = damping_limit (FIT_DAMPING_LIMIT
+    when off; the longer of the call's dt and the spec's sample time, so the torque stays
+    bounded for any dt a call passes and its braking work shrinks with dt), so the
     damper diag(mu_j) on those joints has dt lambda_max(M^-1 D) <= dt sum_j mu_j (M^-1)_jj <= c
     < 2, a sampled damper that only takes kinetic energy out; with a bound, inf (the bound
     decides: a bounded torque, whose sampled error the settlements pay)."""
     c = damping_limit if damping_limit else FIT_DAMPING_LIMIT
-    reach = np.abs(dq) * c / (len(dq) * dt * Minv_diag)
+    reach = np.abs(dq) * c / (len(dq) * max(dt, sample_time) * Minv_diag)
     if lim.torque is None:
         return reach
     return np.where(np.isfinite(lim.torque), np.inf, reach)

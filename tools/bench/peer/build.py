@@ -44,7 +44,8 @@ def build_peer(force: bool = False, stream=None) -> Path:
     """Compile the peer if the cache has no build for this environment; return its path."""
     stream = sys.stderr if stream is None else stream  # bound at call time: sys streams may be replaced
     tc = toolchain()
-    key = cache_key(compiler_version(tc.cxx), peer_source().read_text(), " ".join(CXXFLAGS + DEFINES + LDFLAGS))
+    key = cache_key(compiler_version(tc.cxx), peer_source().read_text(), " ".join(CXXFLAGS + DEFINES + LDFLAGS),
+                    *map(str, tc.lib_dirs))  # its rpath: another environment's libraries are another build
     exe = cache_root() / "peer" / key / "tankctl_peer"
     if exe.is_file() and not force:
         return exe
@@ -77,6 +78,7 @@ def peer_config(spec: Spec) -> str:
         lines.append(f"tank {_nums([t.E0, t.E_min, t.E_max, t.delta_alpha])}")
     lines.append(f"singular_threshold {float(spec.singular_threshold)!r}")
     lines.append("damping_limit none" if spec.damping_limit is None else f"damping_limit {float(spec.damping_limit)!r}")
+    lines.append(f"sample_time {float(spec.sample_time_s)!r}")
     if settles(spec):
         lines.append("settle 1")
         lines.append(f"reserve {float(spec.tank.reserve)!r}")

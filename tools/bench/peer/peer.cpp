@@ -240,6 +240,7 @@ namespace
     bool rate_yields = true;  // rate_policy yield: braking past the rate bound where nothing in it fits
     int settle_off = -1;  // state offset of settle_ready, settle_base, settle_dissipation, tau_prev, xd_prev
     double eps = 1e-3;  // singular_threshold of the singularity valve
+    double sample_time = 0.0;  // [s] the spec's: the fit's braking damper is capped for max(dt, it)
     bool has_damping_limit = false;
     double damping_limit = 0.0;  // bound on dt |X_ii D_i|_F (the sampled-damping limit)
     // limits (control-step.md, "Limits"): empty vectors = that limit off
@@ -336,6 +337,7 @@ namespace
   //   tank E0 E_min E_max delta_alpha          (proposed, previous)
   //   singular_threshold EPS                   (default 1e-3)
   //   damping_limit C|none                     (default none)
+  //   sample_time DT                           [s] (default 0: the call's dt alone)
   //   settle 0|1                               (default 0; proposed, previous)
   //   torque_limit (nv values)                 (optional: |tau| bound [Nm])
   //   torque_rate (nv values)                  (optional: |dtau|/dt bound [Nm/s])
@@ -383,6 +385,8 @@ namespace
         ntasks = tk.integer("tasks");
       else if (key == "nparams")
         nparams_given = tk.integer("nparams");
+      else if (key == "sample_time")
+        cfg.sample_time = tk.number("sample_time");
       else if (key == "damping_limit")
       {
         const std::string v = tk.next("damping_limit");
@@ -1945,13 +1949,8 @@ namespace
             w_box *= dt;
             const double damping = std::max(dissipation + dt * P_b, 0.0);
             const double room = std::max(budget, 0.0) + damping;
-            // where it yields, the braking past the box also refills a settled tank's reserve,
-            // if every joint has a torque bound (an unbounded joint's capped damper would take
-            // a share of T that does not shrink with dt)
-            bool every_bound = !cfg.torque_max.empty();
-            for (int j = 0; j < n && every_bound; ++j)
-              every_bound = std::isfinite(cfg.torque_max[j]) && cfg.torque_max[j] < kNoBound;
-            const double target = every_bound ? std::min(budget + damping, room) : room;
+            // where it yields, the braking past the box also refills a settled tank's reserve
+            const double target = std::min(budget + damping, room);
             if (w_box - room > 1e-12)
             {
               double from[kMaxJoints];
@@ -2044,7 +2043,8 @@ namespace
         for (int i = j; i < n; ++i)
           minv += Li(i, j) * Li(i, j);
         const bool bounded = !cfg.torque_max.empty() && cfg.torque_max[j] < kNoBound;
-        reach[j] = bounded ? kNoBound : std::fabs(dq[j]) * c / (n * dt * minv);  // bounded: the bound decides
+        // the gain for the longer of dt and the spec's sample time: a bounded torque for any dt
+        reach[j] = bounded ? kNoBound : std::fabs(dq[j]) * c / (n * std::max(dt, cfg.sample_time) * minv);
       }
     }
 

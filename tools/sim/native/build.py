@@ -41,7 +41,7 @@ def library_path(stream=None) -> Path:
     include, lib = _mujoco_dirs()
     cc = c_compiler()
     flags = (*CFLAGS, "-ffp-contract=off", f"-I{include}")  # no fused multiply-add: the Python loops' rounding
-    key = cache_key(cc, SOURCE.read_text(), " ".join(flags), metadata.version("mujoco"))
+    key = cache_key(cc, SOURCE.read_text(), " ".join(flags), metadata.version("mujoco"), str(lib))  # its rpath
     out = cache_root() / "sim-loop" / key / "libtankctl_loop.so"
     if out.is_file():
         return out
