@@ -14,7 +14,7 @@ import pytest
 import yaml
 
 from tankctl.errors import TankctlError
-from tankctl.spec.load import load_spec, resolve_spec_path, robot_for, with_method
+from tankctl.spec.load import load_spec, parse_spec, resolve_spec_path, robot_for, with_method
 from tankctl.tools.franka.load import FrankaLoad, flange_load, set_and_verify
 from tankctl.tools.franka.loop import run_torque_loop
 from tankctl.tools.franka.plant import simulate_on_franky_plant, write_franky_plant
@@ -146,3 +146,19 @@ def test_told_protocol_run_agrees_with_simulate_carrying_the_payload(payload_run
     for k, (a, b) in enumerate(zip(final_errors(run), final_errors(plant))):
         bound = math.radians(0.5) if run.spec.tasks[k].type == "orientation" else 0.005
         assert abs(a - b) < bound, (run.spec.tasks[k].name, a, b)
+
+
+def test_franky_plant_takes_a_panda_specs_joint_names(tmp_path):
+    """`tankctl franka panda_paper --sim --compare` on the FR3's MJCF: plants match joints by
+    name, so the written plant calls fr3_joint1..7 by the spec's names (panda_joint1..7); it
+    exited 2 before ("no joint named 'panda_joint1'"). The Panda spec with a payload's body at
+    the flange is the same robot to the identity check."""
+    from tankctl.spec.plant import plant_of
+    from tankctl.tools.sim.plant.model import build_plant_model
+
+    base = load_spec("panda_paper")
+    spec = parse_spec({**base.raw, "name": "panda_payload",
+                       "robot": {**base.raw["robot"], "payload": {"frame": "panda_hand_tcp", "mass": 0.8}}})
+    mjcf = write_franky_plant(tmp_path / "plant.xml", flange_load(spec), list(robot_for(spec.robot).joint_names))
+    pm = build_plant_model(spec, plant_of(spec, {"mjcf": str(mjcf)}))
+    assert "the model's robot" in pm.source, pm.source

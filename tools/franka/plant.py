@@ -35,9 +35,16 @@ def _franky_mjcf_path():
     return Path(next(iter(found.submodule_search_locations))) / "assets" / "fr3.xml"
 
 
-def franky_plant_xml() -> str:
-    """The standalone plant MJCF (see the module docstring) as a string."""
+def franky_plant_xml(joint_names: list[str] | None = None) -> str:
+    """The standalone plant MJCF (see the module docstring) as a string; `joint_names`: the
+    spec's names for fr3_joint1..7 (a Panda spec calls them panda_joint1..7; plants match
+    joints by name)."""
     root = ET.parse(_franky_mjcf_path()).getroot()
+    if joint_names is not None:
+        rename = {f"fr3_joint{k + 1}": name for k, name in enumerate(joint_names)}
+        for joint in root.iter("joint"):
+            if joint.get("name") in rename:
+                joint.set("name", rename[joint.get("name")])
     for parent in list(root.iter()):
         for child in list(parent):
             drop = (child.tag == "mesh" or (child.tag == "geom" and "mesh" in child.attrib)
@@ -51,13 +58,13 @@ def franky_plant_xml() -> str:
     return ET.tostring(root, encoding="unicode")
 
 
-def write_franky_plant(path: Path, load=None) -> Path:
+def write_franky_plant(path: Path, load=None, joint_names: list[str] | None = None) -> Path:
     """Write the standalone plant MJCF to `path`, for `tankctl simulate --plant-mjcf PATH`;
     `load` (tankctl.tools.franka.load.FrankaLoad): a body it carries at the flange, as the
-    server's arm carries it (`serve --payload`)."""
+    server's arm carries it (`serve --payload`); `joint_names`: see franky_plant_xml."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    text = franky_plant_xml()
+    text = franky_plant_xml(joint_names)
     if load is not None and load.mass_kg > 0.0:
         from .load import merge_into_link7
 

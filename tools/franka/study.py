@@ -12,7 +12,7 @@ import sys
 from pathlib import Path
 
 from tankctl.errors import TankctlError
-from tankctl.spec.load import load_spec
+from tankctl.spec.load import load_spec, robot_for
 from tankctl.tools.sim.record import Run
 from tankctl.tools.studies.simulate import check_duration, methods_of, report, specs_for
 
@@ -84,7 +84,8 @@ def _compare(runs, spec_name_or_path, duration, out_dir: Path) -> Path:
     from .load import flange_load
 
     spec = next(iter(runs.values()))[0].spec
-    mjcf = write_franky_plant(out_dir / "franky_fr3_plant.xml", flange_load(spec))  # with the arm's payload
+    mjcf = write_franky_plant(out_dir / "franky_fr3_plant.xml", flange_load(spec),  # with the arm's payload,
+                              list(robot_for(spec.robot).joint_names))  # and the spec's joint names
     rows = {m: compare(r, simulate_on_franky_plant(r.spec, mjcf, duration, progress=True))
             for m, (r, _) in runs.items()}
     command = f"tankctl simulate {spec_name_or_path or 'panda_paper'} --plant-mjcf {mjcf}"
