@@ -162,3 +162,40 @@ def test_franky_plant_takes_a_panda_specs_joint_names(tmp_path):
     mjcf = write_franky_plant(tmp_path / "plant.xml", flange_load(spec), list(robot_for(spec.robot).joint_names))
     pm = build_plant_model(spec, plant_of(spec, {"mjcf": str(mjcf)}))
     assert "the model's robot" in pm.source, pm.source
+
+
+def test_merged_payload_is_mujocos_own_composition():
+    """merge_into_link7 sums the payload into fr3_link7's inertial (Pinocchio's algebra); MuJoCo
+    composes the same body fixed at the flange as a child of its own: the mass matrices and the
+    gravity torques of the two compiled models agree at random poses (to 1e-9 of their largest
+    entry: MuJoCo diagonalises each fullinertia at compile time; measured 3.6e-12 absolute)."""
+    import xml.etree.ElementTree as ET
+
+    import mujoco
+
+    from tankctl.tools.franka.load import merge_into_link7
+    from tankctl.tools.franka.plant import franky_plant_xml
+
+    m, com, I = 1.3, (0.02, -0.01, 0.05), np.array([[3e-3, 2e-4, -1e-4], [2e-4, 2e-3, 3e-4], [-1e-4, 3e-4, 1.5e-3]])
+    merged = ET.fromstring(franky_plant_xml())
+    merge_into_link7(merged, "fr3_link7", m, com, I.flatten(order="F"))
+    child = ET.fromstring(franky_plant_xml())
+    link7 = next(b for b in child.iter("body") if b.get("name") == "fr3_link7")
+    body = ET.SubElement(link7, "body", name="payload", pos="0 0 0.107")  # the flange: fr3.xml's hand position
+    ET.SubElement(body, "inertial", pos=" ".join(map(repr, com)), mass=repr(m),
+                  fullinertia=" ".join(repr(float(x)) for x in (I[0, 0], I[1, 1], I[2, 2], I[0, 1], I[0, 2], I[1, 2])))
+    models = [mujoco.MjModel.from_xml_string(ET.tostring(r, encoding="unicode")) for r in (merged, child)]
+    rng = np.random.default_rng(5)
+    for _ in range(5):
+        q = rng.uniform(-1.0, 1.0, 7)
+        out = []
+        for model in models:
+            d = mujoco.MjData(model)
+            d.qpos[:7] = q
+            mujoco.mj_forward(model, d)
+            M = np.zeros((model.nv, model.nv))
+            mujoco.mj_fullM(model, d, M)
+            out.append((M[:7, :7], d.qfrc_bias[:7].copy()))
+        (Ma, ga), (Mb, gb) = out
+        np.testing.assert_allclose(Ma, Mb, rtol=0, atol=1e-9 * np.abs(Mb).max())
+        np.testing.assert_allclose(ga, gb, rtol=0, atol=1e-9 * np.abs(gb).max())

@@ -329,6 +329,28 @@ def test_peer_equals_generated_when_the_springs_pay_the_clip(method, settle, pol
     assert fitted_inside >= 3, fitted_inside
 
 
+def test_peer_equals_generated_rate_only_below_the_sample_time(bridge, peer):
+    """A rate bound only (no torque bound: the fit brakes with the capped damper, its gain held
+    at the spec's sample time for a shorter dt) and settled samples with the tank in its
+    reserve (the yield's braking refills it): the peer's step is the generated one at dt = a
+    quarter of the sample time, and the yield acts on these samples."""
+    from tests.test_limits import paper, spent_sample, with_limits
+
+    spec = with_limits(paper(), {"torque_rate": 300}, "proposed", True)
+    gen, num = compiled_controller(spec), NumericController(spec)
+    at = {sl.name: sl.offset for sl in diag_layout(spec)}
+    rng = np.random.default_rng(43)
+    dt = 0.25 * spec.sample_time_s
+    samples = []
+    for _ in range(40):
+        q, dq, xd, state = spent_sample(spec, gen, num, rng)
+        state[0] = spec.tank.E_min - 0.3 * spec.tank.reserve * spec.tank.E_min  # in the reserve
+        samples.append((q, dq, xd, dt, state))
+    worst = _worst_vs_generated(spec, gen, samples)
+    assert max(worst.values()) < YIELD_RTOL, worst
+    assert sum(gen.step(*s)[2][at["rate_yielded"]] > 0 for s in samples) >= 5
+
+
 def _worst_vs_generated(spec, gen, samples) -> dict:
     """Largest relative difference of tau, state and diag, peer against generated, over the samples."""
     worst = {"tau": 0.0, "state": 0.0, "diag": 0.0}

@@ -137,6 +137,11 @@ def merge_into_link7(root, link7_name: str, mass_kg: float, com_flange_m, inerti
     inertial = None if link7 is None else link7.find("inertial")
     if inertial is None:
         raise TankctlError(f"the MJCF has no body {link7_name!r} with an <inertial> to add the payload to")
+    other = [k for k in ("euler", "axisangle", "xyaxes", "zaxis") if k in inertial.attrib]
+    if other or "mass" not in inertial.attrib:
+        why = f"its orientation is given as {other[0]!r}" if other else "it has no mass"
+        raise TankctlError(f"the MJCF body {link7_name!r}'s <inertial> cannot take the payload: {why}; "
+                           "expected mass, pos and quat with diaginertia or fullinertia")
     vec = lambda key, default: np.array([float(x) for x in inertial.get(key, default).split()])  # noqa: E731
     R = np.eye(3)
     if "quat" in inertial.attrib:
@@ -153,7 +158,7 @@ def merge_into_link7(root, link7_name: str, mass_kg: float, com_flange_m, inerti
                        np.asarray(inertia_flange_kgm2, dtype=float).reshape(3, 3, order="F"))
     merged = own + pin.SE3(np.eye(3), np.array(FLANGE_IN_LINK7_M)).act(load)
     I = np.asarray(merged.inertia)
-    for key in ("quat", "diaginertia", "fullinertia", "euler", "axisangle", "xyaxes", "zaxis"):
+    for key in ("quat", "diaginertia", "fullinertia"):
         inertial.attrib.pop(key, None)
     inertial.set("pos", " ".join(repr(float(x)) for x in merged.lever))
     inertial.set("mass", repr(float(merged.mass)))

@@ -187,11 +187,11 @@ def run_torque_loop(spec: Spec, host: str, duration: float | None = None, realti
     if max_torque_rate is not None and not (math.isfinite(max_torque_rate) and max_torque_rate > 0):
         raise TankctlError(f"max_torque_rate: {max_torque_rate!r} is not valid; expected a rate > 0 [Nm/s]")
 
-    plf = _pylibfranka()
-    ctrl = controller if controller is not None else make_controller(spec, "generated")
-    if spec.scenario.payload_changes:
+    if spec.scenario.payload_changes:  # before anything is compiled or connected
         raise TankctlError("scenario.payload changes the payload during the run; libfranka sets a load only "
                            "outside a motion (set_load): run it with tankctl simulate, or set robot.payload")
+    plf = _pylibfranka()
+    ctrl = controller if controller is not None else make_controller(spec, "generated")
     model = plant_pinocchio_model(spec)  # the controller's model with its payload: the g taken out
     if model.nv != 7:
         raise TankctlError(f"spec {spec.name!r} has {model.nv} joints; a Franka arm has 7")

@@ -41,7 +41,7 @@ def run_protocol_study(spec_name_or_path, methods, duration: float | None = None
             extra, contact_log = tuple(carried_load_args(spec)), None
             if scene is not None:
                 contact_log = log.with_name(f"franky_sim_{spec.name}_{m}_contact.csv")
-                extra = (*franky_table(spec).args(), "--contact-log", str(contact_log.resolve()))
+                extra = (*extra, *franky_table(spec).args(), "--contact-log", str(contact_log.resolve()))
             with sim_server(host, log, pace, lockstep, extra) as server:
                 r, trace = run_torque_loop(spec, server.host, duration, realtime, progress=progress,
                                            max_torque_rate=max_torque_rate)

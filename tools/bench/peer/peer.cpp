@@ -2031,8 +2031,9 @@ namespace
     }
 
     // The braking damper -mu dq of the fit stays a stable sampled damper on the joints without
-    // a torque bound: per joint at most mu_j = c / (n dt (M^-1)_jj), c the damping limit (1.8
-    // when off), so that dt lambda_max(M^-1 diag(mu)) <= dt sum_j mu_j (M^-1)_jj <= c < 2;
+    // a torque bound: per joint at most mu_j = c / (n max(dt, dt_s) (M^-1)_jj), c the damping
+    // limit (1.8 when off), dt_s the spec's sample time (a bounded torque for any dt), so that
+    // dt lambda_max(M^-1 diag(mu)) <= dt sum_j mu_j (M^-1)_jj <= c < 2;
     // reach_j = mu_j |dq_j| [Nm]. A bounded joint brakes at most to its bound.
     void damper_reach(const double * dq, double dt, double * reach) const
     {

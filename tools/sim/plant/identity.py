@@ -81,17 +81,17 @@ def _samples(model, q0: np.ndarray) -> list[np.ndarray]:
     return [np.asarray(q0, float)] + [rng.uniform(lo, hi) for _ in range(IDENTITY_SAMPLES)]
 
 
-def compare(spec, pm) -> Identity:
-    """The file's PlantModel `pm` against the spec's robot (see the module docstring)."""
+def compare(spec, pm, model=None) -> Identity:
+    """The file's PlantModel `pm` against the spec's robot (see the module docstring);
+    `model`: the Pinocchio model to compare with (default the spec's robot's; the plant
+    passes it carrying the spec's payload, which a file plant must carry too)."""
     import mujoco
     import pinocchio as pin
 
     from tankctl.spec.load import robot_for
 
-    from .model import plant_pinocchio_model
-
     robot = robot_for(spec.robot)
-    model = plant_pinocchio_model(spec)  # a file plant carries the spec's payload too
+    model = robot.model if model is None else model
     data = model.createData()
     m = pm.model
     d = mujoco.MjData(m)

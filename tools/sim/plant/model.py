@@ -87,7 +87,7 @@ def _check_identity(spec: Spec, plant: Plant, pm: PlantModel) -> None:
 
     from .identity import compare
 
-    idn = compare(spec, pm)
+    idn = compare(spec, pm, plant_pinocchio_model(spec))
     if not idn.same_robot and not plant.allow_mismatch:
         raise TankctlError(f"plant MJCF {pm.source} is not the spec's robot ({spec.robot.name}): {idn.worst()}; "
                            f"measured: {idn.summary()}; if the mismatch is deliberate, set plant.allow_mismatch: true "
