@@ -277,7 +277,7 @@ def yield_rate(spec: Spec, tau_in_box: ca.SX, tau_law: ca.SX, dq: ca.SX, dt: ca.
     w_box = dt * ca.dot(dq, tau_in_box - tau_law)
     short = w_box - budget > YIELD_TOL_J
     lo, hi = reach_box(*torque_box(spec, n), tau_law, reach, keep=tau_in_box)
-    braked = project(tau_in_box, lo, hi, dq, dt, (budget if target is None else ca.fmin(target, budget)) - w_box)
+    braked = project(tau_in_box, lo, hi, dq, dt, (budget if target is None else target) - w_box)
     tau = ca.if_else(short, braked, tau_in_box)
     yielded = ca.sum1(ca.if_else(tau != tau_in_box, 1.0, 0.0) * ca.SX.ones(n))
     return Yield(tau, yielded)

@@ -65,7 +65,7 @@ def write_franky_plant(path: Path, load=None, joint_names: list[str] | None = No
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     text = franky_plant_xml(joint_names)
-    if load is not None and load.mass_kg > 0.0:
+    if load is not None:  # merge_into_link7 leaves a zero load out
         from .load import merge_into_link7
 
         root = ET.fromstring(text)

@@ -61,9 +61,8 @@ def carried_load_args(spec) -> list[str]:
     sets the same load with set_load (tankctl.tools.franka.loop)."""
     from .load import flange_load, server_args
 
-    if spec.payload is None or spec.payload.mass_kg == 0.0:
-        return []
-    return server_args(flange_load(spec))
+    load = flange_load(spec)
+    return server_args(load) if load.mass_kg > 0.0 else []
 
 
 def franky_table(spec):

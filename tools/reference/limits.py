@@ -234,5 +234,5 @@ def yield_rate(lim: Limits, tau_box: np.ndarray, tau_law: np.ndarray, dq: np.nda
         return tau_box, 0
     bound = np.full(len(dq), np.inf) if lim.torque is None else lim.torque
     lo, hi = narrowed(-bound, bound, tau_law, reach, keep=tau_box)
-    tau = fit(tau_box, lo, hi, dq, dt, (budget if target is None else min(target, budget)) - w_box)
+    tau = fit(tau_box, lo, hi, dq, dt, (budget if target is None else target) - w_box)
     return tau, int(np.count_nonzero(tau != tau_box))

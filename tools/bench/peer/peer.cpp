@@ -1950,7 +1950,7 @@ namespace
             const double damping = std::max(dissipation + dt * P_b, 0.0);
             const double room = std::max(budget, 0.0) + damping;
             // where it yields, the braking past the box also refills a settled tank's reserve
-            const double target = std::min(budget + damping, room);
+            const double target = budget + damping;  // <= room
             if (w_box - room > 1e-12)
             {
               double from[kMaxJoints];
