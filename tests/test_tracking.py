@@ -130,7 +130,9 @@ def test_budget_mode_bounds_the_energy_a_set_point_pushes_into_a_wall(bridge):
     raw["tank"] = {**raw["tank"], "settle": True}
     raw["name"] = "panda_paper_settled"
     free = en.simulate(parse_spec(raw), scene)
-    assert en.residual(free).max() > 0.1
+    assert (en.residual(free) + en.command_work(free)).max() > 0.1  # S - S(0) - W_ext
+    # ... and it came through the command's port: net of W_cmd, settled, nothing is created
+    assert en.max_rise(en.residual(free, net_of_plant=True)) <= PASSIVE_J
     # the energy delivered to the wall: bounded by the budget in one mode, not in the other
     assert -en.external_work(budget)[-1] < -en.external_work(free)[-1]
 
@@ -196,7 +198,8 @@ def test_settled_default_mode_books_the_dampers_command_work(key, bridge):
     tr = en.simulate(spec, scene, compiled_controller(spec), beta=0.0, dt=spec.sample_time_s)
     power = tr.diag[:, {s.name: s.offset for s in diag_layout(spec)}["command_power"]]
     W_cmd = np.concatenate([[0.0], np.cumsum(power * spec.sample_time_s)[:-1]])
-    R = en.residual(tr, net_of_plant=True) - W_cmd
+    assert np.allclose(en.command_work(tr), W_cmd, rtol=0.0, atol=1e-12) and W_cmd[-1] > 1e-3  # the port
+    R = en.residual(tr, net_of_plant=True)  # S - S(0) - W_ext - W_cmd, net of the plant's error
     assert tr.diverged is None and tr.failures == 0
     assert en.max_rise(R) <= PASSIVE_J, en.max_rise(R)
     assert tr.state_probe[:, 0].max() <= spec.tank.E0 + 1e-12  # the tank does not pump up

@@ -49,14 +49,17 @@ and a booking of O(dt') (<= 1e-12 J here). Its result is discarded; the loop con
 from the real call. diag is read only to cross-check (`vs_diag_J`: S against diag
 `storage`, which the contract defines at the same point) and for the energy the step
 reports it could not account for (`unaccounted`, the one rise the contract allows;
-`reported`), never for S.
+`reported`) and, while a default-mode scene moves the set-points, for the command's power
+(`command_power`: the port through which the user's trajectory does work, below), never for S.
 
 Energy balance: W_ext(t_k) = sum_{j<k} [tau_ext,j^T (q_{j+1} - q_j) + W_stop,j] (exact for
 the held wrench: RK4's q update uses the same weights), R_k = S_k - S_0 - W_ext(t_k). A
 scene's set-points are held from t = 0 (the first call's set-point is in S_0), unless it moves
 them (`xd_velocity`): then V_i is at the set-point in use (state `setpoint_*`, what the
-controller's springs pull to), so R also counts the command's energy — what the energy-budget
-mode (`tank.pays_setpoints`) makes the tank pay. Passive:
+controller's springs pull to), and R_k also subtracts the command's work W_cmd(t_k) (the
+port of tools/sim/port.py, the one definition every audit uses: diag command_power held over
+each sample); in the energy-budget mode (`tank.pays_setpoints`) the tank pays it and
+W_cmd = 0, so R counts the command's energy too. Passive:
 R never rises; `max_window_rise_J` = max_{k>j} R_k - R_j (O(N), running minimum). The plant's
 own balance residual (T + U change minus the work of every force, U from mj_energyPos;
 ~1e-15 J per sample without stops, up to ~1e-4 J where a stop engages inside a sample) is
@@ -74,7 +77,7 @@ import numpy as np
 
 from tankctl.errors import ControllerStatusError
 from tankctl.spec.load import robot_for
-from tankctl.spec.model import Spec, default_params, diag_layout, params_layout, state_layout
+from tankctl.spec.model import Spec, default_params, diag_layout, params_layout, pays_setpoints, state_layout
 
 PROBE_DT_S = 1e-15  # the probe call's sample time: its own booking is dt' * P, ~1e-12 J at P = 1 kW
 DIVERGED_DQ_RAD_S = 1e3  # |dq| above this: the plant has run away (as tankctl.tools.sim.plant.loop)
@@ -615,27 +618,47 @@ def plant_balance(tr: Trace) -> np.ndarray:
             - np.einsum("ij,ij->i", tr.tau + tr.tau_ext, np.diff(tr.q, axis=0)) - tr.W_stop_J)
 
 
+def setpoint_velocities(tr: Trace) -> np.ndarray | None:
+    """(N, sum of task dims) the scene's set-point velocities at each call, None if they never move."""
+    if not tr.scene.xd_velocity:
+        return None
+    return np.array([tr.scene.setpoint(tr.spec, tr.xd, float(t))[1] for t in tr.t])
+
+
+def command_work(tr: Trace) -> np.ndarray:
+    """(N,) W_cmd(t_k): the moving set-points' work up to t_k [J], as tools/sim/port.py defines
+    the command's port for every audit (diag command_power held over each sample); 0 in the
+    energy-budget mode, where the tank pays it, and for a scene whose set-points never move."""
+    v = setpoint_velocities(tr)
+    if v is None or pays_setpoints(tr.spec) or tr.N < 2:
+        return np.zeros(tr.N)
+    from tankctl.tools.sim import port
+
+    work = np.where(port.moving(v, tr.N), port.command_work(tr.t, _diag(tr, "command_power")), 0.0)
+    return port.cumulative(work)
+
+
 def residual(tr: Trace, net_of_plant: bool = False) -> np.ndarray:
-    """(N,) R_k = S_k - S_0 - W_ext(t_k) [J]; `net_of_plant`: minus the plant's balance
-    error up to t_k (what is then left is the controller's: sum tau^T dq - dU + the change
-    of its stores, independent of T and W_ext)."""
+    """(N,) R_k = S_k - S_0 - W_ext(t_k) - W_cmd(t_k) [J]; `net_of_plant`: minus the plant's
+    balance error up to t_k (what is then left is the controller's: sum tau^T dq - dU + the
+    change of its stores, independent of T and W_ext)."""
     S = storage(tr)["S"]
-    R = S - S[0] - external_work(tr)
+    R = S - S[0] - external_work(tr) - command_work(tr)
     return R - _before(plant_balance(tr)) if net_of_plant else R
 
 
 def max_rise(x: np.ndarray) -> float:
-    """max over k >= j of x_k - x_j (0 for a non-increasing x); NaNs skipped."""
-    x = x[np.isfinite(x)]
-    return float(np.max(x - np.minimum.accumulate(x))) if len(x) else math.nan
+    """max over k >= j of x_k - x_j (tools/sim/port.py's window rise)."""
+    from tankctl.tools.sim.port import max_window_rise
+
+    return max_window_rise(x)
 
 
 def rise_window(x: np.ndarray) -> tuple[int, int]:
     """(j, k) of the largest rise x_k - x_j, k >= j."""
-    y = np.where(np.isfinite(x), x, np.inf)
-    run = np.minimum.accumulate(y)
-    k = int(np.argmax(np.where(np.isfinite(x), x - run, -np.inf)))
-    return int(np.argmin(y[:k + 1])), k
+    from tankctl.tools.sim.port import rise_window as window
+
+    return window(x)
 
 
 def _diag(tr: Trace, name: str, probe: bool = False) -> np.ndarray | None:
@@ -722,7 +745,7 @@ def audit(tr: Trace, label: str = "") -> EnergyAudit:
     """The numbers of one run (module docstring)."""
     spec = tr.spec
     st = storage(tr)
-    W = external_work(tr)
+    W = external_work(tr) + command_work(tr)  # the environment's and the command's
     R = st["S"] - st["S"][0] - W
     R_net = R - _before(plant_balance(tr))
     booked = storage(tr, tr.state_out)["S"]

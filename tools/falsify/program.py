@@ -1,7 +1,7 @@
 """Disturbance programs: a point x of the unit cube [0, 1]^D decoded into one closed-loop
 case of the outside energy audit (tankctl.tools.audit.energy): where the environment pushes,
 how (a wrench pulse and an oscillating wrench), the start pose (toward a joint limit), the
-tank level, beta, the sample time and (energy-budget mode only) a set-point motion.
+tank level, beta, the sample time and a set-point motion.
 
 The search (search.py) moves x; `decode` turns it into a `Program`, a plain record that
 `to_scene` makes an audit Scene of and that is written to JSON as the replayable worst case.
@@ -19,7 +19,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from tankctl.spec.load import robot_for
-from tankctl.spec.model import Spec, pays_setpoints
+from tankctl.spec.model import Spec
 from tankctl.tools.audit import energy as en
 
 FORCE_FACTOR = 3.0  # force up to this x what the largest torque bound resists at the frame's lever
@@ -153,9 +153,10 @@ def space(spec: Spec, duration_s: float) -> Space:
     if lim is not None and lim.barrier is not None:
         lo, hi = lim.barrier.lower, lim.barrier.upper
     limited = tuple(j for j in range(spec.n) if np.isfinite(lo[j]) and np.isfinite(hi[j]))
-    # Set-point motions only where the contract makes the tank pay them (tank.pays_setpoints):
-    # in the default mode a moving set-point is the command port, its energy the user's.
-    moving = tuple(i for i, t in enumerate(spec.tasks) if t.type in ("position", "joint")) if pays_setpoints(spec) else ()
+    # Set-point motions on every spec: the energy-budget mode's tank pays them; in the default
+    # mode the audit nets the command's work out (tools/sim/port.py), so a motion is searched
+    # for the energy the controller itself creates while the set-point moves.
+    moving = tuple(i for i, t in enumerate(spec.tasks) if t.type in ("position", "joint"))
     tank = None if spec.method == "classical" or spec.tank is None else (spec.tank.E_min, spec.tank.E0)
     return Space(frames, force, moment, limited, np.asarray(lo, float), np.asarray(hi, float), moving, tank,
                  spec.sample_time_s, duration_s, operating_range(spec))

@@ -19,10 +19,12 @@ computed from the state at its start and mapped with the site's world-aligned Ja
 the RK4 step with the controller's torque: its work is exactly tau_ext,k^T (q_{k+1} - q_k).
 
 Audit, with the controller's own S (diag `storage`): W_ext(t_k) = sum_{j<k} tau_ext,j^T
-(q_{j+1} - q_j), margin(t) = S(t) - S(0) - W_ext(t) without the jumps of S at set-point
-changes (energy from the user: S at the new minus S at the old set-point, same q, dq and
-state, one extra controller call). Passive: margin(t) <= 0, and margin never rises over
-any interval (`max_rise`), up to discretisation (PASSIVE_TOL_J, tests/test_interaction.py).
+(q_{j+1} - q_j), margin(t) = S(t) - S(0) - W_ext(t) - W_user(t), the user's input netted out
+as tools/sim/port.py defines it for every audit: a set-point step's jump of S (S at the new
+minus S at the old set-point, same q, dq and state, one extra controller call) and, while a
+trajectory moves the set-points, the command's work (diag command_power held over the
+sample). Passive: margin(t) <= 0, and margin never rises over any interval (`max_rise`), up
+to discretisation (PASSIVE_TOL_J, tests/test_interaction.py).
 """
 
 from __future__ import annotations
@@ -37,6 +39,7 @@ from tankctl.errors import ControllerStatusError, TankctlError
 from tankctl.spec.load import robot_for
 from tankctl.spec.model import Spec, pays_setpoints
 
+from . import port
 from .controller import make_controller
 from .record import Run
 from .scenario import schedule, setpoint_tables
@@ -325,7 +328,7 @@ def simulate(spec: Spec, scene: Scene, backend: str = "generated", controller=No
                 moving = {} if xd_dot is None else {"xd_dot": xd_dot[k]}
                 tau[k], state, diag[k] = ctrl.step(q[k], dq[k], xd[k], dt, state, params=pk, **moving)
                 status[k] = getattr(ctrl, "last_status", 0)  # WARN_SINGULAR: outputs valid
-                if k > 0 and not paid and np.any(xd[k] != xd[k - 1]):
+                if k > 0 and not paid and np.any(xd[k] != xd[k - 1]) and not _moving(xd_dot, k):
                     _, _, old = ctrl.step(q[k], dq[k], xd[k - 1], dt, states[k], params=pk, **moving)
                     s_jump[k] = diag[k, 0] - old[0]
             except ControllerStatusError as exc:
@@ -353,15 +356,33 @@ def external_work(ir: InteractionRun) -> np.ndarray:
     return np.concatenate([[0.0], np.cumsum(np.einsum("ij,ij->i", ir.tau_ext[:-1], dq))])
 
 
+def _moving(xd_dot: np.ndarray | None, k: int) -> bool:
+    """The sample k-1 -> k is under a moving set-point (tools/sim/port.py nets it as the command's work)."""
+    return xd_dot is not None and bool(np.any(xd_dot[k - 1] != 0.0) or np.any(xd_dot[k] != 0.0))
+
+
+def _net_increments(ir: InteractionRun) -> np.ndarray:
+    r = ir.run
+    P = r.col("command_power") if r.xd_dot is not None else None
+    return port.net_increments(r.col("storage"), r.t, r.xd, r.xd_dot, P, pays_setpoints(r.spec), jumps=ir.s_jump)
+
+
+def command_work(ir: InteractionRun) -> float:
+    """The moving set-points' work netted out of the margin over the run [J] (0 without them,
+    and in the energy-budget mode, where the tank paid it)."""
+    r = ir.run
+    if r.xd_dot is None or pays_setpoints(r.spec):
+        return 0.0
+    return float(port.command_work(r.t, r.col("command_power"))[port.moving(r.xd_dot, len(r.t))].sum())
+
+
 def margin(ir: InteractionRun) -> np.ndarray:
-    """(N,) S(t) - S(0) - W_ext(t) [J], set-point jumps of S removed: <= 0 if passive."""
-    S = ir.run.col("storage")
-    return S - S[0] - np.cumsum(ir.s_jump) - external_work(ir)
+    """(N,) S(t) - S(0) - W_ext(t) - W_user(t) [J] (tools/sim/port.py: set-point steps' jumps of S
+    and the moving set-points' work netted out): <= 0 if passive."""
+    return port.cumulative(_net_increments(ir)) - external_work(ir)
 
 
-def max_rise(x: np.ndarray) -> float:
-    """max over j >= i of x[j] - x[i] (>= 0)."""
-    return float(np.max(x - np.minimum.accumulate(x)))
+max_rise = port.max_window_rise
 
 
 @dataclass(frozen=True)
@@ -369,15 +390,16 @@ class Audit:
     scene: str
     method: str
     dS: float  # S(T) - S(0), set-point jumps removed [J]
-    jump: float  # sum of the set-point jumps of S [J]
+    jump: float  # sum of the set-point steps' jumps of S [J]
     W_ext: float  # work of the environment on the robot over the run [J]
-    margin_T: float  # dS - W_ext [J]
+    margin_T: float  # dS - W_ext - W_cmd [J]
     max_margin: float  # max_t margin(t) (>= 0: margin(0) = 0) [J]
     t_max_margin: float  # where [s]
     max_rise: float  # largest rise of margin over any interval [J]
     min_tank: float | None  # min over the samples and the final state of E_t - E_min [J]
     min_sigma: float  # smallest singularity valve sigma (1: never near a singularity)
     errors: tuple[float, ...]  # final task errors [m or rad]
+    W_cmd: float = 0.0  # the moving set-points' work over the run (default mode) [J]
 
 
 def audit(ir: InteractionRun) -> Audit:
@@ -387,6 +409,7 @@ def audit(ir: InteractionRun) -> Audit:
     if r.spec.tank is not None:
         min_tank = float(min(r.col("tank_energy").min(), ir.tank_end) - r.spec.tank.E_min)
     errors = tuple(float(r.task_error(j)[-1]) for j in range(len(r.spec.tasks)))
-    return Audit(ir.scene.name, r.method, float(mg[-1] + W[-1]), float(ir.s_jump.sum()), float(W[-1]),
+    W_cmd = command_work(ir)
+    return Audit(ir.scene.name, r.method, float(mg[-1] + W[-1] + W_cmd), float(ir.s_jump.sum()), float(W[-1]),
                  float(mg[-1]), float(mg[k]), float(r.t[k]), max_rise(mg), min_tank,
-                 float(r.col("hierarchy_valve").min()), errors)
+                 float(r.col("hierarchy_valve").min()), errors, W_cmd)

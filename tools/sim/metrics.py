@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from . import port
 from .record import Run
 
 TANK_EMPTY_TOL_J = 1e-6  # E_t within this of E_min counts as empty [J]
@@ -19,37 +20,25 @@ TANK_EMPTY_TOL_J = 1e-6  # E_t within this of E_min counts as empty [J]
 
 def setpoint_change_samples(r: Run) -> np.ndarray:
     """Samples k >= 1 whose xd differs from sample k - 1."""
-    return np.nonzero(np.any(r.xd[1:] != r.xd[:-1], axis=1))[0] + 1
+    return np.nonzero(port.changed(r.xd))[0]
+
+
+def _paid(r: Run) -> bool:
+    """The energy-budget mode: the tank paid every set-point move (no user input to net out)."""
+    return "setpoint_advance" in r.diag_columns
 
 
 def storage_increments(r: Run) -> np.ndarray:
-    """(N-1,) S(k+1) - S(k) [J], zero across set-point steps. While a trajectory moves the
-    set-points (xd_dot != 0 at k or k+1) the increment is net of the command's work instead,
-    the trapezoid of diag command_power over the sample (O(dt^3) per sample); in the
-    energy-budget mode the tank paid that work, so the increment is S's own."""
-    inc = np.diff(r.col("storage"))
-    jumps = setpoint_change_samples(r) - 1
-    if r.xd_dot is None:
-        inc[jumps] = 0.0
-        return inc
-    moving = np.any(r.xd_dot != 0.0, axis=1)
-    moving = moving[:-1] | moving[1:]
-    inc[jumps[~moving[jumps]]] = 0.0  # steps outside the trajectories
-    if "setpoint_advance" not in r.diag_columns:
-        inc[moving] -= _command_work_per_sample(r)[moving]
-    return inc
-
-
-def _command_work_per_sample(r: Run) -> np.ndarray:
-    """(N-1,) the trapezoid of diag command_power over each sample [J]."""
-    P = r.col("command_power")
-    return 0.5 * (P[:-1] + P[1:]) * np.diff(r.t)
+    """(N-1,) S(k+1) - S(k) [J] net of what the user put in (tools/sim/port.py): zero across
+    set-point steps, net of the command's work (diag command_power held over the sample)
+    while a trajectory moves the set-points; in the energy-budget mode S's own."""
+    P = r.col("command_power") if r.xd_dot is not None else None
+    return port.net_increments(r.col("storage"), r.t, r.xd, r.xd_dot, P, _paid(r))
 
 
 def storage_without_jumps(r: Run) -> np.ndarray:
-    """S(t) [J] with the set-point jumps removed (S(0) + cumulated increments)."""
-    S = r.col("storage")
-    return S[0] + np.concatenate([[0.0], np.cumsum(storage_increments(r))])
+    """S(t) [J] with the user's input removed (S(0) + cumulated net increments)."""
+    return port.cumulative(storage_increments(r), float(r.col("storage")[0]))
 
 
 def energy_generated(r: Run) -> float:
@@ -65,8 +54,7 @@ def max_step_rise(r: Run) -> float:
 
 def max_rise(r: Run) -> float:
     """Largest rise of S over any interval, max_{j>=i} S(j) - S(i) [J] (jumps excluded)."""
-    S = storage_without_jumps(r)
-    return float(np.max(S - np.minimum.accumulate(S)))
+    return port.max_window_rise(storage_without_jumps(r))
 
 
 def rise_above_step(r: Run) -> float:
@@ -211,11 +199,11 @@ def limit_activity(r: Run) -> dict[str, float]:
 
 
 def command_work(r: Run) -> float | None:
-    """The moving set-points' work on the arm, the trapezoid of diag command_power [J] (None
-    without trajectories); in the energy-budget mode the tank paid it."""
+    """The moving set-points' work on the arm, diag command_power held over each sample [J]
+    (None without trajectories); in the energy-budget mode the tank paid it."""
     if r.xd_dot is None or "command_power" not in r.diag_columns:
         return None
-    return float(_command_work_per_sample(r).sum())
+    return float(port.command_work(r.t, r.col("command_power")).sum())
 
 
 def summarize(r: Run) -> Summary:

@@ -22,13 +22,13 @@ def _fmt_errors(spec: Spec, errors) -> str:
 
 
 def table(spec: Spec, audits: list[Audit]) -> str:
-    cols = ("scene", "method", "S(T)-S(0) [J]", "set-point jump [J]", "W_ext [J]", "S(T)-S(0)-W_ext [J]",
+    cols = ("scene", "method", "S(T)-S(0) [J]", "set-point jump [J]", "W_ext [J]", "W_cmd [J]", "S(T)-S(0)-W_ext-W_cmd [J]",
             "max_t margin [J] (t [s])", "max rise of margin [J]", "min E_t-E_min [J]", "min sigma",
             f"final errors ({', '.join(t.name for t in spec.tasks)})")
     lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     for a in audits:
         tank = "-" if a.min_tank is None else f"{a.min_tank:.3g}"
-        lines.append(f"| {a.scene} | {a.method} | {a.dS:.4g} | {a.jump:.4g} | {a.W_ext:.4g} | {a.margin_T:.4g} "
+        lines.append(f"| {a.scene} | {a.method} | {a.dS:.4g} | {a.jump:.4g} | {a.W_ext:.4g} | {a.W_cmd:.4g} | {a.margin_T:.4g} "
                      f"| {a.max_margin:.3g} ({a.t_max_margin:.3f}) | {a.max_rise:.3g} | {tank} | {a.min_sigma:.3g} "
                      f"| {_fmt_errors(spec, a.errors)} |")
     return "\n".join(lines) + "\n"
@@ -85,7 +85,7 @@ def main_interaction(out_dir: Path, spec_name: str = "panda_paper", stream=None,
                 free_rise[method] = a.max_rise
             tol = audit_tolerance(method, free_rise[method]) if method in PASSIVE_TOL_J else None
             if tol is not None and (a.max_rise > tol or a.min_tank < 0.0):
-                why = (f"the margin S - S(0) - W_ext rose by {a.max_rise:.3g} J > {tol:.3g} J allowed"
+                why = (f"the margin S - S(0) - W_ext - W_cmd rose by {a.max_rise:.3g} J > {tol:.3g} J allowed"
                        if a.max_rise > tol else f"the tank went below 0 ({a.min_tank:.3g} J)")
                 bad.append(f"{scene.name} {method}: the energy audit failed: {why}")
         if scene.elements and all(not np.any(ir.wrench) for ir in runs.values()):
@@ -94,7 +94,9 @@ def main_interaction(out_dir: Path, spec_name: str = "panda_paper", stream=None,
     notes = scene_note(base) + "".join(f"\nScene {name}: the environment never acted on {frame or interaction_frame(base)} (no force "
                     "over the whole run, every law): its rows are free-space rows.\n" for name in untouched)
     text = (f"# Energy audit in contact: {base.name}, generated backend, dt = {base.sample_time_s} s\n\n"
-            "margin(t) = S(t) - S(0) - W_ext(t), set-point jumps of S removed; passive: margin never rises "
+            "margin(t) = S(t) - S(0) - W_ext(t) - W_cmd(t), set-point steps' jumps of S removed and W_cmd the "
+            "moving set-points' work (diag command_power held over each sample; none in the energy-budget mode, "
+            "where the tank pays it); passive: margin never rises "
             "by more than " + ", ".join(f"{audit_tolerance(m, free_rise[m]):.3g} J ({m})" for m in PASSIVE_TOL_J
                                         if m in free_rise)
             + f" (discretisation: {', '.join(f'{v:g}' for v in PASSIVE_TOL_J.values())} J plus {FREE_RISE_FACTOR:g}x "

@@ -122,14 +122,14 @@ def table(all_runs: dict) -> str:
         for m in METHODS:
             a, b = (tracking_error(all_runs[("circle", s, m, ff)]) * 1e3 for ff in (True, False))
             lines.append(f"| {s} | {m} | {a:.2f} | {b:.2f} |")
-    lines += ["", "| wall push | energy delivered to the wall [J] | max S - S(0) - W_ext [J] | tank at the end [J] |",
-              "|---|---|---|---|"]
+    lines += ["", "| wall push | energy delivered to the wall [J] | max S - S(0) - W_ext [J] | command's work W_cmd "
+              "[J] | largest rise of S - W_ext - W_cmd [J] | tank at the end [J] |", "|---|---|---|---|---|---|"]
     for (kind, _, m, budget), tr in all_runs.items():
         if kind != "wall":
             continue
-        R = en.residual(tr)
-        lines.append(f"| {m}{' (budget mode)' if budget else ''} | {-en.external_work(tr)[-1]:.3g} | {R.max():.3g} "
-                     f"| {tr.state_out[-1, 0]:.3g} |")
+        R, W_cmd = en.residual(tr), en.command_work(tr)  # W_cmd = 0 in the budget mode: the tank paid it
+        lines.append(f"| {m}{' (budget mode)' if budget else ''} | {-en.external_work(tr)[-1]:.3g} | "
+                     f"{(R + W_cmd).max():.3g} | {W_cmd[-1]:.3g} | {en.max_rise(R):.3g} | {tr.state_out[-1, 0]:.3g} |")
     lines += ["", "| push during the circle | pushes at [s] | max error [mm] | max margin [J] | largest rise of "
               "the margin [J] |", "|---|---|---|---|---|"]
     for (kind, _, m, _), ir in all_runs.items():
@@ -179,7 +179,7 @@ def figure_wall(all_runs: dict, path: Path) -> Path:
         label = f"{m}{' (budget mode)' if budget else ''}"
         style = "-" if budget else "--"
         a1.plot(tr.t, -en.external_work(tr), style, label=label)
-        a2.plot(tr.t, en.residual(tr), style, label=label)
+        a2.plot(tr.t, en.residual(tr) + en.command_work(tr), style, label=label)  # the command's energy shown
     a1.set_ylabel("energy delivered to the wall [J]")
     a1.set_title(f"The set-point pushes {WALL_PAST_M * 100:.0f} cm into a wall over {WALL_S:g} s")
     a2.set_ylabel("S - S(0) - W_ext [J]")

@@ -25,6 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from tankctl.tools.sim.metrics import storage_without_jumps
+from tankctl.tools.sim.port import max_window_rise
 from tankctl.tools.sim.record import Run
 
 FLOWS = ("clip", "external", "coulomb", "damping", "limit", "other")
@@ -53,7 +54,7 @@ def totals(r: Run) -> dict[str, float]:
 
 
 def net_storage(r: Run) -> np.ndarray:
-    """(N,) S(t) - S(0) - sum of the flows [J], jumps of S at set-point changes removed."""
+    """(N,) S(t) - S(0) - sum of the flows [J], net of the user's input (tools/sim/port.py)."""
     S = storage_without_jumps(r)
     net = S - S[0]
     if r.plant is not None:
@@ -66,7 +67,7 @@ def net_max_rise(r: Run) -> float:
     net = net_storage(r)
     ok = np.isfinite(net)
     net = net[: int(np.argmin(ok)) if not ok.all() else len(net)]
-    return float(np.max(net - np.minimum.accumulate(net))) if len(net) else 0.0
+    return max_window_rise(net) if len(net) else 0.0
 
 
 def balance_residual(r: Run) -> np.ndarray:
