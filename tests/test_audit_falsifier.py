@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 
 from tankctl.cli import main
@@ -170,3 +171,40 @@ def test_the_fit_does_not_count_on_what_the_softening_floor_keeps(backend, progr
     assert o.diverged is None and o.failures == 0, o
     assert o.yielded_samples > 50, o  # the fit and the yield act on this push
     assert o.rise_J <= 1e-9 and o.unaccounted_J <= 1e-9, o
+
+
+# The worst disturbance `tankctl audit fr3_paper --budget 200 --seed 3` found (settled: 2.66 J,
+# not settled 16.4 J): a 159 N oscillation at the wrist drives the FR3 through rho ~ 2 eps at
+# 7.7 rad/s; cut to 1.45 s (the rise is at 1.386 s, before the program's pulse).
+FR3_SINGULAR_CROSSING = {
+    "frame": "fr3_joint7", "duration_s": 1.45, "dt_s": 0.00025, "beta": 0.018338638149213337,
+    "q0": [1.408429169077009, 0.0, 0.0, -1.5707963267948966, 0.0, 1.5707963267948966, 0.7853981633974483],
+    "tank_E_J": 1.1722877078064755,
+    "pulse_F_N": [-58.18904521415552, -6.609304154949885, -66.17741827075035],
+    "pulse_M_Nm": [-7.440896525842625, -6.952972392220373, 5.156571251251643],
+    "pulse_t0_s": 1.5242204157828831, "pulse_len_s": 0.2301647240143303,
+    "osc_F_N": [26.641693773582556, -155.80004358319607, -15.936507500484327],
+    "osc_M_Nm": [-2.295361210768259, 2.1330474607595566, -4.039631532263273],
+    "osc_hz": 0.9605349897178614, "osc_t0_s": 0.29159863913796424, "osc_len_s": 1.677903894927507,
+    "setpoint_velocity": {}, "move_until_s": 0.0}
+
+
+@pytest.mark.parametrize("backend", ["generated", "numeric"])
+def test_a_fast_singular_crossing_creates_nothing_settled(backend, bridge):
+    """fr3_paper settled under FR3_SINGULAR_CROSSING: with tau_mu held in full over each sample
+    the command rose from 80 to 6150 Nm in 9 samples at rho ~ 2 eps and S - W_ext rose 2.66 J
+    (tank and reserve spent; the numeric reference gave the same). With the sampled limit of
+    tau_mu (control-step.md, "Singularities"): 3.0e-13 J generated, 5.5e-13 J numeric."""
+    from tankctl.pipeline import compiled_controller
+    from tankctl.tools.falsify import search
+    from tankctl.tools.reference.controller import NumericController
+
+    raw = load_spec("fr3_paper").raw
+    spec = parse_spec({**raw, "tank": {**raw["tank"], "settle": True}}, source="fr3_paper settled")
+    ctrl = compiled_controller(spec) if backend == "generated" else NumericController(spec)
+    p = pg.Program.from_json(dict(FR3_SINGULAR_CROSSING))
+    tr = search.trace(spec, p, ctrl)
+    o = search.outcome(tr, p, 0.0)
+    assert o.diverged is None and o.failures == 0, o
+    assert o.rise_J <= 1e-9, o
+    assert np.abs(tr.tau).max() > 1000.0  # the crossing is as hard as it was (2.5 kNm)

@@ -115,6 +115,46 @@ def test_peer_near_singular_cedes_like_generated(spec_key, method, bridge, peer)
     assert sum(0 < x < 1 for x in sigmas) >= 20 and sum(x == 0 for x in sigmas) >= 20, sigmas
 
 
+@pytest.mark.parametrize("method", METHODS)
+def test_the_sampled_limit_of_tau_mu_acts_alike_in_all_three(method, bridge, peer):
+    """Near a singular hierarchy with the valve open (rho 2.2-4 eps, sigma = 1) and at speed,
+    tau_mu is limited for the sampled loop (control-step.md, "Singularities": dt ||tau_mu||_M^-1
+    <= c_mu ||dq||_M): generated, numeric reference and peer compute the same step while the
+    limit acts (s_mu 0.3-0.8 by construction: dq scaled from the unscaled tau_mu, which is
+    quadratic in dq), and the limited tau_mu still does no work."""
+    from tankctl.tools.reference import singular
+
+    spec = with_method(load_spec(SPECS["panda_paper"]), method)
+    gen, num = compiled_controller(spec), NumericController(spec)
+    eps = spec.singular_threshold
+    rng = np.random.default_rng([13, METHODS.index(method)])
+    samples, scales = [], []
+    while len(samples) < 40:
+        q, dq, xd, dt, state = random_inputs(spec, gen, num, rng)
+        q = _near_singular(spec, num, q, rng.uniform(2.2, 4.0) * eps)
+        if q is None:
+            continue
+        snap, hier = num.parts(q, dq)
+        omega = np.sqrt(hier.tau_mu @ np.linalg.solve(snap.M, hier.tau_mu) / (dq @ snap.M @ dq))  # at |dq| as drawn
+        target = rng.uniform(0.3, 0.8)  # s_mu = c_mu / (dt omega lam): omega grows as lam
+        lam = singular.C_MU / (dt * omega * target)
+        dq = lam * dq
+        snap, hier = num.parts(q, dq)
+        s_mu = singular.coupling_scale(hier.tau_mu, snap.M, dq, dt)
+        assert abs(s_mu - target) < 1e-6 * target and abs(dq @ hier.tau_mu) <= 1e-9 * np.abs(hier.tau_mu).max() * np.abs(dq).max()
+        samples.append((q, dq, xd, dt, state))
+        scales.append(s_mu)
+    out = run_peer_check(spec, samples, with_diag=True)
+    worst = {"peer": 0.0, "numeric": 0.0}
+    for s, (tau_p, st_p, d_p) in zip(samples, out):
+        tau_g, st_g, d_g = gen.step(*s)
+        tau_n, st_n, d_n = num.step(*s)
+        worst["peer"] = max(worst["peer"], _rel(tau_p, tau_g), _rel(st_p, st_g), _rel(d_p, d_g))
+        worst["numeric"] = max(worst["numeric"], _rel(tau_n, tau_g), _rel(st_n, st_g))
+    assert max(worst.values()) < RTOL_BLEND, worst
+    assert min(scales) < 0.35 and max(scales) > 0.75, scales
+
+
 def test_peer_dynamic_size_fallback(bridge, peer, monkeypatch):
     """The dynamic-size Eigen path (robots with n not in {2, 6, 7}) computes the same step."""
     monkeypatch.setenv("TANKCTL_PEER_DYNAMIC", "1")

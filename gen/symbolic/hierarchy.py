@@ -34,6 +34,7 @@ class Hierarchy:
     blocks: list[slice]  # rows of each task in the stacked vectors
     kappa: list[ca.SX]  # kappa_i = J_i N_i^T dq  [m_i]
     tau_mu: ca.SX  # [n]
+    tau_mu_norm2: ca.SX  # tau_mu^T M^-1 tau_mu = y^T D y (tau_mu = J^T L^-T y, J M^-1 J^T = L D L^T) [Nm^2/(kg m^2)]
     kinetic: ca.SX  # 1/2 dq^T M dq [J]
     conditioning: ca.SX  # rho = min_j pivot_j / X_jj of X = J M^-1 J^T, in task order
     mobility: list[ca.SX]  # X_ii = J_i M^-1 J_i^T, the inverse task inertia of each task alone
@@ -43,6 +44,21 @@ class Hierarchy:
     def projected(self, F: list[ca.SX]) -> ca.SX:
         """sum_i N_i J_i^T F_i for per-task forces F_i: J^T L^-T F."""
         return self._J.T @ _unit_lower_solve_T(self._L, ca.vertcat(*F), self.blocks)
+
+
+# The decoupling torque tau_mu does no work in continuous time (dq^T tau_mu = 0), so any factor
+# on it keeps passivity; held over a sample it does: near a singular hierarchy it grows as the
+# inverse of the pivots and, at speed, turns the velocity within one sample (a sampled-loop
+# instability the tank cannot pay). The step applies s_mu tau_mu with
+# dt ||tau_mu||_{M^-1} <= C_MU ||dq||_M (tools/docs/control-step.md, "Singularities").
+C_MU = 0.2
+
+
+def sampled_coupling_scale(H: Hierarchy, dt: ca.SX) -> ca.SX:
+    """s_mu in (0, 1]: 1 unless dt^2 tau_mu^T M^-1 tau_mu > C_MU^2 dq^T M dq, then the factor
+    that makes the two equal."""
+    need, allowed = dt * dt * H.tau_mu_norm2, C_MU * C_MU * 2.0 * H.kinetic
+    return ca.if_else(need > allowed, ca.sqrt(allowed / need), 1.0)
 
 
 def _unit_lower_solve(L: ca.SX, b: ca.SX, blocks: list[slice]) -> ca.SX:
@@ -122,7 +138,7 @@ def hierarchy(M: ca.SX, C: ca.SX, Js: list[ca.SX], dJs: list[ca.SX], dq: ca.SX) 
     U = {(i, j): P[i] @ Bt[bj, :].T for i in range(len(P)) for j, bj in enumerate(blocks) if j > i}
     # (U - U^T) D^-1 kappa
     Dk = [Dinv[i] @ kappa[b] for i, b in enumerate(blocks)]
-    y = []
+    y, accs = [], []
     for i, bi in enumerate(blocks):
         acc = ca.SX.zeros(bi.stop - bi.start)
         for j in range(len(blocks)):
@@ -130,7 +146,10 @@ def hierarchy(M: ca.SX, C: ca.SX, Js: list[ca.SX], dJs: list[ca.SX], dq: ca.SX) 
                 acc += U[i, j] @ Dk[j]
             elif j < i:
                 acc -= U[j, i].T @ Dk[j]
+        accs.append(acc)
         y.append(Dinv[i] @ acc)
     tau_mu = J.T @ _unit_lower_solve_T(L, ca.vertcat(*y), blocks)
-    return Hierarchy(blocks, [kappa[b] for b in blocks], tau_mu, 0.5 * ca.dot(dq, M @ dq), rho,
+    # tau_mu^T M^-1 tau_mu = y^T L^-1 X L^-T y = y^T D y = sum_i acc_i^T D_i^-1 acc_i = sum_i acc_i^T y_i
+    norm2 = sum((ca.dot(a, yi) for a, yi in zip(accs, y)), ca.SX(0.0))
+    return Hierarchy(blocks, [kappa[b] for b in blocks], tau_mu, norm2, 0.5 * ca.dot(dq, M @ dq), rho,
                      [X[b, b] for b in blocks], L, J)

@@ -7,6 +7,7 @@ state: the spec's values are only its defaults.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -21,7 +22,7 @@ from . import payload as pl
 from . import settle as st
 from . import tuning as tn
 from .damping import limited_damping
-from .hierarchy import _unit_lower_solve, hierarchy
+from .hierarchy import _unit_lower_solve, hierarchy, sampled_coupling_scale
 from .linalg import chol_solve, cholesky, so3_exp, vex
 from .tasks import desired_slice, elastic, task_kinematics
 
@@ -101,6 +102,9 @@ def _step(spec: Spec, robot: Robot, prim: Primitives, name: str, steady: bool, f
     kin = [task_kinematics(t, robot, prim, q, dq) for t in tasks]
     Js = [k.J for k in kin]
     H = hierarchy(M, C, Js, [k.dJ for k in kin], dq)
+    # tau_mu as every law applies it: limited for the sampled loop (it does no work, so the
+    # factor keeps passivity; control-step.md, "Singularities")
+    H = dataclasses.replace(H, tau_mu=sampled_coupling_scale(H, dt) * H.tau_mu)
     xdot = [J @ dq for J in Js]
     offs = [s.offset for s in xd_layout(spec)]
     # Set-point shaping: the law uses the shaped set-point xs+ (state setpoint_*).

@@ -238,6 +238,8 @@ class NumericController:
         rho = singular.conditioning(snap.M, snap.J, snap.Minv)
         sigma = singular.valve(rho, tune.singular_threshold)
         hier = hierarchy(snap.M, snap.C, snap.J, snap.dJ, dq, Minv=snap.Minv) if sigma > 0 else None
+        if hier is not None:  # tau_mu as every law applies it, limited for the sampled loop
+            hier = dataclasses.replace(hier, tau_mu=singular.coupling_scale(hier.tau_mu, snap.M, dq, dt) * hier.tau_mu)
         # Set-point shaping: the law uses the shaped set-point.
         if any(t.rate_limit > 0 or t.time_constant > 0 for t in tune.tasks):
             xs_prev = self._split(state, [self._slot[f"setpoint_{t.name}"] for t in self.tasks], self.tasks)

@@ -47,3 +47,18 @@ def valve(rho: float, eps: float) -> float:
     if rho > eps:
         return 0.5 * (1.0 - math.cos(math.pi * (rho - eps) / eps))
     return 0.0
+
+
+# The decoupling torque tau_mu as the laws apply it (control-step.md, "Singularities"): scaled by
+# s_mu so that dt ||tau_mu||_{M^-1} <= C_MU ||dq||_M. tau_mu does no work in continuous time
+# (dq^T tau_mu = 0), so the factor keeps passivity; held over a sample near a singular hierarchy
+# at speed, unscaled, it turns the velocity within the sample and does work no tank pays.
+C_MU = 0.2
+
+
+def coupling_scale(tau_mu: np.ndarray, M: np.ndarray, dq: np.ndarray, dt: float) -> float:
+    """s_mu in (0, 1]: 1 unless dt^2 tau_mu^T M^-1 tau_mu > C_MU^2 dq^T M dq, then the factor
+    that makes the two equal."""
+    need = dt * dt * float(tau_mu @ np.linalg.solve(M, tau_mu))
+    allowed = C_MU * C_MU * float(dq @ M @ dq)
+    return math.sqrt(allowed / need) if need > allowed else 1.0

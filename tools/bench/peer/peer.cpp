@@ -81,6 +81,9 @@
 #include <string>
 #include <vector>
 
+// The sampled limit of the decoupling torque tau_mu (control-step.md, "Singularities").
+static constexpr double C_MU = 0.2;
+
 // ------------------------------------------------------------------ allocation counter
 // Linked with -Wl,--wrap=malloc,--wrap=calloc,--wrap=realloc (Eigen's heap path from this
 // translation unit) and a replaced operator new (every C++ allocation in the process).
@@ -1124,7 +1127,7 @@ namespace
     // Triangular factors are inverted explicitly (n^3/6 each): for n <= 7 fixed-size
     // products beat Eigen's triangular solves with matrix right-hand sides (measured
     // 0.87 vs 1.09 us for this function on the Panda).
-    void hierarchy()
+    void hierarchy(double dt)
     {
       xdot.noalias() = J * dqv;
       cholesky(M, LM);  // M is SPD
@@ -1159,6 +1162,11 @@ namespace
           b[k] -= h * a[l];
           b[l] += h * a[k];
         }
+      // tau_mu as every law applies it (control-step.md, "Singularities"): dt ||tau_mu||_{M^-1}
+      // <= C_MU ||dq||_M, where ||tau_mu||_{M^-1} = |b| (tau_mu = J^T R^-T b, J M^-1 J^T = R R^T)
+      const double need = dt * dt * b.squaredNorm(), allowed = C_MU * C_MU * 2.0 * kinetic();
+      if (need > allowed)
+        b *= std::sqrt(allowed / need);
     }
 
     // z = R^-T (sb b + s Delta^T F) + (1 - s) F, so that tau = g + J^T z is
@@ -1593,7 +1601,7 @@ namespace
       eps = par[cfg.p_eps];
       dlim = par[cfg.p_dlim];
       robot_terms(q, dq);
-      hierarchy();
+      hierarchy(dt);
       limit_damping(dt);
       Vb = cfg.bar_k.empty() ? 0.0 : barrier_potential(q);
       for (int k = 0; k < cfg.nstate; ++k)
