@@ -54,15 +54,20 @@ def test_decode_stays_in_the_space():
     assert "panda_hand_tcp" in sp.frames and pg.flange(spec) in sp.frames
     import numpy as np
 
-    rng = np.random.default_rng(0)
+    rng, moved = np.random.default_rng(0), 0
     for _ in range(50):
         p = pg.decode(sp, spec, rng.uniform(-0.5, 1.5, sp.dim))  # outside the cube: clipped
         assert all(sp.lower[j] <= p.q0[j] <= sp.upper[j] for j in range(spec.n))
         assert spec.tank.E_min <= p.tank_E_J <= spec.tank.E0
         assert np.linalg.norm(p.pulse_F_N) <= sp.force_N[p.frame] + 1e-9
         assert pg.FREQ_HZ[0] <= p.osc_hz <= pg.FREQ_HZ[1] + 1e-9
-        assert p.setpoint_velocity == {}  # default mode: no set-point motion is searched
+        for i, v in p.setpoint_velocity.items():  # motions are searched in the default mode too
+            kind = spec.tasks[int(i)].type
+            top = pg.SETPOINT_SPEED_M_S * (2.0 if kind == "joint" else 1.0)  # m/s, or rad/s for a joint
+            assert kind in ("position", "joint") and np.linalg.norm(v) <= top + 1e-9
+            moved += 1
         assert pg.Program.from_json(json.loads(json.dumps(p.to_json()))) == p
+    assert moved >= 10  # ... and drawn often
 
 
 @pytest.mark.parametrize("argv,needle", [

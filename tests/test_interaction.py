@@ -338,3 +338,29 @@ def test_the_push_can_be_asked_for_from_the_command_line(bridge, tmp_path, capsy
     assert "--push-force applies only with --interaction" in capsys.readouterr().err
     assert "scenario.scene (table) is not part of these runs" in scene_note(load_spec("tools/examples/panda_press.yaml"))
     assert scene_note(spec) == ""
+
+
+LIGHT_ARMS = {"so101": "tests/specs/so101_light.yaml", "ur10": "tests/specs/ur10_light_wrist.yaml"}
+
+
+@pytest.mark.parametrize("arm,scene", [("so101", "wall"), ("so101", "spring"), ("ur10", "spring")])
+def test_the_previous_law_in_sustained_contact_on_light_arms(arm, scene, bridge):
+    """The previous law, not settled, against the wall and the spring on the light arms: the
+    held damper force does work on x_hat at every sample of the contact (the mid-sample
+    prediction misses tau_ext, d_i < 0), and the tank now pays that negative part
+    (control-step.md, "Previous"). The margin rises by no more than the audit allows
+    (PASSIVE_TOL_J + 3x the law's own free-space rise). Measured at 1 ms: SO-101 wall 2.94e-7 J,
+    spring 7.23e-7 J (free 2.94e-7 J; allowed 1.18e-6 J), UR10 spring 2.76e-6 J (free
+    2.76e-6 J; allowed 8.6e-6 J). Before, with d_i clipped at 0: 1.75e-5, 1.97e-4 and 8.83e-5 J.
+    The tank stays at or above E_min."""
+    from pathlib import Path
+
+    from tankctl.spec.load import load_spec as load
+
+    spec = with_method(load(str(Path(__file__).parents[1] / LIGHT_ARMS[arm])), "previous")
+    sc = it.scenes(spec, free=True)
+    free, contact = (it.audit(it.simulate(spec, sc[name])) for name in ("free", scene))
+    allowed = it.audit_tolerance("previous", free.max_rise)
+    assert contact.W_ext < -1e-4, contact  # the environment took energy: it was touched
+    assert contact.max_rise <= allowed, (contact.max_rise, allowed)
+    assert contact.min_tank >= -1e-12, contact

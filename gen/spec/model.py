@@ -383,6 +383,9 @@ def diag_layout(spec: Spec) -> tuple[Slot, ...]:
         slots.append((f"setpoint_{t.name}", t.xd_size, "as xd", f"shaped set-point of task {t.name} used this step"))
     slots.append(("command_power", 1, "W", "sum_i xd_dot_i^T F_i: the power the moving set-points put in "
                   "(the command port; energy-budget mode: drawn from the tank)"))
+    slots.append(("command_damper_power", 1, "W", "the dampers' share of command_power, sum_i xd_dot_i^T "
+                  "(-D_i (xdot_i - xd_dot_i)) with the rates each damper acts on (the springs' share is the move of "
+                  "V_i's set-point, seen exactly in S at the next sample)"))
     if pays_setpoints(spec):
         slots.append(("setpoint_advance", 1, "1", "fraction of the set-point's requested move the tank paid this step "
                       "(1: all of it; < 1: the set-point lags)"))

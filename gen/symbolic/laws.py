@@ -194,6 +194,8 @@ def _step(spec: Spec, robot: Robot, prim: Primitives, name: str, steady: bool, f
     Fs = [FKs[i] - Ds[i] @ rel[i] + (phi * forced[i] if forced[i] is not None else 0.0) for i in range(len(tasks))]
     # the command's power: the moving set-points' springs and dampers (the forces' own work is paid apart)
     F_cmd = [FKs[i] - Ds[i] @ rel[i] for i in range(len(tasks))]
+    direct_damper_port = -sum((ca.dot(v, D @ r) for v, D, r in zip(v_used, Ds, rel)), ca.SX(0.0))  # its dampers' share
+    damper_port = direct_damper_port
     # Near a singular hierarchy (rho < 2 eps) the hierarchy is ceded smoothly: sigma -> 0
     # leaves the passive, bounded g + sum J_i^T F_i. Every branch that may be NaN at a
     # singularity sits behind an if_else (a C ternary), never behind a product.
@@ -202,7 +204,7 @@ def _step(spec: Spec, robot: Robot, prim: Primitives, name: str, steady: bool, f
     direct = sum((Js[i].T @ Fs[i] for i in range(len(tasks))), ca.SX.zeros(n))  # sum J_i^T F_i
 
     if spec.method == "previous":
-        tau_prev, Vs, state_prev, alpha, gamma, power, kept, hats, port = _previous(
+        tau_prev, Vs, state_prev, alpha, gamma, power, kept, hats, port, damper_port = _previous(
             spec, par, kin, xdot, H, yd, state_in, dt, Fs[0], Vs[0], Ds, springs, M, C, dq, v_used)
         tau = ca.if_else(hier_ok, g + H.tau_mu + tau_prev, g + direct)
         state_next = ca.if_else(hier_ok, state_prev, state_in[:law_n])
@@ -212,6 +214,7 @@ def _step(spec: Spec, robot: Robot, prim: Primitives, name: str, steady: bool, f
         kept = ca.if_else(hier_ok, kept, 0.0)
         alpha, gamma, power = (ca.if_else(hier_ok, a, b) for a, b in ((alpha, 0.0), (gamma, 1.0), (power, 0.0)))
         port = ca.if_else(hier_ok, port, sum((ca.dot(v, f) for v, f in zip(v_used, F_cmd)), ca.SX(0.0)))
+        damper_port = ca.if_else(hier_ok, damper_port, direct_damper_port)
     elif spec.method == "classical":
         kept = ca.SX(0.0)  # no tank: nothing is booked
         port = sum((ca.dot(v, f) for v, f in zip(v_used, F_cmd)), ca.SX(0.0))
@@ -256,7 +259,7 @@ def _step(spec: Spec, robot: Robot, prim: Primitives, name: str, steady: bool, f
     rho = ca.fmax(H.conditioning, 0.0)  # NaN (exactly singular) -> 0
     stiff = [tn.mean_stiffness(t, s) for t, s in zip(tasks, springs_law)]
     diag = ca.vertcat(S, H.kinetic, potential, tank_energy, alpha, gamma, power, rho, sigma, *Vs, *dscales, *errs,
-                      *stiff, blend, xs, port)
+                      *stiff, blend, xs, port, damper_port)
     if budget:
         diag = ca.vertcat(diag, advance, *(_lag(t, xd[o : o + t.xd_size], xs[o : o + t.xd_size])
                                             for t, o in zip(tasks, offs)))
@@ -503,33 +506,40 @@ def _previous(spec: Spec, par, kin, xdot, H, yd, state, dt, F1, V1, Ds, springs,
     proj_a, kappa_a, xdot_a = midpoint(F_a)
     proj_i, kappa_i, _ = midpoint(F_i)
     rates_a = [xdot_a[j] + 0.5 * dt * (kin[j + 1].dJ @ dq) + drifts[j] for j in range(r - 1)]
-    # the held damper force's power along the mid-sample rate, active and inactive
-    damp_a = [ca.fmax(ca.dot(rates_a[j] - vs[j + 1], Ds[j + 1] @ rates_s[j]), 0.0) for j in range(r - 1)]
-    damp_i = [ca.fmax(ca.dot(kappa_i[j] - vs[j + 1], Ds[j + 1] @ (H.kappa[j + 1] - vs[j + 1])), 0.0)
-              for j in range(r - 1)]
+    # the held damper force's power along the mid-sample rate, active and inactive: its
+    # positive part dissipates (beta of it refills the tank), its negative part is work the
+    # damper does on x_hat (a rate that reverses within the sample, or a sustained external
+    # force the prediction misses), which the tank pays in full
+    damp_a = [ca.dot(rates_a[j] - vs[j + 1], Ds[j + 1] @ rates_s[j]) for j in range(r - 1)]
+    damp_i = [ca.dot(kappa_i[j] - vs[j + 1], Ds[j + 1] @ (H.kappa[j + 1] - vs[j + 1])) for j in range(r - 1)]
     P_act, P_inact = ca.SX(0.0), ca.SX(0.0)
     for j, t in enumerate(tasks[1:]):
         beta = par[f"beta_{t.name}"]
-        P_act += ca.dot(rates_a[j] - kappa_a[j], F_a[j + 1]) + beta * damp_a[j]
-        P_inact += beta * damp_i[j]
+        P_act += ca.dot(rates_a[j] - kappa_a[j], F_a[j + 1]) + beta * ca.fmax(damp_a[j], 0.0) + ca.fmin(damp_a[j], 0.0)
+        P_inact += beta * ca.fmax(damp_i[j], 0.0) + ca.fmin(damp_i[j], 0.0)
     # The guard: a step that would overdraw the tank is taken inactive.
     active = ca.logic_and(E >= E_min, E + dt * P_act >= E_min)
     power_raw = ca.if_else(active, P_act, P_inact)
     gamma = ca.if_else(ca.logic_and(E >= par["E_max"], power_raw > 0), 0.0, 1.0)
     power = gamma * power_raw
     E_next = E + dt * power
-    # Rounding only: the guard already keeps E_next >= E_min.
+    # Active: rounding only (the guard keeps E_next >= E_min). Inactive: the dampers' negative
+    # part is paid as far as the tank holds above E_min (control-step.md, "Previous").
     next_parts = [ca.if_else(E >= E_min, ca.fmax(E_next, E_min), E_next)]
     kept = _qf(Ds[0], xdot[0] - vs[0]) + (1 - gamma) * power_raw  # the dissipation meant (settled samples)
     hats = []
     for j, t in enumerate(tasks[1:]):
         rate = ca.if_else(active, rates_a[j], kappa_i[j])
-        kept += (1 - par[f"beta_{t.name}"]) * ca.if_else(active, damp_a[j], damp_i[j])
+        kept += (1 - par[f"beta_{t.name}"]) * ca.fmax(ca.if_else(active, damp_a[j], damp_i[j]), 0.0)
         nxt = so3_exp(rate * dt) @ y_hats[j] if t.type == "orientation" else y_hats[j] + dt * rate
         next_parts.append(_flat(t, nxt))
         hats.append((y_hats[j], nxt))
     alpha = ca.if_else(active, 1.0, 0.0)
     port = ca.dot(vs[0], F1) + sum((ca.dot(v, ca.if_else(active, fa, fi)) for v, fa, fi in zip(vs[1:], F_a[1:], F_i[1:])),
                                    ca.SX(0.0))
+    # the dampers' share of the port: -v_i^T D_i (rate - v_i) with the rate each damper acts on
+    damper_port = -ca.dot(vs[0], Ds[0] @ (xdot[0] - vs[0])) - sum(
+        (ca.dot(vs[j + 1], Ds[j + 1] @ ca.if_else(active, rates_s[j], H.kappa[j + 1] - vs[j + 1])) for j in range(r - 1)),
+        ca.SX(0.0))
     return (ca.if_else(active, proj_a, proj_i), Vs, ca.vertcat(*next_parts), alpha, gamma, power, kept, hats,
-            port)
+            port, damper_port)

@@ -37,7 +37,7 @@ extern "C" {
 #define DOUBLE_PENDULUM_PAPER_NXD 2        /* desired-value vector xd */
 #define DOUBLE_PENDULUM_PAPER_NXDDOT 2     /* set-point velocity vector xd_dot */
 #define DOUBLE_PENDULUM_PAPER_NSTATE 5     /* controller state */
-#define DOUBLE_PENDULUM_PAPER_NDIAG 21      /* diagnostics */
+#define DOUBLE_PENDULUM_PAPER_NDIAG 22      /* diagnostics */
 #define DOUBLE_PENDULUM_PAPER_NPARAMS 15    /* runtime parameters */
 #define DOUBLE_PENDULUM_PAPER_METHOD "proposed"
 #define DOUBLE_PENDULUM_PAPER_SPEC_SHA256 "05b1962ad44d0fc99a5709d027b2efa1cfd964fa4b3fee26ee49c610bb3d91fb"
@@ -108,6 +108,7 @@ extern "C" {
 #define DOUBLE_PENDULUM_PAPER_DIAG_SETPOINT_X1 18  /* [1] as xd: shaped set-point of task x1 used this step */
 #define DOUBLE_PENDULUM_PAPER_DIAG_SETPOINT_X2 19  /* [1] as xd: shaped set-point of task x2 used this step */
 #define DOUBLE_PENDULUM_PAPER_DIAG_COMMAND_POWER 20  /* [1] W: sum_i xd_dot_i^T F_i: the power the moving set-points put in (the command port; energy-budget mode: drawn from the tank) */
+#define DOUBLE_PENDULUM_PAPER_DIAG_COMMAND_DAMPER_POWER 21  /* [1] W: the dampers' share of command_power, sum_i xd_dot_i^T (-D_i (xdot_i - xd_dot_i)) with the rates each damper acts on (the springs' share is the move of V_i's set-point, seen exactly in S at the next sample) */
 
 /* Initialise the controller state at configuration q0 (tank at E0; previous method:
  * x_hat = x(q0)). Returns DOUBLE_PENDULUM_PAPER_OK, DOUBLE_PENDULUM_PAPER_ERR_NULL or DOUBLE_PENDULUM_PAPER_ERR_NONFINITE_INPUT. */

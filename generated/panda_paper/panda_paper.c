@@ -36,6 +36,7 @@
 #define casadi_s2 CASADI_PREFIX(s2)
 #define casadi_s3 CASADI_PREFIX(s3)
 #define casadi_s4 CASADI_PREFIX(s4)
+#define casadi_s5 CASADI_PREFIX(s5)
 #define casadi_sq CASADI_PREFIX(sq)
 
 static casadi_real casadi_sq(casadi_real x) { return x*x;}
@@ -67,8 +68,9 @@ static const casadi_int casadi_s1[3] = {13, 1, 1};
 static const casadi_int casadi_s2[3] = {1, 1, 1};
 static const casadi_int casadi_s3[3] = {41, 1, 1};
 static const casadi_int casadi_s4[3] = {23, 1, 1};
+static const casadi_int casadi_s5[3] = {42, 1, 1};
 
-/* panda_paper_kernel_step:(q[7],dq[7],xd[13],dt,params[41],state[23],xd_dot[7])->(tau[7],state_next[23],diag[41]) */
+/* panda_paper_kernel_step:(q[7],dq[7],xd[13],dt,params[41],state[23],xd_dot[7])->(tau[7],state_next[23],diag[42]) */
 static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a000, a001, a002, a003, a004, a005, a006, a007, a008, a009, a010, a011;
   casadi_real a012, a013, a014, a015, a016, a017, a018, a019, a020, a021, a022, a023;
@@ -10764,42 +10766,42 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a592=(a328<=a354);
   a592=(!a592);
   a466=arg[4]? arg[4][38] : 0;
-  a312=(a354+a466);
-  a312=(a328<a312);
-  a346=(a328-a354);
-  a337=(a337*a346);
+  a346=(a354+a466);
+  a346=(a328<a346);
+  a302=(a328-a354);
+  a337=(a337*a302);
   a337=(a337/a466);
   a337=cos(a337);
   a337=(a249-a337);
   a337=(a315*a337);
-  a337=(a312?a337:0);
-  a312=(!a312);
-  a312=(a312?a249:0);
-  a337=(a337+a312);
+  a337=(a346?a337:0);
+  a346=(!a346);
+  a346=(a346?a249:0);
+  a337=(a337+a346);
   a337=(a293*a337);
-  a312=(a337*a491);
-  a312=(-a312);
-  a312=(a592?a312:0);
-  a312=(a123+a312);
-  a312=(a236*a312);
-  a312=(a328+a312);
-  a312=(a312<a354);
-  a312=(a318&&a312);
+  a346=(a337*a491);
+  a346=(-a346);
+  a346=(a592?a346:0);
+  a346=(a123+a346);
+  a346=(a236*a346);
+  a346=(a328+a346);
+  a346=(a346<a354);
+  a346=(a318&&a346);
   a466=(a236*a123);
-  a346=(a346+a466);
+  a302=(a302+a466);
   a466=(a236*a491);
   a466=(a318?a466:0);
   a318=(!a318);
   a318=(a318?a249:0);
   a466=(a466+a318);
-  a346=(a346/a466);
-  a346=casadi_fmax(a346,a000);
+  a302=(a302/a466);
+  a302=casadi_fmax(a302,a000);
   a592=(a592?a337:0);
-  a346=casadi_fmin(a346,a592);
-  a346=(a312?a346:0);
-  a312=(!a312);
-  a312=(a312?a592:0);
-  a346=(a346+a312);
+  a302=casadi_fmin(a302,a592);
+  a302=(a346?a302:0);
+  a346=(!a346);
+  a346=(a346?a592:0);
+  a302=(a302+a346);
   a340=(a340*a144);
   a352=(a352*a144);
   a357=(a357*a144);
@@ -10840,7 +10842,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a053=(a053+a353);
   a053=(a053-a144);
   a053=(a053-a238);
-  a053=(a346*a053);
+  a053=(a302*a053);
   a053=(a002?a053:0);
   a251=(a251+a053);
   a251=(a002?a251:0);
@@ -10887,7 +10889,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a007=(a007*a353);
   a253=(a253+a007);
   a253=(a253-a374);
-  a253=(a346*a253);
+  a253=(a302*a253);
   a253=(a002?a253:0);
   a251=(a251+a253);
   a251=(a002?a251:0);
@@ -10933,7 +10935,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a013=(a013*a353);
   a194=(a194+a013);
   a194=(a194-a296);
-  a194=(a346*a194);
+  a194=(a302*a194);
   a194=(a002?a194:0);
   a251=(a251+a194);
   a251=(a002?a251:0);
@@ -10979,7 +10981,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a166=(a166*a353);
   a154=(a154+a166);
   a154=(a154+a366);
-  a154=(a346*a154);
+  a154=(a302*a154);
   a154=(a002?a154:0);
   a251=(a251+a154);
   a251=(a002?a251:0);
@@ -11025,7 +11027,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a169=(a169*a353);
   a208=(a208+a169);
   a208=(a208+a373);
-  a208=(a346*a208);
+  a208=(a302*a208);
   a208=(a002?a208:0);
   a251=(a251+a208);
   a251=(a002?a251:0);
@@ -11071,7 +11073,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a170=(a170*a353);
   a121=(a121+a170);
   a121=(a121+a377);
-  a121=(a346*a121);
+  a121=(a302*a121);
   a121=(a002?a121:0);
   a251=(a251+a121);
   a251=(a002?a251:0);
@@ -11117,7 +11119,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a171=(a171*a353);
   a106=(a106+a171);
   a106=(a106+a571);
-  a106=(a346*a106);
+  a106=(a302*a106);
   a106=(a002?a106:0);
   a361=(a361+a106);
   a361=(a002?a361:0);
@@ -11127,7 +11129,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   if (res[0]!=0) res[0][6]=a361;
   a361=(a354<=a328);
   a327=(a327<=a328);
-  a491=(a346*a491);
+  a491=(a302*a491);
   a491=(-a491);
   a491=(a002?a491:0);
   a491=(a123+a491);
@@ -11178,7 +11180,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   if (res[2]!=0) res[2][1]=a315;
   if (res[2]!=0) res[2][2]=a062;
   if (res[2]!=0) res[2][3]=a328;
-  a002=(a002?a346:0);
+  a002=(a002?a302:0);
   if (res[2]!=0) res[2][4]=a002;
   a249=(a327?a249:0);
   if (res[2]!=0) res[2][5]=a249;
@@ -11223,21 +11225,36 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   if (res[2]!=0) res[2][37]=a527;
   if (res[2]!=0) res[2][38]=a572;
   if (res[2]!=0) res[2][39]=a536;
-  a468=(a468*a279);
-  a271=(a271*a195);
+  a279=(a468*a279);
+  a195=(a271*a195);
+  a279=(a279+a195);
+  a261=(a378*a261);
+  a279=(a279+a261);
+  a098=(a424*a098);
+  a512=(a326*a512);
+  a098=(a098+a512);
+  a579=(a001*a579);
+  a098=(a098+a579);
+  a279=(a279+a098);
+  a144=(a462*a144);
+  a279=(a279+a144);
+  a279=(-a279);
+  if (res[2]!=0) res[2][40]=a279;
+  a468=(a468*a287);
+  a271=(a271*a451);
   a468=(a468+a271);
-  a378=(a378*a261);
+  a378=(a378*a575);
   a468=(a468+a378);
-  a424=(a424*a098);
-  a326=(a326*a512);
+  a424=(a424*a330);
+  a326=(a326*a252);
   a424=(a424+a326);
-  a001=(a001*a579);
+  a001=(a001*a371);
   a424=(a424+a001);
   a468=(a468+a424);
-  a462=(a462*a144);
+  a462=(a462*a312);
   a468=(a468+a462);
   a468=(-a468);
-  if (res[2]!=0) res[2][40]=a468;
+  if (res[2]!=0) res[2][41]=a468;
   return 0;
 }
 
@@ -11307,7 +11324,7 @@ const casadi_int* panda_paper_kernel_step_sparsity_out(casadi_int i) {
   switch (i) {
     case 0: return casadi_s0;
     case 1: return casadi_s4;
-    case 2: return casadi_s3;
+    case 2: return casadi_s5;
     default: return 0;
   }
 }
@@ -11328,7 +11345,7 @@ int panda_paper_kernel_step_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, c
   return 0;
 }
 
-/* panda_paper_kernel_step_steady:(q[7],dq[7],xd[13],dt,params[41],state[23],xd_dot[7])->(tau[7],state_next[23],diag[41]) */
+/* panda_paper_kernel_step_steady:(q[7],dq[7],xd[13],dt,params[41],state[23],xd_dot[7])->(tau[7],state_next[23],diag[42]) */
 static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a000, a001, a002, a003, a004, a005, a006, a007, a008, a009, a010, a011;
   casadi_real a012, a013, a014, a015, a016, a017, a018, a019, a020, a021, a022, a023;
@@ -21105,43 +21122,43 @@ static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a592=arg[4]? arg[4][36] : 0;
   a331=(a123<=a592);
   a331=(!a331);
-  a457=arg[4]? arg[4][38] : 0;
-  a346=(a592+a457);
-  a346=(a123<a346);
-  a302=(a123-a592);
-  a334=(a337*a302);
-  a334=(a334/a457);
-  a334=cos(a334);
-  a334=(a249-a334);
-  a334=(a315*a334);
-  a334=(a346?a334:0);
-  a346=(!a346);
-  a346=(a346?a249:0);
-  a334=(a334+a346);
-  a334=(a293*a334);
-  a346=(a334*a491);
-  a346=(-a346);
-  a346=(a331?a346:0);
-  a346=(a282+a346);
-  a346=(a236*a346);
-  a346=(a123+a346);
-  a346=(a346<a592);
-  a346=(a318&&a346);
-  a457=(a236*a282);
-  a302=(a302+a457);
-  a457=(a236*a491);
-  a457=(a318?a457:0);
+  a346=arg[4]? arg[4][38] : 0;
+  a302=(a592+a346);
+  a302=(a123<a302);
+  a349=(a123-a592);
+  a068=(a337*a349);
+  a068=(a068/a346);
+  a068=cos(a068);
+  a068=(a249-a068);
+  a068=(a315*a068);
+  a068=(a302?a068:0);
+  a302=(!a302);
+  a302=(a302?a249:0);
+  a068=(a068+a302);
+  a068=(a293*a068);
+  a302=(a068*a491);
+  a302=(-a302);
+  a302=(a331?a302:0);
+  a302=(a282+a302);
+  a302=(a236*a302);
+  a302=(a123+a302);
+  a302=(a302<a592);
+  a302=(a318&&a302);
+  a346=(a236*a282);
+  a349=(a349+a346);
+  a346=(a236*a491);
+  a346=(a318?a346:0);
   a318=(!a318);
   a318=(a318?a249:0);
-  a457=(a457+a318);
-  a302=(a302/a457);
-  a302=casadi_fmax(a302,a000);
-  a331=(a331?a334:0);
-  a302=casadi_fmin(a302,a331);
-  a302=(a346?a302:0);
-  a346=(!a346);
-  a346=(a346?a331:0);
-  a302=(a302+a346);
+  a346=(a346+a318);
+  a349=(a349/a346);
+  a349=casadi_fmax(a349,a000);
+  a331=(a331?a068:0);
+  a349=casadi_fmin(a349,a331);
+  a349=(a302?a349:0);
+  a302=(!a302);
+  a302=(a302?a331:0);
+  a349=(a349+a302);
   a340=(a340*a332);
   a352=(a352*a332);
   a357=(a357*a332);
@@ -21182,7 +21199,7 @@ static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a053=(a053+a353);
   a053=(a053-a332);
   a053=(a053-a225);
-  a053=(a302*a053);
+  a053=(a349*a053);
   a053=(a002?a053:0);
   a251=(a251+a053);
   a251=(a002?a251:0);
@@ -21229,7 +21246,7 @@ static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a007=(a007*a353);
   a253=(a253+a007);
   a253=(a253-a374);
-  a253=(a302*a253);
+  a253=(a349*a253);
   a253=(a002?a253:0);
   a251=(a251+a253);
   a251=(a002?a251:0);
@@ -21275,7 +21292,7 @@ static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a013=(a013*a353);
   a194=(a194+a013);
   a194=(a194-a296);
-  a194=(a302*a194);
+  a194=(a349*a194);
   a194=(a002?a194:0);
   a251=(a251+a194);
   a251=(a002?a251:0);
@@ -21321,7 +21338,7 @@ static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a166=(a166*a353);
   a154=(a154+a166);
   a154=(a154+a366);
-  a154=(a302*a154);
+  a154=(a349*a154);
   a154=(a002?a154:0);
   a251=(a251+a154);
   a251=(a002?a251:0);
@@ -21367,7 +21384,7 @@ static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a169=(a169*a353);
   a208=(a208+a169);
   a208=(a208+a373);
-  a208=(a302*a208);
+  a208=(a349*a208);
   a208=(a002?a208:0);
   a251=(a251+a208);
   a251=(a002?a251:0);
@@ -21413,7 +21430,7 @@ static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a170=(a170*a353);
   a121=(a121+a170);
   a121=(a121+a377);
-  a121=(a302*a121);
+  a121=(a349*a121);
   a121=(a002?a121:0);
   a251=(a251+a121);
   a251=(a002?a251:0);
@@ -21459,7 +21476,7 @@ static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a353=(a171*a353);
   a106=(a106+a353);
   a106=(a106+a571);
-  a106=(a302*a106);
+  a106=(a349*a106);
   a106=(a002?a106:0);
   a361=(a361+a106);
   a361=(a002?a361:0);
@@ -21470,7 +21487,7 @@ static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a361=(a592<=a123);
   a240=arg[4]? arg[4][37] : 0;
   a240=(a240<=a123);
-  a491=(a302*a491);
+  a491=(a349*a491);
   a491=(-a491);
   a491=(a002?a491:0);
   a491=(a282+a491);
@@ -21645,7 +21662,7 @@ static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   if (res[2]!=0) res[2][1]=a062;
   if (res[2]!=0) res[2][2]=a424;
   if (res[2]!=0) res[2][3]=a123;
-  a002=(a002?a302:0);
+  a002=(a002?a349:0);
   if (res[2]!=0) res[2][4]=a002;
   a002=(a240?a249:0);
   if (res[2]!=0) res[2][5]=a002;
@@ -21687,21 +21704,36 @@ static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   if (res[2]!=0) res[2][37]=a468;
   if (res[2]!=0) res[2][38]=a201;
   if (res[2]!=0) res[2][39]=a316;
-  a284=(a284*a195);
-  a271=(a271*a485);
+  a195=(a284*a195);
+  a485=(a271*a485);
+  a195=(a195+a485);
+  a144=(a308*a144);
+  a195=(a195+a144);
+  a312=(a478*a312);
+  a336=(a326*a336);
+  a312=(a312+a336);
+  a466=(a330*a466);
+  a312=(a312+a466);
+  a195=(a195+a312);
+  a332=(a418*a332);
+  a195=(a195+a332);
+  a195=(-a195);
+  if (res[2]!=0) res[2][40]=a195;
+  a284=(a284*a262);
+  a271=(a271*a231);
   a284=(a284+a271);
-  a308=(a308*a144);
+  a308=(a308*a536);
   a284=(a284+a308);
-  a478=(a478*a312);
-  a326=(a326*a336);
+  a478=(a478*a046);
+  a326=(a326*a092);
   a478=(a478+a326);
-  a330=(a330*a466);
+  a330=(a330*a334);
   a478=(a478+a330);
   a284=(a284+a478);
-  a418=(a418*a332);
+  a418=(a418*a457);
   a284=(a284+a418);
   a284=(-a284);
-  if (res[2]!=0) res[2][40]=a284;
+  if (res[2]!=0) res[2][41]=a284;
   return 0;
 }
 
@@ -21771,7 +21803,7 @@ const casadi_int* panda_paper_kernel_step_steady_sparsity_out(casadi_int i) {
   switch (i) {
     case 0: return casadi_s0;
     case 1: return casadi_s4;
-    case 2: return casadi_s3;
+    case 2: return casadi_s5;
     default: return 0;
   }
 }

@@ -46,7 +46,7 @@ extern "C" {
 #define PANDA_PAPER_NXD 13        /* desired-value vector xd */
 #define PANDA_PAPER_NXDDOT 7     /* set-point velocity vector xd_dot */
 #define PANDA_PAPER_NSTATE 23     /* controller state */
-#define PANDA_PAPER_NDIAG 41      /* diagnostics */
+#define PANDA_PAPER_NDIAG 42      /* diagnostics */
 #define PANDA_PAPER_NPARAMS 41    /* runtime parameters */
 #define PANDA_PAPER_METHOD "proposed"
 #define PANDA_PAPER_SPEC_SHA256 "2ef74432bcde4f8fde73e7988d109b650bcc00995255cc9a6448bf9664787fe9"
@@ -153,6 +153,7 @@ extern "C" {
 #define PANDA_PAPER_DIAG_SETPOINT_X3 30  /* [9] as xd: shaped set-point of task x3 used this step */
 #define PANDA_PAPER_DIAG_SETPOINT_X4 39  /* [1] as xd: shaped set-point of task x4 used this step */
 #define PANDA_PAPER_DIAG_COMMAND_POWER 40  /* [1] W: sum_i xd_dot_i^T F_i: the power the moving set-points put in (the command port; energy-budget mode: drawn from the tank) */
+#define PANDA_PAPER_DIAG_COMMAND_DAMPER_POWER 41  /* [1] W: the dampers' share of command_power, sum_i xd_dot_i^T (-D_i (xdot_i - xd_dot_i)) with the rates each damper acts on (the springs' share is the move of V_i's set-point, seen exactly in S at the next sample) */
 
 /* Initialise the controller state at configuration q0 (tank at E0; previous method:
  * x_hat = x(q0)). Returns PANDA_PAPER_OK, PANDA_PAPER_ERR_NULL or PANDA_PAPER_ERR_NONFINITE_INPUT. */

@@ -49,17 +49,20 @@ and a booking of O(dt') (<= 1e-12 J here). Its result is discarded; the loop con
 from the real call. diag is read only to cross-check (`vs_diag_J`: S against diag
 `storage`, which the contract defines at the same point) and for the energy the step
 reports it could not account for (`unaccounted`, the one rise the contract allows;
-`reported`) and, while a default-mode scene moves the set-points, for the command's power
-(`command_power`: the port through which the user's trajectory does work, below), never for S.
+`reported`) and, while a default-mode scene moves the set-points, for the dampers' share of
+the command's power (`command_damper_power`: the port through which the user's trajectory
+does work, below), never for S.
 
 Energy balance: W_ext(t_k) = sum_{j<k} [tau_ext,j^T (q_{j+1} - q_j) + W_stop,j] (exact for
 the held wrench: RK4's q update uses the same weights), R_k = S_k - S_0 - W_ext(t_k). A
 scene's set-points are held from t = 0 (the first call's set-point is in S_0), unless it moves
 them (`xd_velocity`): then V_i is at the set-point in use (state `setpoint_*`, what the
 controller's springs pull to), and R_k also subtracts the command's work W_cmd(t_k) (the
-port of tools/sim/port.py, the one definition every audit uses: diag command_power held over
-each sample); in the energy-budget mode (`tank.pays_setpoints`) the tank pays it and
-W_cmd = 0, so R counts the command's energy too. Passive:
+port of tools/sim/port.py, the one definition every audit uses: the springs' share is the
+jump of this S when the set-point in use moves, the dampers' share diag
+command_damper_power held over each sample); in the energy-budget mode
+(`tank.pays_setpoints`) the tank pays it and W_cmd = 0, so R counts the command's energy
+too. Passive:
 R never rises; `max_window_rise_J` = max_{k>j} R_k - R_j (O(N), running minimum). The plant's
 own balance residual (T + U change minus the work of every force, U from mj_energyPos;
 ~1e-15 J per sample without stops, up to ~1e-4 J where a stop engages inside a sample) is
@@ -625,17 +628,31 @@ def setpoint_velocities(tr: Trace) -> np.ndarray | None:
     return np.array([tr.scene.setpoint(tr.spec, tr.xd, float(t))[1] for t in tr.t])
 
 
+def setpoint_jumps(tr: Trace) -> np.ndarray:
+    """(N,) the jump of S at sample k from the set-point's move since sample k-1 [J]: the
+    springs' potentials at sample k's task values (and x_hat, springs in use) with sample k's
+    set-points in use, less the same with sample k-1's (0 where the set-point held still)."""
+    sl, states = _slots(tr.spec), tr.state_probe
+    before = states.copy()
+    for task in tr.spec.tasks:
+        slot = sl[f"setpoint_{task.name}"]
+        before[1:, slot.offset:slot.offset + slot.size] = states[:-1, slot.offset:slot.offset + slot.size]
+    return task_potentials(tr, states).sum(axis=1) - task_potentials(tr, before).sum(axis=1)
+
+
 def command_work(tr: Trace) -> np.ndarray:
     """(N,) W_cmd(t_k): the moving set-points' work up to t_k [J], as tools/sim/port.py defines
-    the command's port for every audit (diag command_power held over each sample); 0 in the
-    energy-budget mode, where the tank pays it, and for a scene whose set-points never move."""
+    the command's port for every audit: the springs' share the set-point's move of this
+    audit's own S (setpoint_jumps), the dampers' share diag command_damper_power held over each
+    sample; 0 in the energy-budget mode, where the tank pays it, and for a scene whose
+    set-points never move."""
     v = setpoint_velocities(tr)
     if v is None or pays_setpoints(tr.spec) or tr.N < 2:
         return np.zeros(tr.N)
     from tankctl.tools.sim import port
 
-    work = np.where(port.moving(v, tr.N), port.command_work(tr.t, _diag(tr, "command_power")), 0.0)
-    return port.cumulative(work)
+    work = port.moving_work(tr.t, None, setpoint_jumps(tr), _diag(tr, "command_damper_power"))
+    return port.cumulative(np.where(port.moving(v, tr.N), work, 0.0))
 
 
 def residual(tr: Trace, net_of_plant: bool = False) -> np.ndarray:

@@ -410,7 +410,7 @@ class NumericController:
         stiff = self._last_stiffness[1]
         if self.limits is not None:
             tail.append(np.zeros(len(LIMITS_DIAG)))  # the limits' entries, filled by details()
-        moving = [np.array([law.port])]
+        moving = [np.array([law.port, law.damper_port])]
         if budget is not None:  # the paid fraction, and per task |xd - x_s| (orientation: the angle)
             advance, xd, xs = budget
             moving.append(np.array([advance] + [float(np.linalg.norm(pm.difference(t, b, a)))

@@ -60,6 +60,14 @@ class Sample:
         return float(sum(v.dot(f - (phi * t.force if t.force is not None else 0.0))
                          for v, f, t in zip(self.v, F, self.tasks)))
 
+    def damper_port(self, rates=None) -> float:
+        """-sum_i v_i^T D_i (r_i - v_i) [W]: the dampers' share of the port, r_i the rate each
+        damper acts on (default xdot_i); 0 at rest."""
+        if self.v is None:
+            return 0.0
+        rates = self.xdot if rates is None else rates
+        return -float(sum(v.dot(t.D.dot(r - v)) for v, t, r in zip(self.v, self.tasks, rates)))
+
     def base_torque(self) -> np.ndarray:
         """g + sigma tau_mu (tau_mu does no work: scaling it keeps passivity)."""
         return self.snap.g + self.sigma * self.hier.tau_mu
@@ -84,6 +92,7 @@ class LawResult:
     port: float = 0.0  # sum_i v_i^T F_i: the moving set-points' power [W]
     force_valve: float = 1.0  # phi: the fraction of the commanded forces applied
     force_power: float = 0.0  # what the tank paid for them [W]
+    damper_port: float = 0.0  # the dampers' share of `port` [W]
 
 
 def valve(E: float, tank: Tank) -> float:
@@ -129,10 +138,11 @@ def classical(s: Sample) -> LawResult:
     """tau = g + tau_mu + sum N_i J_i^T F_i (blended towards g + sum J_i^T F_i by sigma)."""
     _, V, F = _springs(s)
     if s.sigma == 0.0:
-        return LawResult(s.snap.g + s.direct(F), 0.0, (), tuple(F), tuple(V), 1.0, 0.0, 0.0, 0.0, port=s.port(F))
+        return LawResult(s.snap.g + s.direct(F), 0.0, (), tuple(F), tuple(V), 1.0, 0.0, 0.0, 0.0, port=s.port(F),
+                         damper_port=s.damper_port())
     projected = sum(s.hier.projected(i, J, f) for i, (J, f) in enumerate(zip(s.snap.J, F)))
     tau = s.base_torque() + s.sigma * projected + (1.0 - s.sigma) * s.direct(F)
-    return LawResult(tau, 0.0, (), tuple(F), tuple(V), 1.0, 0.0, 0.0, 0.0, port=s.port(F))
+    return LawResult(tau, 0.0, (), tuple(F), tuple(V), 1.0, 0.0, 0.0, 0.0, port=s.port(F), damper_port=s.damper_port())
 
 
 def proposed(s: Sample, tank: Tank, E: float) -> LawResult:
@@ -163,7 +173,7 @@ def proposed(s: Sample, tank: Tank, E: float) -> LawResult:
         E_next = max(E_next, tank.E_min)
     kept = sum((1.0 - t.beta) * d for t, d in zip(s.tasks, s.damper_powers)) + (1.0 - gamma) * P
     return LawResult(tau, E_next, (), tuple(F), tuple(V), alpha, gamma, gamma * P, P, kept, s.port(F, phi), phi,
-                     P_force)
+                     P_force, s.damper_port())
 
 
 def previous(s: Sample, tank: Tank, E: float, xhat: tuple) -> LawResult:
@@ -179,7 +189,7 @@ def previous(s: Sample, tank: Tank, E: float, xhat: tuple) -> LawResult:
         _, V_true, F_true = _springs(s)
         V_hat = [tk.elastic(t, xh, xd)[1] for t, xh, xd in zip(tasks[1:], xhat, s.xd[1:])]
         return LawResult(sn.g + s.direct(F_true), E, tuple(xhat), tuple(F_true),
-                         (V_true[0], *V_hat), 0.0, 1.0, 0.0, 0.0, port=s.port(F_true))
+                         (V_true[0], *V_hat), 0.0, 1.0, 0.0, 0.0, port=s.port(F_true), damper_port=s.damper_port())
     vs = s.v if s.v is not None else tuple(np.zeros(t.dim) for t in tasks)
     t1 = tasks[0]
     fk1, V1 = tk.elastic(t1, sn.x[0], s.xd[0])
@@ -196,9 +206,13 @@ def previous(s: Sample, tank: Tank, E: float, xhat: tuple) -> LawResult:
         return tau, dq_m, [sn.J[i] @ (h.N[i].T @ dq_m) for i in range(1, len(tasks))]
 
     def damping(rates_m, rates):
-        """d_i = max((r_m,i - v_i)^T D_i (r_i - v_i), 0): the held damper force's power along x_hat,
-        relative to the set-point's motion."""
-        return [max(float((rm - vi) @ t.D @ (r - vi)), 0.0) for t, rm, r, vi in zip(tasks[1:], rates_m, rates, vs[1:])]
+        """d_i = (r_m,i - v_i)^T D_i (r_i - v_i): the held damper force's power along x_hat,
+        relative to the set-point's motion (< 0: the damper does work on x_hat)."""
+        return [float((rm - vi) @ t.D @ (r - vi)) for t, rm, r, vi in zip(tasks[1:], rates_m, rates, vs[1:])]
+
+    def booked(t, d):
+        """What the tank books of d_i: beta_i of its dissipating part, all of its negative part."""
+        return t.beta * max(d, 0.0) + min(d, 0.0)
 
     FK, V, drift, rate_act, F_act = [], [], [], [], []
     for i in range(1, len(tasks)):
@@ -213,22 +227,24 @@ def previous(s: Sample, tank: Tank, E: float, xhat: tuple) -> LawResult:
     tau, dq_m, kappa_m = branch(F_act)
     rates = [sn.J[i] @ dq_m + 0.5 * dt * (sn.dJ[i] @ dq) + drift[i - 1] for i in range(1, len(tasks))]
     damp = damping(rates, rate_act)
-    P_act = sum(float((r - k) @ f) + t.beta * d for t, r, k, f, d in zip(tasks[1:], rates, kappa_m, F_act, damp))
+    P_act = sum(float((r - k) @ f) + booked(t, d) for t, r, k, f, d in zip(tasks[1:], rates, kappa_m, F_act, damp))
     active = E >= tank.E_min and E + dt * P_act >= tank.E_min
+    damper_rates = rate_act  # the rates the lower tasks' dampers act on (inactive: kappa_i)
     if active:
         F, P = F_act, P_act
     else:
         kappa = [h.kappa[i] for i in range(1, len(tasks))]
+        damper_rates = kappa
         F = [fk - t.D @ (k - vi) for fk, t, k, vi in zip(FK, tasks[1:], kappa, vs[1:])]
         tau, dq_m, rates = branch(F)
         damp = damping(rates, kappa)
-        P = sum(t.beta * d for t, d in zip(tasks[1:], damp))
+        P = sum(booked(t, d) for t, d in zip(tasks[1:], damp))
     gamma = _overflow(E, P, tank)
     xhat_next = tuple(tk.integrate(t, xh, r, dt) for t, xh, r in zip(tasks[1:], xhat, rates))
     E_next = E + dt * gamma * P
-    if E >= tank.E_min:  # rounding only: the guard already keeps E_next >= E_min
+    if E >= tank.E_min:  # active: rounding only; inactive: the negative part as far as the tank holds
         E_next = max(E_next, tank.E_min)
     kept = float((xdot[0] - vs[0]) @ t1.D @ (xdot[0] - vs[0])) + (1.0 - gamma) * P
-    kept += sum((1.0 - t.beta) * d for t, d in zip(tasks[1:], damp))
+    kept += sum((1.0 - t.beta) * max(d, 0.0) for t, d in zip(tasks[1:], damp))
     return LawResult(tau, E_next, xhat_next, (F1, *F), (V1, *V), 1.0 if active else 0.0,
-                     gamma, gamma * P, P, kept, s.port((F1, *F)))
+                     gamma, gamma * P, P, kept, s.port((F1, *F)), damper_port=s.damper_port([xdot[0], *damper_rates]))

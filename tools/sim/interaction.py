@@ -22,8 +22,8 @@ Audit, with the controller's own S (diag `storage`): W_ext(t_k) = sum_{j<k} tau_
 (q_{j+1} - q_j), margin(t) = S(t) - S(0) - W_ext(t) - W_user(t), the user's input netted out
 as tools/sim/port.py defines it for every audit: a set-point step's jump of S (S at the new
 minus S at the old set-point, same q, dq and state, one extra controller call) and, while a
-trajectory moves the set-points, the command's work (diag command_power held over the
-sample). Passive: margin(t) <= 0, and margin never rises over any interval (`max_rise`), up
+trajectory moves the set-points, the command's work: the springs' share as the same jumps,
+the dampers' share diag command_damper_power held over the sample. Passive: margin(t) <= 0, and margin never rises over any interval (`max_rise`), up
 to discretisation (PASSIVE_TOL_J, tests/test_interaction.py).
 """
 
@@ -288,7 +288,7 @@ class InteractionRun:
     tau_ext: np.ndarray  # (N, n) generalized force of the environment over step k [Nm]
     wrench: np.ndarray  # (N, 6) (F, M) at the TCP, world frame [N, Nm]
     p: np.ndarray  # (N, 3) TCP position [m]
-    s_jump: np.ndarray  # (N,) jump of S at sample k caused by a set-point change [J]
+    s_jump: np.ndarray  # (N,) jump of S at sample k caused by a set-point change (step or move) [J]
     tank_end: float  # tank energy after the last step [J] (0 for classical)
 
 
@@ -328,7 +328,7 @@ def simulate(spec: Spec, scene: Scene, backend: str = "generated", controller=No
                 moving = {} if xd_dot is None else {"xd_dot": xd_dot[k]}
                 tau[k], state, diag[k] = ctrl.step(q[k], dq[k], xd[k], dt, state, params=pk, **moving)
                 status[k] = getattr(ctrl, "last_status", 0)  # WARN_SINGULAR: outputs valid
-                if k > 0 and not paid and np.any(xd[k] != xd[k - 1]) and not _moving(xd_dot, k):
+                if k > 0 and not paid and np.any(xd[k] != xd[k - 1]):
                     _, _, old = ctrl.step(q[k], dq[k], xd[k - 1], dt, states[k], params=pk, **moving)
                     s_jump[k] = diag[k, 0] - old[0]
             except ControllerStatusError as exc:
@@ -356,24 +356,22 @@ def external_work(ir: InteractionRun) -> np.ndarray:
     return np.concatenate([[0.0], np.cumsum(np.einsum("ij,ij->i", ir.tau_ext[:-1], dq))])
 
 
-def _moving(xd_dot: np.ndarray | None, k: int) -> bool:
-    """The sample k-1 -> k is under a moving set-point (tools/sim/port.py nets it as the command's work)."""
-    return xd_dot is not None and bool(np.any(xd_dot[k - 1] != 0.0) or np.any(xd_dot[k] != 0.0))
-
-
 def _net_increments(ir: InteractionRun) -> np.ndarray:
     r = ir.run
-    P = r.col("command_power") if r.xd_dot is not None else None
-    return port.net_increments(r.col("storage"), r.t, r.xd, r.xd_dot, P, pays_setpoints(r.spec), jumps=ir.s_jump)
+    P, P_D = (r.col("command_power"), r.col("command_damper_power")) if r.xd_dot is not None else (None, None)
+    return port.net_increments(r.col("storage"), r.t, r.xd, r.xd_dot, P, pays_setpoints(r.spec), jumps=ir.s_jump,
+                               damper_power=P_D)
 
 
 def command_work(ir: InteractionRun) -> float:
     """The moving set-points' work netted out of the margin over the run [J] (0 without them,
-    and in the energy-budget mode, where the tank paid it)."""
+    and in the energy-budget mode, where the tank paid it): the springs' share measured as
+    S's jumps, the dampers' share held (tools/sim/port.py)."""
     r = ir.run
     if r.xd_dot is None or pays_setpoints(r.spec):
         return 0.0
-    return float(port.command_work(r.t, r.col("command_power"))[port.moving(r.xd_dot, len(r.t))].sum())
+    work = port.moving_work(r.t, r.col("command_power"), ir.s_jump, r.col("command_damper_power"))
+    return float(work[port.moving(r.xd_dot, len(r.t))].sum())
 
 
 def margin(ir: InteractionRun) -> np.ndarray:
@@ -390,7 +388,7 @@ class Audit:
     scene: str
     method: str
     dS: float  # S(T) - S(0), set-point jumps removed [J]
-    jump: float  # sum of the set-point steps' jumps of S [J]
+    jump: float  # sum of the set-point steps' jumps of S (a trajectory's moves are in W_cmd) [J]
     W_ext: float  # work of the environment on the robot over the run [J]
     margin_T: float  # dS - W_ext - W_cmd [J]
     max_margin: float  # max_t margin(t) (>= 0: margin(0) = 0) [J]
@@ -410,6 +408,8 @@ def audit(ir: InteractionRun) -> Audit:
         min_tank = float(min(r.col("tank_energy").min(), ir.tank_end) - r.spec.tank.E_min)
     errors = tuple(float(r.task_error(j)[-1]) for j in range(len(r.spec.tasks)))
     W_cmd = command_work(ir)
-    return Audit(ir.scene.name, r.method, float(mg[-1] + W[-1] + W_cmd), float(ir.s_jump.sum()), float(W[-1]),
+    steps = port.changed(r.xd)
+    steps[1:] &= ~port.moving(r.xd_dot, len(r.t))
+    return Audit(ir.scene.name, r.method, float(mg[-1] + W[-1] + W_cmd), float(ir.s_jump[steps].sum()), float(W[-1]),
                  float(mg[-1]), float(mg[k]), float(r.t[k]), max_rise(mg), min_tank,
                  float(r.col("hierarchy_valve").min()), errors, W_cmd)

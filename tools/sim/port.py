@@ -11,10 +11,15 @@ The user changes S in two ways that are neither the environment's work nor the c
 - a set-point step (outside a trajectory): the springs' potentials jump at once, by
   S(q_k, dq_k; xd_k) - S(q_k, dq_k; xd_{k-1}) (same state). Given (`jumps`), it is netted out
   exactly; not given, the increment of that one sample is dropped.
-- a moving set-point (`NAME_track`, xd_dot != 0 at call k or k+1): the springs' anchors and
-  the dampers (acting on xdot - v) do work on the robot within the sample, the command's
-  work W_cmd,k = P_k (t_{k+1} - t_k), P_k = diag `command_power` of call k held over the
-  sample like the torque (the rate at which settled samples book the dampers' share).
+- a moving set-point (`NAME_track`, xd_dot != 0 at call k or k+1): the springs' anchors
+  move and the dampers (acting on xdot - v) do work on the robot within the sample, the
+  command's work W_cmd,k. Exactly: the springs' share is the set-point's move of S, the jump
+  at sample k+1 (as for a step; given in `jumps`), and the dampers' share is
+  diag `command_damper_power` of call k held over the sample (what settled samples book);
+  W_cmd,k = jump_{k+1} + P_D,k (t_{k+1} - t_k). Without the jumps: diag `command_power` held
+  over the sample, P_k (t_{k+1} - t_k), which misses the springs' share by O(dt^2) per sample
+  (dt^2 v^T K (v/2 - xdot) for a linear spring) — the explicit estimate simulate's tables
+  use; the audits measure the jumps.
 In the energy-budget mode (`tank.pays_setpoints`) the tank pays both: nothing is netted out.
 
 Margin m_k = S_k - S_0 - W_ext(t_k) - W_user(t_k). Passive: m never rises over any window;
@@ -49,10 +54,14 @@ def command_work(t: np.ndarray, command_power: np.ndarray) -> np.ndarray:
 
 
 def net_increments(S: np.ndarray, t: np.ndarray, xd: np.ndarray, xd_dot: np.ndarray | None,
-                   command_power: np.ndarray | None, paid: bool, jumps: np.ndarray | None = None) -> np.ndarray:
+                   command_power: np.ndarray | None, paid: bool, jumps: np.ndarray | None = None,
+                   damper_power: np.ndarray | None = None) -> np.ndarray:
     """(N-1,) S_{k+1} - S_k less what the user put in over the sample [J] (module docstring).
     `xd`: (N, nxd) the set-points of each call; `jumps`: (N,) S's jump at sample k from a
-    set-point step, or None (drop those increments); `paid`: the energy-budget mode."""
+    set-point change (steps, and the moves of a trajectory), or None (steps: drop those
+    increments; moves: the held command_power); `damper_power`: (N,) diag
+    command_damper_power, needed with `jumps` while set-points move; `paid`: the
+    energy-budget mode."""
     inc = np.diff(np.asarray(S, float))
     if paid:
         return inc
@@ -63,10 +72,19 @@ def net_increments(S: np.ndarray, t: np.ndarray, xd: np.ndarray, xd_dot: np.ndar
     else:
         inc[steps] -= np.asarray(jumps)[steps + 1]
     if mv.any():
-        if command_power is None:
-            raise ValueError("a run with moving set-points needs diag command_power to net the command's work")
-        inc[mv] -= command_work(t, command_power)[mv]
+        inc[mv] -= moving_work(t, command_power, jumps, damper_power)[mv]
     return inc
+
+
+def moving_work(t: np.ndarray, command_power: np.ndarray | None, jumps: np.ndarray | None = None,
+                damper_power: np.ndarray | None = None) -> np.ndarray:
+    """(N-1,) W_cmd,k [J] for every sample as if its set-points moved (module docstring):
+    jumps[k+1] + damper_power_k dt_k given both, else command_power_k dt_k."""
+    if jumps is not None and damper_power is not None:
+        return np.asarray(jumps)[1:] + command_work(t, damper_power)
+    if command_power is None:
+        raise ValueError("a run with moving set-points needs diag command_power to net the command's work")
+    return command_work(t, command_power)
 
 
 def cumulative(increments: np.ndarray, start: float = 0.0) -> np.ndarray:
@@ -89,4 +107,5 @@ def rise_window(x: np.ndarray) -> tuple[int, int]:
     return int(np.argmin(y[:k + 1])), k
 
 
-__all__ = ["changed", "command_work", "cumulative", "max_window_rise", "moving", "net_increments", "rise_window"]
+__all__ = ["changed", "command_work", "cumulative", "max_window_rise", "moving", "moving_work", "net_increments",
+           "rise_window"]

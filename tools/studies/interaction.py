@@ -95,8 +95,8 @@ def main_interaction(out_dir: Path, spec_name: str = "panda_paper", stream=None,
                     "over the whole run, every law): its rows are free-space rows.\n" for name in untouched)
     text = (f"# Energy audit in contact: {base.name}, generated backend, dt = {base.sample_time_s} s\n\n"
             "margin(t) = S(t) - S(0) - W_ext(t) - W_cmd(t), set-point steps' jumps of S removed and W_cmd the "
-            "moving set-points' work (diag command_power held over each sample; none in the energy-budget mode, "
-            "where the tank pays it); passive: margin never rises "
+            "moving set-points' work (the springs' share as S's jumps, the dampers' share diag command_damper_power "
+            "held over each sample; none in the energy-budget mode, where the tank pays it); passive: margin never rises "
             "by more than " + ", ".join(f"{audit_tolerance(m, free_rise[m]):.3g} J ({m})" for m in PASSIVE_TOL_J
                                         if m in free_rise)
             + f" (discretisation: {', '.join(f'{v:g}' for v in PASSIVE_TOL_J.values())} J plus {FREE_RISE_FACTOR:g}x "

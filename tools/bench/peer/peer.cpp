@@ -621,8 +621,9 @@ namespace
     cfg.ndiag = 9 + 2 * static_cast<int>(cfg.tasks.size());  // head, V_i, damping scales
     for (const TaskConfig & t : cfg.tasks)
       cfg.nerr += t.type == ORIENTATION ? 1 : t.m;
-    // errors, stiffness, blend, set-points, command_power (0: the peer regulates, xd_dot = 0)
-    cfg.ndiag += cfg.nerr + static_cast<int>(cfg.tasks.size()) + 1 + xd + 1;
+    // errors, stiffness, blend, set-points, command_power and its dampers' share (0: the peer
+    // regulates, xd_dot = 0)
+    cfg.ndiag += cfg.nerr + static_cast<int>(cfg.tasks.size()) + 1 + xd + 2;
     if (cfg.settle)
     {
       cfg.settle_off = st;
@@ -904,7 +905,7 @@ namespace
     MatN M, C, J, dJ, LM, Li, B, G, Phi, R, Ri, T1, H, Ht;
     VecN g, dqv, xdot, a, b, kappa, F, z, tmp, xhat_rate, Mdq;
     VecN cdq, dqm, xm, km, dJdq, drifts, rstart;  // previous law: the mid-sample rates (midpoint)
-    std::vector<double> damp;  // previous law: per task its damping power d_i this sample [W]
+    std::vector<double> damp;  // previous law: per task its damping power d_i this sample [W] (< 0: the damper does work on x_hat)
     double rho = 1.0, sigma = 1.0;  // conditioning of the hierarchy and singularity valve
     std::vector<int> blk_end;  // per row: one past the last row of its task block
     // per task scratch (x values, rates)
@@ -1735,6 +1736,7 @@ namespace
         state_next[cfg.setpoint_off + k] = x_s[k];
       }
       tune[r + 1 + cfg.nxd] = 0.0;  // command_power: set-points at rest
+      tune[r + 2 + cfg.nxd] = 0.0;  // command_damper_power
       lim_kept = lim_short = 0.0;
       double unaccounted = 0.0;
       if (cfg.limits)
@@ -1827,7 +1829,7 @@ namespace
       {
         kept += quad_form(Dused[0], xdot.data(), cfg.tasks[0].m);
         for (int i = 1; i < r; ++i)  // the branch's damping powers d_i (step_previous)
-          kept += (1.0 - par[cfg.tasks[i].p_beta]) * damp[i];
+          kept += (1.0 - par[cfg.tasks[i].p_beta]) * std::max(damp[i], 0.0);
       }
       return kept;
     }
@@ -2297,19 +2299,19 @@ namespace
       dJdq.noalias() = dJ * dqv;
       set_z(1.0, 1.0);  // the active branch: g + tau_mu + J_1^T F_1 + sum_{i>=2} N_i J_i^T F_i
       midpoint(dt);
-      // the damping power d_i = max(r_m,i^T D_i r_i, 0): the held damper force along the
-      // mid-sample rate
+      // the damping power d_i = r_m,i^T D_i r_i: the held damper force along the mid-sample
+      // rate; the tank books beta_i of its positive part and all of its negative part
       double P_act = 0.0;
       for (int i = 1; i < r; ++i)
       {
         const TaskConfig & t = cfg.tasks[i];
         for (int k = t.row; k < t.row + t.m; ++k)
           rate[k] = xm[k] + 0.5 * dt * dJdq[k] + drifts[k];
-        damp[i] = std::max(bilinear(Dused[i], rate.data() + t.row, rstart.data() + t.row, t.m), 0.0);
+        damp[i] = bilinear(Dused[i], rate.data() + t.row, rstart.data() + t.row, t.m);
         double w = 0.0;
         for (int k = t.row; k < t.row + t.m; ++k)
           w += (rate[k] - km[k]) * F[k];
-        P_act += w + par[t.p_beta] * damp[i];
+        P_act += w + par[t.p_beta] * std::max(damp[i], 0.0) + std::min(damp[i], 0.0);
       }
       const bool active = E >= E_min && E + dt * P_act >= E_min;
       double P = P_act;
@@ -2335,8 +2337,8 @@ namespace
           const TaskConfig & t = cfg.tasks[i];
           for (int k = t.row; k < t.row + t.m; ++k)
             rate[k] = km[k];
-          damp[i] = std::max(bilinear(Dused[i], rate.data() + t.row, kappa.data() + t.row, t.m), 0.0);
-          P += par[t.p_beta] * damp[i];
+          damp[i] = bilinear(Dused[i], rate.data() + t.row, kappa.data() + t.row, t.m);
+          P += par[t.p_beta] * std::max(damp[i], 0.0) + std::min(damp[i], 0.0);
         }
       }
       const double gamma = (E >= E_max && P > 0.0) ? 0.0 : 1.0;
