@@ -97,11 +97,24 @@ XARM7_DATASHEET = {"torque": [50, 50, 30, 30, 30, 20, 20], "torque_rate": 1000,
                    "barrier": {"margin": 0.1, "stiffness": 100, "damping": 2}}
 
 
-@pytest.mark.parametrize("which", ["panda_paper", "xarm7 datasheet limits, settled"])
+# Settled variants a new user would write, one per arm: (test spec or shipped spec, limits).
+SETTLED_ARMS = {
+    "xarm7 datasheet limits, settled": ("specs/xarm7_light_wrist.yaml", XARM7_DATASHEET),
+    "panda franka preset, settled": ("panda_paper", {"preset": "franka"}),
+    "ur10 URDF effort limits, settled": ("specs/ur10_light_wrist.yaml",
+                                         {"torque": [330, 330, 150, 54, 54, 54], "torque_rate": 1000}),
+    "kinova rate bound only, settled": ("specs/kinova_continuous.yaml", {"torque_rate": 300}),
+}
+
+
+@pytest.mark.parametrize("which", ["panda_paper", *SETTLED_ARMS])
 def test_shipped_and_settled_specs_pass(which, tmp_path, bridge):
     """The paper's Panda as shipped (not settled: a rise passes only as the explicit estimate,
-    i.e. if the same disturbance with settled samples creates nothing) and a new user's xArm7 with limits guessed from a datasheet, settled
-    (nothing above 1e-6 J): 8 CMA-ES programs of 1 s each."""
+    i.e. if the same disturbance with settled samples creates nothing) and, settled (nothing
+    above 1e-6 J), four arms with the limits a new user would write: an xArm7 with limits
+    guessed from a datasheet, the Panda with the Franka preset, a UR10 with its URDF effort
+    limits, a Kinova with a rate bound only. 8 CMA-ES programs of 1 s each (set-point motions,
+    tank levels, beta 0..0.5 and dt or dt/4 among them)."""
     if which == "panda_paper":
         spec = load_spec("panda_paper")
     else:
@@ -109,10 +122,12 @@ def test_shipped_and_settled_specs_pass(which, tmp_path, bridge):
 
         import yaml
 
-        raw = yaml.safe_load((Path(__file__).parent / "specs" / "xarm7_light_wrist.yaml").read_text())
+        where, limits = SETTLED_ARMS[which]
+        raw = (yaml.safe_load((Path(__file__).parent / where).read_text()) if where.endswith(".yaml")
+               else dict(load_spec(where).raw))
         raw["tank"] = {**raw["tank"], "settle": True}
-        raw["limits"] = XARM7_DATASHEET
-        spec = parse_spec(raw, source="xarm7 (datasheet limits, settled)")
+        raw["limits"] = limits
+        spec = parse_spec(raw, source=which)
     code = fm.main_audit(spec, 600.0, "cma", 1, tmp_path, 1e-6, duration_s=1.0, workers=2, max_evals=8, progress=False)
     text = (tmp_path / "audit.md").read_text()
     assert code == 0, text
@@ -157,7 +172,8 @@ def test_the_fit_does_not_count_on_what_the_softening_floor_keeps(backend, progr
     floor_i V_i (~8e-9 J) unpaid: S - W_ext rose 7.0e-6 J in 1 s (8.4e-6 J `unaccounted`),
     1.4e-5 J over the whole 2 s program. Counting (1 - floor_i) V_i: 3.6e-13 J. "reserve": the
     braking past the rate box now refills the reserve the settlements draw on (0.61 J ->
-    3.7e-13 J), with the unbounded joints' braking gain held at the spec's sample time's."""
+    3.7e-13 J), with the unbounded joints' braking gain held at the spec's sample time's; since
+    tau_mu fades out in the reserve the push no longer needs the yield (3.3e-13 J)."""
     from pathlib import Path
 
     import yaml
@@ -172,9 +188,14 @@ def test_the_fit_does_not_count_on_what_the_softening_floor_keeps(backend, progr
     spec = parse_spec(raw, source="ur5 (rate bound only)")
     ctrl = compiled_controller(spec) if backend == "generated" else NumericController(spec)
     p = pg.Program.from_json(dict(UR5_RATE_ONLY_WORST if program == "floor" else UR5_RATE_ONLY_RESERVE))
-    o = search.outcome(search.trace(spec, p, ctrl), p, 0.0)
+    tr = search.trace(spec, p, ctrl)
+    o = search.outcome(tr, p, 0.0)
     assert o.diverged is None and o.failures == 0, o
-    assert o.yielded_samples > 50, o  # the fit and the yield act on this push
+    if program == "floor":
+        assert o.yielded_samples > 50, o  # the fit and the yield act on this push
+    else:  # the settlements draw on the reserve (since tau_mu fades there, the yield is not needed:
+        # the tank's lowest point is 0.974 J, it was 0.5 J, the floor, with tau_mu in full)
+        assert tr.state_probe[:, 0].min() < spec.tank.E_min, tr.state_probe[:, 0].min()
     assert o.rise_J <= 1e-9 and o.unaccounted_J <= 1e-9, o
 
 
@@ -194,12 +215,32 @@ FR3_SINGULAR_CROSSING = {
     "setpoint_velocity": {}, "move_until_s": 0.0}
 
 
+# The next search (`--budget 150 --seed 5`, after the sampled limit of tau_mu): another crossing
+# at 10 rad/s with the joint task's set-point moving (0.17 rad/s); the settlements spent the
+# reserve and, with tau_mu still acting there, S - W_ext rose 2.73e-5 J (all of it `unsettled`);
+# cut to 1.2 s (the rise is at 1.139 s).
+FR3_CROSSING_IN_THE_RESERVE = {
+    "frame": "fr3_joint7", "duration_s": 1.2, "dt_s": 0.00025, "beta": 0.4909375785431516,
+    "q0": [0.0, 0.0, 0.0, -1.5707963267948966, 0.0, 1.5707963267948966, 1.5768674022899798],
+    "tank_E_J": 1.55769638391331,
+    "pulse_F_N": [89.60857415198284, 117.00518866908997, 19.62150775322684],
+    "pulse_M_Nm": [-9.725071555511274, 5.525108914985552, 9.071216442016652],
+    "pulse_t0_s": 0.5900690301174929, "pulse_len_s": 0.07229549090575266,
+    "osc_F_N": [-83.23193298390315, -91.05946581352877, 4.92606933928246],
+    "osc_M_Nm": [-6.116831528343244, 0.775553067857442, -7.573377009543324],
+    "osc_hz": 0.8607691376040096, "osc_t0_s": 0.012190914559716553, "osc_len_s": 1.9696576210115817,
+    "setpoint_velocity": {"3": [-0.17123015520704804]}, "move_until_s": 1.1991805946630283}
+
+
+@pytest.mark.parametrize("program", ["crossing", "in the reserve"])
 @pytest.mark.parametrize("backend", ["generated", "numeric"])
-def test_a_fast_singular_crossing_creates_nothing_settled(backend, bridge):
-    """fr3_paper settled under FR3_SINGULAR_CROSSING: with tau_mu held in full over each sample
-    the command rose from 80 to 6150 Nm in 9 samples at rho ~ 2 eps and S - W_ext rose 2.66 J
-    (tank and reserve spent; the numeric reference gave the same). With the sampled limit of
-    tau_mu (control-step.md, "Singularities"): 3.0e-13 J generated, 5.5e-13 J numeric."""
+def test_a_fast_singular_crossing_creates_nothing_settled(backend, program, bridge):
+    """fr3_paper settled. "crossing" (FR3_SINGULAR_CROSSING): with tau_mu held in full over
+    each sample the command rose from 80 to 6150 Nm in 9 samples at rho ~ 2 eps and S - W_ext
+    rose 2.66 J (tank and reserve spent; the numeric reference gave the same); with the
+    sampled limit of tau_mu (control-step.md, "Near singularities") 3.0e-13 J generated,
+    5.5e-13 J numeric. "in the reserve" (FR3_CROSSING_IN_THE_RESERVE): 2.73e-5 J with the
+    limit alone; with tau_mu ceded in the reserve too, 5.1e-13 J."""
     from tankctl.pipeline import compiled_controller
     from tankctl.tools.falsify import search
     from tankctl.tools.reference.controller import NumericController
@@ -207,9 +248,9 @@ def test_a_fast_singular_crossing_creates_nothing_settled(backend, bridge):
     raw = load_spec("fr3_paper").raw
     spec = parse_spec({**raw, "tank": {**raw["tank"], "settle": True}}, source="fr3_paper settled")
     ctrl = compiled_controller(spec) if backend == "generated" else NumericController(spec)
-    p = pg.Program.from_json(dict(FR3_SINGULAR_CROSSING))
+    p = pg.Program.from_json(dict(FR3_SINGULAR_CROSSING if program == "crossing" else FR3_CROSSING_IN_THE_RESERVE))
     tr = search.trace(spec, p, ctrl)
     o = search.outcome(tr, p, 0.0)
     assert o.diverged is None and o.failures == 0, o
     assert o.rise_J <= 1e-9, o
-    assert np.abs(tr.tau).max() > 1000.0  # the crossing is as hard as it was (2.5 kNm)
+    assert np.abs(tr.tau).max() > 900.0  # the crossing is as hard as it was (0.98-2.5 kNm)

@@ -45,6 +45,14 @@ def _valve(E: ca.SX, E_min: ca.SX, delta: ca.SX) -> ca.SX:
     return ca.if_else(E <= E_min, 0.0, ca.if_else(E < E_min + delta, smooth, 1.0))
 
 
+def _reserve_fade(E: ca.SX, E_min: ca.SX, delta: ca.SX) -> ca.SX:
+    """The factor on tau_mu of the tank laws: 1 for E >= E_min, 0 for E <= E_min - delta, a
+    cosine blend between. Only settled samples take the tank below E_min (the reserve): there
+    the law is the passive g + sum J_i^T F_i (control-step.md, "Near singularities")."""
+    smooth = 0.5 * (1.0 - ca.cos(math.pi * (E - E_min + delta) / delta))
+    return ca.if_else(E >= E_min, 1.0, ca.if_else(E <= E_min - delta, 0.0, smooth))
+
+
 def _sigma(rho: ca.SX, eps: ca.SX) -> ca.SX:
     """Singularity valve: 0 for rho <= eps, 1 for rho >= 2 eps, a cosine blend between (NaN -> 0)."""
     smooth = 0.5 * (1.0 - ca.cos(math.pi * (rho - eps) / eps))
@@ -202,6 +210,8 @@ def _step(spec: Spec, robot: Robot, prim: Primitives, name: str, steady: bool, f
     sigma = _sigma(H.conditioning, par["singular_threshold"])
     hier_ok = sigma > 0
     direct = sum((Js[i].T @ Fs[i] for i in range(len(tasks))), ca.SX.zeros(n))  # sum J_i^T F_i
+    if spec.method != "classical":  # in the settled samples' reserve (E < E_min) tau_mu is ceded too
+        H = dataclasses.replace(H, tau_mu=_reserve_fade(state_in[0], par["E_min"], par["delta_alpha"]) * H.tau_mu)
 
     if spec.method == "previous":
         tau_prev, Vs, state_prev, alpha, gamma, power, kept, hats, port, damper_port = _previous(

@@ -283,6 +283,8 @@ class NumericController:
             in_use, rest = limits.soften(in_use, V_now, short, tune.tasks)
             unsettled = paid.unsettled - (short - rest)  # S_k+1 - S_k - W_ext,k = -Delta_k + unsettled
         scales = damping.damping_scales(in_use, snap.J, snap.M, dt, tune.damping_limit, snap.Minv)
+        if hier is not None and method != "classical":  # in the reserve (E < E_min) tau_mu is ceded too
+            hier = dataclasses.replace(hier, tau_mu=laws.reserve_fade(E, tune.tank) * hier.tau_mu)
         sample = laws.Sample(damping.with_damping(in_use, scales), snap, hier, xs, dq, dt, sigma, v, budget)
         if method == "classical":
             law = laws.classical(sample)

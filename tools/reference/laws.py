@@ -104,6 +104,16 @@ def valve(E: float, tank: Tank) -> float:
     return 1.0
 
 
+def reserve_fade(E: float, tank: Tank) -> float:
+    """The tank laws' factor on tau_mu: 1 for E >= E_min, 0 for E <= E_min - delta_alpha, a
+    cosine blend between (only settled samples reach below E_min: their reserve)."""
+    if E >= tank.E_min:
+        return 1.0
+    if E <= tank.E_min - tank.delta_alpha:
+        return 0.0
+    return 0.5 * (1.0 - math.cos(math.pi * (E - tank.E_min + tank.delta_alpha) / tank.delta_alpha))
+
+
 def _overflow(E: float, P: float, tank: Tank) -> float:
     """gamma per (17)."""
     return 0.0 if (E >= tank.E_max and P > 0.0) else 1.0

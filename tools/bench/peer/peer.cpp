@@ -1292,6 +1292,17 @@ namespace
       return 1.0;
     }
 
+    // The tank laws' factor on tau_mu: 1 for E >= E_min, 0 for E <= E_min - delta_alpha, a
+    // cosine blend between (only settled samples reach the reserve below E_min).
+    double reserve_fade(double E) const
+    {
+      if (E >= E_min)
+        return 1.0;
+      if (E <= E_min - delta_alpha)
+        return 0.0;
+      return 0.5 * (1.0 - std::cos(M_PI * (E - E_min + delta_alpha) / delta_alpha));
+    }
+
     void finish_tau(double * tau)
     {
       tmp.noalias() = J.transpose() * z;
@@ -1703,7 +1714,7 @@ namespace
           if (P_w < 0.0 && E + dt * (P_D + alpha0 * P_w) < E_min)
             alpha = std::min(std::max((E - E_min + dt * P_D) / (-dt * P_w), 0.0), alpha0);
           P = P_D + alpha * P_w;
-          set_z(sigma, alpha);
+          set_z(sigma * reserve_fade(E), alpha);
         }
         finish_tau(tau);
         const double gamma = (E >= E_max && P > 0.0) ? 0.0 : 1.0;
@@ -2297,7 +2308,8 @@ namespace
       }
       rstart = rate;  // the start-of-sample rates the held damper forces use
       dJdq.noalias() = dJ * dqv;
-      set_z(1.0, 1.0);  // the active branch: g + tau_mu + J_1^T F_1 + sum_{i>=2} N_i J_i^T F_i
+      const double fade = reserve_fade(E);  // tau_mu's factor (1 unless in the settled reserve)
+      set_z(fade, 1.0);  // the active branch: g + fade tau_mu + J_1^T F_1 + sum_{i>=2} N_i J_i^T F_i
       midpoint(dt);
       // the damping power d_i = r_m,i^T D_i r_i: the held damper force along the mid-sample
       // rate; the tank books beta_i of its positive part and all of its negative part
@@ -2329,7 +2341,7 @@ namespace
             F[t.row + j] = FK[j] - d;
           }
         }
-        set_z(1.0, 1.0);
+        set_z(fade, 1.0);
         midpoint(dt);
         P = 0.0;
         for (int i = 1; i < r; ++i)
