@@ -118,7 +118,7 @@ def test_peer_near_singular_cedes_like_generated(spec_key, method, bridge, peer)
 @pytest.mark.parametrize("method", METHODS)
 def test_the_sampled_limit_of_tau_mu_acts_alike_in_all_three(method, bridge, peer):
     """Near a singular hierarchy with the valve open (rho 2.2-4 eps, sigma = 1) and at speed,
-    tau_mu is limited for the sampled loop (control-step.md, "Singularities": dt ||tau_mu||_M^-1
+    tau_mu is limited for the sampled loop (control-step.md, "Near singularities": dt ||tau_mu||_M^-1
     <= c_mu ||dq||_M): generated, numeric reference and peer compute the same step while the
     limit acts (s_mu 0.3-0.8 by construction: dq scaled from the unscaled tau_mu, which is
     quadratic in dq), and the limited tau_mu still does no work."""
@@ -203,6 +203,38 @@ def test_peer_equals_generated_settled(spec_key, method, bridge, peer):
     for s, outs in zip(samples, run_peer_check(spec, samples, with_diag=True)):
         worst = max(worst, *(_rel(a, b) for a, b in zip(outs, gen.step(*s))))
     assert worst < RTOL, f"{spec_key}/{method}: worst relative error {worst:.3g}"
+
+
+@pytest.mark.parametrize("spec_key", ["ur5_mixed", "panda_paper"])
+def test_the_previous_law_never_draws_the_reserve(spec_key, bridge, peer):
+    """Settled previous law with the tank in the reserve below E_min (always inactive there):
+    its P can be negative (the dampers' negative power is booked), but the law never takes E
+    below where it is (only the settlements draw on the reserve), so the next call never
+    meets a tank below the floor; generated, numeric and peer agree. Without the rule, E sank
+    by dt |P| per sample (the review's finding: ERR_BAD_STATE after a long contact)."""
+    from tankctl.spec.load import parse_spec
+
+    raw = with_method(load_spec(SPECS[spec_key]), "previous").raw
+    spec = parse_spec({**raw, "tank": {**raw["tank"], "settle": True}}, source=f"{spec_key} settled")
+    gen, num = compiled_controller(spec), NumericController(spec)
+    rng = np.random.default_rng([17, list(SPECS).index(spec_key)])
+    E_min, floor = spec.tank.E_min, (1.0 - spec.tank.reserve) * spec.tank.E_min
+    samples, drops = [], 0
+    for _ in range(60):
+        q, dq, xd, dt, state = random_inputs(spec, gen, num, rng)
+        _, state, _ = gen.step(q - dt * dq + rng.normal(0.0, 1e-3, spec.n), dq, xd, dt, state)
+        state[0] = rng.uniform(floor, E_min)  # in the reserve
+        samples.append((q, dq, xd, dt * rng.choice([1.0, 10.0]), state))  # long steps: more reversals
+    for s, (tau_p, st_p, d_p) in zip(samples, run_peer_check(spec, samples, with_diag=True)):
+        tau_g, st_g, d_g = gen.step(*s)
+        E_settled = d_g[3]  # diag tank_energy: the tank after the settlement, which the law starts from
+        # a settlement may refund above E_min; then the law may draw down to E_min, no further
+        assert st_g[0] >= min(E_settled, E_min) - 1e-12 and st_g[0] >= floor - 1e-12, (st_g[0], E_settled)
+        drops += E_settled < E_min and d_g[6] < 0.0  # in the reserve with P < 0: not booked from it
+        assert max(_rel(tau_p, tau_g), _rel(st_p, st_g), _rel(d_p, d_g)) < RTOL
+        tau_n, st_n, _ = num.step(*s)
+        assert max(_rel(tau_n, tau_g), _rel(st_n, st_g)) < 1e-9
+    assert drops >= 3, drops  # the case occurs in these samples
 
 
 @pytest.mark.parametrize("method", ["previous", "proposed"])

@@ -50,7 +50,7 @@ class Hierarchy:
 # on it keeps passivity; held over a sample it does: near a singular hierarchy it grows as the
 # inverse of the pivots and, at speed, turns the velocity within one sample (a sampled-loop
 # instability the tank cannot pay). The step applies s_mu tau_mu with
-# dt ||tau_mu||_{M^-1} <= C_MU ||dq||_M (tools/docs/control-step.md, "Singularities").
+# dt ||tau_mu||_{M^-1} <= C_MU ||dq||_M (tools/docs/control-step.md, "Near singularities").
 C_MU = 0.2
 
 

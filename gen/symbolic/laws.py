@@ -111,7 +111,7 @@ def _step(spec: Spec, robot: Robot, prim: Primitives, name: str, steady: bool, f
     Js = [k.J for k in kin]
     H = hierarchy(M, C, Js, [k.dJ for k in kin], dq)
     # tau_mu as every law applies it: limited for the sampled loop (it does no work, so the
-    # factor keeps passivity; control-step.md, "Singularities")
+    # factor keeps passivity; control-step.md, "Near singularities")
     H = dataclasses.replace(H, tau_mu=sampled_coupling_scale(H, dt) * H.tau_mu)
     xdot = [J @ dq for J in Js]
     offs = [s.offset for s in xd_layout(spec)]
@@ -534,8 +534,9 @@ def _previous(spec: Spec, par, kin, xdot, H, yd, state, dt, F1, V1, Ds, springs,
     power = gamma * power_raw
     E_next = E + dt * power
     # Active: rounding only (the guard keeps E_next >= E_min). Inactive: the dampers' negative
-    # part is paid as far as the tank holds above E_min (control-step.md, "Previous").
-    next_parts = [ca.if_else(E >= E_min, ca.fmax(E_next, E_min), E_next)]
+    # part is paid as far as the tank holds above E_min, and never from the settled samples'
+    # reserve below it (only settlements draw on that; control-step.md, "Previous").
+    next_parts = [ca.fmax(E_next, ca.fmin(E, E_min))]
     kept = _qf(Ds[0], xdot[0] - vs[0]) + (1 - gamma) * power_raw  # the dissipation meant (settled samples)
     hats = []
     for j, t in enumerate(tasks[1:]):

@@ -252,8 +252,9 @@ def previous(s: Sample, tank: Tank, E: float, xhat: tuple) -> LawResult:
     gamma = _overflow(E, P, tank)
     xhat_next = tuple(tk.integrate(t, xh, r, dt) for t, xh, r in zip(tasks[1:], xhat, rates))
     E_next = E + dt * gamma * P
-    if E >= tank.E_min:  # active: rounding only; inactive: the negative part as far as the tank holds
-        E_next = max(E_next, tank.E_min)
+    # active: rounding only; inactive: the negative part as far as the tank holds above E_min,
+    # never from the settled samples' reserve below it
+    E_next = max(E_next, min(E, tank.E_min))
     kept = float((xdot[0] - vs[0]) @ t1.D @ (xdot[0] - vs[0])) + (1.0 - gamma) * P
     kept += sum((1.0 - t.beta) * max(d, 0.0) for t, d in zip(tasks[1:], damp))
     return LawResult(tau, E_next, xhat_next, (F1, *F), (V1, *V), 1.0 if active else 0.0,

@@ -49,7 +49,7 @@ def valve(rho: float, eps: float) -> float:
     return 0.0
 
 
-# The decoupling torque tau_mu as the laws apply it (control-step.md, "Singularities"): scaled by
+# The decoupling torque tau_mu as the laws apply it (control-step.md, "Near singularities"): scaled by
 # s_mu so that dt ||tau_mu||_{M^-1} <= C_MU ||dq||_M. tau_mu does no work in continuous time
 # (dq^T tau_mu = 0), so the factor keeps passivity; held over a sample near a singular hierarchy
 # at speed, unscaled, it turns the velocity within the sample and does work no tank pays.

@@ -15,7 +15,8 @@ The user changes S in two ways that are neither the environment's work nor the c
   move and the dampers (acting on xdot - v) do work on the robot within the sample, the
   command's work W_cmd,k. Exactly: the springs' share is the set-point's move of S, the jump
   at sample k+1 (as for a step; given in `jumps`), and the dampers' share is
-  diag `command_damper_power` of call k held over the sample (what settled samples book);
+  diag `command_damper_power` of call k held over the sample (what the proposed law's settled
+  samples book; the previous law does not book it yet);
   W_cmd,k = jump_{k+1} + P_D,k (t_{k+1} - t_k). Without the jumps: diag `command_power` held
   over the sample, P_k (t_{k+1} - t_k), which misses the springs' share by O(dt^2) per sample
   (dt^2 v^T K (v/2 - xdot) for a linear spring) — the explicit estimate simulate's tables

@@ -81,7 +81,7 @@
 #include <string>
 #include <vector>
 
-// The sampled limit of the decoupling torque tau_mu (control-step.md, "Singularities").
+// The sampled limit of the decoupling torque tau_mu (control-step.md, "Near singularities").
 static constexpr double C_MU = 0.2;
 
 // ------------------------------------------------------------------ allocation counter
@@ -1163,7 +1163,7 @@ namespace
           b[k] -= h * a[l];
           b[l] += h * a[k];
         }
-      // tau_mu as every law applies it (control-step.md, "Singularities"): dt ||tau_mu||_{M^-1}
+      // tau_mu as every law applies it (control-step.md, "Near singularities"): dt ||tau_mu||_{M^-1}
       // <= C_MU ||dq||_M, where ||tau_mu||_{M^-1} = |b| (tau_mu = J^T R^-T b, J M^-1 J^T = R R^T)
       const double need = dt * dt * b.squaredNorm(), allowed = C_MU * C_MU * 2.0 * kinetic();
       if (need > allowed)
@@ -2369,9 +2369,9 @@ namespace
             out[j] = xh[j] + dt * rate[t.row + j];
       }
       finish_tau(tau);  // z of the branch taken (no blend)
-      double E_next = E + dt * gamma * P;
-      if (E >= E_min)
-        E_next = std::max(E_next, E_min);
+      // inactive: a negative P is paid as far as the tank holds above E_min, never from the
+      // settled samples' reserve below it
+      const double E_next = std::max(E + dt * gamma * P, std::min(E, E_min));
       state_next[0] = E_next;
       law_P = P;
       law_gamma = gamma;
