@@ -81,6 +81,7 @@ import numpy as np
 from tankctl.errors import ControllerStatusError
 from tankctl.spec.load import robot_for
 from tankctl.spec.model import Spec, default_params, diag_layout, params_layout, pays_setpoints, state_layout
+from tankctl.tools.sim import port
 
 PROBE_DT_S = 1e-15  # the probe call's sample time: its own booking is dt' * P, ~1e-12 J at P = 1 kW
 DIVERGED_DQ_RAD_S = 1e3  # |dq| above this: the plant has run away (as tankctl.tools.sim.plant.loop)
@@ -649,8 +650,6 @@ def command_work(tr: Trace) -> np.ndarray:
     v = setpoint_velocities(tr)
     if v is None or pays_setpoints(tr.spec) or tr.N < 2:
         return np.zeros(tr.N)
-    from tankctl.tools.sim import port
-
     work = port.moving_work(tr.t, None, setpoint_jumps(tr), _diag(tr, "command_damper_power"))
     return port.cumulative(np.where(port.moving(v, tr.N), work, 0.0))
 
@@ -664,18 +663,8 @@ def residual(tr: Trace, net_of_plant: bool = False) -> np.ndarray:
     return R - _before(plant_balance(tr)) if net_of_plant else R
 
 
-def max_rise(x: np.ndarray) -> float:
-    """max over k >= j of x_k - x_j (tools/sim/port.py's window rise)."""
-    from tankctl.tools.sim.port import max_window_rise
-
-    return max_window_rise(x)
-
-
-def rise_window(x: np.ndarray) -> tuple[int, int]:
-    """(j, k) of the largest rise x_k - x_j, k >= j."""
-    from tankctl.tools.sim.port import rise_window as window
-
-    return window(x)
+max_rise = port.max_window_rise  # max over k >= j of x_k - x_j: the one window rise of every audit
+rise_window = port.rise_window
 
 
 def _diag(tr: Trace, name: str, probe: bool = False) -> np.ndarray | None:
